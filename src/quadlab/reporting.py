@@ -1,0 +1,75 @@
+"""Plain-text reports of quadlab results (no plotting, no printing: strings only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
+from .linear import HoverLinearization
+
+__all__ = ["format_matrix", "format_analysis"]
+
+
+def _num(v: float) -> str:
+    if v == 0.0:
+        return "0"
+    return f"{v:.6g}"
+
+
+def format_matrix(
+    name: str, M: np.ndarray, rows: tuple[str, ...], cols: tuple[str, ...]
+) -> str:
+    """A labelled matrix as aligned text."""
+    cells = [[_num(float(v)) for v in row] for row in M]
+    width = max([len(c) for row in cells for c in row] + [len(c) for c in cols] + [1])
+    rw = max(len(r) for r in rows)
+    lines = [f"{name} ({M.shape[0]}x{M.shape[1]}):"]
+    lines.append(" " * (rw + 2) + " ".join(c.rjust(width) for c in cols))
+    for r, row in zip(rows, cells):
+        lines.append(f"  {r.ljust(rw)}" + " ".join(c.rjust(width) for c in row))
+    return "\n".join(lines)
+
+
+def format_analysis(lin: HoverLinearization) -> str:
+    """The hover analysis (thesis sections 4.1-4.2) as a readable report."""
+    v = lin.vehicle
+    out = [
+        f"quadlab hover analysis: vehicle '{v.name}', frame {lin.frame}, "
+        f"psi0 = {lin.psi0:g} rad",
+        f"  m = {v.m:g} kg, l = {v.l:g} m, Ixx = {v.Ixx:g}, Iyy = {v.Iyy:g}, "
+        f"Izz = {v.Izz:g} kg m^2, g = {v.g:g} m/s^2",
+        f"  operating point: x0 = 0 (psi = {lin.psi0:g} rad), u0 = [m g, 0, 0, 0] = "
+        f"[{lin.u0[0]:.6g} N, 0, 0, 0]",
+        "",
+        format_matrix("A", lin.A, STATE_NAMES, STATE_NAMES),
+        "",
+        format_matrix("B", lin.B, STATE_NAMES, INPUT_NAMES),
+        "",
+        format_matrix("C", lin.C, OUTPUT_NAMES, STATE_NAMES),
+        "",
+        "D = 0 (6x4)",
+        "",
+        "Stability:",
+        "  " + lin.stability_statement(),
+        "  LAPACK eigenvalues (round-off of the exact zeros): max |lambda| = "
+        f"{float(np.abs(lin.eigenvalues()).max()):.2e}",
+        "",
+        f"Controllability rank: {lin.controllability_rank()} of 12",
+        f"Observability rank (outputs x, y, z, phi, theta, psi): {lin.observability_rank()} of 12",
+        "",
+        "Transfer-function matrix G(s) = C (sI - A)^-1 B, non-zero entries:",
+    ]
+    entries = lin.transfer_entries()
+    w = max(len(e.symbolic) for e in entries)
+    for e in entries:
+        out.append(
+            f"  {e.output:>5}/{e.input}:  {e.symbolic.ljust(w)} / s^{e.order}"
+            f"  = {e.gain:.6g} / s^{e.order}"
+        )
+    out += ["", "Thesis eq. 4.21 (NED, g = 9.8) next to these values:"]
+    for r in lin.thesis_comparison():
+        out.append(
+            f"  {r['output']:>5}/{r['input']}: thesis {r['thesis']:>8g}  quadlab "
+            f"{r['quadlab']:>10.6g}  {r['remark']}"
+        )
+    return "\n".join(out)
