@@ -1,0 +1,144 @@
+"""The mixer: the one place where U = [U1, U2, U3, U4] meets rotor speeds.
+
+Geometry, numbering and spin directions are those of ``docs/conventions.md``:
+motor ``k`` (1..4) sits at azimuth ``(k - 1) * 90 deg + offset`` from body +x,
+counter-clockwise seen from above, at distance ``l``; ``offset`` is 0 for the
+"+" layout (thesis) and 45 deg for "x". Motors 1 and 3 spin clockwise seen
+from above, 2 and 4 counter-clockwise. In FLU (ENU frame) the map is linear in
+the squared speeds::
+
+    U1 = b sum(w_k^2)
+    U2 = (b / l) sum(y_k w_k^2)       (roll torque l*U2 = sum y_k T_k)
+    U3 = -(b / l) sum(x_k w_k^2)      (pitch torque l*U3 = -sum x_k T_k)
+    U4 = d sum(s_k w_k^2),  s = (+1, -1, +1, -1)
+
+which for "+" is ``U2 = b (w2^2 - w4^2)``, ``U3 = b (w3^2 - w1^2)``. In the NED
+frame (FRD body) U3 and U4 change sign (:func:`quadlab.frames.enu_to_ned_input`).
+
+A command the rotors cannot produce (a negative squared speed, or one beyond
+``w_min``/``w_max``) is clipped rotor by rotor; :meth:`Mixer.rotor_speeds` says
+which rotors saturated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+from .frames import frame_signs
+from .vehicle import Vehicle
+
+__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "rotor_command_core", "SPIN"]
+
+#: Spin direction of motors 1..4 seen from above: -1 clockwise, +1 counter-clockwise.
+#: A rotor's drag reaction on the body is opposite to its spin: its z torque in FLU is
+#: ``-SPIN[k] * d * w_k^2``.
+SPIN = (-1, 1, -1, 1)
+
+
+def rotor_positions(vehicle: Vehicle) -> NDArray[np.float64]:
+    """Rotor positions in the FLU body frame, shape (4, 2): (x_k, y_k), m."""
+    offset = 0.0 if vehicle.layout == "+" else math.pi / 4
+    ang = offset + np.arange(4) * math.pi / 2
+    return vehicle.l * np.column_stack([np.cos(ang), np.sin(ang)])
+
+
+def mixing_matrix(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
+    """The 4x4 matrix ``M`` with ``U = M @ w**2`` for the vehicle's layout and frame."""
+    pos = rotor_positions(vehicle)
+    b, d, l = vehicle.b, vehicle.d, vehicle.l  # noqa: E741
+    M = np.empty((4, 4))
+    M[0] = b
+    M[1] = b * pos[:, 1] / l
+    M[2] = -b * pos[:, 0] / l
+    M[3] = -d * np.array(SPIN, dtype=float)
+    M[np.abs(M) < 1e-15 * b] = 0.0  # exact zeros for cos(90 deg)
+    sigma, _ = frame_signs(frame)
+    if sigma < 0:  # FRD body: pitch and yaw torques reverse
+        M[2] *= -1.0
+        M[3] *= -1.0
+    return M
+
+
+@njit(cache=True)
+def rotor_command_core(u, Minv, w2_min, w2_max, w_out, sat):
+    """Rotor speeds for the command ``u`` (``w^2 = Minv u``), clipped rotor by rotor.
+
+    Writes the speeds (rad/s) into ``w_out`` and 1/0 flags into ``sat`` (1 where the
+    squared speed fell outside ``[w2_min, w2_max]``); returns the number clipped.
+    """
+    n_sat = 0
+    for k in range(4):
+        w2 = Minv[k, 0] * u[0] + Minv[k, 1] * u[1] + Minv[k, 2] * u[2] + Minv[k, 3] * u[3]
+        s = 0
+        if w2 < w2_min:
+            w2 = w2_min
+            s = 1
+        elif w2 > w2_max:
+            w2 = w2_max
+            s = 1
+        if w2 < 0.0:
+            w2 = 0.0
+        sat[k] = s
+        n_sat += s
+        w_out[k] = math.sqrt(w2)
+    return n_sat
+
+
+@dataclass(frozen=True)
+class Mixer:
+    """Map between U and rotor speeds for one vehicle and frame.
+
+    Examples
+    --------
+    >>> from quadlab import Vehicle
+    >>> from quadlab.mixer import Mixer
+    >>> v = Vehicle.preset("benigno2015")
+    >>> mix = Mixer(v)
+    >>> w, sat = mix.rotor_speeds([v.m * v.g, 0, 0, 0])
+    >>> [round(float(x), 3) for x in w], bool(sat.any())
+    ([58.37, 58.37, 58.37, 58.37], False)
+    """
+
+    vehicle: Vehicle
+    frame: str = "ENU"
+
+    @property
+    def matrix(self) -> NDArray[np.float64]:
+        """``M`` with ``U = M @ w**2``."""
+        return mixing_matrix(self.vehicle, self.frame)
+
+    @property
+    def inverse(self) -> NDArray[np.float64]:
+        """``M^-1`` with ``w**2 = M^-1 @ U``."""
+        return np.linalg.inv(self.matrix)
+
+    def inputs(self, w: ArrayLike) -> NDArray[np.float64]:
+        """``U`` produced by rotor speeds ``w`` (rad/s, shape (4,))."""
+        w = np.asarray(w, dtype=float)
+        if w.shape != (4,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"rotor speeds must be 4 finite numbers in rad/s, got {w!r}")
+        return self.matrix @ (w * w)
+
+    def rotor_speeds(self, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Rotor speeds for a command ``U``, clipped to ``[w_min, w_max]``.
+
+        Returns
+        -------
+        w : numpy.ndarray, shape (4,)
+            Rotor speeds, rad/s.
+        saturated : numpy.ndarray of bool, shape (4,)
+            True where the command needed a speed outside the limits (or a negative
+            squared speed) and was clipped.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (4,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"U must be 4 finite numbers [U1, U2, U3, U4], got {u!r}")
+        w = np.zeros(4)
+        sat = np.zeros(4, dtype=np.int64)
+        rotor_command_core(u, self.inverse, self.vehicle.w_min**2, self.vehicle.w_max**2, w, sat)
+        return w, sat.astype(bool)
