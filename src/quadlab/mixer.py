@@ -64,23 +64,27 @@ def mixing_matrix(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return M
 
 
-@njit(cache=True)
-def rotor_command_core(u, Minv, w2_min, w2_max, w_out, sat):
+@njit(cache=True, error_model="numpy")
+def rotor_command_core(u, Minv, w2_min, w2_max, w_out, sat, clip=True):
     """Rotor speeds for the command ``u`` (``w^2 = Minv u``), clipped rotor by rotor.
 
     Writes the speeds (rad/s) into ``w_out`` and 1/0 flags into ``sat`` (1 where the
-    squared speed fell outside ``[w2_min, w2_max]``); returns the number clipped.
+    squared speed fell outside ``[w2_min, w2_max]``); returns the number of such
+    rotors. With ``clip=False`` the speeds are the ones the command needs (only a
+    negative square is floored at 0), and ``sat`` still marks the limit violations.
     """
     n_sat = 0
     for k in range(4):
         w2 = Minv[k, 0] * u[0] + Minv[k, 1] * u[1] + Minv[k, 2] * u[2] + Minv[k, 3] * u[3]
         s = 0
         if w2 < w2_min:
-            w2 = w2_min
             s = 1
+            if clip:
+                w2 = w2_min
         elif w2 > w2_max:
-            w2 = w2_max
             s = 1
+            if clip:
+                w2 = w2_max
         if w2 < 0.0:
             w2 = 0.0
         sat[k] = s

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 from .linear import HoverLinearization
 
-__all__ = ["format_matrix", "format_analysis"]
+__all__ = ["format_matrix", "format_analysis", "format_simulation", "THESIS_REPORTED"]
 
 
 def _num(v: float) -> str:
@@ -73,3 +75,49 @@ def format_analysis(lin: HoverLinearization) -> str:
             f"{r['quadlab']:>10.6g}  {r['remark']}"
         )
     return "\n".join(out)
+
+
+#: Thesis chapter 6 (conclusions): overshoot %, settling time s, per experiment and loop.
+THESIS_REPORTED = {
+    ("z-step", "z"): (19.0, 2.6),
+    ("roll-step", "roll"): (23.0, 0.7),
+    ("pitch-step", "pitch"): (23.0, 0.7),
+    ("yaw-step", "yaw"): (20.0, 0.8),
+}
+
+
+def _fmt(v: float, spec: str = ".3g") -> str:
+    return "-" if v is None or (isinstance(v, float) and v != v) else format(v, spec)
+
+
+def format_simulation(result: Any) -> str:
+    """Status, notes, step metrics (next to the thesis where it reports them) and peaks."""
+    from .plotting import stepped_loops
+
+    lines = [f"== {result.name}: {result.status.value} -- {result.message}"]
+    metrics = result.metrics()
+    loops = stepped_loops(result)
+    header = (f"  {'loop':<6}{'rise s':>8}{'OS %':>8}{'ts2% s':>8}{'ts5% s':>8}{'dead s':>8}"
+              f"{'peak s':>8}{'ss err':>10}{'ITAE':>9}   thesis (OS %, ts)")
+    lines.append(header)
+    for loop in loops:
+        m = metrics[loop]
+        th = THESIS_REPORTED.get((result.name, loop))
+        thesis = f"   {th[0]:g} %, {th[1]:g} s" if th else ""
+        lines.append(
+            f"  {loop:<6}{_fmt(m.rise_time):>8}{_fmt(m.overshoot_pct, '.1f'):>8}"
+            f"{_fmt(m.settling_time_2pct):>8}{_fmt(m.settling_time_5pct):>8}"
+            f"{_fmt(m.dead_time):>8}{_fmt(m.peak_time):>8}{_fmt(m.steady_state_error, '.2e'):>10}"
+            f"{_fmt(m.itae, '.3g'):>9}{thesis}"
+        )
+    peaks = result.peak_commands()
+    parts = [f"{k} {v['peak_abs']:.3g} (rotors {v['rotor_min']:.3g}..{v['rotor_max']:.3g})"
+             for k, v in peaks.items()]
+    lines.append("  peak |command|: " + "; ".join(parts))
+    frac = result.saturation_fraction()
+    if frac > 0:
+        verb = "saturated" if result.config.actuators == "rotors" else "beyond the rotor limits"
+        lines.append(f"  rotors {verb} during {100 * frac:.1f} % of the run"
+                     + ("" if result.config.actuators == "rotors" else
+                        " (ideal actuators: applied anyway, as in the thesis)"))
+    return "\n".join(lines)

@@ -36,7 +36,7 @@ from .controllers.base import REFERENCE_NAMES, Controller
 from .controllers.cascade import CascadeGains, cascade_step
 from .frames import INPUT_NAMES, STATE_NAMES, check_frame
 from .mixer import mixing_matrix, rotor_command_core
-from .model import dynamics_el_core, dynamics_ne_core, vehicle_params
+from .model import FASTMATH, dynamics_el_core, dynamics_ne_core, vehicle_params
 from .vehicle import Vehicle
 
 __all__ = [
@@ -69,54 +69,50 @@ class SimStatus(enum.Enum):
     OUT_OF_BOUNDS = "out of bounds"
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _f(x, u, p, out, model):
     if model == 0:
         return dynamics_el_core(x, u, p, out)
     return dynamics_ne_core(x, u, p, out)
 
 
-@njit(cache=True)
-def integrate_step(x, u, p, dt, method, model, work):
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
     """Advance ``x`` in place by one step ``dt`` with ``u`` held constant.
 
-    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4.
-    ``work`` is a (5, n) scratch array. The right-hand side is the quadrotor model
-    when ``model`` is 0 (Euler-Lagrange) or 1 (Newton-Euler).
+    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4. ``k1..k4`` and
+    ``tmp`` are scratch arrays of the 12 states (separate arrays rather than rows of
+    one 2-D array: taking row views costs reference counting in every step). The
+    right-hand side is the quadrotor model when ``model`` is 0 (Euler-Lagrange) or
+    1 (Newton-Euler).
     """
-    n = x.shape[0]
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    tmp = work[4]
     _f(x, u, p, k1, model)
     if method == 0:
-        for i in range(n):
+        for i in range(12):
             x[i] += dt * k1[i]
         return
     if method == 1:
-        for i in range(n):
+        for i in range(12):
             tmp[i] = x[i] + 0.5 * dt * k1[i]
         _f(tmp, u, p, k2, model)
-        for i in range(n):
+        for i in range(12):
             x[i] += dt * k2[i]
         return
-    for i in range(n):
+    for i in range(12):
         tmp[i] = x[i] + 0.5 * dt * k1[i]
     _f(tmp, u, p, k2, model)
-    for i in range(n):
+    for i in range(12):
         tmp[i] = x[i] + 0.5 * dt * k2[i]
     _f(tmp, u, p, k3, model)
-    for i in range(n):
+    for i in range(12):
         tmp[i] = x[i] + dt * k3[i]
     _f(tmp, u, p, k4, model)
     c = dt / 6.0
-    for i in range(n):
+    for i in range(12):
         x[i] += c * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _check(x, bounds):
     for i in range(12):
         if not math.isfinite(x[i]):
@@ -132,18 +128,23 @@ def _check(x, bounds):
     return _OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _command_rotors(u_cmd, act, M, Minv, w_cmd, sat):
-    return rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat)
+    return rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
-                 k0, T, X, UC, UA, W, S, R, work, bounds, u_app):
+                 k0, T, X, UC, UA, W, S, R, bounds, u_app):
     """Integrate ``n_sub`` physics steps from step index ``k0``, recording each.
 
     Returns ``(status, k)``: the status code and the index of the last valid record.
     """
+    k1 = np.empty(12)
+    k2 = np.empty(12)
+    k3 = np.empty(12)
+    k4 = np.empty(12)
+    tmp = np.empty(12)
     decay = 0.0
     if act[3] > 0.0:
         decay = math.exp(-dt / act[3])
@@ -169,7 +170,7 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
             S[k, i] = sat[i]
         for i in range(6):
             R[k, i] = ref6[i]
-        integrate_step(x, u_app, p, dt, method, model, work)
+        integrate_step(x, u_app, p, dt, method, model, k1, k2, k3, k4, tmp)
         if act[0] == 1.0:
             for i in range(4):
                 w_state[i] = w_cmd[i] + (w_state[i] - w_cmd[i]) * decay
@@ -179,7 +180,7 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
     return _OK, k0 + n_sub - 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
     for c in range(6):
         val = ref0[c]
@@ -189,7 +190,7 @@ def _eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
         out[c] = val
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _record_final(x, k, dt, u_cmd, u_app, w, sat, ref6, T, X, UC, UA, W, S, R):
     T[k] = k * dt
     for i in range(12):
@@ -203,7 +204,7 @@ def _record_final(x, k, dt, u_cmd, u_app, w, sat, ref6, T, X, UC, UA, W, S, R):
         R[k, i] = ref6[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t, ref_v,
                 ref_n, cp, active, opts, bounds, T, X, UC, UA, W, S, R):
     """The whole closed loop with the built-in cascade, compiled. Returns (status, k)."""
@@ -217,7 +218,6 @@ def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0,
     ref = np.zeros(6)
     ref6 = np.zeros(6)
     att = np.zeros(2)
-    work = np.zeros((5, 12))
     m = p[0]
     g = p[1]
     sigma = p[6]
@@ -231,7 +231,7 @@ def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0,
         ref6[4] = att[1]
         _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
         status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd,
-                                 w_state, ref6, sat, i * n_sub, T, X, UC, UA, W, S, R, work,
+                                 w_state, ref6, sat, i * n_sub, T, X, UC, UA, W, S, R,
                                  bounds, u_app)
         if status != 0:
             return status, k
@@ -311,7 +311,9 @@ class SimConfig:
     integrator : str
         "rk4" (default), "rk2" or "euler".
     model : str
-        "euler-lagrange" (default) or "newton-euler" right-hand side.
+        Right-hand side: "newton-euler" (default: cheaper, no 3x3 solve) or
+        "euler-lagrange" (the thesis's route). The two agree to 1e-12 on random
+        states (``tests/test_model.py``) and the simulator's tests compare both.
     actuators : str
         "ideal" (U applied as commanded, the thesis's set-up) or "rotors".
     motor_tau : float or None
@@ -325,7 +327,7 @@ class SimConfig:
     physics_hz: float = 1000.0
     control_hz: float = 100.0
     integrator: str = "rk4"
-    model: str = "euler-lagrange"
+    model: str = "newton-euler"
     actuators: str = "ideal"
     motor_tau: float | None = None
     max_position: float = 1e3
@@ -548,8 +550,9 @@ def _finish(status: int, k: int, rec, vehicle, frame, config, name, extra_msg=""
         msg = (f"stopped at t = {T[k] + config.dt:.4g} s: {what}"
                f"{' (' + extra_msg + ')' if extra_msg else ''}; the closed loop is probably "
                f"unstable (check the gains and their signs for the frame)")
-    return SimResult(T[:n].copy(), X[:n].copy(), UA[:n].copy(), UC[:n].copy(), W[:n].copy(),
-                     S[:n].astype(bool), R[:n].copy(), st, msg, vehicle, frame, config, name)
+    # views, not copies: the record arrays belong to this result alone
+    return SimResult(T[:n], X[:n], UA[:n], UC[:n], W[:n], S[:n].astype(bool), R[:n], st, msg,
+                     vehicle, frame, config, name)
 
 
 def simulate_loop(
@@ -622,7 +625,6 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
     u_app = np.zeros(4)
     ref = np.zeros(6)
     ref6 = np.zeros(6)
-    work = np.zeros((5, 12))
     u_cmd = np.zeros(4)
     for i in range(n_ctrl):
         t = i * n_sub * dt
@@ -645,7 +647,7 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             ref6[3], ref6[4] = att[0], att[1]
         _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
         status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state,
-                                 ref6, sat, i * n_sub, *rec[:7], work, bounds, u_app)
+                                 ref6, sat, i * n_sub, *rec[:7], bounds, u_app)
         if status != _OK:
             return _finish(status, k, rec, vehicle, frame, config, name)
     kf = n_ctrl * n_sub

@@ -1,0 +1,156 @@
+"""Figures of simulation results (matplotlib, headless). Presentation only.
+
+The model and the simulator never import this module.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .frames import INPUT_NAMES
+from .sim import SimResult
+
+__all__ = ["stepped_loops", "plot_response", "plot_inputs", "plot_trajectory", "save_figures"]
+
+_LABELS = {"x": ("x", "m"), "y": ("y", "m"), "z": ("z", "m"), "roll": ("roll phi", "rad"),
+           "pitch": ("pitch theta", "rad"), "yaw": ("yaw psi", "rad")}
+_UNITS = ("N", "N", "N", "N m")
+
+
+def _plt():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def stepped_loops(result: SimResult) -> list[str]:
+    """Loops whose reference steps during the run (the ones a response figure shows)."""
+    out = []
+    for loop, (rc, sc) in SimResult.LOOP_CHANNELS.items():
+        if loop in ("roll", "pitch") and result.position_loop:
+            continue
+        r = result.reference[:, rc]
+        if r.size and (np.any(np.abs(np.diff(r)) > 0) or r[-1] != result.x[0, sc]):
+            out.append(loop)
+    return out
+
+
+def plot_response(result: SimResult, path: str | Path, loops: list[str] | None = None) -> Path:
+    """Response, reference, 2 % band, overshoot and settling time of the stepped loops
+    (in the style of thesis Figs. 5.4-5.6)."""
+    plt = _plt()
+    loops = loops or stepped_loops(result) or ["z"]
+    metrics = result.metrics()
+    fig, axes = plt.subplots(len(loops), 1, figsize=(7.5, 2.8 * len(loops) + 0.6), squeeze=False)
+    for ax, loop in zip(axes[:, 0], loops):
+        rc, sc = SimResult.LOOP_CHANNELS[loop]
+        t, y, r = result.t, result.x[:, sc], result.reference[:, rc]
+        m = metrics[loop]
+        ref = float(r[-1])
+        delta = ref - float(y[0])
+        ax.plot(t, r, "k--", lw=1.0, label="reference")
+        ax.plot(t, y, lw=1.6, label=_LABELS[loop][0])
+        if delta != 0:
+            band = 0.02 * abs(delta)
+            ax.axhspan(ref - band, ref + band, color="tab:green", alpha=0.15, label="2 % band")
+        if not math.isnan(m.peak_time) and m.overshoot_pct > 0:
+            kp = int(np.argmin(np.abs(t - m.peak_time)))
+            ax.plot(t[kp], y[kp], "rv")
+            ax.annotate(f"overshoot {m.overshoot_pct:.1f} %", (t[kp], y[kp]),
+                        textcoords="offset points", xytext=(8, 4), fontsize=8, color="r")
+        ts = m.settling_time_2pct
+        if not math.isnan(ts):
+            ax.axvline(ts, color="tab:purple", lw=1.0, ls=":")
+            ax.annotate(f"settling (2 %) {ts:.2f} s", (ts, ref), textcoords="offset points",
+                        xytext=(5, -14), fontsize=8, color="tab:purple")
+        span = max(1.0, 3.0 * ts) if not math.isnan(ts) else t[-1]
+        ax.set_xlim(0, min(float(t[-1]), span))
+        ax.set_ylabel(f"{_LABELS[loop][0]} [{_LABELS[loop][1]}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(f"{result.name}: {result.status.value} ({result.frame})", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_inputs(result: SimResult, path: str | Path) -> Path:
+    """Commands U1..U4 (applied and commanded) and rotor speeds with their limits."""
+    plt = _plt()
+    fig, axes = plt.subplots(5, 1, figsize=(7.5, 10), sharex=True)
+    t = result.t
+    for i, ax in enumerate(axes[:4]):
+        ax.plot(t, result.u_cmd[:, i], lw=1.0, label="commanded")
+        if not np.allclose(result.u[:, i], result.u_cmd[:, i]):
+            ax.plot(t, result.u[:, i], lw=1.0, label="applied")
+            ax.legend(fontsize=8)
+        ax.set_ylabel(f"{INPUT_NAMES[i]} [{_UNITS[i]}]")
+        ax.grid(True, alpha=0.3)
+    ax = axes[4]
+    for k in range(4):
+        ax.plot(t, result.w[:, k], lw=1.0, label=f"w{k + 1}")
+    v = result.vehicle
+    if math.isfinite(v.w_max):
+        ax.axhline(v.w_max, color="r", ls="--", lw=1.0, label="w_max")
+    if v.w_min > 0:
+        ax.axhline(v.w_min, color="r", ls=":", lw=1.0, label="w_min")
+    sat = result.saturated.any(axis=1)
+    if sat.any():
+        ax.fill_between(t, 0, 1, where=sat, color="r", alpha=0.15,
+                        transform=ax.get_xaxis_transform(),
+                        label="saturated" if result.config.actuators == "rotors"
+                        else "beyond rotor limits")
+    ax.set_ylabel("rotor speed [rad/s]")
+    ax.set_xlabel("t [s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=4)
+    fig.suptitle(f"{result.name}: inputs ({result.config.actuators} actuators)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_trajectory(result: SimResult, path: str | Path) -> Path:
+    """3-D path of the centre of mass with the reference waypoints."""
+    plt = _plt()
+    fig = plt.figure(figsize=(6.5, 5.5))
+    ax = fig.add_subplot(projection="3d")
+    x, y, z = result.x[:, 0], result.x[:, 2], result.x[:, 4]
+    ax.plot(x, y, z, lw=1.5, label="path")
+    ax.scatter([x[0]], [y[0]], [z[0]], color="k", label="start")
+    ref = result.reference
+    pts = np.unique(ref[:, :3], axis=0)
+    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], color="r", marker="x", label="reference")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]" + (" (down)" if result.frame == "NED" else ""))
+    ax.legend(fontsize=8)
+    ax.set_title(f"{result.name}: trajectory ({result.frame})", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def save_figures(result: SimResult, folder: str | Path) -> list[Path]:
+    """All figures of one result into ``folder``; returns their paths."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = [plot_response(result, folder / f"{result.name}-response.png"),
+           plot_inputs(result, folder / f"{result.name}-inputs.png")]
+    if result.position_loop or any(lp in stepped_loops(result) for lp in ("x", "y")):
+        out.append(plot_trajectory(result, folder / f"{result.name}-trajectory.png"))
+    return out

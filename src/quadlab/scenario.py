@@ -1,0 +1,521 @@
+"""Scenario files: TOML, validated with pydantic, one or several experiments.
+
+A scenario file holds the settings of one experiment at the top level, or
+shared settings at the top level plus ``[[experiment]]`` tables that override
+them (deep merge: a table in an experiment replaces only the keys it names)::
+
+    vehicle = "benigno2015"        # a preset, {file = "my.toml"}, or an inline table
+    frame = "ENU"                  # or "NED"
+    duration = 10.0                # s
+
+    [simulation]                   # physics_hz, control_hz, integrator, model, limits
+    [actuators]                    # model = "ideal" | "rotors", motor_tau
+    [controller]                   # type = "pid", loops, tilt_compensation, tilt_max
+    [controller.pid]               # options for every loop: n, b, c, integrator, ...
+    [controller.gains.z]           # per-loop kp, ki, kd (and any option)
+    [initial]                      # position, velocity, attitude, rates (SI, rad)
+    [references]                   # z = [[0.0, 1.0]]: steps [time, value] per channel
+                                   # waypoints = [[t, x, y, z, psi], ...]
+
+    [[experiment]]
+    name = "z-step"
+    references = { z = [[0.0, 1.0]] }
+
+Every key is checked: an unknown key, a wrong type or a value out of range is
+a :class:`ScenarioError` naming the file, the experiment, the field and what
+is allowed.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from .controllers.cascade import LOOPS, THESIS_TABLE_5_1, Z_SIGN_NOTE, CascadeGains, thesis_gains
+from .controllers.pid import ANTI_WINDUP, METHODS, PIDGains
+from .frames import frame_signs
+from .sim import ReferenceSchedule, SimConfig, SimResult, simulate_loop
+from .units import UnitError
+from .vehicle import Vehicle, VehicleError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["Scenario", "ScenarioError", "load_scenarios", "simulate", "builtin_scenarios",
+           "loop_stability_notes"]
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario file or value; the message names file, experiment and field."""
+
+
+# ------------------------------------------------------------------ schema (pydantic)
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _finite(v: float, name: str = "value") -> float:
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+class SimulationModel(_Strict):
+    """``[simulation]``."""
+
+    physics_hz: float = Field(1000.0, gt=0)
+    control_hz: float = Field(100.0, gt=0)
+    integrator: Literal["rk4", "rk2", "euler"] = "rk4"
+    model: Literal["euler-lagrange", "newton-euler"] = "newton-euler"
+    max_position: float = Field(1e3, gt=0)
+    max_speed: float = Field(1e3, gt=0)
+    max_rate: float = Field(1e3, gt=0)
+
+
+class ActuatorsModel(_Strict):
+    """``[actuators]``."""
+
+    model: Literal["ideal", "rotors"] = "ideal"
+    motor_tau: float | None = Field(None, ge=0)
+
+
+class PIDOptionsModel(_Strict):
+    """``[controller.pid]`` and the options inside ``[controller.gains.LOOP]``."""
+
+    n: float | Literal["none"] | None = None
+    b: float | None = None
+    c: float | None = None
+    u_min: float | None = None
+    u_max: float | None = None
+    anti_windup: Literal[ANTI_WINDUP] | None = None  # type: ignore[valid-type]
+    kb: float | None = Field(None, ge=0)
+    integrator: Literal[METHODS] | None = None  # type: ignore[valid-type]
+    filter_method: Literal[METHODS] | None = None  # type: ignore[valid-type]
+
+    def options(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.model_dump().items() if v is not None}
+        if out.get("n") == "none":
+            out["n"] = None
+        return out
+
+
+class LoopGainsModel(PIDOptionsModel):
+    """``[controller.gains.LOOP]``: gains (parallel form) plus any PID option."""
+
+    kp: float | None = None
+    ki: float | None = None
+    kd: float | None = None
+
+    def options(self) -> dict[str, Any]:
+        return super().options()
+
+
+class ControllerModel(_Strict):
+    """``[controller]``."""
+
+    type: Literal["pid"] = "pid"
+    loops: list[Literal[LOOPS]] = ["z", "roll", "pitch", "yaw"]  # type: ignore[valid-type]
+    tilt_compensation: bool = False
+    tilt_max: float = Field(0.35, gt=0, lt=math.pi / 2)
+    pid: PIDOptionsModel = PIDOptionsModel()
+    gains: dict[Literal[LOOPS], LoopGainsModel] = {}  # type: ignore[valid-type]
+
+
+class InitialModel(_Strict):
+    """``[initial]``: the state at t = 0 (world frame of the scenario, SI, rad)."""
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("position", "velocity", "attitude", "rates")
+    @classmethod
+    def _fin(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        for x in v:
+            _finite(x)
+        return v
+
+
+Step = tuple[float, float]
+
+
+class ReferencesModel(_Strict):
+    """``[references]``: per-channel steps ``[[time, value], ...]`` and/or waypoints."""
+
+    x: list[Step] = []
+    y: list[Step] = []
+    z: list[Step] = []
+    phi: list[Step] = []
+    theta: list[Step] = []
+    psi: list[Step] = []
+    waypoints: list[tuple[float, float, float, float, float]] = []
+
+    @field_validator("x", "y", "z", "phi", "theta", "psi")
+    @classmethod
+    def _steps(cls, v: list[Step]) -> list[Step]:
+        times = [t for t, _ in v]
+        for t, val in v:
+            _finite(t, "time")
+            _finite(val)
+            if t < 0:
+                raise ValueError(f"step times must be >= 0 s, got {t}")
+        if times != sorted(times):
+            raise ValueError(f"step times must increase, got {times}")
+        return v
+
+
+class ExperimentModel(_Strict):
+    """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
+
+    name: str = "experiment"
+    description: str = ""
+    vehicle: str | dict[str, Any] = "benigno2015"
+    frame: Literal["ENU", "NED"] = "ENU"
+    duration: float = Field(10.0, gt=0)
+    simulation: SimulationModel = SimulationModel()
+    actuators: ActuatorsModel = ActuatorsModel()
+    controller: ControllerModel = ControllerModel()
+    initial: InitialModel = InitialModel()
+    references: ReferencesModel = ReferencesModel()
+
+    @field_validator("frame", mode="before")
+    @classmethod
+    def _upper(cls, v: Any) -> Any:
+        return v.upper() if isinstance(v, str) else v
+
+
+# ------------------------------------------------------------------ the Scenario object
+@dataclass(frozen=True)
+class Scenario:
+    """One experiment, ready to simulate.
+
+    Attributes
+    ----------
+    name : str
+    vehicle : Vehicle
+    frame : str
+    config : SimConfig
+    controller : CascadeGains
+    references : ReferenceSchedule
+    x0 : numpy.ndarray, shape (12,)
+    notes : tuple of str
+        Remarks worth printing (for example the corrected z signs).
+    source : str
+        File (or built-in name) it came from.
+    """
+
+    name: str
+    vehicle: Vehicle
+    frame: str
+    config: SimConfig
+    controller: CascadeGains
+    references: ReferenceSchedule
+    x0: np.ndarray
+    notes: tuple[str, ...] = ()
+    source: str = ""
+    description: str = ""
+    extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+
+def simulate(scenario: Scenario) -> SimResult:
+    """Run one scenario; returns its :class:`~quadlab.sim.SimResult`."""
+    result = simulate_loop(
+        scenario.vehicle, scenario.controller, scenario.references, frame=scenario.frame,
+        config=scenario.config, x0=scenario.x0, name=scenario.name,
+    )  # fmt: skip
+    result.notes.extend(scenario.notes)
+    return result
+
+
+def loop_stability_notes(gains: CascadeGains, vehicle: Vehicle, frame: str) -> list[str]:
+    """Warn about SISO loops that the hover linearisation says are unstable.
+
+    Each attitude/altitude loop is ``k / s^2`` (``k = sigma/m``, ``l/Ixx``,
+    ``l/Iyy``, ``1/Izz``); with a PID the closed loop is
+    ``s^3 + k Kd s^2 + k Kp s + k Ki`` (continuous time, no filter), stable iff
+    ``k Kd > 0``, ``k Kp > 0``, ``k Ki >= 0`` and ``(k Kd)(k Kp) > k Ki`` (Routh).
+    """
+    sigma, _ = frame_signs(frame)
+    plant = {"z": sigma / vehicle.m, "roll": vehicle.l / vehicle.Ixx,
+             "pitch": vehicle.l / vehicle.Iyy, "yaw": 1.0 / vehicle.Izz}
+    notes = []
+    for loop, k in plant.items():
+        if loop not in gains.loops:
+            continue
+        g = gains.loop(loop)
+        a2, a1, a0 = k * g.kd, k * g.kp, k * g.ki
+        if not (a2 > 0 and a1 > 0 and a0 >= 0 and a2 * a1 > a0):
+            notes.append(
+                f"WARNING: the {loop} gains (kp, ki, kd) = ({g.kp:g}, {g.ki:g}, {g.kd:g}) make "
+                f"the hover-linearised {loop} loop unstable in {frame} (Routh test on "
+                f"s^3 + {a2:.4g} s^2 + {a1:.4g} s + {a0:.4g})"
+            )
+    return notes
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _allowed_keys(loc: tuple[Any, ...]) -> list[str] | None:
+    """Field names allowed at a location of the schema, for 'unknown key' errors."""
+    model: type[BaseModel] = ExperimentModel
+    parts = list(loc[:-1])
+    i = 0
+    while i < len(parts):
+        part = parts[i]
+        if part not in model.model_fields:
+            return None
+        if part == "gains":  # a table of loops, each a LoopGainsModel
+            if i + 1 >= len(parts):
+                return list(LOOPS)
+            model, i = LoopGainsModel, i + 2
+            continue
+        ann = model.model_fields[part].annotation
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return None
+        model, i = ann, i + 1
+    return list(model.model_fields)
+
+
+def _format_errors(exc: ValidationError, where: str) -> str:
+    lines = []
+    for err in exc.errors():
+        loc = tuple(err["loc"])
+        path = ".".join(str(p) for p in loc) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            allowed = _allowed_keys(loc)
+            msg = f"unknown key '{loc[-1]}'"
+            if allowed:
+                msg += f"; allowed keys here: {', '.join(allowed)}"
+        else:
+            msg = err["msg"]
+        lines.append(f"{where}: field '{path}': {msg}")
+    return "\n".join(lines)
+
+
+def _vehicle_from(spec: str | dict[str, Any], base_dir: Path | None, where: str) -> Vehicle:
+    try:
+        if isinstance(spec, str):
+            return Vehicle.preset(spec)
+        spec = dict(spec)
+        if "file" in spec:
+            if len(spec) != 1:
+                raise ScenarioError(f"{where}: field 'vehicle': a {{file = ...}} table takes no "
+                                    "other keys")
+            path = Path(spec["file"])
+            if not path.is_absolute() and base_dir is not None:
+                path = base_dir / path
+            return Vehicle.from_toml(path)
+        if "preset" in spec:
+            name = spec.pop("preset")
+            base = Vehicle.preset(name).to_dict()
+            base.update(spec)
+            return Vehicle.from_mapping(base, origin=f"{where}: vehicle", name=name)
+        return Vehicle.from_mapping(spec, origin=f"{where}: vehicle", name="inline")
+    except (VehicleError, UnitError) as exc:
+        raise ScenarioError(f"{where}: field 'vehicle': {exc}") from None
+
+
+def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: str) -> Scenario:
+    vehicle = _vehicle_from(model.vehicle, base_dir, where)
+    frame = model.frame
+    sim = model.simulation
+    try:
+        config = SimConfig(
+            duration=model.duration, physics_hz=sim.physics_hz, control_hz=sim.control_hz,
+            integrator=sim.integrator, model=sim.model, actuators=model.actuators.model,
+            motor_tau=model.actuators.motor_tau, max_position=sim.max_position,
+            max_speed=sim.max_speed, max_rate=sim.max_rate,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    h = 1.0 / sim.control_hz
+    ctrl = model.controller
+    notes = []
+    common = ctrl.pid.options()
+    try:
+        base = thesis_gains(frame, h=h, **common)
+        loops = {}
+        for name in LOOPS:
+            g = base.loop(name)
+            if name in ("x", "y"):
+                g = PIDGains(**{**_gain_dict(g), "h": h})
+            over = ctrl.gains.get(name)
+            if over is not None:
+                changes = over.options()
+                for k in ("kp", "ki", "kd"):
+                    if getattr(over, k) is not None:
+                        changes[k] = getattr(over, k)
+                g = PIDGains(**{**_gain_dict(g), **changes})
+            loops[name] = g
+        gains = CascadeGains(**loops, loops=tuple(ctrl.loops),
+                             tilt_compensation=ctrl.tilt_compensation, tilt_max=ctrl.tilt_max)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: field 'controller': {exc}") from None
+    if "z" in gains.loops and "z" not in ctrl.gains:
+        notes.append(Z_SIGN_NOTE)
+    notes.extend(loop_stability_notes(gains, vehicle, frame))
+    ini = model.initial
+    x0 = np.zeros(12)
+    x0[[0, 2, 4]] = ini.position
+    x0[[1, 3, 5]] = ini.velocity
+    x0[[6, 8, 10]] = ini.attitude
+    x0[[7, 9, 11]] = ini.rates
+    if abs(math.cos(x0[8])) < 1e-3:
+        raise ScenarioError(f"{where}: field 'initial.attitude': pitch at +-90 deg (gimbal lock)")
+    refs = model.references
+    steps: dict[str, list[tuple[float, float]]] = {
+        ch: list(getattr(refs, ch)) for ch in ("x", "y", "z", "phi", "theta", "psi")
+        if getattr(refs, ch)
+    }
+    if refs.waypoints:
+        for ch in ("x", "y", "z", "psi"):
+            if ch in steps:
+                raise ScenarioError(
+                    f"{where}: field 'references': give '{ch}' either as steps or through "
+                    "waypoints, not both"
+                )
+        times = [w[0] for w in refs.waypoints]
+        if times != sorted(times) or times[0] < 0:
+            raise ScenarioError(f"{where}: field 'references.waypoints': times must be >= 0 "
+                                "and increasing")
+        for ch, col in (("x", 1), ("y", 2), ("z", 3), ("psi", 4)):
+            steps[ch] = [(w[0], w[col]) for w in refs.waypoints]
+        if "x" not in gains.loops:
+            notes.append("waypoints set x and y references, but the position loops are off")
+    for ch, seq in steps.items():
+        if seq and seq[-1][0] > model.duration:
+            notes.append(f"reference '{ch}' has a step after the end of the run "
+                         f"({seq[-1][0]:g} s > {model.duration:g} s)")
+    initial_ref = (x0[0], x0[2], x0[4], x0[6], x0[8], x0[10])
+    references = ReferenceSchedule(initial=initial_ref, steps=steps)
+    return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
+                    source, model.description)
+
+
+def _gain_dict(g: PIDGains) -> dict[str, Any]:
+    return {k: getattr(g, k) for k in ("kp", "ki", "kd", "n", "b", "c", "u_min", "u_max",
+                                       "anti_windup", "kb", "integrator", "filter_method", "h")}
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios shipped with quadlab (``"thesis"``, ...)."""
+    folder = resources.files("quadlab") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenarios(
+    source: str | Path = "thesis", overrides: dict[str, Any] | None = None
+) -> list[Scenario]:
+    """Load the experiments of a scenario file or of a built-in scenario.
+
+    Parameters
+    ----------
+    source : str or Path
+        A path to a TOML file, or the name of a built-in scenario (see
+        :func:`builtin_scenarios`; ``"thesis"`` is the thesis's experiments).
+    overrides : dict, optional
+        Settings merged over every experiment (for example ``{"controller":
+        {"gains": {...}}}`` from a gains file).
+
+    Returns
+    -------
+    list of Scenario
+
+    Raises
+    ------
+    ScenarioError
+        For a missing file, invalid TOML or any invalid field.
+    """
+    path = Path(source)
+    base_dir: Path | None
+    if path.exists() or str(source).endswith(".toml"):
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ScenarioError(f"scenario file not found: {path}") from None
+        except OSError as exc:
+            raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
+        origin, base_dir = str(path), path.parent
+    else:
+        names = builtin_scenarios()
+        if str(source) not in names:
+            raise ScenarioError(
+                f"no scenario file or built-in scenario named {str(source)!r}; built-in: "
+                f"{', '.join(names)}"
+            )
+        text = (resources.files("quadlab") / "scenarios" / f"{source}.toml").read_text(
+            encoding="utf-8"
+        )
+        origin, base_dir = f"built-in scenario '{source}'", None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{origin}: not valid TOML: {exc}") from None
+    experiments = data.pop("experiment", None)
+    if experiments is None:
+        experiments = [{}]
+    if not isinstance(experiments, list) or not experiments:
+        raise ScenarioError(f"{origin}: 'experiment' must be an array of tables [[experiment]]")
+    out = []
+    seen = set()
+    for i, exp in enumerate(experiments):
+        merged = _deep_merge(data, exp)
+        if overrides:
+            merged = _deep_merge(merged, overrides)
+        label = merged.get("name", f"#{i + 1}")
+        where = f"{origin}: experiment '{label}'" if len(experiments) > 1 else origin
+        try:
+            model = ExperimentModel.model_validate(merged)
+        except ValidationError as exc:
+            raise ScenarioError(_format_errors(exc, where)) from None
+        if model.name in seen:
+            raise ScenarioError(f"{where}: duplicate experiment name '{model.name}'")
+        seen.add(model.name)
+        out.append(_build(model, where, base_dir, origin))
+    return out
+
+
+def load_gains_file(path: str | Path) -> dict[str, Any]:
+    """Read a gains file: the ``[controller.gains.LOOP]`` tables of a scenario.
+
+    The file may hold ``[controller.gains.z]`` tables, or ``[gains.z]``, or bare
+    ``[z]`` tables; the result is an overrides dict for :func:`load_scenarios`.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"gains file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    if "controller" in data:
+        data = data["controller"]
+    if "gains" in data:
+        data = data["gains"]
+    unknown = sorted(set(data) - set(LOOPS))
+    if unknown:
+        raise ScenarioError(f"{path}: unknown loop(s) {', '.join(unknown)}; loops: "
+                            f"{', '.join(LOOPS)}")
+    return {"controller": {"gains": data}}
+
+
+__all__ += ["load_gains_file", "THESIS_TABLE_5_1"]
