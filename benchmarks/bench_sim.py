@@ -41,7 +41,8 @@ def solve_ivp_baseline(v, gains, refs, duration=10.0, h=0.01):
     for i in range(n):
         t = i * h
         u = ctrl.step(t, x, refs.at(t))
-        sol = solve_ivp(lambda _t, s: dynamics(s, u, v), (t, t + h), x, rtol=1e-6, atol=1e-9)
+        sol = solve_ivp(lambda _t, s, u=u: dynamics(s, u, v), (t, t + h), x, rtol=1e-6,
+                        atol=1e-9)
         x = sol.y[:, -1]
     return x
 

@@ -163,7 +163,9 @@ def simulate(
         names = [s.name for s in scenarios]
         missing = [n for n in only if n not in names]
         if missing:
-            raise _Fail(f"no experiment named {', '.join(missing)}; experiments: {', '.join(names)}")
+            raise _Fail(
+                f"no experiment named {', '.join(missing)}; experiments: {', '.join(names)}"
+            )
         scenarios = [s for s in scenarios if s.name in only]
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -57,10 +57,6 @@ __all__ = [
     "N_PARAMS",
 ]
 
-#: numba fast-math flags for the cores: no NaN/inf assumptions (the simulator must still
-#: see a NaN), only contraction, reassociation and approximate functions.
-FASTMATH = {"contract", "arcp", "nsz", "reassoc", "afn"}
-
 # Layout of the parameter array the cores take.
 P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA = range(7)
 N_PARAMS = 7
@@ -88,7 +84,7 @@ def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return p
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _translation(x, u, p, out, sphi, cphi, sth, cth):
     spsi = math.sin(x[10])
     cpsi = math.cos(x[10])
@@ -105,7 +101,7 @@ def _translation(x, u, p, out, sphi, cphi, sth, cth):
     out[10] = x[11]
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def dynamics_el_core(x, u, p, out):
     """Euler-Lagrange state derivative into ``out``; returns ``cos(theta)``.
 
@@ -141,7 +137,7 @@ def dynamics_el_core(x, u, p, out):
     return cth
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def dynamics_ne_core(x, u, p, out):
     """Newton-Euler state derivative into ``out``; returns ``cos(theta)``."""
     sphi = math.sin(x[6])

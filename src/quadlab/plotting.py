@@ -44,7 +44,8 @@ def stepped_loops(result: SimResult) -> list[str]:
 
 def plot_response(result: SimResult, path: str | Path, loops: list[str] | None = None) -> Path:
     """Response, reference, 2 % band, overshoot and settling time of the stepped loops
-    (in the style of thesis Figs. 5.4-5.6)."""
+    (in the style of thesis Figs. 5.4-5.6).
+    """
     plt = _plt()
     loops = loops or stepped_loops(result) or ["z"]
     metrics = result.metrics()

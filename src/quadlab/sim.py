@@ -36,7 +36,7 @@ from .controllers.base import REFERENCE_NAMES, Controller
 from .controllers.cascade import CascadeGains, cascade_step
 from .frames import INPUT_NAMES, STATE_NAMES, check_frame
 from .mixer import mixing_matrix, rotor_command_core
-from .model import FASTMATH, dynamics_el_core, dynamics_ne_core, vehicle_params
+from .model import dynamics_el_core, dynamics_ne_core, vehicle_params
 from .vehicle import Vehicle
 
 __all__ = [
@@ -69,14 +69,14 @@ class SimStatus(enum.Enum):
     OUT_OF_BOUNDS = "out of bounds"
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _f(x, u, p, out, model):
     if model == 0:
         return dynamics_el_core(x, u, p, out)
     return dynamics_ne_core(x, u, p, out)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
     """Advance ``x`` in place by one step ``dt`` with ``u`` held constant.
 
@@ -84,20 +84,21 @@ def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
     ``tmp`` are scratch arrays of the 12 states (separate arrays rather than rows of
     one 2-D array: taking row views costs reference counting in every step). The
     right-hand side is the quadrotor model when ``model`` is 0 (Euler-Lagrange) or
-    1 (Newton-Euler).
+    1 (Newton-Euler). Returns ``|cos(theta)|`` at the start of the step (the model
+    computes it anyway; the simulator uses it to detect gimbal lock).
     """
-    _f(x, u, p, k1, model)
+    cth = abs(_f(x, u, p, k1, model))
     if method == 0:
         for i in range(12):
             x[i] += dt * k1[i]
-        return
+        return cth
     if method == 1:
         for i in range(12):
             tmp[i] = x[i] + 0.5 * dt * k1[i]
         _f(tmp, u, p, k2, model)
         for i in range(12):
             x[i] += dt * k2[i]
-        return
+        return cth
     for i in range(12):
         tmp[i] = x[i] + 0.5 * dt * k1[i]
     _f(tmp, u, p, k2, model)
@@ -110,6 +111,7 @@ def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
     c = dt / 6.0
     for i in range(12):
         x[i] += c * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return cth
 
 
 @njit(cache=True, error_model="numpy")
@@ -117,8 +119,6 @@ def _check(x, bounds):
     for i in range(12):
         if not math.isfinite(x[i]):
             return _NAN
-    if abs(math.cos(x[8])) < 1e-3:
-        return _GIMBAL
     if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[0] or abs(x[4]) > bounds[0]:
         return _OUT
     if abs(x[1]) > bounds[1] or abs(x[3]) > bounds[1] or abs(x[5]) > bounds[1]:
@@ -170,7 +170,8 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
             S[k, i] = sat[i]
         for i in range(6):
             R[k, i] = ref6[i]
-        integrate_step(x, u_app, p, dt, method, model, k1, k2, k3, k4, tmp)
+        if integrate_step(x, u_app, p, dt, method, model, k1, k2, k3, k4, tmp) < 1e-3:
+            return _GIMBAL, k
         if act[0] == 1.0:
             for i in range(4):
                 w_state[i] = w_cmd[i] + (w_state[i] - w_cmd[i]) * decay
