@@ -19,8 +19,8 @@ def test_second_order_hand_values():
     t, y = second_order(zeta, wn)
     m = step_metrics(t, y, 1.0)
     wd = wn * math.sqrt(1 - zeta**2)
-    assert m.overshoot_pct == pytest.approx(100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)),
-                                            rel=1e-6)
+    expected_os = 100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    assert m.overshoot_pct == pytest.approx(expected_os, rel=1e-6)
     assert m.peak_time == pytest.approx(math.pi / wd, abs=2e-4)
     # the last exit from the 2 % band, found independently on the analytic envelope-free curve
     dev = np.abs(y - 1)
