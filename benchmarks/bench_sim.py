@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -47,6 +49,21 @@ def solve_ivp_baseline(v, gains, refs, duration=10.0, h=0.01):
     return x
 
 
+_FIRST_RUN = (
+    "import time; t = time.perf_counter()\n"
+    "from quadlab import load_scenarios, simulate\n"
+    "simulate(load_scenarios('thesis')[4])\n"
+    "print(time.perf_counter() - t)\n"
+)
+
+
+def new_process_start():
+    """Import + first simulation in a fresh process (uses numba's on-disk cache)."""
+    out = subprocess.run([sys.executable, "-c", _FIRST_RUN], capture_output=True, text=True,
+                         check=True)
+    return float(out.stdout.strip())
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=50)
@@ -77,6 +94,8 @@ def main(argv=None):
     print(f"  speed-up of the compiled loop over the baseline: {t_ivp / med:7.1f}x")
     print(f"  target: <= 5 ms -> {'met' if med <= 5e-3 else 'NOT met'}")
     print(f"  final-state difference compiled vs solve_ivp: {np.abs(x_ours - x_ivp).max():.2e}")
+    new_process_start()  # make sure the cache is written
+    print(f"  new process, import + first simulation (cached JIT): {new_process_start():.2f} s")
 
 
 if __name__ == "__main__":

@@ -297,3 +297,15 @@ def test_sample_time_mismatch():
     g = thesis_gains("ENU", h=0.005)
     with pytest.raises(ValueError, match="sample time"):
         simulate_loop(V, g, config=SimConfig(control_hz=100.0))
+
+
+def test_printed_z_gains_in_ned_drift_only_after_minutes():
+    """Errata 12: in NED the printed set has a slow unstable pole (+0.037 1/s) nearly
+    cancelled by a zero: fine at 10 s, gone after a few minutes."""
+    g = thesis_gains("NED")
+    bad = g.replace(z=g.z.with_gains(-20.0, 0.75, -8.0))
+    res = simulate_loop(V, bad, steps(z=-1.0), frame="NED",
+                        config=SimConfig(duration=300.0, physics_hz=100.0))
+    z = res.x[:, IX.z]
+    assert abs(z[1000] + 1.0) < 1e-3  # t = 10 s: looks settled
+    assert abs(z[-1] + 1.0) > 1.0  # t = 300 s: drifted away

@@ -5,16 +5,20 @@ The public API::
     from quadlab import Vehicle, dynamics, linearize
     v = Vehicle.preset("benigno2015")      # thesis Table 4.1
     lin = linearize(v, frame="NED")         # thesis section 4.1
+    results = [simulate(s) for s in load_scenarios("thesis")]   # thesis chapter 5
 """
 
 from .frames import FRAMES, INPUT_NAMES, IX, OUTPUT_NAMES, STATE_NAMES, rotation_matrix
 from .linear import HoverLinearization, TransferEntry, linearize
+from .metrics import StepMetrics, step_metrics
 from .model import (
     GimbalLockError,
     GimbalLockWarning,
     dynamics,
     dynamics_newton_euler,
 )
+from .scenario import Scenario, ScenarioError, load_scenarios, simulate
+from .sim import SimConfig, SimResult, SimStatus
 from .vehicle import Vehicle, VehicleError
 
 __version__ = "0.1.0"
@@ -34,6 +38,15 @@ __all__ = [
     "dynamics",
     "dynamics_newton_euler",
     "linearize",
+    "load_scenarios",
+    "simulate",
+    "step_metrics",
+    "Scenario",
+    "ScenarioError",
+    "SimConfig",
+    "SimResult",
+    "SimStatus",
+    "StepMetrics",
     "rotation_matrix",
     "__version__",
 ]

@@ -8,7 +8,7 @@ re-derives these expressions and fails if this file differs.
 import numpy as np
 from numba import njit
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def el_terms(sphi, cphi, stheta, ctheta, phid, thetad, psid, Ixx, Iyy, Izz):
     t0 = Ixx*stheta
     t1 = cphi**2
@@ -47,7 +47,7 @@ def el_terms(sphi, cphi, stheta, ctheta, phid, thetad, psid, Ixx, Iyy, Izz):
     return J11, J12, J13, J22, J23, J33, c1, c2, c3
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def trans_accel(sphi, cphi, stheta, ctheta, spsi, cpsi, U1, m, g, sigma):
     t0 = U1*sigma/m
     t1 = sphi*t0

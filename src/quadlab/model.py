@@ -84,7 +84,7 @@ def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return p
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _translation(x, u, p, out, sphi, cphi, sth, cth):
     spsi = math.sin(x[10])
     cpsi = math.cos(x[10])
@@ -101,7 +101,7 @@ def _translation(x, u, p, out, sphi, cphi, sth, cth):
     out[10] = x[11]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def dynamics_el_core(x, u, p, out):
     """Euler-Lagrange state derivative into ``out``; returns ``cos(theta)``.
 
@@ -137,7 +137,7 @@ def dynamics_el_core(x, u, p, out):
     return cth
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def dynamics_ne_core(x, u, p, out):
     """Newton-Euler state derivative into ``out``; returns ``cos(theta)``."""
     sphi = math.sin(x[6])

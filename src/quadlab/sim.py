@@ -69,14 +69,14 @@ class SimStatus(enum.Enum):
     OUT_OF_BOUNDS = "out of bounds"
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _f(x, u, p, out, model):
     if model == 0:
         return dynamics_el_core(x, u, p, out)
     return dynamics_ne_core(x, u, p, out)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
     """Advance ``x`` in place by one step ``dt`` with ``u`` held constant.
 
@@ -114,7 +114,7 @@ def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
     return cth
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _check(x, bounds):
     for i in range(12):
         if not math.isfinite(x[i]):
@@ -128,23 +128,43 @@ def _check(x, bounds):
     return _OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _command_rotors(u_cmd, act, M, Minv, w_cmd, sat):
     return rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
 
 
-@njit(cache=True, error_model="numpy")
-def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
-                 k0, T, X, UC, UA, W, S, R, bounds, u_app):
-    """Integrate ``n_sub`` physics steps from step index ``k0``, recording each.
+# Columns of the record array: t, x (12), u applied (4), u commanded (4), w (4), sat (4), ref (6)
+C_T, C_X, C_UA, C_UC, C_W, C_S, C_R = 0, 1, 13, 17, 21, 25, 29
+N_COLS = 35
 
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
+    REC[k, C_T] = k * dt
+    for i in range(12):
+        REC[k, C_X + i] = x[i]
+    for i in range(4):
+        REC[k, C_UA + i] = u_app[i]
+        REC[k, C_UC + i] = u_cmd[i]
+        REC[k, C_W + i] = w[i]
+        REC[k, C_S + i] = sat[i]
+    for i in range(6):
+        REC[k, C_R + i] = ref6[i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
+                 k0, REC, bounds, u_app, scratch):
+    """Integrate ``n_sub`` physics steps from step index ``k0``, recording each in ``REC``.
+
+    ``scratch`` is a (5, 12) work array (allocated once by the caller).
     Returns ``(status, k)``: the status code and the index of the last valid record.
     """
-    k1 = np.empty(12)
-    k2 = np.empty(12)
-    k3 = np.empty(12)
-    k4 = np.empty(12)
-    tmp = np.empty(12)
+    k1 = scratch[0]
+    k2 = scratch[1]
+    k3 = scratch[2]
+    k4 = scratch[3]
+    tmp = scratch[4]
     decay = 0.0
     if act[3] > 0.0:
         decay = math.exp(-dt / act[3])
@@ -160,16 +180,7 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
         else:
             for i in range(4):
                 u_app[i] = u_cmd[i]
-        T[k] = k * dt
-        for i in range(12):
-            X[k, i] = x[i]
-        for i in range(4):
-            UC[k, i] = u_cmd[i]
-            UA[k, i] = u_app[i]
-            W[k, i] = w_state[i] if act[0] == 1.0 else w_cmd[i]
-            S[k, i] = sat[i]
-        for i in range(6):
-            R[k, i] = ref6[i]
+        _record(REC, k, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
         if integrate_step(x, u_app, p, dt, method, model, k1, k2, k3, k4, tmp) < 1e-3:
             return _GIMBAL, k
         if act[0] == 1.0:
@@ -181,7 +192,7 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
     return _OK, k0 + n_sub - 1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
     for c in range(6):
         val = ref0[c]
@@ -192,22 +203,26 @@ def _eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _record_final(x, k, dt, u_cmd, u_app, w, sat, ref6, T, X, UC, UA, W, S, R):
-    T[k] = k * dt
-    for i in range(12):
-        X[k, i] = x[i]
+def _eval_refs(n_ctrl, h, ref0, ref_t, ref_v, ref_n, out):
+    """References at every control instant ``i h`` into ``out`` (n_ctrl x 6)."""
+    for i in range(n_ctrl):
+        _eval_ref(i * h, ref0, ref_t, ref_v, ref_n, out[i])
+
+
+@njit(cache=True, error_model="numpy")
+def _python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, w_state, ref6,
+                     sat, k0, REC, bounds, u_app, scratch, u_cmd):
+    """One control interval for a Python controller: rotor commands, then the physics."""
     for i in range(4):
-        UC[k, i] = u_cmd[i]
-        UA[k, i] = u_app[i]
-        W[k, i] = w[i]
-        S[k, i] = sat[i]
-    for i in range(6):
-        R[k, i] = ref6[i]
+        u_cmd[i] = u_new[i]
+    _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
+    return run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6,
+                        sat, k0, REC, bounds, u_app, scratch)
 
 
 @njit(cache=True, error_model="numpy")
 def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t, ref_v,
-                ref_n, cp, active, opts, bounds, T, X, UC, UA, W, S, R):
+                ref_n, cp, active, opts, bounds, REC):
     """The whole closed loop with the built-in cascade, compiled. Returns (status, k)."""
     x = x0.copy()
     cstate = np.zeros((6, 3))
@@ -219,6 +234,7 @@ def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0,
     ref = np.zeros(6)
     ref6 = np.zeros(6)
     att = np.zeros(2)
+    scratch = np.empty((5, 12))
     m = p[0]
     g = p[1]
     sigma = p[6]
@@ -232,13 +248,11 @@ def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0,
         ref6[4] = att[1]
         _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
         status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd,
-                                 w_state, ref6, sat, i * n_sub, T, X, UC, UA, W, S, R,
-                                 bounds, u_app)
+                                 w_state, ref6, sat, i * n_sub, REC, bounds, u_app, scratch)
         if status != 0:
             return status, k
     kf = n_ctrl * n_sub
-    _record_final(x, kf, dt, u_cmd, u_app, w_state if act[0] == 1.0 else w_cmd, sat, ref6, T, X,
-                  UC, UA, W, S, R)
+    _record(REC, kf, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
     return 0, kf
 
 
@@ -532,16 +546,15 @@ def _prepare(vehicle: Vehicle, frame: str, config: SimConfig, x0: Any):
     w0 = np.sqrt(np.clip(Minv @ np.array([vehicle.m * vehicle.g, 0, 0, 0]), 0, None))
     bounds = np.array([config.max_position, config.max_speed, config.max_rate])
     n = config.n_ctrl * config.n_sub + 1
-    rec = (np.zeros(n), np.zeros((n, 12)), np.zeros((n, 4)), np.zeros((n, 4)),
-           np.zeros((n, 4)), np.zeros((n, 4), dtype=np.int64), np.zeros((n, 6)))
+    rec = np.zeros((n, N_COLS))
     method = INTEGRATORS.index(config.integrator)
     model = _MODELS.index(config.model)
     return frame, p, x0, M, Minv, act, w0, bounds, rec, method, model
 
 
 def _finish(status: int, k: int, rec, vehicle, frame, config, name, extra_msg=""):
-    T, X, UC, UA, W, S, R = rec
     n = k + 1
+    T = rec[:, C_T]
     if status == _OK:
         st, msg = SimStatus.COMPLETED, f"completed {config.duration:g} s"
     elif status == _CTRL:
@@ -552,8 +565,10 @@ def _finish(status: int, k: int, rec, vehicle, frame, config, name, extra_msg=""
                f"{' (' + extra_msg + ')' if extra_msg else ''}; the closed loop is probably "
                f"unstable (check the gains and their signs for the frame)")
     # views, not copies: the record arrays belong to this result alone
-    return SimResult(T[:n], X[:n], UA[:n], UC[:n], W[:n], S[:n].astype(bool), R[:n], st, msg,
-                     vehicle, frame, config, name)
+    rec = rec[:n]
+    return SimResult(rec[:, C_T], rec[:, C_X:C_X + 12], rec[:, C_UA:C_UA + 4],
+                     rec[:, C_UC:C_UC + 4], rec[:, C_W:C_W + 4], rec[:, C_S:C_S + 4] != 0.0,
+                     rec[:, C_R:C_R + 6], st, msg, vehicle, frame, config, name)
 
 
 def simulate_loop(
@@ -603,7 +618,7 @@ def simulate_loop(
             )
         cp, active, opts = controller.param_arrays()
         status, k = run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
-                                ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, *rec)
+                                ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, rec)
         result = _finish(status, k, rec, vehicle, frame, config, name)
         result.position_loop = "x" in controller.loops
         return result
@@ -624,35 +639,39 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
     w_state, w_cmd = w0.copy(), w0.copy()
     sat = np.zeros(4, dtype=np.int64)
     u_app = np.zeros(4)
-    ref = np.zeros(6)
     ref6 = np.zeros(6)
     u_cmd = np.zeros(4)
+    scratch = np.zeros((5, 12))
+    refs = np.empty((n_ctrl, 6))
+    _eval_refs(n_ctrl, n_sub * dt, ref0, ref_t, ref_v, ref_n, refs)
+    isfinite = math.isfinite
+    has_att = hasattr(controller, "attitude_reference")
     for i in range(n_ctrl):
         t = i * n_sub * dt
-        _eval_ref(t, ref0, ref_t, ref_v, ref_n, ref)
+        ref = refs[i]
         try:
             out = np.asarray(controller.step(t, x.copy(), ref.copy()), dtype=float)
         except Exception as exc:  # a user's controller failing is reported, not hidden
             raise RuntimeError(
                 f"controller {type(controller).__name__}.step failed at t = {t:g} s: {exc}"
             ) from exc
-        if out.shape != (4,) or not np.all(np.isfinite(out)):
-            k = max(i * n_sub - 1, 0)
+        if out.shape != (4,) or not isfinite(out[0] + out[1] + out[2] + out[3]):
+            k = i * n_sub
+            _record(rec, k, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
             return _finish(_CTRL, k, rec, vehicle, frame, config, name,
                            f"stopped at t = {t:g} s: the controller returned {out!r}; it must "
                            "return 4 finite numbers [U1, U2, U3, U4]")
-        u_cmd[:] = out
         ref6[:] = ref
-        att = getattr(controller, "attitude_reference", None)
-        if att is not None and len(att) == 2:
-            ref6[3], ref6[4] = att[0], att[1]
-        _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
-        status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state,
-                                 ref6, sat, i * n_sub, *rec[:7], bounds, u_app)
+        if has_att:
+            att = controller.attitude_reference
+            if len(att) == 2:
+                ref6[3], ref6[4] = att[0], att[1]
+        status, k = _python_interval(x, out, p, dt, n_sub, method, model, act, M, Minv, w_cmd,
+                                     w_state, ref6, sat, i * n_sub, rec, bounds, u_app, scratch,
+                                     u_cmd)
         if status != _OK:
             return _finish(status, k, rec, vehicle, frame, config, name)
     kf = n_ctrl * n_sub
-    _record_final(x, kf, dt, u_cmd, u_app, w_state if act[0] == 1.0 else w_cmd, sat, ref6,
-                  *rec)
+    _record(rec, kf, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
     return _finish(_OK, kf, rec, vehicle, frame, config, name)
 

@@ -150,7 +150,7 @@ def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> 
     return CascadeGains(x=pos, y=pos, **loops)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     """One control sample of the cascade: writes ``U`` into ``u_out``.
 

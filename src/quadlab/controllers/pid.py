@@ -217,7 +217,7 @@ def pid_params_array(g: PIDGains) -> np.ndarray:
     return p
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def pid_step(p, state, r, y):
     """One PID sample: returns ``(u_sat, u_unsat)`` and updates ``state`` in place.
 
