@@ -206,7 +206,10 @@ def _trig_symbols(d: Derivation) -> tuple[dict, list]:
 def _emit(name: str, args: list[str], exprs: list[sp.Expr], outs: list[str]) -> str:
     """Emit a numba function computing ``exprs`` with common subexpressions shared."""
     repl, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t"))
-    lines = ["@njit(cache=True, error_model=\"numpy\", inline=\"always\")", f"def {name}({', '.join(args)}):"]
+    lines = [
+        '@njit(cache=True, error_model="numpy", inline="always")',
+        f"def {name}({', '.join(args)}):",
+    ]
     for sym_, e in repl:
         lines.append(f"    {sym_} = {sp.pycode(e)}")
     for o, e in zip(outs, reduced):
