@@ -309,3 +309,18 @@ def test_printed_z_gains_in_ned_drift_only_after_minutes():
     z = res.x[:, IX.z]
     assert abs(z[1000] + 1.0) < 1e-3  # t = 10 s: looks settled
     assert abs(z[-1] + 1.0) > 1.0  # t = 300 s: drifted away
+
+
+def test_builtin_controllers_satisfy_the_protocol():
+    """Conformance: every built-in Controller implementation stabilises a hover step."""
+    from quadlab.controllers import Controller
+    from quadlab.controllers import cascade as cascade_mod
+
+    found = [obj for obj in vars(cascade_mod).values()
+             if isinstance(obj, type) and hasattr(obj, "step") and hasattr(obj, "reset")]
+    assert found, "no built-in controller found"
+    for cls in found:
+        ctrl = cls(thesis_gains("ENU"), V)
+        assert isinstance(ctrl, Controller)
+        res = simulate_loop(V, ctrl, steps(z=0.5), config=SimConfig(duration=5.0))
+        assert res.ok and abs(res.x[-1, IX.z] - 0.5) < 1e-2
