@@ -33,3 +33,17 @@ def test_readme_python_examples_run(capsys):
     for code in blocks:
         exec(compile(code, str(readme), "exec"), {})
     assert "x/U3" in capsys.readouterr().out
+
+
+def test_simulation_benchmark_runs(capsys):
+    """The benchmark script keeps working (its numbers are not asserted: no timed tests)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_sim.py"
+    spec = importlib.util.spec_from_file_location("bench_sim", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["--repeat", "2"])
+    out = capsys.readouterr().out
+    assert "solve_ivp" in out and "speed-up" in out

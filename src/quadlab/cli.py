@@ -211,6 +211,122 @@ def simulate(
         raise SystemExit(3)
 
 
+@cli.command()
+@click.argument("scenario", required=False, default="thesis")
+@click.option(
+    "--method",
+    default="optimize",
+    show_default=True,
+    help="optimize, a Ziegler-Nichols rule (zn-classic, zn-thesis, zn-p, zn-pi, "
+    "zn-some-overshoot, zn-no-overshoot, tyreus-luyben-pi, tyreus-luyben-pid), zn-relay or "
+    "zn-sim (classic rule on a relay / simulated ultimate point).",
+)
+@click.option("--loops", default="z,roll,pitch,yaw", show_default=True,
+              help="Comma-separated loops to tune.")
+@click.option("--criterion", type=click.Choice(["itae", "iae", "ise", "settling"]),
+              default="itae", show_default=True, help="What 'optimize' minimises.")
+@click.option("--max-overshoot", type=float, default=10.0, show_default=True,
+              help="Overshoot limit for 'optimize', percent.")
+@click.option("--ignore-actuator-limits", is_flag=True,
+              help="Let 'optimize' command more than the rotors can deliver.")
+@click.option("--joint", is_flag=True, help="Tune all loops in one search (default: one by one).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the search.")
+@click.option("--maxiter", type=int, default=25, show_default=True,
+              help="Generations of differential evolution per search.")
+@click.option("--rate-bandwidth", type=float, default=10.0, show_default=True,
+              help="Pole of the inner rate loop for Ziegler-Nichols, rad/s.")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("gains.toml"), show_default=True,
+              help="Gains file to write (accepted by 'quadlab simulate --gains').")
+@click.option("--figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="PNG comparing the step responses (default: next to --out).")
+def tune(
+    scenario: str,
+    method: str,
+    loops: str,
+    criterion: str,
+    max_overshoot: float,
+    ignore_actuator_limits: bool,
+    joint: bool,
+    seed: int,
+    maxiter: int,
+    rate_bandwidth: float,
+    out_file: Path,
+    figure: Path | None,
+) -> None:
+    """Tune the PID loops of SCENARIO (default: thesis) and compare with the start gains.
+
+    Prints the start and tuned gains with their step metrics and margins, writes a gains
+    file and a figure of the step responses before and after.
+    """
+    from . import tuning
+    from .scenario import ScenarioError, load_scenarios
+    from .tuning.report import format_comparison, gains_toml, plot_comparison
+
+    if method not in tuning.METHODS:
+        raise _Fail(f"unknown --method {method!r}; methods: {', '.join(tuning.METHODS)}")
+    loop_list = tuple(x.strip() for x in loops.split(",") if x.strip())
+    bad = [x for x in loop_list if x not in tuning.TUNABLE_LOOPS]
+    if bad or not loop_list:
+        raise _Fail(f"--loops: unknown loop(s) {', '.join(bad) or '(none)'}; tunable loops: "
+                    f"{', '.join(tuning.TUNABLE_LOOPS)}")
+    if not (max_overshoot >= 0 and math.isfinite(max_overshoot)):
+        raise _Fail(f"--max-overshoot must be a percentage >= 0, got {max_overshoot}")
+    if maxiter < 1:
+        raise _Fail(f"--maxiter must be >= 1, got {maxiter}")
+    if not (rate_bandwidth > 0 and math.isfinite(rate_bandwidth)):
+        raise _Fail(f"--rate-bandwidth must be > 0 rad/s, got {rate_bandwidth}")
+    try:
+        scenarios = load_scenarios(scenario)
+    except ScenarioError as exc:
+        raise _Fail(str(exc)) from None
+    bar = None
+    if method == "optimize":
+        bar = click.progressbar(length=maxiter * (1 if joint else len(loop_list)),
+                                label=f"optimizing {criterion}", file=sys.stderr)
+        bar.__enter__()
+
+    def progress(label: str, gen: int, total: int, best: float) -> None:
+        if bar is not None:
+            bar.label = f"optimizing {label} ({criterion} {best:.4g})"
+            bar.update(1)
+
+    try:
+        result = tuning.tune(scenarios, method, loop_list, criterion=criterion,
+                             max_overshoot=max_overshoot,
+                             actuator_limits=not ignore_actuator_limits, seed=seed,
+                             maxiter=maxiter, joint=joint, rate_bandwidth=rate_bandwidth,
+                             progress=progress)
+    except (ValueError, tuning.NoUltimatePoint) as exc:
+        raise _Fail(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.__exit__(None, None, None)
+    from .tuning.report import robustness_report
+
+    before = robustness_report(result.vehicle, result.frame, result.start, result.experiments)
+    after = robustness_report(result.vehicle, result.frame, result.gains, result.experiments)
+    for note in result.notes:
+        click.echo(f"note: {note}")
+    what = (f"{method} ({criterion}, overshoot <= {max_overshoot:g} %, actuator limits "
+            f"{'ignored' if ignore_actuator_limits else 'respected'}, seed {seed})"
+            if method == "optimize" else method)
+    click.echo(format_comparison(before, after, f"quadlab tune: {what}, vehicle "
+                                 f"'{result.vehicle.name}', frame {result.frame}"))
+    if method == "optimize":
+        click.echo(f"{result.n_simulations} simulations in {result.seconds:.1f} s")
+    header = (f"quadlab tune {scenario} --method {method} --loops {','.join(loop_list)}\n"
+              f"vehicle {result.vehicle.name}, frame {result.frame}; use with: "
+              f"quadlab simulate --gains {out_file.name}")
+    try:
+        out_file.write_text(gains_toml(result.gains, loop_list, header), encoding="utf-8")
+        fig = figure or out_file.with_suffix(".png")
+        plot_comparison(before, after, fig, title=f"step responses: start vs {method}")
+    except OSError as exc:
+        raise _Fail(f"cannot write the results: {exc}") from None
+    click.echo(f"wrote {out_file} and {fig}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; return its exit status."""
     try:

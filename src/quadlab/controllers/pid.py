@@ -64,6 +64,8 @@ __all__ = [
     "METHODS",
     "ANTI_WINDUP",
     "pid_params_array",
+    "pid_transfer_function",
+    "pid_polynomials",
     "N_PID_PARAMS",
 ]
 
@@ -262,6 +264,47 @@ def pid_step(p, state, r, y):
     state[1] = new_sd
     state[2] = ed
     return u_sat, u
+
+
+def pid_polynomials(g: PIDGains) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator (in powers of z, highest first) of the PID's feedback part.
+
+    ``C(z) = Kp + Ki I_i(z) + Kd N / (1 + N I_d(z))`` (or ``Kd (z - 1)/(h z)`` without a
+    filter), from the error to ``u``, ignoring limits; the set-point weights ``b`` and
+    ``c`` change the response to the reference but not the closed-loop poles. Each
+    integrator is ``I(z) = h (a z + (1 - a)) / (z - 1)`` with ``a`` = 0 (forward Euler),
+    1 (backward Euler) or 1/2 (Tustin).
+    """
+    h = g.h
+
+    def integ(method: str) -> tuple[np.ndarray, np.ndarray]:
+        a = _METHOD_C[method]
+        return np.array([h * a, h * (1.0 - a)]), np.array([1.0, -1.0])
+
+    num, den = np.array([g.kp]), np.array([1.0])
+
+    def add(n1, d1, n2, d2):
+        return (np.polyadd(np.polymul(n1, d2), np.polymul(n2, d1)), np.polymul(d1, d2))
+
+    if g.ki != 0:
+        ni, di = integ(g.integrator)
+        num, den = add(num, den, g.ki * ni, di)
+    if g.kd != 0:
+        if g.n is None:
+            nd, dd = g.kd * np.array([1.0, -1.0]) / h, np.array([1.0, 0.0])
+        else:
+            nf, df = integ(g.filter_method)
+            nd, dd = g.kd * g.n * df, np.polyadd(df, g.n * nf)
+        num, den = add(num, den, nd, dd)
+    return num, den
+
+
+def pid_transfer_function(g: PIDGains) -> Any:
+    """:func:`pid_polynomials` as a discrete ``control.TransferFunction`` (dt = h)."""
+    import control
+
+    num, den = pid_polynomials(g)
+    return control.tf(num, den, g.h)
 
 
 class PID:

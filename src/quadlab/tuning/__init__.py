@@ -1,0 +1,170 @@
+"""PID tuning: Ziegler-Nichols (analytic, simulated, relay), optimisation, robustness reports.
+
+:func:`tune` is the entry point the ``quadlab tune`` command uses::
+
+    from quadlab import load_scenarios
+    from quadlab.tuning import tune
+    result = tune(load_scenarios("thesis"), method="optimize", loops=("z", "roll"))
+    result.gains.z       # the tuned PIDGains
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..controllers.cascade import CascadeGains
+from ..scenario import Scenario
+from .loops import (
+    TUNABLE_LOOPS,
+    ZNResult,
+    bare_loop_diagnosis,
+    loop_gain,
+    loop_margins,
+    sampled_loop_poles,
+    zn_tune,
+)
+from .optimize import CRITERIA, LoopExperiment, OptimizeResult, default_experiment, optimize_gains
+from .zn import (
+    RULES,
+    NoUltimatePoint,
+    UltimatePoint,
+    apply_rule,
+    relay_experiment,
+    ultimate_point,
+    ultimate_point_by_simulation,
+)
+
+__all__ = [
+    "METHODS",
+    "TuneResult",
+    "tune",
+    "experiments_from",
+    "RULES",
+    "CRITERIA",
+    "NoUltimatePoint",
+    "UltimatePoint",
+    "ZNResult",
+    "OptimizeResult",
+    "LoopExperiment",
+    "apply_rule",
+    "ultimate_point",
+    "ultimate_point_by_simulation",
+    "relay_experiment",
+    "zn_tune",
+    "loop_gain",
+    "loop_margins",
+    "sampled_loop_poles",
+    "bare_loop_diagnosis",
+    "optimize_gains",
+    "default_experiment",
+]
+
+#: ``--method`` values: every rule (analytic ultimate point after an inner rate loop),
+#: ``zn-relay`` and ``zn-sim`` (classic rule on a relay / simulated ultimate point), and
+#: ``optimize``.
+METHODS = tuple(RULES) + ("zn-relay", "zn-sim", "optimize")
+
+
+@dataclass
+class TuneResult:
+    """What :func:`tune` found."""
+
+    method: str
+    start: CascadeGains
+    gains: CascadeGains
+    loops: tuple[str, ...]
+    experiments: dict[str, LoopExperiment]
+    vehicle: object
+    frame: str
+    seconds: float
+    n_simulations: int = 0
+    notes: list[str] = field(default_factory=list)
+    zn: dict[str, ZNResult] = field(default_factory=dict)
+
+
+def experiments_from(scenarios: list[Scenario], loops: tuple[str, ...]
+                     ) -> tuple[Scenario, dict[str, LoopExperiment]]:
+    """For each loop, the first experiment that steps it (else a default step).
+
+    Returns the scenario whose vehicle, frame and gains are the starting point (the
+    first one) and the experiments.
+    """
+    if not scenarios:
+        raise ValueError("no scenario to tune")
+    base = scenarios[0]
+    out = {}
+    for loop in loops:
+        col = TUNABLE_LOOPS[loop][0]
+        channel = TUNABLE_LOOPS[loop][2]
+        chosen = None
+        for sc in scenarios:
+            steps = sc.references.steps.get(channel)
+            if steps and any(v != sc.x0[col] for _, v in steps) and sc.frame == base.frame:
+                chosen = sc
+                break
+        if chosen is not None:
+            size = chosen.references.steps[channel][-1][1] - chosen.x0[col]
+            out[loop] = LoopExperiment(loop, chosen.references, size, chosen.x0, chosen.config)
+        else:
+            out[loop] = default_experiment(loop, base.config, base.x0)
+    return base, out
+
+
+def tune(
+    scenarios: list[Scenario],
+    method: str = "optimize",
+    loops: tuple[str, ...] = ("z", "roll", "pitch", "yaw"),
+    *,
+    criterion: str = "itae",
+    max_overshoot: float | None = 10.0,
+    actuator_limits: bool = True,
+    seed: int = 0,
+    maxiter: int = 25,
+    popsize: int = 10,
+    joint: bool = False,
+    rate_bandwidth: float = 10.0,
+    progress=None,
+) -> TuneResult:
+    """Tune ``loops`` of the controller of ``scenarios[0]`` by ``method`` (see METHODS)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; methods: {', '.join(METHODS)}")
+    loops = tuple(loops)
+    for loop in loops:
+        if loop not in TUNABLE_LOOPS:
+            raise ValueError(f"cannot tune loop {loop!r}; tunable loops: "
+                             f"{', '.join(TUNABLE_LOOPS)}")
+    base, exps = experiments_from(scenarios, loops)
+    start = base.controller
+    for loop in loops:
+        if loop not in start.loops:
+            raise ValueError(f"loop {loop!r} is not active in scenario '{base.name}'")
+    t0 = time.perf_counter()
+    if method == "optimize":
+        opt = optimize_gains(base.vehicle, start, exps, frame=base.frame, criterion=criterion,
+                             max_overshoot=max_overshoot, actuator_limits=actuator_limits,
+                             seed=seed, maxiter=maxiter, popsize=popsize, joint=joint,
+                             progress=progress)
+        return TuneResult(method, start, opt.gains, loops, exps, base.vehicle, base.frame,
+                          opt.seconds, opt.n_simulations, list(opt.notes))
+    rule = "zn-classic" if method in ("zn-relay", "zn-sim") else method
+    experiment = {"zn-relay": "relay", "zn-sim": "simulation"}.get(method, "analytic")
+    gains = start
+    zn = {}
+    notes = [bare_loop_diagnosis(base.vehicle, loops[0], base.frame, start.h)
+             .replace("\n", "\n  ")]
+    for loop in loops:
+        res = zn_tune(base.vehicle, loop, start, frame=base.frame, rule=rule, method=experiment,
+                      rate_bandwidth=rate_bandwidth)
+        zn[loop] = res
+        notes.append(res.explanation)
+        gains = gains.replace(**{loop: res.gains})
+        poles = sampled_loop_poles(base.vehicle, loop, res.gains, base.frame)
+        if not np.all(np.abs(poles) < 1):
+            notes.append(f"WARNING: {loop}: the {rule} gains give an unstable sampled loop "
+                         f"(max |z| = {np.abs(poles).max():.4f})")
+    return TuneResult(method, start, gains, loops, exps, base.vehicle, base.frame,
+                      time.perf_counter() - t0, 0, notes, zn)
+
