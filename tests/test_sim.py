@@ -26,13 +26,9 @@ def steps(**kw):
 # ----------------------------------------------------------------- integrators
 @njit
 def _integrate(x, u, p, dt, n, method):
-    k1 = np.empty(12)
-    k2 = np.empty(12)
-    k3 = np.empty(12)
-    k4 = np.empty(12)
-    tmp = np.empty(12)
+    fext = np.zeros(3)
     for _ in range(n):
-        integrate_step(x, u, p, dt, method, 1, k1, k2, k3, k4, tmp)
+        integrate_step(x, u, p, dt, method, 1, fext)
     return x
 
 

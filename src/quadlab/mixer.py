@@ -64,7 +64,7 @@ def mixing_matrix(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return M
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def rotor_command_core(u, Minv, w2_min, w2_max, w_out, sat, clip=True):
     """Rotor speeds for the command ``u`` (``w^2 = Minv u``), clipped rotor by rotor.
 

@@ -45,6 +45,8 @@ __all__ = [
     "dynamics_newton_euler",
     "dynamics_el_core",
     "dynamics_ne_core",
+    "el_accel",
+    "ne_accel",
     "rotational_kinetic_energy",
     "angular_momentum_world",
     "P_M",
@@ -84,41 +86,26 @@ def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return p
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _translation(x, u, p, out, sphi, cphi, sth, cth):
-    spsi = math.sin(x[10])
-    cpsi = math.cos(x[10])
-    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, spsi, cpsi, u[0], p[P_M], p[P_G],
-                                    p[P_SIGMA])
-    out[0] = x[1]
-    out[1] = xdd
-    out[2] = x[3]
-    out[3] = ydd
-    out[4] = x[5]
-    out[5] = zdd
-    out[6] = x[7]
-    out[8] = x[9]
-    out[10] = x[11]
+@njit(cache=True, error_model="numpy")
+def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, Iyy, Izz, sigma):  # noqa: E741, E501
+    """Euler-Lagrange accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``.
 
-
-@njit(cache=True, error_model="numpy", inline="always")
-def dynamics_el_core(x, u, p, out):
-    """Euler-Lagrange state derivative into ``out``; returns ``cos(theta)``.
-
-    The caller checks the returned ``cos(theta)`` against gimbal lock; when it is
-    below ``GIMBAL_LOCK_COS`` the values in ``out`` are not meaningful.
+    Scalars in, a tuple out: cheap to call from compiled loops (no arrays, no
+    reference counting). The rotation solves ``J(eta) eta_dd = W^T tau - C eta_dot``
+    with ``J`` and ``C eta_dot`` generated from the Lagrangian.
     """
-    sphi = math.sin(x[6])
-    cphi = math.cos(x[6])
-    sth = math.sin(x[8])
-    cth = math.cos(x[8])
-    _translation(x, u, p, out, sphi, cphi, sth, cth)
+    sphi = math.sin(phi)
+    cphi = math.cos(phi)
+    sth = math.sin(theta)
+    cth = math.cos(theta)
+    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1, m,
+                                    g, sigma)
     J11, J12, J13, J22, J23, J33, c1, c2, c3 = gen.el_terms(
-        sphi, cphi, sth, cth, x[7], x[9], x[11], p[P_IXX], p[P_IYY], p[P_IZZ]
+        sphi, cphi, sth, cth, dphi, dtheta, dpsi, Ixx, Iyy, Izz
     )
-    tx = p[P_L] * u[1]
-    ty = p[P_L] * u[2]
-    tz = u[3]
+    tx = l * U2
+    ty = l * U3
+    tz = U4
     # generalised force W^T tau minus the Coriolis/centrifugal term
     r1 = tx - c1
     r2 = cphi * ty - sphi * tz - c2
@@ -131,47 +118,76 @@ def dynamics_el_core(x, u, p, out):
     m23 = J12 * J13 - J11 * J23
     m33 = J11 * J22 - J12 * J12
     det = J11 * m11 + J12 * m12 + J13 * m13
-    out[7] = (m11 * r1 + m12 * r2 + m13 * r3) / det
-    out[9] = (m12 * r1 + m22 * r2 + m23 * r3) / det
-    out[11] = (m13 * r1 + m23 * r2 + m33 * r3) / det
-    return cth
+    return (xdd, ydd, zdd, (m11 * r1 + m12 * r2 + m13 * r3) / det,
+            (m12 * r1 + m22 * r2 + m23 * r3) / det, (m13 * r1 + m23 * r2 + m33 * r3) / det,
+            cth)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def dynamics_ne_core(x, u, p, out):
-    """Newton-Euler state derivative into ``out``; returns ``cos(theta)``."""
-    sphi = math.sin(x[6])
-    cphi = math.cos(x[6])
-    sth = math.sin(x[8])
-    cth = math.cos(x[8])
-    _translation(x, u, p, out, sphi, cphi, sth, cth)
-    Ixx = p[P_IXX]
-    Iyy = p[P_IYY]
-    Izz = p[P_IZZ]
-    dphi = x[7]
-    dth = x[9]
-    dpsi = x[11]
+@njit(cache=True, error_model="numpy")
+def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, Iyy, Izz, sigma):  # noqa: E741, E501
+    """Newton-Euler accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``."""
+    sphi = math.sin(phi)
+    cphi = math.cos(phi)
+    sth = math.sin(theta)
+    cth = math.cos(theta)
+    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1, m,
+                                    g, sigma)
     # body rates omega = W eta_dot
     wx = dphi - sth * dpsi
-    wy = cphi * dth + cth * sphi * dpsi
-    wz = -sphi * dth + cth * cphi * dpsi
+    wy = cphi * dtheta + cth * sphi * dpsi
+    wz = -sphi * dtheta + cth * cphi * dpsi
     # Euler's equations
-    wdx = (p[P_L] * u[1] - (Izz - Iyy) * wy * wz) / Ixx
-    wdy = (p[P_L] * u[2] - (Ixx - Izz) * wz * wx) / Iyy
-    wdz = (u[3] - (Iyy - Ixx) * wx * wy) / Izz
+    wdx = (l * U2 - (Izz - Iyy) * wy * wz) / Ixx
+    wdy = (l * U3 - (Ixx - Izz) * wz * wx) / Iyy
+    wdz = (U4 - (Iyy - Ixx) * wx * wy) / Izz
     # W_dot eta_dot
-    a1 = -cth * dth * dpsi
-    a2 = -sphi * dphi * dth + (-sth * sphi * dth + cth * cphi * dphi) * dpsi
-    a3 = -cphi * dphi * dth + (-sth * cphi * dth - cth * sphi * dphi) * dpsi
+    a1 = -cth * dtheta * dpsi
+    a2 = -sphi * dphi * dtheta + (-sth * sphi * dtheta + cth * cphi * dphi) * dpsi
+    a3 = -cphi * dphi * dtheta + (-sth * cphi * dtheta - cth * sphi * dphi) * dpsi
     v1 = wdx - a1
     v2 = wdy - a2
     v3 = wdz - a3
     # eta_dd = W^-1 v
     tth = sth / cth
-    out[7] = v1 + sphi * tth * v2 + cphi * tth * v3
-    out[9] = cphi * v2 - sphi * v3
-    out[11] = (sphi * v2 + cphi * v3) / cth
-    return cth
+    return (xdd, ydd, zdd, v1 + sphi * tth * v2 + cphi * tth * v3, cphi * v2 - sphi * v3,
+            (sphi * v2 + cphi * v3) / cth, cth)
+
+
+@njit(cache=True, error_model="numpy")
+def _write(x, a, out):
+    out[0] = x[1]
+    out[1] = a[0]
+    out[2] = x[3]
+    out[3] = a[1]
+    out[4] = x[5]
+    out[5] = a[2]
+    out[6] = x[7]
+    out[7] = a[3]
+    out[8] = x[9]
+    out[9] = a[4]
+    out[10] = x[11]
+    out[11] = a[5]
+    return a[6]
+
+
+@njit(cache=True, error_model="numpy")
+def dynamics_el_core(x, u, p, out):
+    """Euler-Lagrange state derivative into ``out``; returns ``cos(theta)``.
+
+    The caller checks the returned ``cos(theta)`` against gimbal lock; when it is
+    below ``GIMBAL_LOCK_COS`` the values in ``out`` are not meaningful.
+    """
+    a = el_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_M], p[P_G],
+                 p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_SIGMA])
+    return _write(x, a, out)
+
+
+@njit(cache=True, error_model="numpy")
+def dynamics_ne_core(x, u, p, out):
+    """Newton-Euler state derivative into ``out``; returns ``cos(theta)``."""
+    a = ne_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_M], p[P_G],
+                 p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_SIGMA])
+    return _write(x, a, out)
 
 
 def _check_inputs(x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -29,17 +29,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from . import core
 from .controllers.base import REFERENCE_NAMES, Controller
-from .controllers.cascade import CascadeGains, cascade_step
+from .controllers.cascade import CascadeGains
+from .core import C_R, C_S, C_T, C_UA, C_UC, C_W, C_X, N_COLS, eval_ref, eval_refs, integrate_step
 from .frames import INPUT_NAMES, STATE_NAMES, check_frame
-from .mixer import mixing_matrix, rotor_command_core
-from .model import dynamics_el_core, dynamics_ne_core, vehicle_params
+from .mixer import mixing_matrix
+from .model import vehicle_params
 from .vehicle import Vehicle
 
 __all__ = [
+    "Disturbances",
     "SimStatus",
     "SimResult",
     "SimConfig",
@@ -56,8 +58,8 @@ INTEGRATORS = ("euler", "rk2", "rk4")
 ACTUATORS = ("ideal", "rotors")
 _MODELS = ("euler-lagrange", "newton-euler")
 
-# status codes of the compiled loop
-_OK, _NAN, _DIVERGED, _OUT, _GIMBAL, _CTRL = 0, 1, 2, 3, 4, 5
+_OK, _NAN, _DIVERGED, _OUT, _GIMBAL, _CTRL = core.OK, core.NAN, core.DIVERGED, core.OUT, \
+    core.GIMBAL, core.CTRL
 
 
 class SimStatus(enum.Enum):
@@ -67,193 +69,6 @@ class SimStatus(enum.Enum):
     DIVERGED = "diverged"
     NAN = "nan"
     OUT_OF_BOUNDS = "out of bounds"
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _f(x, u, p, out, model):
-    if model == 0:
-        return dynamics_el_core(x, u, p, out)
-    return dynamics_ne_core(x, u, p, out)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def integrate_step(x, u, p, dt, method, model, k1, k2, k3, k4, tmp):
-    """Advance ``x`` in place by one step ``dt`` with ``u`` held constant.
-
-    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4. ``k1..k4`` and
-    ``tmp`` are scratch arrays of the 12 states (separate arrays rather than rows of
-    one 2-D array: taking row views costs reference counting in every step). The
-    right-hand side is the quadrotor model when ``model`` is 0 (Euler-Lagrange) or
-    1 (Newton-Euler). Returns ``|cos(theta)|`` at the start of the step (the model
-    computes it anyway; the simulator uses it to detect gimbal lock).
-    """
-    cth = abs(_f(x, u, p, k1, model))
-    if method == 0:
-        for i in range(12):
-            x[i] += dt * k1[i]
-        return cth
-    if method == 1:
-        for i in range(12):
-            tmp[i] = x[i] + 0.5 * dt * k1[i]
-        _f(tmp, u, p, k2, model)
-        for i in range(12):
-            x[i] += dt * k2[i]
-        return cth
-    for i in range(12):
-        tmp[i] = x[i] + 0.5 * dt * k1[i]
-    _f(tmp, u, p, k2, model)
-    for i in range(12):
-        tmp[i] = x[i] + 0.5 * dt * k2[i]
-    _f(tmp, u, p, k3, model)
-    for i in range(12):
-        tmp[i] = x[i] + dt * k3[i]
-    _f(tmp, u, p, k4, model)
-    c = dt / 6.0
-    for i in range(12):
-        x[i] += c * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    return cth
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _check(x, bounds):
-    for i in range(12):
-        if not math.isfinite(x[i]):
-            return _NAN
-    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[0] or abs(x[4]) > bounds[0]:
-        return _OUT
-    if abs(x[1]) > bounds[1] or abs(x[3]) > bounds[1] or abs(x[5]) > bounds[1]:
-        return _DIVERGED
-    if abs(x[7]) > bounds[2] or abs(x[9]) > bounds[2] or abs(x[11]) > bounds[2]:
-        return _DIVERGED
-    return _OK
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _command_rotors(u_cmd, act, M, Minv, w_cmd, sat):
-    return rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
-
-
-# Columns of the record array: t, x (12), u applied (4), u commanded (4), w (4), sat (4), ref (6)
-C_T, C_X, C_UA, C_UC, C_W, C_S, C_R = 0, 1, 13, 17, 21, 25, 29
-N_COLS = 35
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
-    REC[k, C_T] = k * dt
-    for i in range(12):
-        REC[k, C_X + i] = x[i]
-    for i in range(4):
-        REC[k, C_UA + i] = u_app[i]
-        REC[k, C_UC + i] = u_cmd[i]
-        REC[k, C_W + i] = w[i]
-        REC[k, C_S + i] = sat[i]
-    for i in range(6):
-        REC[k, C_R + i] = ref6[i]
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
-                 k0, REC, bounds, u_app, scratch):
-    """Integrate ``n_sub`` physics steps from step index ``k0``, recording each in ``REC``.
-
-    ``scratch`` is a (5, 12) work array (allocated once by the caller).
-    Returns ``(status, k)``: the status code and the index of the last valid record.
-    """
-    k1 = scratch[0]
-    k2 = scratch[1]
-    k3 = scratch[2]
-    k4 = scratch[3]
-    tmp = scratch[4]
-    decay = 0.0
-    if act[3] > 0.0:
-        decay = math.exp(-dt / act[3])
-    for j in range(n_sub):
-        k = k0 + j
-        if act[0] == 1.0:
-            for i in range(4):
-                u_app[i] = 0.0
-            for r in range(4):
-                wk = w_state[r]
-                for i in range(4):
-                    u_app[i] += M[i, r] * wk * wk
-        else:
-            for i in range(4):
-                u_app[i] = u_cmd[i]
-        _record(REC, k, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
-        if integrate_step(x, u_app, p, dt, method, model, k1, k2, k3, k4, tmp) < 1e-3:
-            return _GIMBAL, k
-        if act[0] == 1.0:
-            for i in range(4):
-                w_state[i] = w_cmd[i] + (w_state[i] - w_cmd[i]) * decay
-        status = _check(x, bounds)
-        if status != _OK:
-            return status, k
-    return _OK, k0 + n_sub - 1
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
-    for c in range(6):
-        val = ref0[c]
-        for j in range(ref_n[c]):
-            if t + 1e-9 >= ref_t[c, j]:
-                val = ref_v[c, j]
-        out[c] = val
-
-
-@njit(cache=True, error_model="numpy")
-def _eval_refs(n_ctrl, h, ref0, ref_t, ref_v, ref_n, out):
-    """References at every control instant ``i h`` into ``out`` (n_ctrl x 6)."""
-    for i in range(n_ctrl):
-        _eval_ref(i * h, ref0, ref_t, ref_v, ref_n, out[i])
-
-
-@njit(cache=True, error_model="numpy")
-def _python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, w_state, ref6,
-                     sat, k0, REC, bounds, u_app, scratch, u_cmd):
-    """One control interval for a Python controller: rotor commands, then the physics."""
-    for i in range(4):
-        u_cmd[i] = u_new[i]
-    _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
-    return run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6,
-                        sat, k0, REC, bounds, u_app, scratch)
-
-
-@njit(cache=True, error_model="numpy")
-def run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t, ref_v,
-                ref_n, cp, active, opts, bounds, REC):
-    """The whole closed loop with the built-in cascade, compiled. Returns (status, k)."""
-    x = x0.copy()
-    cstate = np.zeros((6, 3))
-    w_state = w0.copy()
-    w_cmd = w0.copy()
-    sat = np.zeros(4, dtype=np.int64)
-    u_cmd = np.zeros(4)
-    u_app = np.zeros(4)
-    ref = np.zeros(6)
-    ref6 = np.zeros(6)
-    att = np.zeros(2)
-    scratch = np.empty((5, 12))
-    m = p[0]
-    g = p[1]
-    sigma = p[6]
-    for i in range(n_ctrl):
-        t = i * n_sub * dt
-        _eval_ref(t, ref0, ref_t, ref_v, ref_n, ref)
-        cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_cmd, att)
-        for c in range(6):
-            ref6[c] = ref[c]
-        ref6[3] = att[0]
-        ref6[4] = att[1]
-        _command_rotors(u_cmd, act, M, Minv, w_cmd, sat)
-        status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd,
-                                 w_state, ref6, sat, i * n_sub, REC, bounds, u_app, scratch)
-        if status != 0:
-            return status, k
-    kf = n_ctrl * n_sub
-    _record(REC, kf, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
-    return 0, kf
 
 
 # --------------------------------------------------------------------------- Python side
@@ -309,8 +124,92 @@ class ReferenceSchedule:
     def at(self, t: float) -> NDArray[np.float64]:
         """The reference vector at time ``t``."""
         out = np.zeros(6)
-        _eval_ref(float(t), *self.arrays(), out)
+        eval_ref(float(t), *self.arrays(), out)
         return out
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """External disturbances and imperfections of one run (all off by default).
+
+    Attributes
+    ----------
+    force_steps : tuple of (t, Fx, Fy, Fz)
+        A world-frame external force (N) that holds from each time on (gusts as
+        force steps); before the first step it is zero.
+    turbulence_std, turbulence_tau : float
+        First-order Gauss-Markov force per world axis, N and s (a Dryden-like
+        filtered noise: standard deviation and correlation time), updated at the
+        control rate.
+    sensor_noise_std, sensor_bias : tuple of 12 float
+        Noise standard deviation and bias added to each measured state (thesis
+        order, SI) before the controller sees it.
+    control_delay : int
+        Samples between the controller's computation and its application.
+    payload_time, payload_mass : float
+        From ``payload_time`` (s) on the plant's mass is ``m + payload_mass`` (kg);
+        the controller keeps its model mass.
+    seed : int
+        Seed of this run's random numbers (turbulence, sensor noise).
+    """
+
+    force_steps: tuple[tuple[float, float, float, float], ...] = ()
+    turbulence_std: float = 0.0
+    turbulence_tau: float = 1.0
+    sensor_noise_std: tuple[float, ...] = (0.0,) * 12
+    sensor_bias: tuple[float, ...] = (0.0,) * 12
+    control_delay: int = 0
+    payload_time: float = math.inf
+    payload_mass: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        steps = tuple(tuple(float(v) for v in row) for row in self.force_steps)
+        for row in steps:
+            if len(row) != 4 or not all(math.isfinite(v) for v in row):
+                raise ValueError("disturbance force_steps rows must be 4 finite numbers "
+                                 "[t (s), Fx, Fy, Fz (N)]")
+        if [r[0] for r in steps] != sorted(r[0] for r in steps):
+            raise ValueError("disturbance force_steps times must increase")
+        object.__setattr__(self, "force_steps", steps)
+        for name in ("sensor_noise_std", "sensor_bias"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 12 or not all(math.isfinite(x) for x in v):
+                raise ValueError(f"disturbance {name} must be 12 finite numbers (thesis order)")
+            if name == "sensor_noise_std" and any(x < 0 for x in v):
+                raise ValueError("disturbance sensor_noise_std must be >= 0")
+            object.__setattr__(self, name, v)
+        if not (math.isfinite(self.turbulence_std) and self.turbulence_std >= 0):
+            raise ValueError(f"turbulence_std must be >= 0 N, got {self.turbulence_std!r}")
+        if not (math.isfinite(self.turbulence_tau) and self.turbulence_tau > 0):
+            raise ValueError(f"turbulence_tau must be > 0 s, got {self.turbulence_tau!r}")
+        if isinstance(self.control_delay, bool) or not isinstance(self.control_delay, int) \
+                or self.control_delay < 0:
+            raise ValueError(f"control_delay must be a whole number of samples >= 0, got "
+                             f"{self.control_delay!r}")
+        if math.isnan(self.payload_time) or not math.isfinite(self.payload_mass):
+            raise ValueError("payload_time and payload_mass must be numbers")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    @property
+    def active(self) -> bool:
+        """True if anything is switched on."""
+        return self != Disturbances(seed=self.seed)
+
+    def arrays(self) -> tuple[NDArray, NDArray, NDArray, int]:
+        """``(env, gust, sensor, seed)`` for the compiled loop."""
+        env = np.zeros(core.N_ENV)
+        env[core.E_TURB_STD] = self.turbulence_std
+        env[core.E_TURB_TAU] = self.turbulence_tau
+        env[core.E_PAY_T] = self.payload_time
+        env[core.E_PAY_DM] = self.payload_mass
+        env[core.E_DELAY] = self.control_delay
+        sensor = np.array([self.sensor_noise_std, self.sensor_bias], dtype=float)
+        env[core.E_SENSOR] = 1.0 if np.any(sensor != 0) else 0.0
+        gust = (np.array(self.force_steps, dtype=float) if self.force_steps
+                else np.array([[np.inf, 0.0, 0.0, 0.0]]))
+        return env, gust, sensor, int(self.seed)
 
 
 @dataclass(frozen=True)
@@ -580,6 +479,7 @@ def simulate_loop(
     config: SimConfig | None = None,
     x0: Any = None,
     name: str = "simulation",
+    disturbances: Disturbances | None = None,
 ) -> SimResult:
     """Simulate the closed loop of ``vehicle`` with a controller.
 
@@ -597,12 +497,15 @@ def simulate_loop(
         Initial state (default: at rest at the origin, level).
     name : str
         Label carried by the result.
+    disturbances : Disturbances, optional
+        Gusts, turbulence, sensor noise and bias, control delay, payload change.
 
     Returns
     -------
     SimResult
     """
     config = config or SimConfig()
+    dist = disturbances or Disturbances()
     frame, p, x0, M, Minv, act, w0, bounds, rec, method, model = _prepare(
         vehicle, frame, config, x0
     )
@@ -616,9 +519,11 @@ def simulate_loop(
                 f"the PID sample time h = {controller.h:g} s differs from the control period "
                 f"1/control_hz = {1 / config.control_hz:g} s"
             )
-        cp, active, opts = controller.param_arrays()
-        status, k = run_builtin(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
-                                ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, rec)
+        cp, active, opts = controller.param_arrays(vehicle.m, vehicle.g)
+        env, gust, sensor, seed = dist.arrays()
+        status, k = core.run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
+                                    ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, env,
+                                    gust, sensor, seed, rec)
         result = _finish(status, k, rec, vehicle, frame, config, name)
         result.position_loop = "x" in controller.loops
         return result
@@ -627,12 +532,19 @@ def simulate_loop(
             "controller must be CascadeGains or an object with reset() and "
             f"step(t, x, reference); got {type(controller).__name__}"
         )
+    if dist.turbulence_std or any(dist.sensor_noise_std) or any(dist.sensor_bias) \
+            or dist.control_delay:
+        raise ValueError(
+            "turbulence, sensor noise or bias and control delay are simulated for the built-in "
+            "controllers; a Python controller can apply them itself in step() (force steps "
+            "and payload changes are supported)"
+        )
     return _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, act, w0,
-                            bounds, rec, method, model, ref0, ref_t, ref_v, ref_n)
+                            bounds, rec, method, model, ref0, ref_t, ref_v, ref_n, dist)
 
 
 def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, act, w0, bounds,
-                     rec, method, model, ref0, ref_t, ref_v, ref_n):
+                     rec, method, model, ref0, ref_t, ref_v, ref_n, dist):
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     controller.reset()
     x = x0.copy()
@@ -643,12 +555,19 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
     u_cmd = np.zeros(4)
     scratch = np.zeros((5, 12))
     refs = np.empty((n_ctrl, 6))
-    _eval_refs(n_ctrl, n_sub * dt, ref0, ref_t, ref_v, ref_n, refs)
+    eval_refs(n_ctrl, n_sub * dt, ref0, ref_t, ref_v, ref_n, refs)
+    _, gust, _, _ = dist.arrays()
+    fext = np.zeros(3)
+    p = p.copy()
+    m_nominal = p[0]
     isfinite = math.isfinite
     has_att = hasattr(controller, "attitude_reference")
     for i in range(n_ctrl):
         t = i * n_sub * dt
         ref = refs[i]
+        core.force_at(t, gust, fext)
+        if dist.payload_mass and t + 1e-9 >= dist.payload_time:
+            p[0] = m_nominal + dist.payload_mass
         try:
             out = np.asarray(controller.step(t, x.copy(), ref.copy()), dtype=float)
         except Exception as exc:  # a user's controller failing is reported, not hidden
@@ -657,7 +576,8 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             ) from exc
         if out.shape != (4,) or not isfinite(out[0] + out[1] + out[2] + out[3]):
             k = i * n_sub
-            _record(rec, k, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
+            core.record_final(rec, k, dt, x, u_app, u_cmd,
+                              w_state if act[0] == 1.0 else w_cmd, sat, ref6)
             return _finish(_CTRL, k, rec, vehicle, frame, config, name,
                            f"stopped at t = {t:g} s: the controller returned {out!r}; it must "
                            "return 4 finite numbers [U1, U2, U3, U4]")
@@ -666,12 +586,13 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             att = controller.attitude_reference
             if len(att) == 2:
                 ref6[3], ref6[4] = att[0], att[1]
-        status, k = _python_interval(x, out, p, dt, n_sub, method, model, act, M, Minv, w_cmd,
-                                     w_state, ref6, sat, i * n_sub, rec, bounds, u_app, scratch,
-                                     u_cmd)
+        status, k = core.python_interval(x, out, p, dt, n_sub, method, model, act, M, Minv,
+                                         w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds, u_app,
+                                         scratch, u_cmd, fext)
         if status != _OK:
             return _finish(status, k, rec, vehicle, frame, config, name)
     kf = n_ctrl * n_sub
-    _record(rec, kf, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat, ref6)
+    core.record_final(rec, kf, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat,
+                      ref6)
     return _finish(_OK, kf, rec, vehicle, frame, config, name)
 

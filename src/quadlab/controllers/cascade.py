@@ -123,13 +123,18 @@ class CascadeGains:
         """A validated copy with some fields changed."""
         return replace(self, **changes)
 
-    def param_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray]:
-        """Arrays for the compiled step: PID params (6 x 13), active flags, options."""
+    def param_arrays(self, m: float, g: float) -> tuple[NDArray[np.float64], NDArray[np.int64],
+                                                        NDArray]:
+        """Arrays for the compiled step: PID params (6 x 13), active flags, options.
+
+        ``m`` and ``g`` are the controller's model of the vehicle (hover feed-forward
+        ``m g`` and the position loop's ``g``), which may differ from the plant's.
+        """
         cp = np.zeros((len(LOOPS), N_PID_PARAMS))
         for i, name in enumerate(LOOPS):
             cp[i] = pid_params_array(self.loop(name))
         active = np.array([1 if name in self.loops else 0 for name in LOOPS], dtype=np.int64)
-        opts = np.array([1.0 if self.tilt_compensation else 0.0, self.tilt_max])
+        opts = np.array([1.0 if self.tilt_compensation else 0.0, self.tilt_max, m, g])
         return cp, active, opts
 
 
@@ -150,7 +155,7 @@ def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> 
     return CascadeGains(x=pos, y=pos, **loops)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     """One control sample of the cascade: writes ``U`` into ``u_out``.
 
@@ -224,7 +229,7 @@ class CascadePID:
         self.gains = gains
         self.vehicle = vehicle
         self.frame = check_frame(frame)
-        self._cp, self._active, self._opts = gains.param_arrays()
+        self._cp, self._active, self._opts = gains.param_arrays(vehicle.m, vehicle.g)
         self._sigma, _ = frame_signs(self.frame)
         self.state = np.zeros((len(LOOPS), 3))
         self.attitude_reference = np.zeros(2)

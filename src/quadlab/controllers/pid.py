@@ -219,7 +219,7 @@ def pid_params_array(g: PIDGains) -> np.ndarray:
     return p
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def pid_step(p, state, r, y):
     """One PID sample: returns ``(u_sat, u_unsat)`` and updates ``state`` in place.
 
