@@ -48,8 +48,8 @@ def el_terms(sphi, cphi, stheta, ctheta, phid, thetad, psid, Ixx, Iyy, Izz):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def trans_accel(sphi, cphi, stheta, ctheta, spsi, cpsi, U1, m, g, sigma):
-    t0 = U1*sigma/m
+def trans_accel(sphi, cphi, stheta, ctheta, spsi, cpsi, U1, minv, g, sigma):
+    t0 = U1*minv*sigma
     t1 = sphi*t0
     t2 = cphi*t0
     t3 = stheta*t2

@@ -100,12 +100,12 @@ def _acc(model, q, v, u, p, f):
     ``p`` and ``f`` (force) are tuples of scalars.
     """
     if model == 0:
-        a = el_accel(q[3], q[4], q[5], v[3], v[4], v[5], u[0], u[1], u[2], u[3], p[0], p[1],
+        a = el_accel(q[3], q[4], q[5], v[3], v[4], v[5], u[0], u[1], u[2], u[3], p[7], p[1],
                      p[2], p[3], p[4], p[5], p[6])
     else:
-        a = ne_accel(q[3], q[4], q[5], v[3], v[4], v[5], u[0], u[1], u[2], u[3], p[0], p[1],
-                     p[2], p[3], p[4], p[5], p[6])
-    inv_m = 1.0 / p[0]
+        a = ne_accel(q[3], q[4], q[5], v[3], v[4], v[5], u[0], u[1], u[2], u[3], p[7], p[1],
+                     p[2], p[3], p[4], p[5], p[8], p[9], p[10], p[6])
+    inv_m = p[7]
     return (a[0] + f[0] * inv_m, a[1] + f[1] * inv_m, a[2] + f[2] * inv_m, a[3], a[4], a[5],
             a[6])
 
@@ -120,7 +120,7 @@ def integrate_step(x, u, p, dt, method, model, fext):
     (tuples), not arrays. Returns ``|cos(theta)|`` at the start of the step.
     """
     u = (u[0], u[1], u[2], u[3])
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6])
+    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10])
     fext = (fext[0], fext[1], fext[2])
     q1 = (x[0], x[2], x[4], x[6], x[8], x[10])
     v1 = (x[1], x[3], x[5], x[7], x[9], x[11])
@@ -485,6 +485,7 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
             fext[a] = fsteps[a] + fturb[a]
         if env[E_PAY_DM] != 0.0 and t + 1e-9 >= env[E_PAY_T]:
             p[0] = p_nominal[0] + env[E_PAY_DM]
+            p[7] = 1.0 / p[0]
         # measurement
         if env[E_SENSOR] != 0.0:
             for j in range(12):

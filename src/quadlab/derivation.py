@@ -237,10 +237,12 @@ def generate_source(d: Derivation | None = None) -> str:
         rot_exprs,
         ["J11", "J12", "J13", "J22", "J23", "J33", "c1", "c2", "c3"],
     )
-    trans_exprs = [sp.expand(e).subs(trig) for e in d.trans_accel]
+    # in terms of 1/m (a multiplication in the compiled loop instead of a division)
+    minv = sp.Symbol("minv", positive=True)
+    trans_exprs = [sp.expand(e).subs(trig).subs(s["m"], 1 / minv) for e in d.trans_accel]
     trans = _emit(
         "trans_accel",
-        ["sphi", "cphi", "stheta", "ctheta", "spsi", "cpsi", "U1", "m", "g", "sigma"],
+        ["sphi", "cphi", "stheta", "ctheta", "spsi", "cpsi", "U1", "minv", "g", "sigma"],
         trans_exprs,
         ["xdd", "ydd", "zdd"],
     )

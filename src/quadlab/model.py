@@ -59,9 +59,10 @@ __all__ = [
     "N_PARAMS",
 ]
 
-# Layout of the parameter array the cores take.
-P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA = range(7)
-N_PARAMS = 7
+# Layout of the parameter array the cores take (the last four are derived reciprocals, so
+# that the compiled loop multiplies instead of dividing).
+P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA, P_MINV, P_IIXX, P_IIYY, P_IIZZ = range(11)
+N_PARAMS = 11
 
 
 class GimbalLockError(ValueError):
@@ -83,11 +84,16 @@ def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     p[P_IYY] = vehicle.Iyy
     p[P_IZZ] = vehicle.Izz
     p[P_SIGMA] = sigma
+    p[P_MINV] = 1.0 / vehicle.m
+    p[P_IIXX] = 1.0 / vehicle.Ixx
+    p[P_IIYY] = 1.0 / vehicle.Iyy
+    p[P_IIZZ] = 1.0 / vehicle.Izz
     return p
 
 
 @njit(cache=True, error_model="numpy")
-def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, Iyy, Izz, sigma):  # noqa: E741, E501
+def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
+             Ixx, Iyy, Izz, sigma):
     """Euler-Lagrange accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``.
 
     Scalars in, a tuple out: cheap to call from compiled loops (no arrays, no
@@ -98,8 +104,8 @@ def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, 
     cphi = math.cos(phi)
     sth = math.sin(theta)
     cth = math.cos(theta)
-    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1, m,
-                                    g, sigma)
+    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1,
+                                    minv, g, sigma)
     J11, J12, J13, J22, J23, J33, c1, c2, c3 = gen.el_terms(
         sphi, cphi, sth, cth, dphi, dtheta, dpsi, Ixx, Iyy, Izz
     )
@@ -117,29 +123,30 @@ def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, 
     m22 = J11 * J33 - J13 * J13
     m23 = J12 * J13 - J11 * J23
     m33 = J11 * J22 - J12 * J12
-    det = J11 * m11 + J12 * m12 + J13 * m13
-    return (xdd, ydd, zdd, (m11 * r1 + m12 * r2 + m13 * r3) / det,
-            (m12 * r1 + m22 * r2 + m23 * r3) / det, (m13 * r1 + m23 * r2 + m33 * r3) / det,
+    idet = 1.0 / (J11 * m11 + J12 * m12 + J13 * m13)
+    return (xdd, ydd, zdd, (m11 * r1 + m12 * r2 + m13 * r3) * idet,
+            (m12 * r1 + m22 * r2 + m23 * r3) * idet, (m13 * r1 + m23 * r2 + m33 * r3) * idet,
             cth)
 
 
 @njit(cache=True, error_model="numpy")
-def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, Iyy, Izz, sigma):  # noqa: E741, E501
+def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
+             Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma):
     """Newton-Euler accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``."""
     sphi = math.sin(phi)
     cphi = math.cos(phi)
     sth = math.sin(theta)
     cth = math.cos(theta)
-    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1, m,
-                                    g, sigma)
+    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1,
+                                    minv, g, sigma)
     # body rates omega = W eta_dot
     wx = dphi - sth * dpsi
     wy = cphi * dtheta + cth * sphi * dpsi
     wz = -sphi * dtheta + cth * cphi * dpsi
     # Euler's equations
-    wdx = (l * U2 - (Izz - Iyy) * wy * wz) / Ixx
-    wdy = (l * U3 - (Ixx - Izz) * wz * wx) / Iyy
-    wdz = (U4 - (Iyy - Ixx) * wx * wy) / Izz
+    wdx = (l * U2 - (Izz - Iyy) * wy * wz) * iIxx
+    wdy = (l * U3 - (Ixx - Izz) * wz * wx) * iIyy
+    wdz = (U4 - (Iyy - Ixx) * wx * wy) * iIzz
     # W_dot eta_dot
     a1 = -cth * dtheta * dpsi
     a2 = -sphi * dphi * dtheta + (-sth * sphi * dtheta + cth * cphi * dphi) * dpsi
@@ -148,9 +155,10 @@ def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, m, g, l, Ixx, 
     v2 = wdy - a2
     v3 = wdz - a3
     # eta_dd = W^-1 v
-    tth = sth / cth
+    ic = 1.0 / cth
+    tth = sth * ic
     return (xdd, ydd, zdd, v1 + sphi * tth * v2 + cphi * tth * v3, cphi * v2 - sphi * v3,
-            (sphi * v2 + cphi * v3) / cth, cth)
+            (sphi * v2 + cphi * v3) * ic, cth)
 
 
 @njit(cache=True, error_model="numpy")
@@ -177,16 +185,17 @@ def dynamics_el_core(x, u, p, out):
     The caller checks the returned ``cos(theta)`` against gimbal lock; when it is
     below ``GIMBAL_LOCK_COS`` the values in ``out`` are not meaningful.
     """
-    a = el_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_M], p[P_G],
-                 p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_SIGMA])
+    a = el_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_MINV],
+                 p[P_G], p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_SIGMA])
     return _write(x, a, out)
 
 
 @njit(cache=True, error_model="numpy")
 def dynamics_ne_core(x, u, p, out):
     """Newton-Euler state derivative into ``out``; returns ``cos(theta)``."""
-    a = ne_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_M], p[P_G],
-                 p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_SIGMA])
+    a = ne_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_MINV],
+                 p[P_G], p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IIXX], p[P_IIYY],
+                 p[P_IIZZ], p[P_SIGMA])
     return _write(x, a, out)
 
 

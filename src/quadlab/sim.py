@@ -480,6 +480,7 @@ def simulate_loop(
     x0: Any = None,
     name: str = "simulation",
     disturbances: Disturbances | None = None,
+    controller_vehicle: Vehicle | None = None,
 ) -> SimResult:
     """Simulate the closed loop of ``vehicle`` with a controller.
 
@@ -499,6 +500,10 @@ def simulate_loop(
         Label carried by the result.
     disturbances : Disturbances, optional
         Gusts, turbulence, sensor noise and bias, control delay, payload change.
+    controller_vehicle : Vehicle, optional
+        The built-in controller's model of the vehicle (its hover feed-forward uses
+        this ``m g``); defaults to ``vehicle``. Give the nominal vehicle to simulate a
+        plant that differs from the model (parameter mismatch).
 
     Returns
     -------
@@ -519,7 +524,8 @@ def simulate_loop(
                 f"the PID sample time h = {controller.h:g} s differs from the control period "
                 f"1/control_hz = {1 / config.control_hz:g} s"
             )
-        cp, active, opts = controller.param_arrays(vehicle.m, vehicle.g)
+        model_v = controller_vehicle or vehicle
+        cp, active, opts = controller.param_arrays(model_v.m, model_v.g)
         env, gust, sensor, seed = dist.arrays()
         status, k = core.run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
                                     ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, env,
@@ -568,6 +574,7 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
         core.force_at(t, gust, fext)
         if dist.payload_mass and t + 1e-9 >= dist.payload_time:
             p[0] = m_nominal + dist.payload_mass
+            p[7] = 1.0 / p[0]
         try:
             out = np.asarray(controller.step(t, x.copy(), ref.copy()), dtype=float)
         except Exception as exc:  # a user's controller failing is reported, not hidden

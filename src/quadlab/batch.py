@@ -1,0 +1,286 @@
+"""Batch simulation: many vehicles at once, in parallel over the cores.
+
+:func:`simulate_batch` runs N members, each with its own vehicle parameters,
+gains, initial state, references and disturbances, with the built-in cascade,
+in a numba ``prange`` loop over the members. Each member runs exactly the code
+of a single simulation (:func:`quadlab.core.run_member`), so member ``k`` equals
+``simulate_loop`` with the same inputs (the tests check it bit for bit).
+
+Two recording modes:
+
+* ``record="summary"`` (default): per member only the status, the end time, the
+  fraction of time with a rotor saturated (or beyond its limits with ideal
+  actuators), the peak |commands|, the final state and the step metrics of every
+  loop, computed while the member runs (streaming), so that 100,000 members fit
+  in memory;
+* ``record="full"``: also every member's time series (N x n x 35 floats).
+
+The streaming metrics use the definitions of :func:`quadlab.metrics.step_metrics`
+from each loop's last reference change; a roll or pitch set-point that the
+position loop moves continuously has no final value known in advance, so those
+two loops get NaN in the summaries when the position loop is on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import core
+from .controllers.cascade import LOOPS, CascadeGains
+from .frames import check_frame
+from .metrics import METRIC_NAMES
+from .mixer import mixing_matrix
+from .model import N_PARAMS, vehicle_params
+from .sim import INTEGRATORS, Disturbances, ReferenceSchedule, SimConfig, SimResult, _finish
+from .vehicle import Vehicle
+
+__all__ = ["BatchMember", "BatchResult", "simulate_batch", "STATUS_NAMES", "LOOP_NAMES"]
+
+#: Loop names of the summaries, in order.
+LOOP_NAMES = LOOPS
+_MODELS = ("euler-lagrange", "newton-euler")
+#: Status code -> name as in :class:`quadlab.sim.SimStatus`.
+STATUS_NAMES = {core.OK: "completed", core.NAN: "nan", core.DIVERGED: "diverged",
+                core.OUT: "out of bounds", core.GIMBAL: "out of bounds"}
+
+
+@dataclass(frozen=True)
+class BatchMember:
+    """The inputs of one member.
+
+    Attributes
+    ----------
+    vehicle : Vehicle
+        The plant.
+    gains : CascadeGains
+        The controller (its active loops must be the same for every member).
+    references : ReferenceSchedule
+    x0 : array_like, shape (12,), optional
+    disturbances : Disturbances, optional
+    controller_vehicle : Vehicle, optional
+        The controller's model of the vehicle (hover feed-forward ``m g``); defaults
+        to ``vehicle``. Give the nominal vehicle to study parameter mismatch.
+    """
+
+    vehicle: Vehicle
+    gains: CascadeGains
+    references: ReferenceSchedule = field(default_factory=ReferenceSchedule)
+    x0: Any = None
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    controller_vehicle: Vehicle | None = None
+
+
+@dataclass
+class BatchResult:
+    """Results of a batch; arrays have a leading member axis.
+
+    Attributes
+    ----------
+    status : numpy.ndarray of int, shape (N,)
+        Status codes (:data:`STATUS_NAMES`).
+    t_end : numpy.ndarray, shape (N,)
+        Time of the last valid sample, s.
+    saturation_fraction : numpy.ndarray, shape (N,)
+    peak_commands : numpy.ndarray, shape (N, 4)
+        Largest |U1..U4| commanded.
+    final_state : numpy.ndarray, shape (N, 12)
+    metrics : dict
+        loop name -> metric name -> array (N,) (:data:`quadlab.metrics.METRIC_NAMES`).
+    records : numpy.ndarray or None
+        (N, n, 35) time series with ``record="full"``.
+    """
+
+    status: NDArray[np.int64]
+    t_end: NDArray[np.float64]
+    saturation_fraction: NDArray[np.float64]
+    peak_commands: NDArray[np.float64]
+    final_state: NDArray[np.float64]
+    metrics: dict[str, dict[str, NDArray[np.float64]]]
+    config: SimConfig
+    frame: str
+    records: NDArray[np.float64] | None = None
+    members: Sequence[BatchMember] = ()
+
+    def __len__(self) -> int:
+        return int(self.status.shape[0])
+
+    @property
+    def completed(self) -> NDArray[np.bool_]:
+        """True where the member completed its run."""
+        return self.status == core.OK
+
+    def status_names(self) -> list[str]:
+        """The status of each member as a word."""
+        return [STATUS_NAMES[int(s)] for s in self.status]
+
+    def member(self, k: int) -> SimResult:
+        """Member ``k`` as a :class:`~quadlab.sim.SimResult` (needs ``record="full"``)."""
+        if self.records is None:
+            raise ValueError("member time series were not kept: run with record='full'")
+        status = int(self.status[k])
+        n = int(round(self.t_end[k] / self.config.dt))
+        m = self.members[k] if self.members else None
+        res = _finish(status, n, self.records[k].copy(), m.vehicle if m else None, self.frame,
+                      self.config, f"member-{k}")
+        res.position_loop = bool(m and "x" in m.gains.loops)
+        return res
+
+    def table(self) -> dict[str, NDArray]:
+        """Flat columns (for CSV/Parquet): status, t_end, peaks, final state, metrics."""
+        cols: dict[str, NDArray] = {"status": np.array(self.status_names()),
+                                    "t_end": self.t_end,
+                                    "saturation_fraction": self.saturation_fraction}
+        for j, name in enumerate(("U1", "U2", "U3", "U4")):
+            cols[f"peak_{name}"] = self.peak_commands[:, j]
+        for loop, mets in self.metrics.items():
+            for name, arr in mets.items():
+                cols[f"{loop}.{name}"] = arr
+        return cols
+
+
+def _member_arrays(mb: BatchMember, frame: str, config: SimConfig):
+    v = mb.vehicle
+    ctrl = mb.controller_vehicle or v
+    p = vehicle_params(v, frame)
+    M = mixing_matrix(v, frame)
+    Minv = np.linalg.inv(M)
+    tau = v.motor_tau if config.motor_tau is None else config.motor_tau
+    if config.actuators != "rotors":
+        tau = 0.0
+    act = np.array([1.0 if config.actuators == "rotors" else 0.0, v.w_min**2,
+                    v.w_max**2 if math.isfinite(v.w_max) else np.inf, tau])
+    w0 = np.sqrt(np.clip(Minv @ np.array([v.m * v.g, 0, 0, 0]), 0, None))
+    x0 = np.zeros(12) if mb.x0 is None else np.asarray(mb.x0, dtype=float)
+    if x0.shape != (12,) or not np.all(np.isfinite(x0)):
+        raise ValueError("member initial state must be 12 finite numbers")
+    cp, active, opts = mb.gains.param_arrays(ctrl.m, ctrl.g)
+    return p, M, Minv, act, w0, x0, cp, active, opts
+
+
+def _metric_starts(refs: NDArray, n_sub: int, position_loop: bool) -> tuple[NDArray, NDArray]:
+    """Start index (last reference change) and final reference per loop."""
+    k0 = np.zeros(6)
+    final = refs[-1].copy()
+    for c in range(6):
+        if position_loop and c in (3, 4):
+            k0[c] = -1.0
+            continue
+        ch = np.nonzero(np.diff(refs[:, c]) != 0)[0]
+        k0[c] = (ch[-1] + 1) * n_sub if ch.size else 0.0
+    return k0, final
+
+
+def simulate_batch(
+    members: Sequence[BatchMember],
+    *,
+    frame: str = "ENU",
+    config: SimConfig | None = None,
+    record: str = "summary",
+    max_record_bytes: float = 4e9,
+) -> BatchResult:
+    """Simulate every member in parallel (numba ``prange`` over the cores).
+
+    Parameters
+    ----------
+    members : sequence of BatchMember
+    frame : {"ENU", "NED"}
+    config : SimConfig, optional
+        Shared by every member (rates, duration, integrator, actuators).
+    record : {"summary", "full"}
+    max_record_bytes : float
+        Refuse ``record="full"`` beyond this memory (use summaries instead).
+
+    Returns
+    -------
+    BatchResult
+    """
+    frame = check_frame(frame)
+    config = config or SimConfig()
+    if record not in ("summary", "full"):
+        raise ValueError(f"record must be 'summary' or 'full', got {record!r}")
+    members = list(members)
+    n = len(members)
+    if n == 0:
+        raise ValueError("a batch needs at least one member")
+    n_sub, n_ctrl, dt = config.n_sub, config.n_ctrl, config.dt
+    n_samples = n_ctrl * n_sub + 1
+    full = record == "full"
+    if full and n * n_samples * core.N_COLS * 8 > max_record_bytes:
+        raise ValueError(
+            f"record='full' needs {n * n_samples * core.N_COLS * 8 / 1e9:.1f} GB for {n} members; "
+            "use record='summary' (metrics per member) or fewer members"
+        )
+    loops = members[0].gains.loops
+    h = 1.0 / config.control_hz
+    for i, mb in enumerate(members):
+        if mb.gains.loops != loops:
+            raise ValueError(f"member {i}: every member must run the same loops {loops}")
+        if abs(mb.gains.h - h) > 1e-12:
+            raise ValueError(f"member {i}: PID sample time {mb.gains.h:g} s differs from "
+                             f"1/control_hz = {h:g} s")
+    kmax_ref = max(max([len(s) for s in mb.references.steps.values()] + [1]) for mb in members)
+    kmax_gust = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
+    X0 = np.zeros((n, 12))
+    P = np.zeros((n, N_PARAMS))
+    ACT = np.zeros((n, 4))
+    MM = np.zeros((n, 4, 4))
+    MMinv = np.zeros((n, 4, 4))
+    W0 = np.zeros((n, 4))
+    REF0 = np.zeros((n, 6))
+    REF_T = np.full((n, 6, kmax_ref), np.inf)
+    REF_V = np.zeros((n, 6, kmax_ref))
+    REF_N = np.zeros((n, 6), dtype=np.int64)
+    CP = np.zeros((n, 6, 13))
+    OPTS = np.zeros((n, 4))
+    ENV = np.zeros((n, core.N_ENV))
+    GUST = np.full((n, kmax_gust, 4), np.inf)
+    GUST[:, :, 1:] = 0.0
+    SENSOR = np.zeros((n, 2, 12))
+    SEEDS = np.zeros(n, dtype=np.int64)
+    K0M = np.zeros((n, 6))
+    REFM = np.zeros((n, 6))
+    active = None
+    refs_buf = np.zeros((n_ctrl, 6))
+    for i, mb in enumerate(members):
+        p, M, Minv, act, w0, x0, cp, active, opts = _member_arrays(mb, frame, config)
+        X0[i], P[i], ACT[i], MM[i], MMinv[i], W0[i], CP[i], OPTS[i] = (x0, p, act, M, Minv, w0,
+                                                                       cp, opts)
+        r0, rt, rv, rn = mb.references.arrays()
+        REF0[i] = r0
+        REF_T[i, :, : rt.shape[1]] = rt
+        REF_V[i, :, : rv.shape[1]] = rv
+        REF_N[i] = rn
+        env, gust, sensor, seed = mb.disturbances.arrays()
+        ENV[i] = env
+        GUST[i, : gust.shape[0]] = gust
+        SENSOR[i] = sensor
+        SEEDS[i] = seed
+        core.eval_refs(n_ctrl, h, r0, rt, rv, rn, refs_buf)
+        K0M[i], REFM[i] = _metric_starts(refs_buf, n_sub, "x" in loops)
+    bounds = np.array([config.max_position, config.max_speed, config.max_rate])
+    RECS = np.zeros((n, n_samples, core.N_COLS)) if full else np.zeros((1, 1, core.N_COLS))
+    SUMMARY = np.zeros((n, core.N_SUMMARY))
+    core.run_batch(X0, P, dt, n_sub, n_ctrl, INTEGRATORS.index(config.integrator),
+                   _MODELS.index(config.model), ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP,
+                   active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, full,
+                   SUMMARY)
+    metrics = {}
+    for c, loop in enumerate(LOOP_NAMES):
+        base = core.S_MET + c * core.N_MET
+        metrics[loop] = {name: SUMMARY[:, base + j].copy() for j, name in enumerate(METRIC_NAMES)}
+    return BatchResult(
+        status=SUMMARY[:, core.S_STATUS].astype(np.int64),
+        t_end=SUMMARY[:, core.S_TEND].copy(),
+        saturation_fraction=SUMMARY[:, core.S_SAT].copy(),
+        peak_commands=SUMMARY[:, core.S_PEAK:core.S_PEAK + 4].copy(),
+        final_state=SUMMARY[:, core.S_XF:core.S_XF + 12].copy(),
+        metrics=metrics, config=config, frame=frame, records=RECS if full else None,
+        members=members,
+    )
+
