@@ -106,6 +106,7 @@ class BatchResult:
     frame: str
     records: NDArray[np.float64] | None = None
     members: Sequence[BatchMember] = ()
+    record_every: int = 1
 
     def __len__(self) -> int:
         return int(self.status.shape[0])
@@ -124,7 +125,7 @@ class BatchResult:
         if self.records is None:
             raise ValueError("member time series were not kept: run with record='full'")
         status = int(self.status[k])
-        n = int(round(self.t_end[k] / self.config.dt))
+        n = int(self.t_end[k] / (self.config.dt * self.record_every) + 1e-9)
         m = self.members[k] if self.members else None
         res = _finish(status, n, self.records[k].copy(), m.vehicle if m else None, self.frame,
                       self.config, f"member-{k}")
@@ -182,6 +183,7 @@ def simulate_batch(
     frame: str = "ENU",
     config: SimConfig | None = None,
     record: str = "summary",
+    record_every: int = 1,
     max_record_bytes: float = 4e9,
 ) -> BatchResult:
     """Simulate every member in parallel (numba ``prange`` over the cores).
@@ -193,6 +195,9 @@ def simulate_batch(
     config : SimConfig, optional
         Shared by every member (rates, duration, integrator, actuators).
     record : {"summary", "full"}
+    record_every : int
+        With ``record="full"``, keep every n-th physics step (a divisor of the steps per
+        control period, or a multiple of it).
     max_record_bytes : float
         Refuse ``record="full"`` beyond this memory (use summaries instead).
 
@@ -209,7 +214,10 @@ def simulate_batch(
     if n == 0:
         raise ValueError("a batch needs at least one member")
     n_sub, n_ctrl, dt = config.n_sub, config.n_ctrl, config.dt
-    n_samples = n_ctrl * n_sub + 1
+    if record_every < 1 or (n_ctrl * n_sub) % record_every:
+        raise ValueError(f"record_every must be >= 1 and divide the {n_ctrl * n_sub} steps of "
+                         f"the run, got {record_every}")
+    n_samples = n_ctrl * n_sub // record_every + 1
     full = record == "full"
     if full and n * n_samples * core.N_COLS * 8 > max_record_bytes:
         raise ValueError(
@@ -269,7 +277,7 @@ def simulate_batch(
     core.run_batch(X0, P, dt, n_sub, n_ctrl, INTEGRATORS.index(config.integrator),
                    _MODELS.index(config.model), ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP,
                    active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, full,
-                   SUMMARY)
+                   SUMMARY, record_every)
     metrics = {}
     for c, loop in enumerate(LOOP_NAMES):
         base = core.S_MET + c * core.N_MET
@@ -281,6 +289,6 @@ def simulate_batch(
         peak_commands=SUMMARY[:, core.S_PEAK:core.S_PEAK + 4].copy(),
         final_state=SUMMARY[:, core.S_XF:core.S_XF + 12].copy(),
         metrics=metrics, config=config, frame=frame, records=RECS if full else None,
-        members=members,
+        members=members, record_every=record_every,
     )
 

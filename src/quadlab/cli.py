@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import click
+import numpy as np
 
 from .frames import FRAMES
 from .linear import linearize
@@ -325,6 +326,135 @@ def tune(
     except OSError as exc:
         raise _Fail(f"cannot write the results: {exc}") from None
     click.echo(f"wrote {out_file} and {fig}")
+
+
+def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | None,
+                   seed: int | None, scheduler: str | None, no_figures: bool) -> None:
+    """Shared body of ``quadlab montecarlo`` and ``quadlab sweep``."""
+    import dataclasses
+
+    from .study import StudyError, load_study, run_study
+
+    try:
+        study = load_study(study_file)
+    except StudyError as exc:
+        raise _Fail(str(exc)) from None
+    if samples is not None:
+        if samples < 1:
+            raise _Fail(f"--samples must be >= 1, got {samples}")
+        study = dataclasses.replace(study, samples=samples)
+    if seed is not None:
+        if seed < 0:
+            raise _Fail(f"--seed must be >= 0, got {seed}")
+        study = dataclasses.replace(study, seed=seed)
+    if kind == "sweep" and not study.sweep:
+        raise _Fail(f"{study_file}: a sweep needs a [sweep] table (parameter = [values] or "
+                    "{ start, stop, num })")
+    if kind == "montecarlo" and not study.parameters:
+        raise _Fail(f"{study_file}: a Monte Carlo study needs a [parameters] table "
+                    "(parameter = { dist = ..., ... })")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _Fail(f"cannot create the output folder {out_dir}: {exc}") from None
+    total = study.samples if kind == "montecarlo" else int(
+        np.prod([len(v) for v in study.sweep.values()]))
+    with click.progressbar(length=total, label=f"{kind} ({total} members)",
+                           file=sys.stderr) as bar:
+        last = [0]
+
+        def progress(done: int, n: int) -> None:
+            bar.update(done - last[0])
+            last[0] = done
+
+        try:
+            result = run_study(study, kind, scheduler=scheduler, progress=progress)
+        except StudyError as exc:
+            raise _Fail(str(exc)) from None
+    summary = result.summary()
+    click.echo(f"{kind} '{study.name}': {summary['members']} members in "
+               f"{result.seconds:.1f} s ({result.executor}); base experiment "
+               f"'{study.base.name}' of {study.base.source}")
+    counts = ", ".join(f"{k} {v}" for k, v in summary["status_counts"].items())
+    click.echo(f"  completed {summary['completed']} of {summary['members']} "
+               f"({100 * summary['success_rate']:.1f} %): {counts}")
+    for loop, d in summary["loops"].items():
+        for m, q in d.items():
+            if q["median"] is None:
+                continue
+            extra = f", {q['not_settled']} not settled" if q.get("not_settled") else ""
+            click.echo(f"  {loop:<5} {m:<19} p5 {q['p5']:.4g}  median {q['median']:.4g}  "
+                       f"p95 {q['p95']:.4g}  max {q['max']:.4g}{extra}")
+    if summary["worst"]:
+        click.echo(f"  worst members by {summary['worst_by']}:")
+        for case in summary["worst"]:
+            params = ", ".join(f"{k} = {v:.5g}" for k, v in case["parameters"].items())
+            click.echo(f"    #{case['member']}: itae {case['itae']:.4g}; {params}")
+    if summary["failures"]:
+        click.echo("  failed members (re-run one with its parameters):")
+        for case in summary["failures"]:
+            params = ", ".join(f"{k} = {v:.5g}" for k, v in case["parameters"].items())
+            click.echo(f"    #{case['member']} {case['status']}: {case['message']}; {params}")
+    written = result.write_table(out_dir)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float),
+                                          encoding="utf-8")
+    if not no_figures:
+        from .plotting import plot_envelope, plot_heatmap, plot_histograms
+
+        written.append(plot_histograms(result, out_dir / "histograms.png"))
+        try:
+            t, ys, ref, loop = result.envelope(k=100)
+            written.append(plot_envelope(t, ys, ref, out_dir / "envelope.png", loop,
+                                         f"{study.name}: {ys.shape[0]} responses"))
+        except ValueError:
+            pass
+        if kind == "sweep" and len(result.names) == 2 and result.stepped_loops:
+            loop = result.stepped_loops[0]
+            written.append(plot_heatmap(result, loop, "itae", out_dir / "heatmap-itae.png"))
+            written.append(plot_heatmap(result, loop, "overshoot_pct",
+                                        out_dir / "heatmap-overshoot.png"))
+    click.echo(f"wrote {out_dir}/: summary.json, " + ", ".join(p.name for p in written))
+
+
+_scheduler_option = click.option(
+    "--scheduler",
+    default=None,
+    help="Run on Dask: 'local' starts a LocalCluster here, or tcp://HOST:PORT of a running "
+    "scheduler (needs pip install 'quadlab[distributed]'). Default: in-process, all cores.",
+)
+
+
+@cli.command()
+@click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("quadlab-montecarlo"), show_default=True, help="Output folder.")
+@click.option("--samples", type=int, default=None, help="Override [study] samples.")
+@click.option("--seed", type=int, default=None, help="Override [study] seed.")
+@_scheduler_option
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None,
+               scheduler: str | None, no_figures: bool) -> None:
+    """Monte Carlo robustness study of STUDY (a TOML file with [parameters] distributions).
+
+    Prints the success rate, percentiles of overshoot, settling time and ITAE, and the worst
+    members with their parameters; writes members.csv (and .parquet with pyarrow),
+    summary.json, histograms and an envelope of the responses. Same seed, same numbers.
+    """
+    _study_command("montecarlo", study, out_dir, samples, seed, scheduler, no_figures)
+
+
+@cli.command()
+@click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("quadlab-sweep"), show_default=True, help="Output folder.")
+@_scheduler_option
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool) -> None:
+    """Parameter sweep of STUDY (a TOML file with a [sweep] grid).
+
+    Like montecarlo, plus heat maps of ITAE and overshoot for a two-parameter sweep.
+    """
+    _study_command("sweep", study, out_dir, None, None, scheduler, no_figures)
 
 
 def main(argv: list[str] | None = None) -> int:

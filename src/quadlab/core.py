@@ -161,9 +161,11 @@ def integrate_step(x, u, p, dt, method, model, fext):
 
 @njit(cache=True, error_model="numpy")
 def _check(x, bounds):
+    total = 0.0
     for i in range(12):
-        if not math.isfinite(x[i]):
-            return NAN
+        total += x[i]
+    if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum non-finite
+        return NAN
     if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[0] or abs(x[4]) > bounds[0]:
         return OUT
     if abs(x[1]) > bounds[1] or abs(x[3]) > bounds[1] or abs(x[5]) > bounds[1]:
@@ -344,10 +346,11 @@ def _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
-                 k0, REC, record, MS, S5, stats, bounds, u_app, scratch, fext):
+                 k0, REC, record, MS, S5, stats, bounds, u_app, scratch, fext, rec_every=1):
     """Integrate ``n_sub`` physics steps from step index ``k0``.
 
-    Each step is recorded in ``REC`` (if ``record``) and folded into the streaming
+    Every ``rec_every``-th step is recorded in ``REC`` (row ``k // rec_every``, if
+    ``record``), and each step is folded into the streaming
     metrics ``MS``/``S5`` (if ``MS`` has rows); ``stats`` accumulates saturated steps
     and peak |U|. Returns ``(status, k)`` with ``k`` the last valid step index.
     """
@@ -372,8 +375,9 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
         else:
             for i in range(4):
                 u_app[i] = u_cmd[i]
-        if record:
-            _record(REC, k, dt, x, u_app, u_cmd, w_state if rotors else w_cmd, sat, ref6)
+        if record and k % rec_every == 0:
+            _record(REC, k // rec_every, dt * rec_every, x, u_app, u_cmd,
+                    w_state if rotors else w_cmd, sat, ref6)
         if do_metrics:
             metrics_update(MS, k, dt, x)
             _settle5_update(S5, MS, k, dt, x)
@@ -425,7 +429,7 @@ def force_at(t, gust, out):
 @njit(cache=True, error_model="numpy")
 def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t,
                ref_v, ref_n, cp, active, opts, bounds, env, gust, sensor, seed, k0m, refm,
-               REC, record, summary):
+               REC, record, summary, rec_every=1):
     """One closed-loop run with the built-in cascade. Returns ``(status, k)``.
 
     ``REC`` receives the samples when ``record`` is true; ``summary`` (length
@@ -515,14 +519,14 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
         rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
         status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state,
                                  ref6, sat, i * n_sub, REC, record, MS, S5, stats, bounds,
-                                 u_app, scratch, fext)
+                                 u_app, scratch, fext, rec_every)
         if status != OK:
             break
     if status == OK:
         k = n_ctrl * n_sub
-        if record:
-            _record(REC, k, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat,
-                    ref6)
+        if record and k % rec_every == 0:
+            _record(REC, k // rec_every, dt * rec_every, x, u_app, u_cmd,
+                    w_state if act[0] == 1.0 else w_cmd, sat, ref6)
         if do_summary:
             metrics_update(MS, k, dt, x)
             _settle5_update(S5, MS, k, dt, x)
@@ -558,7 +562,7 @@ def run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, 
 @njit(cache=True, error_model="numpy", parallel=True)
 def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V,
               REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS,
-              record, SUMMARY):
+              record, SUMMARY, rec_every):
     """Members ``0..N-1`` in parallel; each row of every input array is one member.
 
     ``RECS`` is (N, n, 35) when ``record`` else (N, 0, 35) (or any shape; unused);
@@ -569,7 +573,7 @@ def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0,
         run_member(X0[b], P[b], dt, n_sub, n_ctrl, method, model, ACT[b], MM[b], MMinv[b],
                    W0[b], REF0[b], REF_T[b], REF_V[b], REF_N[b], CP[b], active, OPTS[b], bounds,
                    ENV[b], GUST[b], SENSOR[b], SEEDS[b], K0M[b], REFM[b],
-                   RECS[b] if record else RECS[0], record, SUMMARY[b])
+                   RECS[b] if record else RECS[0], record, SUMMARY[b], rec_every)
 
 
 @njit(cache=True, error_model="numpy")

@@ -13,7 +13,8 @@ import numpy as np
 from .frames import INPUT_NAMES
 from .sim import SimResult
 
-__all__ = ["stepped_loops", "plot_response", "plot_inputs", "plot_trajectory", "save_figures"]
+__all__ = ["stepped_loops", "plot_response", "plot_inputs", "plot_trajectory", "save_figures",
+           "plot_histograms", "plot_envelope", "plot_heatmap"]
 
 _LABELS = {"x": ("x", "m"), "y": ("y", "m"), "z": ("z", "m"), "roll": ("roll phi", "rad"),
            "pitch": ("pitch theta", "rad"), "yaw": ("yaw psi", "rad")}
@@ -155,3 +156,82 @@ def save_figures(result: SimResult, folder: str | Path) -> list[Path]:
     if result.position_loop or any(lp in stepped_loops(result) for lp in ("x", "y")):
         out.append(plot_trajectory(result, folder / f"{result.name}-trajectory.png"))
     return out
+
+
+def plot_histograms(result, path: str | Path) -> Path:
+    """Histograms of overshoot, 2 % settling time and ITAE of the stepped loops of a study."""
+    plt = _plt()
+    loops = result.stepped_loops or ["z"]
+    names = (("overshoot_pct", "overshoot [%]"), ("settling_time_2pct", "settling 2 % [s]"),
+             ("itae", "ITAE"))
+    fig, axes = plt.subplots(len(loops), 3, figsize=(10, 2.8 * len(loops) + 0.6), squeeze=False)
+    ok = np.array([s == "completed" for s in result.status])
+    for r, loop in enumerate(loops):
+        for c, (m, label) in enumerate(names):
+            ax = axes[r, c]
+            v = result.metrics[loop][m][ok]
+            fin = v[np.isfinite(v)]
+            if fin.size:
+                ax.hist(fin, bins=min(50, max(5, int(np.sqrt(fin.size)))), color="tab:blue",
+                        alpha=0.8)
+            missing = int(v.size - fin.size)
+            ax.set_title(f"{loop}: {label}" + (f" ({missing} not settled)" if missing else ""),
+                         fontsize=9)
+            ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{result.study.name}: {result.n} members, "
+                 f"{100 * result.success_rate():.1f} % completed", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_envelope(t: np.ndarray, ys: np.ndarray, ref: np.ndarray, path: str | Path,
+                  label: str, title: str) -> Path:
+    """Min-max and 5-95 % envelope of many responses, with the median and the reference."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    ax.fill_between(t, np.nanmin(ys, axis=0), np.nanmax(ys, axis=0), color="tab:blue",
+                    alpha=0.15, label="min-max")
+    ax.fill_between(t, np.nanpercentile(ys, 5, axis=0), np.nanpercentile(ys, 95, axis=0),
+                    color="tab:blue", alpha=0.35, label="5-95 %")
+    ax.plot(t, np.nanmedian(ys, axis=0), color="tab:blue", lw=1.5, label="median")
+    ax.plot(t, ref, "k--", lw=1.0, label="reference")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(label)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_heatmap(result, loop: str, metric: str, path: str | Path) -> Path:
+    """A metric over a two-parameter sweep (failed members shown in grey)."""
+    plt = _plt()
+    a, b = result.names[:2]
+    va = np.unique(result.values[:, 0])
+    vb = np.unique(result.values[:, 1])
+    grid = np.full((vb.size, va.size), np.nan)
+    for i in range(result.n):
+        ia = int(np.searchsorted(va, result.values[i, 0]))
+        ib = int(np.searchsorted(vb, result.values[i, 1]))
+        if result.status[i] == "completed":
+            grid[ib, ia] = result.metrics[loop][metric][i]
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    ax.set_facecolor("0.75")
+    mesh = ax.pcolormesh(va, vb, np.ma.masked_invalid(grid), shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=f"{loop} {metric}")
+    ax.set_xlabel(a)
+    ax.set_ylabel(b)
+    ax.set_title(f"{result.study.name}: {loop} {metric} (grey: failed or not settled)",
+                 fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -42,7 +42,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from .controllers.cascade import LOOPS, THESIS_TABLE_5_1, Z_SIGN_NOTE, CascadeGains, thesis_gains
 from .controllers.pid import ANTI_WINDUP, METHODS, PIDGains
 from .frames import frame_signs
-from .sim import ReferenceSchedule, SimConfig, SimResult, simulate_loop
+from .sim import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
 from .units import UnitError
 from .vehicle import Vehicle, VehicleError
 
@@ -175,6 +175,71 @@ class ReferencesModel(_Strict):
         return v
 
 
+_GROUPS = {"position": (0, 2, 4), "velocity": (1, 3, 5), "angles": (6, 8, 10),
+           "rates": (7, 9, 11)}
+
+
+def _per_state(table: dict[str, float], field: str) -> tuple[float, ...]:
+    """A per-state table (state names or groups) as 12 numbers in the thesis order."""
+    from .frames import STATE_NAMES
+
+    out = [0.0] * 12
+    for key, value in table.items():
+        if key in _GROUPS:
+            for i in _GROUPS[key]:
+                out[i] = float(value)
+        elif key in STATE_NAMES:
+            out[STATE_NAMES.index(key)] = float(value)
+        else:
+            raise ValueError(
+                f"{field}: unknown state {key!r}; use state names ({', '.join(STATE_NAMES)}) "
+                f"or groups ({', '.join(_GROUPS)})"
+            )
+    return tuple(out)
+
+
+class DisturbancesModel(_Strict):
+    """``[disturbances]``: gusts, turbulence, sensor noise and bias, delay, payload."""
+
+    force_steps: list[tuple[float, float, float, float]] = []
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence_std: float = Field(0.0, ge=0)
+    turbulence_tau: float = Field(1.0, gt=0)
+    sensor_noise: dict[str, float] = {}
+    sensor_bias: dict[str, float] = {}
+    control_delay: int = Field(0, ge=0)
+    payload_time: float = math.inf
+    payload_mass: float = 0.0
+    seed: int = Field(0, ge=0)
+
+    @field_validator("sensor_noise", "sensor_bias")
+    @classmethod
+    def _states(cls, v: dict[str, float], info: Any) -> dict[str, float]:
+        _per_state(v, info.field_name)
+        if info.field_name == "sensor_noise" and any(x < 0 for x in v.values()):
+            raise ValueError("noise standard deviations must be >= 0")
+        return v
+
+    def build(self) -> Disturbances:
+        """The :class:`~quadlab.sim.Disturbances` this table describes.
+
+        ``wind`` is a constant force (N, world frame) from t = 0, added to every force
+        step.
+        """
+        wx, wy, wz = self.wind
+        steps = [(t, fx + wx, fy + wy, fz + wz) for t, fx, fy, fz in self.force_steps]
+        if any(self.wind) and (not steps or steps[0][0] > 0):
+            steps.insert(0, (0.0, wx, wy, wz))
+        return Disturbances(
+            force_steps=tuple(steps), turbulence_std=self.turbulence_std,
+            turbulence_tau=self.turbulence_tau,
+            sensor_noise_std=_per_state(self.sensor_noise, "sensor_noise"),
+            sensor_bias=_per_state(self.sensor_bias, "sensor_bias"),
+            control_delay=self.control_delay, payload_time=self.payload_time,
+            payload_mass=self.payload_mass, seed=self.seed,
+        )  # fmt: skip
+
+
 class ExperimentModel(_Strict):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
@@ -188,6 +253,7 @@ class ExperimentModel(_Strict):
     controller: ControllerModel = ControllerModel()
     initial: InitialModel = InitialModel()
     references: ReferencesModel = ReferencesModel()
+    disturbances: DisturbancesModel = DisturbancesModel()
 
     @field_validator("frame", mode="before")
     @classmethod
@@ -225,6 +291,7 @@ class Scenario:
     notes: tuple[str, ...] = ()
     source: str = ""
     description: str = ""
+    disturbances: Disturbances = field(default_factory=Disturbances)
     extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
 
@@ -233,6 +300,7 @@ def simulate(scenario: Scenario) -> SimResult:
     result = simulate_loop(
         scenario.vehicle, scenario.controller, scenario.references, frame=scenario.frame,
         config=scenario.config, x0=scenario.x0, name=scenario.name,
+        disturbances=scenario.disturbances,
     )  # fmt: skip
     result.notes.extend(scenario.notes)
     return result
@@ -274,16 +342,16 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _allowed_keys(loc: tuple[Any, ...]) -> list[str] | None:
+def _allowed_keys(loc: tuple[Any, ...], root: type[BaseModel] | None = None) -> list[str] | None:
     """Field names allowed at a location of the schema, for 'unknown key' errors."""
-    model: type[BaseModel] = ExperimentModel
+    model: type[BaseModel] = root or ExperimentModel
     parts = list(loc[:-1])
     i = 0
     while i < len(parts):
         part = parts[i]
         if part not in model.model_fields:
             return None
-        if part == "gains":  # a table of loops, each a LoopGainsModel
+        if part == "gains" and model is ControllerModel:  # loops -> LoopGainsModel
             if i + 1 >= len(parts):
                 return list(LOOPS)
             model, i = LoopGainsModel, i + 2
@@ -295,13 +363,14 @@ def _allowed_keys(loc: tuple[Any, ...]) -> list[str] | None:
     return list(model.model_fields)
 
 
-def _format_errors(exc: ValidationError, where: str) -> str:
+def _format_errors(exc: ValidationError, where: str,
+                   root: type[BaseModel] | None = None) -> str:
     lines = []
     for err in exc.errors():
         loc = tuple(err["loc"])
         path = ".".join(str(p) for p in loc) or "(top level)"
         if err["type"] == "extra_forbidden":
-            allowed = _allowed_keys(loc)
+            allowed = _allowed_keys(loc, root)
             msg = f"unknown key '{loc[-1]}'"
             if allowed:
                 msg += f"; allowed keys here: {', '.join(allowed)}"
@@ -407,8 +476,12 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
                          f"({seq[-1][0]:g} s > {model.duration:g} s)")
     initial_ref = (x0[0], x0[2], x0[4], x0[6], x0[8], x0[10])
     references = ReferenceSchedule(initial=initial_ref, steps=steps)
+    try:
+        dist = model.disturbances.build()
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: field 'disturbances': {exc}") from None
     return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
-                    source, model.description)
+                    source, model.description, dist)
 
 
 def _gain_dict(g: PIDGains) -> dict[str, Any]:

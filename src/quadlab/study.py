@@ -1,0 +1,591 @@
+"""Monte Carlo robustness studies and parameter sweeps over batches of simulations.
+
+A study file (TOML, validated) names a base scenario and what varies::
+
+    [study]
+    scenario = "thesis"          # a scenario file (relative to this file) or a built-in
+    experiment = "z-step"        # which experiment of it (default: the first)
+    samples = 1000               # Monte Carlo members
+    seed = 1                     # same seed, same numbers
+
+    [parameters]                 # Monte Carlo: one distribution per parameter
+    m = { dist = "uniform", rel = 0.2 }                 # nominal * (1 +- 0.2)
+    Ixx = { dist = "normal", rel_std = 0.1 }            # nominal * (1 + 0.1 N(0, 1))
+    "gains.z.kp" = { dist = "lognormal", rel_std = 0.2 }
+    motor_tau = { dist = "uniform", low = 0.0, high = 0.05, bounds = [0.0, 0.1] }
+
+    [sweep]                      # sweeps: a grid (Cartesian product)
+    m = { start = 1.0, stop = 1.6, num = 7 }
+    "gains.roll.kp" = [4.0, 6.0, 8.0]
+
+    [disturbances]               # applied to every member (the scenario's table format)
+    turbulence_std = 0.3
+
+Parameters are vehicle fields (``m``, ``Ixx``, ``b``, ``w_max``, ``motor_tau``...),
+loop gains ``gains.LOOP.kp|ki|kd`` and disturbances ``disturbances.wind_x|wind_y|
+wind_z|turbulence_std|turbulence_tau|payload_mass|payload_time|control_delay``.
+Distributions: ``normal`` (``mean``/``std`` or ``rel_std`` of the nominal),
+``uniform`` (``low``/``high`` or ``rel``), ``lognormal`` (median the nominal or
+``median``, log-standard deviation ``rel_std``); ``bounds = [lo, hi]`` clips. The
+controller keeps the nominal vehicle as its model, so a varied mass is a real
+mismatch. A member whose parameters are not physical (a negative mass, an inertia
+that violates the triangle inequality) is recorded as ``invalid`` with the reason;
+a member that diverges is recorded as such; neither stops the study.
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .batch import LOOP_NAMES, STATUS_NAMES, BatchMember, simulate_batch
+from .metrics import METRIC_NAMES
+from .scenario import DisturbancesModel, Scenario, ScenarioError, _format_errors, load_scenarios
+from .vehicle import VehicleError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["Study", "StudyError", "StudyResult", "load_study", "run_study", "PARAMETER_HELP"]
+
+PARAMETER_HELP = (
+    "vehicle fields (m, l, Ixx, Iyy, Izz, b, d, w_min, w_max, motor_tau, g), gains.LOOP.kp|ki|kd "
+    "(LOOP in z, roll, pitch, yaw, x, y), disturbances.wind_x|wind_y|wind_z|turbulence_std|"
+    "turbulence_tau|payload_mass|payload_time|control_delay"
+)
+_VEHICLE_FIELDS = ("m", "l", "Ixx", "Iyy", "Izz", "b", "d", "Jr", "w_min", "w_max", "motor_tau",
+                   "g")
+_DIST_FIELDS = ("wind_x", "wind_y", "wind_z", "turbulence_std", "turbulence_tau",
+                "payload_mass", "payload_time", "control_delay")
+
+
+class StudyError(ValueError):
+    """An invalid study file; the message names the file and the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Distribution(_Strict):
+    """One parameter's distribution."""
+
+    dist: Literal["normal", "uniform", "lognormal"]
+    mean: float | None = None
+    std: float | None = Field(None, ge=0)
+    rel_std: float | None = Field(None, ge=0)
+    low: float | None = None
+    high: float | None = None
+    rel: float | None = Field(None, ge=0)
+    median: float | None = Field(None, gt=0)
+    bounds: tuple[float, float] | None = None
+
+    @model_validator(mode="after")
+    def _complete(self) -> Distribution:
+        if self.dist == "normal" and self.std is None and self.rel_std is None:
+            raise ValueError("a normal distribution needs 'std' or 'rel_std'")
+        if self.dist == "uniform":
+            if self.rel is None and (self.low is None or self.high is None):
+                raise ValueError("a uniform distribution needs 'low' and 'high', or 'rel'")
+            if self.low is not None and self.high is not None and not self.low < self.high:
+                raise ValueError(f"uniform needs low < high, got {self.low} and {self.high}")
+        if self.dist == "lognormal" and self.rel_std is None:
+            raise ValueError("a lognormal distribution needs 'rel_std' (its log-standard "
+                             "deviation)")
+        if self.bounds is not None and not self.bounds[0] < self.bounds[1]:
+            raise ValueError(f"bounds must be [low, high] with low < high, got {self.bounds}")
+        return self
+
+    def sample(self, nominal: float, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` values (clipped to ``bounds``)."""
+        if self.dist == "normal":
+            mean = nominal if self.mean is None else self.mean
+            std = self.std if self.std is not None else self.rel_std * abs(nominal)
+            out = rng.normal(mean, std, n)
+        elif self.dist == "uniform":
+            if self.rel is not None:
+                lo, hi = nominal * (1 - self.rel), nominal * (1 + self.rel)
+                lo, hi = min(lo, hi), max(lo, hi)
+            else:
+                lo, hi = self.low, self.high
+            out = rng.uniform(lo, hi, n)
+        else:
+            med = nominal if self.median is None else self.median
+            out = med * np.exp(self.rel_std * rng.normal(0.0, 1.0, n))
+        if self.bounds is not None:
+            out = np.clip(out, *self.bounds)
+        return out
+
+
+class Grid(_Strict):
+    """A sweep axis given as ``start``, ``stop``, ``num`` (linear) or ``log = true``."""
+
+    start: float
+    stop: float
+    num: int = Field(ge=1)
+    log: bool = False
+
+    def values(self) -> np.ndarray:
+        """The grid values."""
+        if self.log:
+            if self.start <= 0 or self.stop <= 0:
+                raise ValueError("a log grid needs start and stop > 0")
+            return np.geomspace(self.start, self.stop, self.num)
+        return np.linspace(self.start, self.stop, self.num)
+
+
+class StudySection(_Strict):
+    """``[study]``."""
+
+    scenario: str = "thesis"
+    experiment: str | None = None
+    samples: int = Field(1000, ge=1, le=10_000_000)
+    seed: int = Field(0, ge=0)
+    chunk: int = Field(2000, ge=1)
+
+
+class StudyModel(_Strict):
+    """The whole study file."""
+
+    study: StudySection = StudySection()
+    parameters: dict[str, Distribution] = {}
+    sweep: dict[str, Grid | list[float]] = {}
+    disturbances: DisturbancesModel | None = None
+
+
+@dataclass(frozen=True)
+class Study:
+    """A validated study: the base scenario and what varies."""
+
+    name: str
+    base: Scenario
+    samples: int
+    seed: int
+    parameters: dict[str, Distribution]
+    sweep: dict[str, np.ndarray]
+    chunk: int = 2000
+    source: str = ""
+
+
+def _check_parameter(name: str, where: str, base: Scenario) -> None:
+    if name in _VEHICLE_FIELDS:
+        return
+    parts = name.split(".")
+    if len(parts) == 3 and parts[0] == "gains" and parts[2] in ("kp", "ki", "kd"):
+        if parts[1] not in base.controller.loops:
+            raise StudyError(f"{where}: parameter '{name}': loop '{parts[1]}' is not active in "
+                             f"the base experiment (active: {', '.join(base.controller.loops)})")
+        return
+    if len(parts) == 2 and parts[0] == "disturbances" and parts[1] in _DIST_FIELDS:
+        return
+    raise StudyError(f"{where}: unknown parameter '{name}'; parameters are {PARAMETER_HELP}")
+
+
+def load_study(path: str | Path) -> Study:
+    """Read and validate a study file.
+
+    Raises
+    ------
+    StudyError
+        For a missing file, invalid TOML, an unknown key or parameter, or a bad value.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise StudyError(f"study file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        model = StudyModel.model_validate(data)
+    except ValidationError as exc:
+        raise StudyError(_format_errors(exc, str(path), StudyModel)) from None
+    src = model.study.scenario
+    candidate = path.parent / src
+    try:
+        scenarios = load_scenarios(candidate if candidate.exists() else src)
+    except ScenarioError as exc:
+        raise StudyError(f"{path}: field 'study.scenario': {exc}") from None
+    if model.study.experiment is None:
+        base = scenarios[0]
+    else:
+        named = [s for s in scenarios if s.name == model.study.experiment]
+        if not named:
+            raise StudyError(f"{path}: field 'study.experiment': no experiment "
+                             f"'{model.study.experiment}'; experiments: "
+                             f"{', '.join(s.name for s in scenarios)}")
+        base = named[0]
+    if model.disturbances is not None:
+        try:
+            base = replace(base, disturbances=model.disturbances.build())
+        except ValueError as exc:
+            raise StudyError(f"{path}: field 'disturbances': {exc}") from None
+    for name in list(model.parameters) + list(model.sweep):
+        _check_parameter(name, str(path), base)
+    sweep = {}
+    for name, axis in model.sweep.items():
+        try:
+            values = axis.values() if isinstance(axis, Grid) else np.asarray(axis, dtype=float)
+        except ValueError as exc:
+            raise StudyError(f"{path}: field 'sweep.{name}': {exc}") from None
+        if values.size == 0 or not np.all(np.isfinite(values)):
+            raise StudyError(f"{path}: field 'sweep.{name}': needs finite values")
+        sweep[name] = values
+    return Study(path.stem, base, model.study.samples, model.study.seed, dict(model.parameters),
+                 sweep, model.study.chunk, str(path))
+
+
+# ------------------------------------------------------------------ members
+def _apply(base: Scenario, values: dict[str, float], seed: int) -> BatchMember:
+    """The member for one set of parameter values (raises VehicleError/ValueError)."""
+    vehicle_changes = {k: float(v) for k, v in values.items() if k in _VEHICLE_FIELDS}
+    vehicle = base.vehicle.replace(**vehicle_changes) if vehicle_changes else base.vehicle
+    gains = base.controller
+    for key, v in values.items():
+        if key.startswith("gains."):
+            _, loop, which = key.split(".")
+            g = gains.loop(loop)
+            kp, ki, kd = g.kp, g.ki, g.kd
+            kp, ki, kd = (float(v) if which == "kp" else kp, float(v) if which == "ki" else ki,
+                          float(v) if which == "kd" else kd)
+            gains = gains.replace(**{loop: g.with_gains(kp, ki, kd)})
+    dist = base.disturbances
+    dchanges: dict[str, Any] = {}
+    wind = [0.0, 0.0, 0.0]
+    for key, v in values.items():
+        if key.startswith("disturbances."):
+            f = key.split(".")[1]
+            if f.startswith("wind_"):
+                wind["xyz".index(f[-1])] = float(v)
+            elif f == "control_delay":
+                if abs(v - round(v)) > 1e-9 or v < 0:
+                    raise ValueError(f"control_delay must be a whole number >= 0, got {v}")
+                dchanges[f] = int(round(v))
+            else:
+                dchanges[f] = float(v)
+    if any(wind):
+        steps = [(t, fx + wind[0], fy + wind[1], fz + wind[2]) for t, fx, fy, fz in
+                 dist.force_steps]
+        if not steps or steps[0][0] > 0:
+            steps.insert(0, (0.0, *wind))
+        dchanges["force_steps"] = tuple(steps)
+    dchanges["seed"] = seed
+    dist = replace(dist, **dchanges)
+    return BatchMember(vehicle, gains, base.references, base.x0, dist,
+                       controller_vehicle=base.vehicle)
+
+
+def _member_values(study: Study, kind: str) -> tuple[list[str], np.ndarray]:
+    """Parameter names and their values per member (rows)."""
+    if kind == "montecarlo":
+        names = sorted(study.parameters)
+        rng = np.random.default_rng(study.seed)
+        cols = []
+        for name in names:
+            nominal = _nominal(study.base, name)
+            cols.append(study.parameters[name].sample(nominal, study.samples, rng))
+        values = np.column_stack(cols) if cols else np.zeros((study.samples, 0))
+        return names, values
+    names = list(study.sweep)
+    if not names:
+        raise StudyError(f"{study.source}: a sweep needs a [sweep] table")
+    grid = list(itertools.product(*(study.sweep[n] for n in names)))
+    return names, np.array(grid, dtype=float)
+
+
+def _nominal(base: Scenario, name: str) -> float:
+    if name in _VEHICLE_FIELDS:
+        return float(getattr(base.vehicle, name))
+    parts = name.split(".")
+    if parts[0] == "gains":
+        return float(getattr(base.controller.loop(parts[1]), parts[2]))
+    d = base.disturbances
+    f = parts[1]
+    if f.startswith("wind_"):
+        return 0.0
+    return float(getattr(d, f))
+
+
+# ------------------------------------------------------------------ running
+def _run_chunk(members: list[BatchMember], frame: str, config: Any) -> dict[str, Any]:
+    """Simulate one chunk (also what a Dask worker runs); returns plain arrays."""
+    res = simulate_batch(members, frame=frame, config=config)
+    return {"status": res.status, "t_end": res.t_end, "sat": res.saturation_fraction,
+            "peak": res.peak_commands, "xf": res.final_state, "metrics": res.metrics}
+
+
+@dataclass
+class StudyResult:
+    """Per-member results of a study, with the parameters that produced them."""
+
+    study: Study
+    kind: str
+    names: list[str]
+    values: np.ndarray
+    status: list[str]
+    messages: list[str]
+    t_end: np.ndarray
+    saturation_fraction: np.ndarray
+    peak_commands: np.ndarray
+    final_state: np.ndarray
+    metrics: dict[str, dict[str, np.ndarray]]
+    seconds: float
+    executor: str = "in-process"
+    stepped_loops: list[str] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        """Number of members."""
+        return len(self.status)
+
+    def success_rate(self) -> float:
+        """Fraction of members that completed."""
+        return float(np.mean([s == "completed" for s in self.status])) if self.n else 0.0
+
+    def columns(self) -> dict[str, Any]:
+        """Flat columns: member, parameters, status, message, metrics of every loop."""
+        cols: dict[str, Any] = {"member": np.arange(self.n)}
+        for j, name in enumerate(self.names):
+            cols[name] = self.values[:, j]
+        cols["status"] = np.array(self.status)
+        cols["message"] = np.array(self.messages)
+        cols["t_end"] = self.t_end
+        cols["saturation_fraction"] = self.saturation_fraction
+        for j, u in enumerate(("U1", "U2", "U3", "U4")):
+            cols[f"peak_{u}"] = self.peak_commands[:, j]
+        for loop in LOOP_NAMES:
+            for m in METRIC_NAMES:
+                cols[f"{loop}.{m}"] = self.metrics[loop][m]
+        return cols
+
+    def write_table(self, folder: Path) -> list[Path]:
+        """Write ``members.csv`` (and ``members.parquet`` if pandas and pyarrow are there)."""
+        cols = self.columns()
+        names = list(cols)
+        path = folder / "members.csv"
+        with path.open("w", encoding="utf-8") as fh:
+            fh.write(",".join(names) + "\n")
+            for i in range(self.n):
+                row = []
+                for nm in names:
+                    v = cols[nm][i]
+                    if isinstance(v, (str, np.str_)):
+                        row.append('"' + str(v).replace('"', "'") + '"')
+                    else:
+                        row.append(f"{float(v):.10g}")
+                fh.write(",".join(row) + "\n")
+        out = [path]
+        try:
+            import pandas as pd
+
+            pd.DataFrame(cols).to_parquet(folder / "members.parquet")
+            out.append(folder / "members.parquet")
+        except Exception:  # noqa: BLE001 - parquet is optional (needs pyarrow)
+            pass
+        return out
+
+    def summary(self, worst: int = 5) -> dict[str, Any]:
+        """Success rate, percentiles of the main metrics per stepped loop, worst cases."""
+        ok = np.array([s == "completed" for s in self.status])
+        out: dict[str, Any] = {"members": self.n, "completed": int(ok.sum()),
+                               "success_rate": self.success_rate(), "seconds": self.seconds,
+                               "executor": self.executor, "loops": {}, "worst": []}
+        counts: dict[str, int] = {}
+        for s in self.status:
+            counts[s] = counts.get(s, 0) + 1
+        out["status_counts"] = counts
+        for loop in self.stepped_loops:
+            d = {}
+            for m in ("overshoot_pct", "settling_time_2pct", "itae"):
+                v = self.metrics[loop][m][ok]
+                fin = v[np.isfinite(v)]
+                d[m] = {"p5": _pct(fin, 5), "median": _pct(fin, 50), "p95": _pct(fin, 95),
+                        "max": float(fin.max()) if fin.size else None,
+                        "not_settled": int(np.sum(~np.isfinite(v))) if m.startswith("settl")
+                        else None}
+            out["loops"][loop] = d
+        key = self.stepped_loops[0] if self.stepped_loops else None
+        out["worst_by"] = f"{key}.itae" if key else None
+        if key:
+            score = np.where(ok, self.metrics[key]["itae"], -np.inf)
+            score = np.where(np.isnan(score), -np.inf, score)
+            for i in np.argsort(-score, kind="stable")[:worst]:
+                if not np.isfinite(score[i]):
+                    break
+                out["worst"].append(self._case(int(i), float(score[i])))
+        out["failures"] = [self._case(i) for i in range(self.n) if not ok[i]][:worst]
+        return out
+
+    def _case(self, i: int, itae: float | None = None) -> dict[str, Any]:
+        case = {"member": i, "status": self.status[i], "message": self.messages[i],
+                "parameters": {n: float(self.values[i, j]) for j, n in enumerate(self.names)}}
+        if itae is not None:
+            case["itae"] = itae
+        return case
+
+    def envelope(self, k: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+        """Time series of the first ``k`` completed members' main stepped loop, re-run at
+        the control rate: ``(t, responses (k x n), reference, loop)``.
+        """
+        loop = self.stepped_loops[0] if self.stepped_loops else "z"
+        col = {"x": 0, "y": 2, "z": 4, "roll": 6, "pitch": 8, "yaw": 10}[loop]
+        rcol = {"x": 0, "y": 1, "z": 2, "roll": 3, "pitch": 4, "yaw": 5}[loop]
+        names, values = self.names, self.values
+        seeds = np.random.default_rng(self.study.seed + 1).integers(0, 2**62, self.n)
+        members = []
+        for i in range(self.n):
+            if self.status[i] != "completed":
+                continue
+            members.append(_apply(self.study.base, dict(zip(names, values[i])), int(seeds[i])))
+            if len(members) >= k:
+                break
+        if not members:
+            raise ValueError("no completed member to draw")
+        cfg = self.study.base.config
+        res = simulate_batch(members, frame=self.study.base.frame, config=cfg, record="full",
+                             record_every=cfg.n_sub)
+        rec = res.records
+        return rec[0, :, 0], rec[:, :, 1 + col], rec[0, :, 29 + rcol], loop
+
+
+def _pct(v: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(v, q)) if v.size else None
+
+
+def run_study(
+    study: Study,
+    kind: str = "montecarlo",
+    *,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> StudyResult:
+    """Run a Monte Carlo study or a sweep.
+
+    Parameters
+    ----------
+    study : Study
+    kind : {"montecarlo", "sweep"}
+    scheduler : str, optional
+        None for in-process (all cores via numba), ``"local"`` for a Dask LocalCluster
+        started here, or a Dask scheduler address ``tcp://HOST:PORT`` (needs
+        ``pip install quadlab[distributed]``).
+    progress : callable, optional
+        ``progress(done, total)`` after each chunk.
+    """
+    if kind not in ("montecarlo", "sweep"):
+        raise ValueError(f"kind must be 'montecarlo' or 'sweep', got {kind!r}")
+    t0 = time.perf_counter()
+    names, values = _member_values(study, kind)
+    n = values.shape[0]
+    seeds = np.random.default_rng(study.seed + 1).integers(0, 2**62, n)
+    status = ["invalid"] * n
+    messages = [""] * n
+    members: list[BatchMember] = []
+    index: list[int] = []
+    for i in range(n):
+        try:
+            mb = _apply(study.base, dict(zip(names, values[i])), int(seeds[i]))
+        except (VehicleError, ValueError) as exc:
+            messages[i] = str(exc)
+            continue
+        members.append(mb)
+        index.append(i)
+    t_end = np.full(n, np.nan)
+    sat = np.full(n, np.nan)
+    peak = np.full((n, 4), np.nan)
+    xf = np.full((n, 12), np.nan)
+    metrics = {loop: {m: np.full(n, np.nan) for m in METRIC_NAMES} for loop in LOOP_NAMES}
+    chunks = [list(range(s, min(s + study.chunk, len(members))))
+              for s in range(0, len(members), study.chunk)]
+    frame, config = study.base.frame, study.base.config
+    executor = "in-process"
+
+    def store(chunk: list[int], out: dict[str, Any]) -> None:
+        for j, m in enumerate(chunk):
+            i = index[m]
+            code = int(out["status"][j])
+            status[i] = STATUS_NAMES[code]
+            if code != 0:
+                messages[i] = f"stopped at t = {out['t_end'][j]:.4g} s ({status[i]})"
+            t_end[i] = out["t_end"][j]
+            sat[i] = out["sat"][j]
+            peak[i] = out["peak"][j]
+            xf[i] = out["xf"][j]
+            for loop in LOOP_NAMES:
+                for mname in METRIC_NAMES:
+                    metrics[loop][mname][i] = out["metrics"][loop][mname][j]
+
+    done = 0
+    if scheduler is None:
+        for chunk in chunks:
+            store(chunk, _run_chunk([members[m] for m in chunk], frame, config))
+            done += len(chunk)
+            if progress:
+                progress(done, len(members))
+    else:
+        executor = _run_dask(scheduler, chunks, members, frame, config, store, progress)
+    res = StudyResult(study, kind, names, values, status, messages, t_end, sat, peak, xf,
+                      metrics, time.perf_counter() - t0, executor)
+    res.stepped_loops = _stepped(study.base)
+    return res
+
+
+def _stepped(base: Scenario) -> list[str]:
+    chans = {"x": "x", "y": "y", "z": "z", "roll": "phi", "pitch": "theta", "yaw": "psi"}
+    cols = {"x": 0, "y": 2, "z": 4, "roll": 6, "pitch": 8, "yaw": 10}
+    out = []
+    for loop, ch in chans.items():
+        steps = base.references.steps.get(ch)
+        if steps and any(v != base.x0[cols[loop]] for _, v in steps):
+            if loop in ("roll", "pitch") and "x" in base.controller.loops:
+                continue
+            out.append(loop)
+    return out
+
+
+def _run_dask(scheduler, chunks, members, frame, config, store, progress) -> str:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise StudyError("a Dask scheduler needs the distributed extra: "
+                         "pip install 'quadlab[distributed]'") from None
+    cluster = None
+    if scheduler == "local":
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+        label = "dask LocalCluster (2 workers)"
+    elif isinstance(scheduler, str) and scheduler.startswith("tcp://"):
+        client = Client(scheduler, timeout=30)
+        label = f"dask {scheduler}"
+    else:
+        client = Client(scheduler)  # an existing cluster object (tests)
+        label = "dask cluster"
+    try:
+        futures = {client.submit(_run_chunk, [members[m] for m in chunk], frame, config,
+                                 pure=False): chunk for chunk in chunks}
+        done = 0
+        for fut in as_completed(futures):
+            chunk = futures[fut]
+            store(chunk, fut.result())
+            done += len(chunk)
+            if progress:
+                progress(done, len(members))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return label
+
+
+__all__ += ["Distribution", "Grid"]
