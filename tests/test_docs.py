@@ -35,6 +35,18 @@ def test_readme_python_examples_run(capsys):
     assert "x/U3" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("name", ["batch.md"])
+def test_docs_python_examples_run(name, capsys):
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / name
+    blocks = _python_blocks(path)
+    assert blocks
+    for code in blocks:
+        exec(compile(code, str(path), "exec"), {})
+    assert capsys.readouterr().out
+
+
 def test_simulation_benchmark_runs(capsys):
     """The benchmark script keeps working (its numbers are not asserted: no timed tests)."""
     import importlib.util
