@@ -47,7 +47,7 @@ E_TURB_STD, E_TURB_TAU, E_PAY_T, E_PAY_DM, E_DELAY, E_SENSOR = range(6)
 N_ENV = 6
 
 # streaming metrics: state per loop, and the output per loop
-N_MS = 24
+N_MS = 30
 METRIC_FIELDS = ("rise_time", "overshoot_pct", "settling_time_2pct", "settling_time_5pct",
                  "dead_time", "peak_time", "steady_state_error", "iae", "ise", "itae")
 N_MET = 10
@@ -178,7 +178,8 @@ def _check(x, bounds):
 # ----------------------------------------------------------------- streaming metrics
 # state layout per loop
 (_A, _K0, _REF, _INI, _DEL, _PE, _PE2, _PTE, _IAE, _ISE, _ITAE, _PS, _PTAU, _T10, _T50, _T90,
- _MAXS, _TMAX, _LOTAU, _LODEV, _AFTAU, _AFDEV, _LASTOUT, _LASTE) = range(24)
+ _MAXS, _TMAX, _LOTAU, _LODEV, _AFTAU, _AFDEV, _LASTOUT, _LASTE,
+ _LOTAU5, _LODEV5, _AFTAU5, _AFDEV5, _LASTOUT5, _IDEL) = range(30)
 
 
 @njit(cache=True, error_model="numpy")
@@ -196,6 +197,8 @@ def metrics_init(MS, k0, ref):
         MS[c, _MAXS] = -np.inf
         MS[c, _LOTAU] = np.nan
         MS[c, _AFTAU] = np.nan
+        MS[c, _LOTAU5] = np.nan
+        MS[c, _AFTAU5] = np.nan
 
 
 @njit(cache=True, error_model="numpy")
@@ -226,6 +229,7 @@ def metrics_update(MS, k, dt, x):
         if k == k0:
             MS[c, _INI] = y
             MS[c, _DEL] = ref - y
+            MS[c, _IDEL] = 1.0 / (ref - y) if ref != y else 0.0
         e = ref - y
         ae = abs(e)
         if k > k0:
@@ -239,7 +243,7 @@ def metrics_update(MS, k, dt, x):
         MS[c, _LASTE] = e
         delta = MS[c, _DEL]
         if delta != 0.0:
-            s = (y - MS[c, _INI]) / delta
+            s = (y - MS[c, _INI]) * MS[c, _IDEL]
             _crossing(MS, c, s, tau, 0.1, _T10)
             _crossing(MS, c, s, tau, 0.5, _T50)
             _crossing(MS, c, s, tau, 0.9, _T90)
@@ -247,7 +251,7 @@ def metrics_update(MS, k, dt, x):
                 MS[c, _MAXS] = s
                 MS[c, _TMAX] = tau
             dev = abs(s - 1.0)
-            # settling bookkeeping for the 2 % band (5 % uses the same samples: see below)
+            # settling: the last exit from the 2 % and 5 % bands, and the sample after it
             if MS[c, _LASTOUT] == 1.0:
                 MS[c, _AFTAU] = tau
                 MS[c, _AFDEV] = dev
@@ -256,12 +260,20 @@ def metrics_update(MS, k, dt, x):
                 MS[c, _LOTAU] = tau
                 MS[c, _LODEV] = dev
                 MS[c, _LASTOUT] = 1.0
+            if MS[c, _LASTOUT5] == 1.0:
+                MS[c, _AFTAU5] = tau
+                MS[c, _AFDEV5] = dev
+            MS[c, _LASTOUT5] = 0.0
+            if dev > 0.05:
+                MS[c, _LOTAU5] = tau
+                MS[c, _LODEV5] = dev
+                MS[c, _LASTOUT5] = 1.0
             MS[c, _PS] = s
         MS[c, _PTAU] = tau
 
 
 @njit(cache=True, error_model="numpy")
-def metrics_final(MS, c, out, settle5):
+def metrics_final(MS, c, out):
     """The 10 metrics of loop ``c`` into ``out`` (NaN where undefined)."""
     nan = np.nan
     if MS[c, _A] == 0.0:
@@ -287,46 +299,16 @@ def metrics_final(MS, c, out, settle5):
         d0, d1 = MS[c, _LODEV], MS[c, _AFDEV]
         frac = (d0 - 0.02) / (d0 - d1) if d0 != d1 else 1.0
         out[2] = MS[c, _LOTAU] + frac * (MS[c, _AFTAU] - MS[c, _LOTAU])
-    out[3] = settle5[c]
+    if MS[c, _LASTOUT5] == 1.0:
+        out[3] = nan
+    elif math.isnan(MS[c, _LOTAU5]):
+        out[3] = 0.0
+    else:
+        d0, d1 = MS[c, _LODEV5], MS[c, _AFDEV5]
+        frac = (d0 - 0.05) / (d0 - d1) if d0 != d1 else 1.0
+        out[3] = MS[c, _LOTAU5] + frac * (MS[c, _AFTAU5] - MS[c, _LOTAU5])
     out[4] = MS[c, _T50]
     out[5] = MS[c, _TMAX]
-
-
-@njit(cache=True, error_model="numpy")
-def _settle5_update(S5, MS, k, dt, x):
-    """The 5 % band's last exit (kept apart from the 2 % one): S5[c] = [tau, dev, after
-    tau, after dev, last-out flag].
-    """
-    for c in range(6):
-        if MS[c, _A] == 0.0 or k < MS[c, _K0] or MS[c, _DEL] == 0.0:
-            continue
-        y = x[LOOP_COLS[c][0]]
-        k0 = int(MS[c, _K0])
-        tau = k * dt - k0 * dt
-        dev = abs((y - MS[c, _INI]) / MS[c, _DEL] - 1.0)
-        if S5[c, 4] == 1.0:
-            S5[c, 2] = tau
-            S5[c, 3] = dev
-        S5[c, 4] = 0.0
-        if dev > 0.05:
-            S5[c, 0] = tau
-            S5[c, 1] = dev
-            S5[c, 4] = 1.0
-
-
-@njit(cache=True, error_model="numpy")
-def _settle5_final(S5, MS, out5):
-    for c in range(6):
-        if MS[c, _A] == 0.0 or MS[c, _DEL] == 0.0:
-            out5[c] = np.nan
-        elif S5[c, 4] == 1.0:
-            out5[c] = np.nan
-        elif math.isnan(S5[c, 0]):
-            out5[c] = 0.0
-        else:
-            d0, d1 = S5[c, 1], S5[c, 3]
-            frac = (d0 - 0.05) / (d0 - d1) if d0 != d1 else 1.0
-            out5[c] = S5[c, 0] + frac * (S5[c, 2] - S5[c, 0])
 
 
 # ----------------------------------------------------------------- the member loop
@@ -346,12 +328,12 @@ def _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
-                 k0, REC, record, MS, S5, stats, bounds, u_app, scratch, fext, rec_every=1):
+                 k0, REC, record, MS, stats, bounds, u_app, scratch, fext, rec_every=1):
     """Integrate ``n_sub`` physics steps from step index ``k0``.
 
     Every ``rec_every``-th step is recorded in ``REC`` (row ``k // rec_every``, if
     ``record``), and each step is folded into the streaming
-    metrics ``MS``/``S5`` (if ``MS`` has rows); ``stats`` accumulates saturated steps
+    metrics ``MS`` (if it has rows); ``stats`` accumulates saturated steps
     and peak |U|. Returns ``(status, k)`` with ``k`` the last valid step index.
     """
     decay = 0.0
@@ -380,7 +362,6 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
                     w_state if rotors else w_cmd, sat, ref6)
         if do_metrics:
             metrics_update(MS, k, dt, x)
-            _settle5_update(S5, MS, k, dt, x)
         stats[0] += any_sat
         if integrate_step(x, u_app, p, dt, method, model, fext) < 1e-3:
             return GIMBAL, k
@@ -458,11 +439,8 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
     peak = np.zeros(4)
     do_summary = summary.shape[0] > 0
     MS = np.zeros((6 if do_summary else 0, N_MS))
-    S5 = np.full((6 if do_summary else 0, 5), np.nan)
     if do_summary:
         metrics_init(MS, k0m, refm)
-        for c in range(6):
-            S5[c, 4] = 0.0
     rng = np.zeros(1, dtype=np.uint64)
     rng_seed(rng, seed)
     delay = int(env[E_DELAY])
@@ -518,7 +496,7 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
                 peak[j] = abs(u_cmd[j])
         rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
         status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state,
-                                 ref6, sat, i * n_sub, REC, record, MS, S5, stats, bounds,
+                                 ref6, sat, i * n_sub, REC, record, MS, stats, bounds,
                                  u_app, scratch, fext, rec_every)
         if status != OK:
             break
@@ -529,7 +507,6 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
                     w_state if act[0] == 1.0 else w_cmd, sat, ref6)
         if do_summary:
             metrics_update(MS, k, dt, x)
-            _settle5_update(S5, MS, k, dt, x)
     if do_summary:
         summary[S_STATUS] = status
         summary[S_TEND] = k * dt
@@ -538,11 +515,9 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
             summary[S_PEAK + j] = peak[j]
         for j in range(12):
             summary[S_XF + j] = x[j]
-        out5 = np.zeros(6)
-        _settle5_final(S5, MS, out5)
         row = np.zeros(N_MET)
         for c in range(6):
-            metrics_final(MS, c, row, out5)
+            metrics_final(MS, c, row)
             for j in range(N_MET):
                 summary[S_MET + c * N_MET + j] = row[j]
     return status, k
@@ -584,8 +559,8 @@ def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, 
         u_cmd[i] = u_new[i]
     rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
     return run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6,
-                        sat, k0, REC, True, np.zeros((0, N_MS)), np.zeros((0, 5)), np.zeros(1),
-                        bounds, u_app, scratch, fext)
+                        sat, k0, REC, True, np.zeros((0, N_MS)), np.zeros(1), bounds, u_app,
+                        scratch, fext)
 
 
 @njit(cache=True, error_model="numpy")
