@@ -23,7 +23,6 @@ two loops get NaN in the summaries when the position loop is on.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,16 +34,24 @@ from . import core
 from .controllers.cascade import LOOPS, CascadeGains
 from .frames import check_frame
 from .metrics import METRIC_NAMES
-from .mixer import mixing_matrix
-from .model import N_PARAMS, vehicle_params
-from .sim import INTEGRATORS, Disturbances, ReferenceSchedule, SimConfig, SimResult, _finish
+from .model import N_PARAMS
+from .sim import (
+    INTEGRATORS,
+    MODELS,
+    Disturbances,
+    ReferenceSchedule,
+    SimConfig,
+    SimResult,
+    _finish,
+    initial_state,
+    plant_arrays,
+)
 from .vehicle import Vehicle
 
 __all__ = ["BatchMember", "BatchResult", "simulate_batch", "STATUS_NAMES", "LOOP_NAMES"]
 
 #: Loop names of the summaries, in order.
 LOOP_NAMES = LOOPS
-_MODELS = ("euler-lagrange", "newton-euler")
 #: Status code -> name as in :class:`quadlab.sim.SimStatus`.
 STATUS_NAMES = {core.OK: "completed", core.NAN: "nan", core.DIVERGED: "diverged",
                 core.OUT: "out of bounds", core.GIMBAL: "out of bounds"}
@@ -146,20 +153,9 @@ class BatchResult:
 
 
 def _member_arrays(mb: BatchMember, frame: str, config: SimConfig):
-    v = mb.vehicle
-    ctrl = mb.controller_vehicle or v
-    p = vehicle_params(v, frame)
-    M = mixing_matrix(v, frame)
-    Minv = np.linalg.inv(M)
-    tau = v.motor_tau if config.motor_tau is None else config.motor_tau
-    if config.actuators != "rotors":
-        tau = 0.0
-    act = np.array([1.0 if config.actuators == "rotors" else 0.0, v.w_min**2,
-                    v.w_max**2 if math.isfinite(v.w_max) else np.inf, tau])
-    w0 = np.sqrt(np.clip(Minv @ np.array([v.m * v.g, 0, 0, 0]), 0, None))
-    x0 = np.zeros(12) if mb.x0 is None else np.asarray(mb.x0, dtype=float)
-    if x0.shape != (12,) or not np.all(np.isfinite(x0)):
-        raise ValueError("member initial state must be 12 finite numbers")
+    ctrl = mb.controller_vehicle or mb.vehicle
+    p, M, Minv, act, w0 = plant_arrays(mb.vehicle, frame, config)
+    x0 = initial_state(mb.x0)
     cp, active, opts = mb.gains.param_arrays(ctrl.m, ctrl.g)
     return p, M, Minv, act, w0, x0, cp, active, opts
 
@@ -275,7 +271,7 @@ def simulate_batch(
     RECS = np.zeros((n, n_samples, core.N_COLS)) if full else np.zeros((1, 1, core.N_COLS))
     SUMMARY = np.zeros((n, core.N_SUMMARY))
     core.run_batch(X0, P, dt, n_sub, n_ctrl, INTEGRATORS.index(config.integrator),
-                   _MODELS.index(config.model), ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP,
+                   MODELS.index(config.model), ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP,
                    active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, full,
                    SUMMARY, record_every)
     metrics = {}

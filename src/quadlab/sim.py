@@ -56,7 +56,8 @@ __all__ = [
 INTEGRATORS = ("euler", "rk2", "rk4")
 #: Actuator models.
 ACTUATORS = ("ideal", "rotors")
-_MODELS = ("euler-lagrange", "newton-euler")
+#: Right-hand sides of the simulator, in the order of the compiled flag.
+MODELS = ("euler-lagrange", "newton-euler")
 
 _OK, _NAN, _DIVERGED, _OUT, _GIMBAL, _CTRL = core.OK, core.NAN, core.DIVERGED, core.OUT, \
     core.GIMBAL, core.CTRL
@@ -270,8 +271,8 @@ class SimConfig:
             raise ValueError(
                 f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}"
             )
-        if self.model not in _MODELS:
-            raise ValueError(f"model must be one of {', '.join(_MODELS)}, got {self.model!r}")
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.actuators not in ACTUATORS:
             raise ValueError(
                 f"actuators must be one of {', '.join(ACTUATORS)}, got {self.actuators!r}"
@@ -429,12 +430,14 @@ _MESSAGES = {
 }
 
 
-def _prepare(vehicle: Vehicle, frame: str, config: SimConfig, x0: Any):
-    frame = check_frame(frame)
+def plant_arrays(vehicle: Vehicle, frame: str, config: SimConfig
+                 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """The plant's arrays for the compiled loop: ``(p, M, Minv, act, w0)``.
+
+    ``p`` the model parameters, ``M`` the mixer (``U = M w^2``) and its inverse,
+    ``act = [rotors on, w_min^2, w_max^2, motor tau]`` and ``w0`` the hover rotor speeds.
+    """
     p = vehicle_params(vehicle, frame)
-    x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=float).copy()
-    if x0.shape != (12,) or not np.all(np.isfinite(x0)):
-        raise ValueError("initial state must be 12 finite numbers in the thesis order")
     M = mixing_matrix(vehicle, frame)
     Minv = np.linalg.inv(M)
     tau = vehicle.motor_tau if config.motor_tau is None else config.motor_tau
@@ -443,11 +446,26 @@ def _prepare(vehicle: Vehicle, frame: str, config: SimConfig, x0: Any):
     act = np.array([1.0 if config.actuators == "rotors" else 0.0, vehicle.w_min**2,
                     vehicle.w_max**2 if math.isfinite(vehicle.w_max) else np.inf, tau])
     w0 = np.sqrt(np.clip(Minv @ np.array([vehicle.m * vehicle.g, 0, 0, 0]), 0, None))
+    return p, M, Minv, act, w0
+
+
+def initial_state(x0: Any) -> NDArray[np.float64]:
+    """A checked copy of an initial state (zeros for None)."""
+    x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=float).copy()
+    if x0.shape != (12,) or not np.all(np.isfinite(x0)):
+        raise ValueError("initial state must be 12 finite numbers in the thesis order")
+    return x0
+
+
+def _prepare(vehicle: Vehicle, frame: str, config: SimConfig, x0: Any):
+    frame = check_frame(frame)
+    x0 = initial_state(x0)
+    p, M, Minv, act, w0 = plant_arrays(vehicle, frame, config)
     bounds = np.array([config.max_position, config.max_speed, config.max_rate])
     n = config.n_ctrl * config.n_sub + 1
     rec = np.zeros((n, N_COLS))
     method = INTEGRATORS.index(config.integrator)
-    model = _MODELS.index(config.model)
+    model = MODELS.index(config.model)
     return frame, p, x0, M, Minv, act, w0, bounds, rec, method, model
 
 
