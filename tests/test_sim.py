@@ -320,3 +320,18 @@ def test_builtin_controllers_satisfy_the_protocol():
         assert isinstance(ctrl, Controller)
         res = simulate_loop(V, ctrl, steps(z=0.5), config=SimConfig(duration=5.0))
         assert res.ok and abs(res.x[-1, IX.z] - 0.5) < 1e-2
+
+
+def test_ideal_motors_follow_the_command_at_once():
+    class Step:
+        def reset(self):
+            pass
+
+        def step(self, t, x, reference):
+            return [V.m * V.g * (1.2 if t >= 0.1 else 1.0), 0, 0, 0]
+
+    res = simulate_loop(V, Step(), config=SimConfig(duration=0.2, actuators="rotors"))
+    k0 = 100
+    assert res.w[k0 - 1, 0] == pytest.approx(V.hover_rotor_speed)
+    assert res.w[k0, 0] == pytest.approx(math.sqrt(1.2) * V.hover_rotor_speed)
+    assert res.u[k0, 0] == pytest.approx(1.2 * V.m * V.g)

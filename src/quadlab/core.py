@@ -326,6 +326,21 @@ def _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
         REC[k, C_R + i] = ref6[i]
 
 
+@njit(cache=True, error_model="numpy")
+def _applied(rotors, M, w_state, u_cmd, u_app):
+    """The input the model sees: ``M w^2`` of the rotors, or the command itself."""
+    if rotors:
+        for i in range(4):
+            u_app[i] = 0.0
+        for r in range(4):
+            wk = w_state[r]
+            for i in range(4):
+                u_app[i] += M[i, r] * wk * wk
+    else:
+        for i in range(4):
+            u_app[i] = u_cmd[i]
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
                  k0, REC, record, MS, stats, bounds, u_app, scratch, fext, rec_every=1):
@@ -336,27 +351,22 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
     metrics ``MS`` (if it has rows); ``stats`` accumulates saturated steps
     and peak |U|. Returns ``(status, k)`` with ``k`` the last valid step index.
     """
-    decay = 0.0
-    if act[3] > 0.0:
-        decay = math.exp(-dt / act[3])
     rotors = act[0] == 1.0
+    lag = rotors and act[3] > 0.0
+    decay = math.exp(-dt / act[3]) if lag else 0.0
+    if rotors and not lag:  # ideal motors follow their command at once
+        for i in range(4):
+            w_state[i] = w_cmd[i]
     do_metrics = MS.shape[0] > 0
     any_sat = 0.0
     for i in range(4):
         if sat[i] != 0:
             any_sat = 1.0
+    _applied(rotors, M, w_state, u_cmd, u_app)  # constant over the interval unless lagging
     for j in range(n_sub):
         k = k0 + j
-        if rotors:
-            for i in range(4):
-                u_app[i] = 0.0
-            for r in range(4):
-                wk = w_state[r]
-                for i in range(4):
-                    u_app[i] += M[i, r] * wk * wk
-        else:
-            for i in range(4):
-                u_app[i] = u_cmd[i]
+        if lag:
+            _applied(rotors, M, w_state, u_cmd, u_app)
         if record and k % rec_every == 0:
             _record(REC, k // rec_every, dt * rec_every, x, u_app, u_cmd,
                     w_state if rotors else w_cmd, sat, ref6)
@@ -365,7 +375,7 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
         stats[0] += any_sat
         if integrate_step(x, u_app, p, dt, method, model, fext) < 1e-3:
             return GIMBAL, k
-        if rotors:
+        if lag:
             for i in range(4):
                 w_state[i] = w_cmd[i] + (w_state[i] - w_cmd[i]) * decay
         status = _check(x, bounds)
