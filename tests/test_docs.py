@@ -4,12 +4,20 @@ import doctest
 
 import pytest
 
+import quadlab.controllers.lqr
+import quadlab.controllers.pid
 import quadlab.linear
+import quadlab.metrics
+import quadlab.mixer
 import quadlab.model
 import quadlab.vehicle
 
 
-@pytest.mark.parametrize("module", [quadlab.vehicle, quadlab.model, quadlab.linear])
+@pytest.mark.parametrize(
+    "module",
+    [quadlab.vehicle, quadlab.model, quadlab.linear, quadlab.metrics, quadlab.mixer,
+     quadlab.controllers.pid, quadlab.controllers.lqr],
+)
 def test_docstring_examples(module):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0

@@ -1,10 +1,29 @@
-"""Controllers: the discrete PID and the thesis's cascade of SISO loops."""
+"""Controllers: the discrete PID, the thesis's cascade of SISO loops, LQR/LQI.
+
+:data:`BUILTIN` maps a name to a factory ``(vehicle, frame) -> Controller`` with the
+default design, so that every built-in controller can be found (and is, by the
+conformance test ``tests/test_controllers.py``).
+"""
 
 from .base import REFERENCE_NAMES, Controller
 from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
+from .lqr import LQRController, LQRDesign, bryson, design_lqr
 from .pid import PID, PIDGains, pid_step
 
+
+def _pid(vehicle, frame="ENU"):
+    return CascadePID(thesis_gains(frame), vehicle, frame)
+
+
+def _lqr(vehicle, frame="ENU"):
+    return LQRController(vehicle, frame)
+
+
+#: name -> factory(vehicle, frame) of every built-in controller with its default design.
+BUILTIN = {"pid": _pid, "lqr": _lqr}
+
 __all__ = [
+    "BUILTIN",
     "Controller",
     "REFERENCE_NAMES",
     "LOOPS",
@@ -14,4 +33,8 @@ __all__ = [
     "PID",
     "PIDGains",
     "pid_step",
+    "LQRController",
+    "LQRDesign",
+    "bryson",
+    "design_lqr",
 ]

@@ -1,0 +1,120 @@
+"""Conformance of every built-in controller, and the checks specific to each."""
+
+import inspect
+import math
+import pkgutil
+
+import control
+import numpy as np
+import pytest
+import scipy.linalg
+
+import quadlab.controllers as ctrl_pkg
+from quadlab import Vehicle
+from quadlab.controllers import BUILTIN, Controller, LQRController, bryson, design_lqr
+from quadlab.frames import IX
+from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+
+V = Vehicle.preset("benigno2015")
+
+
+def test_every_controller_class_is_registered():
+    import importlib
+
+    classes = set()
+    for info in pkgutil.iter_modules(ctrl_pkg.__path__):
+        mod = importlib.import_module(f"quadlab.controllers.{info.name}")
+        for _, obj in inspect.getmembers(mod, inspect.isclass):
+            if obj.__module__ == mod.__name__ and hasattr(obj, "step") and hasattr(obj, "reset"):
+                classes.add(obj)
+    made = {type(factory(V, "ENU")) for factory in BUILTIN.values()}
+    # PID (the one-loop helper) is not a vehicle controller
+    assert classes - {ctrl_pkg.PID, ctrl_pkg.Controller} <= made, classes - made
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN))
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+def test_builtin_stabilises_hover_and_a_small_step(name, frame):
+    ctrl = BUILTIN[name](V, frame)
+    assert isinstance(ctrl, Controller)
+    up = 1.0 if frame == "ENU" else -1.0
+    refs = ReferenceSchedule(steps={"z": [(0.0, 0.2 * up)]})
+    res = simulate_loop(V, ctrl, refs, frame=frame, config=SimConfig(duration=8.0))
+    assert res.ok
+    assert res.x[-1, IX.z] == pytest.approx(0.2 * up, abs=5e-3)
+    assert np.max(np.abs(res.x[-1, 6:])) < 1e-2  # level and at rest
+
+
+# ----------------------------------------------------------------- LQR / LQI
+def test_lqr_gain_solves_the_riccati_equation():
+    d = design_lqr(V, Q=bryson([1.0] * 14), R=bryson([2.0, 1.0, 1.0, 0.5]))
+    S = scipy.linalg.solve_discrete_are(d.Ad, d.Bd, d.Q, d.R)
+    K = np.linalg.solve(d.R + d.Bd.T @ S @ d.Bd, d.Bd.T @ S @ d.Ad)
+    np.testing.assert_allclose(d.K, K, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(d.S, S, rtol=1e-6)
+    assert np.all(np.abs(np.linalg.eigvals(d.Ad - d.Bd @ d.K)) < 1)
+
+
+def test_lqr_plant_model_is_the_zoh_hover_model():
+    d = design_lqr(V, integral=False)
+    lin = control.ss(*[getattr(__import__("quadlab").linearize(V), k) for k in "ABCD"])
+    plant = control.c2d(lin, 0.01, method="zoh")
+    np.testing.assert_allclose(d.Ad, np.asarray(plant.A), atol=1e-14)
+
+
+def test_small_step_follows_the_linear_design():
+    """A 1 cm x step: the nonlinear closed loop equals the designed linear one."""
+    ctrl = LQRController(V)
+    res = simulate_loop(V, ctrl, ReferenceSchedule(steps={"x": [(0.0, 0.01)]}),
+                        config=SimConfig(duration=3.0))
+    d = ctrl.design
+    Acl = d.Ad - d.Bd @ d.K
+    e = np.zeros(14)
+    e[0] = -0.01  # state minus reference at t = 0
+    xs = []
+    for _ in range(300):
+        xs.append(e[0] + 0.01)
+        e = Acl @ e
+    np.testing.assert_allclose(res.x[::10, IX.x][:300], xs, atol=2e-6)
+
+
+def test_lqr_is_yaw_equivariant():
+    """At heading pi/2 with the target rotated by pi/2, the path is the rotated path."""
+    runs = []
+    for psi0, target in ((0.0, (1.0, 0.5)), (math.pi / 2, (-0.5, 1.0))):
+        x0 = np.zeros(12)
+        x0[IX.psi] = psi0
+        refs = ReferenceSchedule(initial=(0, 0, 0, 0, 0, psi0),
+                                 steps={"x": [(0.0, target[0])], "y": [(0.0, target[1])]})
+        runs.append(simulate_loop(V, LQRController(V), refs, x0=x0,
+                                  config=SimConfig(duration=5.0)))
+    a, b = runs
+    np.testing.assert_allclose(b.x[:, IX.x], -a.x[:, IX.y], atol=1e-9)
+    np.testing.assert_allclose(b.x[:, IX.y], a.x[:, IX.x], atol=1e-9)
+
+
+def test_integral_action_removes_a_mass_mismatch():
+    heavy = V.replace(m=1.2 * V.m)
+    refs = ReferenceSchedule(steps={"z": [(0.0, 1.0)]})
+    lqi = simulate_loop(heavy, LQRController(V), refs, config=SimConfig(duration=15.0),
+                        controller_vehicle=V)
+    lqr = simulate_loop(heavy, LQRController(V, integral=False), refs,
+                        config=SimConfig(duration=15.0), controller_vehicle=V)
+    assert abs(lqi.x[-1, IX.z] - 1.0) < 1e-3
+    assert lqr.x[-1, IX.z] < 0.98  # a proportional law keeps an offset
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"Q": np.eye(3)}, "Q must be 14x14"), ({"R": np.eye(4) * -1}, "positive definite"),
+     ({"h": 0.0}, "sample time"), ({"Q": -np.eye(14)}, "semi-definite")],
+)
+def test_bad_lqr_designs(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        design_lqr(V, **kwargs)
+
+
+def test_bryson_rule():
+    np.testing.assert_allclose(bryson([2.0, 0.5]), np.diag([0.25, 4.0]))
+    with pytest.raises(ValueError):
+        bryson([1.0, 0.0])
