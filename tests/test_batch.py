@@ -194,9 +194,16 @@ def test_bad_disturbances():
         Disturbances(sensor_noise_std=(-1.0,) * 12)
 
 
-def test_python_controller_rejects_unsupported_disturbances():
+def test_python_controller_sees_the_same_disturbance_models():
+    """Delay, bias and forces act on a Python controller as on the compiled one."""
     from quadlab.controllers import CascadePID
 
-    with pytest.raises(ValueError, match="built-in"):
-        simulate_loop(V, CascadePID(thesis_gains("ENU"), V),
-                      disturbances=Disturbances(control_delay=1))
+    g = thesis_gains("ENU")
+    bias = [0.0] * 12
+    bias[IX.phi] = 0.02
+    dist = Disturbances(control_delay=1, sensor_bias=tuple(bias),
+                        force_steps=((1.0, 0.0, 0.3, 0.0),))
+    compiled = simulate_loop(V, g, config=SimConfig(duration=3.0), disturbances=dist)
+    python = simulate_loop(V, CascadePID(g, V), config=SimConfig(duration=3.0),
+                           disturbances=dist)
+    np.testing.assert_allclose(python.x, compiled.x, atol=1e-12)

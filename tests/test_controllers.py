@@ -118,3 +118,69 @@ def test_bryson_rule():
     np.testing.assert_allclose(bryson([2.0, 0.5]), np.diag([0.25, 4.0]))
     with pytest.raises(ValueError):
         bryson([1.0, 0.0])
+
+
+# ----------------------------------------------------------------- LQG
+def test_kalman_error_covariance_is_the_riccati_solution():
+    """Run the filter on the linear model with exactly the noise it was designed for:
+    the empirical covariance of x - x_hat equals the steady-state P of dlqe."""
+    from quadlab.controllers import LQGController
+
+    mstd = np.array([0.02, 0.02, 0.02, 0.005, 0.005, 0.005, 0.02, 0.02, 0.02])
+    pstd = np.array([0.3, 0.3, 0.3, 1.0, 1.0, 1.0])
+    f = LQGController(V, measurement_std=mstd, process_std=pstd, integral=False)
+    rng = np.random.default_rng(11)
+    x = np.zeros(12)
+    f.x_hat[:] = 0.0
+    errors = []
+    for k in range(60000):
+        y = f.Cm @ x + mstd * rng.standard_normal(9)
+        # a stabilising feedback on the true state keeps the run bounded (no effect on P)
+        u = f.u0 - f.lqr.design.K @ x
+        x_hat = f.estimate(y, u)
+        if k > 2000:
+            errors.append(x - x_hat)
+        x = f.Ad @ x + f.Bd @ (u - f.u0) + f.G @ (pstd * rng.standard_normal(6))
+    emp = np.cov(np.array(errors).T)
+    np.testing.assert_allclose(np.diag(emp), np.diag(f.P), rtol=0.1)
+
+
+def test_lqg_flies_with_noisy_sensors():
+    from quadlab.controllers import LQGController
+    from quadlab.sim import Disturbances
+
+    mstd = (0.01, 0.01, 0.01, 0.002, 0.002, 0.002, 0.01, 0.01, 0.01)
+    noise = [0.0] * 12
+    for i, s in zip((0, 2, 4, 6, 8, 10, 7, 9, 11), mstd):
+        noise[i] = s
+    dist = Disturbances(sensor_noise_std=tuple(noise), seed=2)
+    refs = ReferenceSchedule(steps={"x": [(0.0, 1.0)], "z": [(0.0, 1.0)]})
+    res = simulate_loop(V, LQGController(V, measurement_std=mstd), refs,
+                        config=SimConfig(duration=10.0), disturbances=dist)
+    assert res.ok
+    assert abs(res.x[-1, IX.x] - 1.0) < 0.03 and abs(res.x[-1, IX.z] - 1.0) < 0.03
+
+    class Logged(LQGController):
+        def reset(self):
+            super().reset()
+            self.log = []
+
+        def step(self, t, x, reference):
+            self.log.append(self.x_hat.copy())
+            return super().step(t, x, reference)
+
+    ctrl = Logged(V, measurement_std=mstd)
+    hover = simulate_loop(V, ctrl, config=SimConfig(duration=10.0), disturbances=dist)
+    est = np.array(ctrl.log)
+    true = hover.x[:-1:10][: len(est)]
+    # the estimate filters the noise: its angle error is far below the sensor's 2 mrad
+    assert np.std(true[200:, IX.phi] - est[200:, IX.phi]) < 0.5 * 0.002
+
+
+def test_lqg_rejects_bad_noise():
+    from quadlab.controllers import LQGController
+
+    with pytest.raises(ValueError, match="measurement_std"):
+        LQGController(V, measurement_std=[0.0] * 9)
+    with pytest.raises(ValueError, match="process_std"):
+        LQGController(V, process_std=[1.0] * 3)

@@ -517,7 +517,9 @@ def simulate_loop(
     name : str
         Label carried by the result.
     disturbances : Disturbances, optional
-        Gusts, turbulence, sensor noise and bias, control delay, payload change.
+        Gusts, turbulence, sensor noise and bias, control delay, payload change. With a
+        Python controller the same models apply, with numpy's generator for the random
+        numbers (so the noise sequence differs from the compiled path's).
     controller_vehicle : Vehicle, optional
         The built-in controller's model of the vehicle (its hover feed-forward uses
         this ``m g``); defaults to ``vehicle``. Give the nominal vehicle to simulate a
@@ -556,19 +558,14 @@ def simulate_loop(
             "controller must be CascadeGains or an object with reset() and "
             f"step(t, x, reference); got {type(controller).__name__}"
         )
-    if dist.turbulence_std or any(dist.sensor_noise_std) or any(dist.sensor_bias) \
-            or dist.control_delay:
-        raise ValueError(
-            "turbulence, sensor noise or bias and control delay are simulated for the built-in "
-            "controllers; a Python controller can apply them itself in step() (force steps "
-            "and payload changes are supported)"
-        )
+    model_v = controller_vehicle or vehicle
     return _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, act, w0,
-                            bounds, rec, method, model, ref0, ref_t, ref_v, ref_n, dist)
+                            bounds, rec, method, model, ref0, ref_t, ref_v, ref_n, dist,
+                            model_v.m * model_v.g)
 
 
 def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, act, w0, bounds,
-                     rec, method, model, ref0, ref_t, ref_v, ref_n, dist):
+                     rec, method, model, ref0, ref_t, ref_v, ref_n, dist, hover_thrust):
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     controller.reset()
     x = x0.copy()
@@ -586,15 +583,30 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
     m_nominal = p[0]
     isfinite = math.isfinite
     has_att = hasattr(controller, "attitude_reference")
+    # the environment, as in the compiled loop (numpy's generator here, seeded the same way)
+    rng = np.random.default_rng(dist.seed)
+    noise = np.asarray(dist.sensor_noise_std)
+    bias = np.asarray(dist.sensor_bias)
+    sensing = bool(np.any(noise) or np.any(bias))
+    h = n_sub * dt
+    a_turb = math.exp(-h / dist.turbulence_tau)
+    b_turb = dist.turbulence_std * math.sqrt(1.0 - a_turb * a_turb)
+    fturb = np.zeros(3)
+    fsteps = np.zeros(3)
+    delayed = [np.array([hover_thrust, 0.0, 0.0, 0.0])] * dist.control_delay
     for i in range(n_ctrl):
         t = i * n_sub * dt
         ref = refs[i]
-        core.force_at(t, gust, fext)
+        core.force_at(t, gust, fsteps)
+        if dist.turbulence_std:
+            fturb = a_turb * fturb + b_turb * rng.standard_normal(3)
+        fext[:] = fsteps + fturb
         if dist.payload_mass and t + 1e-9 >= dist.payload_time:
             p[0] = m_nominal + dist.payload_mass
             p[7] = 1.0 / p[0]
+        measured = x + bias + noise * rng.standard_normal(12) if sensing else x.copy()
         try:
-            out = np.asarray(controller.step(t, x.copy(), ref.copy()), dtype=float)
+            out = np.asarray(controller.step(t, measured, ref.copy()), dtype=float)
         except Exception as exc:  # a user's controller failing is reported, not hidden
             raise RuntimeError(
                 f"controller {type(controller).__name__}.step failed at t = {t:g} s: {exc}"
@@ -611,6 +623,9 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             att = controller.attitude_reference
             if len(att) == 2:
                 ref6[3], ref6[4] = att[0], att[1]
+        if delayed:
+            delayed.append(out)
+            out = delayed.pop(0)
         status, k = core.python_interval(x, out, p, dt, n_sub, method, model, act, M, Minv,
                                          w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds, u_app,
                                          scratch, u_cmd, fext)

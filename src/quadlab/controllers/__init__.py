@@ -7,6 +7,7 @@ conformance test ``tests/test_controllers.py``).
 
 from .base import REFERENCE_NAMES, Controller
 from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
+from .lqg import LQGController
 from .lqr import LQRController, LQRDesign, bryson, design_lqr
 from .pid import PID, PIDGains, pid_step
 
@@ -19,8 +20,12 @@ def _lqr(vehicle, frame="ENU"):
     return LQRController(vehicle, frame)
 
 
+def _lqg(vehicle, frame="ENU"):
+    return LQGController(vehicle, frame)
+
+
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.
-BUILTIN = {"pid": _pid, "lqr": _lqr}
+BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg}
 
 __all__ = [
     "BUILTIN",
@@ -33,6 +38,7 @@ __all__ = [
     "PID",
     "PIDGains",
     "pid_step",
+    "LQGController",
     "LQRController",
     "LQRDesign",
     "bryson",
