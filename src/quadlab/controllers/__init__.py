@@ -7,6 +7,7 @@ conformance test ``tests/test_controllers.py``).
 
 from .base import REFERENCE_NAMES, Controller
 from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
+from .geometric import GeometricController
 from .lqg import LQGController
 from .lqr import LQRController, LQRDesign, bryson, design_lqr
 from .pid import PID, PIDGains, pid_step
@@ -24,8 +25,12 @@ def _lqg(vehicle, frame="ENU"):
     return LQGController(vehicle, frame)
 
 
+def _se3(vehicle, frame="ENU"):
+    return GeometricController(vehicle, frame)
+
+
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.
-BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg}
+BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg, "se3": _se3}
 
 __all__ = [
     "BUILTIN",
@@ -38,6 +43,7 @@ __all__ = [
     "PID",
     "PIDGains",
     "pid_step",
+    "GeometricController",
     "LQGController",
     "LQRController",
     "LQRDesign",

@@ -1,0 +1,95 @@
+"""Geometric tracking control on SE(3) (Lee, Leok and McClamroch, CDC 2010).
+
+With position error ``e_x = p - p_d`` and velocity error ``e_v = v - v_d`` (world frame),
+the desired force ``F = -k_x e_x - k_v e_v + sigma m g e3 + m a_d`` (``sigma = +1`` for z
+up, ``-1`` for z down) sets the thrust direction and magnitude::
+
+    b3d = sigma F / |F|,   f = sigma F . (R e3)            (U1 = f)
+    b1d from the desired heading psi_d: b2d = b3d x b1c / |b3d x b1c|, b1d = b2d x b3d
+    R_d = [b1d b2d b3d]
+    e_R = 1/2 vee(R_d^T R - R^T R_d),   e_W = W - R^T R_d W_d   (W_d = 0 here)
+    M = -k_R e_R - k_W e_W + W x J W                         (U2, U3 = M_x/l, M_y/l, U4 = M_z)
+
+``R`` is built from the Euler angles of the state (``quadlab.frames.rotation_matrix``) and
+the body rates ``W = W(eta) eta_dot``. The errors live on SO(3), so the attitude loop does
+not go through the Euler angles: large attitude errors are handled without the small-angle
+assumptions of the thesis's cascade (the plant model itself still uses Euler angles and
+cannot pass theta = +-90 deg). Feed-forward of velocity and acceleration comes from a
+:class:`~quadlab.trajectory.Trajectory` when one is given; otherwise the reference position
+is a set-point. The desired angular velocity is taken as zero (it needs the jerk).
+
+Default gains scale with the vehicle: ``k_x = m w_p^2``, ``k_v = 2 zeta m w_p`` (position
+bandwidth ``w_p = 2`` rad/s, ``zeta = 0.9``), ``k_R = J w_a^2``, ``k_W = 2 zeta_a J w_a``
+(attitude bandwidth ``w_a = 15`` rad/s, ``zeta_a = 0.8``), per axis of ``J``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..frames import check_frame, euler_rates_matrix, frame_signs, rotation_matrix
+from ..vehicle import Vehicle
+
+__all__ = ["GeometricController", "vee"]
+
+
+def vee(S: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The vector of a 3x3 skew-symmetric matrix (inverse of the hat map)."""
+    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+class GeometricController:
+    """SE(3) tracking control as a :class:`~quadlab.controllers.base.Controller`."""
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, trajectory=None,
+                 position_bandwidth: float = 2.0, attitude_bandwidth: float = 15.0,
+                 damping: float = 0.9, attitude_damping: float = 0.8) -> None:
+        self.vehicle = vehicle
+        self.frame = check_frame(frame)
+        self.sigma, _ = frame_signs(self.frame)
+        for name, v in (("position_bandwidth", position_bandwidth),
+                        ("attitude_bandwidth", attitude_bandwidth), ("damping", damping),
+                        ("attitude_damping", attitude_damping)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v!r}")
+        m = vehicle.m
+        self.J = np.array([vehicle.Ixx, vehicle.Iyy, vehicle.Izz])
+        self.kx = m * position_bandwidth**2
+        self.kv = 2 * damping * m * position_bandwidth
+        self.kR = self.J * attitude_bandwidth**2
+        self.kW = 2 * attitude_damping * self.J * attitude_bandwidth
+        self.trajectory = trajectory
+
+    def reset(self) -> None:
+        """No internal state."""
+
+    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
+        """``U`` from the state and the reference (or the trajectory's feed-forward)."""
+        x = np.asarray(x, dtype=float)
+        ref = np.asarray(reference, dtype=float)
+        v = self.vehicle
+        if self.trajectory is not None:
+            p_d, v_d, a_d, psi_d = self.trajectory(t)
+        else:
+            p_d, v_d, a_d, psi_d = ref[:3], np.zeros(3), np.zeros(3), ref[5]
+        p = x[[0, 2, 4]]
+        vel = x[[1, 3, 5]]
+        R = rotation_matrix(x[6], x[8], x[10])
+        W = euler_rates_matrix(x[6], x[8]) @ x[[7, 9, 11]]
+        e3 = np.array([0.0, 0.0, 1.0])
+        F = -self.kx * (p - p_d) - self.kv * (vel - v_d) + self.sigma * v.m * v.g * e3 \
+            + v.m * np.asarray(a_d)
+        f = self.sigma * float(F @ R[:, 2])
+        b3d = self.sigma * F / np.linalg.norm(F)
+        b1c = np.array([math.cos(psi_d), math.sin(psi_d), 0.0])
+        b2d = np.cross(b3d, b1c)
+        b2d /= np.linalg.norm(b2d)
+        b1d = np.cross(b2d, b3d)
+        Rd = np.column_stack([b1d, b2d, b3d])
+        eR = 0.5 * vee(Rd.T @ R - R.T @ Rd)
+        eW = W  # desired angular velocity taken as zero
+        M = -self.kR * eR - self.kW * eW + np.cross(W, self.J * W)
+        return np.array([f, M[0] / v.l, M[1] / v.l, M[2]])
