@@ -42,6 +42,7 @@ class Trajectory:
     """Base class: ``__call__(t) -> (position, velocity, acceleration, psi)``."""
 
     def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:  # pragma: no cover
+        """Position, velocity, acceleration (world frame, SI) and heading at ``t``."""
         raise NotImplementedError
 
     def sample(self, times: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -93,6 +94,7 @@ class Waypoints(Trajectory):
         object.__setattr__(self, "_q", pts[:, 1:])
 
     def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+        """The segment's polynomial at ``t`` (held at the first and last waypoint outside)."""
         ts, qs = self._t, self._q
         if t <= ts[0]:
             return qs[0, :3].copy(), np.zeros(3), np.zeros(3), float(qs[0, 3])
@@ -147,6 +149,7 @@ class Circle(Trajectory):
         return ang, rate, acc
 
     def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+        """The point on the circle at ``t``."""
         th, w, dw = self._phase(t)
         r = self.radius
         c, s = math.cos(th), math.sin(th)
@@ -163,6 +166,7 @@ class Helix(Circle):
     climb_rate: float = 0.1
 
     def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+        """The circle's point at ``t``, raised by the climb."""
         p, v, a, psi = super().__call__(t)
         p[2] = self.z + self.climb_rate * max(t, 0.0)
         v[2] = self.climb_rate if t > 0 else 0.0
@@ -181,6 +185,7 @@ class FigureEight(Trajectory):
     psi: float = 0.0
 
     def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+        """The lemniscate's point at ``t``."""
         w = 2 * math.pi / self.period
         A = self.size
         s, c = math.sin(w * t), math.cos(w * t)
