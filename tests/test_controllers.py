@@ -25,7 +25,8 @@ def test_every_controller_class_is_registered():
     for info in pkgutil.iter_modules(ctrl_pkg.__path__):
         mod = importlib.import_module(f"quadlab.controllers.{info.name}")
         for _, obj in inspect.getmembers(mod, inspect.isclass):
-            if obj.__module__ == mod.__name__ and hasattr(obj, "step") and hasattr(obj, "reset"):
+            if (obj.__module__ == mod.__name__ and hasattr(obj, "step") and hasattr(obj, "reset")
+                    and not obj.__name__.startswith("_")):
                 classes.add(obj)
     made = {type(factory(V, "ENU")) for factory in BUILTIN.values()}
     # PID (the one-loop helper) is not a vehicle controller
@@ -184,3 +185,71 @@ def test_lqg_rejects_bad_noise():
         LQGController(V, measurement_std=[0.0] * 9)
     with pytest.raises(ValueError, match="process_std"):
         LQGController(V, process_std=[1.0] * 3)
+
+
+# ----------------------------------------------------------------- model-based nonlinear
+def test_feedback_linearisation_is_its_designed_linear_loop():
+    """A roll step: the nominal closed loop equals the sampled double integrator under the
+    designed PD law exactly (the inversion is exact on a single-axis motion)."""
+    from quadlab.controllers import FeedbackLinearization
+
+    fl = FeedbackLinearization(V)
+    res = simulate_loop(V, fl, ReferenceSchedule(steps={"phi": [(0.0, 0.1)]}),
+                        config=SimConfig(duration=2.0))
+    h = 0.01
+    kp, kd = fl.kp[0], fl.kd[0]
+    Ad = np.array([[1.0, h], [0.0, 1.0]])
+    Bd = np.array([0.5 * h * h, h])
+    s = np.zeros(2)
+    out = []
+    for _ in range(200):
+        out.append(s[0])
+        v = -kd * s[1] - kp * (s[0] - 0.1)
+        s = Ad @ s + Bd * v
+    np.testing.assert_allclose(res.x[::10, IX.phi][:200], out, atol=1e-9)
+
+
+def test_feedback_linearisation_under_mass_mismatch_has_the_predicted_offset():
+    from quadlab.controllers import FeedbackLinearization
+
+    fl = FeedbackLinearization(V)
+    heavy = V.replace(m=1.2 * V.m)
+    res = simulate_loop(heavy, fl, ReferenceSchedule(steps={"z": [(0.0, 1.0)]}),
+                        config=SimConfig(duration=10.0))
+    # z_dd = (m_model/m_plant)(v + g) - g = 0  =>  v = g (m_plant/m_model - 1) = -k_p e
+    predicted = 1.0 - V.g * 0.2 / fl.kp[3]
+    assert res.x[-1, IX.z] == pytest.approx(predicted, abs=1e-4)
+
+
+def test_backstepping_lyapunov_function_decreases():
+    from quadlab.controllers import Backstepping
+
+    bs = Backstepping(V)
+    res = simulate_loop(V, bs, ReferenceSchedule(steps={"phi": [(0.0, 0.2)], "z": [(0.0, 0.5)]}),
+                        config=SimConfig(duration=3.0, physics_hz=1000.0, control_hz=1000.0))
+    e = np.column_stack([res.x[:, IX.phi] - 0.2, res.x[:, IX.z] - 0.5])
+    ed = np.column_stack([res.x[:, IX.phid], res.x[:, IX.zd]])
+    zeros = np.zeros(len(e))
+    V_roll = bs.lyapunov(np.c_[e[:, 0], zeros, zeros, e[:, 1]],
+                         np.c_[ed[:, 0], zeros, zeros, ed[:, 1]])
+    for axis in (0, 3):
+        Vt = V_roll[:, axis]
+        assert Vt[-1] < 1e-6 * Vt[0]
+        assert np.all(np.diff(Vt) <= 1e-6 * Vt[0])  # non-increasing (up to sampling)
+
+
+def test_sliding_mode_stays_in_its_boundary_layer_and_the_layer_cuts_chattering():
+    from quadlab.controllers import SlidingMode
+    from quadlab.metrics import total_variation
+
+    smc = SlidingMode(V)
+    res = simulate_loop(V, smc, ReferenceSchedule(steps={"phi": [(0.0, 0.1)]}),
+                        config=SimConfig(duration=3.0))
+    s = res.x[:, IX.phid] + smc.lam[0] * (res.x[:, IX.phi] - 0.1)
+    reached = np.nonzero(np.abs(s) <= smc.phi[0])[0][0]
+    assert res.t[reached] < 0.5
+    assert np.all(np.abs(s[reached:]) <= 1.05 * smc.phi[0])
+    # a vanishing boundary layer is the discontinuous law: it chatters at the sample rate
+    refs = ReferenceSchedule(steps={"phi": [(0.0, 0.1)]})
+    sharp = simulate_loop(V, SlidingMode(V, phi=(1e-4,) * 4), refs, config=SimConfig(duration=3.0))
+    assert total_variation(sharp.u_cmd)[1] > 20 * total_variation(res.u_cmd)[1]

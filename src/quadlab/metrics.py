@@ -31,9 +31,9 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["StepMetrics", "step_metrics", "METRIC_NAMES"]
+__all__ = ["StepMetrics", "step_metrics", "METRIC_NAMES", "total_variation"]
 
 #: Field names of :class:`StepMetrics`, in ``metrics.json`` order.
 METRIC_NAMES = (
@@ -165,3 +165,15 @@ def step_metrics(
         ise=ise,
         itae=itae,
     )
+
+
+def total_variation(u: ArrayLike) -> NDArray[np.float64]:
+    """Chattering measure: the total variation ``sum |u[k+1] - u[k]|`` of each column.
+
+    For commands ``u`` of shape (n, m) (for example ``SimResult.u_cmd``) returns m values
+    in the unit of the command.
+    """
+    u = np.asarray(u, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    return np.sum(np.abs(np.diff(u, axis=0)), axis=0)

@@ -10,6 +10,7 @@ from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
 from .geometric import GeometricController
 from .lqg import LQGController
 from .lqr import LQRController, LQRDesign, bryson, design_lqr
+from .nonlinear import Backstepping, FeedbackLinearization, SlidingMode
 from .pid import PID, PIDGains, pid_step
 
 
@@ -29,8 +30,21 @@ def _se3(vehicle, frame="ENU"):
     return GeometricController(vehicle, frame)
 
 
+def _fl(vehicle, frame="ENU"):
+    return FeedbackLinearization(vehicle, frame, position=True)
+
+
+def _backstepping(vehicle, frame="ENU"):
+    return Backstepping(vehicle, frame, position=True)
+
+
+def _smc(vehicle, frame="ENU"):
+    return SlidingMode(vehicle, frame, position=True)
+
+
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.
-BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg, "se3": _se3}
+BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg, "se3": _se3, "fl": _fl,
+           "backstepping": _backstepping, "smc": _smc}
 
 __all__ = [
     "BUILTIN",
@@ -44,6 +58,9 @@ __all__ = [
     "PIDGains",
     "pid_step",
     "GeometricController",
+    "FeedbackLinearization",
+    "Backstepping",
+    "SlidingMode",
     "LQGController",
     "LQRController",
     "LQRDesign",

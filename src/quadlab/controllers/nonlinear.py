@@ -1,0 +1,182 @@
+"""Model-based nonlinear attitude/altitude controllers: feedback linearisation,
+backstepping and sliding mode (thesis chapter 2: Mistler et al. 2001; Bouabdallah and
+Siegwart 2005; Madani and Benallegue 2006; Xu and Ozguner 2006).
+
+All three impose desired Euler-angle accelerations ``eta_dd = v`` and a desired vertical
+acceleration ``z_dd = v_z`` by inverting the model (the controller's model of the vehicle,
+which may differ from the plant)::
+
+    tau = I (W(eta) v + W_dot(eta, eta_dot) eta_dot) + omega x I omega    (omega = W eta_dot)
+    U1 = m (v_z + sigma g) / (sigma cos(phi) cos(theta)),  U2 = tau_x / l, U3 = tau_y / l,
+    U4 = tau_z
+
+which is exact on the nominal model: the closed loop of ``eta`` and ``z`` is then the
+designed one. They differ in how ``v`` is chosen (per axis, error ``e = y - y_d``):
+
+* **feedback linearisation**: ``v = y_dd_d - k_d e_dot - k_p e``: linear second-order error
+  dynamics ``e_dd + k_d e_dot + k_p e = 0`` with ``k_p = w^2``, ``k_d = 2 zeta w``;
+* **backstepping**: ``e1 = y_d - y``, virtual rate ``alpha = y_dot_d + c1 e1``,
+  ``e2 = y_dot - alpha``, ``v = y_dd_d + c1 (y_dot_d - y_dot) + e1 - c2 e2``. With
+  ``V = (e1^2 + e2^2) / 2``, ``V_dot = -c1 e1^2 - c2 e2^2 <= 0`` (Lyapunov);
+* **sliding mode**: surface ``s = e_dot + lam e``; ``v = y_dd_d - lam e_dot - k sat(s / phi)
+  - eta s`` drives ``s`` to the boundary layer ``|s| <= phi`` in finite time and keeps it
+  there; ``phi -> 0`` is the discontinuous law (chattering), the boundary layer trades a
+  small tracking error for smooth commands.
+
+An optional outer position loop (``position=True``) turns x/y errors into roll/pitch
+set-points as the PID cascade does (PD on the position, heading rotation, tilt limit).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..frames import check_frame, frame_signs
+from ..vehicle import Vehicle
+
+__all__ = ["FeedbackLinearization", "Backstepping", "SlidingMode", "invert_model"]
+
+
+def invert_model(x: NDArray, v_eta: NDArray, v_z: float, vehicle: Vehicle, sigma: float
+                 ) -> NDArray[np.float64]:
+    """``U`` that gives ``eta_dd = v_eta`` and ``z_dd = v_z`` on the model of ``vehicle``."""
+    phi, th = x[6], x[8]
+    dphi, dth, dpsi = x[7], x[9], x[11]
+    cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
+    W = np.array([[1.0, 0.0, -st], [0.0, cp, ct * sp], [0.0, -sp, ct * cp]])
+    Wdot_etad = np.array([
+        -ct * dth * dpsi,
+        -sp * dphi * dth + (-st * sp * dth + ct * cp * dphi) * dpsi,
+        -cp * dphi * dth + (-st * cp * dth - ct * sp * dphi) * dpsi,
+    ])
+    omega = W @ np.array([dphi, dth, dpsi])
+    inertia = np.array([vehicle.Ixx, vehicle.Iyy, vehicle.Izz])
+    tau = inertia * (W @ v_eta + Wdot_etad) + np.cross(omega, inertia * omega)
+    tilt = max(cp * ct, 0.2)
+    u1 = vehicle.m * (v_z + sigma * vehicle.g) / (sigma * tilt)
+    return np.array([u1, tau[0] / vehicle.l, tau[1] / vehicle.l, tau[2]])
+
+
+class _ModelBased:
+    """Shared structure: references, the optional position loop, the model inversion."""
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, position: bool = False,
+                 position_bandwidth: float = 1.0, tilt_max: float = 0.35) -> None:
+        self.vehicle = vehicle
+        self.frame = check_frame(frame)
+        self.sigma, _ = frame_signs(self.frame)
+        self.position = position
+        self.kp_pos = position_bandwidth**2
+        self.kd_pos = 2 * 0.9 * position_bandwidth
+        if not (0 < tilt_max < math.pi / 2):
+            raise ValueError(f"tilt_max must be in (0, pi/2), got {tilt_max!r}")
+        self.tilt_max = tilt_max
+        self.attitude_reference = np.zeros(2)
+
+    def reset(self) -> None:
+        """No internal state."""
+
+    def _set_points(self, x: NDArray, ref: NDArray) -> tuple[NDArray, float]:
+        phi_d, th_d = ref[3], ref[4]
+        if self.position:
+            ax = self.kp_pos * (ref[0] - x[0]) - self.kd_pos * x[1]
+            ay = self.kp_pos * (ref[1] - x[2]) - self.kd_pos * x[3]
+            c, s = math.cos(x[10]), math.sin(x[10])
+            g = self.vehicle.g
+            th_d = float(np.clip(self.sigma * (c * ax + s * ay) / g, -self.tilt_max,
+                                 self.tilt_max))
+            phi_d = float(np.clip(self.sigma * (s * ax - c * ay) / g, -self.tilt_max,
+                                  self.tilt_max))
+        self.attitude_reference[:] = (phi_d, th_d)
+        dpsi = math.atan2(math.sin(ref[5] - x[10]), math.cos(ref[5] - x[10]))
+        return np.array([phi_d, th_d, x[10] + dpsi]), float(ref[2])
+
+    def _law(self, e: NDArray, e_dot: NDArray, axis: int) -> NDArray:  # pragma: no cover
+        raise NotImplementedError
+
+    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
+        """``U`` from the state and ``[x, y, z, phi, theta, psi]`` references."""
+        x = np.asarray(x, dtype=float)
+        eta_d, z_d = self._set_points(x, np.asarray(reference, dtype=float))
+        e = np.array([x[6] - eta_d[0], x[8] - eta_d[1], x[10] - eta_d[2], x[4] - z_d])
+        e_dot = np.array([x[7], x[9], x[11], x[5]])  # set-points held between samples
+        v = self._law(e, e_dot)
+        return invert_model(x, v[:3], float(v[3]), self.vehicle, self.sigma)
+
+
+class FeedbackLinearization(_ModelBased):
+    """Exact feedback linearisation with linear error dynamics ``e_dd + k_d e_dot + k_p e = 0``.
+
+    ``attitude_bandwidth`` / ``altitude_bandwidth`` (rad/s) and ``damping`` set
+    ``k_p = w^2``, ``k_d = 2 zeta w``.
+    """
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, attitude_bandwidth: float = 12.0,
+                 altitude_bandwidth: float = 3.0, damping: float = 0.9, **kw: object) -> None:
+        super().__init__(vehicle, frame, **kw)  # type: ignore[arg-type]
+        w = np.array([attitude_bandwidth] * 3 + [altitude_bandwidth])
+        self.kp = w**2
+        self.kd = 2 * damping * w
+
+    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
+        return -self.kd * e_dot - self.kp * e
+
+
+class Backstepping(_ModelBased):
+    """Integrator backstepping with ``V = (e1^2 + e2^2)/2`` and ``V_dot = -c1 e1^2 - c2 e2^2``.
+
+    ``c1`` and ``c2`` (1/s) per axis ``[roll, pitch, yaw, z]``.
+    """
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *,
+                 c1: ArrayLike = (10.0, 10.0, 10.0, 2.5), c2: ArrayLike = (12.0, 12.0, 12.0, 3.0),
+                 **kw: object) -> None:
+        super().__init__(vehicle, frame, **kw)  # type: ignore[arg-type]
+        self.c1 = np.asarray(c1, dtype=float)
+        self.c2 = np.asarray(c2, dtype=float)
+        if self.c1.shape != (4,) or self.c2.shape != (4,) or np.any(self.c1 <= 0) or np.any(
+                self.c2 <= 0):
+            raise ValueError("c1 and c2 must be 4 positive gains [roll, pitch, yaw, z]")
+
+    def lyapunov(self, e: NDArray, e_dot: NDArray) -> NDArray:
+        """``V`` per axis for errors ``e = y - y_d`` and rates (set-points at rest)."""
+        e1 = -e
+        e2 = e_dot - self.c1 * e1
+        return 0.5 * (e1**2 + e2**2)
+
+    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
+        e1 = -e  # y_d - y
+        e2 = e_dot - self.c1 * e1  # y_dot - alpha, with alpha = c1 e1 (set-point at rest)
+        return self.c1 * (-e_dot) + e1 - self.c2 * e2
+
+
+class SlidingMode(_ModelBased):
+    """Sliding mode with a boundary layer: ``s = e_dot + lam e``,
+    ``v = -lam e_dot - k sat(s/phi) - eta s``.
+
+    ``lam`` (1/s), ``k`` (switching gain, per axis units/s^2), ``eta`` (1/s) and the
+    boundary-layer width ``phi`` per axis ``[roll, pitch, yaw, z]``.
+    """
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *,
+                 lam: ArrayLike = (8.0, 8.0, 8.0, 2.0), k: ArrayLike = (5.0, 5.0, 5.0, 2.0),
+                 eta: ArrayLike = (10.0, 10.0, 10.0, 3.0),
+                 phi: ArrayLike = (0.05, 0.05, 0.05, 0.1), **kw: object) -> None:
+        super().__init__(vehicle, frame, **kw)  # type: ignore[arg-type]
+        self.lam, self.k, self.eta, self.phi = (np.asarray(a, dtype=float) for a in
+                                                (lam, k, eta, phi))
+        for name in ("lam", "k", "eta", "phi"):
+            a = getattr(self, name)
+            if a.shape != (4,) or np.any(a <= 0) or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be 4 positive numbers [roll, pitch, yaw, z]")
+
+    def surface(self, e: NDArray, e_dot: NDArray) -> NDArray:
+        """The sliding variable ``s = e_dot + lam e``."""
+        return e_dot + self.lam * e
+
+    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
+        s = self.surface(e, e_dot)
+        return -self.lam * e_dot - self.k * np.clip(s / self.phi, -1.0, 1.0) - self.eta * s
