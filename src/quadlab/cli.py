@@ -457,6 +457,76 @@ def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool) -
     _study_command("sweep", study, out_dir, None, None, scheduler, no_figures)
 
 
+@cli.command()
+@click.argument("scenarios", nargs=-1)
+@click.option("--controllers", default="pid,lqr,lqg,se3,fl,backstepping,smc", show_default=True,
+              help="Comma-separated controllers to compare.")
+@click.option("--vehicle", "vehicle_spec", default="benigno2015", show_default=True,
+              help="Vehicle of the built-in cases (preset or TOML file).")
+@click.option("--frame", type=click.Choice(FRAMES, case_sensitive=False), default="ENU",
+              show_default=True, help="World frame of the built-in cases.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("quadlab-compare"), show_default=True, help="Output folder.")
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+def compare(scenarios: tuple[str, ...], controllers: str, vehicle_spec: str, frame: str,
+            out_dir: Path, no_figures: bool) -> None:
+    """Run several controllers on the same cases and metrics (in the spirit of Table 6.1).
+
+    With no SCENARIOS the built-in cases run: the thesis z and yaw steps, the position
+    flight, a circle, a gust and a +20 % mass mismatch. Writes comparison.csv,
+    comparison.json and one figure per case.
+    """
+    from .compare import (
+        cases_from_scenarios,
+        default_cases,
+        format_table,
+        plot_case,
+        run_comparison,
+    )
+    from .scenario import ScenarioError, load_scenarios
+
+    names = tuple(c.strip() for c in controllers.split(",") if c.strip())
+    if not names:
+        raise _Fail("--controllers needs at least one controller")
+    try:
+        if scenarios:
+            loaded = []
+            for sc in scenarios:
+                loaded += load_scenarios(sc)
+            cases = cases_from_scenarios(loaded)
+        else:
+            cases = default_cases(load_vehicle(vehicle_spec), frame.upper())
+    except (ScenarioError, VehicleError, UnitError) as exc:
+        raise _Fail(str(exc)) from None
+    try:
+        rows, results = run_comparison(cases, names)
+    except ValueError as exc:
+        raise _Fail(str(exc)) from None
+    click.echo(format_table(rows))
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _Fail(f"cannot create the output folder {out_dir}: {exc}") from None
+    keys = sorted({k for r in rows for k in r}, key=lambda k: (k not in ("case", "controller",
+                                                                         "status"), k))
+    with (out_dir / "comparison.csv").open("w", encoding="utf-8") as fh:
+        fh.write(",".join(keys) + "\n")
+        for r in rows:
+            fh.write(",".join("" if r.get(k) is None else str(r.get(k)) for k in keys) + "\n")
+
+    def clean(v: object) -> object:
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    (out_dir / "comparison.json").write_text(
+        json.dumps([{k: clean(v) for k, v in r.items()} for r in rows], indent=2),
+        encoding="utf-8")
+    if not no_figures:
+        for case in cases:
+            plot_case(case, results, names, out_dir / f"compare-{case.name}.png")
+    click.echo(f"wrote {out_dir}/: comparison.csv, comparison.json"
+               + ("" if no_figures else f" and {len(cases)} figures"))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; return its exit status."""
     try:

@@ -1,0 +1,238 @@
+"""Run several controllers on the same vehicle, scenarios and metrics (cf. thesis Table 6.1).
+
+Table 6.1 of the thesis compares settling times and overshoots reported by works that
+used different vehicles, steps and criteria. :func:`run_comparison` runs every
+controller on the same cases and measures them the same way:
+
+* per stepped axis: 2 % settling time and overshoot (:func:`quadlab.metrics.step_metrics`);
+* RMS and maximum position error against the reference (against the trajectory for a
+  trajectory case);
+* control effort: the integral of the squared rotor-speed deviation from hover,
+  ``sum_i int (w_i - w_hover)^2 dt`` (rad^2/s);
+* time with a rotor saturated (or beyond its limits with ideal actuators), s;
+* chattering: the total variation of the commands ``sum_k |U[k+1] - U[k]|`` (U2..U4 in N
+  and N m, summed);
+* compute time per control step (wall time of the run divided by its control steps; the
+  PID cascade runs compiled, the others are Python laws over compiled physics).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .controllers import BUILTIN, GeometricController
+from .controllers.cascade import CascadeGains, thesis_gains
+from .metrics import step_metrics, total_variation
+from .scenario import Scenario
+from .sim import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
+from .trajectory import Circle, Trajectory, tracking_metrics
+from .vehicle import Vehicle
+
+__all__ = ["Case", "default_cases", "cases_from_scenarios", "run_comparison", "CONTROLLERS",
+           "NOT_AVAILABLE"]
+
+#: Controllers ``--controllers`` accepts.
+CONTROLLERS = tuple(BUILTIN)
+#: Names from the issue that are not implemented yet, with the reason.
+NOT_AVAILABLE = {"mpc": "linear MPC (OSQP) is not implemented yet"}
+_AXES = {"x": (0, 0), "y": (2, 1), "z": (4, 2), "yaw": (10, 5)}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One comparison case: the plant, the references and what disturbs them."""
+
+    name: str
+    vehicle: Vehicle
+    model: Vehicle
+    frame: str = "ENU"
+    references: ReferenceSchedule = field(default_factory=ReferenceSchedule)
+    x0: Any = None
+    config: SimConfig = field(default_factory=lambda: SimConfig(duration=10.0))
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    trajectory: Trajectory | None = None
+    pid: CascadeGains | None = None
+    description: str = ""
+
+
+def default_cases(vehicle: Vehicle, frame: str = "ENU") -> list[Case]:
+    """The thesis steps (z, yaw, the position flight), a circle, a gust, a mass mismatch.
+
+    All on ``vehicle``; the mismatch case flies a plant 20 % heavier than the model.
+    """
+    up = 1.0 if frame == "ENU" else -1.0
+    cfg = SimConfig(duration=10.0)
+    circle = Circle(radius=1.0, period=10.0, z=up, ramp=3.0)
+    x0c = np.zeros(12)
+    x0c[[0, 4]] = [1.0, up]
+    x0h = np.zeros(12)
+    x0h[4] = up
+    hold = ReferenceSchedule(initial=(0.0, 0.0, up, 0.0, 0.0, 0.0))
+    return [
+        Case("z-step", vehicle, vehicle, frame, ReferenceSchedule(steps={"z": [(0.0, up)]}),
+             config=cfg, description="thesis z step 0 -> 1 m"),
+        Case("yaw-step", vehicle, vehicle, frame,
+             ReferenceSchedule(steps={"psi": [(0.0, 0.1)]}), config=cfg,
+             description="thesis yaw step 0 -> 0.1 rad"),
+        Case("position", vehicle, vehicle, frame,
+             ReferenceSchedule(steps={"x": [(0.0, 1.0)], "y": [(0.0, 1.0)], "z": [(0.0, up)]}),
+             config=cfg, description="fly to (1, 1, 1) m"),
+        Case("circle", vehicle, vehicle, frame, circle.schedule(20.0), x0c,
+             SimConfig(duration=20.0), trajectory=circle,
+             description="circle r = 1 m, 10 s per lap"),
+        Case("gust", vehicle, vehicle, frame, hold, x0h, cfg,
+             Disturbances(force_steps=((2.0, 2.0, 1.0, 0.0), (3.0, 0.0, 0.0, 0.0))),
+             description="hover, 2 N x 1 N gust for 1 s at t = 2 s"),
+        Case("mismatch", vehicle.replace(m=1.2 * vehicle.m), vehicle, frame,
+             ReferenceSchedule(steps={"z": [(0.0, up)]}), config=cfg,
+             description="z step with the plant 20 % heavier than the model"),
+    ]
+
+
+def cases_from_scenarios(scenarios: list[Scenario]) -> list[Case]:
+    """One case per experiment of scenario files (the PID uses the scenario's gains)."""
+    out = []
+    for sc in scenarios:
+        pid = sc.controller
+        if not {"x", "y"} <= set(pid.loops):
+            pid = pid.replace(loops=("x", "y", "z", "roll", "pitch", "yaw"))
+        out.append(Case(sc.name, sc.vehicle, sc.vehicle, sc.frame, sc.references, sc.x0,
+                        sc.config, sc.disturbances, pid=pid, description=sc.description))
+    return out
+
+
+def _controller(name: str, case: Case):
+    if name == "pid":
+        gains = case.pid or thesis_gains(case.frame).replace(
+            loops=("x", "y", "z", "roll", "pitch", "yaw"))
+        return gains
+    if name == "se3" and case.trajectory is not None:
+        return GeometricController(case.model, case.frame, trajectory=case.trajectory)
+    return BUILTIN[name](case.model, case.frame)
+
+
+def _measure(name: str, case: Case, res: SimResult, wall: float) -> dict[str, Any]:
+    row: dict[str, Any] = {"case": case.name, "controller": name, "status": res.status.value}
+    p = res.x[:, [0, 2, 4]]
+    if case.trajectory is not None:
+        tm = tracking_metrics(res.t, p, res.x[:, 10], case.trajectory, skip=5.0)
+        row["rms_position_error"] = tm["rms_position_error"]
+        row["max_position_error"] = tm["max_position_error"]
+    else:
+        err = np.linalg.norm(p - res.reference[:, :3], axis=1)
+        row["rms_position_error"] = float(np.sqrt(np.mean(err**2)))
+        row["max_position_error"] = float(err.max())
+    for axis, (sc, rc) in _AXES.items():
+        r = res.reference[:, rc]
+        y = res.x[:, sc]
+        if case.trajectory is None and np.any(r != y[0]):
+            m = step_metrics(res.t, y, float(r[-1]), initial=float(y[0]))
+            row[f"{axis}.settling_2pct"] = m.settling_time_2pct
+            row[f"{axis}.overshoot_pct"] = m.overshoot_pct
+    w_hover = case.vehicle.hover_rotor_speed
+    row["effort"] = float(np.trapezoid(np.sum((res.w - w_hover) ** 2, axis=1), res.t))
+    row["saturated_s"] = float(np.mean(res.saturated.any(axis=1)) * res.t[-1])
+    row["chattering"] = float(np.sum(total_variation(res.u_cmd)[1:]))
+    row["compute_us_per_step"] = 1e6 * wall / max(case.config.n_ctrl, 1)
+    return row
+
+
+def run_comparison(cases: list[Case], controllers: tuple[str, ...]
+                   ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], SimResult]]:
+    """Every controller on every case: rows of metrics and the results behind them."""
+    unknown = [c for c in controllers if c not in BUILTIN]
+    if unknown:
+        reasons = [f"{c}: {NOT_AVAILABLE[c]}" if c in NOT_AVAILABLE else f"{c}: unknown"
+                   for c in unknown]
+        raise ValueError(f"controllers not available: {'; '.join(reasons)}; available: "
+                         f"{', '.join(CONTROLLERS)}")
+    rows = []
+    results = {}
+    for case in cases:
+        for name in controllers:
+            ctrl = _controller(name, case)
+            # warm up (JIT loading, first-call costs) on one control period, then time
+            simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
+                          config=replace(case.config, duration=1.0 / case.config.control_hz),
+                          x0=case.x0, controller_vehicle=case.model)
+            t0 = time.perf_counter()
+            res = simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
+                                config=case.config, x0=case.x0, name=f"{case.name}-{name}",
+                                disturbances=case.disturbances, controller_vehicle=case.model)
+            wall = time.perf_counter() - t0
+            res.position_loop = True
+            rows.append(_measure(name, case, res, wall))
+            results[(case.name, name)] = res
+    return rows, results
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The comparison as text, one line per case and controller."""
+    def f(v: Any, spec: str = ".3g") -> str:
+        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+    head = (f"{'case':<10}{'controller':<13}{'ts2% max':>14}{'OS %':>7}{'rms err m':>10}"
+            f"{'max err m':>10}{'effort':>10}{'sat s':>7}{'chatter':>9}{'us/step':>9}  status")
+    lines = [head]
+    for r in rows:
+        axes = [a for a in _AXES if f"{a}.settling_2pct" in r]
+        if axes:
+            vals = [(r[f"{a}.settling_2pct"], a) for a in axes]
+            worst = max(vals, key=lambda va: math.inf if math.isnan(va[0]) else va[0])
+            ts = f"{f(worst[0])} ({worst[1]})"
+        else:
+            ts = "-"
+        os_ = max((r[f"{a}.overshoot_pct"] for a in axes), default=None)
+        lines.append(
+            f"{r['case']:<10}{r['controller']:<13}{ts:>14}{f(os_, '.1f'):>7}"
+            f"{f(r['rms_position_error']):>10}{f(r['max_position_error']):>10}"
+            f"{f(r['effort']):>10}{f(r['saturated_s'], '.2f'):>7}{f(r['chattering']):>9}"
+            f"{f(r['compute_us_per_step'], '.0f'):>9}  {r['status']}")
+    return "\n".join(lines)
+
+
+def plot_case(case: Case, results: dict[tuple[str, str], SimResult], controllers, path) -> None:
+    """Overlay the controllers' responses of one case (x, y, z, yaw; and the path)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
+    labels = (("x [m]", 0), ("y [m]", 2), ("z [m]", 4), ("yaw [rad]", 10))
+    for ax, (lab, col) in zip(axes.flat[:4], labels):
+        for name in controllers:
+            res = results[(case.name, name)]
+            ax.plot(res.t, res.x[:, col], lw=1.2, label=name)
+        ref = results[(case.name, controllers[0])]
+        rc = {0: 0, 2: 1, 4: 2, 10: 5}[col]
+        ax.plot(ref.t, ref.reference[:, rc], "k--", lw=0.8, label="reference")
+        ax.set_ylabel(lab)
+        ax.grid(True, alpha=0.3)
+    ax = axes.flat[4]
+    for name in controllers:
+        res = results[(case.name, name)]
+        ax.plot(res.x[:, 0], res.x[:, 2], lw=1.0, label=name)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax = axes.flat[5]
+    for name in controllers:
+        res = results[(case.name, name)]
+        ax.plot(res.t, res.u_cmd[:, 0], lw=1.0, label=name)
+    ax.set_ylabel("U1 [N]")
+    ax.grid(True, alpha=0.3)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f"{case.name}: {case.description}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+__all__ += ["format_table", "plot_case"]

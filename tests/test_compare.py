@@ -1,0 +1,59 @@
+import json
+
+import numpy as np
+import pytest
+
+from quadlab import Vehicle
+from quadlab.cli import main
+from quadlab.compare import Case, default_cases, format_table, run_comparison
+from quadlab.sim import ReferenceSchedule, SimConfig
+
+V = Vehicle.preset("benigno2015")
+
+
+def test_default_cases_cover_the_issue():
+    names = [c.name for c in default_cases(V)]
+    assert names == ["z-step", "yaw-step", "position", "circle", "gust", "mismatch"]
+    mismatch = default_cases(V)[-1]
+    assert mismatch.vehicle.m == pytest.approx(1.2 * V.m) and mismatch.model.m == V.m
+
+
+def test_comparison_rows_and_metrics():
+    case = Case("z", V, V, references=ReferenceSchedule(steps={"z": [(0.0, 0.5)]}),
+                config=SimConfig(duration=4.0))
+    rows, results = run_comparison([case], ("pid", "lqr", "fl"))
+    assert [r["controller"] for r in rows] == ["pid", "lqr", "fl"]
+    for r in rows:
+        assert r["status"] == "completed"
+        assert r["z.overshoot_pct"] >= 0 and r["effort"] > 0
+        assert r["compute_us_per_step"] > 0
+    # the pid's derivative kick shows as effort and saturation; the others do not saturate
+    pid, lqr = rows[0], rows[1]
+    assert pid["saturated_s"] > lqr["saturated_s"]
+    # the effort is the integral of the squared rotor-speed deviation (checked by hand)
+    res = results[("z", "fl")]
+    w = res.w - V.hover_rotor_speed
+    assert rows[2]["effort"] == pytest.approx(np.trapezoid(np.sum(w**2, axis=1), res.t))
+    assert "z" in format_table(rows)
+
+
+def test_unavailable_controllers_are_named():
+    with pytest.raises(ValueError, match="mpc: linear MPC"):
+        run_comparison(default_cases(V)[:1], ("pid", "mpc"))
+    with pytest.raises(ValueError, match="nope: unknown"):
+        run_comparison(default_cases(V)[:1], ("nope",))
+
+
+def test_cli_compare(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    sc = tmp_path / "s.toml"
+    sc.write_text('duration = 3.0\n[references]\nz = [[0.0, 0.5]]\n')
+    assert main(["compare", str(sc), "--controllers", "pid,se3", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "se3" in text and "pid" in text
+    data = json.loads((out / "comparison.json").read_text())
+    assert {d["controller"] for d in data} == {"pid", "se3"}
+    assert (out / "comparison.csv").read_text().startswith("case,controller,status")
+    assert (out / "compare-experiment.png").stat().st_size > 10_000
+    assert main(["compare", "--controllers", "mpc", "--out", str(out)]) == 2
+    assert "not implemented" in capsys.readouterr().err
