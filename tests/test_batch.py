@@ -207,3 +207,74 @@ def test_python_controller_sees_the_same_disturbance_models():
     python = simulate_loop(V, CascadePID(g, V), config=SimConfig(duration=3.0),
                            disturbances=dist)
     np.testing.assert_allclose(python.x, compiled.x, atol=1e-12)
+
+
+# ------------------------------------------------------------ wind, drag, gyroscopic torque
+def test_linear_drag_in_a_constant_wind_is_a_first_order_lag():
+    """Level hover (no position loop) in a 2 m/s wind with linear drag c: v = W (1 - e^-ct/m)."""
+    g = thesis_gains("ENU")
+    c = 0.3
+    dist = Disturbances(wind_velocity=(2.0, 0.0, 0.0), drag_linear=c)
+    res = simulate_loop(V, g, config=SimConfig(duration=5.0), disturbances=dist)
+    np.testing.assert_allclose(res.x[:, IX.xd], 2.0 * (1 - np.exp(-c * res.t / V.m)),
+                               atol=1e-9)
+
+
+def test_quadratic_drag_decay():
+    """No wind, quadratic drag, initial speed r0: r(t) = r0 / (1 + (c2/m) r0 t)."""
+    g = thesis_gains("ENU")
+    c2 = 0.2
+    x0 = np.zeros(12)
+    x0[IX.yd] = 3.0
+    res = simulate_loop(V, g, x0=x0, config=SimConfig(duration=4.0),
+                        disturbances=Disturbances(drag_quadratic=c2))
+    np.testing.assert_allclose(res.x[:, IX.yd], 3.0 / (1 + c2 / V.m * 3.0 * res.t), atol=1e-9)
+
+
+def test_one_minus_cosine_gust_acts_through_the_drag():
+    g = thesis_gains("ENU")
+    c = 0.5
+    dist = Disturbances(drag_linear=c, gust_time=1.0, gust_duration=2.0,
+                        gust_velocity=(0.0, 3.0, 0.0))
+    res = simulate_loop(V, g, config=SimConfig(duration=4.0), disturbances=dist)
+    # the exact solution with the wind held over each control period
+    h, a = 0.01, math.exp(-c * 0.01 / V.m)
+    v = 0.0
+    expected = []
+    for k in range(400):
+        t = k * h
+        w = 1.5 * (1 - math.cos(2 * math.pi * (t - 1.0) / 2.0)) if 1.0 <= t <= 3.0 else 0.0
+        expected.append(v)
+        v = w + (v - w) * a
+    np.testing.assert_allclose(res.x[:-1:10, IX.yd], expected, atol=1e-9)
+    assert max(expected) > 0.2
+
+
+def test_gyroscopic_torque_sign_and_size():
+    """With body roll rate wx and signed rotor-speed sum Omega_r, the pitch acceleration
+    changes by sigma Jr Omega_r wx / Iyy (and roll by -sigma Jr Omega_r wy / Ixx)."""
+    from quadlab import core
+    from quadlab.model import vehicle_params
+
+    for frame, sigma in (("ENU", 1.0), ("NED", -1.0)):
+        p = tuple(vehicle_params(V, frame))
+        q = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        v = (0.0, 0.0, 0.0, 1.5, -0.7, 0.0)  # roll and pitch rates at level attitude
+        u = (V.m * V.g, 0.0, 0.0, 0.0)
+        omega_r = 40.0
+        off = core._acc(1, q, v, u, p, (0.0,) * 9)
+        on = core._acc(1, q, v, u, p, (0.0,) * 8 + (sigma * V.Jr * omega_r,))
+        assert on[4] - off[4] == pytest.approx(sigma * V.Jr * omega_r * 1.5 / V.Iyy, rel=1e-12)
+        assert on[3] - off[3] == pytest.approx(sigma * V.Jr * omega_r * 0.7 / V.Ixx, rel=1e-12)
+
+
+def test_gyroscopic_option_changes_nothing_at_hover_and_couples_a_roll_step():
+    g = thesis_gains("ENU")
+    refs = ReferenceSchedule(steps={"phi": [(0.0, 0.1)]})
+    off = simulate_loop(V, g, refs, config=SimConfig(duration=2.0))
+    on = simulate_loop(V, g, refs, config=SimConfig(duration=2.0, rotor_gyroscopic=True))
+    hover_on = simulate_loop(V, g, config=SimConfig(duration=2.0, rotor_gyroscopic=True))
+    np.testing.assert_array_equal(hover_on.x, simulate_loop(V, g, config=SimConfig(
+        duration=2.0)).x)
+    assert np.max(np.abs(off.x[:, IX.theta])) == 0.0
+    assert np.max(np.abs(on.x[:, IX.theta])) > 1e-6  # the roll manoeuvre couples into pitch

@@ -26,7 +26,7 @@ def steps(**kw):
 # ----------------------------------------------------------------- integrators
 @njit
 def _integrate(x, u, p, dt, n, method):
-    fext = np.zeros(3)
+    fext = np.zeros(9)
     for _ in range(n):
         integrate_step(x, u, p, dt, method, 1, fext)
     return x

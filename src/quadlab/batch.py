@@ -261,6 +261,7 @@ def simulate_batch(
         REF_V[i, :, : rv.shape[1]] = rv
         REF_N[i] = rn
         env, gust, sensor, seed = mb.disturbances.arrays()
+        env[core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
         ENV[i] = env
         GUST[i, : gust.shape[0]] = gust
         SENSOR[i] = sensor

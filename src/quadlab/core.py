@@ -43,8 +43,17 @@ C_T, C_X, C_UA, C_UC, C_W, C_S, C_R = 0, 1, 13, 17, 21, 25, 29
 N_COLS = 35
 
 # environment vector
-E_TURB_STD, E_TURB_TAU, E_PAY_T, E_PAY_DM, E_DELAY, E_SENSOR = range(6)
-N_ENV = 6
+(E_TURB_STD, E_TURB_TAU, E_PAY_T, E_PAY_DM, E_DELAY, E_SENSOR, E_WX, E_WY, E_WZ, E_CLIN,
+ E_CQUAD, E_GUST_T0, E_GUST_T, E_GUST_X, E_GUST_Y, E_GUST_Z, E_GYRO) = range(17)
+N_ENV = 17
+
+# external-effects vector held over a physics step: force (N, world), wind velocity (m/s,
+# world), linear and quadratic drag coefficients, and sigma * Jr * (sum of signed rotor
+# speeds) for the rotor gyroscopic torque
+X_FX, X_FY, X_FZ, X_WX, X_WY, X_WZ, X_CLIN, X_CQUAD, X_GYRO = range(9)
+N_EXT = 9
+#: spin of motors 1..4 seen from above (+1 counter-clockwise), as quadlab.mixer.SPIN
+_SPIN = (-1.0, 1.0, -1.0, 1.0)
 
 # streaming metrics: state per loop, and the output per loop
 N_MS = 30
@@ -96,32 +105,56 @@ def rng_normal(state):
 # ----------------------------------------------------------------- integration
 @njit(cache=True, error_model="numpy")
 def _acc(model, q, v, u, p, f):
-    """Accelerations (6) and cos(theta) at positions/angles ``q`` and rates ``v``; ``u``,
-    ``p`` and ``f`` (force) are tuples of scalars.
+    """Accelerations (6) and cos(theta) at positions/angles ``q`` and rates ``v``.
+
+    ``u``, ``p`` and ``f`` (the external-effects vector) are tuples of scalars. ``f`` adds
+    the external force, the aerodynamic drag ``-c_lin v_r - c_quad |v_r| v_r`` of the air
+    velocity ``v_r = v - wind``, and the rotor gyroscopic torque
+    ``-sigma Jr Omega_r (omega x e3)`` (omega the body rates).
     """
+    u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
+    gyro = f[8]
+    if gyro != 0.0:
+        sphi = math.sin(q[3])
+        cphi = math.cos(q[3])
+        sth = math.sin(q[4])
+        cth = math.cos(q[4])
+        wx = v[3] - sth * v[5]
+        wy = cphi * v[4] + cth * sphi * v[5]
+        # tau = -gyro (omega x e3) = (-gyro wy, gyro wx, 0), as thrust differences (/ l)
+        u2 = u2 - gyro * wy / p[2]
+        u3 = u3 + gyro * wx / p[2]
     if model == 0:
-        a = el_accel(q[3], q[4], q[5], v[3], v[4], v[5], u[0], u[1], u[2], u[3], p[7], p[1],
+        a = el_accel(q[3], q[4], q[5], v[3], v[4], v[5], u1, u2, u3, u4, p[7], p[1],
                      p[2], p[3], p[4], p[5], p[6])
     else:
-        a = ne_accel(q[3], q[4], q[5], v[3], v[4], v[5], u[0], u[1], u[2], u[3], p[7], p[1],
+        a = ne_accel(q[3], q[4], q[5], v[3], v[4], v[5], u1, u2, u3, u4, p[7], p[1],
                      p[2], p[3], p[4], p[5], p[8], p[9], p[10], p[6])
+    fx, fy, fz = f[0], f[1], f[2]
+    if f[6] != 0.0 or f[7] != 0.0:
+        rx, ry, rz = v[0] - f[3], v[1] - f[4], v[2] - f[5]
+        speed = math.sqrt(rx * rx + ry * ry + rz * rz)
+        c = f[6] + f[7] * speed
+        fx -= c * rx
+        fy -= c * ry
+        fz -= c * rz
     inv_m = p[7]
-    return (a[0] + f[0] * inv_m, a[1] + f[1] * inv_m, a[2] + f[2] * inv_m, a[3], a[4], a[5],
-            a[6])
+    return (a[0] + fx * inv_m, a[1] + fy * inv_m, a[2] + fz * inv_m, a[3], a[4], a[5], a[6])
 
 
 @njit(cache=True, error_model="numpy")
 def integrate_step(x, u, p, dt, method, model, fext):
-    """Advance ``x`` in place by one step ``dt`` with ``u`` and the force ``fext`` held.
+    """Advance ``x`` in place by one step ``dt`` with ``u`` and the effects ``fext`` held.
 
     ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4. The right-hand
-    side is the model (``model`` 0 Euler-Lagrange, 1 Newton-Euler) plus ``fext / m``
-    (a world-frame force, N) on the accelerations. The stages are kept in scalars
-    (tuples), not arrays. Returns ``|cos(theta)|`` at the start of the step.
+    side is the model (``model`` 0 Euler-Lagrange, 1 Newton-Euler) plus the external
+    effects ``fext`` (length ``N_EXT``: force, wind and drag, rotor gyroscopic torque).
+    The stages are kept in scalars (tuples), not arrays. Returns ``|cos(theta)|`` at the
+    start of the step.
     """
     u = (u[0], u[1], u[2], u[3])
     p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10])
-    fext = (fext[0], fext[1], fext[2])
+    fext = (fext[0], fext[1], fext[2], fext[3], fext[4], fext[5], fext[6], fext[7], fext[8])
     q1 = (x[0], x[2], x[4], x[6], x[8], x[10])
     v1 = (x[1], x[3], x[5], x[7], x[9], x[11])
     a1 = _acc(model, q1, v1, u, p, fext)
@@ -353,6 +386,7 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
     """
     rotors = act[0] == 1.0
     lag = rotors and act[3] > 0.0
+    jr_sigma = p[11] * p[6]  # Jr (0: no gyroscopic torque) times the thrust direction
     decay = math.exp(-dt / act[3]) if lag else 0.0
     if rotors and not lag:  # ideal motors follow their command at once
         for i in range(4):
@@ -367,6 +401,11 @@ def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, 
         k = k0 + j
         if lag:
             _applied(rotors, M, w_state, u_cmd, u_app)
+        if jr_sigma != 0.0:
+            omega_r = 0.0
+            for r in range(4):
+                omega_r += _SPIN[r] * (w_state[r] if rotors else w_cmd[r])
+            fext[X_GYRO] = jr_sigma * omega_r
         if record and k % rec_every == 0:
             _record(REC, k // rec_every, dt * rec_every, x, u_app, u_cmd,
                     w_state if rotors else w_cmd, sat, ref6)
@@ -441,8 +480,10 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
     ref6 = np.zeros(6)
     att = np.zeros(2)
     scratch = np.empty((5, 12))
-    fext = np.zeros(3)
+    fext = np.zeros(N_EXT)
     fsteps = np.zeros(3)
+    fext[X_CLIN] = env[E_CLIN]
+    fext[X_CQUAD] = env[E_CQUAD]
     fturb = np.zeros(3)
     xm = np.zeros(12)
     stats = np.zeros(1)
@@ -453,6 +494,8 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
         metrics_init(MS, k0m, refm)
     rng = np.zeros(1, dtype=np.uint64)
     rng_seed(rng, seed)
+    if env[E_GYRO] == 0.0:
+        p[11] = 0.0  # the rotor gyroscopic torque is off unless asked for
     delay = int(env[E_DELAY])
     hist = np.zeros((delay + 1, 4))
     hover = np.array([opts[2] * opts[3], 0.0, 0.0, 0.0])  # the controller's own m g
@@ -475,6 +518,13 @@ def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0
                 fturb[a] = a_turb * fturb[a] + b_turb * rng_normal(rng)
         for a in range(3):
             fext[a] = fsteps[a] + fturb[a]
+        # wind: constant plus a 1-cosine gust
+        g = 0.0
+        if env[E_GUST_T] > 0.0 and env[E_GUST_T0] <= t <= env[E_GUST_T0] + env[E_GUST_T]:
+            g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - env[E_GUST_T0]) / env[E_GUST_T]))
+        fext[X_WX] = env[E_WX] + g * env[E_GUST_X]
+        fext[X_WY] = env[E_WY] + g * env[E_GUST_Y]
+        fext[X_WZ] = env[E_WZ] + g * env[E_GUST_Z]
         if env[E_PAY_DM] != 0.0 and t + 1e-9 >= env[E_PAY_T]:
             p[0] = p_nominal[0] + env[E_PAY_DM]
             p[7] = 1.0 / p[0]

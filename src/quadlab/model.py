@@ -61,8 +61,8 @@ __all__ = [
 
 # Layout of the parameter array the cores take (the last four are derived reciprocals, so
 # that the compiled loop multiplies instead of dividing).
-P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA, P_MINV, P_IIXX, P_IIYY, P_IIZZ = range(11)
-N_PARAMS = 11
+P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA, P_MINV, P_IIXX, P_IIYY, P_IIZZ, P_JR = range(12)
+N_PARAMS = 12
 
 
 class GimbalLockError(ValueError):
@@ -88,6 +88,7 @@ def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     p[P_IIXX] = 1.0 / vehicle.Ixx
     p[P_IIYY] = 1.0 / vehicle.Iyy
     p[P_IIZZ] = 1.0 / vehicle.Izz
+    p[P_JR] = vehicle.Jr
     return p
 
 

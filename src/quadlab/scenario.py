@@ -80,6 +80,7 @@ class SimulationModel(_Strict):
     max_position: float = Field(1e3, gt=0)
     max_speed: float = Field(1e3, gt=0)
     max_rate: float = Field(1e3, gt=0)
+    rotor_gyroscopic: bool = False
 
 
 class ActuatorsModel(_Strict):
@@ -211,6 +212,12 @@ class DisturbancesModel(_Strict):
     payload_time: float = math.inf
     payload_mass: float = 0.0
     seed: int = Field(0, ge=0)
+    wind_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    drag_linear: float = Field(0.0, ge=0)
+    drag_quadratic: float = Field(0.0, ge=0)
+    gust_time: float = 0.0
+    gust_duration: float = Field(0.0, ge=0)
+    gust_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @field_validator("sensor_noise", "sensor_bias")
     @classmethod
@@ -236,7 +243,10 @@ class DisturbancesModel(_Strict):
             sensor_noise_std=_per_state(self.sensor_noise, "sensor_noise"),
             sensor_bias=_per_state(self.sensor_bias, "sensor_bias"),
             control_delay=self.control_delay, payload_time=self.payload_time,
-            payload_mass=self.payload_mass, seed=self.seed,
+            payload_mass=self.payload_mass, seed=self.seed, wind_velocity=self.wind_velocity,
+            drag_linear=self.drag_linear, drag_quadratic=self.drag_quadratic,
+            gust_time=self.gust_time, gust_duration=self.gust_duration,
+            gust_velocity=self.gust_velocity,
         )  # fmt: skip
 
 
@@ -413,6 +423,7 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
             integrator=sim.integrator, model=sim.model, actuators=model.actuators.model,
             motor_tau=model.actuators.motor_tau, max_position=sim.max_position,
             max_speed=sim.max_speed, max_rate=sim.max_rate,
+            rotor_gyroscopic=sim.rotor_gyroscopic,
         )  # fmt: skip
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None

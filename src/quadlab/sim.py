@@ -138,6 +138,14 @@ class Disturbances:
     force_steps : tuple of (t, Fx, Fy, Fz)
         A world-frame external force (N) that holds from each time on (gusts as
         force steps); before the first step it is zero.
+    wind_velocity, drag_linear, drag_quadratic : 3 floats, float, float
+        A constant wind (m/s, world) and the aerodynamic drag on the air-relative
+        velocity ``v_r = v - wind``: ``F = -drag_linear v_r - drag_quadratic |v_r| v_r``
+        (N s/m and N s^2/m^2).
+    gust_time, gust_duration, gust_velocity : float, float, 3 floats
+        A 1-cosine gust added to the wind: ``wind += gust_velocity (1 - cos(2 pi (t -
+        gust_time) / gust_duration)) / 2`` for ``gust_time <= t <= gust_time +
+        gust_duration`` (it acts through the drag coefficients).
     turbulence_std, turbulence_tau : float
         First-order Gauss-Markov force per world axis, N and s (a Dryden-like
         filtered noise: standard deviation and correlation time), updated at the
@@ -163,6 +171,12 @@ class Disturbances:
     payload_time: float = math.inf
     payload_mass: float = 0.0
     seed: int = 0
+    wind_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    drag_linear: float = 0.0
+    drag_quadratic: float = 0.0
+    gust_time: float = 0.0
+    gust_duration: float = 0.0
+    gust_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         steps = tuple(tuple(float(v) for v in row) for row in self.force_steps)
@@ -192,6 +206,17 @@ class Disturbances:
             raise ValueError("payload_time and payload_mass must be numbers")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        for name in ("wind_velocity", "gust_velocity"):
+            v = tuple(float(c) for c in getattr(self, name))
+            if len(v) != 3 or not all(math.isfinite(c) for c in v):
+                raise ValueError(f"disturbance {name} must be 3 finite numbers (m/s, world)")
+            object.__setattr__(self, name, v)
+        for name in ("drag_linear", "drag_quadratic", "gust_duration"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f"disturbance {name} must be >= 0, got {val!r}")
+        if not math.isfinite(self.gust_time):
+            raise ValueError("disturbance gust_time must be finite")
 
     @property
     def active(self) -> bool:
@@ -208,6 +233,12 @@ class Disturbances:
         env[core.E_DELAY] = self.control_delay
         sensor = np.array([self.sensor_noise_std, self.sensor_bias], dtype=float)
         env[core.E_SENSOR] = 1.0 if np.any(sensor != 0) else 0.0
+        env[core.E_WX], env[core.E_WY], env[core.E_WZ] = self.wind_velocity
+        env[core.E_CLIN] = self.drag_linear
+        env[core.E_CQUAD] = self.drag_quadratic
+        env[core.E_GUST_T0] = self.gust_time
+        env[core.E_GUST_T] = self.gust_duration
+        env[core.E_GUST_X], env[core.E_GUST_Y], env[core.E_GUST_Z] = self.gust_velocity
         gust = (np.array(self.force_steps, dtype=float) if self.force_steps
                 else np.array([[np.inf, 0.0, 0.0, 0.0]]))
         return env, gust, sensor, int(self.seed)
@@ -236,6 +267,10 @@ class SimConfig:
     max_position, max_speed, max_rate : float
         Stop limits: |position| (m, "out of bounds"), |velocity| (m/s) and |Euler
         rate| (rad/s) ("diverged").
+    rotor_gyroscopic : bool
+        Add the rotors' gyroscopic torque ``-sigma Jr Omega_r (omega x e3)`` with
+        ``Omega_r`` the signed sum of the rotor speeds (off by default: the thesis model
+        leaves it out, errata 6; it is zero at hover).
     """
 
     duration: float = 10.0
@@ -248,8 +283,11 @@ class SimConfig:
     max_position: float = 1e3
     max_speed: float = 1e3
     max_rate: float = 1e3
+    rotor_gyroscopic: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.rotor_gyroscopic, bool):
+            raise ValueError("rotor_gyroscopic must be true or false")
         for name in ("duration", "physics_hz", "control_hz", "max_position", "max_speed",
                      "max_rate"):
             v = getattr(self, name)
@@ -547,6 +585,7 @@ def simulate_loop(
         model_v = controller_vehicle or vehicle
         cp, active, opts = controller.param_arrays(model_v.m, model_v.g)
         env, gust, sensor, seed = dist.arrays()
+        env[core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
         status, k = core.run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
                                     ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, env,
                                     gust, sensor, seed, rec)
@@ -577,9 +616,13 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
     scratch = np.zeros((5, 12))
     refs = np.empty((n_ctrl, 6))
     eval_refs(n_ctrl, n_sub * dt, ref0, ref_t, ref_v, ref_n, refs)
-    _, gust, _, _ = dist.arrays()
-    fext = np.zeros(3)
+    env, gust, _, _ = dist.arrays()
+    fext = np.zeros(core.N_EXT)
+    fext[core.X_CLIN] = dist.drag_linear
+    fext[core.X_CQUAD] = dist.drag_quadratic
     p = p.copy()
+    if not config.rotor_gyroscopic:
+        p[11] = 0.0
     m_nominal = p[0]
     isfinite = math.isfinite
     has_att = hasattr(controller, "attitude_reference")
@@ -600,7 +643,11 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
         core.force_at(t, gust, fsteps)
         if dist.turbulence_std:
             fturb = a_turb * fturb + b_turb * rng.standard_normal(3)
-        fext[:] = fsteps + fturb
+        fext[:3] = fsteps + fturb
+        gust_f = 0.0
+        if dist.gust_duration > 0 and dist.gust_time <= t <= dist.gust_time + dist.gust_duration:
+            gust_f = 0.5 * (1 - math.cos(2 * math.pi * (t - dist.gust_time) / dist.gust_duration))
+        fext[3:6] = np.asarray(dist.wind_velocity) + gust_f * np.asarray(dist.gust_velocity)
         if dist.payload_mass and t + 1e-9 >= dist.payload_time:
             p[0] = m_nominal + dist.payload_mass
             p[7] = 1.0 / p[0]

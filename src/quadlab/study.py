@@ -61,12 +61,14 @@ __all__ = ["Study", "StudyError", "StudyResult", "load_study", "run_study", "PAR
 PARAMETER_HELP = (
     "vehicle fields (m, l, Ixx, Iyy, Izz, b, d, w_min, w_max, motor_tau, g), gains.LOOP.kp|ki|kd "
     "(LOOP in z, roll, pitch, yaw, x, y), disturbances.wind_x|wind_y|wind_z|turbulence_std|"
-    "turbulence_tau|payload_mass|payload_time|control_delay"
+    "turbulence_tau|payload_mass|payload_time|control_delay|drag_linear|drag_quadratic|"
+    "gust_time|gust_duration"
 )
 _VEHICLE_FIELDS = ("m", "l", "Ixx", "Iyy", "Izz", "b", "d", "Jr", "w_min", "w_max", "motor_tau",
                    "g")
 _DIST_FIELDS = ("wind_x", "wind_y", "wind_z", "turbulence_std", "turbulence_tau",
-                "payload_mass", "payload_time", "control_delay")
+                "payload_mass", "payload_time", "control_delay", "drag_linear",
+                "drag_quadratic", "gust_time", "gust_duration")
 
 
 class StudyError(ValueError):
