@@ -37,10 +37,8 @@ def test_comparison_rows_and_metrics():
     assert "z" in format_table(rows)
 
 
-def test_unavailable_controllers_are_named():
-    with pytest.raises(ValueError, match="mpc: linear MPC"):
-        run_comparison(default_cases(V)[:1], ("pid", "mpc"))
-    with pytest.raises(ValueError, match="nope: unknown"):
+def test_unknown_controllers_are_named():
+    with pytest.raises(ValueError, match="nope: unknown.*available: pid"):
         run_comparison(default_cases(V)[:1], ("nope",))
 
 
@@ -55,5 +53,5 @@ def test_cli_compare(tmp_path, capsys):
     assert {d["controller"] for d in data} == {"pid", "se3"}
     assert (out / "comparison.csv").read_text().startswith("case,controller,status")
     assert (out / "compare-experiment.png").stat().st_size > 10_000
-    assert main(["compare", "--controllers", "mpc", "--out", str(out)]) == 2
-    assert "not implemented" in capsys.readouterr().err
+    assert main(["compare", "--controllers", "mpcc", "--out", str(out)]) == 2
+    assert "mpcc: unknown" in capsys.readouterr().err

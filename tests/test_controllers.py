@@ -253,3 +253,34 @@ def test_sliding_mode_stays_in_its_boundary_layer_and_the_layer_cuts_chattering(
     refs = ReferenceSchedule(steps={"phi": [(0.0, 0.1)]})
     sharp = simulate_loop(V, SlidingMode(V, phi=(1e-4,) * 4), refs, config=SimConfig(duration=3.0))
     assert total_variation(sharp.u_cmd)[1] > 20 * total_variation(res.u_cmd)[1]
+
+
+# ----------------------------------------------------------------- MPC
+def test_unconstrained_mpc_is_the_lqr():
+    from quadlab.controllers import MPCController
+
+    pytest.importorskip("osqp")
+    mpc = MPCController(V, horizon=15)
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        x = np.zeros(12)
+        x[[0, 2, 4, 6, 8]] = rng.normal(scale=[0.01, 0.01, 0.01, 0.002, 0.002])
+        lqr_move = mpc.u0 - mpc.design.K @ mpc._error(x, np.zeros(6))
+        np.testing.assert_allclose(mpc.step(0.0, x, np.zeros(6)), lqr_move, atol=1e-7)
+
+
+def test_mpc_respects_the_rotor_range_and_the_tilt_limit():
+    from quadlab.controllers import MPCController
+
+    pytest.importorskip("osqp")
+    mpc = MPCController(V, tilt_max=0.3)
+    refs = ReferenceSchedule(steps={"x": [(0.0, 3.0)], "z": [(0.0, 1.0)]})
+    res = simulate_loop(V, mpc, refs, config=SimConfig(duration=8.0))
+    assert res.ok and abs(res.x[-1, IX.x] - 3.0) < 1e-3
+    lo, hi = mpc.du_min + mpc.u0, mpc.du_max + mpc.u0
+    assert np.all(res.u_cmd >= lo - 1e-6) and np.all(res.u_cmd <= hi + 1e-6)
+    # the tilt limit is active: constrained at the samples, between them the nonlinear tilt
+    # may exceed it by a hair
+    tilt = np.max(np.abs(res.x[:, [IX.phi, IX.theta]]))
+    assert 0.29 < tilt < 0.3 + 1e-3
+    assert len(mpc.solve_times) == 800 and mpc.fallbacks == 0

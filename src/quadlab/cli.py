@@ -459,7 +459,8 @@ def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool) -
 
 @cli.command()
 @click.argument("scenarios", nargs=-1)
-@click.option("--controllers", default="pid,lqr,lqg,se3,fl,backstepping,smc", show_default=True,
+@click.option("--controllers", default="pid,lqr,lqg,se3,fl,backstepping,smc,mpc",
+              show_default=True,
               help="Comma-separated controllers to compare.")
 @click.option("--vehicle", "vehicle_spec", default="benigno2015", show_default=True,
               help="Vehicle of the built-in cases (preset or TOML file).")

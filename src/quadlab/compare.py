@@ -39,7 +39,7 @@ __all__ = ["Case", "default_cases", "cases_from_scenarios", "run_comparison", "C
 #: Controllers ``--controllers`` accepts.
 CONTROLLERS = tuple(BUILTIN)
 #: Names from the issue that are not implemented yet, with the reason.
-NOT_AVAILABLE = {"mpc": "linear MPC (OSQP) is not implemented yet"}
+NOT_AVAILABLE: dict[str, str] = {}
 _AXES = {"x": (0, 0), "y": (2, 1), "z": (4, 2), "yaw": (10, 5)}
 
 

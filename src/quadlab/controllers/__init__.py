@@ -10,6 +10,7 @@ from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
 from .geometric import GeometricController
 from .lqg import LQGController
 from .lqr import LQRController, LQRDesign, bryson, design_lqr
+from .mpc import MPCController
 from .nonlinear import Backstepping, FeedbackLinearization, SlidingMode
 from .pid import PID, PIDGains, pid_step
 
@@ -42,9 +43,13 @@ def _smc(vehicle, frame="ENU"):
     return SlidingMode(vehicle, frame, position=True)
 
 
+def _mpc(vehicle, frame="ENU"):
+    return MPCController(vehicle, frame)
+
+
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.
 BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg, "se3": _se3, "fl": _fl,
-           "backstepping": _backstepping, "smc": _smc}
+           "backstepping": _backstepping, "smc": _smc, "mpc": _mpc}
 
 __all__ = [
     "BUILTIN",
@@ -61,6 +66,7 @@ __all__ = [
     "FeedbackLinearization",
     "Backstepping",
     "SlidingMode",
+    "MPCController",
     "LQGController",
     "LQRController",
     "LQRDesign",

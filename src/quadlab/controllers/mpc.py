@@ -1,0 +1,129 @@
+"""Linear MPC on the hover model with input and tilt constraints, solved with OSQP.
+
+Optional: needs ``pip install 'quadlab[mpc]'`` (the OSQP solver).
+
+At every control instant, with ``e`` the state error (position and velocity errors in
+the heading frame, as in :mod:`quadlab.controllers.lqr`) and ``du = U - u0``::
+
+    min  sum_{k<N} (x_k' Q x_k + du_k' R du_k) + x_N' P x_N
+    s.t. x_0 = e,  x_{k+1} = Ad x_k + Bd du_k          (the ZOH hover model at h)
+         du_min <= du_k <= du_max                      (what the rotors can give)
+         |phi_k|, |theta_k| <= tilt_max, k = 1..N       (tilt limit)
+
+``P`` is the solution of the discrete Riccati equation, so that without active
+constraints the first move equals the LQR law ``-K e`` for any horizon (a test checks
+it). Only the first move is applied (receding horizon). The QP is built once; each step
+updates the initial-state constraint and warm-starts OSQP. :attr:`MPCController.solve_times`
+keeps the solve time of each step.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..frames import check_frame
+from ..mixer import mixing_matrix
+from ..vehicle import Vehicle
+from .lqr import design_lqr
+
+__all__ = ["MPCController"]
+
+
+class MPCController:
+    """Receding-horizon linear MPC as a :class:`~quadlab.controllers.base.Controller`."""
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, horizon: int = 30,
+                 Q: ArrayLike | None = None, R: ArrayLike | None = None,
+                 tilt_max: float = 0.35, h: float = 0.01) -> None:
+        try:
+            import osqp
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("the MPC controller needs OSQP: pip install 'quadlab[mpc]'") from exc
+        from scipy import sparse
+
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"horizon must be a whole number >= 1, got {horizon!r}")
+        if not (0 < tilt_max < math.pi / 2):
+            raise ValueError(f"tilt_max must be in (0, pi/2), got {tilt_max!r}")
+        self.vehicle = vehicle
+        self.frame = check_frame(frame)
+        self.design = d = design_lqr(vehicle, self.frame, Q=Q, R=R, integral=False, h=h)
+        self.h = h
+        self.horizon = N = horizon
+        self.u0 = np.array([vehicle.m * vehicle.g, 0.0, 0.0, 0.0])
+        # input bounds: the range of each U the rotors can produce, minus the hover input
+        M = mixing_matrix(vehicle, self.frame)
+        lo, hi = vehicle.w_min**2, vehicle.w_max**2
+        self.du_max = np.sum(np.where(M > 0, M * hi, M * lo), axis=1) - self.u0
+        self.du_min = np.sum(np.where(M > 0, M * lo, M * hi), axis=1) - self.u0
+        nx, nu = 12, 4
+        Ad, Bd = d.Ad, d.Bd
+        Qs, Rs, Ps = sparse.csc_matrix(d.Q), sparse.csc_matrix(d.R), sparse.csc_matrix(d.S)
+        H = sparse.block_diag([sparse.kron(sparse.eye(N), Qs), Ps, sparse.kron(sparse.eye(N), Rs)],
+                              format="csc") * 2.0
+        # dynamics: -x_{k+1} + Ad x_k + Bd u_k = 0 ; x_0 = e
+        Ax = sparse.kron(sparse.eye(N + 1), -sparse.eye(nx)) + sparse.kron(
+            sparse.eye(N + 1, k=-1), sparse.csc_matrix(Ad))
+        Bu = sparse.kron(sparse.vstack([sparse.csc_matrix((1, N)), sparse.eye(N)]),
+                         sparse.csc_matrix(Bd))
+        Aeq = sparse.hstack([Ax, Bu])
+        # bounds on the inputs and on the roll/pitch of x_1..x_N
+        Ain_u = sparse.hstack([sparse.csc_matrix((N * nu, (N + 1) * nx)), sparse.eye(N * nu)])
+        sel = np.zeros((2, nx))
+        sel[0, 6] = sel[1, 8] = 1.0
+        Ain_x = sparse.hstack([sparse.kron(sparse.hstack([sparse.csc_matrix((N, 1)),
+                                                          sparse.eye(N)]), sparse.csc_matrix(sel)),
+                               sparse.csc_matrix((2 * N, N * nu))])
+        A = sparse.vstack([Aeq, Ain_u, Ain_x], format="csc")
+        self._neq = (N + 1) * nx
+        self._l = np.concatenate([np.zeros(self._neq), np.tile(self.du_min, N),
+                                  -tilt_max * np.ones(2 * N)])
+        self._u = np.concatenate([np.zeros(self._neq), np.tile(self.du_max, N),
+                                  tilt_max * np.ones(2 * N)])
+        self._ux = (N + 1) * nx  # index of u_0 in z
+        self.solver = osqp.OSQP()
+        self.solver.setup(H, np.zeros(H.shape[0]), A, self._l, self._u, verbose=False,
+                          eps_abs=1e-8, eps_rel=1e-8, polishing=True, warm_starting=True,
+                          max_iter=20000)
+        self.solve_times: list[float] = []
+        self.fallbacks = 0
+        self.last_status = ""
+
+    def reset(self) -> None:
+        """Forget the solve times and fallbacks (the QP keeps only its warm start)."""
+        self.solve_times = []
+        self.fallbacks = 0
+
+    def _error(self, x: NDArray, ref: NDArray) -> NDArray:
+        e = x.copy()
+        e[0] -= ref[0]
+        e[2] -= ref[1]
+        e[4] -= ref[2]
+        e[10] = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
+        c, s = math.cos(x[10]), math.sin(x[10])
+        e[0], e[2] = c * e[0] + s * e[2], -s * e[0] + c * e[2]
+        e[1], e[3] = c * x[1] + s * x[3], -s * x[1] + c * x[3]
+        return e
+
+    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
+        """Solve the QP from the current error and apply its first move."""
+        e = self._error(np.asarray(x, dtype=float), np.asarray(reference, dtype=float))
+        self._l[:12] = -e
+        self._u[:12] = -e
+        self.solver.update(l=self._l, u=self._u)
+        t0 = time.perf_counter()
+        res = self.solver.solve(raise_error=False)
+        self.solve_times.append(time.perf_counter() - t0)
+        self.last_status = str(res.info.status)
+        if res.x is None or not np.all(np.isfinite(res.x)):
+            # no solution (infeasible tilt limits): apply the LQR move clipped to the rotors'
+            # range and count it, so that the fallback is visible in `fallbacks`
+            self.fallbacks += 1
+            du = np.clip(-self.design.K @ e, self.du_min, self.du_max)
+        else:
+            du = res.x[self._ux:self._ux + 4]
+        return self.u0 + du
