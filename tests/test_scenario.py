@@ -137,3 +137,47 @@ def test_same_scenario_same_numbers():
     b = simulate(load_scenarios("thesis")[4])
     np.testing.assert_array_equal(a.x, b.x)
     assert not math.isnan(a.metrics()["x"].settling_time_2pct)
+
+
+@pytest.mark.parametrize("kind", ["lqr", "lqg", "se3", "fl", "backstepping", "smc", "mpc"])
+def test_scenarios_choose_any_builtin_controller(tmp_path, kind):
+    f = tmp_path / "c.toml"
+    f.write_text(f'duration = 5.0\n[controller]\ntype = "{kind}"\n[references]\n'
+                 'z = [[0.0, 0.5]]\n')
+    (s,) = load_scenarios(f)
+    assert s.controller_type == kind
+    r = simulate(s)
+    assert r.ok and abs(r.x[-1, 4] - 0.5) < 0.01
+    assert not any("errata 12" in n for n in s.notes)  # the z-sign note is about the PID
+
+
+def test_controller_options_are_checked(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('[controller]\ntype = "smc"\noptions = { lam = [8, 8, 8, 2], kk = 1 }\n')
+    with pytest.raises(ScenarioError, match="controller.options.*'kk'.*options: .*lam"):
+        load_scenarios(f)
+    f.write_text('[controller]\ntype = "lqr"\noptions = { R = [[1, 0], [0, 1]] }\n')
+    with pytest.raises(ScenarioError, match="R must be 4x4"):
+        load_scenarios(f)
+    f.write_text('[controller]\ntype = "pid"\noptions = { x = 1 }\n')
+    with pytest.raises(ScenarioError, match="pid controller takes"):
+        load_scenarios(f)
+    f.write_text('[controller]\ntype = "pd"\n')
+    with pytest.raises(ScenarioError, match="controller.type"):
+        load_scenarios(f)
+
+
+def test_studies_and_tuning_need_the_pid(tmp_path):
+    from quadlab.study import load_study
+    from quadlab.tuning import tune
+
+    sc = tmp_path / "c.toml"
+    sc.write_text('[controller]\ntype = "lqr"\n[references]\nz = [[0.0, 0.5]]\n')
+    st = tmp_path / "s.toml"
+    st.write_text(f'[study]\nscenario = "{sc.name}"\n[sweep]\nm = [1.2]\n')
+    from quadlab.study import StudyError
+
+    with pytest.raises(StudyError, match="PID"):
+        load_study(st)
+    with pytest.raises(ValueError, match="PID cascade"):
+        tune(load_scenarios(sc), "zn-classic", ("z",))

@@ -124,7 +124,8 @@ class LoopGainsModel(PIDOptionsModel):
 class ControllerModel(_Strict):
     """``[controller]``."""
 
-    type: Literal["pid"] = "pid"
+    type: Literal["pid", "lqr", "lqg", "se3", "fl", "backstepping", "smc", "mpc"] = "pid"
+    options: dict[str, Any] = {}
     loops: list[Literal[LOOPS]] = ["z", "roll", "pitch", "yaw"]  # type: ignore[valid-type]
     tilt_compensation: bool = False
     tilt_max: float = Field(0.35, gt=0, lt=math.pi / 2)
@@ -302,13 +303,62 @@ class Scenario:
     source: str = ""
     description: str = ""
     disturbances: Disturbances = field(default_factory=Disturbances)
+    controller_type: str = "pid"
+    controller_options: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    def make_controller(self) -> Any:
+        """The controller this scenario runs: the PID cascade's gains (compiled) or a new
+        instance of the built-in controller named by ``controller_type``.
+        """
+        return _make_controller(self.controller_type, self.controller_options, self.vehicle,
+                                self.frame, self.controller)
+
+
+_CONTROLLER_CLASSES = {"lqr": "LQRController", "lqg": "LQGController",
+                       "se3": "GeometricController", "fl": "FeedbackLinearization",
+                       "backstepping": "Backstepping", "smc": "SlidingMode",
+                       "mpc": "MPCController"}
+# the model-based laws fly the vehicle with their outer position loop unless told otherwise
+_POSITION_DEFAULT = {"fl", "backstepping", "smc"}
+
+
+def _make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame: str,
+                     pid: CascadeGains) -> Any:
+    if kind == "pid":
+        if options:
+            raise ValueError("the pid controller takes its settings from [controller.gains] and "
+                             "[controller.pid], not [controller.options]")
+        return pid
+    import inspect
+
+    from . import controllers
+
+    cls = getattr(controllers, _CONTROLLER_CLASSES[kind])
+    params = inspect.signature(cls.__init__).parameters
+    allowed = [n for n, prm in params.items() if n not in ("self", "vehicle", "frame")
+               and prm.kind is not inspect.Parameter.VAR_KEYWORD]
+    if kind == "lqg":
+        allowed += ["Q", "R", "integral", "h"]
+    if kind in _POSITION_DEFAULT:
+        allowed += ["position", "position_bandwidth", "tilt_max"]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(map(repr, unknown))} for controller "
+                         f"'{kind}'; options: {', '.join(sorted(set(allowed)))}")
+    kwargs = dict(options)
+    if kind in _POSITION_DEFAULT:
+        kwargs.setdefault("position", True)
+    for key, value in list(kwargs.items()):
+        if isinstance(value, list):
+            kwargs[key] = tuple(value) if key not in ("Q", "R") else np.asarray(value, float)
+    return cls(vehicle, frame, **kwargs)
 
 
 def simulate(scenario: Scenario) -> SimResult:
     """Run one scenario; returns its :class:`~quadlab.sim.SimResult`."""
     result = simulate_loop(
-        scenario.vehicle, scenario.controller, scenario.references, frame=scenario.frame,
+        scenario.vehicle, scenario.make_controller(), scenario.references, frame=scenario.frame,
         config=scenario.config, x0=scenario.x0, name=scenario.name,
         disturbances=scenario.disturbances,
     )  # fmt: skip
@@ -491,8 +541,18 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         dist = model.disturbances.build()
     except ValueError as exc:
         raise ScenarioError(f"{where}: field 'disturbances': {exc}") from None
+    kind, options = ctrl.type, dict(ctrl.options)
+    if kind != "pid":
+        try:  # build it once so that a bad option fails at load time, naming the field
+            _make_controller(kind, options, vehicle, frame, gains)
+        except (ValueError, TypeError, ImportError) as exc:
+            raise ScenarioError(f"{where}: field 'controller.options': {exc}") from None
+        notes = [n for n in notes if n != Z_SIGN_NOTE]
+    elif options:
+        raise ScenarioError(f"{where}: field 'controller.options': the pid controller takes "
+                            "its settings from [controller.gains] and [controller.pid]")
     return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
-                    source, model.description, dist)
+                    source, model.description, dist, kind, options)
 
 
 def _gain_dict(g: PIDGains) -> dict[str, Any]:

@@ -227,6 +227,10 @@ def load_study(path: str | Path) -> Study:
                              f"'{model.study.experiment}'; experiments: "
                              f"{', '.join(s.name for s in scenarios)}")
         base = named[0]
+    if base.controller_type != "pid":
+        raise StudyError(f"{path}: field 'study.experiment': batch studies run the built-in PID "
+                         f"cascade (compiled); experiment '{base.name}' uses controller "
+                         f"'{base.controller_type}'")
     if model.disturbances is not None:
         try:
             base = replace(base, disturbances=model.disturbances.build())

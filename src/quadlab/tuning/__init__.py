@@ -137,6 +137,9 @@ def tune(
             raise ValueError(f"cannot tune loop {loop!r}; tunable loops: "
                              f"{', '.join(TUNABLE_LOOPS)}")
     base, exps = experiments_from(scenarios, loops)
+    if base.controller_type != "pid":
+        raise ValueError(f"tuning works on the PID cascade; scenario '{base.name}' uses "
+                         f"controller '{base.controller_type}'")
     start = base.controller
     for loop in loops:
         if loop not in start.loops:
