@@ -46,7 +46,8 @@ def test_cli_compare(tmp_path, capsys):
     out = tmp_path / "cmp"
     sc = tmp_path / "s.toml"
     sc.write_text('duration = 3.0\n[references]\nz = [[0.0, 0.5]]\n')
-    assert main(["compare", str(sc), "--controllers", "pid,se3", "--out", str(out)]) == 0
+    assert main(["compare", str(sc), "--only-scenarios", "--controllers", "pid,se3", "--out",
+                 str(out)]) == 0
     text = capsys.readouterr().out
     assert "se3" in text and "pid" in text
     data = json.loads((out / "comparison.json").read_text())

@@ -459,23 +459,26 @@ def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool) -
 
 @cli.command()
 @click.argument("scenarios", nargs=-1)
-@click.option("--controllers", default="pid,lqr,lqg,se3,fl,backstepping,smc,mpc",
-              show_default=True,
-              help="Comma-separated controllers to compare.")
+@click.option("--controllers", default=None,
+              help="Comma-separated controllers to compare [default: pid, lqr, lqg, se3, fl, "
+              "backstepping, smc, and mpc when OSQP is installed].")
 @click.option("--vehicle", "vehicle_spec", default="benigno2015", show_default=True,
               help="Vehicle of the built-in cases (preset or TOML file).")
 @click.option("--frame", type=click.Choice(FRAMES, case_sensitive=False), default="ENU",
               show_default=True, help="World frame of the built-in cases.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("quadlab-compare"), show_default=True, help="Output folder.")
+@click.option("--only-scenarios", is_flag=True,
+              help="Run only the given SCENARIOS, not the built-in cases too.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-def compare(scenarios: tuple[str, ...], controllers: str, vehicle_spec: str, frame: str,
-            out_dir: Path, no_figures: bool) -> None:
+def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: str, frame: str,
+            out_dir: Path, only_scenarios: bool, no_figures: bool) -> None:
     """Run several controllers on the same cases and metrics (in the spirit of Table 6.1).
 
-    With no SCENARIOS the built-in cases run: the thesis z and yaw steps, the position
-    flight, a circle, a gust and a +20 % mass mismatch. Writes comparison.csv,
-    comparison.json and one figure per case.
+    The built-in cases: the thesis z and yaw steps, the position flight, a circle, a gust
+    and a +20 % mass mismatch; each experiment of the SCENARIOS given is added to them
+    (--only-scenarios: just those). Writes comparison.csv, comparison.json and one figure
+    per case.
     """
     from .compare import (
         cases_from_scenarios,
@@ -486,17 +489,26 @@ def compare(scenarios: tuple[str, ...], controllers: str, vehicle_spec: str, fra
     )
     from .scenario import ScenarioError, load_scenarios
 
-    names = tuple(c.strip() for c in controllers.split(",") if c.strip())
+    if controllers is None:
+        import importlib.util
+
+        names = ("pid", "lqr", "lqg", "se3", "fl", "backstepping", "smc")
+        if importlib.util.find_spec("osqp") is not None:
+            names += ("mpc",)
+    else:
+        names = tuple(c.strip() for c in controllers.split(",") if c.strip())
     if not names:
         raise _Fail("--controllers needs at least one controller")
+    if only_scenarios and not scenarios:
+        raise _Fail("--only-scenarios needs at least one SCENARIO")
     try:
+        cases = [] if only_scenarios else default_cases(load_vehicle(vehicle_spec),
+                                                        frame.upper())
         if scenarios:
             loaded = []
             for sc in scenarios:
                 loaded += load_scenarios(sc)
-            cases = cases_from_scenarios(loaded)
-        else:
-            cases = default_cases(load_vehicle(vehicle_spec), frame.upper())
+            cases += cases_from_scenarios(loaded)
     except (ScenarioError, VehicleError, UnitError) as exc:
         raise _Fail(str(exc)) from None
     try:

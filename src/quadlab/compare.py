@@ -155,7 +155,10 @@ def run_comparison(cases: list[Case], controllers: tuple[str, ...]
     results = {}
     for case in cases:
         for name in controllers:
-            ctrl = _controller(name, case)
+            try:
+                ctrl = _controller(name, case)
+            except ImportError as exc:
+                raise ValueError(f"{name}: {exc}") from None
             # warm up (JIT loading, first-call costs) on one control period, then time
             simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
                           config=replace(case.config, duration=1.0 / case.config.control_hz),
