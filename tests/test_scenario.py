@@ -181,3 +181,31 @@ def test_studies_and_tuning_need_the_pid(tmp_path):
         load_study(st)
     with pytest.raises(ValueError, match="PID cascade"):
         tune(load_scenarios(sc), "zn-classic", ("z",))
+
+
+@pytest.mark.parametrize("table", [
+    'type = "circle"\nradius = 0.5\nperiod = 12.0\nramp = 3.0',
+    'type = "helix"\nradius = 0.5\nperiod = 12.0\nclimb_rate = 0.05',
+    'type = "figure-eight"\nsize = 0.5\nperiod = 14.0',
+    'type = "min-snap"\nwaypoints = [[0, 0, 0, 1, 0], [4, 1, 0, 1, 0], [8, 1, 1, 1, 0.5]]',
+])
+def test_trajectory_references(tmp_path, table):
+    f = tmp_path / "t.toml"
+    f.write_text(f'duration = 12.0\n[controller]\ntype = "se3"\n[initial]\nposition = '
+                 f'[0.0, 0.0, 1.0]\n[references.trajectory]\n{table}\n')
+    (s,) = load_scenarios(f)
+    assert s.trajectory is not None
+    r = simulate(s)
+    assert r.ok
+    track = r.tracking(skip=6.0)
+    assert track["rms_position_error"] < 0.1  # SE(3) with feed-forward (the start is off-path)
+
+
+def test_trajectory_and_steps_conflict(tmp_path):
+    f = tmp_path / "t.toml"
+    f.write_text('[references]\nz = [[0.0, 1.0]]\n[references.trajectory]\ntype = "circle"\n')
+    with pytest.raises(ScenarioError, match="not both"):
+        load_scenarios(f)
+    f.write_text('[references.trajectory]\ntype = "spiral"\n')
+    with pytest.raises(ScenarioError, match="references.trajectory.type"):
+        load_scenarios(f)

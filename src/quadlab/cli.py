@@ -194,6 +194,7 @@ def simulate(
             "actuators": result.config.actuators,
             "peak_commands": result.peak_commands(),
             "saturation_fraction": result.saturation_fraction(),
+            "tracking": result.tracking(skip=min(5.0, 0.25 * float(result.t[-1]))),
             "notes": list(result.notes),
         }
         result.to_csv(out_dir / f"{sc.name}.csv")

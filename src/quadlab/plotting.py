@@ -153,7 +153,8 @@ def save_figures(result: SimResult, folder: str | Path) -> list[Path]:
     folder.mkdir(parents=True, exist_ok=True)
     out = [plot_response(result, folder / f"{result.name}-response.png"),
            plot_inputs(result, folder / f"{result.name}-inputs.png")]
-    if result.position_loop or any(lp in stepped_loops(result) for lp in ("x", "y")):
+    if (result.position_loop or result.trajectory is not None
+            or any(lp in stepped_loops(result) for lp in ("x", "y"))):
         out.append(plot_trajectory(result, folder / f"{result.name}-trajectory.png"))
     return out
 

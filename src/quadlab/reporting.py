@@ -97,9 +97,17 @@ def format_simulation(result: Any) -> str:
     lines = [f"== {result.name}: {result.status.value} -- {result.message}"]
     metrics = result.metrics()
     loops = stepped_loops(result)
+    tracking = result.tracking(skip=min(5.0, 0.25 * float(result.t[-1])))
+    if tracking is not None:
+        lines.append(f"  tracking (after the first quarter of the run or 5 s): RMS position error "
+                     f"{tracking['rms_position_error']:.4g} m, max "
+                     f"{tracking['max_position_error']:.4g} m, RMS heading error "
+                     f"{tracking['rms_heading_error']:.3g} rad")
+        loops = []
     header = (f"  {'loop':<6}{'rise s':>8}{'OS %':>8}{'ts2% s':>8}{'ts5% s':>8}{'dead s':>8}"
               f"{'peak s':>8}{'ss err':>10}{'ITAE':>9}   thesis (OS %, ts)")
-    lines.append(header)
+    if loops:
+        lines.append(header)
     for loop in loops:
         m = metrics[loop]
         th = THESIS_REPORTED.get((result.name, loop))

@@ -152,8 +152,38 @@ class InitialModel(_Strict):
 Step = tuple[float, float]
 
 
+class TrajectoryModel(_Strict):
+    """``[references.trajectory]``: a smooth reference (see :mod:`quadlab.trajectory`)."""
+
+    type: Literal["circle", "helix", "figure-eight", "min-jerk", "min-snap"]
+    radius: float = Field(1.0, gt=0)
+    size: float = Field(1.0, gt=0)
+    period: float = Field(10.0, gt=0)
+    z: float = 1.0
+    center: tuple[float, float] = (0.0, 0.0)
+    psi: float = 0.0
+    ramp: float = Field(0.0, ge=0)
+    climb_rate: float = 0.1
+    waypoints: list[tuple[float, float, float, float, float]] = []
+
+    def build(self) -> Any:
+        """The :class:`~quadlab.trajectory.Trajectory` this table describes."""
+        from . import trajectory as tr
+
+        if self.type == "circle":
+            return tr.Circle(self.radius, self.period, self.z, self.center, self.psi, self.ramp)
+        if self.type == "helix":
+            return tr.Helix(self.radius, self.period, self.z, self.center, self.psi, self.ramp,
+                            self.climb_rate)
+        if self.type == "figure-eight":
+            return tr.FigureEight(self.size, self.period, self.z, self.psi)
+        return tr.Waypoints(tuple(self.waypoints), self.type)
+
+
 class ReferencesModel(_Strict):
-    """``[references]``: per-channel steps ``[[time, value], ...]`` and/or waypoints."""
+    """``[references]``: per-channel steps ``[[time, value], ...]``, waypoints, or a
+    smooth ``trajectory`` table.
+    """
 
     x: list[Step] = []
     y: list[Step] = []
@@ -162,6 +192,7 @@ class ReferencesModel(_Strict):
     theta: list[Step] = []
     psi: list[Step] = []
     waypoints: list[tuple[float, float, float, float, float]] = []
+    trajectory: TrajectoryModel | None = None
 
     @field_validator("x", "y", "z", "phi", "theta", "psi")
     @classmethod
@@ -305,14 +336,18 @@ class Scenario:
     disturbances: Disturbances = field(default_factory=Disturbances)
     controller_type: str = "pid"
     controller_options: dict[str, Any] = field(default_factory=dict)
+    trajectory: Any = None
     extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def make_controller(self) -> Any:
         """The controller this scenario runs: the PID cascade's gains (compiled) or a new
         instance of the built-in controller named by ``controller_type``.
         """
-        return _make_controller(self.controller_type, self.controller_options, self.vehicle,
-                                self.frame, self.controller)
+        options = dict(self.controller_options)
+        if self.controller_type == "se3" and self.trajectory is not None:
+            options.setdefault("trajectory", self.trajectory)
+        return _make_controller(self.controller_type, options, self.vehicle, self.frame,
+                                self.controller)
 
 
 _CONTROLLER_CLASSES = {"lqr": "LQRController", "lqg": "LQGController",
@@ -363,6 +398,7 @@ def simulate(scenario: Scenario) -> SimResult:
         disturbances=scenario.disturbances,
     )  # fmt: skip
     result.notes.extend(scenario.notes)
+    result.trajectory = scenario.trajectory
     return result
 
 
@@ -537,6 +573,18 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
                          f"({seq[-1][0]:g} s > {model.duration:g} s)")
     initial_ref = (x0[0], x0[2], x0[4], x0[6], x0[8], x0[10])
     references = ReferenceSchedule(initial=initial_ref, steps=steps)
+    traj = None
+    if refs.trajectory is not None:
+        if steps:
+            raise ScenarioError(f"{where}: field 'references.trajectory': give a trajectory or "
+                                "steps/waypoints, not both")
+        try:
+            traj = refs.trajectory.build()
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: field 'references.trajectory': {exc}") from None
+        references = traj.schedule(model.duration, h)
+        if "x" not in gains.loops and ctrl.type == "pid":
+            notes.append("a trajectory sets x and y references, but the position loops are off")
     try:
         dist = model.disturbances.build()
     except ValueError as exc:
@@ -552,7 +600,7 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         raise ScenarioError(f"{where}: field 'controller.options': the pid controller takes "
                             "its settings from [controller.gains] and [controller.pid]")
     return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
-                    source, model.description, dist, kind, options)
+                    source, model.description, dist, kind, options, traj)
 
 
 def _gain_dict(g: PIDGains) -> dict[str, Any]:

@@ -378,6 +378,18 @@ class SimResult:
     name: str = "simulation"
     position_loop: bool = False
     notes: list[str] = field(default_factory=list)
+    trajectory: Any = None
+
+    def tracking(self, skip: float = 0.0) -> dict[str, float] | None:
+        """RMS/maximum position error and RMS heading error against the trajectory (None
+        without one); see :func:`quadlab.trajectory.tracking_metrics`.
+        """
+        if self.trajectory is None:
+            return None
+        from .trajectory import tracking_metrics
+
+        return tracking_metrics(self.t, self.x[:, [0, 2, 4]], self.x[:, 10], self.trajectory,
+                                skip=skip)
 
     @property
     def ok(self) -> bool:
