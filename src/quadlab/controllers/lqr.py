@@ -32,7 +32,7 @@ from ..frames import check_frame
 from ..linear import linearize
 from ..vehicle import Vehicle
 
-__all__ = ["LQRDesign", "LQRController", "bryson", "design_lqr"]
+__all__ = ["LQRDesign", "LQRController", "bryson", "design_lqr", "heading_frame_error"]
 
 #: Default Bryson limits: state (thesis order) and input maxima used when Q, R are not given.
 DEFAULT_STATE_MAX = (0.5, 1.0, 0.5, 1.0, 0.3, 1.0, 0.3, 3.0, 0.3, 3.0, 0.5, 3.0)
@@ -120,6 +120,21 @@ def design_lqr(vehicle: Vehicle, frame: str = "ENU", *, Q: ArrayLike | None = No
     return LQRDesign(np.asarray(K), Ad, Bd, Q, R, np.asarray(S), np.asarray(E), h, integral)
 
 
+def heading_frame_error(x: NDArray, ref: NDArray) -> NDArray[np.float64]:
+    """The state error ``x - x_ref`` with the position and velocity errors rotated into the
+    heading frame (``Rz(-psi)``) and the heading error wrapped to (-pi, pi].
+    """
+    e = np.asarray(x, dtype=float).copy()
+    e[0] -= ref[0]
+    e[2] -= ref[1]
+    e[4] -= ref[2]
+    e[10] = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
+    c, s = math.cos(x[10]), math.sin(x[10])
+    e[0], e[2] = c * e[0] + s * e[2], -s * e[0] + c * e[2]
+    e[1], e[3] = c * e[1] + s * e[3], -s * e[1] + c * e[3]
+    return e
+
+
 class LQRController:
     """LQR/LQI state feedback as a :class:`~quadlab.controllers.base.Controller`.
 
@@ -146,22 +161,11 @@ class LQRController:
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U = u0 - K e`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
-        x = np.asarray(x, dtype=float)
-        ref = np.asarray(reference, dtype=float)
-        e = x.copy()
-        e[0] -= ref[0]
-        e[2] -= ref[1]
-        e[4] -= ref[2]
-        dpsi = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
-        e[10] = dpsi
         # position and velocity errors in the heading frame (the design is at heading 0)
-        c, s = math.cos(x[10]), math.sin(x[10])
-        ex, ey = c * e[0] + s * e[2], -s * e[0] + c * e[2]
-        vx, vy = c * e[1] + s * e[3], -s * e[1] + c * e[3]
-        e[0], e[2], e[1], e[3] = ex, ey, vx, vy
+        e = heading_frame_error(np.asarray(x, dtype=float), np.asarray(reference, dtype=float))
         if self.design.integral:
             ea = np.concatenate([e, self.xi])
-            self.xi += self.h * np.array([e[4], dpsi])  # forward Euler, like the PID
+            self.xi += self.h * np.array([e[4], e[10]])  # forward Euler, like the PID
         else:
             ea = e
         return self.u0 - self.design.K @ ea

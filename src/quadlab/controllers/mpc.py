@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..frames import check_frame
 from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
-from .lqr import design_lqr
+from .lqr import design_lqr, heading_frame_error
 
 __all__ = ["MPCController"]
 
@@ -99,15 +99,7 @@ class MPCController:
         self.fallbacks = 0
 
     def _error(self, x: NDArray, ref: NDArray) -> NDArray:
-        e = x.copy()
-        e[0] -= ref[0]
-        e[2] -= ref[1]
-        e[4] -= ref[2]
-        e[10] = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
-        c, s = math.cos(x[10]), math.sin(x[10])
-        e[0], e[2] = c * e[0] + s * e[2], -s * e[0] + c * e[2]
-        e[1], e[3] = c * x[1] + s * x[3], -s * x[1] + c * x[3]
-        return e
+        return heading_frame_error(x, ref)
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """Solve the QP from the current error and apply its first move."""
