@@ -335,3 +335,15 @@ def test_ideal_motors_follow_the_command_at_once():
     assert res.w[k0 - 1, 0] == pytest.approx(V.hover_rotor_speed)
     assert res.w[k0, 0] == pytest.approx(math.sqrt(1.2) * V.hover_rotor_speed)
     assert res.u[k0, 0] == pytest.approx(1.2 * V.m * V.g)
+
+
+def test_reference_schedule_semantics():
+    r = ReferenceSchedule(initial=(0, 0, 5, 0, 0, 0),
+                          steps={"z": [(0.0, 1.0), (1.0, 2.0), (1.0, 3.0), (2.5, 4.0)],
+                                 "x": [(0.5, 7.0)]})
+    assert r.at(0.0)[2] == 1.0 and r.at(0.0)[0] == 0.0  # a step at t holds from t on
+    assert r.at(0.99)[2] == 1.0
+    assert r.at(1.0)[2] == 3.0  # two steps at the same time: the later one wins
+    assert r.at(1.0 - 1e-12)[2] == 3.0  # instants within 1e-9 s of a step take it
+    assert r.at(2.4)[2] == 3.0 and r.at(100.0)[2] == 4.0 and r.at(100.0)[0] == 7.0
+    assert ReferenceSchedule(initial=(1, 2, 3, 4, 5, 6)).at(3.0).tolist() == [1, 2, 3, 4, 5, 6]

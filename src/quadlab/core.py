@@ -428,12 +428,18 @@ def eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
     """The piecewise-constant references at time ``t`` (a step at ``t_s`` holds from
     the first instant ``t >= t_s - 1e-9``).
     """
+    tt = t + 1e-9
     for c in range(6):
-        val = ref0[c]
-        for j in range(ref_n[c]):
-            if t + 1e-9 >= ref_t[c, j]:
-                val = ref_v[c, j]
-        out[c] = val
+        # binary search for the last step time <= t (times are sorted; equal times: last wins)
+        lo = 0
+        hi = ref_n[c]
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if ref_t[c, mid] <= tt:
+                lo = mid + 1
+            else:
+                hi = mid
+        out[c] = ref_v[c, lo - 1] if lo > 0 else ref0[c]
 
 
 @njit(cache=True, error_model="numpy")
