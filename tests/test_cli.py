@@ -34,9 +34,8 @@ def test_analyze_json(capsys):
     d = json.loads(out)
     assert d["psi0"] == 0.5 and d["jordan_block_sizes"] == [4, 4, 2, 2]
     assert len(d["A"]) == 12 and len(d["B"][0]) == 4
-    assert {"output": "z", "input": "U1"}.items() <= d["transfer_matrix"][4].items() or any(
-        e["output"] == "z" and e["input"] == "U1" for e in d["transfer_matrix"]
-    )
+    zu1 = [e for e in d["transfer_matrix"] if e["output"] == "z" and e["input"] == "U1"]
+    assert len(zu1) == 1 and zu1[0]["order"] == 2 and zu1[0]["gain"] > 0  # ENU: +1/m
 
 
 def test_analyze_vehicle_file(tmp_path, capsys):

@@ -60,8 +60,12 @@ experiment = "roll-step"
     assert res.n == 6 and res.stepped_loops == ["roll"]
     assert sorted(set(res.values[:, 0])) == [4.0, 6.0, 8.0]
     # the member with Table 5.1's gains (8, 0.6) reproduces the thesis roll step
+    from quadlab import load_scenarios, simulate
+
     k = int(np.nonzero((res.values[:, 0] == 8.0) & (res.values[:, 1] == 0.6))[0][0])
-    assert res.metrics["roll"]["overshoot_pct"][k] == pytest.approx(30.98, abs=0.05)
+    thesis = simulate(load_scenarios("thesis")[1]).metrics()["roll"]
+    assert res.metrics["roll"]["overshoot_pct"][k] == pytest.approx(thesis.overshoot_pct,
+                                                                     rel=1e-9)
 
 
 def test_members_equal_the_scenario_simulation(tmp_path):

@@ -27,7 +27,7 @@ from . import _generated as gen
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .vehicle import Vehicle
 
-__all__ = ["HoverLinearization", "TransferEntry", "linearize", "THESIS_G"]
+__all__ = ["HoverLinearization", "TransferEntry", "linearize", "loop_gain", "THESIS_G"]
 
 #: Thesis eq. 4.21 (NED, g = 9.8): (output, input) -> printed coefficient of 1/s^n.
 THESIS_G: dict[tuple[str, str], tuple[float, int]] = {
@@ -290,6 +290,19 @@ class HoverLinearization:
             ],
             "thesis_eq_4_21": self.thesis_comparison(),
         }
+
+
+def loop_gain(vehicle: Vehicle, loop: str, frame: str = "ENU") -> float:
+    """``k`` of a SISO loop's hover plant ``k / s^2``: the non-zero entry of G(s) between
+    the loop's input and output (z: ``sigma/m``; roll ``l/Ixx``; pitch ``l/Iyy``; yaw
+    ``1/Izz``).
+    """
+    sigma, _ = frame_signs(frame)
+    gains = {"z": sigma / vehicle.m, "roll": vehicle.l / vehicle.Ixx,
+             "pitch": vehicle.l / vehicle.Iyy, "yaw": 1.0 / vehicle.Izz}
+    if loop not in gains:
+        raise ValueError(f"unknown loop {loop!r}; loops with a k/s^2 plant: {', '.join(gains)}")
+    return gains[loop]
 
 
 def linearize(vehicle: Vehicle, frame: str = "ENU", psi0: float = 0.0) -> HoverLinearization:

@@ -32,7 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 from .frames import frame_signs
 from .vehicle import Vehicle
 
-__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "rotor_command_core", "SPIN"]
+__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "rotor_command_core", "input_range",
+           "SPIN"]
 
 #: Spin direction of motors 1..4 seen from above: -1 clockwise, +1 counter-clockwise.
 #: A rotor's drag reaction on the body is opposite to its spin: its z torque in FLU is
@@ -62,6 +63,17 @@ def mixing_matrix(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
         M[2] *= -1.0
         M[3] *= -1.0
     return M
+
+
+def input_range(vehicle: Vehicle, frame: str = "ENU") -> tuple[NDArray, NDArray]:
+    """Smallest and largest value of each of U1..U4 the rotors can give (the other inputs
+    free): ``sum_k M_ik w_k^2`` with each ``w_k`` at ``w_min`` or ``w_max``.
+    """
+    M = mixing_matrix(vehicle, frame)
+    lo, hi = vehicle.w_min**2, vehicle.w_max**2
+    upper = np.sum(np.where(M > 0, M * hi, M * lo), axis=1)
+    lower = np.sum(np.where(M > 0, M * lo, M * hi), axis=1)
+    return lower, upper
 
 
 @njit(cache=True, error_model="numpy")

@@ -31,7 +31,7 @@ from __future__ import annotations
 import copy
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -40,8 +40,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .controllers.cascade import LOOPS, THESIS_TABLE_5_1, Z_SIGN_NOTE, CascadeGains, thesis_gains
-from .controllers.pid import ANTI_WINDUP, METHODS, PIDGains
-from .frames import frame_signs
+from .controllers.pid import ANTI_WINDUP, METHODS
+from .linear import loop_gain
 from .sim import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
 from .units import UnitError
 from .vehicle import Vehicle, VehicleError
@@ -410,11 +410,9 @@ def loop_stability_notes(gains: CascadeGains, vehicle: Vehicle, frame: str) -> l
     ``s^3 + k Kd s^2 + k Kp s + k Ki`` (continuous time, no filter), stable iff
     ``k Kd > 0``, ``k Kp > 0``, ``k Ki >= 0`` and ``(k Kd)(k Kp) > k Ki`` (Routh).
     """
-    sigma, _ = frame_signs(frame)
-    plant = {"z": sigma / vehicle.m, "roll": vehicle.l / vehicle.Ixx,
-             "pitch": vehicle.l / vehicle.Iyy, "yaw": 1.0 / vehicle.Izz}
     notes = []
-    for loop, k in plant.items():
+    for loop in ("z", "roll", "pitch", "yaw"):
+        k = loop_gain(vehicle, loop, frame)
         if loop not in gains.loops:
             continue
         g = gains.loop(loop)
@@ -523,14 +521,14 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         for name in LOOPS:
             g = base.loop(name)
             if name in ("x", "y"):
-                g = PIDGains(**{**_gain_dict(g), "h": h})
+                g = replace(g, h=h)
             over = ctrl.gains.get(name)
             if over is not None:
                 changes = over.options()
                 for k in ("kp", "ki", "kd"):
                     if getattr(over, k) is not None:
                         changes[k] = getattr(over, k)
-                g = PIDGains(**{**_gain_dict(g), **changes})
+                g = replace(g, **changes)
             loops[name] = g
         gains = CascadeGains(**loops, loops=tuple(ctrl.loops),
                              tilt_compensation=ctrl.tilt_compensation, tilt_max=ctrl.tilt_max)
@@ -601,11 +599,6 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
                             "its settings from [controller.gains] and [controller.pid]")
     return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
                     source, model.description, dist, kind, options, traj)
-
-
-def _gain_dict(g: PIDGains) -> dict[str, Any]:
-    return {k: getattr(g, k) for k in ("kp", "ki", "kd", "n", "b", "c", "u_min", "u_max",
-                                       "anti_windup", "kb", "integrator", "filter_method", "h")}
 
 
 def builtin_scenarios() -> list[str]:

@@ -36,7 +36,7 @@ from .controllers.base import REFERENCE_NAMES, Controller
 from .controllers.cascade import CascadeGains
 from .core import C_R, C_S, C_T, C_UA, C_UC, C_W, C_X, N_COLS, eval_ref, eval_refs, integrate_step
 from .frames import INPUT_NAMES, STATE_NAMES, check_frame
-from .mixer import mixing_matrix
+from .mixer import input_range, mixing_matrix
 from .model import vehicle_params
 from .vehicle import Vehicle
 
@@ -423,17 +423,13 @@ class SimResult:
 
     def peak_commands(self) -> dict[str, dict[str, float]]:
         """Largest |command| per input next to what the rotors can deliver."""
-        M = mixing_matrix(self.vehicle, self.frame)
-        lo, hi = self.vehicle.w_min**2, self.vehicle.w_max**2
+        lower, upper = input_range(self.vehicle, self.frame)
         out = {}
         for i, name in enumerate(INPUT_NAMES):
-            row = M[i]
-            upper = float(np.sum(np.where(row > 0, row * hi, row * lo)))
-            lower = float(np.sum(np.where(row > 0, row * lo, row * hi)))
             out[name] = {
                 "peak_abs": float(np.max(np.abs(self.u_cmd[:, i]))) if len(self.t) else 0.0,
-                "rotor_max": upper,
-                "rotor_min": lower,
+                "rotor_max": float(upper[i]),
+                "rotor_min": float(lower[i]),
             }
         return out
 

@@ -38,6 +38,7 @@ from ..vehicle import Vehicle
 from .pid import N_PID_PARAMS, PIDGains, pid_params_array, pid_step
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
+           "tilt_setpoints",
            "THESIS_TABLE_5_1", "Z_SIGN_NOTE"]
 
 #: Loop names, in the order of the compiled parameter arrays.
@@ -156,6 +157,21 @@ def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> 
 
 
 @njit(cache=True, error_model="numpy")
+def tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
+    """Roll and pitch set-points for desired world accelerations ``(ax, ay)``.
+
+    The hover linearisation at heading ``psi`` inverted:
+    ``theta_d = sigma (cos psi ax + sin psi ay) / g``,
+    ``phi_d = sigma (sin psi ax - cos psi ay) / g``, each clipped to ``+-tilt_max``.
+    """
+    c = math.cos(psi)
+    s = math.sin(psi)
+    theta_d = min(max(sigma * (c * ax + s * ay) / g, -tilt_max), tilt_max)
+    phi_d = min(max(sigma * (s * ax - c * ay) / g, -tilt_max), tilt_max)
+    return phi_d, theta_d
+
+
+@njit(cache=True, error_model="numpy")
 def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     """One control sample of the cascade: writes ``U`` into ``u_out``.
 
@@ -173,19 +189,7 @@ def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
             n_lim += 1
         if ay != ay_raw:
             n_lim += 1
-        cpsi = math.cos(x[10])
-        spsi = math.sin(x[10])
-        theta_d = sigma * (cpsi * ax + spsi * ay) / g
-        phi_d = sigma * (spsi * ax - cpsi * ay) / g
-        tmax = opts[1]
-        if theta_d > tmax:
-            theta_d = tmax
-        elif theta_d < -tmax:
-            theta_d = -tmax
-        if phi_d > tmax:
-            phi_d = tmax
-        elif phi_d < -tmax:
-            phi_d = -tmax
+        phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, opts[1])
     att_ref[0] = phi_d
     att_ref[1] = theta_d
     uz = 0.0

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..frames import check_frame
-from ..mixer import mixing_matrix
+from ..mixer import input_range
 from ..vehicle import Vehicle
 from .lqr import design_lqr, heading_frame_error
 
@@ -56,10 +56,8 @@ class MPCController:
         self.horizon = N = horizon
         self.u0 = np.array([vehicle.m * vehicle.g, 0.0, 0.0, 0.0])
         # input bounds: the range of each U the rotors can produce, minus the hover input
-        M = mixing_matrix(vehicle, self.frame)
-        lo, hi = vehicle.w_min**2, vehicle.w_max**2
-        self.du_max = np.sum(np.where(M > 0, M * hi, M * lo), axis=1) - self.u0
-        self.du_min = np.sum(np.where(M > 0, M * lo, M * hi), axis=1) - self.u0
+        lower, upper = input_range(vehicle, self.frame)
+        self.du_min, self.du_max = lower - self.u0, upper - self.u0
         nx, nu = 12, 4
         Ad, Bd = d.Ad, d.Bd
         Qs, Rs, Ps = sparse.csc_matrix(d.Q), sparse.csc_matrix(d.R), sparse.csc_matrix(d.S)

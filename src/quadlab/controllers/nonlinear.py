@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
+from .cascade import tilt_setpoints
 
 __all__ = ["FeedbackLinearization", "Backstepping", "SlidingMode", "invert_model"]
 
@@ -84,12 +85,8 @@ class _ModelBased:
         if self.position:
             ax = self.kp_pos * (ref[0] - x[0]) - self.kd_pos * x[1]
             ay = self.kp_pos * (ref[1] - x[2]) - self.kd_pos * x[3]
-            c, s = math.cos(x[10]), math.sin(x[10])
-            g = self.vehicle.g
-            th_d = float(np.clip(self.sigma * (c * ax + s * ay) / g, -self.tilt_max,
-                                 self.tilt_max))
-            phi_d = float(np.clip(self.sigma * (s * ax - c * ay) / g, -self.tilt_max,
-                                  self.tilt_max))
+            phi_d, th_d = tilt_setpoints(ax, ay, x[10], self.sigma, self.vehicle.g,
+                                         self.tilt_max)
         self.attitude_reference[:] = (phi_d, th_d)
         dpsi = math.atan2(math.sin(ref[5] - x[10]), math.cos(ref[5] - x[10]))
         return np.array([phi_d, th_d, x[10] + dpsi]), float(ref[2])

@@ -19,7 +19,8 @@ import numpy as np
 
 from ..controllers.cascade import CascadeGains, CascadePID
 from ..controllers.pid import PIDGains, pid_polynomials, pid_transfer_function
-from ..frames import IX, frame_signs
+from ..frames import IX
+from ..linear import loop_gain
 from ..sim import ReferenceSchedule, SimConfig, simulate_loop
 from ..vehicle import Vehicle
 from .zn import (
@@ -53,16 +54,6 @@ TUNABLE_LOOPS = {
 }
 #: Step size used to excite each loop (m or rad), as in the thesis's experiments.
 DEFAULT_STEP = {"z": 1.0, "roll": 0.1, "pitch": 0.1, "yaw": 0.1}
-
-
-def loop_gain(vehicle: Vehicle, loop: str, frame: str = "ENU") -> float:
-    """``k`` of the loop's hover plant ``k / s^2`` (signed: z is ``sigma/m``)."""
-    sigma, _ = frame_signs(frame)
-    gains = {"z": sigma / vehicle.m, "roll": vehicle.l / vehicle.Ixx,
-             "pitch": vehicle.l / vehicle.Iyy, "yaw": 1.0 / vehicle.Izz}
-    if loop not in gains:
-        raise ValueError(f"unknown loop {loop!r}; tunable loops: {', '.join(gains)}")
-    return gains[loop]
 
 
 class LoopController:

@@ -32,7 +32,7 @@ from scipy.optimize import differential_evolution, minimize
 from ..controllers.cascade import CascadeGains
 from ..controllers.pid import PIDGains
 from ..metrics import step_metrics
-from ..mixer import mixing_matrix
+from ..mixer import input_range
 from ..sim import ReferenceSchedule, SimConfig, simulate_loop
 from ..vehicle import Vehicle
 from .loops import DEFAULT_STEP, TUNABLE_LOOPS, loop_gain, sampled_loop_poles
@@ -94,15 +94,6 @@ def default_experiment(loop: str, config: SimConfig, x0: np.ndarray | None = Non
     return LoopExperiment(loop, refs, size, x0, config)
 
 
-def _rotor_range(vehicle: Vehicle, frame: str) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest and largest value of each U_i the rotors can give (others free)."""
-    M = mixing_matrix(vehicle, frame)
-    lo, hi = vehicle.w_min**2, vehicle.w_max**2
-    upper = np.sum(np.where(M > 0, M * hi, M * lo), axis=1)
-    lower = np.sum(np.where(M > 0, M * lo, M * hi), axis=1)
-    return lower, upper
-
-
 def evaluate(
     vehicle: Vehicle,
     frame: str,
@@ -137,7 +128,7 @@ def evaluate(
     if max_overshoot is not None and m.overshoot_pct > max_overshoot:
         penalty += _violation((m.overshoot_pct - max_overshoot) / 100)
     if actuator_limits:
-        lower, upper = _rotor_range(vehicle, frame)
+        lower, upper = input_range(vehicle, frame)
         cmd = res.u_cmd[:, inp]
         hi, lo = float(cmd.max()), float(cmd.min())
         span = upper[inp] - lower[inp]

@@ -9,6 +9,7 @@ from typing import Any
 from ..controllers.cascade import CascadeGains
 from ..controllers.pid import PIDGains
 from ..metrics import step_metrics
+from ..mixer import input_range
 from ..sim import simulate_loop
 from ..vehicle import Vehicle
 from .loops import TUNABLE_LOOPS, loop_margins
@@ -24,9 +25,7 @@ def robustness_report(vehicle: Vehicle, frame: str, gains: CascadeGains,
     """Per loop: margins and crossovers (sampled loop), closed-loop poles, step metrics,
     and whether the commands stayed within what the rotors can deliver.
     """
-    from .optimize import _rotor_range
-
-    lower, upper = _rotor_range(vehicle, frame)
+    lower, upper = input_range(vehicle, frame)
     out = {}
     for loop, exp in experiments.items():
         rep = loop_margins(vehicle, loop, gains.loop(loop), frame)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -250,12 +250,7 @@ def combine_with_rate_loop(outer: PIDGains, kv: float) -> PIDGains:
     """
     kd = outer.kd + kv
     c = outer.kd / kd if kd != 0 else 1.0
-    return PIDGains(**{**_fields(outer), "kd": kd, "c": c})
-
-
-def _fields(g: PIDGains) -> dict[str, Any]:
-    return {k: getattr(g, k) for k in ("kp", "ki", "kd", "n", "b", "c", "u_min", "u_max",
-                                       "anti_windup", "kb", "integrator", "filter_method", "h")}
+    return replace(outer, kd=kd, c=c)
 
 
 # ----------------------------------------------------------------- experiments
