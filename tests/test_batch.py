@@ -253,7 +253,7 @@ def test_one_minus_cosine_gust_acts_through_the_drag():
 def test_gyroscopic_torque_sign_and_size():
     """With body roll rate wx and signed rotor-speed sum Omega_r, the pitch acceleration
     changes by sigma Jr Omega_r wx / Iyy (and roll by -sigma Jr Omega_r wy / Ixx)."""
-    from quadlab import core
+    from quadlab import lanes
     from quadlab.model import vehicle_params
 
     for frame, sigma in (("ENU", 1.0), ("NED", -1.0)):
@@ -262,8 +262,8 @@ def test_gyroscopic_torque_sign_and_size():
         v = (0.0, 0.0, 0.0, 1.5, -0.7, 0.0)  # roll and pitch rates at level attitude
         u = (V.m * V.g, 0.0, 0.0, 0.0)
         omega_r = 40.0
-        off = core._acc(1, q, v, u, p, (0.0,) * 9)
-        on = core._acc(1, q, v, u, p, (0.0,) * 8 + (sigma * V.Jr * omega_r,))
+        off = lanes.accel(1, q[3], q[4], q[5], *v, *u, p, (0.0,) * 9)
+        on = lanes.accel(1, q[3], q[4], q[5], *v, *u, p, (0.0,) * 8 + (sigma * V.Jr * omega_r,))
         assert on[4] - off[4] == pytest.approx(sigma * V.Jr * omega_r * 1.5 / V.Iyy, rel=1e-12)
         assert on[3] - off[3] == pytest.approx(sigma * V.Jr * omega_r * 0.7 / V.Ixx, rel=1e-12)
 

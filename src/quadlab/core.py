@@ -32,8 +32,8 @@ import numpy as np
 from numba import njit, prange
 
 from .controllers.cascade import cascade_step
+from .lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, R_X, physics_step, runtime_int
 from .mixer import rotor_command_core
-from .model import el_accel, ne_accel
 
 # status codes
 OK, NAN, DIVERGED, OUT, GIMBAL, CTRL = 0, 1, 2, 3, 4, 5
@@ -104,107 +104,53 @@ def rng_normal(state):
 
 # ----------------------------------------------------------------- integration
 @njit(cache=True, error_model="numpy")
-def _acc(model, q, v, u, p, f):
-    """Accelerations (6) and cos(theta) at positions/angles ``q`` and rates ``v``.
-
-    ``u``, ``p`` and ``f`` (the external-effects vector) are tuples of scalars. ``f`` adds
-    the external force, the aerodynamic drag ``-c_lin v_r - c_quad |v_r| v_r`` of the air
-    velocity ``v_r = v - wind``, and the rotor gyroscopic torque
-    ``-sigma Jr Omega_r (omega x e3)`` (omega the body rates).
-    """
-    u1, u2, u3, u4 = u[0], u[1], u[2], u[3]
-    gyro = f[8]
-    if gyro != 0.0:
-        sphi = math.sin(q[3])
-        cphi = math.cos(q[3])
-        sth = math.sin(q[4])
-        cth = math.cos(q[4])
-        wx = v[3] - sth * v[5]
-        wy = cphi * v[4] + cth * sphi * v[5]
-        # tau = -gyro (omega x e3) = (-gyro wy, gyro wx, 0), as thrust differences (/ l)
-        u2 = u2 - gyro * wy / p[2]
-        u3 = u3 + gyro * wx / p[2]
-    if model == 0:
-        a = el_accel(q[3], q[4], q[5], v[3], v[4], v[5], u1, u2, u3, u4, p[7], p[1],
-                     p[2], p[3], p[4], p[5], p[6])
-    else:
-        a = ne_accel(q[3], q[4], q[5], v[3], v[4], v[5], u1, u2, u3, u4, p[7], p[1],
-                     p[2], p[3], p[4], p[5], p[8], p[9], p[10], p[6])
-    fx, fy, fz = f[0], f[1], f[2]
-    if f[6] != 0.0 or f[7] != 0.0:
-        rx, ry, rz = v[0] - f[3], v[1] - f[4], v[2] - f[5]
-        speed = math.sqrt(rx * rx + ry * ry + rz * rz)
-        c = f[6] + f[7] * speed
-        fx -= c * rx
-        fy -= c * ry
-        fz -= c * rz
-    inv_m = p[7]
-    return (a[0] + fx * inv_m, a[1] + fy * inv_m, a[2] + fz * inv_m, a[3], a[4], a[5], a[6])
+def _put_lane(S, ln, x, u, p, fext):
+    """Write one vehicle's state, input, parameters and effects into lane ``ln``."""
+    for i in range(12):
+        S[(R_X + i) * NL + ln] = x[i]
+        S[(R_P + i) * NL + ln] = p[i]
+    for i in range(4):
+        S[(R_U + i) * NL + ln] = u[i]
+    for i in range(N_EXT):
+        S[(R_F + i) * NL + ln] = fext[i]
 
 
 @njit(cache=True, error_model="numpy")
 def integrate_step(x, u, p, dt, method, model, fext):
     """Advance ``x`` in place by one step ``dt`` with ``u`` and the effects ``fext`` held.
 
-    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4. The right-hand
-    side is the model (``model`` 0 Euler-Lagrange, 1 Newton-Euler) plus the external
-    effects ``fext`` (length ``N_EXT``: force, wind and drag, rotor gyroscopic torque).
-    The stages are kept in scalars (tuples), not arrays. Returns ``|cos(theta)|`` at the
-    start of the step.
+    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4; ``model`` 0
+    Euler-Lagrange, 1 Newton-Euler; ``p`` the 12 parameters of
+    :func:`quadlab.model.vehicle_params`; ``fext`` (length ``N_EXT``) the force, wind
+    and drag, and rotor gyroscopic torque. The step of a one-lane group
+    (:func:`quadlab.lanes.physics_step`), the arithmetic every simulation uses.
+    Returns ``|cos(theta)|`` at the start of the step.
     """
-    u = (u[0], u[1], u[2], u[3])
-    p = (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10])
-    fext = (fext[0], fext[1], fext[2], fext[3], fext[4], fext[5], fext[6], fext[7], fext[8])
-    q1 = (x[0], x[2], x[4], x[6], x[8], x[10])
-    v1 = (x[1], x[3], x[5], x[7], x[9], x[11])
-    a1 = _acc(model, q1, v1, u, p, fext)
-    cth = abs(a1[6])
-    if method == 0:
-        for j in range(6):
-            x[2 * j] = q1[j] + dt * v1[j]
-            x[2 * j + 1] = v1[j] + dt * a1[j]
-        return cth
-    h2 = 0.5 * dt
-    q2 = (q1[0] + h2 * v1[0], q1[1] + h2 * v1[1], q1[2] + h2 * v1[2], q1[3] + h2 * v1[3],
-          q1[4] + h2 * v1[4], q1[5] + h2 * v1[5])
-    v2 = (v1[0] + h2 * a1[0], v1[1] + h2 * a1[1], v1[2] + h2 * a1[2], v1[3] + h2 * a1[3],
-          v1[4] + h2 * a1[4], v1[5] + h2 * a1[5])
-    a2 = _acc(model, q2, v2, u, p, fext)
-    if method == 1:
-        for j in range(6):
-            x[2 * j] = q1[j] + dt * v2[j]
-            x[2 * j + 1] = v1[j] + dt * a2[j]
-        return cth
-    q3 = (q1[0] + h2 * v2[0], q1[1] + h2 * v2[1], q1[2] + h2 * v2[2], q1[3] + h2 * v2[3],
-          q1[4] + h2 * v2[4], q1[5] + h2 * v2[5])
-    v3 = (v1[0] + h2 * a2[0], v1[1] + h2 * a2[1], v1[2] + h2 * a2[2], v1[3] + h2 * a2[3],
-          v1[4] + h2 * a2[4], v1[5] + h2 * a2[5])
-    a3 = _acc(model, q3, v3, u, p, fext)
-    q4 = (q1[0] + dt * v3[0], q1[1] + dt * v3[1], q1[2] + dt * v3[2], q1[3] + dt * v3[3],
-          q1[4] + dt * v3[4], q1[5] + dt * v3[5])
-    v4 = (v1[0] + dt * a3[0], v1[1] + dt * a3[1], v1[2] + dt * a3[2], v1[3] + dt * a3[3],
-          v1[4] + dt * a3[4], v1[5] + dt * a3[5])
-    a4 = _acc(model, q4, v4, u, p, fext)
-    c = dt / 6.0
-    for j in range(6):
-        x[2 * j] = q1[j] + c * (v1[j] + 2.0 * v2[j] + 2.0 * v3[j] + v4[j])
-        x[2 * j + 1] = v1[j] + c * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
-    return cth
+    S = np.zeros(N_ROWS * NL)
+    _put_lane(S, 0, x, u, p, fext)
+    physics_step(S, runtime_int(1), dt, method, model)
+    for i in range(12):
+        x[i] = S[(R_X + i) * NL]
+    return S[R_CTH * NL]
 
 
 @njit(cache=True, error_model="numpy")
-def _check(x, bounds):
+def _check(x, o, st, bounds):
+    """The status of the state ``x[o + i st]`` (i = 0..11): NaN, out of bounds or OK."""
     total = 0.0
     for i in range(12):
-        total += x[i]
+        total += x[o + i * st]
     if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum non-finite
         return NAN
-    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[0] or abs(x[4]) > bounds[0]:
-        return OUT
-    if abs(x[1]) > bounds[1] or abs(x[3]) > bounds[1] or abs(x[5]) > bounds[1]:
-        return DIVERGED
-    if abs(x[7]) > bounds[2] or abs(x[9]) > bounds[2] or abs(x[11]) > bounds[2]:
-        return DIVERGED
+    for i in (0, 2, 4):
+        if abs(x[o + i * st]) > bounds[0]:
+            return OUT
+    for i in (1, 3, 5):
+        if abs(x[o + i * st]) > bounds[1]:
+            return DIVERGED
+    for i in (7, 9, 11):
+        if abs(x[o + i * st]) > bounds[2]:
+            return DIVERGED
     return OK
 
 
@@ -216,22 +162,25 @@ def _check(x, bounds):
 
 
 @njit(cache=True, error_model="numpy")
-def metrics_init(MS, k0, ref):
-    """Prepare the streaming metrics of 6 loops: start index k0 (-1: not measured), ref."""
+def metrics_init(MS, r0, k0, ref):
+    """Prepare the streaming metrics of 6 loops in rows ``r0..r0+5`` of ``MS``: start
+    indices ``k0`` (-1: not measured), references ``ref``.
+    """
     for c in range(6):
+        r = r0 + c
         for j in range(N_MS):
-            MS[c, j] = 0.0
-        MS[c, _A] = 1.0 if k0[c] >= 0 else 0.0
-        MS[c, _K0] = k0[c]
-        MS[c, _REF] = ref[c]
-        MS[c, _T10] = np.nan
-        MS[c, _T50] = np.nan
-        MS[c, _T90] = np.nan
-        MS[c, _MAXS] = -np.inf
-        MS[c, _LOTAU] = np.nan
-        MS[c, _AFTAU] = np.nan
-        MS[c, _LOTAU5] = np.nan
-        MS[c, _AFTAU5] = np.nan
+            MS[r, j] = 0.0
+        MS[r, _A] = 1.0 if k0[c] >= 0 else 0.0
+        MS[r, _K0] = k0[c]
+        MS[r, _REF] = ref[c]
+        MS[r, _T10] = np.nan
+        MS[r, _T50] = np.nan
+        MS[r, _T90] = np.nan
+        MS[r, _MAXS] = -np.inf
+        MS[r, _LOTAU] = np.nan
+        MS[r, _AFTAU] = np.nan
+        MS[r, _LOTAU5] = np.nan
+        MS[r, _AFTAU5] = np.nan
 
 
 @njit(cache=True, error_model="numpy")
@@ -246,63 +195,65 @@ def _crossing(MS, c, s, tau, level, slot):
 
 
 @njit(cache=True, error_model="numpy")
-def metrics_update(MS, k, dt, x):
-    """Fold sample ``k`` (time ``k dt``, state ``x``) into the streaming metrics.
+def metrics_update(MS, r0, k, dt, x, o, st):
+    """Fold sample ``k`` (time ``k dt``, state ``x[o + i st]``) into the streaming metrics
+    (rows ``r0..r0+5`` of ``MS``).
 
     The same definitions as :func:`quadlab.metrics.step_metrics` on the samples from
     ``k0`` on (trapezoidal integrals, interpolated crossings, last exit from the band).
     """
     for c in range(6):
-        if MS[c, _A] == 0.0 or k < MS[c, _K0]:
+        r = r0 + c
+        if MS[r, _A] == 0.0 or k < MS[r, _K0]:
             continue
-        y = x[LOOP_COLS[c][0]]
-        k0 = int(MS[c, _K0])
+        y = x[o + LOOP_COLS[c][0] * st]
+        k0 = int(MS[r, _K0])
         tau = k * dt - k0 * dt
-        ref = MS[c, _REF]
+        ref = MS[r, _REF]
         if k == k0:
-            MS[c, _INI] = y
-            MS[c, _DEL] = ref - y
-            MS[c, _IDEL] = 1.0 / (ref - y) if ref != y else 0.0
+            MS[r, _INI] = y
+            MS[r, _DEL] = ref - y
+            MS[r, _IDEL] = 1.0 / (ref - y) if ref != y else 0.0
         e = ref - y
         ae = abs(e)
         if k > k0:
-            h = tau - MS[c, _PTAU]
-            MS[c, _IAE] += 0.5 * h * (MS[c, _PE] + ae)
-            MS[c, _ISE] += 0.5 * h * (MS[c, _PE2] + e * e)
-            MS[c, _ITAE] += 0.5 * h * (MS[c, _PTE] + tau * ae)
-        MS[c, _PE] = ae
-        MS[c, _PE2] = e * e
-        MS[c, _PTE] = tau * ae
-        MS[c, _LASTE] = e
-        delta = MS[c, _DEL]
+            h = tau - MS[r, _PTAU]
+            MS[r, _IAE] += 0.5 * h * (MS[r, _PE] + ae)
+            MS[r, _ISE] += 0.5 * h * (MS[r, _PE2] + e * e)
+            MS[r, _ITAE] += 0.5 * h * (MS[r, _PTE] + tau * ae)
+        MS[r, _PE] = ae
+        MS[r, _PE2] = e * e
+        MS[r, _PTE] = tau * ae
+        MS[r, _LASTE] = e
+        delta = MS[r, _DEL]
         if delta != 0.0:
-            s = (y - MS[c, _INI]) * MS[c, _IDEL]
-            _crossing(MS, c, s, tau, 0.1, _T10)
-            _crossing(MS, c, s, tau, 0.5, _T50)
-            _crossing(MS, c, s, tau, 0.9, _T90)
-            if s > MS[c, _MAXS]:
-                MS[c, _MAXS] = s
-                MS[c, _TMAX] = tau
+            s = (y - MS[r, _INI]) * MS[r, _IDEL]
+            _crossing(MS, r, s, tau, 0.1, _T10)
+            _crossing(MS, r, s, tau, 0.5, _T50)
+            _crossing(MS, r, s, tau, 0.9, _T90)
+            if s > MS[r, _MAXS]:
+                MS[r, _MAXS] = s
+                MS[r, _TMAX] = tau
             dev = abs(s - 1.0)
             # settling: the last exit from the 2 % and 5 % bands, and the sample after it
-            if MS[c, _LASTOUT] == 1.0:
-                MS[c, _AFTAU] = tau
-                MS[c, _AFDEV] = dev
-            MS[c, _LASTOUT] = 0.0
+            if MS[r, _LASTOUT] == 1.0:
+                MS[r, _AFTAU] = tau
+                MS[r, _AFDEV] = dev
+            MS[r, _LASTOUT] = 0.0
             if dev > 0.02:
-                MS[c, _LOTAU] = tau
-                MS[c, _LODEV] = dev
-                MS[c, _LASTOUT] = 1.0
-            if MS[c, _LASTOUT5] == 1.0:
-                MS[c, _AFTAU5] = tau
-                MS[c, _AFDEV5] = dev
-            MS[c, _LASTOUT5] = 0.0
+                MS[r, _LOTAU] = tau
+                MS[r, _LODEV] = dev
+                MS[r, _LASTOUT] = 1.0
+            if MS[r, _LASTOUT5] == 1.0:
+                MS[r, _AFTAU5] = tau
+                MS[r, _AFDEV5] = dev
+            MS[r, _LASTOUT5] = 0.0
             if dev > 0.05:
-                MS[c, _LOTAU5] = tau
-                MS[c, _LODEV5] = dev
-                MS[c, _LASTOUT5] = 1.0
-            MS[c, _PS] = s
-        MS[c, _PTAU] = tau
+                MS[r, _LOTAU5] = tau
+                MS[r, _LODEV5] = dev
+                MS[r, _LASTOUT5] = 1.0
+            MS[r, _PS] = s
+        MS[r, _PTAU] = tau
 
 
 @njit(cache=True, error_model="numpy")
@@ -345,82 +296,116 @@ def metrics_final(MS, c, out):
 
 
 # ----------------------------------------------------------------- the member loop
+# Inside a group, per-lane data sit in the group's own arrays, indexed [lane, ...]: a view of
+# a row (A[b]) costs an atomic reference-count update, which threads sharing an input array
+# contend for, so the hot loops index without views.
 @njit(cache=True, error_model="numpy")
-def _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
-    REC[k, C_T] = k * dt
-    for i in range(12):
-        REC[k, C_X + i] = x[i]
-    for i in range(4):
-        REC[k, C_UA + i] = u_app[i]
-        REC[k, C_UC + i] = u_cmd[i]
-        REC[k, C_W + i] = w[i]
-        REC[k, C_S + i] = sat[i]
-    for i in range(6):
-        REC[k, C_R + i] = ref6[i]
-
-
-@njit(cache=True, error_model="numpy")
-def _applied(rotors, M, w_state, u_cmd, u_app):
-    """The input the model sees: ``M w^2`` of the rotors, or the command itself."""
-    if rotors:
-        for i in range(4):
-            u_app[i] = 0.0
-        for r in range(4):
-            wk = w_state[r]
-            for i in range(4):
-                u_app[i] += M[i, r] * wk * wk
-    else:
-        for i in range(4):
-            u_app[i] = u_cmd[i]
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6, sat,
-                 k0, REC, record, MS, stats, bounds, u_app, scratch, fext, rec_every=1):
-    """Integrate ``n_sub`` physics steps from step index ``k0``.
-
-    Every ``rec_every``-th step is recorded in ``REC`` (row ``k // rec_every``, if
-    ``record``), and each step is folded into the streaming
-    metrics ``MS`` (if it has rows); ``stats`` accumulates saturated steps
-    and peak |U|. Returns ``(status, k)`` with ``k`` the last valid step index.
+def _record(RECS, b, k, dt, S, ln, u_cmd, w, sat, ref6):
+    """Row ``k`` of ``RECS[b]`` from lane ``ln`` (state and input applied from ``S``;
+    command, rotor speeds, saturation flags and references from row ``ln`` of the others).
     """
-    rotors = act[0] == 1.0
-    lag = rotors and act[3] > 0.0
-    jr_sigma = p[11] * p[6]  # Jr (0: no gyroscopic torque) times the thrust direction
-    decay = math.exp(-dt / act[3]) if lag else 0.0
-    if rotors and not lag:  # ideal motors follow their command at once
-        for i in range(4):
-            w_state[i] = w_cmd[i]
-    do_metrics = MS.shape[0] > 0
-    any_sat = 0.0
+    RECS[b, k, C_T] = k * dt
+    for i in range(12):
+        RECS[b, k, C_X + i] = S[(R_X + i) * NL + ln]
     for i in range(4):
-        if sat[i] != 0:
-            any_sat = 1.0
-    _applied(rotors, M, w_state, u_cmd, u_app)  # constant over the interval unless lagging
+        RECS[b, k, C_UA + i] = S[(R_U + i) * NL + ln]
+        RECS[b, k, C_UC + i] = u_cmd[ln, i]
+        RECS[b, k, C_W + i] = w[ln, i]
+        RECS[b, k, C_S + i] = sat[ln, i]
+    for i in range(6):
+        RECS[b, k, C_R + i] = ref6[ln, i]
+
+
+@njit(cache=True, error_model="numpy")
+def _apply(S, ln, rotors, mm, w_state, u_cmd):
+    """The input the model sees, into lane ``ln``: ``M w^2`` of the rotors, or the command."""
+    for i in range(4):
+        if rotors:
+            acc = 0.0
+            for r in range(4):
+                acc += mm[ln, i, r] * w_state[ln, r] * w_state[ln, r]
+            S[(R_U + i) * NL + ln] = acc
+        else:
+            S[(R_U + i) * NL + ln] = u_cmd[ln, i]
+
+
+@njit(cache=True, error_model="numpy")
+def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act, mm,
+                   w_cmd, w_state, u_cmd, ref6, sat, k0, RECS, b0, record, rec_every, MS,
+                   stats, bounds):
+    """Integrate ``n_sub`` physics steps from step index ``k0`` for the live lanes of a group.
+
+    Lanes ``0..L-1`` are members ``b0..b0+L-1`` (``RECS`` is indexed by member, the
+    other arrays by lane: ``act`` actuator options, ``mm`` mixers); the physics runs on
+    ``n_phys >= L`` lanes (the vector width; the extra lanes are idle). Before each
+    step, every ``rec_every``-th sample is recorded in ``RECS[b]`` (if ``record``) and
+    folded into the streaming metrics (rows ``6 ln .. 6 ln + 5`` of ``MS``, if it has
+    rows); ``stats[ln]`` counts steps with a saturated rotor. A lane that fails (NaN,
+    bounds, gimbal lock) stops: ``alive[ln]`` false, ``status[ln]``, its last step index
+    ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes.
+    """
+    do_metrics = MS.shape[0] > 0
+    any_sat = np.zeros(NL)
+    decay = np.zeros(NL)
+    rotors = np.zeros(NL, dtype=np.bool_)
+    lag = np.zeros(NL, dtype=np.bool_)
+    for ln in range(L):
+        if not alive[ln]:
+            continue
+        rotors[ln] = act[ln, 0] == 1.0
+        lag[ln] = rotors[ln] and act[ln, 3] > 0.0
+        if lag[ln]:  # first-order motor lag over one step
+            decay[ln] = math.exp(-dt / act[ln, 3])
+        elif rotors[ln]:  # ideal motors follow their command at once
+            for i in range(4):
+                w_state[ln, i] = w_cmd[ln, i]
+        for i in range(4):
+            if sat[ln, i] != 0:
+                any_sat[ln] = 1.0
+        _apply(S, ln, rotors[ln], mm, w_state, u_cmd)
+    n_alive = L
     for j in range(n_sub):
         k = k0 + j
-        if lag:
-            _applied(rotors, M, w_state, u_cmd, u_app)
-        if jr_sigma != 0.0:
-            omega_r = 0.0
-            for r in range(4):
-                omega_r += _SPIN[r] * (w_state[r] if rotors else w_cmd[r])
-            fext[X_GYRO] = jr_sigma * omega_r
-        if record and k % rec_every == 0:
-            _record(REC, k // rec_every, dt * rec_every, x, u_app, u_cmd,
-                    w_state if rotors else w_cmd, sat, ref6)
-        if do_metrics:
-            metrics_update(MS, k, dt, x)
-        stats[0] += any_sat
-        if integrate_step(x, u_app, p, dt, method, model, fext) < 1e-3:
-            return GIMBAL, k
-        if lag:
-            for i in range(4):
-                w_state[i] = w_cmd[i] + (w_state[i] - w_cmd[i]) * decay
-        status = _check(x, bounds)
-        if status != OK:
-            return status, k
-    return OK, k0 + n_sub - 1
+        for ln in range(L):
+            if not alive[ln]:
+                continue
+            if lag[ln]:
+                _apply(S, ln, True, mm, w_state, u_cmd)
+            jr_sigma = S[(R_P + 11) * NL + ln] * S[(R_P + 6) * NL + ln]
+            if jr_sigma != 0.0:
+                omega_r = 0.0
+                for r in range(4):
+                    omega_r += _SPIN[r] * (w_state[ln, r] if rotors[ln] else w_cmd[ln, r])
+                S[(R_F + X_GYRO) * NL + ln] = jr_sigma * omega_r
+            if record and k % rec_every == 0:
+                _record(RECS, b0 + ln, k // rec_every, dt * rec_every, S, ln, u_cmd,
+                        w_state if rotors[ln] else w_cmd, sat, ref6)
+            if do_metrics:
+                metrics_update(MS, 6 * ln, k, dt, S, ln, NL)
+            stats[ln] += any_sat[ln]
+        physics_step(S, n_phys, dt, method, model)
+        n_alive = 0
+        for ln in range(L):
+            if not alive[ln]:
+                continue
+            if lag[ln]:
+                for i in range(4):
+                    w_state[ln, i] = w_cmd[ln, i] + (w_state[ln, i] - w_cmd[ln, i]) * decay[ln]
+            st = GIMBAL if S[R_CTH * NL + ln] < 1e-3 else _check(S, ln, NL, bounds)
+            if st != OK:
+                alive[ln] = False
+                status[ln] = st
+                kend[ln] = k
+                for i in range(12):
+                    XF[ln, i] = S[(R_X + i) * NL + ln]
+                    S[(R_X + i) * NL + ln] = 0.0  # an idle lane from now on
+                for i in range(4):
+                    S[(R_U + i) * NL + ln] = 0.0
+            else:
+                n_alive += 1
+        if n_alive == 0:
+            break
+    return n_alive
 
 
 @njit(cache=True, error_model="numpy")
@@ -463,173 +448,249 @@ def force_at(t, gust, out):
 
 
 @njit(cache=True, error_model="numpy")
-def run_member(x0, p_nominal, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t,
-               ref_v, ref_n, cp, active, opts, bounds, env, gust, sensor, seed, k0m, refm,
-               REC, record, summary, rec_every=1):
-    """One closed-loop run with the built-in cascade. Returns ``(status, k)``.
+def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0,
+              REF_T, REF_V, REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M,
+              REFM, RECS, record, SUMMARY, rec_every):
+    """Members ``b0..b0+L-1`` in lock-step with the built-in cascade (one group of lanes).
 
-    ``REC`` receives the samples when ``record`` is true; ``summary`` (length
-    ``N_SUMMARY``) receives the status, the end time, the saturation fraction, the peak
-    |commands|, the final state and the streaming step metrics of the 6 loops (start
-    indices ``k0m``, -1 for none; final references ``refm``), when it is not empty.
+    Each row of every input array is one member. The physics of the group runs on
+    ``n_phys`` lanes (``L`` for a single run, the vector width ``NL`` in batches); the
+    control, the environment and the metrics run member by member. ``RECS[b]``
+    receives the samples of member ``b`` when ``record`` is true; ``SUMMARY[b]``
+    (``N_SUMMARY`` columns, or none) the status, the end time, the saturation fraction,
+    the peak |commands|, the final state and the streaming step metrics of the 6
+    loops (start indices ``K0M[b]``, -1 for none; final references ``REFM[b]``).
+    Returns the status, the last step index and the final state of the first member.
     """
-    x = x0.copy()
-    p = p_nominal.copy()
-    cstate = np.zeros((6, 3))
-    w_state = w0.copy()
-    w_cmd = w0.copy()
-    sat = np.zeros(4, dtype=np.int64)
-    u_cmd = np.zeros(4)
+    e = b0 + L
+    # the group's own copies of its members' inputs (see the note above _record)
+    p_l, act, mm, mminv = P[b0:e].copy(), ACT[b0:e].copy(), MM[b0:e].copy(), MMinv[b0:e].copy()
+    ref0_l, reft_l, refv_l, refn_l = (REF0[b0:e].copy(), REF_T[b0:e].copy(), REF_V[b0:e].copy(),
+                                      REF_N[b0:e].copy())
+    cp_l, opts_l, env_l = CP[b0:e].copy(), OPTS[b0:e].copy(), ENV[b0:e].copy()
+    gust_l, sensor_l = GUST[b0:e].copy(), SENSOR[b0:e].copy()
+    S = np.zeros(N_ROWS * NL)
+    cstate = np.zeros((NL, 6, 3))
+    w_state = np.zeros((NL, 4))
+    w_cmd = np.zeros((NL, 4))
+    sat = np.zeros((NL, 4), dtype=np.int64)
+    u_cmd = np.zeros((NL, 4))
+    ref6 = np.zeros((NL, 6))
+    fturb = np.zeros((NL, 3))
+    stats = np.zeros(NL)
+    peak = np.zeros((NL, 4))
+    hover = np.zeros((NL, 4))
+    a_turb = np.zeros(NL)
+    b_turb = np.zeros(NL)
+    rng = np.zeros(NL, dtype=np.uint64)
+    alive = np.zeros(NL, dtype=np.bool_)
+    status = np.zeros(NL, dtype=np.int64)
+    kend = np.zeros(NL, dtype=np.int64)
+    XF = np.zeros((NL, 12))
+    do_summary = SUMMARY.shape[1] > 0
+    MS = np.zeros((6 * NL if do_summary else 0, N_MS))
     u_new = np.zeros(4)
-    u_app = np.zeros(4)
     ref = np.zeros(6)
-    ref6 = np.zeros(6)
     att = np.zeros(2)
-    scratch = np.empty((5, 12))
-    fext = np.zeros(N_EXT)
     fsteps = np.zeros(3)
-    fext[X_CLIN] = env[E_CLIN]
-    fext[X_CQUAD] = env[E_CQUAD]
-    fturb = np.zeros(3)
     xm = np.zeros(12)
-    stats = np.zeros(1)
-    peak = np.zeros(4)
-    do_summary = summary.shape[0] > 0
-    MS = np.zeros((6 if do_summary else 0, N_MS))
-    if do_summary:
-        metrics_init(MS, k0m, refm)
-    rng = np.zeros(1, dtype=np.uint64)
-    rng_seed(rng, seed)
-    if env[E_GYRO] == 0.0:
-        p[11] = 0.0  # the rotor gyroscopic torque is off unless asked for
-    delay = int(env[E_DELAY])
-    hist = np.zeros((delay + 1, 4))
-    hover = np.array([opts[2] * opts[3], 0.0, 0.0, 0.0])  # the controller's own m g
-    for r in range(delay + 1):
-        for i in range(4):
-            hist[r, i] = hover[i]
+    nofext = np.zeros(N_EXT)
+    dmax = 0
+    for ln in range(L):
+        dmax = max(dmax, int(env_l[ln, E_DELAY]))
+    hist = np.zeros((NL, dmax + 1, 4))
     h = n_sub * dt
-    a_turb = math.exp(-h / env[E_TURB_TAU]) if env[E_TURB_TAU] > 0.0 else 0.0
-    b_turb = env[E_TURB_STD] * math.sqrt(1.0 - a_turb * a_turb)
-    sigma = p[6]
-    status = OK
-    k = 0
+    for ln in range(n_phys):
+        # idle lanes (beyond L) fly the first member's vehicle from rest, unobserved
+        if ln >= L:
+            _put_lane(S, ln, np.zeros(12), np.zeros(4), p_l[0], nofext)
+            continue
+        b = b0 + ln
+        _put_lane(S, ln, X0[b], np.zeros(4), p_l[ln], nofext)
+        env = env_l[ln]
+        alive[ln] = True
+        S[(R_F + X_CLIN) * NL + ln] = env[E_CLIN]
+        S[(R_F + X_CQUAD) * NL + ln] = env[E_CQUAD]
+        if env[E_GYRO] == 0.0:
+            S[(R_P + 11) * NL + ln] = 0.0  # the rotor gyroscopic torque is off unless asked for
+        for i in range(4):
+            w_state[ln, i] = W0[b, i]
+            w_cmd[ln, i] = W0[b, i]
+        if do_summary:
+            metrics_init(MS, 6 * ln, K0M[b], REFM[b])
+        rng_seed(rng[ln:ln + 1], SEEDS[b])
+        hover[ln, 0] = opts_l[ln, 2] * opts_l[ln, 3]  # the controller's own m g
+        for r in range(dmax + 1):
+            for i in range(4):
+                hist[ln, r, i] = hover[ln, i]
+        a_turb[ln] = math.exp(-h / env[E_TURB_TAU]) if env[E_TURB_TAU] > 0.0 else 0.0
+        b_turb[ln] = env[E_TURB_STD] * math.sqrt(1.0 - a_turb[ln] * a_turb[ln])
     for i in range(n_ctrl):
         t = i * h
-        eval_ref(t, ref0, ref_t, ref_v, ref_n, ref)
-        # environment
-        force_at(t, gust, fsteps)
-        if env[E_TURB_STD] > 0.0:
+        for ln in range(L):
+            if not alive[ln]:
+                continue
+            env = env_l[ln]
+            eval_ref(t, ref0_l[ln], reft_l[ln], refv_l[ln], refn_l[ln], ref)
+            # environment: force steps plus turbulence, wind plus a 1-cosine gust
+            force_at(t, gust_l[ln], fsteps)
+            if env[E_TURB_STD] > 0.0:
+                for a in range(3):
+                    fturb[ln, a] = (a_turb[ln] * fturb[ln, a]
+                                    + b_turb[ln] * rng_normal(rng[ln:ln + 1]))
             for a in range(3):
-                fturb[a] = a_turb * fturb[a] + b_turb * rng_normal(rng)
-        for a in range(3):
-            fext[a] = fsteps[a] + fturb[a]
-        # wind: constant plus a 1-cosine gust
-        g = 0.0
-        if env[E_GUST_T] > 0.0 and env[E_GUST_T0] <= t <= env[E_GUST_T0] + env[E_GUST_T]:
-            g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - env[E_GUST_T0]) / env[E_GUST_T]))
-        fext[X_WX] = env[E_WX] + g * env[E_GUST_X]
-        fext[X_WY] = env[E_WY] + g * env[E_GUST_Y]
-        fext[X_WZ] = env[E_WZ] + g * env[E_GUST_Z]
-        if env[E_PAY_DM] != 0.0 and t + 1e-9 >= env[E_PAY_T]:
-            p[0] = p_nominal[0] + env[E_PAY_DM]
-            p[7] = 1.0 / p[0]
-        # measurement
-        if env[E_SENSOR] != 0.0:
-            for j in range(12):
-                xm[j] = x[j] + sensor[1, j] + sensor[0, j] * rng_normal(rng)
-        else:
-            for j in range(12):
-                xm[j] = x[j]
-        cascade_step(xm, ref, cp, active, opts, cstate, opts[2], opts[3], sigma, u_new, att)
-        # control delay: the command computed d samples ago
-        slot = i % (delay + 1)
-        for j in range(4):
-            hist[slot, j] = u_new[j]
-        old = (i + 1) % (delay + 1) if delay > 0 else slot
-        if delay > 0 and i < delay:
+                S[(R_F + a) * NL + ln] = fsteps[a] + fturb[ln, a]
+            g = 0.0
+            if env[E_GUST_T] > 0.0 and env[E_GUST_T0] <= t <= env[E_GUST_T0] + env[E_GUST_T]:
+                g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - env[E_GUST_T0]) / env[E_GUST_T]))
+            S[(R_F + X_WX) * NL + ln] = env[E_WX] + g * env[E_GUST_X]
+            S[(R_F + X_WY) * NL + ln] = env[E_WY] + g * env[E_GUST_Y]
+            S[(R_F + X_WZ) * NL + ln] = env[E_WZ] + g * env[E_GUST_Z]
+            if env[E_PAY_DM] != 0.0 and t + 1e-9 >= env[E_PAY_T]:
+                S[(R_P + 0) * NL + ln] = p_l[ln, 0] + env[E_PAY_DM]
+                S[(R_P + 7) * NL + ln] = 1.0 / S[(R_P + 0) * NL + ln]
+            # measurement
+            if env[E_SENSOR] != 0.0:
+                for j in range(12):
+                    xm[j] = (S[(R_X + j) * NL + ln] + sensor_l[ln, 1, j]
+                             + sensor_l[ln, 0, j] * rng_normal(rng[ln:ln + 1]))
+            else:
+                for j in range(12):
+                    xm[j] = S[(R_X + j) * NL + ln]
+            opts = opts_l[ln]
+            cascade_step(xm, ref, cp_l[ln], active, opts, cstate[ln], opts[2], opts[3],
+                         p_l[ln, 6], u_new, att)
+            # control delay: the command computed d samples ago
+            delay = int(env[E_DELAY])
+            slot = i % (delay + 1)
             for j in range(4):
-                u_cmd[j] = hover[j]
-        else:
+                hist[ln, slot, j] = u_new[j]
+            old = (i + 1) % (delay + 1) if delay > 0 else slot
             for j in range(4):
-                u_cmd[j] = hist[old, j]
-        for c in range(6):
-            ref6[c] = ref[c]
-        ref6[3] = att[0]
-        ref6[4] = att[1]
-        for j in range(4):
-            if abs(u_cmd[j]) > peak[j]:
-                peak[j] = abs(u_cmd[j])
-        rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
-        status, k = run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state,
-                                 ref6, sat, i * n_sub, REC, record, MS, stats, bounds,
-                                 u_app, scratch, fext, rec_every)
-        if status != OK:
+                u_cmd[ln, j] = hover[ln, j] if (delay > 0 and i < delay) else hist[ln, old, j]
+            for c in range(6):
+                ref6[ln, c] = ref[c]
+            ref6[ln, 3] = att[0]
+            ref6[ln, 4] = att[1]
+            for j in range(4):
+                if abs(u_cmd[ln, j]) > peak[ln, j]:
+                    peak[ln, j] = abs(u_cmd[ln, j])
+            rotor_command_core(u_cmd[ln], mminv[ln], act[ln, 1], act[ln, 2], w_cmd[ln], sat[ln],
+                               act[ln, 0] == 1.0)
+        if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
+                          mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
+                          rec_every, MS, stats, bounds) == 0:
             break
-    if status == OK:
-        k = n_ctrl * n_sub
-        if record and k % rec_every == 0:
-            _record(REC, k // rec_every, dt * rec_every, x, u_app, u_cmd,
-                    w_state if act[0] == 1.0 else w_cmd, sat, ref6)
+    kf = n_ctrl * n_sub
+    for ln in range(L):
+        b = b0 + ln
+        if alive[ln]:
+            status[ln] = OK
+            kend[ln] = kf
+            if record and kf % rec_every == 0:
+                _record(RECS, b, kf // rec_every, dt * rec_every, S, ln, u_cmd,
+                        w_state if act[ln, 0] == 1.0 else w_cmd, sat, ref6)
+            if do_summary:
+                metrics_update(MS, 6 * ln, kf, dt, S, ln, NL)
+            for j in range(12):
+                XF[ln, j] = S[(R_X + j) * NL + ln]
         if do_summary:
-            metrics_update(MS, k, dt, x)
-    if do_summary:
-        summary[S_STATUS] = status
-        summary[S_TEND] = k * dt
-        summary[S_SAT] = stats[0] / (k + 1)
-        for j in range(4):
-            summary[S_PEAK + j] = peak[j]
-        for j in range(12):
-            summary[S_XF + j] = x[j]
-        row = np.zeros(N_MET)
-        for c in range(6):
-            metrics_final(MS, c, row)
-            for j in range(N_MET):
-                summary[S_MET + c * N_MET + j] = row[j]
-    return status, k
+            summary = SUMMARY[b]
+            summary[S_STATUS] = status[ln]
+            summary[S_TEND] = kend[ln] * dt
+            summary[S_SAT] = stats[ln] / (kend[ln] + 1)
+            for j in range(4):
+                summary[S_PEAK + j] = peak[ln, j]
+            for j in range(12):
+                summary[S_XF + j] = XF[ln, j]
+            row = np.zeros(N_MET)
+            for c in range(6):
+                metrics_final(MS, 6 * ln + c, row)
+                for j in range(N_MET):
+                    summary[S_MET + c * N_MET + j] = row[j]
+    return status[0], kend[0], XF[0].copy()
 
 
-@njit(cache=True, error_model="numpy")
 def run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t, ref_v,
                ref_n, cp, active, opts, bounds, env, gust, sensor, seed, REC):
-    """A single recorded run (no streaming metrics)."""
-    k0m = np.full(6, -1.0)
-    refm = np.zeros(6)
-    return run_member(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t,
-                      ref_v, ref_n, cp, active, opts, bounds, env, gust, sensor, seed, k0m,
-                      refm, REC, True, np.zeros(0))
+    """A single recorded run (a group of one lane, no streaming metrics).
+
+    Returns ``(status, k, x)``: the status, the last valid step index and the final state.
+    """
+    one = [np.ascontiguousarray(a)[None] for a in (x0, p, act, M, Minv, w0, ref0, ref_t, ref_v,
+                                                   ref_n, cp, opts, env, gust, sensor)]
+    X0, P, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, OPTS, ENV, GUST, SENSOR = one
+    return run_group(0, 1, 1, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0,
+                     REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR,
+                     np.array([seed], dtype=np.int64), np.full((1, 6), -1.0), np.zeros((1, 6)),
+                     REC[None], True, np.zeros((1, 0)), 1)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V,
               REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS,
               record, SUMMARY, rec_every):
-    """Members ``0..N-1`` in parallel; each row of every input array is one member.
+    """Members ``0..N-1`` in groups of ``NL`` lanes, the groups in parallel over the cores.
 
-    ``RECS`` is (N, n, 35) when ``record`` else (N, 0, 35) (or any shape; unused);
-    ``SUMMARY`` is (N, N_SUMMARY).
+    Each row of every input array is one member. ``RECS`` is (N, n, 35) when ``record``
+    (otherwise unused); ``SUMMARY`` is (N, N_SUMMARY).
     """
     n = X0.shape[0]
-    for b in prange(n):
-        run_member(X0[b], P[b], dt, n_sub, n_ctrl, method, model, ACT[b], MM[b], MMinv[b],
-                   W0[b], REF0[b], REF_T[b], REF_V[b], REF_N[b], CP[b], active, OPTS[b], bounds,
-                   ENV[b], GUST[b], SENSOR[b], SEEDS[b], K0M[b], REFM[b],
-                   RECS[b] if record else RECS[0], record, SUMMARY[b], rec_every)
+    n_groups = (n + NL - 1) // NL
+    n_phys = X0.shape[1] // X0.shape[1] * NL  # NL, as a run-time value (see runtime_int)
+    for g in prange(n_groups):
+        b0 = g * NL
+        run_group(b0, min(NL, n - b0), n_phys, X0, P, dt, n_sub, n_ctrl, method,
+                  model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds,
+                  ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, record, SUMMARY, rec_every)
 
 
 @njit(cache=True, error_model="numpy")
 def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, w_state, ref6,
-                    sat, k0, REC, bounds, u_app, scratch, u_cmd, fext):
-    """One control interval for a Python controller: rotor commands, then the physics."""
+                    sat, k0, REC, bounds, u_app, u_cmd, fext):
+    """One control interval for a Python controller: rotor commands, then the physics.
+
+    A group of one lane, as :func:`run_group`; ``x``, ``w_state``, ``u_app`` and
+    ``fext`` (the gyroscopic entry) are updated in place. Returns ``(status, k)``.
+    """
     for i in range(4):
         u_cmd[i] = u_new[i]
     rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
-    return run_interval(x, u_cmd, p, dt, n_sub, method, model, act, M, w_cmd, w_state, ref6,
-                        sat, k0, REC, True, np.zeros((0, N_MS)), np.zeros(1), bounds, u_app,
-                        scratch, fext)
+    S = np.zeros(N_ROWS * NL)
+    _put_lane(S, 0, x, u_app, p, fext)
+    W_CMD, W_STATE, U_CMD = w_cmd.copy().reshape((1, 4)), w_state.copy().reshape((1, 4)), \
+        u_cmd.copy().reshape((1, 4))
+    alive = np.ones(1, dtype=np.bool_)
+    status = np.zeros(1, dtype=np.int64)
+    kend = np.zeros(1, dtype=np.int64)
+    XF = np.zeros((1, 12))
+    one, zero = runtime_int(1), runtime_int(0)
+    group_interval(S, one, one, alive, status, kend, XF, dt, n_sub, method, model,
+                   act.copy().reshape((1, act.shape[0])), M.copy().reshape((1, 4, 4)), W_CMD,
+                   W_STATE, U_CMD, ref6.copy().reshape((1, 6)), sat.copy().reshape((1, 4)), k0,
+                   REC.reshape((1, REC.shape[0], REC.shape[1])), zero, True, one,
+                   np.zeros((0, N_MS)), np.zeros(1), bounds)
+    for i in range(4):
+        w_state[i] = W_STATE[0, i]
+        u_app[i] = S[(R_U + i) * NL]
+    fext[X_GYRO] = S[(R_F + X_GYRO) * NL]
+    if not alive[0]:
+        for i in range(12):
+            x[i] = XF[0, i]
+        return status[0], kend[0]
+    for i in range(12):
+        x[i] = S[(R_X + i) * NL]
+    return OK, k0 + n_sub - 1
 
 
 @njit(cache=True, error_model="numpy")
 def record_final(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
     """Write the last sample of a Python-controller run."""
-    _record(REC, k, dt, x, u_app, u_cmd, w, sat, ref6)
+    S = np.zeros(N_ROWS * NL)
+    for i in range(12):
+        S[(R_X + i) * NL] = x[i]
+    for i in range(4):
+        S[(R_U + i) * NL] = u_app[i]
+    _record(REC.reshape((1, REC.shape[0], REC.shape[1])), runtime_int(0), k, dt, S,
+            runtime_int(0), u_cmd.reshape((1, 4)), w.reshape((1, 4)), sat.reshape((1, 4)),
+            ref6.reshape((1, 6)))

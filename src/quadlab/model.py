@@ -92,21 +92,17 @@ def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return p
 
 
-@njit(cache=True, error_model="numpy")
-def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
-             Ixx, Iyy, Izz, sigma):
-    """Euler-Lagrange accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``.
+@njit(cache=True, error_model="numpy", inline="always")
+def el_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g,
+                l, Ixx, Iyy, Izz, sigma):  # noqa: E741
+    """Euler-Lagrange accelerations from the sines and cosines of the angles.
 
-    Scalars in, a tuple out: cheap to call from compiled loops (no arrays, no
-    reference counting). The rotation solves ``J(eta) eta_dd = W^T tau - C eta_dot``
-    with ``J`` and ``C eta_dot`` generated from the Lagrangian.
+    The rotation solves ``J(eta) eta_dd = W^T tau - C eta_dot`` with ``J`` and
+    ``C eta_dot`` generated from the Lagrangian (Cramer's rule on the symmetric 3x3
+    system). Straight-line arithmetic: the compiled core evaluates it for several
+    vehicles at once in SIMD lanes.
     """
-    sphi = math.sin(phi)
-    cphi = math.cos(phi)
-    sth = math.sin(theta)
-    cth = math.cos(theta)
-    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1,
-                                    minv, g, sigma)
+    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, spsi, cpsi, U1, minv, g, sigma)
     J11, J12, J13, J22, J23, J33, c1, c2, c3 = gen.el_terms(
         sphi, cphi, sth, cth, dphi, dtheta, dpsi, Ixx, Iyy, Izz
     )
@@ -117,7 +113,6 @@ def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  #
     r1 = tx - c1
     r2 = cphi * ty - sphi * tz - c2
     r3 = -sth * tx + cth * sphi * ty + cth * cphi * tz - c3
-    # solve the symmetric 3x3 system J eta_dd = r (Cramer's rule)
     m11 = J22 * J33 - J23 * J23
     m12 = J13 * J23 - J12 * J33
     m13 = J12 * J23 - J13 * J22
@@ -126,20 +121,14 @@ def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  #
     m33 = J11 * J22 - J12 * J12
     idet = 1.0 / (J11 * m11 + J12 * m12 + J13 * m13)
     return (xdd, ydd, zdd, (m11 * r1 + m12 * r2 + m13 * r3) * idet,
-            (m12 * r1 + m22 * r2 + m23 * r3) * idet, (m13 * r1 + m23 * r2 + m33 * r3) * idet,
-            cth)
+            (m12 * r1 + m22 * r2 + m23 * r3) * idet, (m13 * r1 + m23 * r2 + m33 * r3) * idet)
 
 
-@njit(cache=True, error_model="numpy")
-def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
-             Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma):
-    """Newton-Euler accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``."""
-    sphi = math.sin(phi)
-    cphi = math.cos(phi)
-    sth = math.sin(theta)
-    cth = math.cos(theta)
-    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), U1,
-                                    minv, g, sigma)
+@njit(cache=True, error_model="numpy", inline="always")
+def ne_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g,
+                l, Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma):  # noqa: E741
+    """Newton-Euler accelerations from the sines and cosines of the angles."""
+    xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, spsi, cpsi, U1, minv, g, sigma)
     # body rates omega = W eta_dot
     wx = dphi - sth * dpsi
     wy = cphi * dtheta + cth * sphi * dpsi
@@ -159,7 +148,31 @@ def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  #
     ic = 1.0 / cth
     tth = sth * ic
     return (xdd, ydd, zdd, v1 + sphi * tth * v2 + cphi * tth * v3, cphi * v2 - sphi * v3,
-            (sphi * v2 + cphi * v3) * ic, cth)
+            (sphi * v2 + cphi * v3) * ic)
+
+
+@njit(cache=True, error_model="numpy")
+def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
+             Ixx, Iyy, Izz, sigma):
+    """Euler-Lagrange accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``.
+
+    Scalars in, a tuple out: cheap to call from compiled loops (no arrays, no
+    reference counting).
+    """
+    sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    a = el_accel_sc(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), dphi, dtheta, dpsi,
+                    U1, U2, U3, U4, minv, g, l, Ixx, Iyy, Izz, sigma)
+    return a + (cth,)
+
+
+@njit(cache=True, error_model="numpy")
+def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
+             Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma):
+    """Newton-Euler accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``."""
+    sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    a = ne_accel_sc(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), dphi, dtheta, dpsi,
+                    U1, U2, U3, U4, minv, g, l, Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma)
+    return a + (cth,)
 
 
 @njit(cache=True, error_model="numpy")

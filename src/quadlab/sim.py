@@ -594,9 +594,9 @@ def simulate_loop(
         cp, active, opts = controller.param_arrays(model_v.m, model_v.g)
         env, gust, sensor, seed = dist.arrays()
         env[core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
-        status, k = core.run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
-                                    ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds, env,
-                                    gust, sensor, seed, rec)
+        status, k, _ = core.run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0,
+                                       ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds,
+                                       env, gust, sensor, seed, rec)
         result = _finish(status, k, rec, vehicle, frame, config, name)
         result.position_loop = "x" in controller.loops
         return result
@@ -621,7 +621,6 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
     u_app = np.zeros(4)
     ref6 = np.zeros(6)
     u_cmd = np.zeros(4)
-    scratch = np.zeros((5, 12))
     refs = np.empty((n_ctrl, 6))
     eval_refs(n_ctrl, n_sub * dt, ref0, ref_t, ref_v, ref_n, refs)
     env, gust, _, _ = dist.arrays()
@@ -683,7 +682,7 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             out = delayed.pop(0)
         status, k = core.python_interval(x, out, p, dt, n_sub, method, model, act, M, Minv,
                                          w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds, u_app,
-                                         scratch, u_cmd, fext)
+                                         u_cmd, fext)
         if status != _OK:
             return _finish(status, k, rec, vehicle, frame, config, name)
     kf = n_ctrl * n_sub

@@ -1,0 +1,209 @@
+"""The physics step of several vehicles at once, in SIMD lanes (numba).
+
+The compiled core advances vehicles in groups of up to :data:`NL` members in
+lock-step: each group keeps one float array ``S`` (structure of arrays: row ``r``
+of lane ``ln`` at ``S[r * NL + ln]``) holding the state, the held input, the
+parameters and the external effects of its lanes. The loop over lanes in
+:func:`physics_step` is straight-line arithmetic on one array with constant row
+offsets, which LLVM's loop vectoriser turns into SIMD instructions (4 vehicles per
+AVX2 instruction, up to 8 with AVX-512). A single simulation is a group of one
+lane: the same instructions in the same order, so member ``k`` of a batch equals
+its single simulation bit for bit (no fast-math: no reassociation, no contraction).
+
+libm's ``sin`` and ``cos`` are calls, which stop vectorisation, so the lanes use
+:func:`sincos`: Cody-Waite reduction by pi/2 in three parts and Taylor polynomials
+on ``|r| <= pi/4`` (absolute error below 2.3e-16, tested against libm; the
+reduction is exact for ``|x| < 1.6e6`` rad).
+
+Everything here also runs as plain Python under ``NUMBA_DISABLE_JIT=1``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .model import el_accel_sc, ne_accel_sc
+
+#: lanes per group (the row stride of a group array)
+NL = 8
+
+# rows of a group array: the state (12), the input applied (4), the parameters (the 12 of
+# quadlab.model.vehicle_params), the external effects (9, as quadlab.core.X_*: force, wind,
+# drag coefficients, sigma Jr Omega_r), the point of a Runge-Kutta stage (12, laid out as the
+# state), then the four stages, 13 rows each (the derivative of the state, |cos theta|)
+R_X = 0
+R_U = 12
+R_P = 16
+R_F = 28
+R_Y = 37
+R_K1, R_K2, R_K3, R_K4 = 49, 62, 75, 88
+R_CTH = R_K1 + 12  # |cos theta| at the start of the last step
+N_ROWS = 101
+
+_PIO2_1 = 1.57079632673412561417e00  # the first 33 bits of pi/2
+_PIO2_2 = 6.07710050630396597660e-11  # the next 33 bits
+_PIO2_2T = 2.02226624879595063154e-21  # pi/2 - _PIO2_1 - _PIO2_2
+_TWO_OVER_PI = 6.36619772367581382433e-01
+# Taylor coefficients (-1)^k / (2k+1)! and (-1)^k / (2k)!, correctly rounded
+_S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = (
+    (-1.0) ** k / math.factorial(2 * k + 1) for k in range(1, 9))
+_C4, _C6, _C8, _C10, _C12, _C14, _C16 = ((-1.0) ** k / math.factorial(2 * k) for k in range(2, 9))
+
+
+@njit(cache=True)
+def runtime_int(x):
+    """``x`` as a run-time integer (a constant argument would make numba compile the callee
+    once more, specialised to that constant).
+    """
+    return x
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sincos(x):
+    """``(sin x, cos x)`` without calls or data-dependent jumps (vectorisable)."""
+    k = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_2T
+    z = r * r
+    # Taylor series to r^17 (sin) and r^16 (cos): truncation below 1e-19 on |r| <= pi/4
+    s = r + r * z * (_S3 + z * (_S5 + z * (_S7 + z * (_S9 + z * (_S11 + z * (_S13 + z * (
+        _S15 + z * _S17)))))))
+    c = 1.0 - 0.5 * z + z * z * (_C4 + z * (_C6 + z * (_C8 + z * (_C10 + z * (_C12 + z * (
+        _C14 + z * _C16))))))
+    q = int(k) & 3
+    odd = (q & 1) == 1
+    sn = c if odd else s
+    cs = s if odd else c
+    sn = -sn if q >= 2 else sn
+    cs = -cs if (q == 1 or q == 2) else cs
+    return sn, cs
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def accel(model, q3, q4, q5, v0, v1, v2, v3, v4, v5, u1, u2, u3, u4, p, f):
+    """Accelerations (6) and ``cos(theta)`` of one vehicle.
+
+    ``p`` is the parameter tuple (12), ``f`` the external effects (9): the force, the
+    drag ``-c_lin v_r - c_quad |v_r| v_r`` of the air velocity ``v_r = v - wind``, and
+    the rotor gyroscopic torque ``-sigma Jr Omega_r (omega x e3)``. ``model`` 0 is
+    Euler-Lagrange, 1 Newton-Euler. Terms that are off have zero coefficients (no
+    branches, so that the lanes vectorise).
+    """
+    sphi, cphi = sincos(q3)
+    sth, cth = sincos(q4)
+    spsi, cpsi = sincos(q5)
+    minv, arm = p[7], p[2]
+    # rotor gyroscopic torque (-gyro wy, gyro wx, 0), as thrust differences (/ ln)
+    gyro_l = f[8] / arm
+    wx = v3 - sth * v5
+    wy = cphi * v4 + cth * sphi * v5
+    u2 = u2 - gyro_l * wy
+    u3 = u3 + gyro_l * wx
+    if model == 0:
+        a = el_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, v3, v4, v5, u1, u2, u3, u4, minv,
+                        p[1], arm, p[3], p[4], p[5], p[6])
+    else:
+        a = ne_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, v3, v4, v5, u1, u2, u3, u4, minv,
+                        p[1], arm, p[3], p[4], p[5], p[8], p[9], p[10], p[6])
+    rx, ry, rz = v0 - f[3], v1 - f[4], v2 - f[5]
+    c = f[6] + f[7] * math.sqrt(rx * rx + ry * ry + rz * rz)
+    return (a[0] + (f[0] - c * rx) * minv, a[1] + (f[1] - c * ry) * minv,
+            a[2] + (f[2] - c * rz) * minv, a[3], a[4], a[5], cth)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _stage(Y, C, D, L, model):
+    """The derivative at the stage point ``Y`` (rows laid out as the state) into ``D``
+    (13 rows: the derivative of the state, ``|cos theta|``), the input, parameters and
+    effects from ``C`` (a group array), for lanes ``0..L-1``.
+
+    Three arrays with constant row offsets: LLVM vectorises the loop after one run-time
+    check that the arrays do not overlap (row offsets known only at run time would need a
+    check per row pair, which it refuses).
+    """
+    for ln in range(L):
+        p = (C[(R_P + 0) * NL + ln], C[(R_P + 1) * NL + ln], C[(R_P + 2) * NL + ln],
+             C[(R_P + 3) * NL + ln], C[(R_P + 4) * NL + ln], C[(R_P + 5) * NL + ln],
+             C[(R_P + 6) * NL + ln], C[(R_P + 7) * NL + ln], C[(R_P + 8) * NL + ln],
+             C[(R_P + 9) * NL + ln], C[(R_P + 10) * NL + ln], C[(R_P + 11) * NL + ln])
+        f = (C[(R_F + 0) * NL + ln], C[(R_F + 1) * NL + ln], C[(R_F + 2) * NL + ln],
+             C[(R_F + 3) * NL + ln], C[(R_F + 4) * NL + ln], C[(R_F + 5) * NL + ln],
+             C[(R_F + 6) * NL + ln], C[(R_F + 7) * NL + ln], C[(R_F + 8) * NL + ln])
+        v0, v1, v2 = Y[1 * NL + ln], Y[3 * NL + ln], Y[5 * NL + ln]
+        v3, v4, v5 = Y[7 * NL + ln], Y[9 * NL + ln], Y[11 * NL + ln]
+        a = accel(model, Y[6 * NL + ln], Y[8 * NL + ln], Y[10 * NL + ln], v0, v1, v2, v3, v4, v5,
+                  C[(R_U + 0) * NL + ln], C[(R_U + 1) * NL + ln], C[(R_U + 2) * NL + ln],
+                  C[(R_U + 3) * NL + ln], p, f)
+        D[0 * NL + ln], D[2 * NL + ln], D[4 * NL + ln] = v0, v1, v2
+        D[6 * NL + ln], D[8 * NL + ln], D[10 * NL + ln] = v3, v4, v5
+        D[1 * NL + ln], D[3 * NL + ln], D[5 * NL + ln] = a[0], a[1], a[2]
+        D[7 * NL + ln], D[9 * NL + ln], D[11 * NL + ln] = a[3], a[4], a[5]
+        D[12 * NL + ln] = abs(a[6])
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_el(Y, C, D, L):
+    _stage(Y, C, D, L, 0)
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_ne(Y, C, D, L):
+    _stage(Y, C, D, L, 1)
+
+
+@njit(cache=True, error_model="numpy")
+def _derivative(model, Y, C, D, L):
+    if model == 0:
+        _stage_el(Y, C, D, L)
+    else:
+        _stage_ne(Y, C, D, L)
+
+
+@njit(cache=True, error_model="numpy")
+def _point(X, K, h, Y, L):
+    """The stage point ``Y = X + h K`` (12 rows)."""
+    for i in range(12):
+        for ln in range(L):
+            Y[i * NL + ln] = X[i * NL + ln] + h * K[i * NL + ln]
+
+
+@njit(cache=True, error_model="numpy")
+def _combine(X, K1, K2, K3, K4, L, dt, method):
+    """The new state from the stages: Euler, RK2 (midpoint) or RK4 weights."""
+    c = dt / 6.0
+    for i in range(12):
+        for ln in range(L):
+            j = i * NL + ln
+            if method == 2:
+                X[j] = X[j] + c * (K1[j] + 2.0 * K2[j] + 2.0 * K3[j] + K4[j])
+            elif method == 1:
+                X[j] = X[j] + dt * K2[j]
+            else:
+                X[j] = X[j] + dt * K1[j]
+
+
+@njit(cache=True, error_model="numpy")
+def physics_step(S, L, dt, method, model):
+    """Advance lanes ``0..L-1`` of the group array ``S`` by one step ``dt`` in place.
+
+    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4; ``model``: 0
+    Euler-Lagrange, 1 Newton-Euler. The input and the effects are held over the step.
+    Row ``R_CTH`` receives ``|cos(theta)|`` at the start of the step.
+    """
+    h2 = 0.5 * dt
+    Y = S[R_Y * NL:(R_Y + 12) * NL]
+    K1 = S[R_K1 * NL:(R_K1 + 13) * NL]
+    K2 = S[R_K2 * NL:(R_K2 + 13) * NL]
+    K3 = S[R_K3 * NL:(R_K3 + 13) * NL]
+    K4 = S[R_K4 * NL:(R_K4 + 13) * NL]
+    _derivative(model, S, S, K1, L)
+    if method >= 1:
+        _point(S, K1, h2, Y, L)
+        _derivative(model, Y, S, K2, L)
+    if method == 2:
+        _point(S, K2, h2, Y, L)
+        _derivative(model, Y, S, K3, L)
+        _point(S, K3, dt, Y, L)
+        _derivative(model, Y, S, K4, L)
+    _combine(S, K1, K2, K3, K4, L, dt, method)
