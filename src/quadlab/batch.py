@@ -152,14 +152,6 @@ class BatchResult:
         return cols
 
 
-def _member_arrays(mb: BatchMember, frame: str, config: SimConfig):
-    ctrl = mb.controller_vehicle or mb.vehicle
-    p, M, Minv, act, w0 = plant_arrays(mb.vehicle, frame, config)
-    x0 = initial_state(mb.x0)
-    cp, active, opts = mb.gains.param_arrays(ctrl.m, ctrl.g)
-    return p, M, Minv, act, w0, x0, cp, active, opts
-
-
 def _metric_starts(refs: NDArray, n_sub: int, position_loop: bool) -> tuple[NDArray, NDArray]:
     """Start index (last reference change) and final reference per loop."""
     k0 = np.zeros(6)
@@ -251,23 +243,40 @@ def simulate_batch(
     REFM = np.zeros((n, 6))
     active = None
     refs_buf = np.zeros((n_ctrl, 6))
+    # members often share their vehicle, gains, references or disturbances: pack each
+    # distinct object once (keyed by identity; `members` keeps them alive meanwhile)
+    plant_memo: dict = {}
+    gains_memo: dict = {}
+    refs_memo: dict = {}
+    dist_memo: dict = {}
     for i, mb in enumerate(members):
-        p, M, Minv, act, w0, x0, cp, active, opts = _member_arrays(mb, frame, config)
-        X0[i], P[i], ACT[i], MM[i], MMinv[i], W0[i], CP[i], OPTS[i] = (x0, p, act, M, Minv, w0,
-                                                                       cp, opts)
-        r0, rt, rv, rn = mb.references.arrays()
+        ctrl = mb.controller_vehicle or mb.vehicle
+        key = id(mb.vehicle)
+        if key not in plant_memo:
+            plant_memo[key] = plant_arrays(mb.vehicle, frame, config)
+        P[i], MM[i], MMinv[i], ACT[i], W0[i] = plant_memo[key]
+        X0[i] = initial_state(mb.x0)
+        key = (id(mb.gains), ctrl.m, ctrl.g)
+        if key not in gains_memo:
+            gains_memo[key] = mb.gains.param_arrays(ctrl.m, ctrl.g)
+        CP[i], active, OPTS[i] = gains_memo[key]
+        key = id(mb.references)
+        if key not in refs_memo:
+            r0, rt, rv, rn = mb.references.arrays()
+            core.eval_refs(n_ctrl, h, r0, rt, rv, rn, refs_buf)
+            refs_memo[key] = (r0, rt, rv, rn) + _metric_starts(refs_buf, n_sub, "x" in loops)
+        r0, rt, rv, rn, K0M[i], REFM[i] = refs_memo[key]
         REF0[i] = r0
         REF_T[i, :, : rt.shape[1]] = rt
         REF_V[i, :, : rv.shape[1]] = rv
         REF_N[i] = rn
-        env, gust, sensor, seed = mb.disturbances.arrays()
-        env[core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
+        key = id(mb.disturbances)
+        if key not in dist_memo:
+            dist_memo[key] = mb.disturbances.arrays()
+        env, gust, SENSOR[i], SEEDS[i] = dist_memo[key]
         ENV[i] = env
+        ENV[i, core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
         GUST[i, : gust.shape[0]] = gust
-        SENSOR[i] = sensor
-        SEEDS[i] = seed
-        core.eval_refs(n_ctrl, h, r0, rt, rv, rn, refs_buf)
-        K0M[i], REFM[i] = _metric_starts(refs_buf, n_sub, "x" in loops)
     bounds = np.array([config.max_position, config.max_speed, config.max_rate])
     RECS = np.zeros((n, n_samples, core.N_COLS)) if full else np.zeros((1, 1, core.N_COLS))
     SUMMARY = np.zeros((n, core.N_SUMMARY))

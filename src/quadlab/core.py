@@ -1,11 +1,14 @@
 """The compiled simulation core (numba): integrators, the closed-loop member run, batches.
 
-One source for every path: :func:`run_member` is the whole closed loop of one
-vehicle with the built-in cascade; :mod:`quadlab.sim` calls it for a single
-simulation and :func:`run_batch` calls it for each member of a batch, in
-parallel over the cores (``prange``). A Python controller uses
-:func:`python_interval` between its control instants. Everything runs as plain
-Python under ``NUMBA_DISABLE_JIT=1``.
+One source for every path: :func:`run_group` is the whole closed loop, with the
+built-in cascade, of a group of up to ``NL`` vehicles advanced in lock-step, their
+physics in SIMD lanes (:mod:`quadlab.lanes`). :mod:`quadlab.sim` runs a single
+simulation as a group of one lane; :func:`run_batch` splits a batch into groups of
+``NL`` and runs the groups in parallel over the cores (``prange``). A lane's numbers
+do not depend on its neighbours, so member ``k`` of a batch equals its single
+simulation bit for bit. A Python controller uses :func:`python_interval` (a one-lane
+group) between its control instants. Everything runs as plain Python under
+``NUMBA_DISABLE_JIT=1``.
 
 Per member, the loop at every control instant ``t_i = i h``:
 

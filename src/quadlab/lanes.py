@@ -13,7 +13,7 @@ its single simulation bit for bit (no fast-math: no reassociation, no contractio
 libm's ``sin`` and ``cos`` are calls, which stop vectorisation, so the lanes use
 :func:`sincos`: Cody-Waite reduction by pi/2 in three parts and Taylor polynomials
 on ``|r| <= pi/4`` (absolute error below 2.3e-16, tested against libm; the
-reduction is exact for ``|x| < 1.6e6`` rad).
+reduction is exact for ``|x| < 1.6e6`` rad; a non-finite angle gives non-finite values).
 
 Everything here also runs as plain Python under ``NUMBA_DISABLE_JIT=1``.
 """
@@ -153,6 +153,68 @@ def _stage_ne(Y, C, D, L):
 
 
 @njit(cache=True, error_model="numpy")
+def _accel_el(q3, q4, q5, v0, v1, v2, v3, v4, v5, u1, u2, u3, u4, p, f):
+    return accel(0, q3, q4, q5, v0, v1, v2, v3, v4, v5, u1, u2, u3, u4, p, f)
+
+
+@njit(cache=True, error_model="numpy")
+def _accel_ne(q3, q4, q5, v0, v1, v2, v3, v4, v5, u1, u2, u3, u4, p, f):
+    return accel(1, q3, q4, q5, v0, v1, v2, v3, v4, v5, u1, u2, u3, u4, p, f)
+
+
+@njit(cache=True, error_model="numpy")
+def _deriv_one(model, y, u, p, f):
+    """The derivative (interleaved as the state) and |cos theta| of one vehicle at ``y``."""
+    if model == 0:
+        a = _accel_el(y[6], y[8], y[10], y[1], y[3], y[5], y[7], y[9], y[11], u[0], u[1], u[2],
+                      u[3], p, f)
+    else:
+        a = _accel_ne(y[6], y[8], y[10], y[1], y[3], y[5], y[7], y[9], y[11], u[0], u[1], u[2],
+                      u[3], p, f)
+    return (y[1], a[0], y[3], a[1], y[5], a[2], y[7], a[3], y[9], a[4], y[11], a[5]), abs(a[6])
+
+
+@njit(cache=True, error_model="numpy")
+def _step_one(S, dt, method, model):
+    """:func:`physics_step` for lane 0 alone, on scalars: the same operations in the same
+    order as the lanes (so the same bits), without the loop and array overheads.
+    """
+    x = (S[0 * NL], S[1 * NL], S[2 * NL], S[3 * NL], S[4 * NL], S[5 * NL], S[6 * NL],
+         S[7 * NL], S[8 * NL], S[9 * NL], S[10 * NL], S[11 * NL])
+    u = (S[R_U * NL], S[(R_U + 1) * NL], S[(R_U + 2) * NL], S[(R_U + 3) * NL])
+    p = (S[R_P * NL], S[(R_P + 1) * NL], S[(R_P + 2) * NL], S[(R_P + 3) * NL],
+         S[(R_P + 4) * NL], S[(R_P + 5) * NL], S[(R_P + 6) * NL], S[(R_P + 7) * NL],
+         S[(R_P + 8) * NL], S[(R_P + 9) * NL], S[(R_P + 10) * NL], S[(R_P + 11) * NL])
+    f = (S[R_F * NL], S[(R_F + 1) * NL], S[(R_F + 2) * NL], S[(R_F + 3) * NL],
+         S[(R_F + 4) * NL], S[(R_F + 5) * NL], S[(R_F + 6) * NL], S[(R_F + 7) * NL],
+         S[(R_F + 8) * NL])
+    k1, cth = _deriv_one(model, x, u, p, f)
+    S[R_CTH * NL] = cth
+    if method == 0:
+        for i in range(12):
+            S[i * NL] = x[i] + dt * k1[i]
+        return
+    h2 = 0.5 * dt
+    k2, _ = _deriv_one(model, _axpy12(x, h2, k1), u, p, f)
+    if method == 1:
+        for i in range(12):
+            S[i * NL] = x[i] + dt * k2[i]
+        return
+    k3, _ = _deriv_one(model, _axpy12(x, h2, k2), u, p, f)
+    k4, _ = _deriv_one(model, _axpy12(x, dt, k3), u, p, f)
+    c = dt / 6.0
+    for i in range(12):
+        S[i * NL] = x[i] + c * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _axpy12(x, h, k):
+    return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3],
+            x[4] + h * k[4], x[5] + h * k[5], x[6] + h * k[6], x[7] + h * k[7],
+            x[8] + h * k[8], x[9] + h * k[9], x[10] + h * k[10], x[11] + h * k[11])
+
+
+@njit(cache=True, error_model="numpy")
 def _derivative(model, Y, C, D, L):
     if model == 0:
         _stage_el(Y, C, D, L)
@@ -161,26 +223,25 @@ def _derivative(model, Y, C, D, L):
 
 
 @njit(cache=True, error_model="numpy")
-def _point(X, K, h, Y, L):
-    """The stage point ``Y = X + h K`` (12 rows)."""
-    for i in range(12):
-        for ln in range(L):
-            Y[i * NL + ln] = X[i * NL + ln] + h * K[i * NL + ln]
+def _point(X, K, h, Y):
+    """The stage point ``Y = X + h K`` (12 rows, every lane: one flat vectorised loop)."""
+    for j in range(12 * NL):
+        Y[j] = X[j] + h * K[j]
 
 
 @njit(cache=True, error_model="numpy")
-def _combine(X, K1, K2, K3, K4, L, dt, method):
-    """The new state from the stages: Euler, RK2 (midpoint) or RK4 weights."""
-    c = dt / 6.0
-    for i in range(12):
-        for ln in range(L):
-            j = i * NL + ln
-            if method == 2:
-                X[j] = X[j] + c * (K1[j] + 2.0 * K2[j] + 2.0 * K3[j] + K4[j])
-            elif method == 1:
-                X[j] = X[j] + dt * K2[j]
-            else:
-                X[j] = X[j] + dt * K1[j]
+def _combine(X, K1, K2, K3, K4, dt, method):
+    """The new state from the stages (every lane): Euler, RK2 (midpoint) or RK4 weights."""
+    if method == 2:
+        c = dt / 6.0
+        for j in range(12 * NL):
+            X[j] = X[j] + c * (K1[j] + 2.0 * K2[j] + 2.0 * K3[j] + K4[j])
+    elif method == 1:
+        for j in range(12 * NL):
+            X[j] = X[j] + dt * K2[j]
+    else:
+        for j in range(12 * NL):
+            X[j] = X[j] + dt * K1[j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -189,9 +250,20 @@ def physics_step(S, L, dt, method, model):
 
     ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4; ``model``: 0
     Euler-Lagrange, 1 Newton-Euler. The input and the effects are held over the step.
-    Row ``R_CTH`` receives ``|cos(theta)|`` at the start of the step.
+    Row ``R_CTH`` receives ``|cos(theta)|`` at the start of the step. One lane runs on
+    scalars (:func:`_step_one`), several in SIMD lanes (:func:`_lanes_step`): the same
+    operations in the same order, so the same bits.
     """
+    if L == 1:
+        _step_one(S, dt, method, model)
+    else:
+        _lanes_step(S, L, dt, method, model)
+
+
+@njit(cache=True, error_model="numpy")
+def _lanes_step(S, L, dt, method, model):
     h2 = 0.5 * dt
+    # the stage point and the stages as separate arrays (views), see _stage
     Y = S[R_Y * NL:(R_Y + 12) * NL]
     K1 = S[R_K1 * NL:(R_K1 + 13) * NL]
     K2 = S[R_K2 * NL:(R_K2 + 13) * NL]
@@ -199,11 +271,11 @@ def physics_step(S, L, dt, method, model):
     K4 = S[R_K4 * NL:(R_K4 + 13) * NL]
     _derivative(model, S, S, K1, L)
     if method >= 1:
-        _point(S, K1, h2, Y, L)
+        _point(S, K1, h2, Y)
         _derivative(model, Y, S, K2, L)
     if method == 2:
-        _point(S, K2, h2, Y, L)
+        _point(S, K2, h2, Y)
         _derivative(model, Y, S, K3, L)
-        _point(S, K3, dt, Y, L)
+        _point(S, K3, dt, Y)
         _derivative(model, Y, S, K4, L)
-    _combine(S, K1, K2, K3, K4, L, dt, method)
+    _combine(S, K1, K2, K3, K4, dt, method)
