@@ -8,7 +8,7 @@ from numba import njit
 
 from quadlab import Vehicle, lanes
 from quadlab.core import integrate_step
-from quadlab.lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, physics_step, sincos
+from quadlab.lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, physics_step, sincos, work_arrays
 from quadlab.model import dynamics_newton_euler, vehicle_params
 
 V = Vehicle.preset("benigno2015").replace(Ixx=7.5e-3, Iyy=8.6e-3, Izz=1.3e-2, Jr=6e-5)
@@ -78,13 +78,13 @@ def test_each_lane_equals_the_one_lane_step_bit_for_bit(method, model):
     S = _group(rng, NL)
     S8 = S.copy()
     for _ in range(20):
-        physics_step(S8, NL, 1e-3, method, model)
+        physics_step(S8, *work_arrays(), NL, 1e-3, method, model)
     for ln in range(NL):
         S1 = np.zeros(N_ROWS * NL)
         for r in range(R_F + 9):
             S1[r * NL] = S[r * NL + ln]
         for _ in range(20):
-            physics_step(S1, 1, 1e-3, method, model)
+            physics_step(S1, *work_arrays(), 1, 1e-3, method, model)
         np.testing.assert_array_equal(S1[0:12 * NL:NL], S8[ln:12 * NL:NL])
         assert S1[R_CTH * NL] == S8[R_CTH * NL + ln]
 
@@ -94,8 +94,8 @@ def test_a_partial_group_gives_the_same_lanes():
     rng = np.random.default_rng(3)
     S = _group(rng, NL)
     a, b = S.copy(), S.copy()
-    physics_step(a, NL, 1e-3, 2, 0)
-    physics_step(b, 5, 1e-3, 2, 0)
+    physics_step(a, *work_arrays(), NL, 1e-3, 2, 0)
+    physics_step(b, *work_arrays(), 5, 1e-3, 2, 0)
     for ln in range(5):
         np.testing.assert_array_equal(a[ln:12 * NL:NL], b[ln:12 * NL:NL])
 
@@ -123,8 +123,6 @@ def test_lane_step_is_rk4_of_the_model():
 
 
 def test_group_array_layout_is_consistent():
-    rows = [lanes.R_X, lanes.R_U, lanes.R_P, lanes.R_F, lanes.R_Y, lanes.R_K1, lanes.R_K2,
-            lanes.R_K3, lanes.R_K4, lanes.N_ROWS]
-    sizes = [12, 4, 12, 9, 12, 13, 13, 13, 13]
-    assert [b - a for a, b in zip(rows, rows[1:])] == sizes
-    assert lanes.R_CTH == lanes.R_K1 + 12
+    rows = [lanes.R_X, lanes.R_U, lanes.R_P, lanes.R_F, lanes.R_CTH, lanes.N_ROWS]
+    assert [b - a for a, b in zip(rows, rows[1:])] == [12, 4, 12, 9, 1]
+    assert [w.size for w in work_arrays()] == [12 * NL] + [13 * NL] * 4

@@ -35,7 +35,7 @@ import numpy as np
 from numba import njit, prange
 
 from .controllers.cascade import cascade_step
-from .lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, R_X, physics_step, runtime_int
+from .lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, R_X, physics_step, runtime_int, work_arrays
 from .mixer import rotor_command_core
 
 # status codes
@@ -131,7 +131,8 @@ def integrate_step(x, u, p, dt, method, model, fext):
     """
     S = np.zeros(N_ROWS * NL)
     _put_lane(S, 0, x, u, p, fext)
-    physics_step(S, runtime_int(1), dt, method, model)
+    Y, K1, K2, K3, K4 = work_arrays()
+    physics_step(S, Y, K1, K2, K3, K4, runtime_int(1), dt, method, model)
     for i in range(12):
         x[i] = S[(R_X + i) * NL]
     return S[R_CTH * NL]
@@ -186,77 +187,107 @@ def metrics_init(MS, r0, k0, ref):
         MS[r, _AFTAU5] = np.nan
 
 
-@njit(cache=True, error_model="numpy")
-def _crossing(MS, c, s, tau, level, slot):
-    if math.isnan(MS[c, slot]) and s >= level:
+@njit(cache=True, error_model="numpy", inline="always")
+def _crossing(t_cross, s, s0, tau, tau0, level):
+    """The first time the normalised response reaches ``level`` (interpolated between
+    samples), once it has; NaN before.
+    """
+    if math.isnan(t_cross) and s >= level:
         if tau == 0.0:
-            MS[c, slot] = 0.0
-        else:
-            s0 = MS[c, _PS]
-            frac = (level - s0) / (s - s0) if s != s0 else 1.0
-            MS[c, slot] = MS[c, _PTAU] + frac * (tau - MS[c, _PTAU])
+            return 0.0
+        frac = (level - s0) / (s - s0) if s != s0 else 1.0
+        return tau0 + frac * (tau - tau0)
+    return t_cross
 
 
 @njit(cache=True, error_model="numpy")
-def metrics_update(MS, r0, k, dt, x, o, st):
-    """Fold sample ``k`` (time ``k dt``, state ``x[o + i st]``) into the streaming metrics
-    (rows ``r0..r0+5`` of ``MS``).
+def metrics_update(MS, r0, k_first, n, dt, YB, ln):
+    """Fold samples ``k_first .. k_first + n - 1`` (time ``k dt``) into the streaming metrics
+    (rows ``r0..r0+5`` of ``MS``); the output of loop ``c`` at sample ``k_first + j`` is
+    ``YB[ln, j, c]``.
 
     The same definitions as :func:`quadlab.metrics.step_metrics` on the samples from
     ``k0`` on (trapezoidal integrals, interpolated crossings, last exit from the band).
+    A block of samples at a time, with the state of a loop in local variables.
     """
     for c in range(6):
         r = r0 + c
-        if MS[r, _A] == 0.0 or k < MS[r, _K0]:
+        if MS[r, _A] == 0.0:
             continue
-        y = x[o + LOOP_COLS[c][0] * st]
         k0 = int(MS[r, _K0])
-        tau = k * dt - k0 * dt
         ref = MS[r, _REF]
-        if k == k0:
-            MS[r, _INI] = y
-            MS[r, _DEL] = ref - y
-            MS[r, _IDEL] = 1.0 / (ref - y) if ref != y else 0.0
-        e = ref - y
-        ae = abs(e)
-        if k > k0:
-            h = tau - MS[r, _PTAU]
-            MS[r, _IAE] += 0.5 * h * (MS[r, _PE] + ae)
-            MS[r, _ISE] += 0.5 * h * (MS[r, _PE2] + e * e)
-            MS[r, _ITAE] += 0.5 * h * (MS[r, _PTE] + tau * ae)
-        MS[r, _PE] = ae
-        MS[r, _PE2] = e * e
-        MS[r, _PTE] = tau * ae
-        MS[r, _LASTE] = e
-        delta = MS[r, _DEL]
-        if delta != 0.0:
-            s = (y - MS[r, _INI]) * MS[r, _IDEL]
-            _crossing(MS, r, s, tau, 0.1, _T10)
-            _crossing(MS, r, s, tau, 0.5, _T50)
-            _crossing(MS, r, s, tau, 0.9, _T90)
-            if s > MS[r, _MAXS]:
-                MS[r, _MAXS] = s
-                MS[r, _TMAX] = tau
-            dev = abs(s - 1.0)
-            # settling: the last exit from the 2 % and 5 % bands, and the sample after it
-            if MS[r, _LASTOUT] == 1.0:
-                MS[r, _AFTAU] = tau
-                MS[r, _AFDEV] = dev
-            MS[r, _LASTOUT] = 0.0
-            if dev > 0.02:
-                MS[r, _LOTAU] = tau
-                MS[r, _LODEV] = dev
-                MS[r, _LASTOUT] = 1.0
-            if MS[r, _LASTOUT5] == 1.0:
-                MS[r, _AFTAU5] = tau
-                MS[r, _AFDEV5] = dev
-            MS[r, _LASTOUT5] = 0.0
-            if dev > 0.05:
-                MS[r, _LOTAU5] = tau
-                MS[r, _LODEV5] = dev
-                MS[r, _LASTOUT5] = 1.0
-            MS[r, _PS] = s
-        MS[r, _PTAU] = tau
+        ini, dlt, idel = MS[r, _INI], MS[r, _DEL], MS[r, _IDEL]
+        pe, pe2, pte = MS[r, _PE], MS[r, _PE2], MS[r, _PTE]
+        iae, ise, itae = MS[r, _IAE], MS[r, _ISE], MS[r, _ITAE]
+        ps, ptau = MS[r, _PS], MS[r, _PTAU]
+        t10, t50, t90 = MS[r, _T10], MS[r, _T50], MS[r, _T90]
+        maxs, tmax = MS[r, _MAXS], MS[r, _TMAX]
+        lotau, lodev, aftau, afdev, lastout = (MS[r, _LOTAU], MS[r, _LODEV], MS[r, _AFTAU],
+                                               MS[r, _AFDEV], MS[r, _LASTOUT])
+        lotau5, lodev5, aftau5, afdev5, lastout5 = (MS[r, _LOTAU5], MS[r, _LODEV5],
+                                                    MS[r, _AFTAU5], MS[r, _AFDEV5],
+                                                    MS[r, _LASTOUT5])
+        laste = MS[r, _LASTE]
+        for j in range(n):
+            k = k_first + j
+            if k < k0:
+                continue
+            y = YB[ln, j, c]
+            tau = k * dt - k0 * dt
+            if k == k0:
+                ini = y
+                dlt = ref - y
+                idel = 1.0 / (ref - y) if ref != y else 0.0
+            e = ref - y
+            ae = abs(e)
+            if k > k0:
+                h = tau - ptau
+                iae += 0.5 * h * (pe + ae)
+                ise += 0.5 * h * (pe2 + e * e)
+                itae += 0.5 * h * (pte + tau * ae)
+            pe = ae
+            pe2 = e * e
+            pte = tau * ae
+            laste = e
+            if dlt != 0.0:
+                s = (y - ini) * idel
+                t10 = _crossing(t10, s, ps, tau, ptau, 0.1)
+                t50 = _crossing(t50, s, ps, tau, ptau, 0.5)
+                t90 = _crossing(t90, s, ps, tau, ptau, 0.9)
+                if s > maxs:
+                    maxs = s
+                    tmax = tau
+                dev = abs(s - 1.0)
+                # settling: the last exit from the 2 % and 5 % bands, and the sample after it
+                if lastout == 1.0:
+                    aftau = tau
+                    afdev = dev
+                lastout = 0.0
+                if dev > 0.02:
+                    lotau = tau
+                    lodev = dev
+                    lastout = 1.0
+                if lastout5 == 1.0:
+                    aftau5 = tau
+                    afdev5 = dev
+                lastout5 = 0.0
+                if dev > 0.05:
+                    lotau5 = tau
+                    lodev5 = dev
+                    lastout5 = 1.0
+                ps = s
+            ptau = tau
+        MS[r, _INI], MS[r, _DEL], MS[r, _IDEL] = ini, dlt, idel
+        MS[r, _PE], MS[r, _PE2], MS[r, _PTE] = pe, pe2, pte
+        MS[r, _IAE], MS[r, _ISE], MS[r, _ITAE] = iae, ise, itae
+        MS[r, _PS], MS[r, _PTAU] = ps, ptau
+        MS[r, _T10], MS[r, _T50], MS[r, _T90] = t10, t50, t90
+        MS[r, _MAXS], MS[r, _TMAX] = maxs, tmax
+        MS[r, _LOTAU], MS[r, _LODEV], MS[r, _AFTAU], MS[r, _AFDEV] = lotau, lodev, aftau, afdev
+        MS[r, _LASTOUT] = lastout
+        MS[r, _LOTAU5], MS[r, _LODEV5], MS[r, _AFTAU5] = lotau5, lodev5, aftau5
+        MS[r, _AFDEV5], MS[r, _LASTOUT5] = afdev5, lastout5
+        MS[r, _LASTE] = laste
 
 
 @njit(cache=True, error_model="numpy")
@@ -348,6 +379,7 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes.
     """
     do_metrics = MS.shape[0] > 0
+    was_alive = alive.copy()
     any_sat = np.zeros(NL)
     decay = np.zeros(NL)
     rotors = np.zeros(NL, dtype=np.bool_)
@@ -367,6 +399,8 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 any_sat[ln] = 1.0
         _apply(S, ln, rotors[ln], mm, w_state, u_cmd)
     n_alive = L
+    Y, K1, K2, K3, K4 = work_arrays()
+    YB = np.zeros((NL, n_sub if do_metrics else 0, 6))  # the loops' outputs, for the metrics
     for j in range(n_sub):
         k = k0 + j
         for ln in range(L):
@@ -384,9 +418,10 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 _record(RECS, b0 + ln, k // rec_every, dt * rec_every, S, ln, u_cmd,
                         w_state if rotors[ln] else w_cmd, sat, ref6)
             if do_metrics:
-                metrics_update(MS, 6 * ln, k, dt, S, ln, NL)
+                for c in range(6):
+                    YB[ln, j, c] = S[LOOP_COLS[c][0] * NL + ln]
             stats[ln] += any_sat[ln]
-        physics_step(S, n_phys, dt, method, model)
+        physics_step(S, Y, K1, K2, K3, K4, n_phys, dt, method, model)
         n_alive = 0
         for ln in range(L):
             if not alive[ln]:
@@ -408,6 +443,11 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 n_alive += 1
         if n_alive == 0:
             break
+    if do_metrics:
+        for ln in range(L):
+            if was_alive[ln]:
+                n = n_sub if alive[ln] else kend[ln] - k0 + 1
+                metrics_update(MS, 6 * ln, k0, n, dt, YB, ln)
     return n_alive
 
 
@@ -594,7 +634,10 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
                 _record(RECS, b, kf // rec_every, dt * rec_every, S, ln, u_cmd,
                         w_state if act[ln, 0] == 1.0 else w_cmd, sat, ref6)
             if do_summary:
-                metrics_update(MS, 6 * ln, kf, dt, S, ln, NL)
+                yb = np.zeros((1, 1, 6))
+                for c in range(6):
+                    yb[0, 0, c] = S[LOOP_COLS[c][0] * NL + ln]
+                metrics_update(MS, 6 * ln, kf, 1, dt, yb, 0)
             for j in range(12):
                 XF[ln, j] = S[(R_X + j) * NL + ln]
         if do_summary:

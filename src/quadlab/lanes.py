@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from .model import el_accel_sc, ne_accel_sc
@@ -31,16 +32,14 @@ NL = 8
 
 # rows of a group array: the state (12), the input applied (4), the parameters (the 12 of
 # quadlab.model.vehicle_params), the external effects (9, as quadlab.core.X_*: force, wind,
-# drag coefficients, sigma Jr Omega_r), the point of a Runge-Kutta stage (12, laid out as the
-# state), then the four stages, 13 rows each (the derivative of the state, |cos theta|)
+# drag coefficients, sigma Jr Omega_r) and |cos theta| at the start of the last step. The
+# Runge-Kutta stages live in a work array of their own (see work_arrays).
 R_X = 0
 R_U = 12
 R_P = 16
 R_F = 28
-R_Y = 37
-R_K1, R_K2, R_K3, R_K4 = 49, 62, 75, 88
-R_CTH = R_K1 + 12  # |cos theta| at the start of the last step
-N_ROWS = 101
+R_CTH = 37
+N_ROWS = 38
 
 _PIO2_1 = 1.57079632673412561417e00  # the first 33 bits of pi/2
 _PIO2_2 = 6.07710050630396597660e-11  # the next 33 bits
@@ -245,30 +244,29 @@ def _combine(X, K1, K2, K3, K4, dt, method):
 
 
 @njit(cache=True, error_model="numpy")
-def physics_step(S, L, dt, method, model):
-    """Advance lanes ``0..L-1`` of the group array ``S`` by one step ``dt`` in place.
-
-    ``method``: 0 explicit Euler, 1 RK2 (explicit midpoint), 2 RK4; ``model``: 0
-    Euler-Lagrange, 1 Newton-Euler. The input and the effects are held over the step.
-    Row ``R_CTH`` receives ``|cos(theta)|`` at the start of the step. One lane runs on
-    scalars (:func:`_step_one`), several in SIMD lanes (:func:`_lanes_step`): the same
-    operations in the same order, so the same bits.
+def work_arrays():
+    """The stage point (12 rows) and the four stages (13 rows: the derivative of the state,
+    ``|cos theta|``) of a group: separate arrays, see :func:`_stage`.
     """
-    if L == 1:
-        _step_one(S, dt, method, model)
-    else:
-        _lanes_step(S, L, dt, method, model)
+    return (np.zeros(12 * NL), np.zeros(13 * NL), np.zeros(13 * NL), np.zeros(13 * NL),
+            np.zeros(13 * NL))
 
 
 @njit(cache=True, error_model="numpy")
-def _lanes_step(S, L, dt, method, model):
+def physics_step(S, Y, K1, K2, K3, K4, L, dt, method, model):
+    """Advance lanes ``0..L-1`` of the group array ``S`` by one step ``dt`` in place.
+
+    ``Y, K1..K4`` are the group's :func:`work_arrays`; ``method``: 0 explicit Euler,
+    1 RK2 (explicit midpoint), 2 RK4; ``model``: 0 Euler-Lagrange, 1 Newton-Euler. The
+    input and the effects are held over the step. Row ``R_CTH`` receives
+    ``|cos(theta)|`` at the start of the step. One lane runs on scalars
+    (:func:`_step_one`), several in SIMD lanes: the same operations in the same order,
+    so the same bits.
+    """
+    if L == 1:
+        _step_one(S, dt, method, model)
+        return
     h2 = 0.5 * dt
-    # the stage point and the stages as separate arrays (views), see _stage
-    Y = S[R_Y * NL:(R_Y + 12) * NL]
-    K1 = S[R_K1 * NL:(R_K1 + 13) * NL]
-    K2 = S[R_K2 * NL:(R_K2 + 13) * NL]
-    K3 = S[R_K3 * NL:(R_K3 + 13) * NL]
-    K4 = S[R_K4 * NL:(R_K4 + 13) * NL]
     _derivative(model, S, S, K1, L)
     if method >= 1:
         _point(S, K1, h2, Y)
@@ -278,4 +276,6 @@ def _lanes_step(S, L, dt, method, model):
         _derivative(model, Y, S, K3, L)
         _point(S, K3, dt, Y)
         _derivative(model, Y, S, K4, L)
+    for ln in range(NL):
+        S[R_CTH * NL + ln] = K1[12 * NL + ln]
     _combine(S, K1, K2, K3, K4, dt, method)
