@@ -364,9 +364,20 @@ def _apply(S, ln, rotors, mm, w_state, u_cmd):
 
 
 @njit(cache=True, error_model="numpy")
+def group_work(n_sub, metrics):
+    """Work arrays of a group, allocated once per run: the Runge-Kutta stages
+    (:func:`quadlab.lanes.work_arrays`), the loops' outputs over an interval (for the
+    metrics), per-lane flags (saturated, motor decay, rotors, lag) and a lane mask.
+    """
+    Y, K1, K2, K3, K4 = work_arrays()
+    return (Y, K1, K2, K3, K4, np.zeros((NL, n_sub if metrics else 0, 6)), np.zeros((4, NL)),
+            np.zeros(NL, dtype=np.bool_))
+
+
+@njit(cache=True, error_model="numpy")
 def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act, mm,
                    w_cmd, w_state, u_cmd, ref6, sat, k0, RECS, b0, record, rec_every, MS,
-                   stats, bounds):
+                   stats, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive):
     """Integrate ``n_sub`` physics steps from step index ``k0`` for the live lanes of a group.
 
     Lanes ``0..L-1`` are members ``b0..b0+L-1`` (``RECS`` is indexed by member, the
@@ -376,47 +387,45 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     folded into the streaming metrics (rows ``6 ln .. 6 ln + 5`` of ``MS``, if it has
     rows); ``stats[ln]`` counts steps with a saturated rotor. A lane that fails (NaN,
     bounds, gimbal lock) stops: ``alive[ln]`` false, ``status[ln]``, its last step index
-    ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes.
+    ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes. The last
+    eight arguments are the :func:`group_work` arrays.
     """
     do_metrics = MS.shape[0] > 0
-    was_alive = alive.copy()
-    any_sat = np.zeros(NL)
-    decay = np.zeros(NL)
-    rotors = np.zeros(NL, dtype=np.bool_)
-    lag = np.zeros(NL, dtype=np.bool_)
+    any_sat, decay = LW[0], LW[1]
+    rotors, lag = LW[2], LW[3]  # 1.0 / 0.0
     for ln in range(L):
+        was_alive[ln] = alive[ln]
+        any_sat[ln] = 0.0
         if not alive[ln]:
             continue
-        rotors[ln] = act[ln, 0] == 1.0
-        lag[ln] = rotors[ln] and act[ln, 3] > 0.0
-        if lag[ln]:  # first-order motor lag over one step
+        rotors[ln] = 1.0 if act[ln, 0] == 1.0 else 0.0
+        lag[ln] = 1.0 if (act[ln, 0] == 1.0 and act[ln, 3] > 0.0) else 0.0
+        if lag[ln] == 1.0:  # first-order motor lag over one step
             decay[ln] = math.exp(-dt / act[ln, 3])
-        elif rotors[ln]:  # ideal motors follow their command at once
+        elif rotors[ln] == 1.0:  # ideal motors follow their command at once
             for i in range(4):
                 w_state[ln, i] = w_cmd[ln, i]
         for i in range(4):
             if sat[ln, i] != 0:
                 any_sat[ln] = 1.0
-        _apply(S, ln, rotors[ln], mm, w_state, u_cmd)
+        _apply(S, ln, rotors[ln] == 1.0, mm, w_state, u_cmd)
     n_alive = L
-    Y, K1, K2, K3, K4 = work_arrays()
-    YB = np.zeros((NL, n_sub if do_metrics else 0, 6))  # the loops' outputs, for the metrics
     for j in range(n_sub):
         k = k0 + j
         for ln in range(L):
             if not alive[ln]:
                 continue
-            if lag[ln]:
+            if lag[ln] == 1.0:
                 _apply(S, ln, True, mm, w_state, u_cmd)
             jr_sigma = S[(R_P + 11) * NL + ln] * S[(R_P + 6) * NL + ln]
             if jr_sigma != 0.0:
                 omega_r = 0.0
                 for r in range(4):
-                    omega_r += _SPIN[r] * (w_state[ln, r] if rotors[ln] else w_cmd[ln, r])
+                    omega_r += _SPIN[r] * (w_state[ln, r] if rotors[ln] == 1.0 else w_cmd[ln, r])
                 S[(R_F + X_GYRO) * NL + ln] = jr_sigma * omega_r
             if record and k % rec_every == 0:
                 _record(RECS, b0 + ln, k // rec_every, dt * rec_every, S, ln, u_cmd,
-                        w_state if rotors[ln] else w_cmd, sat, ref6)
+                        w_state if rotors[ln] == 1.0 else w_cmd, sat, ref6)
             if do_metrics:
                 for c in range(6):
                     YB[ln, j, c] = S[LOOP_COLS[c][0] * NL + ln]
@@ -426,7 +435,7 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
         for ln in range(L):
             if not alive[ln]:
                 continue
-            if lag[ln]:
+            if lag[ln] == 1.0:
                 for i in range(4):
                     w_state[ln, i] = w_cmd[ln, i] + (w_state[ln, i] - w_cmd[ln, i]) * decay[ln]
             st = GIMBAL if S[R_CTH * NL + ln] < 1e-3 else _check(S, ln, NL, bounds)
@@ -538,6 +547,7 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
     fsteps = np.zeros(3)
     xm = np.zeros(12)
     nofext = np.zeros(N_EXT)
+    Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, do_summary)
     dmax = 0
     for ln in range(L):
         dmax = max(dmax, int(env_l[ln, E_DELAY]))
@@ -622,7 +632,8 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
                                act[ln, 0] == 1.0)
         if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
                           mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
-                          rec_every, MS, stats, bounds) == 0:
+                          rec_every, MS, stats, bounds, Y, K1, K2, K3, K4, YB, LW,
+                          was_alive) == 0:
             break
     kf = n_ctrl * n_sub
     for ln in range(L):
@@ -686,7 +697,8 @@ def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0,
     n_phys = X0.shape[1] // X0.shape[1] * NL  # NL, as a run-time value (see runtime_int)
     for g in prange(n_groups):
         b0 = g * NL
-        run_group(b0, min(NL, n - b0), n_phys, X0, P, dt, n_sub, n_ctrl, method,
+        L = min(NL, n - b0)
+        run_group(b0, L, 1 if L == 1 else n_phys, X0, P, dt, n_sub, n_ctrl, method,
                   model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds,
                   ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, record, SUMMARY, rec_every)
 
@@ -715,7 +727,7 @@ def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, 
                    act.copy().reshape((1, act.shape[0])), M.copy().reshape((1, 4, 4)), W_CMD,
                    W_STATE, U_CMD, ref6.copy().reshape((1, 6)), sat.copy().reshape((1, 4)), k0,
                    REC.reshape((1, REC.shape[0], REC.shape[1])), zero, True, one,
-                   np.zeros((0, N_MS)), np.zeros(1), bounds)
+                   np.zeros((0, N_MS)), np.zeros(1), bounds, *group_work(n_sub, False))
     for i in range(4):
         w_state[i] = W_STATE[0, i]
         u_app[i] = S[(R_U + i) * NL]
