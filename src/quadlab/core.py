@@ -698,7 +698,8 @@ def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0,
     for g in prange(n_groups):
         b0 = g * NL
         L = min(NL, n - b0)
-        run_group(b0, L, 1 if L == 1 else n_phys, X0, P, dt, n_sub, n_ctrl, method,
+        lanes_run = 1 if L == 1 else n_phys  # one member: the scalar path
+        run_group(b0, L, lanes_run, X0, P, dt, n_sub, n_ctrl, method,
                   model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds,
                   ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, record, SUMMARY, rec_every)
 
@@ -723,11 +724,13 @@ def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, 
     kend = np.zeros(1, dtype=np.int64)
     XF = np.zeros((1, 12))
     one, zero = runtime_int(1), runtime_int(0)
+    Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, False)
     group_interval(S, one, one, alive, status, kend, XF, dt, n_sub, method, model,
                    act.copy().reshape((1, act.shape[0])), M.copy().reshape((1, 4, 4)), W_CMD,
                    W_STATE, U_CMD, ref6.copy().reshape((1, 6)), sat.copy().reshape((1, 4)), k0,
                    REC.reshape((1, REC.shape[0], REC.shape[1])), zero, True, one,
-                   np.zeros((0, N_MS)), np.zeros(1), bounds, *group_work(n_sub, False))
+                   np.zeros((0, N_MS)), np.zeros(1), bounds, Y, K1, K2, K3, K4, YB, LW,
+                   was_alive)
     for i in range(4):
         w_state[i] = W_STATE[0, i]
         u_app[i] = S[(R_U + i) * NL]
