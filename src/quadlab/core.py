@@ -461,22 +461,29 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
 
 
 @njit(cache=True, error_model="numpy")
-def eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
-    """The piecewise-constant references at time ``t`` (a step at ``t_s`` holds from
-    the first instant ``t >= t_s - 1e-9``).
+def eval_ref_at(t, ref0, ref_t, ref_v, ref_n, b, out):
+    """The piecewise-constant references of member ``b`` at time ``t`` (a step at ``t_s``
+    holds from the first instant ``t >= t_s - 1e-9``); the arrays have a member axis.
     """
     tt = t + 1e-9
     for c in range(6):
         # binary search for the last step time <= t (times are sorted; equal times: last wins)
         lo = 0
-        hi = ref_n[c]
+        hi = ref_n[b, c]
         while lo < hi:
             mid = (lo + hi) // 2
-            if ref_t[c, mid] <= tt:
+            if ref_t[b, c, mid] <= tt:
                 lo = mid + 1
             else:
                 hi = mid
-        out[c] = ref_v[c, lo - 1] if lo > 0 else ref0[c]
+        out[c] = ref_v[b, c, lo - 1] if lo > 0 else ref0[b, c]
+
+
+@njit(cache=True, error_model="numpy")
+def eval_ref(t, ref0, ref_t, ref_v, ref_n, out):
+    """The piecewise-constant references of one schedule at time ``t`` (see eval_ref_at)."""
+    eval_ref_at(t, ref0.reshape((1, 6)), ref_t.reshape((1,) + ref_t.shape),
+                ref_v.reshape((1,) + ref_v.shape), ref_n.reshape((1, 6)), 0, out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -583,27 +590,27 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
         for ln in range(L):
             if not alive[ln]:
                 continue
-            env = env_l[ln]
-            eval_ref(t, ref0_l[ln], reft_l[ln], refv_l[ln], refn_l[ln], ref)
+            eval_ref_at(t, ref0_l, reft_l, refv_l, refn_l, ln, ref)
             # environment: force steps plus turbulence, wind plus a 1-cosine gust
             force_at(t, gust_l[ln], fsteps)
-            if env[E_TURB_STD] > 0.0:
+            if env_l[ln, E_TURB_STD] > 0.0:
                 for a in range(3):
                     fturb[ln, a] = (a_turb[ln] * fturb[ln, a]
                                     + b_turb[ln] * rng_normal(rng[ln:ln + 1]))
             for a in range(3):
                 S[(R_F + a) * NL + ln] = fsteps[a] + fturb[ln, a]
             g = 0.0
-            if env[E_GUST_T] > 0.0 and env[E_GUST_T0] <= t <= env[E_GUST_T0] + env[E_GUST_T]:
-                g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - env[E_GUST_T0]) / env[E_GUST_T]))
-            S[(R_F + X_WX) * NL + ln] = env[E_WX] + g * env[E_GUST_X]
-            S[(R_F + X_WY) * NL + ln] = env[E_WY] + g * env[E_GUST_Y]
-            S[(R_F + X_WZ) * NL + ln] = env[E_WZ] + g * env[E_GUST_Z]
-            if env[E_PAY_DM] != 0.0 and t + 1e-9 >= env[E_PAY_T]:
-                S[(R_P + 0) * NL + ln] = p_l[ln, 0] + env[E_PAY_DM]
+            t0g, tg = env_l[ln, E_GUST_T0], env_l[ln, E_GUST_T]
+            if tg > 0.0 and t0g <= t <= t0g + tg:
+                g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - t0g) / tg))
+            S[(R_F + X_WX) * NL + ln] = env_l[ln, E_WX] + g * env_l[ln, E_GUST_X]
+            S[(R_F + X_WY) * NL + ln] = env_l[ln, E_WY] + g * env_l[ln, E_GUST_Y]
+            S[(R_F + X_WZ) * NL + ln] = env_l[ln, E_WZ] + g * env_l[ln, E_GUST_Z]
+            if env_l[ln, E_PAY_DM] != 0.0 and t + 1e-9 >= env_l[ln, E_PAY_T]:
+                S[(R_P + 0) * NL + ln] = p_l[ln, 0] + env_l[ln, E_PAY_DM]
                 S[(R_P + 7) * NL + ln] = 1.0 / S[(R_P + 0) * NL + ln]
             # measurement
-            if env[E_SENSOR] != 0.0:
+            if env_l[ln, E_SENSOR] != 0.0:
                 for j in range(12):
                     xm[j] = (S[(R_X + j) * NL + ln] + sensor_l[ln, 1, j]
                              + sensor_l[ln, 0, j] * rng_normal(rng[ln:ln + 1]))
@@ -614,7 +621,7 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
             cascade_step(xm, ref, cp_l[ln], active, opts, cstate[ln], opts[2], opts[3],
                          p_l[ln, 6], u_new, att)
             # control delay: the command computed d samples ago
-            delay = int(env[E_DELAY])
+            delay = int(env_l[ln, E_DELAY])
             slot = i % (delay + 1)
             for j in range(4):
                 hist[ln, slot, j] = u_new[j]

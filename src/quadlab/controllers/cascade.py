@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
-from .pid import N_PID_PARAMS, PIDGains, pid_params_array, pid_step
+from .pid import N_PID_PARAMS, PIDGains, pid_params_array, pid_step_at
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
            "tilt_setpoints",
@@ -183,8 +183,8 @@ def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     phi_d = ref[3]
     theta_d = ref[4]
     if active[0] == 1:
-        ax, ax_raw = pid_step(cp[0], cstate[0], ref[0], x[0])
-        ay, ay_raw = pid_step(cp[1], cstate[1], ref[1], x[2])
+        ax, ax_raw = pid_step_at(cp, cstate, 0, ref[0], x[0])
+        ay, ay_raw = pid_step_at(cp, cstate, 1, ref[1], x[2])
         if ax != ax_raw:
             n_lim += 1
         if ay != ay_raw:
@@ -194,7 +194,7 @@ def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     att_ref[1] = theta_d
     uz = 0.0
     if active[2] == 1:
-        uz, raw = pid_step(cp[2], cstate[2], ref[2], x[4])
+        uz, raw = pid_step_at(cp, cstate, 2, ref[2], x[4])
         if uz != raw:
             n_lim += 1
     u1 = m * g + uz
@@ -208,15 +208,15 @@ def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     u_out[2] = 0.0
     u_out[3] = 0.0
     if active[3] == 1:
-        u_out[1], raw = pid_step(cp[3], cstate[3], phi_d, x[6])
+        u_out[1], raw = pid_step_at(cp, cstate, 3, phi_d, x[6])
         if u_out[1] != raw:
             n_lim += 1
     if active[4] == 1:
-        u_out[2], raw = pid_step(cp[4], cstate[4], theta_d, x[8])
+        u_out[2], raw = pid_step_at(cp, cstate, 4, theta_d, x[8])
         if u_out[2] != raw:
             n_lim += 1
     if active[5] == 1:
-        u_out[3], raw = pid_step(cp[5], cstate[5], ref[5], x[10])
+        u_out[3], raw = pid_step_at(cp, cstate, 5, ref[5], x[10])
         if u_out[3] != raw:
             n_lim += 1
     return n_lim

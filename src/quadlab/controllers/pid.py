@@ -220,6 +220,45 @@ def pid_params_array(g: PIDGains) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
+def pid_step_at(P, S, c, r, y):
+    """:func:`pid_step` for loop ``c``: parameters ``P[c]``, state ``S[c]`` (rows of 2-D
+    arrays, indexed in place: the compiled cascade makes no views in its loop).
+    """
+    h = P[c, K_H]
+    e = r - y
+    ed = P[c, K_C] * r - y
+    up = P[c, K_P] * (P[c, K_B] * r - y)
+    # integral: output s_i + c_i Ki h e, next state s_i + Ki h e
+    ui = S[c, 0] + P[c, K_CI] * P[c, K_I] * h * e
+    # derivative
+    n = P[c, K_N]
+    if n > 0.0:
+        ud = n * (P[c, K_D] * ed - S[c, 1]) / (1.0 + n * h * P[c, K_CD])
+        new_sd = S[c, 1] + h * ud
+    else:
+        ud = P[c, K_D] * (ed - S[c, 2]) / h
+        new_sd = S[c, 1]
+    u = up + ui + ud
+    u_sat = u
+    if u_sat > P[c, K_UMAX]:
+        u_sat = P[c, K_UMAX]
+    elif u_sat < P[c, K_UMIN]:
+        u_sat = P[c, K_UMIN]
+    aw = P[c, K_AW]
+    di = P[c, K_I] * h * e
+    if aw == 1.0:
+        # clamping: no integration while saturated if it would push further out
+        if u_sat != u and di * (u - u_sat) > 0.0:
+            di = 0.0
+    elif aw == 2.0:
+        di += h * P[c, K_KB] * (u_sat - u)
+    S[c, 0] = S[c, 0] + di
+    S[c, 1] = new_sd
+    S[c, 2] = ed
+    return u_sat, u
+
+
+@njit(cache=True, error_model="numpy")
 def pid_step(p, state, r, y):
     """One PID sample: returns ``(u_sat, u_unsat)`` and updates ``state`` in place.
 
@@ -232,38 +271,7 @@ def pid_step(p, state, r, y):
     r, y : float
         Reference and measurement at this sample.
     """
-    h = p[K_H]
-    e = r - y
-    ed = p[K_C] * r - y
-    up = p[K_P] * (p[K_B] * r - y)
-    # integral: output s_i + c_i Ki h e, next state s_i + Ki h e
-    ui = state[0] + p[K_CI] * p[K_I] * h * e
-    # derivative
-    n = p[K_N]
-    if n > 0.0:
-        ud = n * (p[K_D] * ed - state[1]) / (1.0 + n * h * p[K_CD])
-        new_sd = state[1] + h * ud
-    else:
-        ud = p[K_D] * (ed - state[2]) / h
-        new_sd = state[1]
-    u = up + ui + ud
-    u_sat = u
-    if u_sat > p[K_UMAX]:
-        u_sat = p[K_UMAX]
-    elif u_sat < p[K_UMIN]:
-        u_sat = p[K_UMIN]
-    aw = p[K_AW]
-    di = p[K_I] * h * e
-    if aw == 1.0:
-        # clamping: no integration while saturated if it would push further out
-        if u_sat != u and di * (u - u_sat) > 0.0:
-            di = 0.0
-    elif aw == 2.0:
-        di += h * p[K_KB] * (u_sat - u)
-    state[0] = state[0] + di
-    state[1] = new_sd
-    state[2] = ed
-    return u_sat, u
+    return pid_step_at(p.reshape((1, p.shape[0])), state.reshape((1, 3)), 0, r, y)
 
 
 def pid_polynomials(g: PIDGains) -> tuple[np.ndarray, np.ndarray]:
