@@ -334,9 +334,10 @@ def metrics_final(MS, c, out):
 # a row (A[b]) costs an atomic reference-count update, which threads sharing an input array
 # contend for, so the hot loops index without views.
 @njit(cache=True, error_model="numpy")
-def _record(RECS, b, k, dt, S, ln, u_cmd, w, sat, ref6):
+def _record(RECS, b, k, dt, S, ln, u_cmd, w_state, w_cmd, rotors, sat, ref6):
     """Row ``k`` of ``RECS[b]`` from lane ``ln`` (state and input applied from ``S``;
-    command, rotor speeds, saturation flags and references from row ``ln`` of the others).
+    command, rotor speeds (the motors' with ``rotors``, else the commanded), saturation
+    flags and references from row ``ln`` of the others).
     """
     RECS[b, k, C_T] = k * dt
     for i in range(12):
@@ -344,7 +345,7 @@ def _record(RECS, b, k, dt, S, ln, u_cmd, w, sat, ref6):
     for i in range(4):
         RECS[b, k, C_UA + i] = S[(R_U + i) * NL + ln]
         RECS[b, k, C_UC + i] = u_cmd[ln, i]
-        RECS[b, k, C_W + i] = w[ln, i]
+        RECS[b, k, C_W + i] = w_state[ln, i] if rotors else w_cmd[ln, i]
         RECS[b, k, C_S + i] = sat[ln, i]
     for i in range(6):
         RECS[b, k, C_R + i] = ref6[ln, i]
@@ -425,7 +426,7 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 S[(R_F + X_GYRO) * NL + ln] = jr_sigma * omega_r
             if record and k % rec_every == 0:
                 _record(RECS, b0 + ln, k // rec_every, dt * rec_every, S, ln, u_cmd,
-                        w_state if rotors[ln] == 1.0 else w_cmd, sat, ref6)
+                        w_state, w_cmd, rotors[ln] == 1.0, sat, ref6)
             if do_metrics:
                 for c in range(6):
                     YB[ln, j, c] = S[LOOP_COLS[c][0] * NL + ln]
@@ -650,7 +651,7 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
             kend[ln] = kf
             if record and kf % rec_every == 0:
                 _record(RECS, b, kf // rec_every, dt * rec_every, S, ln, u_cmd,
-                        w_state if act[ln, 0] == 1.0 else w_cmd, sat, ref6)
+                        w_state, w_cmd, act[ln, 0] == 1.0, sat, ref6)
             if do_summary:
                 yb = np.zeros((1, 1, 6))
                 for c in range(6):
@@ -759,6 +760,7 @@ def record_final(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
         S[(R_X + i) * NL] = x[i]
     for i in range(4):
         S[(R_U + i) * NL] = u_app[i]
+    w1 = w.reshape((1, 4))
     _record(REC.reshape((1, REC.shape[0], REC.shape[1])), runtime_int(0), k, dt, S,
-            runtime_int(0), u_cmd.reshape((1, 4)), w.reshape((1, 4)), sat.reshape((1, 4)),
+            runtime_int(0), u_cmd.reshape((1, 4)), w1, w1, True, sat.reshape((1, 4)),
             ref6.reshape((1, 6)))
