@@ -424,8 +424,9 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 for r in range(4):
                     omega_r += _SPIN[r] * (w_state[ln, r] if rotors[ln] == 1.0 else w_cmd[ln, r])
                 S[(R_F + X_GYRO) * NL + ln] = jr_sigma * omega_r
-            if record and k % rec_every == 0:
-                _record(RECS, b0 + ln, k // rec_every, dt * rec_every, S, ln, u_cmd,
+            if record and (rec_every == 1 or k % rec_every == 0):  # (no division per step)
+                row = k if rec_every == 1 else k // rec_every
+                _record(RECS, b0 + ln, row, dt * rec_every, S, ln, u_cmd,
                         w_state, w_cmd, rotors[ln] == 1.0, sat, ref6)
             if do_metrics:
                 for c in range(6):
