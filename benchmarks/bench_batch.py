@@ -3,7 +3,8 @@
 Workload per member: the thesis vehicle with its mass and inertia drawn +-20 %, 10 s at 1 kHz
 RK4, the four thesis PID loops plus the position loop at 100 Hz, a step to (1, 1, 1) m,
 summaries only (streaming step metrics). Prints vehicle-steps per second for N = 1, 100, 1,000
-and 10,000 on all cores and on one thread, and the parallel efficiency. Measure on a quiet
+and 10,000 on all cores and on one thread, the parallel efficiency, and a baseline in the
+same run: N = 1,000 one vehicle at a time (``lanes=1``, no SIMD). Measure on a quiet
 machine: prange scales badly when other processes load the CPU.
 
     python benchmarks/bench_batch.py [--max-n 10000]
@@ -20,6 +21,7 @@ import numpy as np
 from quadlab import Vehicle
 from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import thesis_gains
+from quadlab.lanes import NL
 from quadlab.sim import ReferenceSchedule, SimConfig
 
 
@@ -38,12 +40,12 @@ def members(n, seed=0):
     return out
 
 
-def throughput(n, threads, cfg):
+def throughput(n, threads, cfg, lanes=NL):
     mem = members(n)
     numba.set_num_threads(threads)
-    simulate_batch(mem[: min(n, 2)], config=cfg)  # warm up
+    simulate_batch(mem[: min(n, 2)], config=cfg, lanes=lanes)  # warm up
     t0 = time.perf_counter()
-    res = simulate_batch(mem, config=cfg)
+    res = simulate_batch(mem, config=cfg, lanes=lanes)
     dt = time.perf_counter() - t0
     steps = n * cfg.n_ctrl * cfg.n_sub
     return steps / dt, dt, int(res.completed.sum())
@@ -68,6 +70,10 @@ def main(argv=None):
         if 1 in rates and cores in rates and cores > 1:
             eff = rates[cores] / (cores * rates[1])
             print(f"{'':>7} parallel efficiency on {cores} threads: {eff:.0%}")
+    n = min(1000, args.max_n)
+    rate, wall, ok = throughput(n, cores, cfg, lanes=1)
+    print(f"baseline in the same run, one vehicle at a time (lanes=1), N = {n}, {cores} "
+          f"threads: {rate:.3e} vehicle-steps/s ({wall:.3f} s, {ok} completed)")
     print("target: >= 1e7 vehicle-steps/s at N = 10,000 on this 2-core machine")
 
 

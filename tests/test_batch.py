@@ -278,3 +278,21 @@ def test_gyroscopic_option_changes_nothing_at_hover_and_couples_a_roll_step():
         duration=2.0)).x)
     assert np.max(np.abs(off.x[:, IX.theta])) == 0.0
     assert np.max(np.abs(on.x[:, IX.theta])) > 1e-6  # the roll manoeuvre couples into pitch
+
+
+def test_lane_count_does_not_change_the_numbers():
+    """Groups of 8, of 3 or one vehicle at a time (the scalar path): the same bits."""
+    mem = mixed_members(11)
+    cfg = SimConfig(duration=1.5)
+    ref = simulate_batch(mem, config=cfg)
+    for lanes in (1, 3):
+        other = simulate_batch(mem, config=cfg, lanes=lanes)
+        np.testing.assert_array_equal(other.final_state, ref.final_state)
+        for loop in ("x", "z"):
+            np.testing.assert_array_equal(other.metrics[loop]["itae"], ref.metrics[loop]["itae"])
+
+
+@pytest.mark.parametrize("lanes", [0, 9, 2.0])
+def test_lane_count_is_checked(lanes):
+    with pytest.raises(ValueError, match="lanes must be an integer from 1 to 8"):
+        simulate_batch(mixed_members(1), config=SimConfig(duration=0.1), lanes=lanes)

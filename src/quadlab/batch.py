@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from . import core
 from .controllers.cascade import LOOPS, CascadeGains
 from .frames import check_frame
+from .lanes import NL
 from .metrics import METRIC_NAMES
 from .model import N_PARAMS
 from .sim import (
@@ -173,6 +174,7 @@ def simulate_batch(
     record: str = "summary",
     record_every: int = 1,
     max_record_bytes: float = 4e9,
+    lanes: int = NL,
 ) -> BatchResult:
     """Simulate every member in parallel (numba ``prange`` over the cores).
 
@@ -188,6 +190,9 @@ def simulate_batch(
         control period, or a multiple of it).
     max_record_bytes : float
         Refuse ``record="full"`` beyond this memory (use summaries instead).
+    lanes : int
+        Vehicles advanced together in SIMD lanes (1..8, default 8). 1 runs each member
+        alone, one vehicle at a time: slower, the same numbers (for comparison).
 
     Returns
     -------
@@ -197,6 +202,8 @@ def simulate_batch(
     config = config or SimConfig()
     if record not in ("summary", "full"):
         raise ValueError(f"record must be 'summary' or 'full', got {record!r}")
+    if not (isinstance(lanes, int) and 1 <= lanes <= NL):
+        raise ValueError(f"lanes must be an integer from 1 to {NL}, got {lanes!r}")
     members = list(members)
     n = len(members)
     if n == 0:
@@ -283,7 +290,7 @@ def simulate_batch(
     core.run_batch(X0, P, dt, n_sub, n_ctrl, INTEGRATORS.index(config.integrator),
                    MODELS.index(config.model), ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP,
                    active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, full,
-                   SUMMARY, record_every)
+                   SUMMARY, record_every, lanes)
     metrics = {}
     for c, loop in enumerate(LOOP_NAMES):
         base = core.S_MET + c * core.N_MET

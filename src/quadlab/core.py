@@ -695,18 +695,20 @@ def run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, 
 @njit(cache=True, error_model="numpy", parallel=True)
 def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V,
               REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS,
-              record, SUMMARY, rec_every):
-    """Members ``0..N-1`` in groups of ``NL`` lanes, the groups in parallel over the cores.
+              record, SUMMARY, rec_every, group):
+    """Members ``0..N-1`` in groups of ``group`` (1..NL) lanes, the groups in parallel over
+    the cores. ``group = 1`` runs every member alone on the scalar path (the baseline
+    the benchmark compares against); the results are the same bits either way.
 
     Each row of every input array is one member. ``RECS`` is (N, n, 35) when ``record``
     (otherwise unused); ``SUMMARY`` is (N, N_SUMMARY).
     """
     n = X0.shape[0]
-    n_groups = (n + NL - 1) // NL
+    n_groups = (n + group - 1) // group
     n_phys = X0.shape[1] // X0.shape[1] * NL  # NL, as a run-time value (see runtime_int)
     for g in prange(n_groups):
-        b0 = g * NL
-        L = min(NL, n - b0)
+        b0 = g * group
+        L = min(group, n - b0)
         lanes_run = 1 if L == 1 else n_phys  # one member: the scalar path
         run_group(b0, L, lanes_run, X0, P, dt, n_sub, n_ctrl, method,
                   model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds,
