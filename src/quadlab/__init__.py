@@ -8,6 +8,7 @@ The public API::
     results = [simulate(s) for s in load_scenarios("thesis")]   # thesis chapter 5
 """
 
+from . import _jitcache  # noqa: F401  (first: drops stale compiled code, see _jitcache)
 from .frames import FRAMES, INPUT_NAMES, IX, OUTPUT_NAMES, STATE_NAMES, rotation_matrix
 from .linear import HoverLinearization, TransferEntry, linearize
 from .metrics import StepMetrics, step_metrics
