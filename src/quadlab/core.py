@@ -34,9 +34,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .controllers.cascade import cascade_step
+from .controllers.cascade import cascade_step_at
 from .lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, R_X, physics_step, runtime_int, work_arrays
-from .mixer import rotor_command_core
+from .mixer import rotor_command_at, rotor_command_core
 
 # status codes
 OK, NAN, DIVERGED, OUT, GIMBAL, CTRL = 0, 1, 2, 3, 4, 5
@@ -364,6 +364,11 @@ def _apply(S, ln, rotors, mm, w_state, u_cmd):
             S[(R_U + i) * NL + ln] = u_cmd[ln, i]
 
 
+# rows of a group's per-lane flags (group_work's LW): a rotor saturated in the interval, the
+# motor decay over a step, rotors on, motor lag (1.0 / 0.0)
+_W_SAT, _W_DECAY, _W_ROTORS, _W_LAG = range(4)
+
+
 @njit(cache=True, error_model="numpy")
 def group_work(n_sub, metrics):
     """Work arrays of a group, allocated once per run: the Runge-Kutta stages
@@ -392,54 +397,54 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     eight arguments are the :func:`group_work` arrays.
     """
     do_metrics = MS.shape[0] > 0
-    any_sat, decay = LW[0], LW[1]
-    rotors, lag = LW[2], LW[3]  # 1.0 / 0.0
     for ln in range(L):
         was_alive[ln] = alive[ln]
-        any_sat[ln] = 0.0
+        LW[_W_SAT, ln] = 0.0
         if not alive[ln]:
             continue
-        rotors[ln] = 1.0 if act[ln, 0] == 1.0 else 0.0
-        lag[ln] = 1.0 if (act[ln, 0] == 1.0 and act[ln, 3] > 0.0) else 0.0
-        if lag[ln] == 1.0:  # first-order motor lag over one step
-            decay[ln] = math.exp(-dt / act[ln, 3])
-        elif rotors[ln] == 1.0:  # ideal motors follow their command at once
+        LW[_W_ROTORS, ln] = 1.0 if act[ln, 0] == 1.0 else 0.0
+        LW[_W_LAG, ln] = 1.0 if (act[ln, 0] == 1.0 and act[ln, 3] > 0.0) else 0.0
+        if LW[_W_LAG, ln] == 1.0:  # first-order motor lag over one step
+            LW[_W_DECAY, ln] = math.exp(-dt / act[ln, 3])
+        elif LW[_W_ROTORS, ln] == 1.0:  # ideal motors follow their command at once
             for i in range(4):
                 w_state[ln, i] = w_cmd[ln, i]
         for i in range(4):
             if sat[ln, i] != 0:
-                any_sat[ln] = 1.0
-        _apply(S, ln, rotors[ln] == 1.0, mm, w_state, u_cmd)
+                LW[_W_SAT, ln] = 1.0
+        _apply(S, ln, LW[_W_ROTORS, ln] == 1.0, mm, w_state, u_cmd)
     n_alive = L
     for j in range(n_sub):
         k = k0 + j
         for ln in range(L):
             if not alive[ln]:
                 continue
-            if lag[ln] == 1.0:
+            if LW[_W_LAG, ln] == 1.0:
                 _apply(S, ln, True, mm, w_state, u_cmd)
             jr_sigma = S[(R_P + 11) * NL + ln] * S[(R_P + 6) * NL + ln]
             if jr_sigma != 0.0:
                 omega_r = 0.0
                 for r in range(4):
-                    omega_r += _SPIN[r] * (w_state[ln, r] if rotors[ln] == 1.0 else w_cmd[ln, r])
+                    w_r = w_state[ln, r] if LW[_W_ROTORS, ln] == 1.0 else w_cmd[ln, r]
+                    omega_r += _SPIN[r] * w_r
                 S[(R_F + X_GYRO) * NL + ln] = jr_sigma * omega_r
             if record and (rec_every == 1 or k % rec_every == 0):  # (no division per step)
                 row = k if rec_every == 1 else k // rec_every
                 _record(RECS, b0 + ln, row, dt * rec_every, S, ln, u_cmd,
-                        w_state, w_cmd, rotors[ln] == 1.0, sat, ref6)
+                        w_state, w_cmd, LW[_W_ROTORS, ln] == 1.0, sat, ref6)
             if do_metrics:
                 for c in range(6):
                     YB[ln, j, c] = S[LOOP_COLS[c][0] * NL + ln]
-            stats[ln] += any_sat[ln]
+            stats[ln] += LW[_W_SAT, ln]
         physics_step(S, Y, K1, K2, K3, K4, n_phys, dt, method, model)
         n_alive = 0
         for ln in range(L):
             if not alive[ln]:
                 continue
-            if lag[ln] == 1.0:
+            if LW[_W_LAG, ln] == 1.0:
+                decay = LW[_W_DECAY, ln]
                 for i in range(4):
-                    w_state[ln, i] = w_cmd[ln, i] + (w_state[ln, i] - w_cmd[ln, i]) * decay[ln]
+                    w_state[ln, i] = w_cmd[ln, i] + (w_state[ln, i] - w_cmd[ln, i]) * decay
             st = GIMBAL if S[R_CTH * NL + ln] < 1e-3 else _check(S, ln, NL, bounds)
             if st != OK:
                 alive[ln] = False
@@ -496,16 +501,24 @@ def eval_refs(n_ctrl, h, ref0, ref_t, ref_v, ref_n, out):
 
 
 @njit(cache=True, error_model="numpy")
-def force_at(t, gust, out):
-    """Force steps: ``gust`` rows [t, Fx, Fy, Fz]; the last row with time <= t holds."""
+def force_at_lane(t, GUST, ln, out):
+    """Force steps of lane ``ln``: ``GUST[ln]`` rows [t, Fx, Fy, Fz]; the last row with
+    time <= t holds.
+    """
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
-    for j in range(gust.shape[0]):
-        if t + 1e-9 >= gust[j, 0]:
-            out[0] = gust[j, 1]
-            out[1] = gust[j, 2]
-            out[2] = gust[j, 3]
+    for j in range(GUST.shape[1]):
+        if t + 1e-9 >= GUST[ln, j, 0]:
+            out[0] = GUST[ln, j, 1]
+            out[1] = GUST[ln, j, 2]
+            out[2] = GUST[ln, j, 3]
+
+
+@njit(cache=True, error_model="numpy")
+def force_at(t, gust, out):
+    """Force steps: ``gust`` rows [t, Fx, Fy, Fz]; the last row with time <= t holds."""
+    force_at_lane(t, gust.reshape((1,) + gust.shape), 0, out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -594,7 +607,7 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
                 continue
             eval_ref_at(t, ref0_l, reft_l, refv_l, refn_l, ln, ref)
             # environment: force steps plus turbulence, wind plus a 1-cosine gust
-            force_at(t, gust_l[ln], fsteps)
+            force_at_lane(t, gust_l, ln, fsteps)
             if env_l[ln, E_TURB_STD] > 0.0:
                 for a in range(3):
                     fturb[ln, a] = (a_turb[ln] * fturb[ln, a]
@@ -619,9 +632,8 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
             else:
                 for j in range(12):
                     xm[j] = S[(R_X + j) * NL + ln]
-            opts = opts_l[ln]
-            cascade_step(xm, ref, cp_l[ln], active, opts, cstate[ln], opts[2], opts[3],
-                         p_l[ln, 6], u_new, att)
+            cascade_step_at(xm, ref, cp_l, cstate, ln, active, opts_l, opts_l[ln, 2],
+                            opts_l[ln, 3], p_l[ln, 6], u_new, att)
             # control delay: the command computed d samples ago
             delay = int(env_l[ln, E_DELAY])
             slot = i % (delay + 1)
@@ -637,8 +649,8 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
             for j in range(4):
                 if abs(u_cmd[ln, j]) > peak[ln, j]:
                     peak[ln, j] = abs(u_cmd[ln, j])
-            rotor_command_core(u_cmd[ln], mminv[ln], act[ln, 1], act[ln, 2], w_cmd[ln], sat[ln],
-                               act[ln, 0] == 1.0)
+            rotor_command_at(u_cmd, mminv, ln, act[ln, 1], act[ln, 2], w_cmd, sat,
+                             act[ln, 0] == 1.0)
         if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
                           mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
                           rec_every, MS, stats, bounds, Y, K1, K2, K3, K4, YB, LW,

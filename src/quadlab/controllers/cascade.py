@@ -172,8 +172,9 @@ def tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
 
 
 @njit(cache=True, error_model="numpy")
-def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
-    """One control sample of the cascade: writes ``U`` into ``u_out``.
+def cascade_step_at(x, ref, CP, CS, ln, active, OPTS, m, g, sigma, u_out, att_ref):
+    """:func:`cascade_step` for lane ``ln`` of 3-D parameter and state arrays ``CP[ln]``,
+    ``CS[ln]`` and options ``OPTS[ln]`` (indexed in place, no views).
 
     ``att_ref`` receives the roll and pitch set-points actually used (from the
     scenario, or from the position loop). Returns the number of loops whose output
@@ -183,22 +184,22 @@ def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     phi_d = ref[3]
     theta_d = ref[4]
     if active[0] == 1:
-        ax, ax_raw = pid_step_at(cp, cstate, 0, ref[0], x[0])
-        ay, ay_raw = pid_step_at(cp, cstate, 1, ref[1], x[2])
+        ax, ax_raw = pid_step_at(CP, CS, ln, 0, ref[0], x[0])
+        ay, ay_raw = pid_step_at(CP, CS, ln, 1, ref[1], x[2])
         if ax != ax_raw:
             n_lim += 1
         if ay != ay_raw:
             n_lim += 1
-        phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, opts[1])
+        phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, OPTS[ln, 1])
     att_ref[0] = phi_d
     att_ref[1] = theta_d
     uz = 0.0
     if active[2] == 1:
-        uz, raw = pid_step_at(cp, cstate, 2, ref[2], x[4])
+        uz, raw = pid_step_at(CP, CS, ln, 2, ref[2], x[4])
         if uz != raw:
             n_lim += 1
     u1 = m * g + uz
-    if opts[0] != 0.0:
+    if OPTS[ln, 0] != 0.0:
         tilt = math.cos(x[6]) * math.cos(x[8])
         if tilt < 0.5:
             tilt = 0.5
@@ -208,18 +209,31 @@ def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
     u_out[2] = 0.0
     u_out[3] = 0.0
     if active[3] == 1:
-        u_out[1], raw = pid_step_at(cp, cstate, 3, phi_d, x[6])
+        u_out[1], raw = pid_step_at(CP, CS, ln, 3, phi_d, x[6])
         if u_out[1] != raw:
             n_lim += 1
     if active[4] == 1:
-        u_out[2], raw = pid_step_at(cp, cstate, 4, theta_d, x[8])
+        u_out[2], raw = pid_step_at(CP, CS, ln, 4, theta_d, x[8])
         if u_out[2] != raw:
             n_lim += 1
     if active[5] == 1:
-        u_out[3], raw = pid_step_at(cp, cstate, 5, ref[5], x[10])
+        u_out[3], raw = pid_step_at(CP, CS, ln, 5, ref[5], x[10])
         if u_out[3] != raw:
             n_lim += 1
     return n_lim
+
+
+@njit(cache=True, error_model="numpy")
+def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
+    """One control sample of the cascade: writes ``U`` into ``u_out``.
+
+    ``att_ref`` receives the roll and pitch set-points actually used (from the
+    scenario, or from the position loop). Returns the number of loops whose output
+    hit its limits.
+    """
+    return cascade_step_at(x, ref, cp.reshape((1,) + cp.shape), cstate.reshape((1,) + cstate.shape),
+                           0, active, opts.reshape((1, opts.shape[0])), m, g, sigma, u_out,
+                           att_ref)
 
 
 class CascadePID:
@@ -246,7 +260,8 @@ class CascadePID:
         """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
         u = np.zeros(4)
         cascade_step(
-            np.asarray(x, dtype=float), np.asarray(reference, dtype=float), self._cp,
+            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(reference, dtype=float),
+            self._cp,
             self._active, self._opts, self.state, self.vehicle.m, self.vehicle.g, self._sigma,
             u, self.attitude_reference,
         )  # fmt: skip

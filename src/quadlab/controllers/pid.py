@@ -220,41 +220,42 @@ def pid_params_array(g: PIDGains) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def pid_step_at(P, S, c, r, y):
-    """:func:`pid_step` for loop ``c``: parameters ``P[c]``, state ``S[c]`` (rows of 2-D
-    arrays, indexed in place: the compiled cascade makes no views in its loop).
+def pid_step_at(P, S, ln, c, r, y):
+    """:func:`pid_step` for loop ``c`` of lane ``ln``: parameters ``P[ln, c]``, state
+    ``S[ln, c]`` (3-D arrays indexed in place: the compiled loop makes no views, whose
+    reference counting costs more than the PID).
     """
-    h = P[c, K_H]
+    h = P[ln, c, K_H]
     e = r - y
-    ed = P[c, K_C] * r - y
-    up = P[c, K_P] * (P[c, K_B] * r - y)
+    ed = P[ln, c, K_C] * r - y
+    up = P[ln, c, K_P] * (P[ln, c, K_B] * r - y)
     # integral: output s_i + c_i Ki h e, next state s_i + Ki h e
-    ui = S[c, 0] + P[c, K_CI] * P[c, K_I] * h * e
+    ui = S[ln, c, 0] + P[ln, c, K_CI] * P[ln, c, K_I] * h * e
     # derivative
-    n = P[c, K_N]
+    n = P[ln, c, K_N]
     if n > 0.0:
-        ud = n * (P[c, K_D] * ed - S[c, 1]) / (1.0 + n * h * P[c, K_CD])
-        new_sd = S[c, 1] + h * ud
+        ud = n * (P[ln, c, K_D] * ed - S[ln, c, 1]) / (1.0 + n * h * P[ln, c, K_CD])
+        new_sd = S[ln, c, 1] + h * ud
     else:
-        ud = P[c, K_D] * (ed - S[c, 2]) / h
-        new_sd = S[c, 1]
+        ud = P[ln, c, K_D] * (ed - S[ln, c, 2]) / h
+        new_sd = S[ln, c, 1]
     u = up + ui + ud
     u_sat = u
-    if u_sat > P[c, K_UMAX]:
-        u_sat = P[c, K_UMAX]
-    elif u_sat < P[c, K_UMIN]:
-        u_sat = P[c, K_UMIN]
-    aw = P[c, K_AW]
-    di = P[c, K_I] * h * e
+    if u_sat > P[ln, c, K_UMAX]:
+        u_sat = P[ln, c, K_UMAX]
+    elif u_sat < P[ln, c, K_UMIN]:
+        u_sat = P[ln, c, K_UMIN]
+    aw = P[ln, c, K_AW]
+    di = P[ln, c, K_I] * h * e
     if aw == 1.0:
         # clamping: no integration while saturated if it would push further out
         if u_sat != u and di * (u - u_sat) > 0.0:
             di = 0.0
     elif aw == 2.0:
-        di += h * P[c, K_KB] * (u_sat - u)
-    S[c, 0] = S[c, 0] + di
-    S[c, 1] = new_sd
-    S[c, 2] = ed
+        di += h * P[ln, c, K_KB] * (u_sat - u)
+    S[ln, c, 0] = S[ln, c, 0] + di
+    S[ln, c, 1] = new_sd
+    S[ln, c, 2] = ed
     return u_sat, u
 
 
@@ -271,7 +272,7 @@ def pid_step(p, state, r, y):
     r, y : float
         Reference and measurement at this sample.
     """
-    return pid_step_at(p.reshape((1, p.shape[0])), state.reshape((1, 3)), 0, r, y)
+    return pid_step_at(p.reshape((1, 1, p.shape[0])), state.reshape((1, 1, 3)), 0, 0, r, y)
 
 
 def pid_polynomials(g: PIDGains) -> tuple[np.ndarray, np.ndarray]:
