@@ -200,6 +200,19 @@ def _crossing(t_cross, s, s0, tau, tau0, level):
     return t_cross
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _band(dev, tau, band, out, t_out, dev_out, t_after, dev_after):
+    """Track the last sample outside ``band`` (deviation ``dev`` at ``tau``) and the one
+    after it; ``out`` is 1.0 while the latest sample is outside.
+    """
+    if out == 1.0:
+        t_after, dev_after = tau, dev
+    out = 0.0
+    if dev > band:
+        t_out, dev_out, out = tau, dev, 1.0
+    return out, t_out, dev_out, t_after, dev_after
+
+
 @njit(cache=True, error_model="numpy")
 def metrics_update(MS, r0, k_first, n, dt, YB, ln):
     """Fold samples ``k_first .. k_first + n - 1`` (time ``k dt``) into the streaming metrics
@@ -259,22 +272,10 @@ def metrics_update(MS, r0, k_first, n, dt, YB, ln):
                     tmax = tau
                 dev = abs(s - 1.0)
                 # settling: the last exit from the 2 % and 5 % bands, and the sample after it
-                if lastout == 1.0:
-                    aftau = tau
-                    afdev = dev
-                lastout = 0.0
-                if dev > 0.02:
-                    lotau = tau
-                    lodev = dev
-                    lastout = 1.0
-                if lastout5 == 1.0:
-                    aftau5 = tau
-                    afdev5 = dev
-                lastout5 = 0.0
-                if dev > 0.05:
-                    lotau5 = tau
-                    lodev5 = dev
-                    lastout5 = 1.0
+                lastout, lotau, lodev, aftau, afdev = _band(dev, tau, 0.02, lastout, lotau,
+                                                            lodev, aftau, afdev)
+                lastout5, lotau5, lodev5, aftau5, afdev5 = _band(dev, tau, 0.05, lastout5,
+                                                                 lotau5, lodev5, aftau5, afdev5)
                 ps = s
             ptau = tau
         MS[r, _INI], MS[r, _DEL], MS[r, _IDEL] = ini, dlt, idel
@@ -288,6 +289,19 @@ def metrics_update(MS, r0, k_first, n, dt, YB, ln):
         MS[r, _LOTAU5], MS[r, _LODEV5], MS[r, _AFTAU5] = lotau5, lodev5, aftau5
         MS[r, _AFDEV5], MS[r, _LASTOUT5] = afdev5, lastout5
         MS[r, _LASTE] = laste
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _settling(still_out, t_last_out, dev_last_out, t_after, dev_after, band):
+    """Settling time into ``band``: NaN while outside at the end, 0 if never outside, else
+    the band crossing interpolated between the last sample outside and the one after.
+    """
+    if still_out == 1.0:
+        return np.nan
+    if math.isnan(t_last_out):
+        return 0.0
+    frac = (dev_last_out - band) / (dev_last_out - dev_after) if dev_last_out != dev_after else 1.0
+    return t_last_out + frac * (t_after - t_last_out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -309,22 +323,10 @@ def metrics_final(MS, c, out):
     t10, t90 = MS[c, _T10], MS[c, _T90]
     out[0] = t90 - t10 if not (math.isnan(t10) or math.isnan(t90)) else nan
     out[1] = max(0.0, MS[c, _MAXS] - 1.0) * 100.0
-    if MS[c, _LASTOUT] == 1.0:
-        out[2] = nan
-    elif math.isnan(MS[c, _LOTAU]):
-        out[2] = 0.0
-    else:
-        d0, d1 = MS[c, _LODEV], MS[c, _AFDEV]
-        frac = (d0 - 0.02) / (d0 - d1) if d0 != d1 else 1.0
-        out[2] = MS[c, _LOTAU] + frac * (MS[c, _AFTAU] - MS[c, _LOTAU])
-    if MS[c, _LASTOUT5] == 1.0:
-        out[3] = nan
-    elif math.isnan(MS[c, _LOTAU5]):
-        out[3] = 0.0
-    else:
-        d0, d1 = MS[c, _LODEV5], MS[c, _AFDEV5]
-        frac = (d0 - 0.05) / (d0 - d1) if d0 != d1 else 1.0
-        out[3] = MS[c, _LOTAU5] + frac * (MS[c, _AFTAU5] - MS[c, _LOTAU5])
+    out[2] = _settling(MS[c, _LASTOUT], MS[c, _LOTAU], MS[c, _LODEV], MS[c, _AFTAU],
+                       MS[c, _AFDEV], 0.02)
+    out[3] = _settling(MS[c, _LASTOUT5], MS[c, _LOTAU5], MS[c, _LODEV5], MS[c, _AFTAU5],
+                       MS[c, _AFDEV5], 0.05)
     out[4] = MS[c, _T50]
     out[5] = MS[c, _TMAX]
 
