@@ -281,7 +281,7 @@ def test_gyroscopic_option_changes_nothing_at_hover_and_couples_a_roll_step():
 
 
 def test_lane_count_does_not_change_the_numbers():
-    """Groups of 8, of 3 or one vehicle at a time (the scalar path): the same bits."""
+    """Full groups, groups of 3 or one vehicle at a time (the scalar path): the same bits."""
     mem = mixed_members(11)
     cfg = SimConfig(duration=1.5)
     ref = simulate_batch(mem, config=cfg)
@@ -292,7 +292,7 @@ def test_lane_count_does_not_change_the_numbers():
             np.testing.assert_array_equal(other.metrics[loop]["itae"], ref.metrics[loop]["itae"])
 
 
-@pytest.mark.parametrize("lanes", [0, 9, 2.0])
+@pytest.mark.parametrize("lanes", [0, 17, 2.0])
 def test_lane_count_is_checked(lanes):
-    with pytest.raises(ValueError, match="lanes must be an integer from 1 to 8"):
+    with pytest.raises(ValueError, match="lanes must be an integer from 1 to 16"):
         simulate_batch(mixed_members(1), config=SimConfig(duration=0.1), lanes=lanes)

@@ -191,7 +191,7 @@ def simulate_batch(
     max_record_bytes : float
         Refuse ``record="full"`` beyond this memory (use summaries instead).
     lanes : int
-        Vehicles advanced together in SIMD lanes (1..8, default 8). 1 runs each member
+        Vehicles advanced together in SIMD lanes (1..16, default 16). 1 runs each member
         alone, one vehicle at a time: slower, the same numbers (for comparison).
 
     Returns

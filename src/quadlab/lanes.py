@@ -3,12 +3,14 @@
 The compiled core advances vehicles in groups of up to :data:`NL` members in
 lock-step: each group keeps one float array ``S`` (structure of arrays: row ``r``
 of lane ``ln`` at ``S[r * NL + ln]``) holding the state, the held input, the
-parameters and the external effects of its lanes. The loop over lanes in
-:func:`physics_step` is straight-line arithmetic on one array with constant row
-offsets, which LLVM's loop vectoriser turns into SIMD instructions (4 vehicles per
-AVX2 instruction, up to 8 with AVX-512). A single simulation is a group of one
-lane: the same instructions in the same order, so member ``k`` of a batch equals
-its single simulation bit for bit (no fast-math: no reassociation, no contraction).
+parameters and the external effects of its lanes. Each Runge-Kutta stage of
+:func:`physics_step` is one loop over the lanes of straight-line arithmetic on
+separate arrays with constant row offsets (:func:`_stage`), which LLVM's loop
+vectoriser turns into SIMD instructions (4 vehicles per AVX2 instruction, 8 with
+AVX-512). A single simulation is a group of one lane on a scalar path
+(:func:`_step_one`) with the same operations in the same order, so member ``k`` of
+a batch equals its single simulation bit for bit (no fast-math: no reassociation,
+no contraction).
 
 libm's ``sin`` and ``cos`` are calls, which stop vectorisation, so the lanes use
 :func:`sincos`: Cody-Waite reduction by pi/2 in three parts and Taylor polynomials
@@ -27,8 +29,9 @@ from numba import njit
 
 from .model import el_accel_sc, ne_accel_sc
 
-#: lanes per group (the row stride of a group array)
-NL = 8
+#: lanes per group (the row stride of a group array): 16 measured faster than 8 or 32 here
+#: (two 8-wide AVX-512 or four AVX2 vectors per loop iteration amortise the per-stage calls)
+NL = 16
 
 # rows of a group array: the state (12), the input applied (4), the parameters (the 12 of
 # quadlab.model.vehicle_params), the external effects (9, as quadlab.core.X_*: force, wind,
