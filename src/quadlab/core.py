@@ -719,7 +719,7 @@ def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0,
     """
     n = X0.shape[0]
     n_groups = (n + group - 1) // group
-    n_phys = X0.shape[1] // X0.shape[1] * NL  # NL, as a run-time value (see runtime_int)
+    n_phys = runtime_int(NL)  # a run-time value: one compiled run_group for every caller
     for g in prange(n_groups):
         b0 = g * group
         L = min(group, n - b0)
@@ -742,22 +742,20 @@ def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, 
     rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
     S = np.zeros(N_ROWS * NL)
     _put_lane(S, 0, x, u_app, p, fext)
-    W_CMD, W_STATE, U_CMD = w_cmd.copy().reshape((1, 4)), w_state.copy().reshape((1, 4)), \
-        u_cmd.copy().reshape((1, 4))
     alive = np.ones(1, dtype=np.bool_)
     status = np.zeros(1, dtype=np.int64)
     kend = np.zeros(1, dtype=np.int64)
     XF = np.zeros((1, 12))
     one, zero = runtime_int(1), runtime_int(0)
     Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, False)
+    # the per-member arrays as one-lane views: w_state is updated in place
     group_interval(S, one, one, alive, status, kend, XF, dt, n_sub, method, model,
-                   act.copy().reshape((1, act.shape[0])), M.copy().reshape((1, 4, 4)), W_CMD,
-                   W_STATE, U_CMD, ref6.copy().reshape((1, 6)), sat.copy().reshape((1, 4)), k0,
-                   REC.reshape((1, REC.shape[0], REC.shape[1])), zero, True, one,
-                   np.zeros((0, N_MS)), np.zeros(1), bounds, Y, K1, K2, K3, K4, YB, LW,
-                   was_alive)
+                   act.reshape((1, act.shape[0])), M.reshape((1, 4, 4)), w_cmd.reshape((1, 4)),
+                   w_state.reshape((1, 4)), u_cmd.reshape((1, 4)), ref6.reshape((1, 6)),
+                   sat.reshape((1, 4)), k0, REC.reshape((1, REC.shape[0], REC.shape[1])), zero,
+                   one == 1, one, np.zeros((0, N_MS)), np.zeros(1), bounds, Y, K1, K2, K3, K4, YB,
+                   LW, was_alive)
     for i in range(4):
-        w_state[i] = W_STATE[0, i]
         u_app[i] = S[(R_U + i) * NL]
     fext[X_GYRO] = S[(R_F + X_GYRO) * NL]
     if not alive[0]:
@@ -778,6 +776,6 @@ def record_final(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
     for i in range(4):
         S[(R_U + i) * NL] = u_app[i]
     w1 = w.reshape((1, 4))
-    _record(REC.reshape((1, REC.shape[0], REC.shape[1])), runtime_int(0), k, dt, S,
-            runtime_int(0), u_cmd.reshape((1, 4)), w1, w1, True, sat.reshape((1, 4)),
-            ref6.reshape((1, 6)))
+    zero = runtime_int(0)
+    _record(REC.reshape((1, REC.shape[0], REC.shape[1])), zero, k, dt, S, zero,
+            u_cmd.reshape((1, 4)), w1, w1, zero == 0, sat.reshape((1, 4)), ref6.reshape((1, 6)))

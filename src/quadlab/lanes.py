@@ -57,9 +57,10 @@ _C4, _C6, _C8, _C10, _C12, _C14, _C16 = ((-1.0) ** k / math.factorial(2 * k) for
 @njit(cache=True)
 def runtime_int(x):
     """``x`` as a run-time integer (a constant argument would make numba compile the callee
-    once more, specialised to that constant).
+    once more, specialised to that constant). The addition drops the literal type, which
+    returning ``x`` itself would keep.
     """
-    return x
+    return x + 0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
