@@ -64,6 +64,7 @@ from .controllers.pid import (
     K_UMAX,
     K_UMIN,
 )
+from .errors import InputError
 from .frames import frame_signs
 from .mixer import mixing_matrix
 
@@ -77,7 +78,7 @@ _FIELDS = (("kp", K_P), ("ki", K_I), ("kd", K_D), ("n", K_N), ("b", K_B), ("c", 
            ("aw", K_AW), ("h", K_H))
 
 
-class ExportError(ValueError):
+class ExportError(InputError):
     """A scenario whose controller cannot be exported, or a compiler that is missing."""
 
 

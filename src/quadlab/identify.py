@@ -53,6 +53,7 @@ from numpy.typing import NDArray
 from scipy import stats
 from scipy.optimize import least_squares
 
+from .errors import InputError
 from .units import UnitError, unit_factor
 
 __all__ = ["IdentificationError", "MotorLog", "Estimate", "MotorFit", "read_motor_log",
@@ -63,7 +64,7 @@ COMMAND_KINDS = ("speed", "pwm", "throttle")
 _SETTLED = 0.3  # fraction of a constant-command segment taken as settled (its end)
 
 
-class IdentificationError(ValueError):
+class IdentificationError(InputError):
     """A log that cannot be read or identified; the message names the file and the column."""
 
 

@@ -27,6 +27,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from . import _generated as gen
+from .errors import InputError
 from .frames import (
     GIMBAL_LOCK_COS,
     GIMBAL_WARN_COS,
@@ -65,7 +66,7 @@ P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA, P_MINV, P_IIXX, P_IIYY, P_IIZZ, P_J
 N_PARAMS = 12
 
 
-class GimbalLockError(ValueError):
+class GimbalLockError(InputError):
     """The pitch angle is at +-90 degrees, where Z-Y-X Euler angles are singular."""
 
 

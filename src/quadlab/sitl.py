@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InfrastructureError
 from .frames import (
     IX,
     enu_to_ned_state,
@@ -61,7 +62,7 @@ HOME = (47.397742, 8.545594, 488.0)
 _R_EARTH = 6371000.0
 
 
-class BridgeTimeout(RuntimeError):
+class BridgeTimeout(InfrastructureError, RuntimeError):
     """The autopilot did not connect or stopped answering."""
 
 

@@ -46,6 +46,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
+
 __all__ = ["Trajectory", "Waypoints", "Circle", "Helix", "FigureEight", "tracking_metrics",
            "minimum_derivative", "check_feasibility", "FeasibilityReport", "Violation",
            "InfeasibleTrajectoryError"]
@@ -436,7 +438,7 @@ def tracking_metrics(t: ArrayLike, position: ArrayLike, psi: ArrayLike, traj: Tr
             "rms_heading_error": float(np.sqrt(np.mean(dpsi**2)))}
 
 
-class InfeasibleTrajectoryError(ValueError):
+class InfeasibleTrajectoryError(InputError):
     """A trajectory needs more thrust or tilt than the vehicle has (``.report`` says where)."""
 
     def __init__(self, report: FeasibilityReport) -> None:

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .linear import output_matrix
 from .mixer import mixing_matrix
@@ -60,7 +61,7 @@ _EPS_STEP = 1e-6
 _MAX_YAW_RATE = 50.0  # rad/s: the default body-rate limit of a run (docs/outcomes.md)
 
 
-class TrimError(ValueError):
+class TrimError(InputError):
     """A flight condition that cannot be trimmed (rotors, tilt, bad input)."""
 
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 import re
 
+from .errors import InputError
+
 __all__ = [
     "UnitError",
     "deg_to_rad",
@@ -26,7 +28,7 @@ __all__ = [
 ]
 
 
-class UnitError(ValueError):
+class UnitError(InputError):
     """A quantity was given in a unit that its field does not accept."""
 
 

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers.pid import PIDGains
+from ..errors import InputError
 
 __all__ = [
     "NoUltimatePoint",
@@ -52,7 +53,7 @@ __all__ = [
 ]
 
 
-class NoUltimatePoint(ValueError):
+class NoUltimatePoint(InputError):
     """The loop has no finite, positive ultimate gain; the message explains why."""
 
     def __init__(self, message: str, kind: str) -> None:

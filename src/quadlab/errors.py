@@ -1,0 +1,101 @@
+"""quadlab's exceptions: one base class, and the exit status each kind gets on the CLI.
+
+::
+
+    QuadlabError                      base of everything quadlab raises on purpose
+    ├── InputError (ValueError)       bad input: exit status 2
+    │   ├── ScenarioError             a scenario file or value
+    │   ├── VehicleError              vehicle parameters (``.field`` names the field)
+    │   ├── StudyError                a Monte Carlo or sweep study file
+    │   ├── GainsError                a gains file (also a ScenarioError)
+    │   └── LimitError                a run larger than the limits (memory, size)
+    ├── RunError                      a run or study that did not succeed: exit status 3
+    └── InfrastructureError           the machine, not the input: exit status 4
+        ├── OutputError               an --out that cannot be written, or is locked
+        └── SchedulerError            a Dask scheduler unreachable, or every worker lost
+
+The input errors stay ``ValueError`` subclasses, so code that caught ``ValueError``
+keeps working. Messages name the file and the field; the CLI prints them without a
+traceback (``quadlab --debug ...`` shows one). See ``docs/reliability.md``.
+"""
+
+from __future__ import annotations
+
+__all__ = ["QuadlabError", "InputError", "ScenarioError", "VehicleError", "StudyError",
+           "GainsError", "LimitError", "RunError", "InfrastructureError", "OutputError",
+           "SchedulerError", "EXIT_OK", "EXIT_INPUT", "EXIT_RUN", "EXIT_INFRASTRUCTURE",
+           "EXIT_INTERNAL", "exit_code_of"]
+
+#: Exit statuses of the ``quadlab`` command.
+EXIT_OK = 0
+EXIT_INTERNAL = 1  # a bug in quadlab (an exception that is not a QuadlabError)
+EXIT_INPUT = 2
+EXIT_RUN = 3
+EXIT_INFRASTRUCTURE = 4
+
+
+class QuadlabError(Exception):
+    """Base class of the errors quadlab raises on purpose."""
+
+    exit_code = EXIT_INTERNAL
+
+
+class InputError(QuadlabError, ValueError):
+    """Invalid input (a file, a field, an option); exit status 2."""
+
+    exit_code = EXIT_INPUT
+
+
+class ScenarioError(InputError):
+    """An invalid scenario file or value; the message names file, experiment and field."""
+
+
+class VehicleError(InputError):
+    """Invalid vehicle parameters. ``field`` names the offending field (or ``None``)."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+class StudyError(InputError):
+    """An invalid study file; the message names the file and the field."""
+
+
+class GainsError(ScenarioError):
+    """An invalid gains file (``quadlab simulate --gains``)."""
+
+
+class LimitError(InputError):
+    """A run that would exceed a limit (memory, number of samples); the message says
+    which, the estimate, and how to raise the limit.
+    """
+
+
+class RunError(QuadlabError):
+    """A run or study that did not succeed (its results may still have been written)."""
+
+    exit_code = EXIT_RUN
+
+
+class InfrastructureError(QuadlabError):
+    """A failure of the machine rather than the input; exit status 4."""
+
+    exit_code = EXIT_INFRASTRUCTURE
+
+
+class OutputError(InfrastructureError):
+    """An output folder or file that cannot be written, or that another run holds."""
+
+
+class SchedulerError(InfrastructureError):
+    """A Dask scheduler that cannot be reached, or a cluster that lost every worker."""
+
+
+def exit_code_of(exc: BaseException) -> int:
+    """The CLI exit status for an exception (1 for anything that is not a QuadlabError)."""
+    if isinstance(exc, QuadlabError):
+        return exc.exit_code
+    if isinstance(exc, MemoryError):
+        return EXIT_INFRASTRUCTURE
+    return EXIT_INTERNAL
