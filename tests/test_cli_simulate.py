@@ -62,10 +62,11 @@ def test_rotor_limits_option(capsys, tmp_path):
 def test_gains_file_option(tmp_path, capsys):
     g = tmp_path / "g.toml"
     g.write_text("[controller.gains.roll]\nkp = 4.0\nki = 0.5\nkd = 0.5\n")
-    code = main(["simulate", "--out", str(tmp_path), "--no-figures", "--gains", str(g),
+    out = tmp_path / "out"  # an output folder is replaced whole: not the one holding g.toml
+    code = main(["simulate", "--out", str(out), "--no-figures", "--gains", str(g),
                  "--experiment", "roll-step"])
     assert code == 0
-    m = json.loads((tmp_path / "metrics.json").read_text())["roll-step"]["roll"]
+    m = json.loads((out / "metrics.json").read_text())["roll-step"]["roll"]
     assert m["overshoot_pct"] is not None
 
 
@@ -86,7 +87,7 @@ def test_diverging_scenario_exit_3(tmp_path, capsys):
     f = tmp_path / "div.toml"
     f.write_text("[controller.gains.z]\nkp = -20.0\nki = 0.75\nkd = -8.0\n"
                  "[references]\nz = [[0.0, 1.0]]\n")
-    assert main(["simulate", str(f), "--out", str(tmp_path), "--no-figures"]) == 3
+    assert main(["simulate", str(f), "--out", str(tmp_path / "out"), "--no-figures"]) == 3
     out = capsys.readouterr()
     assert "out of bounds at t =" in out.out and "did not complete" in out.err
 

@@ -36,9 +36,11 @@ def test_montecarlo_is_seeded_and_records_invalid_members(tmp_path):
     np.testing.assert_array_equal(a.values, b.values)
     np.testing.assert_array_equal(a.metrics["z"]["itae"], b.metrics["z"]["itae"])
     assert a.n == 40 and a.names == ["Izz", "gains.z.kp", "m"]
-    # Izz with 50 % spread breaks the triangle inequality for some members: recorded, not fatal
+    # Izz with 50 % spread breaks the triangle inequality (or goes negative) for some members:
+    # recorded, not fatal
     invalid = [i for i, s in enumerate(a.status) if s == "invalid"]
-    assert invalid and all("triangle" in a.messages[i] for i in invalid)
+    assert invalid and all("triangle" in a.messages[i] or "must be > 0" in a.messages[i]
+                           for i in invalid)
     assert 0 < a.success_rate() < 1
     s = a.summary()
     assert s["members"] == 40 and s["failures"] and s["worst"]

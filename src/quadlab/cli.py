@@ -1,17 +1,35 @@
-"""The ``quadlab`` command line: a thin layer over the Python API."""
+"""The ``quadlab`` command line: a thin layer over the Python API.
+
+Exit statuses (``docs/reliability.md``): 0 success, 2 invalid input, 3 a run or study
+that did not succeed (its summaries are still written), 4 an infrastructure failure (an
+output that cannot be written or is locked by another run, an unreachable Dask
+scheduler, a lost link), 1 an internal error (a bug: the message says so; ``quadlab
+--debug`` shows the traceback of any error).
+"""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+import traceback
 from pathlib import Path
 
 import click
 import numpy as np
 
+from .errors import (
+    EXIT_INFRASTRUCTURE,
+    EXIT_INTERNAL,
+    InfrastructureError,
+    QuadlabError,
+    RunError,
+)
 from .frames import FRAMES
+from .limits import ENV_MAX_MEMORY, parse_size
 from .linear import linearize
+from .outputs import OutputDir, atomic_path
 from .units import UnitError
 from .vehicle import Vehicle, VehicleError
 
@@ -54,11 +72,62 @@ class _Fail(click.ClickException):
 
     exit_code = 2
 
+    def show(self, file: object = None) -> None:
+        click.echo(f"error: {self.format_message()}", err=True)
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+class _Group(click.Group):
+    """The main group: quadlab's errors become a message and their exit status."""
+
+    def invoke(self, ctx: click.Context) -> object:
+        debug = bool(ctx.params.get("debug"))
+        try:
+            return super().invoke(ctx)
+        except click.ClickException as exc:
+            if debug and exc.__context__ is not None:  # the error a command turned into this
+                traceback.print_exception(exc.__context__)
+            raise
+        except (click.exceptions.Exit, click.Abort):
+            raise
+        except QuadlabError as exc:
+            if debug:
+                traceback.print_exc()
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(exc.exit_code)
+        except MemoryError:
+            if debug:
+                traceback.print_exc()
+            click.echo("error: out of memory (lower the run's size, or its limit: quadlab "
+                       "--max-memory SIZE)", err=True)
+            ctx.exit(EXIT_INFRASTRUCTURE)
+        except Exception as exc:  # noqa: BLE001 - a bug: one line, not a traceback
+            if debug:
+                raise
+            click.echo(f"internal error: {type(exc).__name__}: {exc} (a bug in quadlab; "
+                       "'quadlab --debug ...' shows the traceback)", err=True)
+            ctx.exit(EXIT_INTERNAL)
+        return None
+
+
+def _max_memory(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
+    if value is not None:
+        try:
+            os.environ[ENV_MAX_MEMORY] = repr(parse_size(value))
+        except QuadlabError as exc:
+            raise click.BadParameter(str(exc)) from None
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="quadlab")
-def cli() -> None:
-    """quadlab: model, analyse and simulate quadrotors (thesis: Benigno, UFERSA 2015)."""
+@click.option("--debug", is_flag=True, help="Show the traceback of an error.")
+@click.option("--max-memory", callback=_max_memory, expose_value=False, metavar="SIZE",
+              help="Memory limit of one run (e.g. 16G) [default: 4G, or QUADLAB_MAX_MEMORY].")
+def cli(debug: bool) -> None:
+    """quadlab: model, analyse and simulate quadrotors (thesis: Benigno, UFERSA 2015).
+
+    Exit status: 0 success, 2 invalid input, 3 a run that did not succeed, 4 an output,
+    scheduler or link that failed (docs/reliability.md).
+    """
 
 
 @cli.command()
@@ -198,13 +267,10 @@ def _analyze_loops(source: str, out_dir: Path | None, as_json: bool) -> None:
                                                f"'{sc.name}', vehicle '{sc.vehicle.name}', "
                                                f"frame {sc.frame}"))
     if out_dir is not None:
-        try:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            path = plot_loop_frequency(rows, out_dir / "loops-frequency.png",
-                                       f"{source}: loop frequency responses")
-        except OSError as exc:
-            raise _Fail(f"cannot write the figure: {exc}") from None
-        click.echo(f"wrote {path}")
+        with OutputDir(out_dir, "analyze --loops") as out:
+            plot_loop_frequency(rows, out.path / "loops-frequency.png",
+                                f"{source}: loop frequency responses")
+        click.echo(f"wrote {out_dir / 'loops-frequency.png'}")
 
 
 @cli.command()
@@ -303,10 +369,6 @@ def simulate(
                 click.echo(f"warning: the C code in {controller_c} differs from experiment "
                            f"'{sc.name}''s own controller (other gains, loops or vehicle): "
                            "flying the exported one", err=True)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise _Fail(f"cannot create the output folder {out_dir}: {exc}") from None
     from .reporting import format_simulation
     from .trajectory import check_feasibility
 
@@ -316,6 +378,15 @@ def simulate(
                                        duration=sc.config.duration)
             if not report.ok:
                 click.echo(f"warning: experiment '{sc.name}': {report}", err=True)
+    with OutputDir(out_dir, "simulate") as out:  # checked and locked before the flights
+        _simulate_into(out.path, scenarios, exported, controller_c, no_figures, run_one,
+                       format_simulation, out_dir)
+
+
+def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c: Path | None,
+                   no_figures: bool, run_one: object, format_simulation: object,
+                   out_dir: Path) -> None:
+    """The flights of ``quadlab simulate``, their files written into ``folder``."""
     printed_notes: set[str] = set()
     all_metrics: dict[str, dict[str, object]] = {}
     run_info: dict[str, object] = {}
@@ -326,12 +397,15 @@ def simulate(
                 click.echo(f"note: {note}")
                 printed_notes.add(note)
         try:
-            result = run_one(sc, exported)
-        except ValueError as exc:
+            result = run_one(sc, exported)  # type: ignore[operator]
+        except QuadlabError:
+            raise
+        except (ValueError, OverflowError, FloatingPointError) as exc:
             raise _Fail(f"experiment '{sc.name}': {exc}") from None
         if exported is not None:
-            result.notes.append(f"controller: the C code in {controller_c} ({exported.lib_path})")
-        click.echo(format_simulation(result))
+            result.notes.append(f"controller: the C code in {controller_c} "
+                                f"({exported.lib_path})")  # type: ignore[attr-defined]
+        click.echo(format_simulation(result))  # type: ignore[operator]
         metrics = result.metrics()
         all_metrics[sc.name] = {k: m.to_dict() for k, m in metrics.items()}
         run_info[sc.name] = {
@@ -346,20 +420,20 @@ def simulate(
             "tracking": result.tracking(skip=min(5.0, 0.25 * float(result.t[-1]))),
             "notes": list(result.notes),
         }
-        result.to_csv(out_dir / f"{sc.name}.csv")
+        result.to_csv(folder / f"{sc.name}.csv")
         if not no_figures:
             from .plotting import save_figures
 
-            save_figures(result, out_dir)
+            save_figures(result, folder)
         if not result.ok:
             failed.append(sc.name)
-    (out_dir / "metrics.json").write_text(json.dumps(all_metrics, indent=2), encoding="utf-8")
-    (out_dir / "run.json").write_text(json.dumps(run_info, indent=2), encoding="utf-8")
+    (folder / "metrics.json").write_text(json.dumps(all_metrics, indent=2), encoding="utf-8")
+    (folder / "run.json").write_text(json.dumps(run_info, indent=2), encoding="utf-8")
     click.echo(f"wrote {out_dir}/: metrics.json, run.json, "
                f"{len(scenarios)} CSV file(s)" + ("" if no_figures else " and PNG figures"))
     if failed:
-        click.echo(f"error: experiment(s) did not complete: {', '.join(failed)}", err=True)
-        raise SystemExit(3)
+        raise RunError(f"experiment(s) did not complete: {', '.join(failed)} (their results "
+                       "are written)")
 
 
 @cli.command()
@@ -584,20 +658,18 @@ def tune(
     if method == "optimize" and not result.feasible:
         header += ("\nINFEASIBLE: the closest gains found; loops violating a constraint: "
                    + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible))
-    try:
-        out_file.write_text(gains_toml(result.gains, loop_list, header), encoding="utf-8")
-        fig = figure or out_file.with_suffix(".png")
-        plot_comparison(before, after, fig, title=f"step responses: start vs {method}")
-        bode, nyq = plot_frequency(before, after, fig.with_name(fig.stem + "-bode.png"),
-                                   fig.with_name(fig.stem + "-nyquist.png"))
-    except OSError as exc:
-        raise _Fail(f"cannot write the results: {exc}") from None
+    fig = figure or out_file.with_suffix(".png")
+    bode, nyq = fig.with_name(fig.stem + "-bode.png"), fig.with_name(fig.stem + "-nyquist.png")
+    with atomic_path(out_file) as f_gains, atomic_path(fig) as f_fig, \
+            atomic_path(bode) as f_bode, atomic_path(nyq) as f_nyq:
+        f_gains.write_text(gains_toml(result.gains, loop_list, header), encoding="utf-8")
+        plot_comparison(before, after, f_fig, title=f"step responses: start vs {method}")
+        plot_frequency(before, after, f_bode, f_nyq)
     click.echo(f"wrote {out_file}, {fig}, {bode.name} and {nyq.name}")
     if method == "optimize" and not result.feasible:
-        click.echo("error: no gains met every constraint for loop(s) "
-                   + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible)
-                   + " (the closest found were written; relax a constraint)", err=True)
-        raise SystemExit(3)
+        raise RunError("no gains met every constraint for loop(s) "
+                       + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible)
+                       + " (the closest found were written; relax a constraint)")
 
 
 @cli.group()
@@ -633,10 +705,12 @@ def export_c_command(scenario: str, experiment: str | None, gains_file: Path | N
         sc = named[0]
     else:
         sc = scenarios[0]
-    try:
-        h, c = export_c(sc, out_dir, precision="float" if single else "double")
-    except ExportError as exc:
-        raise _Fail(str(exc)) from None
+    with OutputDir(out_dir, "export c") as out:
+        try:
+            export_c(sc, out.path, precision="float" if single else "double")
+        except ExportError as exc:
+            raise _Fail(str(exc)) from None
+    h, c = out_dir / "quadlab_controller.h", out_dir / "quadlab_controller.c"
     loops = ", ".join(sc.controller.loops)
     click.echo(f"exported the controller of experiment '{sc.name}' ({loops}; frame {sc.frame}; "
                f"h = {sc.controller.h:g} s; {'float' if single else 'double'}): wrote {h} "
@@ -693,32 +767,27 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
                            connect_timeout=connect_timeout, reply_timeout=reply_timeout,
                            noise=SensorNoise(seed=seed),
                            log=lambda m: click.echo(m, err=True))
-    try:
-        bridge.listen()
-        result = run_one(sc, bridge)
-    except OSError as exc:
-        click.echo(f"error: cannot listen on {host}:{port}: {exc}", err=True)
-        raise SystemExit(4) from None
-    except (BridgeTimeout, RuntimeError) as exc:
-        cause = exc if isinstance(exc, BridgeTimeout) else exc.__cause__
-        if not isinstance(cause, BridgeTimeout):
-            raise
-        click.echo(f"error: {cause}", err=True)
-        raise SystemExit(4) from None
-    finally:
-        bridge.close()
-    click.echo(format_simulation(result))
-    if bridge.stale:
-        click.echo(f"warning: the autopilot answered {bridge.stale} step(s) more than once; "
-                   "the late answers were dropped", err=True)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        result.to_csv(out_dir / f"{sc.name}.csv")
-    except OSError as exc:
-        raise _Fail(f"cannot write the results: {exc}") from None
-    click.echo(f"wrote {out_dir / (sc.name + '.csv')}")
-    if not result.ok:
-        raise SystemExit(3)
+    with OutputDir(out_dir, "sitl") as out:  # checked and locked before the flight
+        try:
+            bridge.listen()
+            result = run_one(sc, bridge)
+        except OSError as exc:
+            raise InfrastructureError(f"cannot listen on {host}:{port}: {exc}") from None
+        except (BridgeTimeout, RuntimeError) as exc:
+            cause = exc if isinstance(exc, BridgeTimeout) else exc.__cause__
+            if not isinstance(cause, BridgeTimeout):
+                raise
+            raise InfrastructureError(str(cause)) from None
+        finally:
+            bridge.close()
+        click.echo(format_simulation(result))
+        if bridge.stale:
+            click.echo(f"warning: the autopilot answered {bridge.stale} step(s) more than once;"
+                       " the late answers were dropped", err=True)
+        result.to_csv(out.path / f"{sc.name}.csv")
+        click.echo(f"wrote {out_dir / (sc.name + '.csv')}")
+        if not result.ok:
+            raise RunError(f"the flight did not complete: {result.message}")
 
 
 def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
@@ -764,15 +833,12 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
               f"{source} --gains {out_file.name}")
     if not res.feasible:
         header += "\nINFEASIBLE: the closest parameters found"
-    try:
-        out_file.write_text(controller_options_toml(res, header), encoding="utf-8")
-    except OSError as exc:
-        raise _Fail(f"cannot write the results: {exc}") from None
+    with atomic_path(out_file) as tmp:
+        tmp.write_text(controller_options_toml(res, header), encoding="utf-8")
     click.echo(f"wrote {out_file}")
     if not res.feasible:
-        click.echo(f"error: no parameters of '{kind}' met every constraint (the closest found "
-                   "were written; relax a constraint)", err=True)
-        raise SystemExit(3)
+        raise RunError(f"no parameters of '{kind}' met every constraint (the closest found "
+                       "were written; relax a constraint)")
 
 
 def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | None,
@@ -780,12 +846,9 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
     """Shared body of ``quadlab montecarlo`` and ``quadlab sweep``."""
     import dataclasses
 
-    from .study import StudyError, load_study, run_study
+    from .study import check_scheduler, check_study_size, load_study, run_study
 
-    try:
-        study = load_study(study_file)
-    except StudyError as exc:
-        raise _Fail(str(exc)) from None
+    study = load_study(study_file)
     if samples is not None:
         if samples < 1:
             raise _Fail(f"--samples must be >= 1, got {samples}")
@@ -800,12 +863,17 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
     if kind == "montecarlo" and not study.parameters:
         raise _Fail(f"{study_file}: a Monte Carlo study needs a [parameters] table "
                     "(parameter = { dist = ..., ... })")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise _Fail(f"cannot create the output folder {out_dir}: {exc}") from None
-    total = study.samples if kind == "montecarlo" else int(
-        np.prod([len(v) for v in study.sweep.values()]))
+    check_scheduler(scheduler)
+    check_study_size(study, kind)  # before the output folder, before any member is drawn
+    with OutputDir(out_dir, kind) as out:
+        _study_into(out.path, out_dir, kind, study, scheduler, no_figures, run_study)
+
+
+def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler: str | None,
+                no_figures: bool, run_study: object) -> None:
+    """Run a study and write its files into ``folder``."""
+    total = study.samples if kind == "montecarlo" else int(  # type: ignore[attr-defined]
+        np.prod([len(v) for v in study.sweep.values()]))  # type: ignore[attr-defined]
     with click.progressbar(length=total, label=f"{kind} ({total} members)",
                            file=sys.stderr) as bar:
         last = [0]
@@ -814,10 +882,9 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
             bar.update(done - last[0])
             last[0] = done
 
-        try:
-            result = run_study(study, kind, scheduler=scheduler, progress=progress)
-        except StudyError as exc:
-            raise _Fail(str(exc)) from None
+        result = run_study(study, kind, scheduler=scheduler,  # type: ignore[operator]
+                           progress=progress)
+    study = result.study
     summary = result.summary()
     click.echo(f"{kind} '{study.name}': {summary['members']} members in "
                f"{result.seconds:.1f} s ({result.executor}); base experiment "
@@ -848,25 +915,33 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
         for case in summary["failures"]:
             params = ", ".join(f"{k} = {v:.5g}" for k, v in case["parameters"].items())
             click.echo(f"    #{case['member']} {case['status']}: {case['message']}; {params}")
-    written = result.write_table(out_dir)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float),
-                                          encoding="utf-8")
-    if not no_figures:
+    written = result.write_table(folder)
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2, default=float),
+                                         encoding="utf-8")
+    completed = summary["completed"]
+    if not no_figures and completed:
         from .plotting import plot_envelope, plot_heatmap, plot_histograms
 
-        written.append(plot_histograms(result, out_dir / "histograms.png"))
+        written.append(plot_histograms(result, folder / "histograms.png"))
         try:
             t, ys, ref, loop = result.envelope(k=100)
-            written.append(plot_envelope(t, ys, ref, out_dir / "envelope.png", loop,
+            written.append(plot_envelope(t, ys, ref, folder / "envelope.png", loop,
                                          f"{study.name}: {ys.shape[0]} responses"))
-        except ValueError:
-            pass
+        except ValueError as exc:
+            click.echo(f"note: no envelope figure: {exc}")
         if kind == "sweep" and len(result.names) == 2 and result.stepped_loops:
             loop = result.stepped_loops[0]
-            written.append(plot_heatmap(result, loop, "itae", out_dir / "heatmap-itae.png"))
+            written.append(plot_heatmap(result, loop, "itae", folder / "heatmap-itae.png"))
             written.append(plot_heatmap(result, loop, "overshoot_pct",
-                                        out_dir / "heatmap-overshoot.png"))
+                                        folder / "heatmap-overshoot.png"))
     click.echo(f"wrote {out_dir}/: summary.json, " + ", ".join(p.name for p in written))
+    if not completed:
+        invalid = summary["status_counts"].get("invalid", 0)
+        why = ("every member is invalid (its parameters make no valid vehicle or "
+               "disturbance; see the failed members above)" if invalid == summary["members"]
+               else "no member completed")
+        raise RunError(f"{kind} '{study.name}': {why}; summary.json and members.csv are "
+                       "written, no figures")
 
 
 def _stat_text(q: dict, key: str, horizon: str) -> str:
@@ -941,6 +1016,8 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
     per case.
     """
     from .compare import (
+        CONTROLLERS,
+        NOT_AVAILABLE,
         cases_from_scenarios,
         default_cases,
         format_table,
@@ -971,21 +1048,32 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
             cases += cases_from_scenarios(loaded)
     except (ScenarioError, VehicleError, UnitError) as exc:
         raise _Fail(str(exc)) from None
-    try:
-        rows, results = run_comparison(cases, names)
-    except ValueError as exc:
-        raise _Fail(str(exc)) from None
-    click.echo(format_table(rows))
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise _Fail(f"cannot create the output folder {out_dir}: {exc}") from None
+    unknown = [c for c in names if c not in CONTROLLERS]
+    if unknown:
+        reasons = [f"{c}: {NOT_AVAILABLE[c]}" if c in NOT_AVAILABLE else f"{c}: unknown"
+                   for c in unknown]
+        raise _Fail(f"controllers not available: {'; '.join(reasons)}; available: "
+                    f"{', '.join(CONTROLLERS)}")
+    with OutputDir(out_dir, "compare") as out:  # checked and locked before the runs
+        try:
+            rows, results = run_comparison(cases, names)
+        except QuadlabError:
+            raise
+        except ValueError as exc:
+            raise _Fail(str(exc)) from None
+        click.echo(format_table(rows))
+        _write_comparison(out.path, out_dir, rows, results, cases, names, no_figures, plot_case)
+
+
+def _write_comparison(folder: Path, out_dir: Path, rows: list, results: dict, cases: list,
+                      names: tuple[str, ...], no_figures: bool, plot_case: object) -> None:
+    """comparison.csv, comparison.json and the figures; a RunError when a run failed."""
     first = ("case", "controller", "status", "message")
     keys = sorted({k for r in rows for k in r},
                   key=lambda k: (first.index(k) if k in first else len(first), k))
     import csv
 
-    with (out_dir / "comparison.csv").open("w", encoding="utf-8", newline="") as fh:
+    with (folder / "comparison.csv").open("w", encoding="utf-8", newline="") as fh:
         writer = csv.writer(fh, lineterminator="\n")  # quotes the messages (they have commas)
         writer.writerow(keys)
         for r in rows:
@@ -994,14 +1082,20 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
     def clean(v: object) -> object:
         return None if isinstance(v, float) and not math.isfinite(v) else v
 
-    (out_dir / "comparison.json").write_text(
+    (folder / "comparison.json").write_text(
         json.dumps([{k: clean(v) for k, v in r.items()} for r in rows], indent=2),
         encoding="utf-8")
     if not no_figures:
         for case in cases:
-            plot_case(case, results, names, out_dir / f"compare-{case.name}.png")
+            plot_case(case, results, names, folder / f"compare-{case.name}.png")  # type: ignore[operator]
     click.echo(f"wrote {out_dir}/: comparison.csv, comparison.json"
                + ("" if no_figures else f" and {len(cases)} figures"))
+    failed = [f"{r['case']}/{r['controller']} {r['status']}" for r in rows
+              if r["status"] != "completed"]
+    if failed:
+        raise RunError(f"{len(failed)} of {len(rows)} runs did not complete: "
+                       + ", ".join(failed[:10]) + (" ..." if len(failed) > 10 else "")
+                       + " (the comparison is written)")
 
 
 @cli.group()
@@ -1116,13 +1210,12 @@ def identify_motor_command(
             extra = (f"  # SE {est.stderr:.3g}, 95 % [{est.ci95[0]:.6g}, {est.ci95[1]:.6g}]"
                      if hasattr(est, "stderr") else "")
             lines.append(f"{key} = {toml_number(value)}{extra}")
-    try:
-        out_file.write_text("\n".join(lines) + "\n", encoding="utf-8")
-        out_file.with_suffix(".json").write_text(json.dumps(fit.to_dict(), indent=2),
-                                                 encoding="utf-8")
-        fig = plot_motor_fit(log, fit, out_file.with_suffix(".png"))
-    except OSError as exc:
-        raise _Fail(f"cannot write the results: {exc}") from None
+    fig = out_file.with_suffix(".png")
+    with atomic_path(out_file) as f_toml, atomic_path(out_file.with_suffix(".json")) as f_json, \
+            atomic_path(fig) as f_png:
+        f_toml.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        f_json.write_text(json.dumps(fit.to_dict(), indent=2), encoding="utf-8")
+        plot_motor_fit(log, fit, f_png)
     click.echo(f"wrote {out_file}, {out_file.with_suffix('.json').name} and {fig.name}")
 
 

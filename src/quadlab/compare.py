@@ -95,15 +95,14 @@ def default_cases(vehicle: Vehicle, frame: str = "ENU") -> list[Case]:
 
 
 def cases_from_scenarios(scenarios: list[Scenario]) -> list[Case]:
-    """One case per experiment of scenario files (the PID uses the scenario's gains)."""
-    out = []
-    for sc in scenarios:
-        pid = sc.controller
-        if not {"x", "y"} <= set(pid.loops):
-            pid = pid.replace(loops=("x", "y", "z", "roll", "pitch", "yaw"))
-        out.append(Case(sc.name, sc.vehicle, sc.vehicle, sc.frame, sc.references, sc.x0,
-                        sc.config, sc.disturbances, pid=pid, description=sc.description))
-    return out
+    """One case per experiment of scenario files, as the scenario flies it: the PID runs
+    the scenario's own gains and loops (a roll-step scenario keeps its position loops
+    off, as under ``quadlab simulate``), with its references, trajectory, initial state,
+    settings and disturbances.
+    """
+    return [Case(sc.name, sc.vehicle, sc.vehicle, sc.frame, sc.references, sc.x0, sc.config,
+                 sc.disturbances, trajectory=sc.trajectory, pid=sc.controller,
+                 description=sc.description) for sc in scenarios]
 
 
 def _controller(name: str, case: Case):

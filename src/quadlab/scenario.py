@@ -37,14 +37,16 @@ import sys
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .controllers.cascade import LOOPS, THESIS_TABLE_5_1, Z_SIGN_NOTE, CascadeGains, thesis_gains
 from .controllers.pid import ANTI_WINDUP, METHODS
+from .errors import GainsError, ScenarioError
 from .frames import quaternion_to_euler
+from .limits import check_memory, single_run_bytes
 from .linear import loop_gain
 from .sim import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
 from .units import UnitError, parse_quantity
@@ -59,13 +61,51 @@ __all__ = ["Scenario", "ScenarioError", "load_scenarios", "simulate", "builtin_s
            "loop_stability_notes"]
 
 
-class ScenarioError(ValueError):
-    """An invalid scenario file or value; the message names file, experiment and field."""
-
-
 # ------------------------------------------------------------------ schema (pydantic)
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # every float finite: NaN and inf anywhere (a waypoint, a gain) are errors naming the field
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+#: Physical ranges of the scenario fields (documented in docs/reliability.md).
+MAX_RATE_HZ = 1e6           # physics and control rates, Hz
+MAX_GAIN = 1e12             # |kp|, |ki|, |kd| and the PID options
+MAX_LENGTH = 1e6            # positions, distances, radii, m
+MAX_SPEED = 1e4             # velocities, m/s
+MAX_ANGULAR = 1e4           # angles and rates, rad and rad/s
+MAX_TIME = 1e9              # times, s (the memory limit bounds a run's duration)
+MAX_FORCE = 1e6             # forces, N
+MAX_DELAY = 10**7           # control delay, samples (also at most the run's control steps)
+MAX_SEED = 2**63 - 1
+#: An experiment name is also a file name (NAME.csv): letters, digits, '.', '_', '-'.
+NAME_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,99}$"
+
+Length = Annotated[float, Field(ge=-MAX_LENGTH, le=MAX_LENGTH)]
+Speed = Annotated[float, Field(ge=-MAX_SPEED, le=MAX_SPEED)]
+Angular = Annotated[float, Field(ge=-MAX_ANGULAR, le=MAX_ANGULAR)]
+Time = Annotated[float, Field(ge=0, le=MAX_TIME)]
+Force = Annotated[float, Field(ge=-MAX_FORCE, le=MAX_FORCE)]
+Gain = Annotated[float, Field(ge=-MAX_GAIN, le=MAX_GAIN)]
+
+
+def _check_plain(value: Any, where: str, depth: int = 0) -> None:
+    """A table of options: finite numbers, strings, booleans, lists and tables, nested at
+    most 8 deep (a controller gets them as keyword arguments).
+    """
+    if depth > 8:
+        raise ValueError(f"{where}: nested more than 8 deep")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where}: must be finite, got {value}")
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_SEED:
+        raise ValueError(f"{where}: {value} is beyond the range of a 64-bit integer")
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _check_plain(v, f"{where}.{k}", depth + 1)
+    elif isinstance(value, list):
+        if len(value) > 10_000:
+            raise ValueError(f"{where}: more than 10000 entries")
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]", depth + 1)
 
 
 def _finite(v: float, name: str = "value") -> float:
@@ -77,19 +117,19 @@ def _finite(v: float, name: str = "value") -> float:
 class SimulationModel(_Strict):
     """``[simulation]``."""
 
-    physics_hz: float = Field(1000.0, gt=0)
-    control_hz: float = Field(100.0, gt=0)
+    physics_hz: float = Field(1000.0, gt=0, le=MAX_RATE_HZ)
+    control_hz: float = Field(100.0, gt=0, le=MAX_RATE_HZ)
     integrator: Literal["rk4", "rk2", "euler"] = "rk4"
     model: Literal["euler-lagrange", "newton-euler", "quaternion"] = "quaternion"
-    max_position: float = Field(1e3, gt=0)
-    max_speed: float = Field(1e3, gt=0)
-    max_rate: float = Field(1e3, gt=0)
+    max_position: float = Field(1e3, gt=0, le=1e9)
+    max_speed: float = Field(1e3, gt=0, le=1e9)
+    max_rate: float = Field(1e3, gt=0, le=1e9)
     rotor_gyroscopic: bool = False
     max_tilt: float = Field(math.pi / 2, gt=0, le=math.pi)
-    tilt_dwell: float = Field(1.0, ge=0)
-    max_body_rate: float = Field(50.0, gt=0)
-    max_distance: float = Field(50.0, gt=0)
-    crash_speed: float = Field(2.0, gt=0)
+    tilt_dwell: float = Field(1.0, ge=0, le=MAX_TIME)
+    max_body_rate: float = Field(50.0, gt=0, le=1e9)
+    max_distance: float = Field(50.0, gt=0, le=1e9)
+    crash_speed: float = Field(2.0, gt=0, le=1e9)
 
     @field_validator("max_tilt", mode="before")
     @classmethod
@@ -101,7 +141,7 @@ class SimulationModel(_Strict):
 class GroundModel(_Strict):
     """``[ground]``: a flat ground; its presence enables contact."""
 
-    height: float = 0.0
+    height: Length = 0.0
 
     @field_validator("height")
     @classmethod
@@ -113,19 +153,19 @@ class ActuatorsModel(_Strict):
     """``[actuators]``."""
 
     model: Literal["ideal", "rotors"] = "ideal"
-    motor_tau: float | None = Field(None, ge=0)
+    motor_tau: float | None = Field(None, ge=0, le=60.0)
 
 
 class PIDOptionsModel(_Strict):
     """``[controller.pid]`` and the options inside ``[controller.gains.LOOP]``."""
 
-    n: float | Literal["none"] | None = None
-    b: float | None = None
-    c: float | None = None
-    u_min: float | None = None
-    u_max: float | None = None
+    n: Annotated[float, Field(gt=0, le=MAX_GAIN)] | Literal["none"] | None = None
+    b: Gain | None = None
+    c: Gain | None = None
+    u_min: Gain | None = None
+    u_max: Gain | None = None
     anti_windup: Literal[ANTI_WINDUP] | None = None  # type: ignore[valid-type]
-    kb: float | None = Field(None, ge=0)
+    kb: float | None = Field(None, ge=0, le=MAX_GAIN)
     integrator: Literal[METHODS] | None = None  # type: ignore[valid-type]
     filter_method: Literal[METHODS] | None = None  # type: ignore[valid-type]
 
@@ -139,9 +179,9 @@ class PIDOptionsModel(_Strict):
 class LoopGainsModel(PIDOptionsModel):
     """``[controller.gains.LOOP]``: gains (parallel form) plus any PID option."""
 
-    kp: float | None = None
-    ki: float | None = None
-    kd: float | None = None
+    kp: Gain | None = None
+    ki: Gain | None = None
+    kd: Gain | None = None
 
     def options(self) -> dict[str, Any]:
         return super().options()
@@ -158,14 +198,20 @@ class ControllerModel(_Strict):
     pid: PIDOptionsModel = PIDOptionsModel()
     gains: dict[Literal[LOOPS], LoopGainsModel] = {}  # type: ignore[valid-type]
 
+    @field_validator("options")
+    @classmethod
+    def _plain(cls, v: dict[str, Any]) -> dict[str, Any]:
+        _check_plain(v, "options")
+        return v
+
 
 class InitialModel(_Strict):
     """``[initial]``: the state at t = 0 (world frame of the scenario, SI, rad)."""
 
-    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position: tuple[Length, Length, Length] = (0.0, 0.0, 0.0)
+    velocity: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)
+    attitude: tuple[Angular, Angular, Angular] = (0.0, 0.0, 0.0)
+    rates: tuple[Angular, Angular, Angular] = (0.0, 0.0, 0.0)
     #: the attitude as a unit quaternion [w, x, y, z] of R (instead of ``attitude``)
     quaternion: tuple[float, float, float, float] | None = None
 
@@ -188,22 +234,23 @@ class InitialModel(_Strict):
         return v
 
 
-Step = tuple[float, float]
+Step = tuple[Time, Length]
+Waypoint = tuple[Time, Length, Length, Length, Angular]
 
 
 class TrajectoryModel(_Strict):
     """``[references.trajectory]``: a smooth reference (see :mod:`quadlab.trajectory`)."""
 
     type: Literal["circle", "helix", "figure-eight", "min-jerk", "min-snap"]
-    radius: float = Field(1.0, gt=0)
-    size: float = Field(1.0, gt=0)
-    period: float = Field(10.0, gt=0)
-    z: float = 1.0
-    center: tuple[float, float] = (0.0, 0.0)
-    psi: float = 0.0
-    ramp: float = Field(0.0, ge=0)
-    climb_rate: float = 0.1
-    waypoints: list[tuple[float, float, float, float, float]] = []
+    radius: float = Field(1.0, gt=0, le=MAX_LENGTH)
+    size: float = Field(1.0, gt=0, le=MAX_LENGTH)
+    period: float = Field(10.0, gt=0, le=MAX_TIME)
+    z: Length = 1.0
+    center: tuple[Length, Length] = (0.0, 0.0)
+    psi: Angular = 0.0
+    ramp: Time = 0.0
+    climb_rate: Speed = 0.1
+    waypoints: list[Waypoint] = []
     # min-jerk / min-snap only: "smooth" (one polynomial, at rest only at the ends) or
     # "rest" (stop at every waypoint); "fixed" waypoint times or "optimal" interior times
     continuity: Literal["smooth", "rest"] = "smooth"
@@ -235,7 +282,7 @@ class ReferencesModel(_Strict):
     phi: list[Step] = []
     theta: list[Step] = []
     psi: list[Step] = []
-    waypoints: list[tuple[float, float, float, float, float]] = []
+    waypoints: list[Waypoint] = []
     trajectory: TrajectoryModel | None = None
 
     @field_validator("x", "y", "z", "phi", "theta", "psi")
@@ -278,22 +325,24 @@ def _per_state(table: dict[str, float], field: str) -> tuple[float, ...]:
 class DisturbancesModel(_Strict):
     """``[disturbances]``: gusts, turbulence, sensor noise and bias, delay, payload."""
 
-    force_steps: list[tuple[float, float, float, float]] = []
-    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    turbulence_std: float = Field(0.0, ge=0)
-    turbulence_tau: float = Field(1.0, gt=0)
-    sensor_noise: dict[str, float] = {}
-    sensor_bias: dict[str, float] = {}
-    control_delay: int = Field(0, ge=0)
-    payload_time: float = math.inf
-    payload_mass: float = 0.0
-    seed: int = Field(0, ge=0)
-    wind_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    drag_linear: float = Field(0.0, ge=0)
-    drag_quadratic: float = Field(0.0, ge=0)
-    gust_time: float = 0.0
-    gust_duration: float = Field(0.0, ge=0)
-    gust_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    force_steps: list[tuple[Time, Force, Force, Force]] = []
+    wind: tuple[Force, Force, Force] = (0.0, 0.0, 0.0)
+    turbulence_std: float = Field(0.0, ge=0, le=MAX_FORCE)
+    turbulence_tau: float = Field(1.0, gt=0, le=MAX_TIME)
+    sensor_noise: dict[str, Annotated[float, Field(ge=0, le=MAX_LENGTH)]] = {}
+    sensor_bias: dict[str, Length] = {}
+    control_delay: int = Field(0, ge=0, le=MAX_DELAY)
+    payload_time: Time = math.inf  # type: ignore[assignment]  (default: never)
+    #: added to the plant's mass at payload_time, kg: > 0 picks up a payload, < 0 drops
+    #: one (the mass must stay > 0: checked against the vehicle)
+    payload_mass: float = Field(0.0, ge=-1e5, le=1e5)
+    seed: int = Field(0, ge=0, le=MAX_SEED)
+    wind_velocity: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)
+    drag_linear: float = Field(0.0, ge=0, le=MAX_FORCE)
+    drag_quadratic: float = Field(0.0, ge=0, le=MAX_FORCE)
+    gust_time: Time = 0.0
+    gust_duration: Time = 0.0
+    gust_velocity: tuple[Speed, Speed, Speed] = (0.0, 0.0, 0.0)
 
     @field_validator("sensor_noise", "sensor_bias")
     @classmethod
@@ -329,11 +378,11 @@ class DisturbancesModel(_Strict):
 class ExperimentModel(_Strict):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
-    name: str = "experiment"
-    description: str = ""
+    name: str = Field("experiment", pattern=NAME_PATTERN)
+    description: str = Field("", max_length=10_000)
     vehicle: str | dict[str, Any] = "benigno2015"
     frame: Literal["ENU", "NED"] = "ENU"
-    duration: float = Field(10.0, gt=0)
+    duration: float = Field(10.0, gt=0, le=MAX_TIME)
     simulation: SimulationModel = SimulationModel()
     actuators: ActuatorsModel = ActuatorsModel()
     controller: ControllerModel = ControllerModel()
@@ -522,6 +571,10 @@ def _format_errors(exc: ValidationError, where: str,
             msg = f"unknown key '{loc[-1]}'"
             if allowed:
                 msg += f"; allowed keys here: {', '.join(allowed)}"
+        elif err["type"] == "string_pattern_mismatch" and loc[-1] == "name":
+            msg = ("an experiment name is also a file name (NAME.csv): 1 to 100 letters, "
+                   f"digits, '.', '_' or '-', not starting with '.' or '-'; got "
+                   f"{err.get('input')!r:.60}")
         else:
             msg = err["msg"]
         lines.append(f"{where}: field '{path}': {msg}")
@@ -537,12 +590,18 @@ def _vehicle_from(spec: str | dict[str, Any], base_dir: Path | None, where: str)
             if len(spec) != 1:
                 raise ScenarioError(f"{where}: field 'vehicle': a {{file = ...}} table takes no "
                                     "other keys")
+            if not isinstance(spec["file"], str) or not spec["file"].strip():
+                raise ScenarioError(f"{where}: field 'vehicle.file': a file name (a string) is "
+                                    f"needed, got {spec['file']!r}")
             path = Path(spec["file"])
             if not path.is_absolute() and base_dir is not None:
                 path = base_dir / path
             return Vehicle.from_toml(path)
         if "preset" in spec:
             name = spec.pop("preset")
+            if not isinstance(name, str):
+                raise ScenarioError(f"{where}: field 'vehicle.preset': a preset name (a string) "
+                                    f"is needed, got {name!r}")
             base = Vehicle.preset(name).to_dict()
             base.update(spec)
             return Vehicle.from_mapping(base, origin=f"{where}: vehicle", name=name)
@@ -569,6 +628,21 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         )  # fmt: skip
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
+    dmodel = model.disturbances
+    if dmodel.control_delay > config.n_ctrl:
+        raise ScenarioError(
+            f"{where}: field 'disturbances.control_delay': {dmodel.control_delay} samples is "
+            f"longer than the run ({config.n_ctrl} control steps); at most {config.n_ctrl}")
+    if dmodel.payload_mass and not vehicle.m + dmodel.payload_mass > 0:
+        raise ScenarioError(
+            f"{where}: field 'disturbances.payload_mass': the plant's mass after the change "
+            f"would be {vehicle.m:g} + ({dmodel.payload_mass:g}) = "
+            f"{vehicle.m + dmodel.payload_mass:g} kg; it must stay > 0 (a drop is at most the "
+            "vehicle's own mass)")
+    estimate, how = single_run_bytes(model.duration, sim.physics_hz, sim.control_hz,
+                                     model.references.trajectory is not None,
+                                     dmodel.control_delay)
+    check_memory(estimate, where, how)  # before the trajectory table or the record exist
     h = 1.0 / sim.control_hz
     ctrl = model.controller
     notes = []
@@ -708,12 +782,7 @@ def load_scenarios(
     path = Path(source)
     base_dir: Path | None
     if path.exists() or str(source).endswith(".toml"):
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ScenarioError(f"scenario file not found: {path}") from None
-        except OSError as exc:
-            raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
+        text = _read_text(path, "scenario file", ScenarioError)
         origin, base_dir = str(path), path.parent
     else:
         names = builtin_scenarios()
@@ -726,15 +795,15 @@ def load_scenarios(
             encoding="utf-8"
         )
         origin, base_dir = f"built-in scenario '{source}'", None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{origin}: not valid TOML: {exc}") from None
+    data = _parse_toml(text, origin, ScenarioError)
     experiments = data.pop("experiment", None)
     if experiments is None:
         experiments = [{}]
-    if not isinstance(experiments, list) or not experiments:
+    if not isinstance(experiments, list) or not experiments or not all(
+            isinstance(e, dict) for e in experiments):
         raise ScenarioError(f"{origin}: 'experiment' must be an array of tables [[experiment]]")
+    if len(experiments) > 1000:
+        raise ScenarioError(f"{origin}: {len(experiments)} experiments; at most 1000 in a file")
     out = []
     seen = set()
     for i, exp in enumerate(experiments):
@@ -742,6 +811,7 @@ def load_scenarios(
         if overrides:
             merged = _deep_merge(merged, overrides)
         label = merged.get("name", f"#{i + 1}")
+        label = label if isinstance(label, str) and len(label) <= 100 else f"#{i + 1}"
         where = f"{origin}: experiment '{label}'" if len(experiments) > 1 else origin
         try:
             model = ExperimentModel.model_validate(merged)
@@ -754,6 +824,33 @@ def load_scenarios(
     return out
 
 
+def _read_text(path: Path, what: str, error: type[Exception]) -> str:
+    """A file's text as UTF-8, or ``error`` naming the file (missing, unreadable, binary)."""
+    try:
+        if path.stat().st_size > 10_000_000:
+            raise error(f"{path}: {path.stat().st_size} bytes; a {what} is at most 10 MB")
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error(f"{what} not found: {path}") from None
+    except IsADirectoryError:
+        raise error(f"{path}: a folder, not a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not a text file (not valid UTF-8 at byte {exc.start}); a {what} "
+                    "is TOML text") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+
+
+def _parse_toml(text: str, origin: str, error: type[Exception]) -> dict[str, Any]:
+    """Parse TOML text, or ``error`` naming ``origin`` (invalid, or nested too deeply)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{origin}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{origin}: not valid TOML here: nested too deeply") from None
+
+
 def load_gains_file(path: str | Path) -> dict[str, Any]:
     """Read a gains file: the ``[controller.gains.LOOP]`` tables of a scenario.
 
@@ -764,28 +861,36 @@ def load_gains_file(path: str | Path) -> dict[str, Any]:
     controller with those options.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"gains file not found: {path}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    data = _parse_toml(_read_text(path, "gains file", GainsError), str(path), GainsError)
     if "controller" in data:
         data = data["controller"]
         if not isinstance(data, dict):
-            raise ScenarioError(f"{path}: 'controller' must be a table")
+            raise GainsError(f"{path}: 'controller' must be a table")
         if "options" in data or "type" in data:
             extra = sorted(set(data) - {"type", "options"})
             if extra:
-                raise ScenarioError(f"{path}: a controller settings file holds 'type' and "
-                                    f"'options' only, not {', '.join(extra)}")
+                raise GainsError(f"{path}: a controller settings file holds 'type' and "
+                                 f"'options' only, not {', '.join(extra)}")
+            try:  # checked here, so that an error names the gains file
+                ControllerModel.model_validate(data)
+            except ValidationError as exc:
+                raise GainsError(_format_errors(exc, f"{path}: controller", ControllerModel)
+                                 ) from None
             return {"controller": dict(data)}
     if "gains" in data:
         data = data["gains"]
-    unknown = sorted(set(data) - set(LOOPS))
+        if not isinstance(data, dict):
+            raise GainsError(f"{path}: 'gains' must be a table of [gains.LOOP] tables")
+    unknown = sorted(map(str, set(data) - set(LOOPS)))
     if unknown:
-        raise ScenarioError(f"{path}: unknown loop(s) {', '.join(unknown)}; loops: "
-                            f"{', '.join(LOOPS)}")
+        raise GainsError(f"{path}: unknown loop(s) {', '.join(unknown)}; loops: "
+                         f"{', '.join(LOOPS)}")
+    for loop, table in data.items():
+        try:
+            LoopGainsModel.model_validate(table)
+        except ValidationError as exc:
+            raise GainsError(_format_errors(exc, f"{path}: [{loop}]", LoopGainsModel)
+                             ) from None
     return {"controller": {"gains": data}}
 
 

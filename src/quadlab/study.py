@@ -36,26 +36,33 @@ a member that diverges is recorded as such; neither stops the study.
 from __future__ import annotations
 
 import itertools
-import sys
+import math
+import os
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .batch import LOOP_NAMES, BatchMember, simulate_batch
+from .errors import LimitError, SchedulerError, StudyError
+from .limits import check_memory, study_bytes
 from .metrics import METRIC_NAMES
-from .scenario import DisturbancesModel, Scenario, ScenarioError, _format_errors, load_scenarios
+from .scenario import (
+    DisturbancesModel,
+    Scenario,
+    ScenarioError,
+    _format_errors,
+    _parse_toml,
+    _read_text,
+    load_scenarios,
+)
 from .sim import outcome_message, status_of
 from .vehicle import VehicleError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["Study", "StudyError", "StudyResult", "load_study", "run_study", "PARAMETER_HELP"]
 
@@ -72,26 +79,38 @@ _DIST_FIELDS = ("wind_x", "wind_y", "wind_z", "turbulence_std", "turbulence_tau"
                 "drag_quadratic", "gust_time", "gust_duration")
 
 
-class StudyError(ValueError):
-    """An invalid study file; the message names the file and the field."""
+#: At most this many members in a study (a Monte Carlo's samples, a sweep's grid).
+MAX_MEMBERS = 10_000_000
+#: Members are drawn in blocks of this many: member k's values come from the generator of
+#: block k // BLOCK, seeded with (seed, parameter, block) only, so a study of N members is
+#: the first N members of the same study with more (a larger study extends a smaller one).
+BLOCK = 1024
+#: Seconds to wait for a Dask scheduler to answer (``QUADLAB_DASK_TIMEOUT`` overrides).
+DASK_CONNECT_TIMEOUT = 10.0
+#: Seconds a Dask cluster may have no worker before the study gives up (same variable).
+DASK_NO_WORKER_TIMEOUT = 30.0
+_SCHEDULER_SCHEMES = ("tcp://", "tls://", "ws://", "wss://", "inproc://", "ucx://")
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+_Num = Annotated[float, Field(ge=-1e12, le=1e12)]
 
 
 class Distribution(_Strict):
     """One parameter's distribution."""
 
     dist: Literal["normal", "uniform", "lognormal"]
-    mean: float | None = None
-    std: float | None = Field(None, ge=0)
-    rel_std: float | None = Field(None, ge=0)
-    low: float | None = None
-    high: float | None = None
-    rel: float | None = Field(None, ge=0)
-    median: float | None = Field(None, gt=0)
-    bounds: tuple[float, float] | None = None
+    mean: _Num | None = None
+    std: float | None = Field(None, ge=0, le=1e12)
+    rel_std: float | None = Field(None, ge=0, le=100)
+    low: _Num | None = None
+    high: _Num | None = None
+    rel: float | None = Field(None, ge=0, le=100)
+    median: float | None = Field(None, gt=0, le=1e12)
+    bounds: tuple[_Num, _Num] | None = None
 
     @model_validator(mode="after")
     def _complete(self) -> Distribution:
@@ -109,33 +128,71 @@ class Distribution(_Strict):
             raise ValueError(f"bounds must be [low, high] with low < high, got {self.bounds}")
         return self
 
-    def sample(self, nominal: float, n: int, rng: np.random.Generator) -> np.ndarray:
-        """``n`` values (clipped to ``bounds``)."""
+    def sample(self, nominal: float, n: int, rng: np.random.Generator | None = None, *,
+               seed: int = 0, stream: int = 0) -> np.ndarray:
+        """``n`` values (clipped to ``bounds``).
+
+        With ``rng``, drawn from it in order. Without, member ``k``'s value depends only
+        on ``(seed, stream, k)`` (drawn in blocks of :data:`BLOCK` from generators seeded
+        with ``(seed, stream, block)``): the first ``n`` values of a longer draw.
+        """
+        if rng is None:
+            out = _blocked(seed, stream, n, lambda g, size: self._unit(g, size))
+        else:
+            out = self._unit(rng, n)
         if self.dist == "normal":
             mean = nominal if self.mean is None else self.mean
             std = self.std if self.std is not None else self.rel_std * abs(nominal)
-            out = rng.normal(mean, std, n)
+            out = mean + std * out
         elif self.dist == "uniform":
             if self.rel is not None:
                 lo, hi = nominal * (1 - self.rel), nominal * (1 + self.rel)
                 lo, hi = min(lo, hi), max(lo, hi)
             else:
                 lo, hi = self.low, self.high
-            out = rng.uniform(lo, hi, n)
+            out = lo + (hi - lo) * out
         else:
             med = nominal if self.median is None else self.median
-            out = med * np.exp(self.rel_std * rng.normal(0.0, 1.0, n))
+            with np.errstate(over="ignore"):
+                out = med * np.exp(self.rel_std * out)
         if self.bounds is not None:
             out = np.clip(out, *self.bounds)
         return out
+
+    def _unit(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Standard draws: N(0, 1) for normal and lognormal, U(0, 1) for uniform."""
+        return rng.uniform(0.0, 1.0, n) if self.dist == "uniform" else rng.normal(0.0, 1.0, n)
+
+
+def _blocked(seed: int, stream: int, n: int,
+             draw: Callable[[np.random.Generator, int], np.ndarray]) -> np.ndarray:
+    """``n`` values whose k-th depends only on (seed, stream, k): block ``k // BLOCK``
+    comes from a generator seeded with ``(seed, stream, block)``.
+    """
+    blocks = [draw(np.random.default_rng([seed, stream, b]), BLOCK)
+              for b in range((n + BLOCK - 1) // BLOCK)]
+    return np.concatenate(blocks)[:n] if blocks else np.zeros(0)
+
+
+def _stream_of(name: str) -> int:
+    """A parameter's own random stream (stable across runs and machines): adding a
+    parameter to a study leaves the others' values as they were.
+    """
+    return zlib.crc32(name.encode("utf-8"))
+
+
+def member_seeds(seed: int, n: int) -> np.ndarray:
+    """The disturbance seeds of members 0..n-1 (member k's depends on (seed, k) only)."""
+    return _blocked(seed, 2**32, n,
+                    lambda g, size: g.integers(0, 2**62, size, dtype=np.int64))
 
 
 class Grid(_Strict):
     """A sweep axis given as ``start``, ``stop``, ``num`` (linear) or ``log = true``."""
 
-    start: float
-    stop: float
-    num: int = Field(ge=1)
+    start: _Num
+    stop: _Num
+    num: int = Field(ge=1, le=MAX_MEMBERS)
     log: bool = False
 
     def values(self) -> np.ndarray:
@@ -150,11 +207,11 @@ class Grid(_Strict):
 class StudySection(_Strict):
     """``[study]``."""
 
-    scenario: str = "thesis"
+    scenario: str = Field("thesis", min_length=1, max_length=4096)
     experiment: str | None = None
-    samples: int = Field(1000, ge=1, le=10_000_000)
-    seed: int = Field(0, ge=0)
-    chunk: int = Field(2000, ge=1)
+    samples: int = Field(1000, ge=1, le=MAX_MEMBERS)
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    chunk: int = Field(2000, ge=1, le=1_000_000)
 
 
 class StudyModel(_Strict):
@@ -162,7 +219,7 @@ class StudyModel(_Strict):
 
     study: StudySection = StudySection()
     parameters: dict[str, Distribution] = {}
-    sweep: dict[str, Grid | list[float]] = {}
+    sweep: dict[str, Grid | list[_Num]] = {}
     disturbances: DisturbancesModel | None = None
 
 
@@ -203,12 +260,7 @@ def load_study(path: str | Path) -> Study:
         For a missing file, invalid TOML, an unknown key or parameter, or a bad value.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise StudyError(f"study file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    data = _parse_toml(_read_text(path, "study file", StudyError), str(path), StudyError)
     try:
         model = StudyModel.model_validate(data)
     except ValidationError as exc:
@@ -216,6 +268,8 @@ def load_study(path: str | Path) -> Study:
     src = model.study.scenario
     candidate = path.parent / src
     try:
+        if "\x00" in src:
+            raise ScenarioError(f"not a file or built-in name: {src!r}")
         scenarios = load_scenarios(candidate if candidate.exists() else src)
     except ScenarioError as exc:
         raise StudyError(f"{path}: field 'study.scenario': {exc}") from None
@@ -239,6 +293,11 @@ def load_study(path: str | Path) -> Study:
             raise StudyError(f"{path}: field 'disturbances': {exc}") from None
     for name in list(model.parameters) + list(model.sweep):
         _check_parameter(name, str(path), base)
+    grid = math.prod(axis.num if isinstance(axis, Grid) else len(axis)
+                     for axis in model.sweep.values())
+    if grid > MAX_MEMBERS:
+        raise StudyError(f"{path}: field 'sweep': the grid has {grid} points; at most "
+                         f"{MAX_MEMBERS}")
     sweep = {}
     for name, axis in model.sweep.items():
         try:
@@ -250,6 +309,31 @@ def load_study(path: str | Path) -> Study:
         sweep[name] = values
     return Study(path.stem, base, model.study.samples, model.study.seed, dict(model.parameters),
                  sweep, model.study.chunk, str(path))
+
+
+def study_size(study: Study, kind: str) -> int:
+    """Number of members of a study run as ``kind`` (without drawing them)."""
+    if kind == "montecarlo":
+        return study.samples
+    return math.prod(len(v) for v in study.sweep.values()) if study.sweep else 0
+
+
+def check_study_size(study: Study, kind: str) -> None:
+    """Refuse a study beyond :data:`MAX_MEMBERS` or the memory limit, before it starts.
+
+    Raises
+    ------
+    LimitError
+    """
+    n = study_size(study, kind)
+    if n > MAX_MEMBERS:
+        raise LimitError(f"{study.source}: {n} members; at most {MAX_MEMBERS}")
+    steps = max([len(s) for s in study.base.references.steps.values()] + [1])
+    outputs = len(LOOP_NAMES) * len(METRIC_NAMES) + 20 + len(study.parameters) + len(
+        study.sweep)
+    est, how = study_bytes(n, study.chunk, study.base.config.duration,
+                           study.base.config.control_hz, steps, outputs)
+    check_memory(est, study.source or study.name, how)
 
 
 # ------------------------------------------------------------------ members
@@ -275,8 +359,11 @@ def _apply(base: Scenario, values: dict[str, float], seed: int) -> BatchMember:
             if f.startswith("wind_"):
                 wind["xyz".index(f[-1])] = float(v)
             elif f == "control_delay":
-                if abs(v - round(v)) > 1e-9 or v < 0:
+                if not np.isfinite(v) or abs(v - round(v)) > 1e-9 or v < 0:
                     raise ValueError(f"control_delay must be a whole number >= 0, got {v}")
+                if v > base.config.n_ctrl:
+                    raise ValueError(f"control_delay {v:g} is longer than the run "
+                                     f"({base.config.n_ctrl} control steps)")
                 dchanges[f] = int(round(v))
             else:
                 dchanges[f] = float(v)
@@ -288,6 +375,9 @@ def _apply(base: Scenario, values: dict[str, float], seed: int) -> BatchMember:
         dchanges["force_steps"] = tuple(steps)
     dchanges["seed"] = seed
     dist = replace(dist, **dchanges)
+    if dist.payload_mass and not vehicle.m + dist.payload_mass > 0:
+        raise ValueError(f"payload_mass {dist.payload_mass:g} kg leaves the plant a mass of "
+                         f"{vehicle.m + dist.payload_mass:g} kg (it must stay > 0)")
     return BatchMember(vehicle, gains, base.references, base.x0, dist,
                        controller_vehicle=base.vehicle)
 
@@ -296,11 +386,11 @@ def _member_values(study: Study, kind: str) -> tuple[list[str], np.ndarray]:
     """Parameter names and their values per member (rows)."""
     if kind == "montecarlo":
         names = sorted(study.parameters)
-        rng = np.random.default_rng(study.seed)
         cols = []
         for name in names:
             nominal = _nominal(study.base, name)
-            cols.append(study.parameters[name].sample(nominal, study.samples, rng))
+            cols.append(study.parameters[name].sample(nominal, study.samples, seed=study.seed,
+                                                      stream=_stream_of(name)))
         values = np.column_stack(cols) if cols else np.zeros((study.samples, 0))
         return names, values
     names = list(study.sweep)
@@ -315,7 +405,7 @@ def study_members(study: Study, kind: str = "montecarlo") -> list[BatchMember]:
     gives them (members whose parameters make no valid vehicle are left out).
     """
     names, values = _member_values(study, kind)
-    seeds = np.random.default_rng(study.seed + 1).integers(0, 2**62, values.shape[0])
+    seeds = member_seeds(study.seed, values.shape[0])
     out = []
     for i in range(values.shape[0]):
         try:
@@ -460,7 +550,7 @@ class StudyResult:
         col = {"x": 0, "y": 2, "z": 4, "roll": 6, "pitch": 8, "yaw": 10}[loop]
         rcol = {"x": 0, "y": 1, "z": 2, "roll": 3, "pitch": 4, "yaw": 5}[loop]
         names, values = self.names, self.values
-        seeds = np.random.default_rng(self.study.seed + 1).integers(0, 2**62, self.n)
+        seeds = member_seeds(self.study.seed, self.n)
         members = []
         for i in range(self.n):
             if self.status[i] != "completed":
@@ -471,8 +561,10 @@ class StudyResult:
         if not members:
             raise ValueError("no completed member to draw")
         cfg = self.study.base.config
+        from .limits import max_memory
+
         res = simulate_batch(members, frame=self.study.base.frame, config=cfg, record="full",
-                             record_every=cfg.n_sub)
+                             record_every=cfg.n_sub, max_record_bytes=max_memory())
         rec = res.records
         return rec[0, :, 0], rec[:, :, 1 + col], rec[0, :, 29 + rcol], loop
 
@@ -541,9 +633,10 @@ def run_study(
     if kind not in ("montecarlo", "sweep"):
         raise ValueError(f"kind must be 'montecarlo' or 'sweep', got {kind!r}")
     t0 = time.perf_counter()
+    check_study_size(study, kind)
     names, values = _member_values(study, kind)
     n = values.shape[0]
-    seeds = np.random.default_rng(study.seed + 1).integers(0, 2**62, n)
+    seeds = member_seeds(study.seed, n)
     status = ["invalid"] * n
     messages = [""] * n
     members: list[BatchMember] = []
@@ -609,39 +702,128 @@ def _stepped(base: Scenario) -> list[str]:
     return out
 
 
-def _run_dask(scheduler, chunks, members, frame, config, store, progress) -> str:
+def check_scheduler(scheduler: Any) -> None:
+    """Refuse a ``--scheduler`` that is neither None, ``"local"`` nor an address.
+
+    Raises
+    ------
+    StudyError
+    """
+    if scheduler is None or not isinstance(scheduler, str):
+        return  # in-process, or a cluster object
+    if scheduler == "local" or (scheduler.startswith(_SCHEDULER_SCHEMES)
+                                and len(scheduler) > scheduler.index("://") + 3):
+        return
+    raise StudyError(f"--scheduler: 'local' or the address of a Dask scheduler "
+                     f"({', '.join(s + 'HOST:PORT' for s in _SCHEDULER_SCHEMES[:2])}), got "
+                     f"{scheduler!r}")
+
+
+def _dask_timeout(default: float) -> float:
+    text = os.environ.get("QUADLAB_DASK_TIMEOUT")
+    if not text:
+        return default
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise StudyError(f"QUADLAB_DASK_TIMEOUT must be a number of seconds > 0, got {text!r}")
+    return value
+
+
+def _run_dask(scheduler, chunks, members, frame, config, store, progress) -> str:
+    """Run the chunks on Dask; a lost worker's chunks are recomputed by Dask, a cluster
+    with no worker for :data:`DASK_NO_WORKER_TIMEOUT` s, or a scheduler that does not answer
+    within :data:`DASK_CONNECT_TIMEOUT` s, is a :class:`~quadlab.errors.SchedulerError`.
+    """
+    check_scheduler(scheduler)
+    try:
+        from dask.distributed import Client, LocalCluster, wait
     except ImportError:
         raise StudyError("a Dask scheduler needs the distributed extra: "
                          "pip install 'quadlab[distributed]'") from None
+    connect = _dask_timeout(DASK_CONNECT_TIMEOUT)
+    no_worker = _dask_timeout(DASK_NO_WORKER_TIMEOUT)
     cluster = None
-    if scheduler == "local":
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
-        label = "dask LocalCluster (2 workers)"
-    elif isinstance(scheduler, str) and scheduler.startswith("tcp://"):
-        client = Client(scheduler, timeout=30)
-        label = f"dask {scheduler}"
-    else:
-        client = Client(scheduler)  # an existing cluster object (tests)
-        label = "dask cluster"
+    try:
+        if scheduler == "local":
+            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster, timeout=connect)
+            label = "dask LocalCluster (2 workers)"
+        elif isinstance(scheduler, str):
+            client = Client(scheduler, timeout=connect)
+            label = f"dask {scheduler}"
+        else:
+            client = Client(scheduler, timeout=connect)  # an existing cluster object (tests)
+            label = "dask cluster"
+    except (OSError, TimeoutError) as exc:
+        if cluster is not None:
+            cluster.close()
+        raise SchedulerError(f"--scheduler {scheduler}: no Dask scheduler answered within "
+                             f"{connect:g} s ({type(exc).__name__}: {exc})") from None
     try:
         futures = {client.submit(_run_chunk, [members[m] for m in chunk], frame, config,
                                  pure=False): chunk for chunk in chunks}
+        pending = set(futures)
         done = 0
-        for fut in as_completed(futures):
-            chunk = futures[fut]
-            store(chunk, fut.result())
-            done += len(chunk)
-            if progress:
-                progress(done, len(members))
+        idle_since: float | None = None
+        while pending:
+            finished, pending = _wait_some(wait, pending, 1.0)
+            for fut in finished:
+                if fut.status == "error":
+                    exc = fut.exception()
+                    if type(exc).__name__ == "KilledWorker":
+                        raise SchedulerError(f"{label}: a chunk of the study killed its "
+                                             f"workers repeatedly ({exc})")
+                    raise exc
+                if fut.status == "cancelled":
+                    raise SchedulerError(f"{label}: the scheduler cancelled the study's work "
+                                         "(it lost its connection or restarted)")
+                chunk = futures[fut]
+                store(chunk, fut.result())
+                done += len(chunk)
+                if progress:
+                    progress(done, len(members))
+            if finished:
+                idle_since = None
+                continue
+            if client.status not in ("running", "connecting"):
+                raise SchedulerError(f"{label}: lost the connection to the scheduler "
+                                     f"(client {client.status})")
+            workers = client.scheduler_info().get("workers", {})
+            if workers:
+                idle_since = None
+            else:
+                idle_since = idle_since or time.monotonic()
+                if time.monotonic() - idle_since > no_worker:
+                    raise SchedulerError(
+                        f"{label}: the cluster has had no worker for {no_worker:g} s "
+                        f"({done} of {len(members)} members done); start workers or run "
+                        "without --scheduler")
     finally:
-        client.close()
+        try:
+            client.close(timeout=connect)
+        except Exception:  # noqa: BLE001 - closing a broken client must not hide the error
+            pass
         if cluster is not None:
-            cluster.close()
+            try:
+                cluster.close(timeout=connect)
+            except Exception:  # noqa: BLE001
+                pass
     return label
+
+
+def _wait_some(wait: Any, pending: set, timeout: float) -> tuple[set, set]:
+    """Futures finished within ``timeout`` s (maybe none), and those still pending."""
+    import asyncio
+
+    try:
+        res = wait(pending, timeout=timeout, return_when="FIRST_COMPLETED")
+    except (TimeoutError, asyncio.TimeoutError):
+        return set(), pending
+    return set(res.done), set(res.not_done)
 
 
 __all__ += ["Distribution", "Grid"]

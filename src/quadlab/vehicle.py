@@ -21,6 +21,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .errors import VehicleError
 from .units import UnitError, parse_quantity
 
 if sys.version_info >= (3, 11):
@@ -33,13 +34,11 @@ __all__ = ["Vehicle", "VehicleError", "LAYOUTS"]
 #: Rotor layouts the mixer knows: "+" (the thesis's, arms along the body axes) and "x".
 LAYOUTS = ("+", "x")
 
-
-class VehicleError(ValueError):
-    """Invalid vehicle parameters. ``field`` names the offending field (or ``None``)."""
-
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.field = field
+#: Upper ends of the physical ranges (SI; the lower ends are > 0 or >= 0, see the
+#: checks): far beyond any multirotor, they keep the model's arithmetic finite.
+#: Documented in docs/reliability.md.
+UPPER_LIMITS = {"m": 1e4, "l": 100.0, "Ixx": 1e5, "Iyy": 1e5, "Izz": 1e5, "g": 1e3,
+                "b": 1e3, "d": 1e3, "Jr": 1e3, "w_min": 1e6, "w_max": 1e6, "motor_tau": 60.0}
 
 
 def _q(unit: str, dimension: str, doc: str, default: Any = dataclasses.MISSING) -> Any:
@@ -138,6 +137,19 @@ class Vehicle:
                     f"got {getattr(self, name)!r}",
                     name,
                 )
+        for name, top in UPPER_LIMITS.items():
+            value = getattr(self, name)
+            if value > top and not (name == "w_max" and math.isinf(value)):
+                meta = self.__dataclass_fields__[name].metadata
+                raise VehicleError(
+                    f"Vehicle field '{name}' ({meta['doc']}, {meta['unit']}) must be <= "
+                    f"{top:g}, got {value!r}" + (" (or inf: no limit)" if name == "w_max" else ""),
+                    name,
+                )
+        for name in ("name", "source", "layout"):
+            if not isinstance(getattr(self, name), str):
+                raise VehicleError(f"Vehicle field '{name}' must be a string, got "
+                                   f"{getattr(self, name)!r}", name)
         if not self.w_max > self.w_min:
             raise VehicleError(
                 f"Vehicle field 'w_max' ({self.w_max} rad/s) must be greater than "
@@ -235,11 +247,24 @@ class Vehicle:
         """
         path = Path(path)
         try:
+            if path.stat().st_size > 1_000_000:
+                raise VehicleError(f"{path}: {path.stat().st_size} bytes; a vehicle file is at "
+                                   "most 1 MB")
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise VehicleError(f"vehicle file not found: {path}") from None
+        except IsADirectoryError:
+            raise VehicleError(f"{path}: a folder, not a vehicle file") from None
+        except UnicodeDecodeError as exc:
+            raise VehicleError(f"{path}: not a text file (not valid UTF-8 at byte {exc.start});"
+                               " a vehicle file is TOML text") from None
         except tomllib.TOMLDecodeError as exc:
             raise VehicleError(f"{path}: not valid TOML: {exc}") from None
+        except RecursionError:
+            raise VehicleError(f"{path}: not valid TOML here: nested too deeply") from None
+        except OSError as exc:
+            raise VehicleError(f"cannot read vehicle file {path}: {exc.strerror or exc}"
+                               ) from None
         if set(data) == {"vehicle"} and isinstance(data["vehicle"], dict):
             data = data["vehicle"]
         return cls.from_mapping(data, origin=str(path), name=path.stem)
@@ -250,7 +275,9 @@ class Vehicle:
     ) -> Vehicle:
         """Build a vehicle from a mapping of field names to numbers or unit strings."""
         known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(known))
+        if not isinstance(data, dict):
+            raise VehicleError(f"{origin}: a vehicle is a table of fields, got {data!r:.60}")
+        unknown = sorted(map(str, set(data) - set(known)))
         if unknown:
             raise VehicleError(
                 f"{origin}: unknown vehicle key(s) {', '.join(map(repr, unknown))}; "
@@ -265,6 +292,9 @@ class Vehicle:
                     kwargs[key] = parse_quantity(value, meta["dimension"], key)
                 except UnitError as exc:
                     raise VehicleError(f"{origin}: {exc}", key) from None
+                except OverflowError:
+                    raise VehicleError(f"{origin}: field '{key}': {value!r:.40} is beyond the "
+                                       "range of a floating-point number", key) from None
             else:
                 if not isinstance(value, str):
                     raise VehicleError(f"{origin}: field '{key}' must be a string", key)

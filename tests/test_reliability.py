@@ -1,0 +1,427 @@
+"""Reliability (issue 11): bad input gets a clear error and exit status, runs are bounded,
+outputs are written whole or not at all, exit statuses tell the truth, studies extend.
+"""
+
+import json
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadlab import errors
+from quadlab.cli import main
+from quadlab.outputs import MANIFEST, OutputDir, read_manifest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def run(args, capsys):
+    code = main(args)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+# ------------------------------------------------------------------ the hierarchy
+def test_every_error_class_is_a_quadlab_error():
+    from quadlab.export_c import ExportError
+    from quadlab.identify import IdentificationError
+    from quadlab.model import GimbalLockError
+    from quadlab.scenario import GainsError, ScenarioError
+    from quadlab.study import StudyError
+    from quadlab.trajectory import InfeasibleTrajectoryError
+    from quadlab.trim import TrimError
+    from quadlab.tuning.zn import NoUltimatePoint
+    from quadlab.units import UnitError
+    from quadlab.vehicle import VehicleError
+
+    for cls in (ScenarioError, VehicleError, StudyError, GainsError, UnitError, TrimError,
+                ExportError, IdentificationError, GimbalLockError, NoUltimatePoint,
+                InfeasibleTrajectoryError, errors.LimitError):
+        assert issubclass(cls, errors.InputError) and issubclass(cls, ValueError), cls
+        assert cls.exit_code == 2
+    assert errors.RunError.exit_code == 3
+    assert errors.OutputError.exit_code == errors.SchedulerError.exit_code == 4
+    from quadlab.sitl import BridgeTimeout
+
+    assert issubclass(BridgeTimeout, errors.InfrastructureError)
+    assert issubclass(BridgeTimeout, RuntimeError)
+
+
+# ------------------------------------------------------------------ bad input, exit 2
+BAD_SCENARIOS = [
+    (b"\xff\xfe\x00\x01 binary", "not valid UTF-8"),
+    (b"duration = ", "not valid TOML"),
+    (b"x = " + b"[" * 3000 + b"]" * 3000, "nested too deeply"),
+    (b"vehicle = { file = 42 }", "vehicle.file"),
+    (b"vehicle = { preset = 42 }", "vehicle.preset"),
+    (b"vehicle = { file = 'missing.toml' }", "not found"),
+    (b"vehicle = 3.5", "vehicle"),
+    (b"[references]\nwaypoints = [[0.0, nan, 0.0, 1.0, 0.0]]", "references.waypoints.0.1"),
+    (b"[references]\nz = [[0.0, inf]]", "references.z.0.1"),
+    (b"duration = nan", "duration"),
+    (b"duration = -1.0", "duration"),
+    (b"duration = 1e7", "beyond the limit"),
+    (b"duration = 1e6\n[controller]\nloops = ['x', 'y', 'z', 'roll', 'pitch', 'yaw']\n"
+     b"[references.trajectory]\ntype = 'circle'", "beyond the limit"),
+    (b"[disturbances]\ncontrol_delay = 100000000000000000000", "control_delay"),
+    (b"[disturbances]\ncontrol_delay = 5000", "longer than the run"),
+    (b"[disturbances]\npayload_mass = -5\npayload_time = 1.0", "payload_mass"),
+    (b"[disturbances]\nseed = 99999999999999999999", "seed"),
+    (b"[controller.gains.z]\nkp = 1e300", "controller.gains.z.kp"),
+    (b"[controller]\ntype = 'lqr'\noptions = { Q = [nan, 1] }", "options"),
+    (b"[simulation]\nphysics_hz = 1e12", "physics_hz"),
+    (b"[initial]\nposition = [0, 0, 1e300]", "initial.position"),
+    (b"name = '../../evil'", "file name"),
+    (b"name = ''", "file name"),
+    (b"experiment = [1, 2]", "array of tables"),
+    (b"[[experiment]]\nname = 'a'\n[[experiment]]\nname = 'a'", "duplicate"),
+    (b"[actuators]\nmotor_tau = 1e9", "motor_tau"),
+]
+
+
+@pytest.mark.parametrize("content, message", BAD_SCENARIOS,
+                         ids=[f"s{i}" for i in range(len(BAD_SCENARIOS))])
+def test_bad_scenario_files_exit_2_naming_file_and_field(tmp_path, capsys, content, message):
+    f = tmp_path / "bad.toml"
+    f.write_bytes(content)
+    t0 = time.perf_counter()
+    code, out, err = run(["simulate", str(f), "--out", str(tmp_path / "o"), "--no-figures"],
+                         capsys)
+    assert time.perf_counter() - t0 < 30
+    assert code == 2, err
+    assert message in err and "bad.toml" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "o").exists()  # refused before any output
+
+
+BAD_VEHICLES = [
+    (b"m = 'heavy'", "'m'"),
+    (b"m = 1e400", "m"),
+    (b"m = -1.0\nl = 0.2\nIxx = 0.01\nIyy = 0.01\nIzz = 0.02", "'m'"),
+    (b"m = 1e6\nl = 0.2\nIxx = 0.01\nIyy = 0.01\nIzz = 0.02", "<= 10000"),
+    (b"m = 1.0\nl = 0.2\nIxx = 0.01\nIyy = 0.01\nIzz = 0.02\nname = 5", "name"),
+    (b"m = 1.0\nl = [1]\nIxx = 0.01\nIyy = 0.01\nIzz = 0.02", "'l'"),
+    (b"\x80\x81", "not valid UTF-8"),
+    (b"m = 1.0\nl = 0.2\nIxx = 0.01\nIyy = 0.01\nIzz = 0.02\nmotor_tau = 1e5", "motor_tau"),
+]
+
+
+@pytest.mark.parametrize("content, message", BAD_VEHICLES,
+                         ids=[f"v{i}" for i in range(len(BAD_VEHICLES))])
+def test_bad_vehicle_files_exit_2(tmp_path, capsys, content, message):
+    f = tmp_path / "veh.toml"
+    f.write_bytes(content)
+    code, _, err = run(["analyze", "--vehicle", str(f)], capsys)
+    assert code == 2 and message in err and "veh.toml" in err and "Traceback" not in err
+
+
+BAD_GAINS = [
+    (b"[z]\nkp = nan", "kp"),
+    (b"[z]\nkpp = 1.0", "kpp"),
+    (b"gains = 5", "gains"),
+    (b"[z]\nkp = 'big'", "kp"),
+    (b"[controller]\ntype = 'lqr'\noptions = 3", "options"),
+    (b"\xc3\x28", "not valid UTF-8"),
+]
+
+
+@pytest.mark.parametrize("content, message", BAD_GAINS,
+                         ids=[f"g{i}" for i in range(len(BAD_GAINS))])
+def test_bad_gains_files_exit_2_naming_the_gains_file(tmp_path, capsys, content, message):
+    g = tmp_path / "gains.toml"
+    g.write_bytes(content)
+    code, _, err = run(["simulate", "--gains", str(g), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and message in err and "gains.toml" in err and "Traceback" not in err
+
+
+BAD_STUDIES = [
+    (b"[study]\nsamples = 1.5", "samples"),
+    (b"[study]\nseed = -1", "seed"),
+    (b"[study]\nscenario = 42", "study.scenario"),
+    (b"[parameters]\nm = { dist = 'normal', std = nan }", "parameters.m.std"),
+    (b"[sweep]\nm = { start = 1, stop = 2, num = 100000 }\nIxx = { start = 0.01, "
+     b"stop = 0.02, num = 100000 }", "grid has"),
+    (b"[sweep]\nm = [1.0, inf]", "sweep.m"),
+    (b"[study]\nsamples = 9000000\n[parameters]\nm = { dist = 'uniform', rel = 0.1 }",
+     "beyond the limit"),
+    (b"\xfe", "not valid UTF-8"),
+    (b"[disturbances]\npayload_time = inf", "payload_time"),
+]
+
+
+@pytest.mark.parametrize("content, message", BAD_STUDIES,
+                         ids=[f"st{i}" for i in range(len(BAD_STUDIES))])
+def test_bad_study_files_exit_2(tmp_path, capsys, content, message):
+    f = tmp_path / "study.toml"
+    f.write_bytes(content)
+    kind = "sweep" if b"[sweep]" in content else "montecarlo"
+    code, _, err = run([kind, str(f), "--out", str(tmp_path / "o"), "--no-figures"], capsys)
+    assert code == 2, err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_scheduler_is_input_error(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text("[study]\nsamples = 2\n[parameters]\nm = { dist = 'uniform', rel = 0.1 }\n")
+    code, _, err = run(["montecarlo", str(f), "--scheduler", "bogus", "--out",
+                        str(tmp_path / "o")], capsys)
+    assert code == 2 and "--scheduler" in err and "Traceback" not in err
+
+
+def test_memory_limit_is_settable(tmp_path, capsys, monkeypatch):
+    f = tmp_path / "s.toml"
+    f.write_text("duration = 2.0\n[references]\nz = [[0.0, 1.0]]\n")
+    monkeypatch.setenv("QUADLAB_MAX_MEMORY", "4G")  # undone after the test (--max-memory sets it)
+    code, _, err = run(["--max-memory", "1M", "simulate", str(f), "--out", str(tmp_path / "o"),
+                        "--no-figures"], capsys)
+    assert code == 2 and "beyond the limit of 1 MB" in err
+    code, _, err = run(["--max-memory", "lots", "simulate", str(f)], capsys)
+    assert code == 2 and "memory size" in err
+    monkeypatch.setenv("QUADLAB_MAX_MEMORY", "500k")
+    from quadlab import load_scenarios
+    from quadlab.errors import LimitError
+
+    with pytest.raises(LimitError, match="500 kB"):
+        load_scenarios(f)
+
+
+def test_debug_shows_the_traceback(tmp_path, capsys):
+    f = tmp_path / "bad.toml"
+    f.write_text("durration = 3\n")
+    code, _, err = run(["--debug", "simulate", str(f), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "Traceback" in err and "durration" in err
+
+
+def test_internal_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    import quadlab.scenario
+
+    def broken(*a, **k):
+        raise KeyError("bug")
+
+    monkeypatch.setattr(quadlab.scenario, "load_scenarios", broken)
+    code, _, err = run(["simulate", "--out", str(tmp_path / "o")], capsys)
+    assert code == 1 and "internal error: KeyError" in err and "Traceback" not in err
+
+
+# ------------------------------------------------------------------ exit codes that tell the truth
+def test_study_without_a_valid_member_exits_3_with_its_summary(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text('[study]\nexperiment = "z-step"\nsamples = 5\n'
+                 '[parameters]\nm = { dist = "uniform", low = -2.0, high = -1.0 }\n')
+    out = tmp_path / "o"
+    code, _, err = run(["montecarlo", str(f), "--out", str(out)], capsys)
+    assert code == 3 and "every member is invalid" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] == 0 and summary["status_counts"] == {"invalid": 5}
+    assert (out / "members.csv").exists() and not (out / "histograms.png").exists()
+    assert read_manifest(out)["complete"]
+
+
+def test_compare_keeps_the_scenario_loops_and_exits_3_when_a_run_fails(tmp_path, capsys):
+    from quadlab import load_scenarios
+    from quadlab.compare import cases_from_scenarios
+
+    sc = tmp_path / "roll.toml"
+    sc.write_text('duration = 3.0\n[controller]\nloops = ["z", "roll", "pitch", "yaw"]\n'
+                  '[controller.gains.roll]\nkp = -8.0\nki = 0.0\nkd = -0.6\n'
+                  '[references]\nphi = [[0.0, 0.1]]\n')
+    case = cases_from_scenarios(load_scenarios(sc))[0]
+    assert case.pid.loops == ("z", "roll", "pitch", "yaw")
+    out = tmp_path / "cmp"
+    code, text, err = run(["compare", str(sc), "--only-scenarios", "--controllers", "pid",
+                           "--out", str(out), "--no-figures"], capsys)
+    assert code == 3 and "did not complete" in err
+    rows = json.loads((out / "comparison.json").read_text())
+    assert rows[0]["status"] != "completed"
+
+
+def test_simulate_failure_exit_3_keeps_its_results(tmp_path, capsys):
+    f = tmp_path / "div.toml"
+    f.write_text("[controller.gains.z]\nkp = -20.0\nki = 0.75\nkd = -8.0\n"
+                 "[references]\nz = [[0.0, 1.0]]\n")
+    out = tmp_path / "o"
+    code, _, err = run(["simulate", str(f), "--out", str(out), "--no-figures"], capsys)
+    assert code == 3
+    assert json.loads((out / "run.json").read_text())["experiment"]["status"] != "completed"
+    assert read_manifest(out) is not None
+
+
+# ------------------------------------------------------------------ outputs
+def test_output_is_locked_against_a_second_run(tmp_path, capsys):
+    target = tmp_path / "o"
+    with OutputDir(target, "test"):
+        code, _, err = run(["simulate", "--experiment", "z-step", "--no-figures", "--out",
+                            str(target)], capsys)
+        assert code == 4 and "another quadlab run" in err
+    assert target.is_dir() and read_manifest(target)["command"] == "test"
+
+
+def test_a_failed_run_leaves_the_earlier_result_whole(tmp_path):
+    target = tmp_path / "o"
+    with OutputDir(target, "first") as out:
+        (out.path / "a.csv").write_text("1\n")
+    with pytest.raises(KeyboardInterrupt):
+        with OutputDir(target, "second") as out:
+            (out.path / "b.csv").write_text("half")
+            raise KeyboardInterrupt
+    assert sorted(p.name for p in target.iterdir()) == ["a.csv", MANIFEST]
+    assert read_manifest(target)["command"] == "first"
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+    with OutputDir(target, "third") as out:  # replaced whole: a.csv goes
+        (out.path / "c.csv").write_text("3\n")
+    assert sorted(p.name for p in target.iterdir()) == ["c.csv", MANIFEST]
+    m = read_manifest(target)
+    assert m["files"][0]["name"] == "c.csv" and m["files"][0]["bytes"] == 2
+
+
+def test_an_interrupted_run_leaves_nothing(tmp_path):
+    target = tmp_path / "new"
+    with pytest.raises(RuntimeError):
+        with OutputDir(target, "x") as out:
+            (out.path / "members.csv").write_text("truncated")
+            raise RuntimeError("killed")
+    assert not target.exists()
+    assert [p.name for p in tmp_path.iterdir()] == [".new.lock"]
+
+
+def test_run_error_still_commits(tmp_path):
+    target = tmp_path / "o"
+    with pytest.raises(errors.RunError):
+        with OutputDir(target, "x") as out:
+            (out.path / "summary.json").write_text("{}")
+            raise errors.RunError("no member completed")
+    assert (target / "summary.json").exists() and read_manifest(target)
+
+
+def test_a_folder_of_other_files_is_refused_not_replaced(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("mine")
+    code, _, err = run(["simulate", "--experiment", "z-step", "--no-figures", "--out",
+                        str(tmp_path)], capsys)
+    assert code == 2 and "did not write" in err
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_unwritable_output_fails_before_the_work(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    t0 = time.perf_counter()
+    code, out, err = run(["simulate", "--no-figures", "--out", str(blocker / "sub")], capsys)
+    assert code == 4 and "cannot create" in err and "Traceback" not in err
+    assert "z-step" not in out  # nothing was flown
+    assert time.perf_counter() - t0 < 20
+    code, _, err = run(["simulate", "--no-figures", "--out", str(blocker)], capsys)
+    assert code == 2 and "is a file" in err
+
+
+def test_concurrent_runs_into_one_folder_never_mix(tmp_path):
+    target = tmp_path / "o"
+    results = []
+
+    def writer(tag):
+        try:
+            with OutputDir(target, tag) as out:
+                for i in range(20):
+                    (out.path / f"{i}.csv").write_text(tag)
+                time.sleep(0.2)
+            results.append(tag)
+        except errors.OutputError:
+            results.append("locked")
+
+    threads = [threading.Thread(target=writer, args=(f"run{k}",)) for k in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert results.count("locked") >= 1
+    tags = {p.read_text() for p in target.glob("*.csv")}
+    assert len(tags) == 1  # every file from one run
+
+
+# ------------------------------------------------------------------ studies
+def test_a_larger_study_extends_a_smaller_one(tmp_path):
+    from quadlab.study import load_study, member_seeds, run_study
+
+    f = tmp_path / "s.toml"
+    f.write_text('[study]\nexperiment = "z-step"\nsamples = 1500\nseed = 3\n[parameters]\n'
+                 'm = { dist = "uniform", rel = 0.2 }\n'
+                 'Izz = { dist = "normal", rel_std = 0.1 }\n'
+                 '"gains.z.kp" = { dist = "lognormal", rel_std = 0.2 }\n')
+    import dataclasses
+
+    from quadlab.study import _member_values
+
+    big = load_study(f)
+    small = dataclasses.replace(big, samples=40)
+    _, vb = _member_values(big, "montecarlo")
+    _, vs = _member_values(small, "montecarlo")
+    np.testing.assert_array_equal(vb[:40], vs)
+    np.testing.assert_array_equal(member_seeds(3, 1500)[:40], member_seeds(3, 40))
+    # a parameter added to the study leaves the others' values as they were
+    fewer = dataclasses.replace(big, parameters={"m": big.parameters["m"]})
+    _, vf = _member_values(fewer, "montecarlo")
+    np.testing.assert_array_equal(vf[:, 0], vb[:, 2])
+    a = run_study(dataclasses.replace(big, samples=24))
+    b = run_study(dataclasses.replace(big, samples=8))
+    np.testing.assert_array_equal(a.metrics["z"]["itae"][:8], b.metrics["z"]["itae"])
+
+
+def test_unreachable_scheduler_is_exit_4_within_its_timeout(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("dask.distributed")
+    monkeypatch.setenv("QUADLAB_DASK_TIMEOUT", "2")
+    f = tmp_path / "s.toml"
+    f.write_text("[study]\nsamples = 2\n[parameters]\nm = { dist = 'uniform', rel = 0.1 }\n")
+    t0 = time.perf_counter()
+    code, _, err = run(["montecarlo", str(f), "--scheduler", "tcp://127.0.0.1:9",
+                        "--out", str(tmp_path / "o"), "--no-figures"], capsys)
+    assert code == 4 and "no Dask scheduler answered within 2 s" in err
+    assert time.perf_counter() - t0 < 25
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_cluster_without_workers_ends_with_a_message(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("dask.distributed")
+    from quadlab.study import load_study, run_study
+
+    monkeypatch.setenv("QUADLAB_DASK_TIMEOUT", "3")
+    f = tmp_path / "s.toml"
+    f.write_text('[study]\nexperiment = "z-step"\nsamples = 4\n'
+                 '[parameters]\nm = { dist = "uniform", rel = 0.1 }\n')
+    study = load_study(f)
+    with distributed.LocalCluster(n_workers=0, processes=False,
+                                  dashboard_address=None) as cluster:
+        t0 = time.perf_counter()
+        with pytest.raises(errors.SchedulerError, match="no worker for 3 s"):
+            run_study(study, scheduler=cluster.scheduler_address)
+        assert time.perf_counter() - t0 < 30
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="kills a worker process")
+def test_a_lost_worker_is_survived_with_identical_numbers(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    from quadlab.study import load_study, run_study
+
+    f = tmp_path / "s.toml"
+    f.write_text('[study]\nexperiment = "z-step"\nsamples = 48\nchunk = 4\nseed = 2\n'
+                 '[parameters]\nm = { dist = "uniform", rel = 0.2 }\n')
+    study = load_study(f)
+    local = run_study(study)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        pids = list(client.run(os.getpid).values())
+        killed = []
+
+        def progress(done, total):
+            if not killed:
+                killed.append(pids[0])
+                os.kill(pids[0], 9)  # one worker process dies mid-study
+
+        remote = run_study(study, scheduler=cluster.scheduler_address, progress=progress)
+    assert killed
+    assert remote.status == local.status
+    np.testing.assert_array_equal(remote.metrics["z"]["itae"], local.metrics["z"]["itae"])
