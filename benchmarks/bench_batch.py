@@ -19,9 +19,9 @@ import numba
 import numpy as np
 
 from quadlab import Vehicle
+from quadlab._engine.lanes import NL
 from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import thesis_gains
-from quadlab.lanes import NL
 from quadlab.sim import ReferenceSchedule, SimConfig
 
 

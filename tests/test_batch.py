@@ -151,7 +151,7 @@ def test_turbulence_statistics_and_seed():
 
 
 def test_rng_normal_moments():
-    from quadlab.core import rng_normal, rng_seed
+    from quadlab._engine.loop import rng_normal, rng_seed
 
     st = np.zeros(1, dtype=np.uint64)
     rng_seed(st, 123)
@@ -255,7 +255,7 @@ def test_one_minus_cosine_gust_acts_through_the_drag():
 def test_gyroscopic_torque_sign_and_size():
     """With body roll rate wx and signed rotor-speed sum Omega_r, the pitch acceleration
     changes by sigma Jr Omega_r wx / Iyy (and roll by -sigma Jr Omega_r wy / Ixx)."""
-    from quadlab import lanes
+    from quadlab._engine import lanes
     from quadlab.model import vehicle_params
 
     for frame, sigma in (("ENU", 1.0), ("NED", -1.0)):

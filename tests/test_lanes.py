@@ -6,9 +6,20 @@ import numpy as np
 import pytest
 from numba import njit
 
-from quadlab import Vehicle, lanes
-from quadlab.core import integrate_step
-from quadlab.lanes import N_ROWS, NL, R_CTH, R_F, R_P, R_U, physics_step, sincos, work_arrays
+from quadlab import Vehicle
+from quadlab._engine import lanes
+from quadlab._engine.lanes import (
+    N_ROWS,
+    NL,
+    R_CTH,
+    R_F,
+    R_P,
+    R_U,
+    physics_step,
+    sincos,
+    work_arrays,
+)
+from quadlab._engine.loop import integrate_step
 from quadlab.model import dynamics_newton_euler, vehicle_params
 
 V = Vehicle.preset("benigno2015").replace(Ixx=7.5e-3, Iyy=8.6e-3, Izz=1.3e-2, Jr=6e-5)

@@ -249,8 +249,9 @@ def test_bad_limits_in_python():
 def test_flight_check_decides_as_the_exact_tilt_and_body_rate():
     """The compiled check skips its sines and cosines when cheap bounds decide; its decisions
     must be those of the exact tilt acos(cos phi cos theta) and |omega| = |W(eta) eta_dot|."""
-    from quadlab import core
-    from quadlab.lanes import N_ROWS, NL, R_X
+    from quadlab._engine import loop as core
+    from quadlab._engine.lanes import N_ROWS, NL, R_X
+    from quadlab._engine.layout import pack_limits
 
     rng = np.random.default_rng(3)
     ref6 = np.zeros((NL, 6))
@@ -273,7 +274,7 @@ def test_flight_check_decides_as_the_exact_tilt_and_body_rate():
                 S = np.zeros(N_ROWS * NL)
                 S[(R_X + np.arange(12)) * NL] = x
                 core.q_from_euler(S, 0)
-                st = core.flight_check(S, 0, cfg.limits_array(), ref6, np.zeros(NL), 0.01,
+                st = core.flight_check(S, 0, pack_limits(cfg), ref6, np.zeros(NL), 0.01,
                                        model)
                 assert st == expect, (model, x, rate, tilt, f_rate, f_tilt)
 

@@ -282,7 +282,7 @@ def test_atan2v_agrees_with_libm():
     """The call-free atan2 of the vectorised Euler conversion, against numpy's (libm)."""
     from numba import njit
 
-    from quadlab.lanes import atan2v
+    from quadlab._engine.lanes import atan2v
 
     @njit
     def many(ys, xs, out):

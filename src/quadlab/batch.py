@@ -1,10 +1,12 @@
 """Batch simulation: many vehicles at once, in parallel over the cores.
 
 :func:`simulate_batch` runs N members, each with its own vehicle parameters,
-gains, initial state, references and disturbances, with the built-in cascade,
-in a numba ``prange`` loop over the members. Each member runs exactly the code
-of a single simulation (:func:`quadlab.core.run_member`), so member ``k`` equals
-``simulate_loop`` with the same inputs (the tests check it bit for bit).
+controller (the PID cascade's gains, or any built-in controller with a compiled kernel:
+LQR/LQI, LQG, feedback linearisation, backstepping, sliding mode, SE(3)), initial state,
+references and disturbances, in a numba ``prange`` loop over groups of members. Each
+member runs exactly the code of a single simulation (the engine's ``run_group``), so
+member ``k`` equals ``simulate_loop`` with the same inputs (the tests check it bit for
+bit). MPC and a user's Python controller have no compiled kernel and are refused here.
 
 Two recording modes:
 
@@ -30,12 +32,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import core
+from ._engine import layout
+from ._engine import loop as core
+from ._engine.control import pack_controller
+from ._engine.lanes import NL
 from .controllers.cascade import LOOPS, CascadeGains
 from .frames import check_frame, frame_signs
-from .lanes import NL
 from .metrics import METRIC_NAMES
-from .model import N_PARAMS
 from .sim import (
     INTEGRATORS,
     MODELS,
@@ -47,7 +50,6 @@ from .sim import (
     _finish,
     initial_state,
     outcome_message,
-    plant_arrays,
     status_of,
 )
 from .vehicle import Vehicle
@@ -68,8 +70,10 @@ class BatchMember:
     ----------
     vehicle : Vehicle
         The plant.
-    gains : CascadeGains
-        The controller (its active loops must be the same for every member).
+    gains : CascadeGains or a built-in controller
+        The controller: the PID cascade's gains (the active loops must be the same for
+        every member), or a built-in controller object with a compiled kernel (for
+        example ``quadlab.controllers.LQRController(vehicle)``).
     references : ReferenceSchedule
     x0 : array_like, shape (12,), optional
     disturbances : Disturbances, optional
@@ -79,7 +83,7 @@ class BatchMember:
     """
 
     vehicle: Vehicle
-    gains: CascadeGains
+    gains: Any
     references: ReferenceSchedule = field(default_factory=ReferenceSchedule)
     x0: Any = None
     disturbances: Disturbances = field(default_factory=Disturbances)
@@ -124,7 +128,7 @@ class BatchResult:
     @property
     def completed(self) -> NDArray[np.bool_]:
         """True where the member completed its run."""
-        return self.status == core.OK
+        return self.status == layout.OK
 
     def status_names(self) -> list[str]:
         """The status of each member as a word (:class:`quadlab.sim.SimStatus` values)."""
@@ -145,7 +149,8 @@ class BatchResult:
         m = self.members[k] if self.members else None
         res = _finish(status, n, self.records[k].copy(), m.vehicle if m else None, self.frame,
                       self.config, f"member-{k}", xf=self.final_state[k])
-        res.position_loop = bool(m and "x" in m.gains.loops)
+        res.position_loop = bool(m and isinstance(m.gains, CascadeGains)
+                                 and "x" in m.gains.loops)
         return res
 
     def table(self) -> dict[str, NDArray]:
@@ -223,25 +228,32 @@ def simulate_batch(
                          f"the run, got {record_every}")
     n_samples = n_ctrl * n_sub // record_every + 1
     full = record == "full"
-    if full and n * n_samples * core.N_COLS * 8 > max_record_bytes:
+    if full and n * n_samples * layout.N_COLS * 8 > max_record_bytes:
         raise ValueError(
-            f"record='full' needs {n * n_samples * core.N_COLS * 8 / 1e9:.1f} GB for {n} members; "
+            f"record='full' needs {n * n_samples * layout.N_COLS * 8 / 1e9:.1f} GB for {n} "
+            "members; "
             "use record='summary' (metrics per member) or fewer members"
         )
-    loops = members[0].gains.loops
     h = 1.0 / config.control_hz
     sigma, _ = frame_signs(frame)
+    first = members[0].gains
+    loops = first.loops if isinstance(first, CascadeGains) else None
     for i, mb in enumerate(members):
-        if mb.gains.loops != loops:
-            raise ValueError(f"member {i}: every member must run the same loops {loops}")
-        if abs(mb.gains.h - h) > 1e-12:
-            raise ValueError(f"member {i}: PID sample time {mb.gains.h:g} s differs from "
-                             f"1/control_hz = {h:g} s")
+        if isinstance(mb.gains, CascadeGains):
+            if mb.gains.loops != loops:
+                raise ValueError(f"member {i}: every member must run the same loops {loops}")
+            if abs(mb.gains.h - h) > 1e-12:
+                raise ValueError(f"member {i}: PID sample time {mb.gains.h:g} s differs from "
+                                 f"1/control_hz = {h:g} s")
+        elif loops is not None:
+            raise ValueError(f"member {i}: every member must run the PID cascade, as member 0")
+    # a controller other than the cascade sets its own attitude: no roll/pitch step metrics
+    position_loop = loops is None or "x" in loops
     kmax_ref = max(max([len(s) for s in mb.references.steps.values()] + [1]) for mb in members)
-    kmax_gust = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
-    X0 = np.zeros((n, 12))
-    P = np.zeros((n, N_PARAMS))
-    ACT = np.zeros((n, 4))
+    kmax_steps = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
+    X0 = np.zeros((n, layout.N_STATE))
+    P = np.zeros((n, layout.N_PARAMS))
+    ACT = np.zeros((n, layout.N_ACT))
     MM = np.zeros((n, 4, 4))
     MMinv = np.zeros((n, 4, 4))
     W0 = np.zeros((n, 4))
@@ -249,18 +261,17 @@ def simulate_batch(
     REF_T = np.full((n, 6, kmax_ref), np.inf)
     REF_V = np.zeros((n, 6, kmax_ref))
     REF_N = np.zeros((n, 6), dtype=np.int64)
-    CP = np.zeros((n, 6, 13))
-    OPTS = np.zeros((n, 4))
-    ENV = np.zeros((n, core.N_ENV))
-    GUST = np.full((n, kmax_gust, 4), np.inf)
-    GUST[:, :, 1:] = 0.0
-    SENSOR = np.zeros((n, 2, 12))
+    CP = np.zeros((n, layout.N_CP))
+    HOVER = np.zeros((n, 4))
+    ENV = np.zeros((n, layout.N_ENV))
+    STEPS = np.full((n, kmax_steps, 4), np.inf)
+    STEPS[:, :, layout.FS_F:] = 0.0
+    SENSOR = np.zeros((n, 2, layout.N_STATE))
     SEEDS = np.zeros(n, dtype=np.int64)
-    K0M = np.zeros((n, 6))
-    REFM = np.zeros((n, 6))
-    active = None
+    K0M = np.zeros((n, layout.N_LOOPS))
+    REFM = np.zeros((n, layout.N_LOOPS))
     refs_buf = np.zeros((n_ctrl, 6))
-    # members often share their vehicle, gains, references or disturbances: pack each
+    # members often share their vehicle, controller, references or disturbances: pack each
     # distinct object once (keyed by identity; `members` keeps them alive meanwhile)
     plant_memo: dict = {}
     gains_memo: dict = {}
@@ -270,49 +281,65 @@ def simulate_batch(
         ctrl = mb.controller_vehicle or mb.vehicle
         key = id(mb.vehicle)
         if key not in plant_memo:
-            plant_memo[key] = plant_arrays(mb.vehicle, frame, config)
-        P[i], MM[i], MMinv[i], ACT[i], W0[i] = plant_memo[key]
+            plant_memo[key] = layout.pack_plant(mb.vehicle, frame, config, np.zeros(12))
+        plant = plant_memo[key]
+        P[i], MM[i], MMinv[i], ACT[i], W0[i] = (plant.p, plant.mixer, plant.mixer_inv,
+                                                plant.act, plant.w0)
         X0[i] = initial_state(mb.x0)
         if config.ground_height is not None and sigma * X0[i, 4] < config.ground_height - 1e-9:
             raise ValueError(f"member {i}: the initial position is below the ground")
         key = (id(mb.gains), ctrl.m, ctrl.g)
         if key not in gains_memo:
-            gains_memo[key] = mb.gains.param_arrays(ctrl.m, ctrl.g)
-        CP[i], active, OPTS[i] = gains_memo[key]
+            if isinstance(mb.gains, CascadeGains):
+                gains_memo[key] = layout.pack_cascade(mb.gains, ctrl.m, ctrl.g, frame)
+            else:
+                row = pack_controller(mb.gains)
+                if row is None:
+                    raise ValueError(
+                        f"member {i}: {type(mb.gains).__name__} has no compiled kernel (batches "
+                        "run the PID cascade, LQR/LQI, LQG, FL, backstepping, sliding mode and "
+                        "SE(3) with output 'inputs'); simulate it alone with simulate_loop")
+                if getattr(mb.gains, "trajectory", None) is not None:
+                    raise ValueError(f"member {i}: a controller with a trajectory runs alone "
+                                     "(simulate_loop); give the batch reference schedules")
+                gains_memo[key] = row
+        CP[i] = gains_memo[key]
+        HOVER[i, 0] = ctrl.m * ctrl.g
         key = id(mb.references)
         if key not in refs_memo:
-            r0, rt, rv, rn = mb.references.arrays()
-            core.eval_refs(n_ctrl, h, r0, rt, rv, rn, refs_buf)
-            refs_memo[key] = (r0, rt, rv, rn) + _metric_starts(refs_buf, n_sub, "x" in loops)
-        r0, rt, rv, rn, K0M[i], REFM[i] = refs_memo[key]
-        REF0[i] = r0
-        REF_T[i, :, : rt.shape[1]] = rt
-        REF_V[i, :, : rv.shape[1]] = rv
-        REF_N[i] = rn
+            r = layout.pack_references(mb.references)
+            core.eval_refs(n_ctrl, h, r.ref0, r.ref_t, r.ref_v, r.ref_n, refs_buf)
+            refs_memo[key] = (r, *_metric_starts(refs_buf, n_sub, position_loop))
+        r, K0M[i], REFM[i] = refs_memo[key]
+        REF0[i] = r.ref0
+        REF_T[i, :, : r.ref_t.shape[1]] = r.ref_t
+        REF_V[i, :, : r.ref_v.shape[1]] = r.ref_v
+        REF_N[i] = r.ref_n
         key = id(mb.disturbances)
         if key not in dist_memo:
-            dist_memo[key] = mb.disturbances.arrays()
-        env, gust, SENSOR[i], SEEDS[i] = dist_memo[key]
-        ENV[i] = env
-        ENV[i, core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
-        GUST[i, : gust.shape[0]] = gust
-    bounds = config.limits_array()
-    RECS = np.zeros((n, n_samples, core.N_COLS)) if full else np.zeros((1, 1, core.N_COLS))
-    SUMMARY = np.zeros((n, core.N_SUMMARY))
-    core.run_batch(X0, P, dt, n_sub, n_ctrl, INTEGRATORS.index(config.integrator),
-                   MODELS.index(config.model), ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP,
-                   active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, full,
-                   SUMMARY, record_every, lanes)
+            dist_memo[key] = layout.pack_environment(mb.disturbances, config.rotor_gyroscopic)
+        ENV[i], steps, SENSOR[i], SEEDS[i] = dist_memo[key]
+        STEPS[i, : steps.shape[0]] = steps
+    bounds = layout.pack_limits(config)
+    RECS = (np.zeros((n, n_samples, layout.N_COLS)) if full
+            else np.zeros((1, 1, layout.N_COLS)))
+    SUMMARY = np.zeros((n, layout.N_SUMMARY))
+    core.run_batch(layout.Plant(X0, P, ACT, MM, MMinv, W0),
+                   layout.References(REF0, REF_T, REF_V, REF_N, np.zeros((1, 0, layout.N_REF))),
+                   layout.Control(CP, HOVER), layout.Environment(ENV, STEPS, SENSOR, SEEDS),
+                   layout.Outputs(K0M, REFM, RECS, SUMMARY), dt, n_sub, n_ctrl,
+                   INTEGRATORS.index(config.integrator), MODELS.index(config.model), bounds, full,
+                   record_every, lanes)
     metrics = {}
     for c, loop in enumerate(LOOP_NAMES):
-        base = core.S_MET + c * core.N_MET
+        base = layout.S_MET + c * layout.N_MET
         metrics[loop] = {name: SUMMARY[:, base + j].copy() for j, name in enumerate(METRIC_NAMES)}
     return BatchResult(
-        status=SUMMARY[:, core.S_STATUS].astype(np.int64),
-        t_end=SUMMARY[:, core.S_TEND].copy(),
-        saturation_fraction=SUMMARY[:, core.S_SAT].copy(),
-        peak_commands=SUMMARY[:, core.S_PEAK:core.S_PEAK + 4].copy(),
-        final_state=SUMMARY[:, core.S_XF:core.S_XF + 12].copy(),
+        status=SUMMARY[:, layout.S_STATUS].astype(np.int64),
+        t_end=SUMMARY[:, layout.S_TEND].copy(),
+        saturation_fraction=SUMMARY[:, layout.S_SAT].copy(),
+        peak_commands=SUMMARY[:, layout.S_PEAK:layout.S_PEAK + 4].copy(),
+        final_state=SUMMARY[:, layout.S_XF:layout.S_XF + 12].copy(),
         metrics=metrics, config=config, frame=frame, records=RECS if full else None,
         members=members, record_every=record_every,
     )

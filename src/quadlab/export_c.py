@@ -2,9 +2,8 @@ r"""The PID cascade as C99 code for a flight controller (thesis section 6.1, fut
 
 :func:`export_c` writes ``quadlab_controller.h`` and ``quadlab_controller.c`` for a
 scenario's controller exactly as quadlab simulates it: the same parameters (packed by
-:meth:`quadlab.controllers.cascade.CascadeGains.param_arrays`, read through the PID layout's
-named offsets), the same operations in the same order as
-:func:`quadlab.controllers.pid.pid_step` and
+:func:`quadlab._engine.layout.pack_cascade`, read through the layout's named offsets), the
+same operations in the same order as :func:`quadlab.controllers.pid.pid_step` and
 :func:`quadlab.controllers.cascade.cascade_step` (discretisation, derivative filter,
 set-point weights, anti-windup, output limits, the position loop with its heading rotation
 and tilt limit, the hover feed-forward and tilt compensation), and the mixer with the rotor
@@ -48,22 +47,30 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import __version__
-from .controllers.cascade import LOOPS, CascadeGains
-from .controllers.pid import (
-    K_AW,
-    K_B,
-    K_C,
-    K_CD,
-    K_CI,
-    K_D,
-    K_H,
-    K_I,
-    K_KB,
-    K_N,
-    K_P,
-    K_UMAX,
-    K_UMIN,
+from ._engine.layout import (
+    CAS_ACTIVE,
+    CAS_G,
+    CAS_M,
+    CAS_PID,
+    CAS_TILT_COMP,
+    CAS_TILT_MAX,
+    N_PID,
+    PID_AW,
+    PID_B,
+    PID_C,
+    PID_CD,
+    PID_CI,
+    PID_H,
+    PID_KB,
+    PID_KD,
+    PID_KI,
+    PID_KP,
+    PID_N,
+    PID_UMAX,
+    PID_UMIN,
+    pack_cascade,
 )
+from .controllers.cascade import LOOPS, CascadeGains
 from .errors import InputError
 from .frames import frame_signs
 from .mixer import mixing_matrix
@@ -73,9 +80,9 @@ __all__ = ["export_c", "CController", "ExportError", "C_FLAGS", "compile_shared"
 
 #: Flags the generated code compiles with, warnings as errors (the tests use them).
 C_FLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror")
-_FIELDS = (("kp", K_P), ("ki", K_I), ("kd", K_D), ("n", K_N), ("b", K_B), ("c", K_C),
-           ("umin", K_UMIN), ("umax", K_UMAX), ("kb", K_KB), ("ci", K_CI), ("cd", K_CD),
-           ("aw", K_AW), ("h", K_H))
+_FIELDS = (("kp", PID_KP), ("ki", PID_KI), ("kd", PID_KD), ("n", PID_N), ("b", PID_B),
+           ("c", PID_C), ("umin", PID_UMIN), ("umax", PID_UMAX), ("kb", PID_KB),
+           ("ci", PID_CI), ("cd", PID_CD), ("aw", PID_AW), ("h", PID_H))
 
 
 class ExportError(InputError):
@@ -100,9 +107,9 @@ def controller_digest(scenario: Any) -> str:
     scenario).
     """
     v = scenario.vehicle
-    cp, active, opts = scenario.controller.param_arrays(v.m, v.g)
+    packed = pack_cascade(scenario.controller, v.m, v.g, scenario.frame)
     h = hashlib.sha256()
-    for a in (cp, active.astype(float), opts, mixing_matrix(v, scenario.frame),
+    for a in (packed, mixing_matrix(v, scenario.frame),
               np.array([v.w_min, v.w_max])):
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     h.update(scenario.frame.encode())
@@ -160,17 +167,17 @@ void quadlab_mixer(const quadlab_real u[4], quadlab_real w[4]);
 
 def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> str:
     vehicle = scenario.vehicle
-    cp, active, opts = gains.param_arrays(vehicle.m, vehicle.g)
+    packed = pack_cascade(gains, vehicle.m, vehicle.g, scenario.frame)
     sigma, _ = frame_signs(scenario.frame)
     minv = np.linalg.inv(mixing_matrix(vehicle, scenario.frame))
     f = "f" if single else ""
     L = lambda v: _lit(v, single)  # noqa: E731
     params = []
     for i, name in enumerate(LOOPS):
-        vals = ", ".join(L(cp[i, k]) for _, k in _FIELDS)
+        vals = ", ".join(L(packed[CAS_PID + i * N_PID + k]) for _, k in _FIELDS)
         params.append(f"    {{{vals}}}, /* {name} */")
     minv_rows = ",\n".join("    {" + ", ".join(L(v) for v in row) + "}" for row in minv)
-    on = {name: bool(active[i]) for i, name in enumerate(LOOPS)}
+    on = {name: packed[CAS_ACTIVE + i] == 1.0 for i, name in enumerate(LOOPS)}
     body = []
     body.append(f"    quadlab_real phi_d = ref[3], theta_d = ref[4], uz = {L(0.0)}, u1, raw;")
     if on["x"]:
@@ -182,7 +189,7 @@ def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> s
     if on["z"]:
         body.append("    uz = ql_pid(&QL_PID[2], c->s[2], ref[2], x[4], &raw);")
     body.append("    u1 = QL_M * QL_G + uz;")
-    if opts[0] != 0.0:
+    if packed[CAS_TILT_COMP] != 0.0:
         body.append(f"""    {{
         quadlab_real tilt = QL_COS(x[6]) * QL_COS(x[8]);
         if (tilt < {L(0.5)}) {{
@@ -204,7 +211,7 @@ def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> s
     step_body = "\n".join(body)
     position_constants = (
         f"static const quadlab_real QL_SIGMA = {L(sigma)};  /* +1 ENU (z up), -1 NED */\n"
-        f"static const quadlab_real QL_TILT_MAX = {L(opts[1])};  /* rad, the position "
+        f"static const quadlab_real QL_TILT_MAX = {L(packed[CAS_TILT_MAX])};  /* rad, the position "
         "loop's set-points */") if on["x"] else "/* no position loop */"
     position_helpers = """static quadlab_real ql_clip(quadlab_real v, quadlab_real lo,
                             quadlab_real hi)
@@ -251,8 +258,8 @@ static const ql_pid_params QL_PID[6] = {{
 {chr(10).join(params)}
 }};
 
-static const quadlab_real QL_M = {L(opts[2])};        /* controller's mass, kg */
-static const quadlab_real QL_G = {L(opts[3])};        /* controller's g, m/s^2 */
+static const quadlab_real QL_M = {L(packed[CAS_M])};        /* controller's mass, kg */
+static const quadlab_real QL_G = {L(packed[CAS_G])};        /* controller's g, m/s^2 */
 {position_constants}
 static const quadlab_real QL_W2_MIN = {L(vehicle.w_min ** 2)};
 static const quadlab_real QL_W2_MAX = {L(vehicle.w_max ** 2)};

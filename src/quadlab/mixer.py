@@ -26,14 +26,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from .frames import frame_signs
 from .vehicle import Vehicle
 
-__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "rotor_command_core", "input_range",
-           "SPIN"]
+__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "input_range", "SPIN"]
 
 #: Spin direction of motors 1..4 seen from above: -1 clockwise, +1 counter-clockwise.
 #: A rotor's drag reaction on the body is opposite to its spin: its z torque in FLU is
@@ -74,45 +72,6 @@ def input_range(vehicle: Vehicle, frame: str = "ENU") -> tuple[NDArray, NDArray]
     upper = np.sum(np.where(M > 0, M * hi, M * lo), axis=1)
     lower = np.sum(np.where(M > 0, M * lo, M * hi), axis=1)
     return lower, upper
-
-
-@njit(cache=True, error_model="numpy")
-def rotor_command_at(U, MINV, ln, w2_min, w2_max, W, SAT, clip=True):
-    """:func:`rotor_command_core` for row ``ln`` of 2-D ``U``, ``W``, ``SAT`` and 3-D ``MINV``
-    (indexed in place: the compiled loop makes no views).
-    """
-    n_sat = 0
-    for k in range(4):
-        w2 = (MINV[ln, k, 0] * U[ln, 0] + MINV[ln, k, 1] * U[ln, 1] + MINV[ln, k, 2] * U[ln, 2]
-              + MINV[ln, k, 3] * U[ln, 3])
-        s = 0
-        if w2 < w2_min:
-            s = 1
-            if clip:
-                w2 = w2_min
-        elif w2 > w2_max:
-            s = 1
-            if clip:
-                w2 = w2_max
-        if w2 < 0.0:
-            w2 = 0.0
-        SAT[ln, k] = s
-        n_sat += s
-        W[ln, k] = math.sqrt(w2)
-    return n_sat
-
-
-@njit(cache=True, error_model="numpy")
-def rotor_command_core(u, Minv, w2_min, w2_max, w_out, sat, clip=True):
-    """Rotor speeds for the command ``u`` (``w^2 = Minv u``), clipped rotor by rotor.
-
-    Writes the speeds (rad/s) into ``w_out`` and 1/0 flags into ``sat`` (1 where the
-    squared speed fell outside ``[w2_min, w2_max]``); returns the number of such
-    rotors. With ``clip=False`` the speeds are the ones the command needs (only a
-    negative square is floored at 0), and ``sat`` still marks the limit violations.
-    """
-    return rotor_command_at(u.reshape((1, 4)), Minv.reshape((1, 4, 4)), 0, w2_min, w2_max,
-                            w_out.reshape((1, 4)), sat.reshape((1, 4)), clip)
 
 
 @dataclass(frozen=True)
@@ -164,8 +123,7 @@ class Mixer:
         u = np.ascontiguousarray(u, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)):
             raise ValueError(f"U must be 4 finite numbers [U1, U2, U3, U4], got {u!r}")
-        w = np.zeros(4)
-        sat = np.zeros(4, dtype=np.int64)
-        rotor_command_core(u, np.ascontiguousarray(self.inverse), self.vehicle.w_min**2,
-                           self.vehicle.w_max**2, w, sat)
-        return w, sat.astype(bool)
+        w2 = self.inverse @ u
+        lo, hi = self.vehicle.w_min**2, self.vehicle.w_max**2
+        saturated = (w2 < lo) | (w2 > hi)
+        return np.sqrt(np.maximum(np.clip(w2, lo, hi), 0.0)), saturated

@@ -27,13 +27,27 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from . import _generated as gen
+from ._engine.layout import (
+    N_PARAMS,
+    P_G,
+    P_IIXX,
+    P_IIYY,
+    P_IIZZ,
+    P_IXX,
+    P_IYY,
+    P_IZZ,
+    P_L,
+    P_M,
+    P_MINV,
+    P_SIGMA,
+)
+from ._engine.layout import pack_vehicle as vehicle_params
 from .errors import InputError
 from .frames import (
     GIMBAL_LOCK_COS,
     GIMBAL_WARN_COS,
     IX,
     euler_rates_matrix,
-    frame_signs,
     rotation_matrix,
 )
 from .vehicle import Vehicle
@@ -60,10 +74,6 @@ __all__ = [
     "N_PARAMS",
 ]
 
-# Layout of the parameter array the cores take (the last four are derived reciprocals, so
-# that the compiled loop multiplies instead of dividing).
-P_M, P_G, P_L, P_IXX, P_IYY, P_IZZ, P_SIGMA, P_MINV, P_IIXX, P_IIYY, P_IIZZ, P_JR = range(12)
-N_PARAMS = 12
 
 
 class GimbalLockError(InputError):
@@ -72,25 +82,6 @@ class GimbalLockError(InputError):
 
 class GimbalLockWarning(RuntimeWarning):
     """The pitch angle is within about a degree of +-90 degrees."""
-
-
-def vehicle_params(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
-    """Pack a vehicle and a frame into the parameter array of the numba cores."""
-    sigma, _ = frame_signs(frame)
-    p = np.empty(N_PARAMS)
-    p[P_M] = vehicle.m
-    p[P_G] = vehicle.g
-    p[P_L] = vehicle.l
-    p[P_IXX] = vehicle.Ixx
-    p[P_IYY] = vehicle.Iyy
-    p[P_IZZ] = vehicle.Izz
-    p[P_SIGMA] = sigma
-    p[P_MINV] = 1.0 / vehicle.m
-    p[P_IIXX] = 1.0 / vehicle.Ixx
-    p[P_IIYY] = 1.0 / vehicle.Iyy
-    p[P_IIZZ] = 1.0 / vehicle.Izz
-    p[P_JR] = vehicle.Jr
-    return p
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -55,7 +55,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import core
+from ._engine import layout
+from ._engine import loop as core
+from ._engine.control import pack_controller
+from ._engine.layout import C_R, C_S, C_T, C_UA, C_UC, C_W, C_X, N_COLS
+from ._engine.loop import eval_ref, integrate_step
 from .controllers.base import REFERENCE_NAMES, Controller
 from .controllers.cascade import CascadeGains
 from .controllers.commands import (
@@ -65,10 +69,8 @@ from .controllers.commands import (
     ThrustRates,
     rate_loop_step,
 )
-from .core import C_R, C_S, C_T, C_UA, C_UC, C_W, C_X, N_COLS, eval_ref, eval_refs, integrate_step
 from .frames import INPUT_NAMES, STATE_NAMES, check_frame, euler_rates_matrix, frame_signs
-from .mixer import input_range, mixing_matrix
-from .model import vehicle_params
+from .mixer import input_range
 from .vehicle import Vehicle
 
 __all__ = [
@@ -93,7 +95,7 @@ ACTUATORS = ("ideal", "rotors")
 #: Right-hand sides of the simulator, in the order of the compiled flag.
 MODELS = ("euler-lagrange", "newton-euler", "quaternion")
 
-_OK, _CTRL = core.OK, core.CTRL
+_OK, _CTRL = layout.OK, layout.CTRL
 
 
 class SimStatus(enum.Enum):
@@ -109,17 +111,17 @@ class SimStatus(enum.Enum):
 #: Status code of the compiled core -> (status, cause). The one table behind single runs,
 #: batch members and studies.
 OUTCOMES: dict[int, tuple[SimStatus, str]] = {
-    core.OK: (SimStatus.COMPLETED, ""),
-    core.NAN: (SimStatus.DIVERGED, "the state became NaN or infinite"),
-    core.DIVERGED: (SimStatus.DIVERGED, "a speed or an Euler rate exceeded its limit"),
-    core.OUT: (SimStatus.OUT_OF_BOUNDS, "the position left the bounds"),
-    core.GIMBAL: (SimStatus.DIVERGED,
+    layout.OK: (SimStatus.COMPLETED, ""),
+    layout.NAN: (SimStatus.DIVERGED, "the state became NaN or infinite"),
+    layout.DIVERGED: (SimStatus.DIVERGED, "a speed or an Euler rate exceeded its limit"),
+    layout.OUT: (SimStatus.OUT_OF_BOUNDS, "the position left the bounds"),
+    layout.GIMBAL: (SimStatus.DIVERGED,
                   "the pitch reached +-90 deg, where the Euler-angle plant is singular"),
-    core.CTRL: (SimStatus.DIVERGED, "the controller returned a non-finite command"),
-    core.CRASH: (SimStatus.CRASHED, "hit the ground too fast"),
-    core.TILT: (SimStatus.LOST_CONTROL, "tilted beyond the limit for too long"),
-    core.SPIN: (SimStatus.LOST_CONTROL, "the body rate exceeded its limit"),
-    core.FAR: (SimStatus.OUT_OF_BOUNDS, "too far from the reference position"),
+    layout.CTRL: (SimStatus.DIVERGED, "the controller returned a non-finite command"),
+    layout.CRASH: (SimStatus.CRASHED, "hit the ground too fast"),
+    layout.TILT: (SimStatus.LOST_CONTROL, "tilted beyond the limit for too long"),
+    layout.SPIN: (SimStatus.LOST_CONTROL, "the body rate exceeded its limit"),
+    layout.FAR: (SimStatus.OUT_OF_BOUNDS, "too far from the reference position"),
 }
 
 
@@ -149,17 +151,17 @@ def outcome_message(code: int, t_stop: float, x: NDArray, config: SimConfig) -> 
     if code == _OK:
         return f"completed {config.duration:g} s"
     status, cause = OUTCOMES[code]
-    if code == core.CRASH:
+    if code == layout.CRASH:
         cause = (f"hit the ground at {math.sqrt(x[1]**2 + x[3]**2 + x[5]**2):.3g} m/s "
                  f"(crash_speed {config.crash_speed:g} m/s)")
-    elif code == core.TILT:
+    elif code == layout.TILT:
         cause = (f"tilted {_tilt_deg(x):.0f} deg, beyond max_tilt "
                  f"{math.degrees(config.max_tilt):g} deg for more than tilt_dwell "
                  f"{config.tilt_dwell:g} s")
-    elif code == core.SPIN:
+    elif code == layout.SPIN:
         cause = (f"body rate {_body_rate(x):.3g} rad/s beyond max_body_rate "
                  f"{config.max_body_rate:g} rad/s")
-    elif code == core.FAR:
+    elif code == layout.FAR:
         cause = f"more than max_distance {config.max_distance:g} m from the reference position"
     msg = f"{status.value} at t = {t_stop:.4g} s: {cause}"
     if status is SimStatus.DIVERGED:
@@ -203,24 +205,11 @@ class ReferenceSchedule:
             clean[name] = pairs
         object.__setattr__(self, "steps", clean)
 
-    def arrays(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """``(ref0, ref_t, ref_v, ref_n)`` for the compiled loop."""
-        kmax = max([len(s) for s in self.steps.values()] + [1])
-        ref_t = np.zeros((6, kmax))
-        ref_v = np.zeros((6, kmax))
-        ref_n = np.zeros(6, dtype=np.int64)
-        for name, pairs in self.steps.items():
-            c = REFERENCE_NAMES.index(name)
-            ref_n[c] = len(pairs)
-            for j, (t, v) in enumerate(pairs):
-                ref_t[c, j] = t
-                ref_v[c, j] = v
-        return np.array(self.initial, dtype=float), ref_t, ref_v, ref_n
-
     def at(self, t: float) -> NDArray[np.float64]:
         """The reference vector at time ``t``."""
         out = np.zeros(6)
-        eval_ref(float(t), *self.arrays(), out)
+        r = layout.pack_references(self)
+        eval_ref(float(t), r.ref0, r.ref_t, r.ref_v, r.ref_n, out)
         return out
 
 
@@ -317,26 +306,6 @@ class Disturbances:
     def active(self) -> bool:
         """True if anything is switched on."""
         return self != Disturbances(seed=self.seed)
-
-    def arrays(self) -> tuple[NDArray, NDArray, NDArray, int]:
-        """``(env, gust, sensor, seed)`` for the compiled loop."""
-        env = np.zeros(core.N_ENV)
-        env[core.E_TURB_STD] = self.turbulence_std
-        env[core.E_TURB_TAU] = self.turbulence_tau
-        env[core.E_PAY_T] = self.payload_time
-        env[core.E_PAY_DM] = self.payload_mass
-        env[core.E_DELAY] = self.control_delay
-        sensor = np.array([self.sensor_noise_std, self.sensor_bias], dtype=float)
-        env[core.E_SENSOR] = 1.0 if np.any(sensor != 0) else 0.0
-        env[core.E_WX], env[core.E_WY], env[core.E_WZ] = self.wind_velocity
-        env[core.E_CLIN] = self.drag_linear
-        env[core.E_CQUAD] = self.drag_quadratic
-        env[core.E_GUST_T0] = self.gust_time
-        env[core.E_GUST_T] = self.gust_duration
-        env[core.E_GUST_X], env[core.E_GUST_Y], env[core.E_GUST_Z] = self.gust_velocity
-        gust = (np.array(self.force_steps, dtype=float) if self.force_steps
-                else np.array([[np.inf, 0.0, 0.0, 0.0]]))
-        return env, gust, sensor, int(self.seed)
 
 
 @dataclass(frozen=True)
@@ -466,21 +435,6 @@ class SimConfig:
     def dt(self) -> float:
         """Physics step, s."""
         return 1.0 / self.physics_hz
-
-    def limits_array(self) -> NDArray[np.float64]:
-        """The limits and the ground for the compiled loop (``quadlab.core.B_*``)."""
-        b = np.zeros(core.N_BOUNDS)
-        b[core.B_POS], b[core.B_SPEED], b[core.B_RATE] = (self.max_position, self.max_speed,
-                                                          self.max_rate)
-        b[core.B_COS_TILT] = math.cos(self.max_tilt)
-        b[core.B_TILT] = self.max_tilt
-        b[core.B_DWELL] = self.tilt_dwell
-        b[core.B_BODY_RATE] = self.max_body_rate
-        b[core.B_DIST] = self.max_distance
-        b[core.B_GROUND] = 0.0 if self.ground_height is None else 1.0
-        b[core.B_GROUND_H] = 0.0 if self.ground_height is None else self.ground_height
-        b[core.B_CRASH] = self.crash_speed
-        return b
 
 
 @dataclass
@@ -613,25 +567,6 @@ class SimResult:
         return pd.DataFrame(data, columns=names)
 
 
-def plant_arrays(vehicle: Vehicle, frame: str, config: SimConfig
-                 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
-    """The plant's arrays for the compiled loop: ``(p, M, Minv, act, w0)``.
-
-    ``p`` the model parameters, ``M`` the mixer (``U = M w^2``) and its inverse,
-    ``act = [rotors on, w_min^2, w_max^2, motor tau]`` and ``w0`` the hover rotor speeds.
-    """
-    p = vehicle_params(vehicle, frame)
-    M = mixing_matrix(vehicle, frame)
-    Minv = np.linalg.inv(M)
-    tau = vehicle.motor_tau if config.motor_tau is None else config.motor_tau
-    if config.actuators != "rotors":
-        tau = 0.0
-    act = np.array([1.0 if config.actuators == "rotors" else 0.0, vehicle.w_min**2,
-                    vehicle.w_max**2 if math.isfinite(vehicle.w_max) else np.inf, tau])
-    w0 = np.sqrt(np.clip(Minv @ np.array([vehicle.m * vehicle.g, 0, 0, 0]), 0, None))
-    return p, M, Minv, act, w0
-
-
 def initial_state(x0: Any) -> NDArray[np.float64]:
     """A checked copy of an initial state (zeros for None)."""
     x0 = np.zeros(12) if x0 is None else np.asarray(x0, dtype=float).copy()
@@ -643,8 +578,8 @@ def initial_state(x0: Any) -> NDArray[np.float64]:
 def _prepare(vehicle: Vehicle, frame: str, config: SimConfig, x0: Any):
     frame = check_frame(frame)
     x0 = initial_state(x0)
-    p, M, Minv, act, w0 = plant_arrays(vehicle, frame, config)
-    bounds = config.limits_array()
+    plant = layout.pack_plant(vehicle, frame, config, x0)
+    bounds = layout.pack_limits(config)
     if config.ground_height is not None:
         sigma, _ = frame_signs(frame)
         if sigma * x0[4] < config.ground_height - 1e-9:
@@ -654,7 +589,7 @@ def _prepare(vehicle: Vehicle, frame: str, config: SimConfig, x0: Any):
     rec = np.zeros((n, N_COLS))
     method = INTEGRATORS.index(config.integrator)
     model = MODELS.index(config.model)
-    return frame, p, x0, M, Minv, act, w0, bounds, rec, method, model
+    return frame, plant, x0, bounds, rec, method, model
 
 
 def _finish(status: int, k: int, rec, vehicle, frame, config, name, extra_msg="", xf=None):
@@ -719,38 +654,51 @@ def simulate_loop(
     """
     config = config or SimConfig()
     dist = disturbances or Disturbances()
-    frame, p, x0, M, Minv, act, w0, bounds, rec, method, model = _prepare(
-        vehicle, frame, config, x0
-    )
+    frame, plant, x0, bounds, rec, method, model = _prepare(vehicle, frame, config, x0)
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
-    ref0, ref_t, ref_v, ref_n = references.arrays()
-    dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
+    model_v = controller_vehicle or vehicle
     if isinstance(controller, CascadeGains):
         if abs(controller.h - 1.0 / config.control_hz) > 1e-12:
             raise ValueError(
                 f"the PID sample time h = {controller.h:g} s differs from the control period "
                 f"1/control_hz = {1 / config.control_hz:g} s"
             )
-        model_v = controller_vehicle or vehicle
-        cp, active, opts = controller.param_arrays(model_v.m, model_v.g)
-        env, gust, sensor, seed = dist.arrays()
-        env[core.E_GYRO] = 1.0 if config.rotor_gyroscopic else 0.0
-        status, k, xf = core.run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv,
-                                        w0, ref0, ref_t, ref_v, ref_n, cp, active, opts, bounds,
-                                        env, gust, sensor, seed, rec)
-        result = _finish(status, k, rec, vehicle, frame, config, name, xf=xf)
-        result.position_loop = "x" in controller.loops
-        return result
-    if not isinstance(controller, Controller):
+        params = layout.pack_cascade(controller, model_v.m, model_v.g, frame)
+        position_loop = "x" in controller.loops
+    elif isinstance(controller, Controller):
+        params = pack_controller(controller)
+        h_design = getattr(controller, "h", None) if params is not None else None
+        if h_design is not None and abs(h_design - 1.0 / config.control_hz) > 1e-12:
+            raise ValueError(
+                f"{type(controller).__name__} was designed for the period h = {h_design:g} s, "
+                f"which differs from the control period 1/control_hz = "
+                f"{1 / config.control_hz:g} s: design it with h = 1/control_hz"
+            )
+        if params is None:  # a user's controller (or MPC): called from Python
+            return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
+                                    rec, method, model, references, dist,
+                                    model_v.m * model_v.g, model_v)
+        position_loop = False
+    else:
         raise TypeError(
             "controller must be CascadeGains or an object with reset() and "
             f"step(t, x, reference); got {type(controller).__name__}"
         )
-    model_v = controller_vehicle or vehicle
-    return _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, act, w0,
-                            bounds, rec, method, model, ref0, ref_t, ref_v, ref_n, dist,
-                            model_v.m * model_v.g, model_v)
+    dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
+    table = None
+    trajectory = getattr(controller, "trajectory", None)
+    if trajectory is not None:  # the set-points and feed-forward of a trajectory
+        table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)
+    refs = layout.pack_references(references, table)
+    env, steps, sensor, seed = layout.pack_environment(dist, config.rotor_gyroscopic)
+    ctrl = layout.Control(params, np.array([model_v.m * model_v.g, 0.0, 0.0, 0.0]))
+    envs = layout.Environment(env, steps, sensor, seed)
+    status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
+                                    model, bounds)
+    result = _finish(status, k, rec, vehicle, frame, config, name, xf=xf)
+    result.position_loop = position_loop
+    return result
 
 
 def _takes_omega(controller: Any) -> bool:
@@ -801,72 +749,47 @@ class _RateLoop:
         self.state = RateLoopState()
 
 
-def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, act, w0, bounds,
-                     rec, method, model, ref0, ref_t, ref_v, ref_n, dist, hover_thrust,
-                     model_vehicle):
+def _simulate_python(controller, vehicle, frame, config, name, plant, bounds, rec, method,
+                     model, references, dist, hover_thrust, model_vehicle):
+    """A Python controller's run: the engine's environment stage and physics between its
+    control instants, in a one-lane group carried from interval to interval (the same
+    operations and the same random numbers as the compiled loop).
+    """
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
+    h = n_sub * dt
     controller.reset()
-    x = x0.copy()
-    w_state, w_cmd = w0.copy(), w0.copy()
+    p, M, Minv, act = plant.p, plant.mixer, plant.mixer_inv, plant.act
+    w_state, w_cmd = plant.w0.copy(), plant.w0.copy()
     sat = np.zeros(4, dtype=np.int64)
-    u_app = np.zeros(4)
     ref6 = np.zeros(6)
     u_cmd = np.zeros(4)
-    refs = np.empty((n_ctrl, 6))
-    eval_refs(n_ctrl, n_sub * dt, ref0, ref_t, ref_v, ref_n, refs)
-    env, gust, _, _ = dist.arrays()
-    fext = np.zeros(core.N_EXT)
-    fext[core.X_CLIN] = dist.drag_linear
-    fext[core.X_CQUAD] = dist.drag_quadratic
-    p = p.copy()
-    if not config.rotor_gyroscopic:
-        p[11] = 0.0
-    m_nominal = p[0]
+    refs = layout.pack_references(references)
+    one = [np.ascontiguousarray(a)[None] for a in (refs.ref0, refs.ref_t, refs.ref_v, refs.ref_n)]
+    env, steps, sensor, seed = layout.pack_environment(dist, config.rotor_gyroscopic)
+    ENV, STEPS, SENSOR, P = env[None], steps[None], sensor[None], p[None]
+    S = np.zeros(layout.N_ROWS * core.NL)
+    rng = np.zeros(1, dtype=np.uint64)
+    turb = np.zeros((1, 5))
+    core.python_start(S, plant.x0, p, ENV, h, seed, rng, turb)
+    x = plant.x0.copy()
+    xm, om, fsteps = np.zeros(12), np.zeros(3), np.zeros(3)
+    ref = np.zeros(layout.N_REF)
     isfinite = math.isfinite
     has_att = hasattr(controller, "attitude_reference")
-    # the quaternion plant's state, carried between control intervals
-    qs = np.zeros(core.N_Q)
-    if model == 2:
-        qs[:] = core.quaternion_state(x0)
     wants_omega = model == 2 and _takes_omega(controller)
-    omega_noise, omega_bias = (np.asarray(dist.sensor_noise_std)[[7, 9, 11]],
-                               np.asarray(dist.sensor_bias)[[7, 9, 11]])
-    # the environment, as in the compiled loop (numpy's generator here, seeded the same way)
-    rng = np.random.default_rng(dist.seed)
-    noise = np.asarray(dist.sensor_noise_std)
-    bias = np.asarray(dist.sensor_bias)
-    sensing = bool(np.any(noise) or np.any(bias))
-    h = n_sub * dt
-    a_turb = math.exp(-h / dist.turbulence_tau)
-    b_turb = dist.turbulence_std * math.sqrt(1.0 - a_turb * a_turb)
-    fturb = np.zeros(3)
-    fsteps = np.zeros(3)
     delayed = [(_LEVEL_U, np.array([hover_thrust, 0.0, 0.0, 0.0]))] * dist.control_delay
     rate_loop = None  # the onboard rate loop, made at the first thrust + rates command
     tilted = np.zeros(1)
     for i in range(n_ctrl):
-        t = i * n_sub * dt
-        ref = refs[i]
-        core.force_at(t, gust, fsteps)
-        if dist.turbulence_std:
-            fturb = a_turb * fturb + b_turb * rng.standard_normal(3)
-        fext[:3] = fsteps + fturb
-        gust_f = 0.0
-        if dist.gust_duration > 0 and dist.gust_time <= t <= dist.gust_time + dist.gust_duration:
-            gust_f = 0.5 * (1 - math.cos(2 * math.pi * (t - dist.gust_time) / dist.gust_duration))
-        fext[3:6] = np.asarray(dist.wind_velocity) + gust_f * np.asarray(dist.gust_velocity)
-        if dist.payload_mass and t + 1e-9 >= dist.payload_time:
-            p[0] = m_nominal + dist.payload_mass
-            p[7] = 1.0 / p[0]
-        measured = x + bias + noise * rng.standard_normal(12) if sensing else x.copy()
+        t = i * h
+        core.eval_ref_at(t, *one, 0, ref)
+        core.env_stage(S, 0, t, P, ENV, STEPS, SENSOR, rng, turb, model, wants_omega, fsteps,
+                       xm, om)
         try:
             if wants_omega:  # body rates, with the noise and bias of the rate channels
-                omega = qs[10:13] + omega_bias
-                if sensing:
-                    omega = omega + omega_noise * rng.standard_normal(3)
-                raw = controller.step(t, measured, ref.copy(), omega=omega)
+                raw = controller.step(t, xm.copy(), ref[:6].copy(), omega=om.copy())
             else:
-                raw = controller.step(t, measured, ref.copy())
+                raw = controller.step(t, xm.copy(), ref[:6].copy())
         except Exception as exc:  # a user's controller failing is reported, not hidden
             raise RuntimeError(
                 f"controller {type(controller).__name__}.step failed at t = {t:g} s: {exc}"
@@ -880,8 +803,8 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             out = _as_inputs(raw, controller, t)
         if out.shape != (4,) or not isfinite(out[0] + out[1] + out[2] + out[3]):
             k = i * n_sub
-            core.record_final(rec, k, dt, x, u_app, u_cmd,
-                              w_state if act[0] == 1.0 else w_cmd, sat, ref6)
+            core.record_final(rec, k, dt, S, u_cmd, w_state if act[layout.A_ROTORS] == 1.0
+                              else w_cmd, sat, ref6)
             what = _LEVEL_RULES[kind]
             shown = raw if kind != _LEVEL_U else out
             return _finish(_CTRL, k, rec, vehicle, frame, config, name,
@@ -889,7 +812,7 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
                            f"must return {what}")
         if kind == _LEVEL_ROTORS:  # the one mixer; the rotor layer clips them as any command
             kind, out = _LEVEL_U, M @ (out * out)
-        ref6[:] = ref
+        ref6[:] = ref[:6]
         if has_att:
             att = controller.attitude_reference
             if len(att) == 2:
@@ -898,9 +821,9 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
             delayed.append((kind, out))
             kind, out = delayed.pop(0)
         if kind == _LEVEL_U:
-            status, k = core.python_interval(x, out, p, dt, n_sub, method, model, act, M, Minv,
+            status, k = core.python_interval(S, out, dt, n_sub, method, model, act, M, Minv,
                                              w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds,
-                                             u_app, u_cmd, fext, tilted, qs)
+                                             u_cmd, tilted, x)
             if status != _OK:
                 return _finish(status, k, rec, vehicle, frame, config, name, xf=x)
             continue
@@ -911,20 +834,19 @@ def _simulate_python(controller, vehicle, frame, config, name, p, x0, M, Minv, a
         u_rl[0] = out[0]
         for j in range(0, n_sub, rate_loop.n_phys):
             if model == 2:
-                w_body = qs[10:13]
+                w_body = np.array([S[(layout.R_Q + layout.Q_RATES + c) * core.NL]
+                                   for c in range(3)])
             else:
                 w_body = euler_rates_matrix(x[6], x[8]) @ x[[7, 9, 11]]
             tau, rate_loop.state = rate_loop_step(rate_loop.gains, rate_loop.state, out[1:],
                                                   w_body, rate_loop.J, rate_loop.h)
             u_rl[1], u_rl[2], u_rl[3] = tau[0] / rate_loop.arm, tau[1] / rate_loop.arm, tau[2]
-            status, k = core.python_interval(x, u_rl, p, dt, rate_loop.n_phys, method, model,
-                                             act, M, Minv, w_cmd, w_state, ref6, sat,
-                                             i * n_sub + j, rec, bounds, u_app, u_cmd, fext,
-                                             tilted, qs)
+            status, k = core.python_interval(S, u_rl, dt, rate_loop.n_phys, method, model, act,
+                                             M, Minv, w_cmd, w_state, ref6, sat, i * n_sub + j,
+                                             rec, bounds, u_cmd, tilted, x)
             if status != _OK:
                 return _finish(status, k, rec, vehicle, frame, config, name, xf=x)
     kf = n_ctrl * n_sub
-    core.record_final(rec, kf, dt, x, u_app, u_cmd, w_state if act[0] == 1.0 else w_cmd, sat,
-                      ref6)
+    core.record_final(rec, kf, dt, S, u_cmd, w_state if act[layout.A_ROTORS] == 1.0 else w_cmd,
+                      sat, ref6)
     return _finish(_OK, kf, rec, vehicle, frame, config, name)
-

@@ -424,6 +424,7 @@ def closed_loop_nlsys(scenario: Any) -> Any:
     import control
 
     from .controllers.cascade import LOOPS, CascadeGains, cascade_step
+    from .controllers.pid import PIDState
 
     if scenario.controller_type != "pid" or not isinstance(scenario.controller, CascadeGains):
         raise ValueError("closed_loop_nlsys connects the PID cascade only; scenario "
@@ -433,17 +434,16 @@ def closed_loop_nlsys(scenario: Any) -> Any:
     h = 1.0 / scenario.config.control_hz
     vehicle, frame = scenario.vehicle, scenario.frame
     plant = plant_nlsys(vehicle, frame, dt=h, n_sub=scenario.config.n_sub, name="plant")
-    cp, active, opts = scenario.controller.param_arrays(vehicle.m, vehicle.g)
-    sigma, _ = frame_signs(frame)
+    gains = scenario.controller
     n_c = len(LOOPS) * 3
     ref_names = [f"{n}_ref" for n in ("x", "y", "z", "phi", "theta", "psi")]
 
     def step(x: NDArray, ref: NDArray, cstate: NDArray) -> tuple[NDArray, NDArray]:
-        s = np.array(cstate, dtype=float).reshape(len(LOOPS), 3)
-        u = np.zeros(4)
-        cascade_step(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(ref, dtype=float),
-                     cp, active, opts, s, vehicle.m, vehicle.g, sigma, u, np.zeros(2))
-        return u, s.ravel()
+        c = np.asarray(cstate, dtype=float).reshape(len(LOOPS), 3)
+        state = tuple(PIDState(*row) for row in c)
+        u, _, new = cascade_step(gains, state, np.asarray(x, dtype=float),
+                                 np.asarray(ref, dtype=float), vehicle.m, vehicle.g, frame)
+        return u, np.array(new, dtype=float).ravel()
 
     def c_upd(t: float, c: NDArray, inp: NDArray, params: Any) -> NDArray:
         return step(inp[:12], inp[12:], c)[1]

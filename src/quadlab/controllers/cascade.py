@@ -30,20 +30,18 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
-from .pid import N_PID_PARAMS, PIDGains, pid_params_array, pid_step_at
+from .pid import PIDGains, PIDState, pid_step
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
-           "tilt_setpoints",
+           "cascade_rest", "CascadeState", "tilt_setpoints",
            "THESIS_TABLE_5_1", "Z_SIGN_NOTE"]
 
 #: Loop names, in the order of the compiled parameter arrays.
 LOOPS = ("x", "y", "z", "roll", "pitch", "yaw")
-_IDX = {name: i for i, name in enumerate(LOOPS)}
 
 #: Table 5.1 as printed: (kp, ki, kd).
 THESIS_TABLE_5_1 = {
@@ -124,20 +122,6 @@ class CascadeGains:
         """A validated copy with some fields changed."""
         return replace(self, **changes)
 
-    def param_arrays(self, m: float, g: float) -> tuple[NDArray[np.float64], NDArray[np.int64],
-                                                        NDArray]:
-        """Arrays for the compiled step: PID params (6 x 13), active flags, options.
-
-        ``m`` and ``g`` are the controller's model of the vehicle (hover feed-forward
-        ``m g`` and the position loop's ``g``), which may differ from the plant's.
-        """
-        cp = np.zeros((len(LOOPS), N_PID_PARAMS))
-        for i, name in enumerate(LOOPS):
-            cp[i] = pid_params_array(self.loop(name))
-        active = np.array([1 if name in self.loops else 0 for name in LOOPS], dtype=np.int64)
-        opts = np.array([1.0 if self.tilt_compensation else 0.0, self.tilt_max, m, g])
-        return cp, active, opts
-
 
 def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> CascadeGains:
     """Table 5.1 with the z signs corrected for ``frame``, on the default PID.
@@ -156,113 +140,95 @@ def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> 
     return CascadeGains(x=pos, y=pos, **loops)
 
 
-@njit(cache=True, error_model="numpy")
-def tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
-    """Roll and pitch set-points for desired world accelerations ``(ax, ay)``.
-
-    The hover linearisation at heading ``psi`` inverted:
+def tilt_setpoints(ax: float, ay: float, psi: float, sigma: float, g: float,
+                   tilt_max: float) -> tuple[float, float]:
+    """Roll and pitch set-points ``(phi_d, theta_d)`` for desired world accelerations
+    ``(ax, ay)``: the hover linearisation at heading ``psi`` inverted,
     ``theta_d = sigma (cos psi ax + sin psi ay) / g``,
     ``phi_d = sigma (sin psi ax - cos psi ay) / g``, each clipped to ``+-tilt_max``.
     """
-    c = math.cos(psi)
-    s = math.sin(psi)
+    c, s = math.cos(psi), math.sin(psi)
     theta_d = min(max(sigma * (c * ax + s * ay) / g, -tilt_max), tilt_max)
     phi_d = min(max(sigma * (s * ax - c * ay) / g, -tilt_max), tilt_max)
     return phi_d, theta_d
 
 
-@njit(cache=True, error_model="numpy")
-def cascade_step_at(x, ref, CP, CS, ln, active, OPTS, m, g, sigma, u_out, att_ref):
-    """:func:`cascade_step` for lane ``ln`` of 3-D parameter and state arrays ``CP[ln]``,
-    ``CS[ln]`` and options ``OPTS[ln]`` (indexed in place, no views).
+#: the state of the cascade: one PIDState per loop of LOOPS
+CascadeState = tuple[PIDState, ...]
 
-    ``att_ref`` receives the roll and pitch set-points actually used (from the
-    scenario, or from the position loop). Returns the number of loops whose output
-    hit its limits.
+
+def cascade_rest() -> CascadeState:
+    """Every loop at rest."""
+    return tuple(PIDState() for _ in LOOPS)
+
+
+def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: ArrayLike,
+                 m: float, g: float, frame: str = "ENU"
+                 ) -> tuple[NDArray[np.float64], tuple[float, float], CascadeState]:
+    """One control sample of the cascade: ``(U, (phi_d, theta_d), new_state)``.
+
+    ``x`` the state (thesis order), ``ref`` ``[x, y, z, phi, theta, psi]``, ``m`` and ``g``
+    the controller's model of the vehicle; ``(phi_d, theta_d)`` are the roll and pitch
+    set-points used (the scenario's, or the position loop's). A pure function: the
+    compiled engine runs the same operations in the same order
+    (``quadlab._engine.ctrl_cascade.cascade_kernel``).
     """
-    n_lim = 0
-    phi_d = ref[3]
-    theta_d = ref[4]
-    if active[0] == 1:
-        ax, ax_raw = pid_step_at(CP, CS, ln, 0, ref[0], x[0])
-        ay, ay_raw = pid_step_at(CP, CS, ln, 1, ref[1], x[2])
-        if ax != ax_raw:
-            n_lim += 1
-        if ay != ay_raw:
-            n_lim += 1
-        phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, OPTS[ln, 1])
-    att_ref[0] = phi_d
-    att_ref[1] = theta_d
-    uz = 0.0
-    if active[2] == 1:
-        uz, raw = pid_step_at(CP, CS, ln, 2, ref[2], x[4])
-        if uz != raw:
-            n_lim += 1
+    sigma, _ = frame_signs(frame)
+    new = list(state)
+    on = set(gains.loops)
+
+    def run(name: str, r: float, y: float) -> float:
+        i = LOOPS.index(name)
+        u, _, new[i] = pid_step(gains.loop(name), state[i], r, y)
+        return u
+
+    phi_d, theta_d = float(ref[3]), float(ref[4])
+    if "x" in on:
+        ax = run("x", ref[0], x[0])
+        ay = run("y", ref[1], x[2])
+        phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, gains.tilt_max)
+    uz = run("z", ref[2], x[4]) if "z" in on else 0.0
     u1 = m * g + uz
-    if OPTS[ln, 0] != 0.0:
-        tilt = math.cos(x[6]) * math.cos(x[8])
-        if tilt < 0.5:
-            tilt = 0.5
-        u1 = u1 / tilt
-    u_out[0] = u1
-    u_out[1] = 0.0
-    u_out[2] = 0.0
-    u_out[3] = 0.0
-    if active[3] == 1:
-        u_out[1], raw = pid_step_at(CP, CS, ln, 3, phi_d, x[6])
-        if u_out[1] != raw:
-            n_lim += 1
-    if active[4] == 1:
-        u_out[2], raw = pid_step_at(CP, CS, ln, 4, theta_d, x[8])
-        if u_out[2] != raw:
-            n_lim += 1
-    if active[5] == 1:
-        u_out[3], raw = pid_step_at(CP, CS, ln, 5, ref[5], x[10])
-        if u_out[3] != raw:
-            n_lim += 1
-    return n_lim
-
-
-@njit(cache=True, error_model="numpy")
-def cascade_step(x, ref, cp, active, opts, cstate, m, g, sigma, u_out, att_ref):
-    """One control sample of the cascade: writes ``U`` into ``u_out``.
-
-    ``att_ref`` receives the roll and pitch set-points actually used (from the
-    scenario, or from the position loop). Returns the number of loops whose output
-    hit its limits.
-    """
-    return cascade_step_at(x, ref, cp.reshape((1,) + cp.shape), cstate.reshape((1,) + cstate.shape),
-                           0, active, opts.reshape((1, opts.shape[0])), m, g, sigma, u_out,
-                           att_ref)
+    if gains.tilt_compensation:
+        u1 = u1 / max(math.cos(x[6]) * math.cos(x[8]), 0.5)
+    u = np.array([u1,
+                  run("roll", phi_d, x[6]) if "roll" in on else 0.0,
+                  run("pitch", theta_d, x[8]) if "pitch" in on else 0.0,
+                  run("yaw", ref[5], x[10]) if "yaw" in on else 0.0])
+    return u, (phi_d, theta_d), tuple(new)
 
 
 class CascadePID:
     """The built-in cascaded PID as a :class:`~quadlab.controllers.base.Controller`.
 
-    The simulator runs the same :func:`cascade_step` inside its compiled loop;
-    this class exposes it to Python (and to tests that compare the two paths).
+    Its ``step`` runs the engine's compiled kernel of :func:`cascade_step` (the one the
+    simulator runs inside its loop), so that a run through the Python-controller path
+    equals the compiled run bit for bit.
     """
 
     def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU") -> None:
+        from .._engine.layout import N_Z, pack_cascade
+
         self.gains = gains
         self.vehicle = vehicle
         self.frame = check_frame(frame)
-        self._cp, self._active, self._opts = gains.param_arrays(vehicle.m, vehicle.g)
-        self._sigma, _ = frame_signs(self.frame)
-        self.state = np.zeros((len(LOOPS), 3))
+        self._P = pack_cascade(gains, vehicle.m, vehicle.g, self.frame)
+        self._Z = np.zeros(N_Z)
+        self._om = np.zeros(3)
         self.attitude_reference = np.zeros(2)
 
     def reset(self) -> None:
         """Zero every integrator, filter and previous error."""
-        self.state[:] = 0.0
+        self._Z[:] = 0.0
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
+        from .._engine.control import control_step
+        from .._engine.layout import N_REF
+
+        ref = np.zeros(N_REF)
+        ref[:6] = reference
         u = np.zeros(4)
-        cascade_step(
-            np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(reference, dtype=float),
-            self._cp,
-            self._active, self._opts, self.state, self.vehicle.m, self.vehicle.g, self._sigma,
-            u, self.attitude_reference,
-        )  # fmt: skip
+        control_step(float(t), self.gains.h, np.ascontiguousarray(x, dtype=float), self._om,
+                     ref, self._P, self._Z, u, self.attitude_reference)
         return u

@@ -42,20 +42,20 @@ held (zero-order hold) between samples by the simulator.
 Standard (ISA) form: ``Kp (e + 1/(Ti s) e + Td s e)``, so ``Ki = Kp / Ti`` and
 ``Kd = Kp Td`` (:meth:`PIDGains.to_standard`, :meth:`PIDGains.from_standard`).
 
-State: ``[s_i, s_d, e_prev]``: the integrator state, the derivative filter
-state and the previous derivative input (for the unfiltered derivative).
-:func:`pid_step` returns the command and writes the new state; it touches
-nothing else.
+State: :class:`PIDState` ``(s_i, s_d, e_prev)``: the integrator state, the derivative
+filter state and the previous derivative input (for the unfiltered derivative).
+:func:`pid_step` is a pure function: it returns the command and the new state. The compiled
+engine's kernel (``quadlab._engine.ctrl_cascade.pid_kernel``) does the same operations in
+the same order on packed rows.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
 
 __all__ = [
     "PIDGains",
@@ -63,10 +63,9 @@ __all__ = [
     "pid_step",
     "METHODS",
     "ANTI_WINDUP",
-    "pid_params_array",
+    "PIDState",
     "pid_transfer_function",
     "pid_polynomials",
-    "N_PID_PARAMS",
 ]
 
 #: Discretisation methods for the integrator and the derivative filter.
@@ -74,11 +73,8 @@ METHODS = ("forward-euler", "backward-euler", "tustin")
 #: Anti-windup schemes.
 ANTI_WINDUP = ("none", "clamping", "back-calculation")
 
-# parameter array layout for the compiled step
-(K_P, K_I, K_D, K_N, K_B, K_C, K_UMIN, K_UMAX, K_KB, K_CI, K_CD, K_AW, K_H) = range(13)
-N_PID_PARAMS = 13
+#: the weight ``c_i`` of the current sample in each discrete integrator (``I(z)`` above)
 _METHOD_C = {"forward-euler": 0.0, "backward-euler": 1.0, "tustin": 0.5}
-_AW_CODE = {"none": 0.0, "clamping": 1.0, "back-calculation": 2.0}
 
 
 @dataclass(frozen=True)
@@ -199,80 +195,43 @@ class PIDGains:
             return abs(self.ki / self.kp)
         return 1.0 / self.h
 
-    def params(self) -> np.ndarray:
-        """The parameter array of :func:`pid_step`."""
-        return pid_params_array(self)
 
-
-def pid_params_array(g: PIDGains) -> np.ndarray:
-    """Pack :class:`PIDGains` into the float array the compiled step reads."""
-    p = np.zeros(N_PID_PARAMS)
-    p[K_P], p[K_I], p[K_D] = g.kp, g.ki, g.kd
-    p[K_N] = 0.0 if g.n is None else g.n  # 0 encodes "no filter"
-    p[K_B], p[K_C] = g.b, g.c
-    p[K_UMIN], p[K_UMAX] = g.u_min, g.u_max
-    p[K_KB] = g.back_gain()
-    p[K_CI] = _METHOD_C[g.integrator]
-    p[K_CD] = _METHOD_C[g.filter_method]
-    p[K_AW] = _AW_CODE[g.anti_windup]
-    p[K_H] = g.h
-    return p
-
-
-@njit(cache=True, error_model="numpy")
-def pid_step_at(P, S, ln, c, r, y):
-    """:func:`pid_step` for loop ``c`` of lane ``ln``: parameters ``P[ln, c]``, state
-    ``S[ln, c]`` (3-D arrays indexed in place: the compiled loop makes no views, whose
-    reference counting costs more than the PID).
+class PIDState(NamedTuple):
+    """The state of one PID: integrator ``s_i``, derivative filter ``s_d`` and the previous
+    derivative input ``e_prev`` (for the unfiltered derivative); zeros at rest.
     """
-    h = P[ln, c, K_H]
+
+    s_i: float = 0.0
+    s_d: float = 0.0
+    e_prev: float = 0.0
+
+
+def pid_step(g: PIDGains, state: PIDState, r: float, y: float) -> tuple[float, float, PIDState]:
+    """One PID sample: ``(u_sat, u_unsat, new_state)`` for reference ``r`` and measurement
+    ``y`` (the compiled engine runs the same operations in the same order).
+    """
+    h = g.h
     e = r - y
-    ed = P[ln, c, K_C] * r - y
-    up = P[ln, c, K_P] * (P[ln, c, K_B] * r - y)
+    ed = g.c * r - y
+    up = g.kp * (g.b * r - y)
     # integral: output s_i + c_i Ki h e, next state s_i + Ki h e
-    ui = S[ln, c, 0] + P[ln, c, K_CI] * P[ln, c, K_I] * h * e
-    # derivative
-    n = P[ln, c, K_N]
-    if n > 0.0:
-        ud = n * (P[ln, c, K_D] * ed - S[ln, c, 1]) / (1.0 + n * h * P[ln, c, K_CD])
-        new_sd = S[ln, c, 1] + h * ud
+    ui = state.s_i + _METHOD_C[g.integrator] * g.ki * h * e
+    if g.n is not None and g.n > 0.0:
+        ud = g.n * (g.kd * ed - state.s_d) / (1.0 + g.n * h * _METHOD_C[g.filter_method])
+        s_d = state.s_d + h * ud
     else:
-        ud = P[ln, c, K_D] * (ed - S[ln, c, 2]) / h
-        new_sd = S[ln, c, 1]
+        ud = g.kd * (ed - state.e_prev) / h
+        s_d = state.s_d
     u = up + ui + ud
-    u_sat = u
-    if u_sat > P[ln, c, K_UMAX]:
-        u_sat = P[ln, c, K_UMAX]
-    elif u_sat < P[ln, c, K_UMIN]:
-        u_sat = P[ln, c, K_UMIN]
-    aw = P[ln, c, K_AW]
-    di = P[ln, c, K_I] * h * e
-    if aw == 1.0:
-        # clamping: no integration while saturated if it would push further out
+    u_sat = min(max(u, g.u_min), g.u_max)
+    di = g.ki * h * e
+    if g.anti_windup == "clamping":
+        # no integration while saturated if it would push further out
         if u_sat != u and di * (u - u_sat) > 0.0:
             di = 0.0
-    elif aw == 2.0:
-        di += h * P[ln, c, K_KB] * (u_sat - u)
-    S[ln, c, 0] = S[ln, c, 0] + di
-    S[ln, c, 1] = new_sd
-    S[ln, c, 2] = ed
-    return u_sat, u
-
-
-@njit(cache=True, error_model="numpy")
-def pid_step(p, state, r, y):
-    """One PID sample: returns ``(u_sat, u_unsat)`` and updates ``state`` in place.
-
-    Parameters
-    ----------
-    p : numpy.ndarray
-        From :func:`pid_params_array`.
-    state : numpy.ndarray, shape (3,)
-        ``[s_i, s_d, e_prev]``; zeros for a loop at rest with zero error.
-    r, y : float
-        Reference and measurement at this sample.
-    """
-    return pid_step_at(p.reshape((1, 1, p.shape[0])), state.reshape((1, 1, 3)), 0, 0, r, y)
+    elif g.anti_windup == "back-calculation":
+        di += h * g.back_gain() * (u_sat - u)
+    return u_sat, u, PIDState(state.s_i + di, s_d, ed)
 
 
 def _poly_sum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -339,14 +298,13 @@ class PID:
 
     def __init__(self, gains: PIDGains) -> None:
         self.gains = gains
-        self._p = gains.params()
-        self.state = np.zeros(3)
+        self.state = PIDState()
 
     def reset(self) -> None:
         """Back to rest: zero integrator, filter and previous error."""
-        self.state[:] = 0.0
+        self.state = PIDState()
 
     def step(self, r: float, y: float) -> float:
         """One sample with reference ``r`` and measurement ``y``; returns the command."""
-        u, _ = pid_step(self._p, self.state, float(r), float(y))
+        u, _, self.state = pid_step(self.gains, self.state, float(r), float(y))
         return float(u)

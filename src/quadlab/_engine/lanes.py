@@ -27,26 +27,53 @@ import math
 import numpy as np
 from numba import njit
 
-from .model import el_accel_sc, ne_accel_sc
+from ..model import el_accel_sc, ne_accel_sc
+from .layout import (  # noqa: F401 (the row names are part of this module's interface)
+    N_Q,
+    N_ROWS,
+    P_G,
+    P_IIXX,
+    P_IIYY,
+    P_IIZZ,
+    P_IXX,
+    P_IYY,
+    P_IZZ,
+    P_JR,
+    P_L,
+    P_M,
+    P_MINV,
+    P_SIGMA,
+    Q_POS,
+    Q_QUAT,
+    Q_RATES,
+    Q_VEL,
+    R_CTH,
+    R_F,
+    R_P,
+    R_Q,
+    R_U,
+    R_X,
+    ST_DPHI,
+    ST_DPSI,
+    ST_DTHETA,
+    ST_PHI,
+    ST_PSI,
+    ST_THETA,
+    ST_Z,
+    X_CLIN,
+    X_CQUAD,
+    X_FX,
+    X_FY,
+    X_FZ,
+    X_GYRO,
+    X_WX,
+    X_WY,
+    X_WZ,
+)
 
 #: lanes per group (the row stride of a group array): 16 measured faster than 8 or 32 here
 #: (two 8-wide AVX-512 or four AVX2 vectors per loop iteration amortise the per-stage calls)
 NL = 16
-
-# rows of a group array: the state (12, thesis order, Euler angles), the input applied (4),
-# the parameters (the 12 of quadlab.model.vehicle_params), the external effects (9, as
-# quadlab.core.X_*: force, wind, drag coefficients, sigma Jr Omega_r), |cos theta| at the start
-# of the last step, and the quaternion plant's state (13: position, velocity, unit quaternion
-# [w, x, y, z] of R, body rates; used with model 2, where the Euler rows are derived from it
-# after each step). The Runge-Kutta stages live in work arrays of their own (work_arrays).
-R_X = 0
-R_U = 12
-R_P = 16
-R_F = 28
-R_CTH = 37
-R_Q = 38
-N_Q = 13
-N_ROWS = 51
 
 _PIO2_1 = 1.57079632673412561417e00  # the first 33 bits of pi/2
 _PIO2_2 = 6.07710050630396597660e-11  # the next 33 bits
@@ -132,23 +159,24 @@ def accel(model, q3, q4, q5, v0, v1, v2, v3, v4, v5, u1, u2, u3, u4, p, f):
     sphi, cphi = sincos(q3)
     sth, cth = sincos(q4)
     spsi, cpsi = sincos(q5)
-    minv, arm = p[7], p[2]
+    minv, arm = p[P_MINV], p[P_L]
     # rotor gyroscopic torque (-gyro wy, gyro wx, 0), as thrust differences (/ ln)
-    gyro_l = f[8] / arm
+    gyro_l = f[X_GYRO] / arm
     wx = v3 - sth * v5
     wy = cphi * v4 + cth * sphi * v5
     u2 = u2 - gyro_l * wy
     u3 = u3 + gyro_l * wx
     if model == 0:
         a = el_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, v3, v4, v5, u1, u2, u3, u4, minv,
-                        p[1], arm, p[3], p[4], p[5], p[6])
+                        p[P_G], arm, p[P_IXX], p[P_IYY], p[P_IZZ], p[P_SIGMA])
     else:
-        a = ne_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, v3, v4, v5, u1, u2, u3, u4, minv,
-                        p[1], arm, p[3], p[4], p[5], p[8], p[9], p[10], p[6])
-    rx, ry, rz = v0 - f[3], v1 - f[4], v2 - f[5]
-    c = f[6] + f[7] * math.sqrt(rx * rx + ry * ry + rz * rz)
-    return (a[0] + (f[0] - c * rx) * minv, a[1] + (f[1] - c * ry) * minv,
-            a[2] + (f[2] - c * rz) * minv, a[3], a[4], a[5], cth)
+        a = ne_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, v3, v4, v5, u1, u2, u3, u4, minv, p[P_G],
+                        arm, p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IIXX], p[P_IIYY], p[P_IIZZ],
+                        p[P_SIGMA])
+    rx, ry, rz = v0 - f[X_WX], v1 - f[X_WY], v2 - f[X_WZ]
+    c = f[X_CLIN] + f[X_CQUAD] * math.sqrt(rx * rx + ry * ry + rz * rz)
+    return (a[0] + (f[X_FX] - c * rx) * minv, a[1] + (f[X_FY] - c * ry) * minv,
+            a[2] + (f[X_FZ] - c * rz) * minv, a[3], a[4], a[5], cth)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -163,27 +191,27 @@ def qaccel(v0, v1, v2, q0, q1, q2, q3, w0, w1, w2, u1, u2, u3, u4, p, f):
     ``-sigma Jr Omega_r (omega x e3)``. The same physics as the Newton-Euler right-hand side
     in Euler angles (docs/model.md), without its singularity at theta = +-90 deg.
     """
-    minv, g, arm, sigma = p[7], p[1], p[2], p[6]
+    minv, g, arm, sigma = p[P_MINV], p[P_G], p[P_L], p[P_SIGMA]
     # third column of R(q): the body thrust axis in the world
     r13 = 2.0 * (q1 * q3 + q0 * q2)
     r23 = 2.0 * (q2 * q3 - q0 * q1)
     r33 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
     su = sigma * u1 * minv
-    rx, ry, rz = v0 - f[3], v1 - f[4], v2 - f[5]
-    c = f[6] + f[7] * math.sqrt(rx * rx + ry * ry + rz * rz)
-    a0 = su * r13 + (f[0] - c * rx) * minv
-    a1 = su * r23 + (f[1] - c * ry) * minv
-    a2 = su * r33 - sigma * g + (f[2] - c * rz) * minv
+    rx, ry, rz = v0 - f[X_WX], v1 - f[X_WY], v2 - f[X_WZ]
+    c = f[X_CLIN] + f[X_CQUAD] * math.sqrt(rx * rx + ry * ry + rz * rz)
+    a0 = su * r13 + (f[X_FX] - c * rx) * minv
+    a1 = su * r23 + (f[X_FY] - c * ry) * minv
+    a2 = su * r33 - sigma * g + (f[X_FZ] - c * rz) * minv
     dq0 = -0.5 * (q1 * w0 + q2 * w1 + q3 * w2)
     dq1 = 0.5 * (q0 * w0 + q2 * w2 - q3 * w1)
     dq2 = 0.5 * (q0 * w1 - q1 * w2 + q3 * w0)
     dq3 = 0.5 * (q0 * w2 + q1 * w1 - q2 * w0)
-    Ixx, Iyy, Izz = p[3], p[4], p[5]
-    tx = arm * u2 - f[8] * w1
-    ty = arm * u3 + f[8] * w0
-    dw0 = (tx - (Izz - Iyy) * w1 * w2) * p[8]
-    dw1 = (ty - (Ixx - Izz) * w2 * w0) * p[9]
-    dw2 = (u4 - (Iyy - Ixx) * w0 * w1) * p[10]
+    Ixx, Iyy, Izz = p[P_IXX], p[P_IYY], p[P_IZZ]
+    tx = arm * u2 - f[X_GYRO] * w1
+    ty = arm * u3 + f[X_GYRO] * w0
+    dw0 = (tx - (Izz - Iyy) * w1 * w2) * p[P_IIXX]
+    dw1 = (ty - (Ixx - Izz) * w2 * w0) * p[P_IIYY]
+    dw2 = (u4 - (Iyy - Ixx) * w0 * w1) * p[P_IIZZ]
     return a0, a1, a2, dq0, dq1, dq2, dq3, dw0, dw1, dw2
 
 
@@ -194,13 +222,13 @@ def _stage_q(Y, C, D, L):
     parameters and effects from ``C`` (a group array). As :func:`_stage`: constant offsets.
     """
     for ln in range(L):
-        p = (C[(R_P + 0) * NL + ln], C[(R_P + 1) * NL + ln], C[(R_P + 2) * NL + ln],
-             C[(R_P + 3) * NL + ln], C[(R_P + 4) * NL + ln], C[(R_P + 5) * NL + ln],
-             C[(R_P + 6) * NL + ln], C[(R_P + 7) * NL + ln], C[(R_P + 8) * NL + ln],
-             C[(R_P + 9) * NL + ln], C[(R_P + 10) * NL + ln], C[(R_P + 11) * NL + ln])
-        f = (C[(R_F + 0) * NL + ln], C[(R_F + 1) * NL + ln], C[(R_F + 2) * NL + ln],
-             C[(R_F + 3) * NL + ln], C[(R_F + 4) * NL + ln], C[(R_F + 5) * NL + ln],
-             C[(R_F + 6) * NL + ln], C[(R_F + 7) * NL + ln], C[(R_F + 8) * NL + ln])
+        p = (C[(R_P + P_M) * NL + ln], C[(R_P + P_G) * NL + ln], C[(R_P + P_L) * NL + ln],
+             C[(R_P + P_IXX) * NL + ln], C[(R_P + P_IYY) * NL + ln], C[(R_P + P_IZZ) * NL + ln],
+             C[(R_P + P_SIGMA) * NL + ln], C[(R_P + P_MINV) * NL + ln], C[(R_P + P_IIXX) * NL + ln],
+             C[(R_P + P_IIYY) * NL + ln], C[(R_P + P_IIZZ) * NL + ln], C[(R_P + P_JR) * NL + ln])
+        f = (C[(R_F + X_FX) * NL + ln], C[(R_F + X_FY) * NL + ln], C[(R_F + X_FZ) * NL + ln],
+             C[(R_F + X_WX) * NL + ln], C[(R_F + X_WY) * NL + ln], C[(R_F + X_WZ) * NL + ln],
+             C[(R_F + X_CLIN) * NL + ln], C[(R_F + X_CQUAD) * NL + ln], C[(R_F + X_GYRO) * NL + ln])
         v0, v1, v2 = Y[3 * NL + ln], Y[4 * NL + ln], Y[5 * NL + ln]
         a = qaccel(v0, v1, v2, Y[6 * NL + ln], Y[7 * NL + ln], Y[8 * NL + ln], Y[9 * NL + ln],
                    Y[10 * NL + ln], Y[11 * NL + ln], Y[12 * NL + ln],
@@ -221,17 +249,19 @@ def _step_one_q(S, dt, method):
     """:func:`physics_step` of the quaternion plant for lane 0 alone, on scalars: the same
     operations in the same order as the lanes (so the same bits).
     """
-    y = (S[(R_Q + 0) * NL], S[(R_Q + 1) * NL], S[(R_Q + 2) * NL], S[(R_Q + 3) * NL],
-         S[(R_Q + 4) * NL], S[(R_Q + 5) * NL], S[(R_Q + 6) * NL], S[(R_Q + 7) * NL],
-         S[(R_Q + 8) * NL], S[(R_Q + 9) * NL], S[(R_Q + 10) * NL], S[(R_Q + 11) * NL],
-         S[(R_Q + 12) * NL])
+    y = (S[(R_Q + Q_POS) * NL], S[(R_Q + Q_POS + 1) * NL], S[(R_Q + Q_POS + 2) * NL],
+         S[(R_Q + Q_VEL) * NL], S[(R_Q + Q_VEL + 1) * NL], S[(R_Q + Q_VEL + 2) * NL],
+         S[(R_Q + Q_QUAT) * NL], S[(R_Q + Q_QUAT + 1) * NL], S[(R_Q + Q_QUAT + 2) * NL],
+         S[(R_Q + Q_QUAT + 3) * NL], S[(R_Q + Q_RATES) * NL], S[(R_Q + Q_RATES + 1) * NL],
+         S[(R_Q + Q_RATES + 2) * NL])
     u = (S[R_U * NL], S[(R_U + 1) * NL], S[(R_U + 2) * NL], S[(R_U + 3) * NL])
-    p = (S[R_P * NL], S[(R_P + 1) * NL], S[(R_P + 2) * NL], S[(R_P + 3) * NL],
-         S[(R_P + 4) * NL], S[(R_P + 5) * NL], S[(R_P + 6) * NL], S[(R_P + 7) * NL],
-         S[(R_P + 8) * NL], S[(R_P + 9) * NL], S[(R_P + 10) * NL], S[(R_P + 11) * NL])
-    f = (S[R_F * NL], S[(R_F + 1) * NL], S[(R_F + 2) * NL], S[(R_F + 3) * NL],
-         S[(R_F + 4) * NL], S[(R_F + 5) * NL], S[(R_F + 6) * NL], S[(R_F + 7) * NL],
-         S[(R_F + 8) * NL])
+    p = (S[R_P * NL], S[(R_P + P_G) * NL], S[(R_P + P_L) * NL], S[(R_P + P_IXX) * NL],
+         S[(R_P + P_IYY) * NL], S[(R_P + P_IZZ) * NL], S[(R_P + P_SIGMA) * NL],
+         S[(R_P + P_MINV) * NL], S[(R_P + P_IIXX) * NL], S[(R_P + P_IIYY) * NL],
+         S[(R_P + P_IIZZ) * NL], S[(R_P + P_JR) * NL])
+    f = (S[R_F * NL], S[(R_F + X_FY) * NL], S[(R_F + X_FZ) * NL], S[(R_F + X_WX) * NL],
+         S[(R_F + X_WY) * NL], S[(R_F + X_WZ) * NL], S[(R_F + X_CLIN) * NL],
+         S[(R_F + X_CQUAD) * NL], S[(R_F + X_GYRO) * NL])
     k1 = _qderiv_one(y, u, p, f)
     if method == 0:
         for i in range(N_Q):
@@ -322,13 +352,13 @@ def _stage(Y, C, D, L, model):
     check per row pair, which it refuses).
     """
     for ln in range(L):
-        p = (C[(R_P + 0) * NL + ln], C[(R_P + 1) * NL + ln], C[(R_P + 2) * NL + ln],
-             C[(R_P + 3) * NL + ln], C[(R_P + 4) * NL + ln], C[(R_P + 5) * NL + ln],
-             C[(R_P + 6) * NL + ln], C[(R_P + 7) * NL + ln], C[(R_P + 8) * NL + ln],
-             C[(R_P + 9) * NL + ln], C[(R_P + 10) * NL + ln], C[(R_P + 11) * NL + ln])
-        f = (C[(R_F + 0) * NL + ln], C[(R_F + 1) * NL + ln], C[(R_F + 2) * NL + ln],
-             C[(R_F + 3) * NL + ln], C[(R_F + 4) * NL + ln], C[(R_F + 5) * NL + ln],
-             C[(R_F + 6) * NL + ln], C[(R_F + 7) * NL + ln], C[(R_F + 8) * NL + ln])
+        p = (C[(R_P + P_M) * NL + ln], C[(R_P + P_G) * NL + ln], C[(R_P + P_L) * NL + ln],
+             C[(R_P + P_IXX) * NL + ln], C[(R_P + P_IYY) * NL + ln], C[(R_P + P_IZZ) * NL + ln],
+             C[(R_P + P_SIGMA) * NL + ln], C[(R_P + P_MINV) * NL + ln], C[(R_P + P_IIXX) * NL + ln],
+             C[(R_P + P_IIYY) * NL + ln], C[(R_P + P_IIZZ) * NL + ln], C[(R_P + P_JR) * NL + ln])
+        f = (C[(R_F + X_FX) * NL + ln], C[(R_F + X_FY) * NL + ln], C[(R_F + X_FZ) * NL + ln],
+             C[(R_F + X_WX) * NL + ln], C[(R_F + X_WY) * NL + ln], C[(R_F + X_WZ) * NL + ln],
+             C[(R_F + X_CLIN) * NL + ln], C[(R_F + X_CQUAD) * NL + ln], C[(R_F + X_GYRO) * NL + ln])
         v0, v1, v2 = Y[1 * NL + ln], Y[3 * NL + ln], Y[5 * NL + ln]
         v3, v4, v5 = Y[7 * NL + ln], Y[9 * NL + ln], Y[11 * NL + ln]
         a = accel(model, Y[6 * NL + ln], Y[8 * NL + ln], Y[10 * NL + ln], v0, v1, v2, v3, v4, v5,
@@ -381,12 +411,13 @@ def _step_one(S, dt, method, model):
     x = (S[0 * NL], S[1 * NL], S[2 * NL], S[3 * NL], S[4 * NL], S[5 * NL], S[6 * NL],
          S[7 * NL], S[8 * NL], S[9 * NL], S[10 * NL], S[11 * NL])
     u = (S[R_U * NL], S[(R_U + 1) * NL], S[(R_U + 2) * NL], S[(R_U + 3) * NL])
-    p = (S[R_P * NL], S[(R_P + 1) * NL], S[(R_P + 2) * NL], S[(R_P + 3) * NL],
-         S[(R_P + 4) * NL], S[(R_P + 5) * NL], S[(R_P + 6) * NL], S[(R_P + 7) * NL],
-         S[(R_P + 8) * NL], S[(R_P + 9) * NL], S[(R_P + 10) * NL], S[(R_P + 11) * NL])
-    f = (S[R_F * NL], S[(R_F + 1) * NL], S[(R_F + 2) * NL], S[(R_F + 3) * NL],
-         S[(R_F + 4) * NL], S[(R_F + 5) * NL], S[(R_F + 6) * NL], S[(R_F + 7) * NL],
-         S[(R_F + 8) * NL])
+    p = (S[R_P * NL], S[(R_P + P_G) * NL], S[(R_P + P_L) * NL], S[(R_P + P_IXX) * NL],
+         S[(R_P + P_IYY) * NL], S[(R_P + P_IZZ) * NL], S[(R_P + P_SIGMA) * NL],
+         S[(R_P + P_MINV) * NL], S[(R_P + P_IIXX) * NL], S[(R_P + P_IIYY) * NL],
+         S[(R_P + P_IIZZ) * NL], S[(R_P + P_JR) * NL])
+    f = (S[R_F * NL], S[(R_F + X_FY) * NL], S[(R_F + X_FZ) * NL], S[(R_F + X_WX) * NL],
+         S[(R_F + X_WY) * NL], S[(R_F + X_WZ) * NL], S[(R_F + X_CLIN) * NL],
+         S[(R_F + X_CQUAD) * NL], S[(R_F + X_GYRO) * NL])
     k1, cth = _deriv_one(model, x, u, p, f)
     S[R_CTH * NL] = cth
     if method == 0:

@@ -34,7 +34,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .controllers.cascade import cascade_step_at
+from .actuators import rotor_command_at, rotor_command_core
+from .control import control_step
 from .lanes import (
     N_Q,
     N_ROWS,
@@ -51,49 +52,101 @@ from .lanes import (
     sincos,
     work_arrays,
 )
-from .mixer import rotor_command_at, rotor_command_core
+from .layout import (
+    A_ROTORS,
+    A_TAU,
+    A_W2MAX,
+    A_W2MIN,
+    B_BODY_RATE,
+    B_COS_TILT,
+    B_CRASH,
+    B_DIST,
+    B_DWELL,
+    B_GROUND,
+    B_GROUND_H,
+    B_POS,
+    B_RATE,
+    B_SPEED,
+    B_TILT,
+    C_R,
+    C_S,
+    C_T,
+    C_UA,
+    C_UC,
+    C_W,
+    C_X,
+    CP_KIND,
+    CRASH,
+    DIVERGED,
+    E_CLIN,
+    E_CQUAD,
+    E_DELAY,
+    E_GUST_T,
+    E_GUST_T0,
+    E_GUST_X,
+    E_GUST_Y,
+    E_GUST_Z,
+    E_GYRO,
+    E_PAY_DM,
+    E_PAY_T,
+    E_SENSOR,
+    E_TURB_STD,
+    E_TURB_TAU,
+    E_WX,
+    E_WY,
+    E_WZ,
+    FAR,
+    GIMBAL,
+    K_SE3,
+    LOOP_COLS,
+    N_EXT,
+    N_LOOPS,
+    N_MET,
+    N_MS,
+    N_REF,
+    N_STATE,
+    N_Z,
+    NAN,
+    OK,
+    OUT,
+    P_JR,
+    P_M,
+    P_MINV,
+    P_SIGMA,
+    Q_POS,
+    Q_QUAT,
+    Q_RATES,
+    Q_VEL,
+    REF_ATT,
+    S_MET,
+    S_PEAK,
+    S_SAT,
+    S_STATUS,
+    S_TEND,
+    S_XF,
+    SN_BIAS,
+    SN_STD,
+    SPIN,
+    ST_DPHI,
+    ST_DPSI,
+    ST_DTHETA,
+    ST_PHI,
+    ST_PSI,
+    ST_THETA,
+    ST_Z,
+    TILT,
+    X_CLIN,
+    X_CQUAD,
+    X_FX,
+    X_GYRO,
+    X_WX,
+    X_WY,
+    X_WZ,
+    Outputs,
+)
 
-# status codes (quadlab.sim.OUTCOMES maps each to its SimStatus and cause): completed, NaN or
-# infinity, speed or Euler rate beyond its limit, |position| beyond its limit, pitch at +-90 deg,
-# a Python controller's bad command, ground impact too fast, tilted too long, body rate too
-# high, too far from the reference
-OK, NAN, DIVERGED, OUT, GIMBAL, CTRL, CRASH, TILT, SPIN, FAR = range(10)
-
-# the limits vector (quadlab.sim.limits_array): |position| (m), |velocity| (m/s), |Euler rate|
-# (rad/s), cos of the largest tilt, tilt dwell (s), largest |body rate| (rad/s), largest distance
-# from the reference position (m), ground on (1/0), ground height along the world up axis (m),
-# crash speed (m/s), the largest tilt (rad)
-(B_POS, B_SPEED, B_RATE, B_COS_TILT, B_DWELL, B_BODY_RATE, B_DIST, B_GROUND, B_GROUND_H,
- B_CRASH, B_TILT) = range(11)
-N_BOUNDS = 11
-
-# columns of a record row: t, x (12), u applied (4), u commanded (4), w (4), sat (4), ref (6)
-C_T, C_X, C_UA, C_UC, C_W, C_S, C_R = 0, 1, 13, 17, 21, 25, 29
-N_COLS = 35
-
-# environment vector
-(E_TURB_STD, E_TURB_TAU, E_PAY_T, E_PAY_DM, E_DELAY, E_SENSOR, E_WX, E_WY, E_WZ, E_CLIN,
- E_CQUAD, E_GUST_T0, E_GUST_T, E_GUST_X, E_GUST_Y, E_GUST_Z, E_GYRO) = range(17)
-N_ENV = 17
-
-# external-effects vector held over a physics step: force (N, world), wind velocity (m/s,
-# world), linear and quadratic drag coefficients, and sigma * Jr * (sum of signed rotor
-# speeds) for the rotor gyroscopic torque
-X_FX, X_FY, X_FZ, X_WX, X_WY, X_WZ, X_CLIN, X_CQUAD, X_GYRO = range(9)
-N_EXT = 9
 #: spin of motors 1..4 seen from above (+1 counter-clockwise), as quadlab.mixer.SPIN
 _SPIN = (-1.0, 1.0, -1.0, 1.0)
-
-# streaming metrics: state per loop, and the output per loop
-N_MS = 30
-METRIC_FIELDS = ("rise_time", "overshoot_pct", "settling_time_2pct", "settling_time_5pct",
-                 "dead_time", "peak_time", "steady_state_error", "iae", "ise", "itae")
-N_MET = 10
-# summary row: status, t_end, saturation fraction, peak |U| (4), final x (12), metrics (6 x 10)
-S_STATUS, S_TEND, S_SAT, S_PEAK, S_XF, S_MET = 0, 1, 2, 3, 7, 19
-N_SUMMARY = 19 + 6 * N_MET
-# (state column, reference column) of the loops x, y, z, roll, pitch, yaw
-LOOP_COLS = ((0, 0), (2, 1), (4, 2), (6, 3), (8, 4), (10, 5))
 
 
 # ----------------------------------------------------------------- random numbers
@@ -151,22 +204,24 @@ def q_from_euler(S, ln):
     qx(phi)`` of ``R = Rz Ry Rx``, body rates ``omega = W(eta) eta_dot``) from its Euler
     rows.
     """
-    phi, th, psi = S[(R_X + 6) * NL + ln], S[(R_X + 8) * NL + ln], S[(R_X + 10) * NL + ln]
-    dphi, dth, dpsi = S[(R_X + 7) * NL + ln], S[(R_X + 9) * NL + ln], S[(R_X + 11) * NL + ln]
+    phi, th, psi = (S[(R_X + ST_PHI) * NL + ln], S[(R_X + ST_THETA) * NL + ln],
+                    S[(R_X + ST_PSI) * NL + ln])
+    dphi, dth, dpsi = (S[(R_X + ST_DPHI) * NL + ln], S[(R_X + ST_DTHETA) * NL + ln],
+                       S[(R_X + ST_DPSI) * NL + ln])
     for i in range(3):
         S[(R_Q + i) * NL + ln] = S[(R_X + 2 * i) * NL + ln]
-        S[(R_Q + 3 + i) * NL + ln] = S[(R_X + 2 * i + 1) * NL + ln]
+        S[(R_Q + Q_VEL + i) * NL + ln] = S[(R_X + 2 * i + 1) * NL + ln]
     cf, sf = math.cos(0.5 * phi), math.sin(0.5 * phi)
     ct, st = math.cos(0.5 * th), math.sin(0.5 * th)
     cp, sp = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    S[(R_Q + 6) * NL + ln] = cf * ct * cp + sf * st * sp
-    S[(R_Q + 7) * NL + ln] = sf * ct * cp - cf * st * sp
-    S[(R_Q + 8) * NL + ln] = cf * st * cp + sf * ct * sp
-    S[(R_Q + 9) * NL + ln] = cf * ct * sp - sf * st * cp
+    S[(R_Q + Q_QUAT) * NL + ln] = cf * ct * cp + sf * st * sp
+    S[(R_Q + Q_QUAT + 1) * NL + ln] = sf * ct * cp - cf * st * sp
+    S[(R_Q + Q_QUAT + 2) * NL + ln] = cf * st * cp + sf * ct * sp
+    S[(R_Q + Q_QUAT + 3) * NL + ln] = cf * ct * sp - sf * st * cp
     sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-    S[(R_Q + 10) * NL + ln] = dphi - sth * dpsi
-    S[(R_Q + 11) * NL + ln] = cphi * dth + cth * sphi * dpsi
-    S[(R_Q + 12) * NL + ln] = -sphi * dth + cth * cphi * dpsi
+    S[(R_Q + Q_RATES) * NL + ln] = dphi - sth * dpsi
+    S[(R_Q + Q_RATES + 1) * NL + ln] = cphi * dth + cth * sphi * dpsi
+    S[(R_Q + Q_RATES + 2) * NL + ln] = -sphi * dth + cth * cphi * dpsi
 
 
 def quaternion_state(x):
@@ -185,29 +240,31 @@ def _euler_lane(S, E, ln):
     """The Euler rows (12) and the renormalised quaternion (4) of lane ``ln`` of ``S`` into
     rows 0..15 of ``E`` (a separate array, so that the loop over the lanes vectorises).
     """
-    q0, q1 = S[(R_Q + 6) * NL + ln], S[(R_Q + 7) * NL + ln]
-    q2, q3 = S[(R_Q + 8) * NL + ln], S[(R_Q + 9) * NL + ln]
+    q0, q1 = S[(R_Q + Q_QUAT) * NL + ln], S[(R_Q + Q_QUAT + 1) * NL + ln]
+    q2, q3 = S[(R_Q + Q_QUAT + 2) * NL + ln], S[(R_Q + Q_QUAT + 3) * NL + ln]
     inv = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     q0, q1, q2, q3 = q0 * inv, q1 * inv, q2 * inv, q3 * inv
     E[12 * NL + ln], E[13 * NL + ln], E[14 * NL + ln], E[15 * NL + ln] = q0, q1, q2, q3
-    E[0 * NL + ln], E[2 * NL + ln], E[4 * NL + ln] = (S[R_Q * NL + ln], S[(R_Q + 1) * NL + ln],
-                                                      S[(R_Q + 2) * NL + ln])
-    E[1 * NL + ln], E[3 * NL + ln], E[5 * NL + ln] = (S[(R_Q + 3) * NL + ln],
-                                                      S[(R_Q + 4) * NL + ln],
-                                                      S[(R_Q + 5) * NL + ln])
+    E[0 * NL + ln], E[2 * NL + ln], E[4 * NL + ln] = (S[R_Q * NL + ln],
+                                                      S[(R_Q + Q_POS + 1) * NL + ln],
+                                                      S[(R_Q + Q_POS + 2) * NL + ln])
+    E[1 * NL + ln], E[3 * NL + ln], E[5 * NL + ln] = (S[(R_Q + Q_VEL) * NL + ln],
+                                                      S[(R_Q + Q_VEL + 1) * NL + ln],
+                                                      S[(R_Q + Q_VEL + 2) * NL + ln])
     two_pi = 2.0 * math.pi
     # R32 = cos(theta) sin(phi), R33 = cos(theta) cos(phi), R31 = -sin(theta)
     r32 = 2.0 * (q0 * q1 + q2 * q3)
     r33 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
     sn = 2.0 * (q0 * q2 - q3 * q1)
     phi = atan2v(r32, r33)
-    phi -= two_pi * np.floor((phi - S[(R_X + 6) * NL + ln]) / two_pi + 0.5)
+    phi -= two_pi * np.floor((phi - S[(R_X + ST_PHI) * NL + ln]) / two_pi + 0.5)
     cth = math.sqrt(r32 * r32 + r33 * r33)
     th = atan2v(sn, cth)
     psi = atan2v(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
-    psi -= two_pi * np.floor((psi - S[(R_X + 10) * NL + ln]) / two_pi + 0.5)
+    psi -= two_pi * np.floor((psi - S[(R_X + ST_PSI) * NL + ln]) / two_pi + 0.5)
     E[6 * NL + ln], E[8 * NL + ln], E[10 * NL + ln] = phi, th, psi
-    w0, w1, w2 = S[(R_Q + 10) * NL + ln], S[(R_Q + 11) * NL + ln], S[(R_Q + 12) * NL + ln]
+    w0, w1, w2 = (S[(R_Q + Q_RATES) * NL + ln], S[(R_Q + Q_RATES + 1) * NL + ln],
+                  S[(R_Q + Q_RATES + 2) * NL + ln])
     # sin and cos of phi from R; within 1e-12 rad of +-90 deg, where phi is undefined, 0 and 1
     # (a sincos here would stop the loop's vectorisation)
     ok = cth > 1e-12
@@ -237,7 +294,7 @@ def euler_lanes(S, E, L):
             S[(R_X + i) * NL + ln] = E[i * NL + ln]
     for i in range(4):
         for ln in range(L):
-            S[(R_Q + 6 + i) * NL + ln] = E[(12 + i) * NL + ln]
+            S[(R_Q + Q_QUAT + i) * NL + ln] = E[(12 + i) * NL + ln]
 
 
 @njit(cache=True, error_model="numpy")
@@ -248,7 +305,7 @@ def euler_from_q(S, ln):
     for i in range(12):
         S[(R_X + i) * NL + ln] = E[i * NL + ln]
     for i in range(4):
-        S[(R_Q + 6 + i) * NL + ln] = E[(12 + i) * NL + ln]
+        S[(R_Q + Q_QUAT + i) * NL + ln] = E[(12 + i) * NL + ln]
 
 
 @njit(cache=True, error_model="numpy")
@@ -263,13 +320,13 @@ def _check_q(S, ln, bounds):
     if not math.isfinite(total):
         return NAN
     for i in range(3):
-        if abs(S[(R_Q + i) * NL + ln]) > bounds[0]:
+        if abs(S[(R_Q + i) * NL + ln]) > bounds[B_POS]:
             return OUT
     for i in range(3):
-        if abs(S[(R_Q + 3 + i) * NL + ln]) > bounds[1]:
+        if abs(S[(R_Q + Q_VEL + i) * NL + ln]) > bounds[B_SPEED]:
             return DIVERGED
     for i in range(3):
-        if abs(S[(R_Q + 10 + i) * NL + ln]) > bounds[2]:
+        if abs(S[(R_Q + Q_RATES + i) * NL + ln]) > bounds[B_RATE]:
             return DIVERGED
     return OK
 
@@ -306,13 +363,13 @@ def _check(x, o, st, bounds):
     if not math.isfinite(total):  # a NaN or an infinity anywhere makes the sum non-finite
         return NAN
     for i in (0, 2, 4):
-        if abs(x[o + i * st]) > bounds[0]:
+        if abs(x[o + i * st]) > bounds[B_POS]:
             return OUT
     for i in (1, 3, 5):
-        if abs(x[o + i * st]) > bounds[1]:
+        if abs(x[o + i * st]) > bounds[B_SPEED]:
             return DIVERGED
     for i in (7, 9, 11):
-        if abs(x[o + i * st]) > bounds[2]:
+        if abs(x[o + i * st]) > bounds[B_RATE]:
             return DIVERGED
     return OK
 
@@ -324,7 +381,7 @@ def ground_contact(S, ln, bounds):
     the vehicle: height on the ground, velocity and Euler rates zero (rigid, inelastic,
     without sliding). Heights are along the world up axis (``sigma z``).
     """
-    sigma = S[(R_P + 6) * NL + ln]
+    sigma = S[(R_P + P_SIGMA) * NL + ln]
     if sigma * S[4 * NL + ln] >= bounds[B_GROUND_H]:
         return OK
     v2 = 0.0
@@ -332,11 +389,11 @@ def ground_contact(S, ln, bounds):
         v2 += S[(R_X + i) * NL + ln] * S[(R_X + i) * NL + ln]
     if v2 > bounds[B_CRASH] * bounds[B_CRASH]:
         return CRASH
-    S[(R_X + 4) * NL + ln] = sigma * bounds[B_GROUND_H]
+    S[(R_X + ST_Z) * NL + ln] = sigma * bounds[B_GROUND_H]
     for i in (1, 3, 5, 7, 9, 11):
         S[(R_X + i) * NL + ln] = 0.0
     # the quaternion plant's rows alike (unused by the Euler-angle plants)
-    S[(R_Q + 2) * NL + ln] = sigma * bounds[B_GROUND_H]
+    S[(R_Q + Q_POS + 2) * NL + ln] = sigma * bounds[B_GROUND_H]
     for i in (3, 4, 5, 10, 11, 12):
         S[(R_Q + i) * NL + ln] = 0.0
     return OK
@@ -370,8 +427,9 @@ def flight_check(S, ln, bounds, ref6, tilted, h, model):
     """
     if model == 2:
         return _flight_check_q(S, ln, bounds, ref6, tilted, h)
-    phi, theta = S[(R_X + 6) * NL + ln], S[(R_X + 8) * NL + ln]
-    dphi, dth, dpsi = S[(R_X + 7) * NL + ln], S[(R_X + 9) * NL + ln], S[(R_X + 11) * NL + ln]
+    phi, theta = S[(R_X + ST_PHI) * NL + ln], S[(R_X + ST_THETA) * NL + ln]
+    dphi, dth, dpsi = (S[(R_X + ST_DPHI) * NL + ln], S[(R_X + ST_DTHETA) * NL + ln],
+                       S[(R_X + ST_DPSI) * NL + ln])
     if abs(phi) + abs(theta) <= bounds[B_TILT]:
         tilted[ln] = 0.0
     else:
@@ -395,7 +453,7 @@ def flight_check(S, ln, bounds, ref6, tilted, h, model):
 
 @njit(cache=True, error_model="numpy")
 def _flight_check_q(S, ln, bounds, ref6, tilted, h):
-    q1, q2 = S[(R_Q + 7) * NL + ln], S[(R_Q + 8) * NL + ln]
+    q1, q2 = S[(R_Q + Q_QUAT + 1) * NL + ln], S[(R_Q + Q_QUAT + 2) * NL + ln]
     if 1.0 - 2.0 * (q1 * q1 + q2 * q2) < bounds[B_COS_TILT]:
         tilted[ln] += h
         if tilted[ln] > bounds[B_DWELL] + 1e-9:
@@ -404,7 +462,7 @@ def _flight_check_q(S, ln, bounds, ref6, tilted, h):
         tilted[ln] = 0.0
     r2 = 0.0
     for i in range(3):
-        r2 += S[(R_Q + 10 + i) * NL + ln] * S[(R_Q + 10 + i) * NL + ln]
+        r2 += S[(R_Q + Q_RATES + i) * NL + ln] * S[(R_Q + Q_RATES + i) * NL + ln]
     if r2 > bounds[B_BODY_RATE] * bounds[B_BODY_RATE]:
         return SPIN
     return _distance_check(S, ln, bounds, ref6)
@@ -678,10 +736,10 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
         LW[_W_SAT, ln] = 0.0
         if not alive[ln]:
             continue
-        LW[_W_ROTORS, ln] = 1.0 if act[ln, 0] == 1.0 else 0.0
-        LW[_W_LAG, ln] = 1.0 if (act[ln, 0] == 1.0 and act[ln, 3] > 0.0) else 0.0
+        LW[_W_ROTORS, ln] = 1.0 if act[ln, A_ROTORS] == 1.0 else 0.0
+        LW[_W_LAG, ln] = 1.0 if (act[ln, A_ROTORS] == 1.0 and act[ln, A_TAU] > 0.0) else 0.0
         if LW[_W_LAG, ln] == 1.0:  # first-order motor lag over one step
-            LW[_W_DECAY, ln] = math.exp(-dt / act[ln, 3])
+            LW[_W_DECAY, ln] = math.exp(-dt / act[ln, A_TAU])
         elif LW[_W_ROTORS, ln] == 1.0:  # ideal motors follow their command at once
             for i in range(4):
                 w_state[ln, i] = w_cmd[ln, i]
@@ -697,7 +755,7 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 continue
             if LW[_W_LAG, ln] == 1.0:
                 _apply(S, ln, True, mm, w_state, u_cmd)
-            jr_sigma = S[(R_P + 11) * NL + ln] * S[(R_P + 6) * NL + ln]
+            jr_sigma = S[(R_P + P_JR) * NL + ln] * S[(R_P + P_SIGMA) * NL + ln]
             if jr_sigma != 0.0:
                 omega_r = 0.0
                 for r in range(4):
@@ -805,54 +863,169 @@ def force_at(t, gust, out):
 
 
 @njit(cache=True, error_model="numpy")
-def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0,
-              REF_T, REF_V, REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M,
-              REFM, RECS, record, SUMMARY, rec_every):
-    """Members ``b0..b0+L-1`` in lock-step with the built-in cascade (one group of lanes).
+def lane_start(S, ln, x0, p, env):
+    """Put a member at its initial state in lane ``ln``: state, parameters (the rotors'
+    gyroscopic torque off unless ``env`` asks for it), drag coefficients.
+    """
+    nofext = np.zeros(N_EXT)
+    _put_lane(S, ln, x0, np.zeros(4), p, nofext)
+    S[(R_F + X_CLIN) * NL + ln] = env[E_CLIN]
+    S[(R_F + X_CQUAD) * NL + ln] = env[E_CQUAD]
+    if env[E_GYRO] == 0.0:
+        S[(R_P + P_JR) * NL + ln] = 0.0
 
-    Each row of every input array is one member. The physics of the group runs on
-    ``n_phys`` lanes (``L`` for a single run, the vector width ``NL`` in batches); the
-    control, the environment and the metrics run member by member. ``RECS[b]``
-    receives the samples of member ``b`` when ``record`` is true; ``SUMMARY[b]``
-    (``N_SUMMARY`` columns, or none) the status, the end time, the saturation fraction,
-    the peak |commands|, the final state and the streaming step metrics of the 6
-    loops (start indices ``K0M[b]``, -1 for none; final references ``REFM[b]``).
-    Returns the status, the last step index and the final state of the first member.
+
+@njit(cache=True, error_model="numpy")
+def env_start(ENV, ln, h, seed, rng, turb):
+    """Seed lane ``ln``'s generator and set its turbulence filter ``turb[ln] = [a, b, Fx,
+    Fy, Fz]`` (``F <- a F + b n``, ``a = exp(-h / tau)``, ``b = std sqrt(1 - a^2)``).
+    """
+    rng_seed(rng[ln:ln + 1], seed)
+    tau = ENV[ln, E_TURB_TAU]
+    a = math.exp(-h / tau) if tau > 0.0 else 0.0
+    turb[ln, 0] = a
+    turb[ln, 1] = ENV[ln, E_TURB_STD] * math.sqrt(1.0 - a * a)
+    turb[ln, 2] = 0.0
+    turb[ln, 3] = 0.0
+    turb[ln, 4] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def env_stage(S, ln, t, P, ENV, STEPS, SENSOR, rng, turb, model, want_om, fsteps, xm, om):
+    """The environment of lane ``ln`` at the control instant ``t``, for the compiled and the
+    Python-controller paths alike.
+
+    1. the external force: force steps plus first-order Gauss-Markov turbulence;
+    2. the wind plus a 1-cosine gust;
+    3. the payload change (plant mass ``m + dm`` from its time on);
+    4. the measurement ``xm = x + bias + std * n`` and the body rates ``om`` (the
+       quaternion plant's, or ``W(eta) eta_dot`` of the measurement), with the bias and
+       noise of the rate channels when ``want_om`` (the controller reads them).
+
+    The random numbers come from lane ``ln``'s xorshift64* generator: 3 for the
+    turbulence (when on), then 12 for the sensors and 3 for the rates (when on).
+    """
+    force_at_lane(t, STEPS, ln, fsteps)
+    if ENV[ln, E_TURB_STD] > 0.0:
+        for a in range(3):
+            turb[ln, 2 + a] = turb[ln, 0] * turb[ln, 2 + a] + turb[ln, 1] * rng_normal(
+                rng[ln:ln + 1])
+    for a in range(3):
+        S[(R_F + X_FX + a) * NL + ln] = fsteps[a] + turb[ln, 2 + a]
+    g = 0.0
+    t0g, tg = ENV[ln, E_GUST_T0], ENV[ln, E_GUST_T]
+    if tg > 0.0 and t0g <= t <= t0g + tg:
+        g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - t0g) / tg))
+    S[(R_F + X_WX) * NL + ln] = ENV[ln, E_WX] + g * ENV[ln, E_GUST_X]
+    S[(R_F + X_WY) * NL + ln] = ENV[ln, E_WY] + g * ENV[ln, E_GUST_Y]
+    S[(R_F + X_WZ) * NL + ln] = ENV[ln, E_WZ] + g * ENV[ln, E_GUST_Z]
+    if ENV[ln, E_PAY_DM] != 0.0 and t + 1e-9 >= ENV[ln, E_PAY_T]:
+        S[(R_P + P_M) * NL + ln] = P[ln, P_M] + ENV[ln, E_PAY_DM]
+        S[(R_P + P_MINV) * NL + ln] = 1.0 / S[(R_P + P_M) * NL + ln]
+    sensing = ENV[ln, E_SENSOR] != 0.0
+    if sensing:
+        for j in range(N_STATE):
+            xm[j] = (S[(R_X + j) * NL + ln] + SENSOR[ln, SN_BIAS, j]
+                     + SENSOR[ln, SN_STD, j] * rng_normal(rng[ln:ln + 1]))
+    else:
+        for j in range(N_STATE):
+            xm[j] = S[(R_X + j) * NL + ln]
+    if model == 2:
+        for j in range(3):
+            om[j] = S[(R_Q + Q_RATES + j) * NL + ln]
+        if want_om:
+            for j in range(3):
+                c = (ST_DPHI, ST_DTHETA, ST_DPSI)[j]
+                om[j] += SENSOR[ln, SN_BIAS, c]
+                if sensing:
+                    om[j] += SENSOR[ln, SN_STD, c] * rng_normal(rng[ln:ln + 1])
+    else:  # W(eta) eta_dot of the measurement
+        sp, cp = math.sin(xm[ST_PHI]), math.cos(xm[ST_PHI])
+        st, ct = math.sin(xm[ST_THETA]), math.cos(xm[ST_THETA])
+        om[0] = xm[ST_DPHI] + (-st) * xm[ST_DPSI]
+        om[1] = cp * xm[ST_DTHETA] + ct * sp * xm[ST_DPSI]
+        om[2] = (-sp) * xm[ST_DTHETA] + ct * cp * xm[ST_DPSI]
+
+
+@njit(cache=True, error_model="numpy")
+def reference_at(i, t, b, REFS, ref):
+    """The reference vector (``layout.N_REF``) of member ``b`` at control instant ``i``: the
+    schedule's set-points, or the row of the reference table (with its feed-forward) when
+    there is one (``REFS.table``: one table for every member, or one per member).
+    """
+    table = REFS.table
+    if table.shape[1] > 0:
+        m = b if table.shape[0] > 1 else 0
+        r = i if i < table.shape[1] else table.shape[1] - 1
+        for c in range(N_REF):
+            ref[c] = table[m, r, c]
+        return
+    eval_ref_at(t, REFS.ref0, REFS.ref_t, REFS.ref_v, REFS.ref_n, b, ref)
+    for c in range(6, N_REF):
+        ref[c] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def delayed_command(i, delay, u_new, hist, ln, hover, u_cmd):
+    """The command computed ``delay`` samples ago (the hover command before the first one
+    arrives) into ``u_cmd[ln]``; ``u_new`` enters the history ``hist[ln]``.
+    """
+    slot = i % (delay + 1)
+    for j in range(4):
+        hist[ln, slot, j] = u_new[j]
+    old = (i + 1) % (delay + 1) if delay > 0 else slot
+    for j in range(4):
+        u_cmd[ln, j] = hover[ln, j] if (delay > 0 and i < delay) else hist[ln, old, j]
+
+
+@njit(cache=True, error_model="numpy")
+def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method, model,
+              bounds, record, rec_every):
+    """Members ``b0..b0+L-1`` in lock-step, each with its compiled controller (one group).
+
+    ``PLANT``, ``REFS``, ``CTRL``, ``ENVS`` and ``OUT`` are the named tuples of
+    :mod:`.layout` (:class:`~.layout.Plant`, ...); each row of their arrays is one member.
+    The physics of the group runs on ``n_phys`` lanes (``L`` for a single run, the vector
+    width ``NL`` in batches); the control, the environment and the metrics run member by
+    member. ``OUT.recs[b]`` receives the samples of member ``b`` when ``record`` is true;
+    ``OUT.summary[b]`` (``N_SUMMARY`` columns, or none) the status, the end time, the
+    saturation fraction, the peak |commands|, the final state and the streaming step
+    metrics of the 6 loops (start indices ``OUT.k0m[b]``, -1 for none; final references
+    ``OUT.refm[b]``). Returns the status, the last step index and the final state of the
+    first member.
     """
     e = b0 + L
     # the group's own copies of its members' inputs (see the note above _record)
-    p_l, act, mm, mminv = P[b0:e].copy(), ACT[b0:e].copy(), MM[b0:e].copy(), MMinv[b0:e].copy()
-    ref0_l, reft_l, refv_l, refn_l = (REF0[b0:e].copy(), REF_T[b0:e].copy(), REF_V[b0:e].copy(),
-                                      REF_N[b0:e].copy())
-    cp_l, opts_l, env_l = CP[b0:e].copy(), OPTS[b0:e].copy(), ENV[b0:e].copy()
-    gust_l, sensor_l = GUST[b0:e].copy(), SENSOR[b0:e].copy()
+    p_l, act = PLANT.p[b0:e].copy(), PLANT.act[b0:e].copy()
+    mm, mminv = PLANT.mixer[b0:e].copy(), PLANT.mixer_inv[b0:e].copy()
+    cp_l, env_l = CTRL.params[b0:e].copy(), ENVS.env[b0:e].copy()
+    steps_l, sensor_l = ENVS.steps[b0:e].copy(), ENVS.sensor[b0:e].copy()
+    RECS, SUMMARY = OUT.recs, OUT.summary
     S = np.zeros(N_ROWS * NL)
-    cstate = np.zeros((NL, 6, 3))
+    cz = np.zeros((NL, N_Z))
     w_state = np.zeros((NL, 4))
     w_cmd = np.zeros((NL, 4))
     sat = np.zeros((NL, 4), dtype=np.int64)
     u_cmd = np.zeros((NL, 4))
     ref6 = np.zeros((NL, 6))
-    fturb = np.zeros((NL, 3))
+    turb = np.zeros((NL, 5))
     stats = np.zeros(NL)
     tilted = np.zeros(NL)
     peak = np.zeros((NL, 4))
     hover = np.zeros((NL, 4))
-    a_turb = np.zeros(NL)
-    b_turb = np.zeros(NL)
     rng = np.zeros(NL, dtype=np.uint64)
     alive = np.zeros(NL, dtype=np.bool_)
     status = np.zeros(NL, dtype=np.int64)
     kend = np.zeros(NL, dtype=np.int64)
-    XF = np.zeros((NL, 12))
+    XF = np.zeros((NL, N_STATE))
     do_summary = SUMMARY.shape[1] > 0
-    MS = np.zeros((6 * NL if do_summary else 0, N_MS))
+    MS = np.zeros((N_LOOPS * NL if do_summary else 0, N_MS))
     u_new = np.zeros(4)
-    ref = np.zeros(6)
+    ref = np.zeros(N_REF)
     att = np.zeros(2)
     fsteps = np.zeros(3)
-    xm = np.zeros(12)
-    nofext = np.zeros(N_EXT)
+    xm = np.zeros(N_STATE)
+    om = np.zeros(3)
     Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, do_summary)
     dmax = 0
     for ln in range(L):
@@ -862,79 +1035,41 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
     for ln in range(n_phys):
         # idle lanes (beyond L) fly the first member's vehicle from rest, unobserved
         if ln >= L:
-            _put_lane(S, ln, np.zeros(12), np.zeros(4), p_l[0], nofext)
+            _put_lane(S, ln, np.zeros(N_STATE), np.zeros(4), p_l[0], np.zeros(N_EXT))
             continue
         b = b0 + ln
-        _put_lane(S, ln, X0[b], np.zeros(4), p_l[ln], nofext)
-        env = env_l[ln]
+        lane_start(S, ln, PLANT.x0[b], p_l[ln], env_l[ln])
         alive[ln] = True
-        S[(R_F + X_CLIN) * NL + ln] = env[E_CLIN]
-        S[(R_F + X_CQUAD) * NL + ln] = env[E_CQUAD]
-        if env[E_GYRO] == 0.0:
-            S[(R_P + 11) * NL + ln] = 0.0  # the rotor gyroscopic torque is off unless asked for
         for i in range(4):
-            w_state[ln, i] = W0[b, i]
-            w_cmd[ln, i] = W0[b, i]
+            w_state[ln, i] = PLANT.w0[b, i]
+            w_cmd[ln, i] = PLANT.w0[b, i]
+            hover[ln, i] = CTRL.hover[b, i]
         if do_summary:
-            metrics_init(MS, 6 * ln, K0M[b], REFM[b])
-        rng_seed(rng[ln:ln + 1], SEEDS[b])
-        hover[ln, 0] = opts_l[ln, 2] * opts_l[ln, 3]  # the controller's own m g
+            metrics_init(MS, N_LOOPS * ln, OUT.k0m[b], OUT.refm[b])
+        env_start(env_l, ln, h, ENVS.seeds[b], rng, turb)
         for r in range(dmax + 1):
             for i in range(4):
                 hist[ln, r, i] = hover[ln, i]
-        a_turb[ln] = math.exp(-h / env[E_TURB_TAU]) if env[E_TURB_TAU] > 0.0 else 0.0
-        b_turb[ln] = env[E_TURB_STD] * math.sqrt(1.0 - a_turb[ln] * a_turb[ln])
     for i in range(n_ctrl):
         t = i * h
         for ln in range(L):
             if not alive[ln]:
                 continue
-            eval_ref_at(t, ref0_l, reft_l, refv_l, refn_l, ln, ref)
-            # environment: force steps plus turbulence, wind plus a 1-cosine gust
-            force_at_lane(t, gust_l, ln, fsteps)
-            if env_l[ln, E_TURB_STD] > 0.0:
-                for a in range(3):
-                    fturb[ln, a] = (a_turb[ln] * fturb[ln, a]
-                                    + b_turb[ln] * rng_normal(rng[ln:ln + 1]))
-            for a in range(3):
-                S[(R_F + a) * NL + ln] = fsteps[a] + fturb[ln, a]
-            g = 0.0
-            t0g, tg = env_l[ln, E_GUST_T0], env_l[ln, E_GUST_T]
-            if tg > 0.0 and t0g <= t <= t0g + tg:
-                g = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - t0g) / tg))
-            S[(R_F + X_WX) * NL + ln] = env_l[ln, E_WX] + g * env_l[ln, E_GUST_X]
-            S[(R_F + X_WY) * NL + ln] = env_l[ln, E_WY] + g * env_l[ln, E_GUST_Y]
-            S[(R_F + X_WZ) * NL + ln] = env_l[ln, E_WZ] + g * env_l[ln, E_GUST_Z]
-            if env_l[ln, E_PAY_DM] != 0.0 and t + 1e-9 >= env_l[ln, E_PAY_T]:
-                S[(R_P + 0) * NL + ln] = p_l[ln, 0] + env_l[ln, E_PAY_DM]
-                S[(R_P + 7) * NL + ln] = 1.0 / S[(R_P + 0) * NL + ln]
-            # measurement
-            if env_l[ln, E_SENSOR] != 0.0:
-                for j in range(12):
-                    xm[j] = (S[(R_X + j) * NL + ln] + sensor_l[ln, 1, j]
-                             + sensor_l[ln, 0, j] * rng_normal(rng[ln:ln + 1]))
-            else:
-                for j in range(12):
-                    xm[j] = S[(R_X + j) * NL + ln]
-            cascade_step_at(xm, ref, cp_l, cstate, ln, active, opts_l, opts_l[ln, 2],
-                            opts_l[ln, 3], p_l[ln, 6], u_new, att)
-            # control delay: the command computed d samples ago
-            delay = int(env_l[ln, E_DELAY])
-            slot = i % (delay + 1)
-            for j in range(4):
-                hist[ln, slot, j] = u_new[j]
-            old = (i + 1) % (delay + 1) if delay > 0 else slot
-            for j in range(4):
-                u_cmd[ln, j] = hover[ln, j] if (delay > 0 and i < delay) else hist[ln, old, j]
+            b = b0 + ln
+            reference_at(i, t, b, REFS, ref)
+            env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
+                      cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
+            control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
+            delayed_command(i, int(env_l[ln, E_DELAY]), u_new, hist, ln, hover, u_cmd)
             for c in range(6):
                 ref6[ln, c] = ref[c]
-            ref6[ln, 3] = att[0]
-            ref6[ln, 4] = att[1]
+            ref6[ln, REF_ATT] = att[0]
+            ref6[ln, REF_ATT + 1] = att[1]
             for j in range(4):
                 if abs(u_cmd[ln, j]) > peak[ln, j]:
                     peak[ln, j] = abs(u_cmd[ln, j])
-            rotor_command_at(u_cmd, mminv, ln, act[ln, 1], act[ln, 2], w_cmd, sat,
-                             act[ln, 0] == 1.0)
+            rotor_command_at(u_cmd, mminv, ln, act[ln, A_W2MIN], act[ln, A_W2MAX], w_cmd, sat,
+                             act[ln, A_ROTORS] == 1.0)
         if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
                           mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
                           rec_every, MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW,
@@ -948,13 +1083,13 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
             kend[ln] = kf
             if record and kf % rec_every == 0:
                 _record(RECS, b, kf // rec_every, dt * rec_every, S, ln, u_cmd,
-                        w_state, w_cmd, act[ln, 0] == 1.0, sat, ref6)
+                        w_state, w_cmd, act[ln, A_ROTORS] == 1.0, sat, ref6)
             if do_summary:
-                yb = np.zeros((1, 1, 6))
-                for c in range(6):
+                yb = np.zeros((1, 1, N_LOOPS))
+                for c in range(N_LOOPS):
                     yb[0, 0, c] = S[LOOP_COLS[c][0] * NL + ln]
-                metrics_update(MS, 6 * ln, kf, 1, dt, yb, 0)
-            for j in range(12):
+                metrics_update(MS, N_LOOPS * ln, kf, 1, dt, yb, 0)
+            for j in range(N_STATE):
                 XF[ln, j] = S[(R_X + j) * NL + ln]
         if do_summary:
             summary = SUMMARY[b]
@@ -963,76 +1098,76 @@ def run_group(b0, L, n_phys, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, M
             summary[S_SAT] = stats[ln] / (kend[ln] + 1)
             for j in range(4):
                 summary[S_PEAK + j] = peak[ln, j]
-            for j in range(12):
+            for j in range(N_STATE):
                 summary[S_XF + j] = XF[ln, j]
             row = np.zeros(N_MET)
-            for c in range(6):
-                metrics_final(MS, 6 * ln + c, row)
+            for c in range(N_LOOPS):
+                metrics_final(MS, N_LOOPS * ln + c, row)
                 for j in range(N_MET):
                     summary[S_MET + c * N_MET + j] = row[j]
     return status[0], kend[0], XF[0].copy()
 
 
-def run_single(x0, p, dt, n_sub, n_ctrl, method, model, act, M, Minv, w0, ref0, ref_t, ref_v,
-               ref_n, cp, active, opts, bounds, env, gust, sensor, seed, REC):
-    """A single recorded run (a group of one lane, no streaming metrics).
-
-    Returns ``(status, k, x)``: the status, the last valid step index and the final state.
+def run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method, model, bounds):
+    """A single recorded run (a group of one lane, no streaming metrics): ``plant``, ``refs``,
+    ``ctrl`` and ``envs`` are the named tuples of :mod:`.layout` for one member (no member
+    axis; ``refs.table`` (n, N_REF) or empty). Returns ``(status, k, x)``: the status, the
+    last valid step index and the final state.
     """
-    one = [np.ascontiguousarray(a)[None] for a in (x0, p, act, M, Minv, w0, ref0, ref_t, ref_v,
-                                                   ref_n, cp, opts, env, gust, sensor)]
-    X0, P, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, OPTS, ENV, GUST, SENSOR = one
-    return run_group(0, 1, 1, X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0,
-                     REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR,
-                     np.array([seed], dtype=np.int64), np.full((1, 6), -1.0), np.zeros((1, 6)),
-                     REC[None], True, np.zeros((1, 0)), 1)
+    # a member axis on every array (np.asarray: a scalar seed becomes shape (1,))
+    one = [type(a)(*(np.asarray(v)[None] for v in a)) for a in (plant, ctrl, envs)]
+    r = type(refs)(*(np.asarray(v)[None] for v in refs))
+    out = Outputs(np.full((1, N_LOOPS), -1.0), np.zeros((1, N_LOOPS)), rec[None],
+                  np.zeros((1, 0)))
+    return run_group(0, 1, 1, one[0], r, one[1], one[2], out, dt, n_sub, n_ctrl, method, model,
+                     bounds, True, 1)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def run_batch(X0, P, dt, n_sub, n_ctrl, method, model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V,
-              REF_N, CP, active, OPTS, bounds, ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS,
-              record, SUMMARY, rec_every, group):
+def run_batch(PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method, model, bounds, record,
+              rec_every, group):
     """Members ``0..N-1`` in groups of ``group`` (1..NL) lanes, the groups in parallel over
     the cores. ``group = 1`` runs every member alone on the scalar path (the baseline
     the benchmark compares against); the results are the same bits either way.
 
-    Each row of every input array is one member. ``RECS`` is (N, n, 35) when ``record``
-    (otherwise unused); ``SUMMARY`` is (N, N_SUMMARY).
+    Each row of every input array is one member. ``OUT.recs`` is (N, n, N_COLS) when
+    ``record`` (otherwise unused); ``OUT.summary`` is (N, N_SUMMARY).
     """
-    n = X0.shape[0]
+    n = PLANT.x0.shape[0]
     n_groups = (n + group - 1) // group
     n_phys = runtime_int(NL)  # a run-time value: one compiled run_group for every caller
     for g in prange(n_groups):
         b0 = g * group
         L = min(group, n - b0)
         lanes_run = 1 if L == 1 else n_phys  # one member: the scalar path
-        run_group(b0, L, lanes_run, X0, P, dt, n_sub, n_ctrl, method,
-                  model, ACT, MM, MMinv, W0, REF0, REF_T, REF_V, REF_N, CP, active, OPTS, bounds,
-                  ENV, GUST, SENSOR, SEEDS, K0M, REFM, RECS, record, SUMMARY, rec_every)
+        run_group(b0, L, lanes_run, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method,
+                  model, bounds, record, rec_every)
 
 
 @njit(cache=True, error_model="numpy")
-def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, w_state, ref6,
-                    sat, k0, REC, bounds, u_app, u_cmd, fext, tilted, qs):
-    """One control interval for a Python controller: rotor commands, then the physics.
+def python_start(S, x0, p, ENV, h, seed, rng, turb):
+    """The one-lane group of a Python-controller run at its start (as :func:`run_group`)."""
+    lane_start(S, 0, x0, p, ENV[0])
+    env_start(ENV, 0, h, seed, rng, turb)
 
-    A group of one lane, as :func:`run_group`; ``x``, ``w_state``, ``u_app``, ``fext``
-    (the gyroscopic entry), ``tilted`` (array of 1: time beyond the tilt limit) and ``qs``
-    (the quaternion plant's 13 values, carried from interval to interval with ``model`` 2)
-    are updated in place. Returns ``(status, k)``.
+
+@njit(cache=True, error_model="numpy")
+def python_interval(S, u_new, dt, n_sub, method, model, act, M, Minv, w_cmd, w_state, ref6,
+                    sat, k0, REC, bounds, u_cmd, tilted, x):
+    """One control interval of a Python controller's run: rotor commands, then the physics of
+    the one-lane group ``S`` (from :func:`python_start`, carried from interval to interval,
+    the environment written by :func:`env_stage`).
+
+    ``w_state``, ``u_cmd``, ``tilted`` (array of 1: time beyond the tilt limit) are updated
+    in place, and ``x`` receives the state. Returns ``(status, k)``.
     """
     for i in range(4):
         u_cmd[i] = u_new[i]
-    rotor_command_core(u_cmd, Minv, act[1], act[2], w_cmd, sat, act[0] == 1.0)
-    S = np.zeros(N_ROWS * NL)
-    _put_lane(S, 0, x, u_app, p, fext)
-    if model == 2:
-        for i in range(N_Q):
-            S[(R_Q + i) * NL] = qs[i]
+    rotor_command_core(u_cmd, Minv, act[A_W2MIN], act[A_W2MAX], w_cmd, sat, act[A_ROTORS] == 1.0)
     alive = np.ones(1, dtype=np.bool_)
     status = np.zeros(1, dtype=np.int64)
     kend = np.zeros(1, dtype=np.int64)
-    XF = np.zeros((1, 12))
+    XF = np.zeros((1, N_STATE))
     one, zero = runtime_int(1), runtime_int(0)
     Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, False)
     # the per-member arrays as one-lane views: w_state is updated in place
@@ -1042,28 +1177,18 @@ def python_interval(x, u_new, p, dt, n_sub, method, model, act, M, Minv, w_cmd, 
                    sat.reshape((1, 4)), k0, REC.reshape((1, REC.shape[0], REC.shape[1])), zero,
                    one == 1, one, np.zeros((0, N_MS)), np.zeros(1), tilted, bounds, Y, K1, K2, K3,
                    K4, YB, LW, was_alive)
-    for i in range(4):
-        u_app[i] = S[(R_U + i) * NL]
-    fext[X_GYRO] = S[(R_F + X_GYRO) * NL]
-    for i in range(N_Q):
-        qs[i] = S[(R_Q + i) * NL]
     if not alive[0]:
-        for i in range(12):
+        for i in range(N_STATE):
             x[i] = XF[0, i]
         return status[0], kend[0]
-    for i in range(12):
+    for i in range(N_STATE):
         x[i] = S[(R_X + i) * NL]
     return OK, k0 + n_sub - 1
 
 
 @njit(cache=True, error_model="numpy")
-def record_final(REC, k, dt, x, u_app, u_cmd, w, sat, ref6):
-    """Write the last sample of a Python-controller run."""
-    S = np.zeros(N_ROWS * NL)
-    for i in range(12):
-        S[(R_X + i) * NL] = x[i]
-    for i in range(4):
-        S[(R_U + i) * NL] = u_app[i]
+def record_final(REC, k, dt, S, u_cmd, w, sat, ref6):
+    """Write the last sample of a Python-controller run from its one-lane group ``S``."""
     w1 = w.reshape((1, 4))
     zero = runtime_int(0)
     _record(REC.reshape((1, REC.shape[0], REC.shape[1])), zero, k, dt, S, zero,

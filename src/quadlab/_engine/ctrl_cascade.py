@@ -1,0 +1,138 @@
+"""The compiled kernels of the discrete PID and of the thesis's PID cascade.
+
+The readable forms are :func:`quadlab.controllers.pid.pid_step` and
+:func:`quadlab.controllers.cascade.cascade_step`; these kernels do the same operations in
+the same order on packed rows (:mod:`.layout`), updating the state in place. The cascade
+kernel has the signature of every controller kernel (see :mod:`.layout`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .layout import (
+    CAS_ACTIVE,
+    CAS_G,
+    CAS_M,
+    CAS_PID,
+    CAS_SIGMA,
+    CAS_TILT_COMP,
+    CAS_TILT_MAX,
+    CASZ_PID,
+    N_PID,
+    N_PIDS,
+    PID_AW,
+    PID_B,
+    PID_C,
+    PID_CD,
+    PID_CI,
+    PID_H,
+    PID_KB,
+    PID_KD,
+    PID_KI,
+    PID_KP,
+    PID_N,
+    PID_UMAX,
+    PID_UMIN,
+    PIDS_D,
+    PIDS_E,
+    PIDS_I,
+    REF_ATT,
+    REF_POS,
+    ST_PHI,
+    ST_PSI,
+    ST_THETA,
+    ST_X,
+    ST_Y,
+    ST_Z,
+)
+
+
+@njit(cache=True, error_model="numpy")
+def pid_kernel(P, po, Z, zo, r, y):
+    """One sample of the PID whose parameters start at ``P[po]`` and state at ``Z[zo]``:
+    returns ``(u_sat, u_unsat)`` and writes the new state.
+    """
+    h = P[po + PID_H]
+    e = r - y
+    ed = P[po + PID_C] * r - y
+    up = P[po + PID_KP] * (P[po + PID_B] * r - y)
+    # integral: output s_i + c_i Ki h e, next state s_i + Ki h e
+    ui = Z[zo + PIDS_I] + P[po + PID_CI] * P[po + PID_KI] * h * e
+    n = P[po + PID_N]
+    if n > 0.0:
+        ud = n * (P[po + PID_KD] * ed - Z[zo + PIDS_D]) / (1.0 + n * h * P[po + PID_CD])
+        new_sd = Z[zo + PIDS_D] + h * ud
+    else:
+        ud = P[po + PID_KD] * (ed - Z[zo + PIDS_E]) / h
+        new_sd = Z[zo + PIDS_D]
+    u = up + ui + ud
+    u_sat = u
+    if u_sat > P[po + PID_UMAX]:
+        u_sat = P[po + PID_UMAX]
+    elif u_sat < P[po + PID_UMIN]:
+        u_sat = P[po + PID_UMIN]
+    aw = P[po + PID_AW]
+    di = P[po + PID_KI] * h * e
+    if aw == 1.0:
+        # clamping: no integration while saturated if it would push further out
+        if u_sat != u and di * (u - u_sat) > 0.0:
+            di = 0.0
+    elif aw == 2.0:
+        di += h * P[po + PID_KB] * (u_sat - u)
+    Z[zo + PIDS_I] = Z[zo + PIDS_I] + di
+    Z[zo + PIDS_D] = new_sd
+    Z[zo + PIDS_E] = ed
+    return u_sat, u
+
+
+@njit(cache=True, error_model="numpy")
+def tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
+    """Roll and pitch set-points for desired world accelerations ``(ax, ay)``: the hover
+    linearisation at heading ``psi`` inverted, each clipped to ``+-tilt_max``.
+    """
+    c = math.cos(psi)
+    s = math.sin(psi)
+    theta_d = min(max(sigma * (c * ax + s * ay) / g, -tilt_max), tilt_max)
+    phi_d = min(max(sigma * (s * ax - c * ay) / g, -tilt_max), tilt_max)
+    return phi_d, theta_d
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _loop(P, Z, c, r, y):
+    return pid_kernel(P, CAS_PID + c * N_PID, Z, CASZ_PID + c * N_PIDS, r, y)
+
+
+@njit(cache=True, error_model="numpy")
+def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
+    """The cascade's command (loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order)."""
+    phi_d = ref[REF_ATT]
+    theta_d = ref[REF_ATT + 1]
+    if P[CAS_ACTIVE] == 1.0:
+        ax, _ = _loop(P, Z, 0, ref[REF_POS], xm[ST_X])
+        ay, _ = _loop(P, Z, 1, ref[REF_POS + 1], xm[ST_Y])
+        phi_d, theta_d = tilt_setpoints(ax, ay, xm[ST_PSI], P[CAS_SIGMA], P[CAS_G],
+                                        P[CAS_TILT_MAX])
+    att[0] = phi_d
+    att[1] = theta_d
+    uz = 0.0
+    if P[CAS_ACTIVE + 2] == 1.0:
+        uz, _ = _loop(P, Z, 2, ref[REF_POS + 2], xm[ST_Z])
+    u1 = P[CAS_M] * P[CAS_G] + uz
+    if P[CAS_TILT_COMP] != 0.0:
+        tilt = math.cos(xm[ST_PHI]) * math.cos(xm[ST_THETA])
+        if tilt < 0.5:
+            tilt = 0.5
+        u1 = u1 / tilt
+    u[0] = u1
+    u[1] = 0.0
+    u[2] = 0.0
+    u[3] = 0.0
+    if P[CAS_ACTIVE + 3] == 1.0:
+        u[1], _ = _loop(P, Z, 3, phi_d, xm[ST_PHI])
+    if P[CAS_ACTIVE + 4] == 1.0:
+        u[2], _ = _loop(P, Z, 4, theta_d, xm[ST_THETA])
+    if P[CAS_ACTIVE + 5] == 1.0:
+        u[3], _ = _loop(P, Z, 5, ref[REF_ATT + 2], xm[ST_PSI])

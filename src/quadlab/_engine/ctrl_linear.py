@@ -1,0 +1,226 @@
+"""Compiled kernels of the linear controllers: LQR/LQI and LQG.
+
+:func:`lqr_step` is :meth:`LQRController.step <quadlab.controllers.lqr.LQRController.step>`
+and :func:`lqg_step` is :meth:`LQGController.step
+<quadlab.controllers.lqg.LQGController.step>`, written out in scalars with the engine's
+one kernel signature (:mod:`.layout`). Their parameters are packed by
+:func:`.layout.pack_lqr` and :func:`.layout.pack_lqg`; their state (the LQI integrators,
+and for the LQG the estimate ``x_hat`` and whether it has been initialised) lives in
+``Z``, which is zero after a reset, as the classes' ``reset()`` leaves them.
+
+Both use only ``ref[REF_POS:REF_POS + 3]`` and the heading ``ref[REF_ATT + 2]``, as the
+classes do (no feed-forward; the roll and pitch references are ignored and recorded as
+given in ``att``). The integrators step by the controller's own sample time
+``P[LQR_H]``, as the classes do, not by the ``h`` argument.
+
+The LQG's heading-rotated model ``T Ad T^T`` and gain ``T L Tm^T`` are applied as
+rotations of the vectors around the heading-0 matrices, so no matrix is formed per call.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from ..frames import IX
+from .layout import (
+    LQG_AD,
+    LQG_BD,
+    LQG_L,
+    LQG_MEAS,
+    LQG_NX,
+    LQG_NY,
+    LQG_Z_NEXT,
+    LQG_Z_STARTED,
+    LQG_Z_XHAT,
+    LQR_H,
+    LQR_INTEGRAL,
+    LQR_K,
+    LQR_NK,
+    LQR_U0,
+    LQR_Z_XI,
+    REF_ATT,
+    REF_POS,
+)
+
+__all__ = ["lqr_step", "lqg_step"]
+
+# state indices (thesis order) as compile-time constants
+_X, _XD, _Y, _YD, _Z = IX.x, IX.xd, IX.y, IX.yd, IX.z
+_PHI, _PHID, _THETA, _THETAD, _PSI, _PSID = IX.phi, IX.phid, IX.theta, IX.thetad, IX.psi, IX.psid
+_ZD = IX.zd
+# the measurement rows of the x and y positions, which the LQG's Tm rotates
+_MX, _MY = 0, 1
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _lqr_law(x, i0, ref, P, Z, u):
+    """``u = u0 - K e`` for the state ``x[i0:i0 + 12]`` and step the integrators in ``Z``.
+
+    ``e`` is :func:`quadlab.controllers.lqr.heading_frame_error` augmented with the
+    integrators (before their update), as in ``LQRController.step``.
+    """
+    psi = x[i0 + _PSI]
+    e0 = x[i0 + _X] - ref[REF_POS]
+    e2 = x[i0 + _Y] - ref[REF_POS + 1]
+    e4 = x[i0 + _Z] - ref[REF_POS + 2]
+    d = psi - ref[REF_ATT + 2]
+    e10 = math.atan2(math.sin(d), math.cos(d))
+    c = math.cos(psi)
+    s = math.sin(psi)
+    r0 = c * e0 + s * e2
+    r2 = -s * e0 + c * e2
+    v1 = x[i0 + _XD]
+    v3 = x[i0 + _YD]
+    r1 = c * v1 + s * v3
+    r3 = -s * v1 + c * v3
+    e5 = x[i0 + _ZD]
+    e6 = x[i0 + _PHI]
+    e7 = x[i0 + _PHID]
+    e8 = x[i0 + _THETA]
+    e9 = x[i0 + _THETAD]
+    e11 = x[i0 + _PSID]
+    xi0 = Z[LQR_Z_XI]
+    xi1 = Z[LQR_Z_XI + 1]
+    for r in range(4):
+        k = LQR_K + r * LQR_NK
+        acc = (P[k] * r0 + P[k + 1] * r1 + P[k + 2] * r2 + P[k + 3] * r3 + P[k + 4] * e4
+               + P[k + 5] * e5 + P[k + 6] * e6 + P[k + 7] * e7 + P[k + 8] * e8
+               + P[k + 9] * e9 + P[k + 10] * e10 + P[k + 11] * e11)
+        if P[LQR_INTEGRAL] != 0.0:
+            acc = acc + P[k + 12] * xi0 + P[k + 13] * xi1
+        u[r] = P[LQR_U0 + r] - acc
+    if P[LQR_INTEGRAL] != 0.0:  # forward Euler, after the command (as the class)
+        h = P[LQR_H]
+        Z[LQR_Z_XI] = xi0 + h * e4
+        Z[LQR_Z_XI + 1] = xi1 + h * e10
+
+
+@njit(cache=True, error_model="numpy")
+def lqr_step(t, h, xm, om, ref, P, Z, u, att):
+    """U1..U4 of the LQR/LQI controller into ``u``; the reference roll and pitch into ``att``.
+
+    Parameters
+    ----------
+    t, h : float
+        Control instant and period (s); unused (the integrators step by ``P[LQR_H]``).
+    xm : ndarray (12,)
+        Measured state, thesis order.
+    om : ndarray (3,)
+        Measured body rates (rad/s); unused.
+    ref : ndarray (N_REF,)
+        Reference; only the position and the heading are used.
+    P : ndarray (N_CP,)
+        Parameters packed by :func:`quadlab._engine.layout.pack_lqr`.
+    Z : ndarray (N_Z,)
+        Controller state: the integrators ``Z[LQR_Z_XI:LQR_Z_XI + 2]``, updated.
+    u : ndarray (4,)
+        Receives U1 (N), U2, U3 (N), U4 (N m).
+    att : ndarray (2,)
+        Receives ``ref[REF_ATT]``, ``ref[REF_ATT + 1]`` (the class has no attitude set-point).
+    """
+    _lqr_law(xm, 0, ref, P, Z, u)
+    att[0] = ref[REF_ATT]
+    att[1] = ref[REF_ATT + 1]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _ad_row(P, i, Z, w0, w1, w2, w3):
+    """Row ``i`` of ``Ad w`` with ``w = T^T x_hat``: ``w[0:4]`` given, the rest ``x_hat``."""
+    a = LQG_AD + i * LQG_NX
+    acc = P[a] * w0 + P[a + 1] * w1 + P[a + 2] * w2 + P[a + 3] * w3
+    for j in range(4, LQG_NX):
+        acc += P[a + j] * Z[LQG_Z_XHAT + j]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _l_row(P, i, Z, xm, g0, g1):
+    """Row ``i`` of ``L g`` with ``g = Tm^T (y - Cm x_hat)``: ``g[0:2]`` given."""
+    a = LQG_L + i * LQG_NY
+    acc = P[a + _MX] * g0 + P[a + _MY] * g1
+    for r in range(2, LQG_NY):
+        m = int(P[LQG_MEAS + r])
+        acc += P[a + r] * (xm[m] - Z[LQG_Z_XHAT + m])
+    return acc
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _bd_row(P, i, u):
+    """Row ``i`` of ``Bd (u - u0)``."""
+    a = LQG_BD + i * 4
+    return (P[a] * (u[0] - P[LQR_U0]) + P[a + 1] * (u[1] - P[LQR_U0 + 1])
+            + P[a + 2] * (u[2] - P[LQR_U0 + 2]) + P[a + 3] * (u[3] - P[LQR_U0 + 3]))
+
+
+@njit(cache=True, error_model="numpy")
+def lqg_step(t, h, xm, om, ref, P, Z, u, att):
+    """U1..U4 of the LQG controller into ``u``; the reference roll and pitch into ``att``.
+
+    The command is the LQR/LQI law on the estimate ``x_hat`` (initialised from the first
+    measurement, the unmeasured velocities zero); then the predictor steps ``x_hat`` to the
+    next sample with the measurement ``Cm xm`` and that command.
+
+    Parameters
+    ----------
+    t, h : float
+        Control instant and period (s); unused (the integrators step by ``P[LQR_H]``).
+    xm : ndarray (12,)
+        Measured state, thesis order (only its measured components are used).
+    om : ndarray (3,)
+        Measured body rates (rad/s); unused.
+    ref : ndarray (N_REF,)
+        Reference; only the position and the heading are used.
+    P : ndarray (N_CP,)
+        Parameters packed by :func:`quadlab._engine.layout.pack_lqg`.
+    Z : ndarray (N_Z,)
+        Controller state: integrators, started flag, ``x_hat`` (and a scratch block),
+        updated.
+    u : ndarray (4,)
+        Receives U1 (N), U2, U3 (N), U4 (N m).
+    att : ndarray (2,)
+        Receives ``ref[REF_ATT]``, ``ref[REF_ATT + 1]`` (the class has no attitude set-point).
+    """
+    xh = LQG_Z_XHAT
+    if Z[LQG_Z_STARTED] == 0.0:  # start the estimate at the first measurement, at rest
+        for j in range(LQG_NX):
+            Z[xh + j] = 0.0
+        for r in range(LQG_NY):
+            m = int(P[LQG_MEAS + r])
+            Z[xh + m] = xm[m]
+        Z[LQG_Z_STARTED] = 1.0
+    _lqr_law(Z, xh, ref, P, Z, u)
+
+    # x_hat <- T Ad T^T x_hat + Bd (u - u0) + T L Tm^T (y - Cm x_hat), T = T(psi_hat)
+    psi = Z[xh + _PSI]
+    c = math.cos(psi)
+    s = math.sin(psi)
+    # w = T^T x_hat (x/y positions and velocities rotated by -psi)
+    x0, x1, x2, x3 = Z[xh + _X], Z[xh + _XD], Z[xh + _Y], Z[xh + _YD]
+    w0 = c * x0 + s * x2
+    w2 = -s * x0 + c * x2
+    w1 = c * x1 + s * x3
+    w3 = -s * x1 + c * x3
+    # g = Tm^T (y - Cm x_hat) on the x/y position measurements
+    mx = int(P[LQG_MEAS + _MX])
+    my = int(P[LQG_MEAS + _MY])
+    q0 = xm[mx] - Z[xh + mx]
+    q1 = xm[my] - Z[xh + my]
+    g0 = c * q0 + s * q1
+    g1 = -s * q0 + c * q1
+    nx = LQG_Z_NEXT
+    for i in range(4, LQG_NX):
+        Z[nx + i] = (_ad_row(P, i, Z, w0, w1, w2, w3) + _bd_row(P, i, u)) \
+            + _l_row(P, i, Z, xm, g0, g1)
+    for i, j in ((_X, _Y), (_XD, _YD)):  # T rotates the pairs back by +psi
+        ai = _ad_row(P, i, Z, w0, w1, w2, w3)
+        aj = _ad_row(P, j, Z, w0, w1, w2, w3)
+        li = _l_row(P, i, Z, xm, g0, g1)
+        lj = _l_row(P, j, Z, xm, g0, g1)
+        Z[nx + i] = (c * ai - s * aj + _bd_row(P, i, u)) + (c * li - s * lj)
+        Z[nx + j] = (s * ai + c * aj + _bd_row(P, j, u)) + (s * li + c * lj)
+    for j in range(LQG_NX):
+        Z[xh + j] = Z[nx + j]
+    att[0] = ref[REF_ATT]
+    att[1] = ref[REF_ATT + 1]

@@ -1,0 +1,138 @@
+"""Compiled kernel of the geometric SE(3) controller (:mod:`quadlab.controllers.geometric`).
+
+:func:`se3_step` is :meth:`GeometricController.step
+<quadlab.controllers.geometric.GeometricController.step>` with ``output = "inputs"``,
+written out in scalars with the engine's one kernel signature (:mod:`.layout`). Its
+parameters are packed by :func:`.layout.pack_se3`. The reference carries what the Python
+class takes from a trajectory: the desired position ``ref[REF_POS:REF_POS + 3]``, velocity
+``ref[REF_VEL:REF_VEL + 3]`` and acceleration ``ref[REF_ACC:REF_ACC + 3]`` (world frame)
+and the heading ``ref[REF_ATT + 2]``; a set-point has zero feed-forward. The body rates
+``om`` are the ``W`` of the class (the engine always passes them). The controller has no
+state: ``Z`` is not used.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .layout import (
+    REF_ACC,
+    REF_ATT,
+    REF_POS,
+    REF_VEL,
+    SE3_G,
+    SE3_J,
+    SE3_KR,
+    SE3_KV,
+    SE3_KW,
+    SE3_KX,
+    SE3_L,
+    SE3_M,
+    SE3_SIGMA,
+)
+
+__all__ = ["se3_step"]
+
+
+@njit(cache=True, error_model="numpy")
+def se3_step(t, h, xm, om, ref, P, Z, u, att):
+    """U1..U4 of the SE(3) controller into ``u``; the reference roll and pitch into ``att``.
+
+    Parameters
+    ----------
+    t, h : float
+        Control instant and period (s); unused (the controller is static).
+    xm : ndarray (12,)
+        Measured state, thesis order.
+    om : ndarray (3,)
+        Measured body rates (rad/s, body frame).
+    ref : ndarray (N_REF,)
+        Reference: position, attitude (only psi is used), feed-forward velocity and
+        acceleration.
+    P : ndarray (N_CP,)
+        Parameters packed by :func:`quadlab._engine.layout.pack_se3`.
+    Z : ndarray (N_Z,)
+        Controller state; unused.
+    u : ndarray (4,)
+        Receives U1 (N), U2, U3 (N), U4 (N m).
+    att : ndarray (2,)
+        Receives ``ref[REF_ATT]``, ``ref[REF_ATT + 1]`` (the class has no attitude
+        reference of its own).
+    """
+    m = P[SE3_M]
+    g = P[SE3_G]
+    sigma = P[SE3_SIGMA]
+    kx = P[SE3_KX]
+    kv = P[SE3_KV]
+
+    # R = Rz(psi) Ry(theta) Rx(phi), with the products grouped as (Rz Ry) Rx
+    cx, sx = math.cos(xm[6]), math.sin(xm[6])
+    cy, sy = math.cos(xm[8]), math.sin(xm[8])
+    cz, sz = math.cos(xm[10]), math.sin(xm[10])
+    czsy = cz * sy
+    szsy = sz * sy
+    r00 = cz * cy
+    r01 = -sz * cx + czsy * sx
+    r02 = sz * sx + czsy * cx
+    r10 = sz * cy
+    r11 = cz * cx + szsy * sx
+    r12 = -cz * sx + szsy * cx
+    r20 = -sy
+    r21 = cy * sx
+    r22 = cy * cx
+
+    # desired force (world frame)
+    mgs = sigma * m * g
+    F0 = -kx * (xm[0] - ref[REF_POS]) - kv * (xm[1] - ref[REF_VEL]) + m * ref[REF_ACC]
+    F1 = -kx * (xm[2] - ref[REF_POS + 1]) - kv * (xm[3] - ref[REF_VEL + 1]) \
+        + m * ref[REF_ACC + 1]
+    F2 = -kx * (xm[4] - ref[REF_POS + 2]) - kv * (xm[5] - ref[REF_VEL + 2]) + mgs \
+        + m * ref[REF_ACC + 2]
+    f = sigma * (F0 * r02 + F1 * r12 + F2 * r22)
+
+    # desired frame [b1d b2d b3d]
+    nF = math.sqrt(F0 * F0 + F1 * F1 + F2 * F2)
+    b30 = sigma * F0 / nF
+    b31 = sigma * F1 / nF
+    b32 = sigma * F2 / nF
+    psi_d = ref[REF_ATT + 2]
+    c0 = math.cos(psi_d)
+    c1 = math.sin(psi_d)
+    # b2d = b3d x b1c (b1c = (c0, c1, 0)), normalised
+    b20 = b31 * 0.0 - b32 * c1
+    b21 = b32 * c0 - b30 * 0.0
+    b22 = b30 * c1 - b31 * c0
+    n2 = math.sqrt(b20 * b20 + b21 * b21 + b22 * b22)
+    b20 /= n2
+    b21 /= n2
+    b22 /= n2
+    # b1d = b2d x b3d
+    b10 = b21 * b32 - b22 * b31
+    b11 = b22 * b30 - b20 * b32
+    b12 = b20 * b31 - b21 * b30
+
+    # e_R = 1/2 vee(Rd^T R - R^T Rd)
+    eR0 = 0.5 * ((b30 * r01 + b31 * r11 + b32 * r21) - (r02 * b20 + r12 * b21 + r22 * b22))
+    eR1 = 0.5 * ((b10 * r02 + b11 * r12 + b12 * r22) - (r00 * b30 + r10 * b31 + r20 * b32))
+    eR2 = 0.5 * ((b20 * r00 + b21 * r10 + b22 * r20) - (r01 * b10 + r11 * b11 + r21 * b12))
+
+    # M = -kR e_R - kW W + W x J W   (desired angular velocity zero)
+    w0 = om[0]
+    w1 = om[1]
+    w2 = om[2]
+    Jw0 = P[SE3_J] * w0
+    Jw1 = P[SE3_J + 1] * w1
+    Jw2 = P[SE3_J + 2] * w2
+    M0 = -P[SE3_KR] * eR0 - P[SE3_KW] * w0 + (w1 * Jw2 - w2 * Jw1)
+    M1 = -P[SE3_KR + 1] * eR1 - P[SE3_KW + 1] * w1 + (w2 * Jw0 - w0 * Jw2)
+    M2 = -P[SE3_KR + 2] * eR2 - P[SE3_KW + 2] * w2 + (w0 * Jw1 - w1 * Jw0)
+
+    arm = P[SE3_L]
+    u[0] = f
+    u[1] = M0 / arm
+    u[2] = M1 / arm
+    u[3] = M2
+    att[0] = ref[REF_ATT]
+    att[1] = ref[REF_ATT + 1]

@@ -1,0 +1,231 @@
+"""The compiled engine: one environment stage for both paths, every built-in controller
+compiled, the readable public functions against their kernels, and the layout as the one
+place that knows an offset."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadlab import Vehicle
+from quadlab._engine import layout
+from quadlab._engine.actuators import rotor_command_core
+from quadlab._engine.control import control_step, pack_controller
+from quadlab._engine.ctrl_cascade import pid_kernel
+from quadlab.batch import BatchMember, simulate_batch
+from quadlab.controllers import BUILTIN, CascadePID, thesis_gains
+from quadlab.controllers.cascade import cascade_rest, cascade_step
+from quadlab.controllers.geometric import GeometricController
+from quadlab.controllers.lqr import LQRController
+from quadlab.controllers.pid import PIDGains, PIDState, pid_step
+from quadlab.mixer import Mixer
+from quadlab.sim import Disturbances, ReferenceSchedule, SimConfig, SimStatus, simulate_loop
+from quadlab.trajectory import Circle
+
+V = Vehicle.preset("benigno2015")
+ALL = ("x", "y", "z", "roll", "pitch", "yaw")
+REFS = ReferenceSchedule(steps={"x": [(1.0, 0.5)], "y": [(1.5, -0.5)], "z": [(0.5, 1.0)],
+                                "psi": [(2.0, 0.3)]})
+#: every disturbance on, moderate enough for the flight to complete
+DIST = Disturbances(turbulence_std=0.05, turbulence_tau=0.5,
+                    force_steps=((2.0, 0.1, -0.05, 0.0), (3.0, 0.0, 0.0, 0.0)),
+                    sensor_noise_std=(1e-3, 0.0) * 3 + (1e-4, 1e-3) * 3,
+                    sensor_bias=(1e-3,) * 6 + (1e-4,) * 6, control_delay=1, payload_time=2.5,
+                    payload_mass=0.05, wind_velocity=(0.5, -0.2, 0.0),
+                    gust_velocity=(0.5, 0.5, 0.0), gust_time=1.0, gust_duration=1.0,
+                    drag_linear=0.05, drag_quadratic=0.01, seed=11)
+
+
+class PythonPath:
+    """A built-in controller seen as a user's controller: it runs on the Python path."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, t, x, reference):
+        return self.inner.step(t, x, reference)
+
+    @property
+    def attitude_reference(self):
+        return getattr(self.inner, "attitude_reference", np.asarray(()))
+
+
+class PythonPathOmega(PythonPath):
+    def step(self, t, x, reference, omega=None):
+        return self.inner.step(t, x, reference, omega=omega)
+
+
+def _python_path(c):
+    return PythonPathOmega(c) if isinstance(c, GeometricController) else PythonPath(c)
+
+
+@pytest.mark.parametrize("model", ["quaternion", "newton-euler"])
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+def test_both_paths_share_one_environment_stage_and_generator(model, frame):
+    """The compiled cascade and the same cascade called from Python, every disturbance on:
+    the same numbers, bit for bit (one environment stage, one random generator)."""
+    g = thesis_gains(frame).replace(loops=ALL)
+    cfg = SimConfig(duration=5.0, model=model, actuators="rotors", rotor_gyroscopic=True)
+    compiled = simulate_loop(V, g, REFS, frame=frame, config=cfg, disturbances=DIST)
+    python = simulate_loop(V, _python_path(CascadePID(g, V, frame)), REFS, frame=frame,
+                           config=cfg, disturbances=DIST)
+    assert compiled.status is SimStatus.COMPLETED, compiled.message
+    np.testing.assert_array_equal(compiled.x, python.x)
+    np.testing.assert_array_equal(compiled.u_cmd, python.u_cmd)
+    np.testing.assert_array_equal(compiled.w, python.w)
+    # the disturbances did act: without them the flight differs
+    quiet = simulate_loop(V, g, REFS, frame=frame, config=cfg)
+    assert np.max(np.abs(quiet.x - compiled.x)) > 1e-3
+
+
+@pytest.mark.parametrize("name", [n for n in BUILTIN if n != "mpc"])
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+def test_every_builtin_controller_runs_compiled_as_it_runs_in_python(name, frame):
+    c = BUILTIN[name](V, frame)
+    assert pack_controller(c) is not None
+    cfg = SimConfig(duration=4.0, actuators="rotors")
+    compiled = simulate_loop(V, c, REFS, frame=frame, config=cfg, disturbances=DIST)
+    python = simulate_loop(V, _python_path(BUILTIN[name](V, frame)), REFS, frame=frame,
+                           config=cfg, disturbances=DIST)
+    assert compiled.status is SimStatus.COMPLETED, compiled.message
+    # numpy's matrix products round differently from the kernels' loops: 1e-9 m, not bits
+    np.testing.assert_allclose(compiled.x, python.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(compiled.u_cmd, python.u_cmd, rtol=0, atol=1e-8)
+
+
+def test_se3_follows_a_trajectory_with_its_feed_forward_compiled():
+    circle = Circle(radius=1.0, period=10.0, z=1.0, ramp=2.0)
+    cfg = SimConfig(duration=12.0)
+    ref = ReferenceSchedule(initial=(1.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    x0 = np.zeros(12)
+    x0[[0, 4]] = 1.0, 1.0
+    c = GeometricController(V, trajectory=circle)
+    compiled = simulate_loop(V, c, ref, config=cfg, x0=x0)
+    python = simulate_loop(V, PythonPathOmega(GeometricController(V, trajectory=circle)), ref,
+                           config=cfg, x0=x0)
+    np.testing.assert_allclose(compiled.x, python.x, rtol=0, atol=1e-9)
+    p_d = np.array([circle(t)[0] for t in compiled.t[-2000:]])
+    err = np.linalg.norm(compiled.x[-2000:][:, [0, 2, 4]] - p_d, axis=1)
+    assert np.sqrt(np.mean(err**2)) < 0.01
+
+
+def test_controllers_without_a_kernel_stay_in_python():
+    assert pack_controller(BUILTIN["mpc"](V, "ENU")) is None
+    assert pack_controller(GeometricController(V, output="rates")) is None
+    assert pack_controller(PythonPath(LQRController(V))) is None
+
+
+def test_a_batch_of_lqr_members_equals_their_single_runs():
+    cfg = SimConfig(duration=3.0)
+    members = []
+    for k in range(5):
+        v = V.replace(m=V.m * (1 + 0.05 * k))
+        d = Disturbances(turbulence_std=0.05, seed=k)
+        members.append(BatchMember(v, LQRController(V), REFS, disturbances=d,
+                                   controller_vehicle=V))
+    res = simulate_batch(members, config=cfg, record="full")
+    for k, mb in enumerate(members):
+        one = simulate_loop(mb.vehicle, LQRController(V), REFS, config=cfg,
+                            disturbances=mb.disturbances, controller_vehicle=V)
+        np.testing.assert_array_equal(res.member(k).x, one.x)
+    assert np.all(res.completed)
+
+
+def test_a_batch_refuses_a_controller_without_a_kernel():
+    with pytest.raises(ValueError, match="no compiled kernel"):
+        simulate_batch([BatchMember(V, BUILTIN["mpc"](V, "ENU"))],
+                       config=SimConfig(duration=0.1))
+
+
+# ------------------------------------------------------------ readable forms and kernels
+PID_CASES = [
+    PIDGains(kp=2.0, ki=1.0, kd=0.3),
+    PIDGains(kp=2.0, ki=1.0, kd=0.3, n=None, b=0.5, c=0.0, integrator="tustin"),
+    PIDGains(kp=5.0, ki=4.0, kd=0.5, u_min=-1.0, u_max=1.0, anti_windup="clamping",
+             filter_method="backward-euler"),
+    PIDGains(kp=5.0, ki=4.0, kd=0.5, u_min=-1.0, u_max=1.0, anti_windup="back-calculation",
+             integrator="backward-euler"),
+    PIDGains(kp=5.0, ki=4.0, kd=0.0, u_min=-0.5, u_max=0.5, anti_windup="none"),
+]
+
+
+@pytest.mark.parametrize("g", PID_CASES)
+def test_readable_pid_step_equals_the_kernel(g):
+    rng = np.random.default_rng(1)
+    P = layout.pack_pid(g)
+    Z = np.zeros(layout.N_PIDS)
+    state = PIDState()
+    saturated = 0
+    for _ in range(500):
+        r, y = rng.normal(0.0, 1.0, 2)
+        u, raw, state = pid_step(g, state, r, y)
+        uk, rawk = pid_kernel(P, 0, Z, 0, r, y)
+        assert (u, raw) == (uk, rawk)
+        assert tuple(state) == tuple(Z)
+        saturated += u != raw
+    if np.isfinite(g.u_max):
+        assert saturated > 10  # the limits and the anti-windup were exercised
+
+
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+@pytest.mark.parametrize("tilt", [False, True])
+def test_readable_cascade_step_equals_the_kernel(frame, tilt):
+    g = thesis_gains(frame).replace(loops=ALL, tilt_compensation=tilt)
+    P = layout.pack_cascade(g, V.m, V.g, frame)
+    Z = np.zeros(layout.N_Z)
+    state = cascade_rest()
+    rng = np.random.default_rng(2)
+    u, att, ref = np.zeros(4), np.zeros(2), np.zeros(layout.N_REF)
+    for i in range(300):
+        x = rng.normal(0.0, 0.3, 12)
+        ref[:6] = rng.normal(0.0, 0.5, 6)
+        u_r, att_r, state = cascade_step(g, state, x, ref[:6], V.m, V.g, frame)
+        control_step(i * 0.01, 0.01, x, np.zeros(3), ref, P, Z, u, att)
+        np.testing.assert_array_equal(u_r, u)
+        assert att_r == tuple(att)
+
+
+def test_mixer_rotor_speeds_equal_the_engine_rotor_layer():
+    mix = Mixer(V)
+    rng = np.random.default_rng(3)
+    hover = V.m * V.g
+    saturated = 0
+    for _ in range(200):
+        u = np.array([hover, 0.0, 0.0, 0.0]) + rng.normal(0.0, [hover, 0.5, 0.5, 0.05])
+        w, sat = mix.rotor_speeds(u)
+        wk, satk = np.zeros(4), np.zeros(4, dtype=np.int64)
+        rotor_command_core(u, np.ascontiguousarray(mix.inverse), V.w_min**2, V.w_max**2, wk,
+                           satk)
+        # numpy's product sums in another order: equal to rounding
+        np.testing.assert_allclose(w, wk, rtol=1e-14, atol=0)
+        np.testing.assert_array_equal(sat, satk.astype(bool))
+        saturated += bool(sat.any())
+    assert 10 < saturated < 190  # both sides of the limits were exercised
+
+
+def test_a_lqr_designed_for_another_period_is_refused():
+    with pytest.raises(ValueError, match="control period"):
+        simulate_loop(V, LQRController(V, h=0.02), config=SimConfig(duration=0.1))
+
+
+# ------------------------------------------------------------ the layout owns the offsets
+_SRC = Path(__file__).resolve().parents[1] / "src" / "quadlab"
+#: a packed array read through a number: S[(R_P + 7) * NL ...], p[7] (a row), P[ln, 3] (a
+#: member's row); the U1..U4 rows (R_U + 0..3) are the inputs in their thesis order
+_LITERAL = re.compile(
+    r"\bS\[\(R_(?!U\b)\w+ \+ \d+\)"
+    r"|\b(?:p|act|env|bounds|summary|cp|opts|sensor)\[\d+\]"
+    r"|\b(?:P|p_l|ACT|act|ENV|env_l|CP|cp_l|OPTS|SENSOR|sensor_l|SUMMARY)\[\w+, \d+\]")
+
+
+@pytest.mark.parametrize("path", ["sim.py", "batch.py", "_engine/loop.py", "_engine/lanes.py",
+                                  "_engine/control.py", "_engine/ctrl_cascade.py",
+                                  "_engine/actuators.py"])
+def test_no_literal_offset_into_a_packed_array_outside_the_layout(path):
+    text = (_SRC / path).read_text()
+    hits = [m.group(0) for m in _LITERAL.finditer(text)]
+    assert not hits, f"{path}: {hits}"
