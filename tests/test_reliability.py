@@ -425,3 +425,53 @@ def test_a_lost_worker_is_survived_with_identical_numbers(tmp_path):
     assert killed
     assert remote.status == local.status
     np.testing.assert_array_equal(remote.metrics["z"]["itae"], local.metrics["z"]["itae"])
+
+
+RESUMABLE = ('[study]\nexperiment = "z-step"\nsamples = 40\nchunk = 8\nseed = 4\n'
+             '[parameters]\nm = { dist = "uniform", rel = 0.2 }\n')
+
+
+def test_an_interrupted_study_resumes_to_the_same_numbers(tmp_path, capsys, monkeypatch):
+    import quadlab.study as qs
+
+    f = tmp_path / "s.toml"
+    f.write_text(RESUMABLE)
+    fresh = tmp_path / "fresh"
+    assert main(["montecarlo", str(f), "--out", str(fresh), "--no-figures"]) == 0
+    real, calls = qs._run_chunk, []
+
+    def dies_on_the_third(*args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C in the middle of the study
+        return real(*args)
+
+    monkeypatch.setattr(qs, "_run_chunk", dies_on_the_third)
+    out = tmp_path / "o"
+    assert main(["montecarlo", str(f), "--out", str(out), "--no-figures"]) != 0
+    err = capsys.readouterr().err
+    assert not out.exists() and "--resume" in err  # nothing that looks like a result
+    calls.clear()
+    monkeypatch.setattr(qs, "_run_chunk", lambda *a: (calls.append(1), real(*a))[1])
+    assert main(["montecarlo", str(f), "--out", str(out), "--no-figures", "--resume"]) == 0
+    assert len(calls) == 3  # 5 chunks, 2 of them finished before the interruption
+    a = json.loads((fresh / "summary.json").read_text())
+    b = json.loads((out / "summary.json").read_text())
+    for s in (a, b):
+        s.pop("seconds")
+    assert a == b
+    assert (fresh / "members.csv").read_text() == (out / "members.csv").read_text()
+    assert not (tmp_path / ".o.partial").exists()
+
+
+def test_resume_refuses_the_partial_results_of_another_study(tmp_path, monkeypatch):
+    from quadlab.study import load_study, run_study
+
+    f = tmp_path / "s.toml"
+    f.write_text(RESUMABLE)
+    ck = tmp_path / "ck"
+    run_study(load_study(f), checkpoint=ck)
+    assert len(list(ck.glob("chunk-*.npz"))) == 5
+    f.write_text(RESUMABLE.replace("seed = 4", "seed = 5"))
+    with pytest.raises(errors.StudyError, match="another study"):
+        run_study(load_study(f), checkpoint=ck, resume=True)

@@ -842,7 +842,8 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
 
 
 def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | None,
-                   seed: int | None, scheduler: str | None, no_figures: bool) -> None:
+                   seed: int | None, scheduler: str | None, no_figures: bool,
+                   resume: bool = False) -> None:
     """Shared body of ``quadlab montecarlo`` and ``quadlab sweep``."""
     import dataclasses
 
@@ -865,12 +866,30 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
                     "(parameter = { dist = ..., ... })")
     check_scheduler(scheduler)
     check_study_size(study, kind)  # before the output folder, before any member is drawn
-    with OutputDir(out_dir, kind) as out:
-        _study_into(out.path, out_dir, kind, study, scheduler, no_figures, run_study)
+    import shutil
+
+    partial = out_dir.resolve().parent / f".{out_dir.resolve().name}.partial"
+    if resume and not partial.exists():
+        click.echo(f"note: --resume: no interrupted run of this study into {out_dir}; "
+                   "starting from the first member")
+    try:
+        with OutputDir(out_dir, kind) as out:
+            _study_into(out.path, out_dir, kind, study, scheduler, no_figures, run_study,
+                        partial, resume)
+    except RunError:
+        shutil.rmtree(partial, ignore_errors=True)  # committed: nothing left to resume
+        raise
+    except BaseException:
+        if any(partial.glob("chunk-*.npz")):
+            click.echo(f"note: the finished chunks are kept in {partial}; the same command "
+                       "with --resume continues from them", err=True)
+        raise
+    shutil.rmtree(partial, ignore_errors=True)
 
 
 def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler: str | None,
-                no_figures: bool, run_study: object) -> None:
+                no_figures: bool, run_study: object, partial: Path | None = None,
+                resume: bool = False) -> None:
     """Run a study and write its files into ``folder``."""
     total = study.samples if kind == "montecarlo" else int(  # type: ignore[attr-defined]
         np.prod([len(v) for v in study.sweep.values()]))  # type: ignore[attr-defined]
@@ -883,7 +902,7 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler
             last[0] = done
 
         result = run_study(study, kind, scheduler=scheduler,  # type: ignore[operator]
-                           progress=progress)
+                           progress=progress, checkpoint=partial, resume=resume)
     study = result.study
     summary = result.summary()
     click.echo(f"{kind} '{study.name}': {summary['members']} members in "
@@ -967,15 +986,19 @@ _scheduler_option = click.option(
 @click.option("--seed", type=int, default=None, help="Override [study] seed.")
 @_scheduler_option
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
+              "into the same --out from the chunks it finished.")
 def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None,
-               scheduler: str | None, no_figures: bool) -> None:
+               scheduler: str | None, no_figures: bool, resume: bool) -> None:
     """Monte Carlo robustness study of STUDY (a TOML file with [parameters] distributions).
 
     Prints the success rate, percentiles of overshoot, settling time and ITAE, and the worst
     members with their parameters; writes members.csv (and .parquet with pyarrow),
-    summary.json, histograms and an envelope of the responses. Same seed, same numbers.
+    summary.json, histograms and an envelope of the responses. Same seed, same numbers;
+    member k depends only on the seed and k, so more --samples extend a study. Exit status
+    3 when no member completed (the summary is still written).
     """
-    _study_command("montecarlo", study, out_dir, samples, seed, scheduler, no_figures)
+    _study_command("montecarlo", study, out_dir, samples, seed, scheduler, no_figures, resume)
 
 
 @cli.command()
@@ -984,12 +1007,15 @@ def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None
               default=Path("quadlab-sweep"), show_default=True, help="Output folder.")
 @_scheduler_option
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool) -> None:
+@click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
+              "into the same --out from the chunks it finished.")
+def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool,
+          resume: bool) -> None:
     """Parameter sweep of STUDY (a TOML file with a [sweep] grid).
 
     Like montecarlo, plus heat maps of ITAE and overshoot for a two-parameter sweep.
     """
-    _study_command("sweep", study, out_dir, None, None, scheduler, no_figures)
+    _study_command("sweep", study, out_dir, None, None, scheduler, no_figures, resume)
 
 
 @cli.command()

@@ -242,6 +242,9 @@ def _check_parameter(name: str, where: str, base: Scenario) -> None:
         return
     parts = name.split(".")
     if len(parts) == 3 and parts[0] == "gains" and parts[2] in ("kp", "ki", "kd"):
+        if base.controller_type != "pid":
+            raise StudyError(f"{where}: parameter '{name}': the experiment's controller is "
+                             f"'{base.controller_type}', which has no PID gains")
         if parts[1] not in base.controller.loops:
             raise StudyError(f"{where}: parameter '{name}': loop '{parts[1]}' is not active in "
                              f"the base experiment (active: {', '.join(base.controller.loops)})")
@@ -283,9 +286,13 @@ def load_study(path: str | Path) -> Study:
                              f"{', '.join(s.name for s in scenarios)}")
         base = named[0]
     if base.controller_type != "pid":
-        raise StudyError(f"{path}: field 'study.experiment': batch studies run the built-in PID "
-                         f"cascade (compiled); experiment '{base.name}' uses controller "
-                         f"'{base.controller_type}'")
+        from ._engine.control import pack_controller
+
+        if pack_controller(_controller_of(base)) is None:
+            raise StudyError(f"{path}: field 'study.experiment': batch studies run the compiled "
+                             "controllers (pid, lqr, lqg, fl, backstepping, smc, se3 with output "
+                             f"'inputs'); experiment '{base.name}' uses controller "
+                             f"'{base.controller_type}' {base.controller_options or ''}".rstrip())
     if model.disturbances is not None:
         try:
             base = replace(base, disturbances=model.disturbances.build())
@@ -337,11 +344,25 @@ def check_study_size(study: Study, kind: str) -> None:
 
 
 # ------------------------------------------------------------------ members
+_DESIGNS: dict[int, tuple[Scenario, Any]] = {}
+
+
+def _controller_of(base: Scenario) -> Any:
+    """The built-in controller of a scenario, designed once on its nominal vehicle and shared
+    by every member (the engine packs it once).
+    """
+    entry = _DESIGNS.get(id(base))
+    if entry is None or entry[0] is not base:
+        entry = (base, base.make_controller())
+        _DESIGNS[id(base)] = entry
+    return entry[1]
+
+
 def _apply(base: Scenario, values: dict[str, float], seed: int) -> BatchMember:
     """The member for one set of parameter values (raises VehicleError/ValueError)."""
     vehicle_changes = {k: float(v) for k, v in values.items() if k in _VEHICLE_FIELDS}
     vehicle = base.vehicle.replace(**vehicle_changes) if vehicle_changes else base.vehicle
-    gains = base.controller
+    gains = base.controller if base.controller_type == "pid" else _controller_of(base)
     for key, v in values.items():
         if key.startswith("gains."):
             _, loop, which = key.split(".")
@@ -616,6 +637,8 @@ def run_study(
     *,
     scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    checkpoint: str | Path | None = None,
+    resume: bool = False,
 ) -> StudyResult:
     """Run a Monte Carlo study or a sweep.
 
@@ -629,6 +652,18 @@ def run_study(
         ``pip install quadlab[distributed]``).
     progress : callable, optional
         ``progress(done, total)`` after each chunk.
+    checkpoint : path, optional
+        A folder where each finished chunk is saved as it ends (``chunk-K.npz``, written
+        atomically, beside ``study.json``, the study's fingerprint).
+    resume : bool
+        Load the chunks already in ``checkpoint`` (of the same study: same file, base
+        scenario, samples, seed, chunk size and kind) instead of running them again;
+        without it, an existing checkpoint is cleared first.
+
+    Raises
+    ------
+    StudyError
+        ``resume`` with a checkpoint of another study.
     """
     if kind not in ("montecarlo", "sweep"):
         raise ValueError(f"kind must be 'montecarlo' or 'sweep', got {kind!r}")
@@ -675,18 +710,123 @@ def run_study(
                     metrics[loop][mname][i] = out["metrics"][loop][mname][j]
 
     done = 0
+    saved: dict[int, dict[str, Any]] = {}
+    store_one = store
+    if checkpoint is not None:
+        ck = _Checkpoint(Path(checkpoint), _fingerprint(study, kind))
+        saved = ck.open(resume)
+        starts = {chunk[0]: k for k, chunk in enumerate(chunks) if chunk}
+
+        def store_one(chunk: list[int], out: dict[str, Any]) -> None:
+            k = starts[chunk[0]]
+            if k not in saved:
+                ck.save(k, out)
+            store(chunk, out)
+
+        for k, out in saved.items():
+            if k < len(chunks):
+                store(chunks[k], out)
+                done += len(chunks[k])
+        if saved and progress:
+            progress(done, len(members))
+    todo = [chunk for k, chunk in enumerate(chunks) if k not in saved]
     if scheduler is None:
-        for chunk in chunks:
-            store(chunk, _run_chunk([members[m] for m in chunk], frame, config))
+        for chunk in todo:
+            store_one(chunk, _run_chunk([members[m] for m in chunk], frame, config))
             done += len(chunk)
             if progress:
                 progress(done, len(members))
     else:
-        executor = _run_dask(scheduler, chunks, members, frame, config, store, progress)
+        executor = _run_dask(scheduler, todo, members, frame, config, store_one, progress,
+                             done)
     res = StudyResult(study, kind, names, values, status, messages, t_end, sat, peak, xf,
                       metrics, time.perf_counter() - t0, executor)
     res.stepped_loops = _stepped(study.base)
     return res
+
+
+def _fingerprint(study: Study, kind: str) -> dict[str, Any]:
+    """What makes two runs of a study the same (for ``--resume``)."""
+    import hashlib
+
+    def digest(source: str) -> str | None:
+        try:
+            return hashlib.sha256(Path(source).read_bytes()).hexdigest()
+        except (OSError, ValueError):
+            return None
+
+    from . import __version__
+
+    return {"study": study.source, "study_sha256": digest(study.source),
+            "scenario": study.base.source, "scenario_sha256": digest(study.base.source),
+            "experiment": study.base.name, "kind": kind, "samples": study.samples,
+            "seed": study.seed, "chunk": study.chunk, "quadlab": __version__,
+            "sampling": f"blocks of {BLOCK}"}
+
+
+class _Checkpoint:
+    """Finished chunks of a study saved as they end, for ``--resume``."""
+
+    def __init__(self, folder: Path, fingerprint: dict[str, Any]) -> None:
+        self.folder, self.fingerprint = folder, fingerprint
+
+    def open(self, resume: bool) -> dict[int, dict[str, Any]]:
+        import json
+        import shutil
+
+        meta = self.folder / "study.json"
+        if self.folder.exists() and resume:
+            try:
+                old = json.loads(meta.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                old = None
+            if old != self.fingerprint:
+                raise StudyError(f"--resume: the partial results in {self.folder} are of "
+                                 "another study (its file, scenario, samples, seed, chunk "
+                                 "size or quadlab changed); run without --resume to start "
+                                 "again")
+            return self._load()
+        if self.folder.exists():
+            shutil.rmtree(self.folder, ignore_errors=True)
+        try:
+            self.folder.mkdir(parents=True)
+            meta.write_text(json.dumps(self.fingerprint, indent=2), encoding="utf-8")
+        except OSError as exc:
+            from .errors import OutputError
+
+            raise OutputError(f"cannot write the study's checkpoint {self.folder}: "
+                              f"{exc.strerror or exc}") from None
+        return {}
+
+    def _load(self) -> dict[int, dict[str, Any]]:
+        out = {}
+        for f in sorted(self.folder.glob("chunk-*.npz")):
+            try:
+                k = int(f.stem.split("-")[1])
+                with np.load(f, allow_pickle=False) as z:
+                    d: dict[str, Any] = {key: z[key] for key in
+                                         ("status", "t_end", "sat", "peak", "xf")}
+                    d["metrics"] = {loop: {m: z[f"m.{loop}.{m}"] for m in METRIC_NAMES}
+                                    for loop in LOOP_NAMES}
+            except (OSError, ValueError, KeyError, IndexError):
+                continue  # a chunk cut short by the interruption: run it again
+            out[k] = d
+        return out
+
+    def save(self, k: int, out: dict[str, Any]) -> None:
+        arrays = {key: np.asarray(out[key]) for key in ("status", "t_end", "sat", "peak", "xf")}
+        for loop in LOOP_NAMES:
+            for m in METRIC_NAMES:
+                arrays[f"m.{loop}.{m}"] = np.asarray(out["metrics"][loop][m])
+        tmp = self.folder / f".chunk-{k}.tmp.npz"
+        try:
+            np.savez(tmp, **arrays)
+            os.replace(tmp, self.folder / f"chunk-{k}.npz")
+        except OSError as exc:
+            from .errors import OutputError
+
+            raise OutputError(f"cannot write the study's checkpoint {self.folder}: "
+                              f"{exc.strerror or exc}") from None
 
 
 def _stepped(base: Scenario) -> list[str]:
@@ -732,7 +872,7 @@ def _dask_timeout(default: float) -> float:
     return value
 
 
-def _run_dask(scheduler, chunks, members, frame, config, store, progress) -> str:
+def _run_dask(scheduler, chunks, members, frame, config, store, progress, done=0) -> str:
     """Run the chunks on Dask; a lost worker's chunks are recomputed by Dask, a cluster
     with no worker for :data:`DASK_NO_WORKER_TIMEOUT` s, or a scheduler that does not answer
     within :data:`DASK_CONNECT_TIMEOUT` s, is a :class:`~quadlab.errors.SchedulerError`.
@@ -767,7 +907,6 @@ def _run_dask(scheduler, chunks, members, frame, config, store, progress) -> str
         futures = {client.submit(_run_chunk, [members[m] for m in chunk], frame, config,
                                  pure=False): chunk for chunk in chunks}
         pending = set(futures)
-        done = 0
         idle_since: float | None = None
         while pending:
             finished, pending = _wait_some(wait, pending, 1.0)
