@@ -340,6 +340,12 @@ def check_study_size(study: Study, kind: str) -> None:
         study.sweep)
     est, how = study_bytes(n, study.chunk, study.base.config.duration,
                            study.base.config.control_hz, steps, outputs)
+    varied = "disturbances.control_delay" in study.parameters or \
+        "disturbances.control_delay" in study.sweep
+    delay = study.base.config.n_ctrl if varied else study.base.disturbances.control_delay
+    if delay:  # each parallel group of 16 lanes keeps a delay line of its longest delay
+        est += 16 * 32 * (delay + 1) * (os.cpu_count() or 1)
+        how += f", plus delay lines of up to {delay} samples"
     check_memory(est, study.source or study.name, how)
 
 

@@ -9,7 +9,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rotor_command_at(U, MINV, ln, w2_min, w2_max, W, SAT, clip=True):
     """Rotor speeds for the command ``U[ln]`` (``w^2 = MINV[ln] U[ln]``), rotor by rotor.
 

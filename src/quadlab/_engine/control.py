@@ -31,7 +31,7 @@ from .layout import (
 )
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def control_step(t, h, xm, om, ref, P, Z, u, att):
     """The command of the controller packed in ``P`` (the kernel signature of :mod:`.layout`)."""
     kind = P[CP_KIND]

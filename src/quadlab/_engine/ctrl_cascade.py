@@ -50,7 +50,7 @@ from .layout import (
 )
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def pid_kernel(P, po, Z, zo, r, y):
     """One sample of the PID whose parameters start at ``P[po]`` and state at ``Z[zo]``:
     returns ``(u_sat, u_unsat)`` and writes the new state.
@@ -88,7 +88,7 @@ def pid_kernel(P, po, Z, zo, r, y):
     return u_sat, u
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
     """Roll and pitch set-points for desired world accelerations ``(ax, ay)``: the hover
     linearisation at heading ``psi`` inverted, each clipped to ``+-tilt_max``.
@@ -105,7 +105,7 @@ def _loop(P, Z, c, r, y):
     return pid_kernel(P, CAS_PID + c * N_PID, Z, CASZ_PID + c * N_PIDS, r, y)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
     """The cascade's command (loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order)."""
     phi_d = ref[REF_ATT]

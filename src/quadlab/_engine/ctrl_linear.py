@@ -54,7 +54,7 @@ _ZD = IX.zd
 _MX, _MY = 0, 1
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
 def _lqr_law(x, i0, ref, P, Z, u):
     """``u = u0 - K e`` for the state ``x[i0:i0 + 12]`` and step the integrators in ``Z``.
 
@@ -97,7 +97,7 @@ def _lqr_law(x, i0, ref, P, Z, u):
         Z[LQR_Z_XI + 1] = xi1 + h * e10
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def lqr_step(t, h, xm, om, ref, P, Z, u, att):
     """U1..U4 of the LQR/LQI controller into ``u``; the reference roll and pitch into ``att``.
 
@@ -125,7 +125,7 @@ def lqr_step(t, h, xm, om, ref, P, Z, u, att):
     att[1] = ref[REF_ATT + 1]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
 def _ad_row(P, i, Z, w0, w1, w2, w3):
     """Row ``i`` of ``Ad w`` with ``w = T^T x_hat``: ``w[0:4]`` given, the rest ``x_hat``."""
     a = LQG_AD + i * LQG_NX
@@ -135,7 +135,7 @@ def _ad_row(P, i, Z, w0, w1, w2, w3):
     return acc
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
 def _l_row(P, i, Z, xm, g0, g1):
     """Row ``i`` of ``L g`` with ``g = Tm^T (y - Cm x_hat)``: ``g[0:2]`` given."""
     a = LQG_L + i * LQG_NY
@@ -146,7 +146,7 @@ def _l_row(P, i, Z, xm, g0, g1):
     return acc
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
 def _bd_row(P, i, u):
     """Row ``i`` of ``Bd (u - u0)``."""
     a = LQG_BD + i * 4
@@ -154,7 +154,7 @@ def _bd_row(P, i, u):
             + P[a + 2] * (u[2] - P[LQR_U0 + 2]) + P[a + 3] * (u[3] - P[LQR_U0 + 3]))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def lqg_step(t, h, xm, om, ref, P, Z, u, att):
     """U1..U4 of the LQG controller into ``u``; the reference roll and pitch into ``att``.
 

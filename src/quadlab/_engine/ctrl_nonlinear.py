@@ -54,7 +54,7 @@ _X, _XD, _Y, _YD, _Z, _ZD = IX.x, IX.xd, IX.y, IX.yd, IX.z, IX.zd
 _PHI, _PHID, _TH, _THD, _PSI, _PSID = IX.phi, IX.phid, IX.theta, IX.thetad, IX.psi, IX.psid
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _clip(a, lim):
     """``min(max(a, -lim), lim)`` with Python's semantics (NaN passes through)."""
     if -lim > a:
@@ -64,7 +64,7 @@ def _clip(a, lim):
     return a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
     """:func:`quadlab.controllers.cascade.tilt_setpoints`: ``(phi_d, theta_d)`` for the
     world accelerations ``(ax, ay)`` at heading ``psi``, each clipped to ``+-tilt_max``.
@@ -76,7 +76,7 @@ def _tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
     return phi_d, theta_d
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def nl_errors(xm, ref, P, att):
     """The errors ``e = y - y_d`` of ``[roll, pitch, yaw, z]``; ``att`` gets the roll and
     pitch set-points (from the position loop if ``P[NL_POSITION]``, else from ``ref``).
@@ -98,7 +98,7 @@ def nl_errors(xm, ref, P, att):
     return (xm[_PHI] - phi_d, xm[_TH] - th_d, xm[_PSI] - psi_d, xm[_Z] - ref[REF_POS + 2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def nl_invert(xm, v0, v1, v2, vz, P, u):
     """``u`` that gives ``eta_dd = (v0, v1, v2)`` and ``z_dd = vz`` on the row's model:
 
@@ -143,12 +143,12 @@ def nl_invert(xm, v0, v1, v2, vz, P, u):
     u[3] = tau2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _fl_axis(P, i, e, ed):
     return -P[NL_FL_KD + i] * ed - P[NL_FL_KP + i] * e
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _bs_axis(P, i, e, ed):
     c1 = P[NL_BS_C1 + i]
     e1 = -e  # y_d - y
@@ -156,7 +156,7 @@ def _bs_axis(P, i, e, ed):
     return c1 * (-ed) + e1 - P[NL_BS_C2 + i] * e2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _smc_axis(P, i, e, ed):
     lam = P[NL_SMC_LAM + i]
     s = ed + lam * e
@@ -168,7 +168,7 @@ def _smc_axis(P, i, e, ed):
     return -lam * ed - P[NL_SMC_K + i] * r - P[NL_SMC_ETA + i] * s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def fl_step(t, h, xm, om, ref, P, Z, u, att):
     """Feedback linearisation: ``v = -k_d e_dot - k_p e`` per axis, then the inversion."""
     e0, e1, e2, e3 = nl_errors(xm, ref, P, att)
@@ -176,7 +176,7 @@ def fl_step(t, h, xm, om, ref, P, Z, u, att):
               _fl_axis(P, 2, e2, xm[_PSID]), _fl_axis(P, 3, e3, xm[_ZD]), P, u)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def backstepping_step(t, h, xm, om, ref, P, Z, u, att):
     """Backstepping: ``v = -c1 e_dot + e1 - c2 e2`` per axis, then the inversion."""
     e0, e1, e2, e3 = nl_errors(xm, ref, P, att)
@@ -184,7 +184,7 @@ def backstepping_step(t, h, xm, om, ref, P, Z, u, att):
               _bs_axis(P, 2, e2, xm[_PSID]), _bs_axis(P, 3, e3, xm[_ZD]), P, u)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def smc_step(t, h, xm, om, ref, P, Z, u, att):
     """Sliding mode: ``v = -lam e_dot - k sat(s / phi) - eta s`` per axis, then the inversion."""
     e0, e1, e2, e3 = nl_errors(xm, ref, P, att)

@@ -36,7 +36,7 @@ from .layout import (
 __all__ = ["se3_step"]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def se3_step(t, h, xm, om, ref, P, Z, u, att):
     """U1..U4 of the SE(3) controller into ``u``; the reference roll and pitch into ``att``.
 

@@ -244,7 +244,7 @@ def _stage_qn(Y, C, D, L):
     _stage_q(Y, C, D, L)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _step_one_q(S, dt, method):
     """:func:`physics_step` of the quaternion plant for lane 0 alone, on scalars: the same
     operations in the same order as the lanes (so the same bits).
@@ -318,7 +318,7 @@ def _combine_q(S, K1, K2, K3, K4, dt, method):
             S[o + j] = S[o + j] + dt * K1[j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _physics_step_q(S, Y, K1, K2, K3, K4, L, dt, method):
     """:func:`physics_step` of the quaternion plant (model 2) on the rows at ``R_Q``."""
     if L == 1:
@@ -403,7 +403,7 @@ def _deriv_one(model, y, u, p, f):
     return (y[1], a[0], y[3], a[1], y[5], a[2], y[7], a[3], y[9], a[4], y[11], a[5]), abs(a[6])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _step_one(S, dt, method, model):
     """:func:`physics_step` for lane 0 alone, on scalars: the same operations in the same
     order as the lanes (so the same bits), without the loop and array overheads.
@@ -484,7 +484,7 @@ def work_arrays():
             np.zeros(14 * NL))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def physics_step(S, Y, K1, K2, K3, K4, L, dt, method, model):
     """Advance lanes ``0..L-1`` of the group array ``S`` by one step ``dt`` in place.
 

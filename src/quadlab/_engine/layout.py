@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
+from functools import lru_cache
 
 import numpy as np
 
@@ -238,15 +239,28 @@ Environment = namedtuple("Environment", "env steps sensor seeds")
 Outputs = namedtuple("Outputs", "k0m refm recs summary")
 
 
-def pack_plant(vehicle, frame: str, config, x0) -> Plant:
-    """The :class:`Plant` of one vehicle (no member axis): the hover rotor speeds as ``w0``."""
+@lru_cache(maxsize=256)
+def _mixer_rows(vehicle, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The mixer, its inverse, the hover rotor speeds and the parameter row of a vehicle
+    (memoised: a vehicle is a frozen dataclass, and a tuner flies one many times).
+    """
     from ..mixer import mixing_matrix
 
     M = mixing_matrix(vehicle, frame)
     Minv = np.linalg.inv(M)
     w0 = np.sqrt(np.clip(Minv @ np.array([vehicle.m * vehicle.g, 0.0, 0.0, 0.0]), 0.0, None))
-    return Plant(np.asarray(x0, dtype=float), pack_vehicle(vehicle, frame),
-                 pack_actuators(vehicle, config), M, Minv, w0)
+    for a in (M, Minv, w0):
+        a.flags.writeable = False
+    p = pack_vehicle(vehicle, frame)
+    p.flags.writeable = False
+    return M, Minv, w0, p
+
+
+def pack_plant(vehicle, frame: str, config, x0) -> Plant:
+    """The :class:`Plant` of one vehicle (no member axis): the hover rotor speeds as ``w0``."""
+    M, Minv, w0, p = _mixer_rows(vehicle, frame)
+    return Plant(np.asarray(x0, dtype=float), p.copy(), pack_actuators(vehicle, config),
+                 M.copy(), Minv.copy(), w0.copy())
 
 
 def pack_references(schedule, table=None) -> References:

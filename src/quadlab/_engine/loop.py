@@ -162,7 +162,7 @@ def rng_seed(state, seed):
     state[0] = z
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rng_uniform(state):
     """A uniform number in [0, 1) (53 bits)."""
     x = state[0]
@@ -174,7 +174,7 @@ def rng_uniform(state):
     return float(r >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rng_normal(state):
     """A standard normal number (Box-Muller)."""
     u1 = rng_uniform(state)
@@ -276,7 +276,7 @@ def _euler_lane(S, E, ln):
     E[11 * NL + ln] = a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def euler_lanes(S, E, L):
     """After a step of the quaternion plant: renormalise the quaternions of lanes
     ``0..L-1`` and derive their Euler rows (thesis order): position and velocity as they
@@ -308,7 +308,7 @@ def euler_from_q(S, ln):
         S[(R_Q + Q_QUAT + i) * NL + ln] = E[(12 + i) * NL + ln]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _check_q(S, ln, bounds):
     """:func:`_check` for the quaternion plant: NaN or infinity in its rows, |position|,
     |velocity|, and the body rates (not the Euler rates, singular at +-90 deg) against
@@ -354,7 +354,7 @@ def integrate_step(x, u, p, dt, method, model, fext):
     return S[R_CTH * NL]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _check(x, o, st, bounds):
     """The status of the state ``x[o + i st]`` (i = 0..11): NaN, out of bounds or OK."""
     total = 0.0
@@ -374,7 +374,7 @@ def _check(x, o, st, bounds):
     return OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def ground_contact(S, ln, bounds):
     """The ground of lane ``ln`` after a physics step: OK in the air; an impact faster than
     the crash speed gives CRASH (the state is left as it hit); otherwise the contact holds
@@ -399,7 +399,7 @@ def ground_contact(S, ln, bounds):
     return OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _distance_check(S, ln, bounds, ref6):
     """FAR if lane ``ln`` is farther than ``max_distance`` from its reference position."""
     d2 = 0.0
@@ -411,7 +411,7 @@ def _distance_check(S, ln, bounds, ref6):
     return OK
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def flight_check(S, ln, bounds, ref6, tilted, h, model):
     """Loss of control and distance from the reference of lane ``ln``, once per control
     period ``h``: the tilt (angle between the body and world vertical axes, ``cos = cos phi
@@ -451,7 +451,7 @@ def flight_check(S, ln, bounds, ref6, tilted, h, model):
     return _distance_check(S, ln, bounds, ref6)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _flight_check_q(S, ln, bounds, ref6, tilted, h):
     q1, q2 = S[(R_Q + Q_QUAT + 1) * NL + ln], S[(R_Q + Q_QUAT + 2) * NL + ln]
     if 1.0 - 2.0 * (q1 * q1 + q2 * q2) < bounds[B_COS_TILT]:
@@ -523,7 +523,7 @@ def _band(dev, tau, band, out, t_out, dev_out, t_after, dev_after):
     return out, t_out, dev_out, t_after, dev_after
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def metrics_update(MS, r0, k_first, n, dt, YB, ln):
     """Fold samples ``k_first .. k_first + n - 1`` (time ``k dt``) into the streaming metrics
     (rows ``r0..r0+5`` of ``MS``); the output of loop ``c`` at sample ``k_first + j`` is
@@ -647,7 +647,7 @@ def metrics_final(MS, c, out):
 # Inside a group, per-lane data sit in the group's own arrays, indexed [lane, ...]: a view of
 # a row (A[b]) costs an atomic reference-count update, which threads sharing an input array
 # contend for, so the hot loops index without views.
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _record(RECS, b, k, dt, S, ln, u_cmd, w_state, w_cmd, rotors, sat, ref6):
     """Row ``k`` of ``RECS[b]`` from lane ``ln`` (state and input applied from ``S``;
     command, rotor speeds (the motors' with ``rotors``, else the commanded), saturation
@@ -665,7 +665,7 @@ def _record(RECS, b, k, dt, S, ln, u_cmd, w_state, w_cmd, rotors, sat, ref6):
         RECS[b, k, C_R + i] = ref6[ln, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _apply(S, ln, rotors, mm, w_state, u_cmd):
     """The input the model sees, into lane ``ln``: ``M w^2`` of the rotors, or the command."""
     for i in range(4):
@@ -687,11 +687,12 @@ _W_SAT, _W_DECAY, _W_ROTORS, _W_LAG = range(4)
 def group_work(n_sub, metrics):
     """Work arrays of a group, allocated once per run: the Runge-Kutta stages
     (:func:`quadlab.lanes.work_arrays`), the loops' outputs over an interval (for the
-    metrics), per-lane flags (saturated, motor decay, rotors, lag) and a lane mask.
+    metrics), per-lane flags (saturated, motor decay, rotors, lag), a lane mask and the
+    quaternion plant's Euler work rows.
     """
     Y, K1, K2, K3, K4 = work_arrays()
     return (Y, K1, K2, K3, K4, np.zeros((NL, n_sub if metrics else 0, 6)), np.zeros((4, NL)),
-            np.zeros(NL, dtype=np.bool_))
+            np.zeros(NL, dtype=np.bool_), np.zeros(16 * NL))
 
 
 @njit(cache=True, error_model="numpy")
@@ -709,10 +710,10 @@ def _stop(S, ln, st, k, alive, status, kend, XF):
         S[(R_Q + i) * NL + ln] = 1.0 if i == 6 else 0.0  # the quaternion rows at rest, level
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act, mm,
                    w_cmd, w_state, u_cmd, ref6, sat, k0, RECS, b0, record, rec_every, MS,
-                   stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive):
+                   stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive, EW):
     """Integrate ``n_sub`` physics steps from step index ``k0`` for the live lanes of a group.
 
     Lanes ``0..L-1`` are members ``b0..b0+L-1`` (``RECS`` is indexed by member, the
@@ -726,11 +727,11 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     (:func:`flight_check`, ``tilted[ln]`` the time spent beyond the tilt limit). A lane
     that fails stops: ``alive[ln]`` false, ``status[ln]``, its last step index
     ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes. The last
-    eight arguments are the :func:`group_work` arrays.
+    nine arguments are the :func:`group_work` arrays. Compiled without reference counting
+    (``_nrt=False``: it allocates nothing): a one-lane run took 1.5x as long with it.
     """
     do_metrics = MS.shape[0] > 0
     ground = bounds[B_GROUND] != 0.0
-    EW = np.zeros(16 * NL if model == 2 else 0)  # the quaternion plant's Euler work rows
     for ln in range(L):
         was_alive[ln] = alive[ln]
         LW[_W_SAT, ln] = 0.0
@@ -808,7 +809,7 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     return n_alive
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def eval_ref_at(t, ref0, ref_t, ref_v, ref_n, b, out):
     """The piecewise-constant references of member ``b`` at time ``t`` (a step at ``t_s``
     holds from the first instant ``t >= t_s - 1e-9``); the arrays have a member axis.
@@ -841,7 +842,7 @@ def eval_refs(n_ctrl, h, ref0, ref_t, ref_v, ref_n, out):
         eval_ref(i * h, ref0, ref_t, ref_v, ref_n, out[i])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def force_at_lane(t, GUST, ln, out):
     """Force steps of lane ``ln``: ``GUST[ln]`` rows [t, Fx, Fy, Fz]; the last row with
     time <= t holds.
@@ -890,7 +891,7 @@ def env_start(ENV, ln, h, seed, rng, turb):
     turb[ln, 4] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def env_stage(S, ln, t, P, ENV, STEPS, SENSOR, rng, turb, model, want_om, fsteps, xm, om):
     """The environment of lane ``ln`` at the control instant ``t``, for the compiled and the
     Python-controller paths alike.
@@ -947,7 +948,7 @@ def env_stage(S, ln, t, P, ENV, STEPS, SENSOR, rng, turb, model, want_om, fsteps
         om[2] = (-sp) * xm[ST_DTHETA] + ct * cp * xm[ST_DPSI]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def reference_at(i, t, b, REFS, ref):
     """The reference vector (``layout.N_REF``) of member ``b`` at control instant ``i``: the
     schedule's set-points, or the row of the reference table (with its feed-forward) when
@@ -965,7 +966,7 @@ def reference_at(i, t, b, REFS, ref):
         ref[c] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def delayed_command(i, delay, u_new, hist, ln, hover, u_cmd):
     """The command computed ``delay`` samples ago (the hover command before the first one
     arrives) into ``u_cmd[ln]``; ``u_new`` enters the history ``hist[ln]``.
@@ -976,6 +977,45 @@ def delayed_command(i, delay, u_new, hist, ln, hover, u_cmd):
     old = (i + 1) % (delay + 1) if delay > 0 else slot
     for j in range(4):
         u_cmd[ln, j] = hover[ln, j] if (delay > 0 and i < delay) else hist[ln, old, j]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, rec_every, bounds,
+                  REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S, cz,
+                  w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng, alive,
+                  status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1, K2, K3, K4,
+                  YB, LW, was_alive, EW):
+    """The control instants of a group (:func:`run_group` allocates its arrays): the
+    reference, the environment, the controller kernel, the delay and the rotor layer of
+    each live lane, then the physics of the interval. Compiled without reference counting
+    (``_nrt=False``: it allocates nothing), whose atomic updates on every array passed to a
+    callee or viewed took a third of a single run.
+    """
+    for i in range(n_ctrl):
+        t = i * h
+        for ln in range(L):
+            if not alive[ln]:
+                continue
+            b = b0 + ln
+            reference_at(i, t, b, REFS, ref)
+            env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
+                      cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
+            control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
+            delayed_command(i, int(env_l[ln, E_DELAY]), u_new, hist, ln, hover, u_cmd)
+            for c in range(6):
+                ref6[ln, c] = ref[c]
+            ref6[ln, REF_ATT] = att[0]
+            ref6[ln, REF_ATT + 1] = att[1]
+            for j in range(4):
+                if abs(u_cmd[ln, j]) > peak[ln, j]:
+                    peak[ln, j] = abs(u_cmd[ln, j])
+            rotor_command_at(u_cmd, mminv, ln, act[ln, A_W2MIN], act[ln, A_W2MAX], w_cmd, sat,
+                             act[ln, A_ROTORS] == 1.0)
+        if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
+                          mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
+                          rec_every, MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW,
+                          was_alive, EW) == 0:
+            break
 
 
 @njit(cache=True, error_model="numpy")
@@ -1026,7 +1066,7 @@ def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, me
     fsteps = np.zeros(3)
     xm = np.zeros(N_STATE)
     om = np.zeros(3)
-    Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, do_summary)
+    Y, K1, K2, K3, K4, YB, LW, was_alive, EW = group_work(n_sub, do_summary)
     dmax = 0
     for ln in range(L):
         dmax = max(dmax, int(env_l[ln, E_DELAY]))
@@ -1050,31 +1090,11 @@ def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, me
         for r in range(dmax + 1):
             for i in range(4):
                 hist[ln, r, i] = hover[ln, i]
-    for i in range(n_ctrl):
-        t = i * h
-        for ln in range(L):
-            if not alive[ln]:
-                continue
-            b = b0 + ln
-            reference_at(i, t, b, REFS, ref)
-            env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
-                      cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
-            control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
-            delayed_command(i, int(env_l[ln, E_DELAY]), u_new, hist, ln, hover, u_cmd)
-            for c in range(6):
-                ref6[ln, c] = ref[c]
-            ref6[ln, REF_ATT] = att[0]
-            ref6[ln, REF_ATT + 1] = att[1]
-            for j in range(4):
-                if abs(u_cmd[ln, j]) > peak[ln, j]:
-                    peak[ln, j] = abs(u_cmd[ln, j])
-            rotor_command_at(u_cmd, mminv, ln, act[ln, A_W2MIN], act[ln, A_W2MAX], w_cmd, sat,
-                             act[ln, A_ROTORS] == 1.0)
-        if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
-                          mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
-                          rec_every, MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW,
-                          was_alive) == 0:
-            break
+    _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, rec_every,
+                  bounds, REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S, cz,
+                  w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng, alive,
+                  status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1, K2, K3, K4,
+                  YB, LW, was_alive, EW)
     kf = n_ctrl * n_sub
     for ln in range(L):
         b = b0 + ln
@@ -1169,14 +1189,14 @@ def python_interval(S, u_new, dt, n_sub, method, model, act, M, Minv, w_cmd, w_s
     kend = np.zeros(1, dtype=np.int64)
     XF = np.zeros((1, N_STATE))
     one, zero = runtime_int(1), runtime_int(0)
-    Y, K1, K2, K3, K4, YB, LW, was_alive = group_work(n_sub, False)
+    Y, K1, K2, K3, K4, YB, LW, was_alive, EW = group_work(n_sub, False)
     # the per-member arrays as one-lane views: w_state is updated in place
     group_interval(S, one, one, alive, status, kend, XF, dt, n_sub, method, model,
                    act.reshape((1, act.shape[0])), M.reshape((1, 4, 4)), w_cmd.reshape((1, 4)),
                    w_state.reshape((1, 4)), u_cmd.reshape((1, 4)), ref6.reshape((1, 6)),
                    sat.reshape((1, 4)), k0, REC.reshape((1, REC.shape[0], REC.shape[1])), zero,
                    one == 1, one, np.zeros((0, N_MS)), np.zeros(1), tilted, bounds, Y, K1, K2, K3,
-                   K4, YB, LW, was_alive)
+                   K4, YB, LW, was_alive, EW)
     if not alive[0]:
         for i in range(N_STATE):
             x[i] = XF[0, i]
