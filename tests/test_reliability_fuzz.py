@@ -14,9 +14,11 @@ import math
 import os
 import time
 import typing
+from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+import tomllib
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
@@ -111,8 +113,9 @@ def check(load, path) -> None:
     t0 = time.perf_counter()
     try:
         load(path)
-    except QuadlabError:
-        pass
+        event("loaded")
+    except QuadlabError as exc:
+        event(f"refused: {type(exc).__name__}")
     assert time.perf_counter() - t0 < SECONDS
 
 
@@ -122,6 +125,53 @@ def check(load, path) -> None:
 def test_hostile_scenarios(tmp_path, doc, experiments):
     if experiments:
         doc = {**doc, "experiment": experiments}
+    f = tmp_path / "s.toml"
+    f.write_text(toml_doc(doc), encoding="utf-8")
+    check(load_scenarios, f)
+
+
+def _paths(d: object, prefix: tuple = ()) -> list[tuple]:
+    """Every key path (and list position) into a parsed TOML document."""
+    out = [prefix] if prefix else []
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out += _paths(v, (*prefix, k))
+    elif isinstance(d, list):
+        for i, v in enumerate(d[:3]):
+            out += _paths(v, (*prefix, i))
+    return out
+
+
+def _set(d: object, path: tuple, value: object) -> object:
+    import copy
+
+    d = copy.deepcopy(d)
+    node = d
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+    return d
+
+
+_EXAMPLE_DOCS = []
+for _f in sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.toml")):
+    _doc = tomllib.loads(_f.read_text(encoding="utf-8"))
+    if "vehicle" in _doc and isinstance(_doc["vehicle"], dict) and "file" in _doc["vehicle"]:
+        continue  # its vehicle file is relative to examples/
+    _EXAMPLE_DOCS.append((_f.name, _doc))
+
+
+@SETTINGS
+@given(data=st.data())
+def test_one_hostile_value_in_a_valid_scenario(tmp_path, data):
+    """One field of a shipped example replaced: reaches the checks after the schema."""
+    name, doc = data.draw(st.sampled_from(_EXAMPLE_DOCS), label="example")
+    for _ in range(data.draw(st.integers(1, 2), label="changes")):
+        paths = _paths(doc)
+        if not paths:
+            break
+        path = data.draw(st.sampled_from(paths), label="path")
+        doc = _set(doc, path, data.draw(hostile, label="value"))
     f = tmp_path / "s.toml"
     f.write_text(toml_doc(doc), encoding="utf-8")
     check(load_scenarios, f)

@@ -324,7 +324,9 @@ def simulate(
     The built-in 'thesis' scenario runs the thesis's four single steps (z 0 -> 1 m; roll,
     pitch, yaw 0 -> 0.1 rad) with Table 5.1 gains (z signs corrected) and a fifth flight to
     (1, 1, 1) m with the position loop. Exit status: 0 if every experiment completed,
-    3 if one did not (crashed, lost control, out of bounds or diverged), 2 for invalid input.
+    3 if one did not (crashed, lost control, out of bounds or diverged), 2 for invalid input,
+    4 when --out cannot be written or another run is writing it (checked before the flights;
+    the folder is replaced whole, with a manifest.json, or not at all).
     """
     from .scenario import ScenarioError, load_gains_file, load_scenarios
     from .scenario import simulate as run_one
@@ -1038,8 +1040,9 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
 
     The built-in cases: the thesis z and yaw steps, the position flight, a circle, a gust
     and a +20 % mass mismatch; each experiment of the SCENARIOS given is added to them
-    (--only-scenarios: just those). Writes comparison.csv, comparison.json and one figure
-    per case.
+    (--only-scenarios: just those), flown with their own loops and references. Writes
+    comparison.csv, comparison.json and one figure per case; exit status 3 when a run did
+    not complete (the comparison is still written).
     """
     from .compare import (
         CONTROLLERS,

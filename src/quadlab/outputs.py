@@ -183,10 +183,11 @@ class OutputDir:
             (self.path / MANIFEST).write_text(json.dumps(manifest, indent=2), encoding="utf-8")
             _fsync_dir(self.path)
             old = None
-            if self.target.exists():
+            final = self._parent / self._name  # resolved: an --out symlink keeps pointing here
+            if final.exists():
                 old = self._parent / f".{self._name}.old-{secrets.token_hex(4)}"
-                os.rename(self.target, old)
-            os.rename(self.path, self.target)
+                os.rename(final, old)
+            os.rename(self.path, final)
             _fsync_dir(self._parent)
         except OSError as exc:
             raise OutputError(f"--out {self.target}: cannot write the results: {_why(exc)}"
