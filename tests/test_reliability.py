@@ -411,9 +411,8 @@ def test_a_lost_worker_is_survived_with_identical_numbers(tmp_path):
     study = load_study(f)
     local = run_study(study)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
-        pids = list(client.run(os.getpid).values())
+                                  dashboard_address=None) as cluster:
+        pids = [nanny.process.pid for nanny in cluster.workers.values()]  # worker processes
         killed = []
 
         def progress(done, total):
