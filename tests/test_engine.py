@@ -229,3 +229,28 @@ def test_no_literal_offset_into_a_packed_array_outside_the_layout(path):
     text = (_SRC / path).read_text()
     hits = [m.group(0) for m in _LITERAL.finditer(text)]
     assert not hits, f"{path}: {hits}"
+
+
+# ------------------------------------------------------------ the one controller registry
+def test_the_registry_says_which_controllers_run_compiled():
+    from quadlab.controllers import REGISTRY
+
+    for name, info in REGISTRY.items():
+        c = info.factory(V, "ENU")
+        assert isinstance(c, info.cls)
+        assert (pack_controller(c) is not None) == info.compiled, name
+
+
+def test_scenario_files_accept_exactly_the_registered_controllers(tmp_path):
+    from quadlab.controllers import REGISTRY
+    from quadlab.scenario import ScenarioError, load_scenarios
+
+    for name in REGISTRY:
+        f = tmp_path / f"{name}.toml"
+        f.write_text(f'duration = 0.1\n[controller]\ntype = "{name}"\n')
+        assert load_scenarios(f)[0].controller_type == name
+    f = tmp_path / "bad.toml"
+    f.write_text('duration = 0.1\n[controller]\ntype = "pdi"\n')
+    with pytest.raises(ScenarioError, match="controller.type") as err:
+        load_scenarios(f)
+    assert all(name in str(err.value) for name in REGISTRY)

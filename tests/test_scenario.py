@@ -168,17 +168,23 @@ def test_controller_options_are_checked(tmp_path):
         load_scenarios(f)
 
 
-def test_studies_and_tuning_need_the_pid(tmp_path):
-    from quadlab.study import load_study
+def test_studies_run_compiled_controllers_and_pid_tuning_needs_the_pid(tmp_path):
+    from quadlab.study import StudyError, load_study, run_study
     from quadlab.tuning import tune
 
     sc = tmp_path / "c.toml"
-    sc.write_text('[controller]\ntype = "lqr"\n[references]\nz = [[0.0, 0.5]]\n')
+    sc.write_text('duration = 1.0\n[controller]\ntype = "lqr"\n[references]\nz = [[0.0, 0.5]]\n')
     st = tmp_path / "s.toml"
-    st.write_text(f'[study]\nscenario = "{sc.name}"\n[sweep]\nm = [1.2]\n')
-    from quadlab.study import StudyError
-
-    with pytest.raises(StudyError, match="PID"):
+    st.write_text(f'[study]\nscenario = "{sc.name}"\n[sweep]\nm = [1.1, 1.3]\n')
+    res = run_study(load_study(st), "sweep")  # LQR runs compiled in the batch
+    assert res.status == ["completed", "completed"]
+    st.write_text(f'[study]\nscenario = "{sc.name}"\n[sweep]\n"gains.z.kp" = [1.0]\n')
+    with pytest.raises(StudyError, match="no PID gains"):
+        load_study(st)
+    mpc = tmp_path / "mpc.toml"
+    mpc.write_text('[controller]\ntype = "mpc"\n')
+    st.write_text(f'[study]\nscenario = "{mpc.name}"\n[sweep]\nm = [1.2]\n')
+    with pytest.raises(StudyError, match="compiled controllers"):
         load_study(st)
     with pytest.raises(ValueError, match="PID cascade"):
         tune(load_scenarios(sc), "zn-classic", ("z",))

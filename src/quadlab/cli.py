@@ -1056,11 +1056,9 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
     from .scenario import ScenarioError, load_scenarios
 
     if controllers is None:
-        import importlib.util
+        from .controllers import REGISTRY
 
-        names = ("pid", "lqr", "lqg", "se3", "fl", "backstepping", "smc")
-        if importlib.util.find_spec("osqp") is not None:
-            names += ("mpc",)
+        names = tuple(name for name, info in REGISTRY.items() if info.available())
     else:
         names = tuple(c.strip() for c in controllers.split(",") if c.strip())
     if not names:

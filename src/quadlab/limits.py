@@ -28,7 +28,7 @@ DEFAULT_MAX_MEMORY = 4e9
 #: Environment variable that overrides it.
 ENV_MAX_MEMORY = "QUADLAB_MAX_MEMORY"
 #: Numbers recorded per physics step of a single simulation (time, 12 states, the
-#: commands, rotor speeds, references, ...; ``quadlab.core.N_COLS``).
+#: commands, rotor speeds, references, ...; ``quadlab._engine.layout.N_COLS``).
 RECORD_COLUMNS = 35
 #: Bytes per control step of a smooth trajectory's reference table (the sampled
 #: positions and heading, the step lists and the arrays made from them), measured.

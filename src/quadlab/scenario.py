@@ -42,6 +42,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from .controllers import REGISTRY
 from .controllers.cascade import LOOPS, THESIS_TABLE_5_1, Z_SIGN_NOTE, CascadeGains, thesis_gains
 from .controllers.pid import ANTI_WINDUP, METHODS
 from .errors import GainsError, ScenarioError
@@ -190,7 +191,7 @@ class LoopGainsModel(PIDOptionsModel):
 class ControllerModel(_Strict):
     """``[controller]``."""
 
-    type: Literal["pid", "lqr", "lqg", "se3", "fl", "backstepping", "smc", "mpc"] = "pid"
+    type: Literal[tuple(REGISTRY)] = "pid"  # type: ignore[valid-type]
     options: dict[str, Any] = {}
     loops: list[Literal[LOOPS]] = ["z", "roll", "pitch", "yaw"]  # type: ignore[valid-type]
     tilt_compensation: bool = False
@@ -444,12 +445,8 @@ class Scenario:
                                 self.controller)
 
 
-_CONTROLLER_CLASSES = {"lqr": "LQRController", "lqg": "LQGController",
-                       "se3": "GeometricController", "fl": "FeedbackLinearization",
-                       "backstepping": "Backstepping", "smc": "SlidingMode",
-                       "mpc": "MPCController"}
 # the model-based laws fly the vehicle with their outer position loop unless told otherwise
-_POSITION_DEFAULT = {"fl", "backstepping", "smc"}
+_POSITION_DEFAULT = {name for name, info in REGISTRY.items() if info.position_default}
 
 
 def _make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame: str,
@@ -461,9 +458,7 @@ def _make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame
         return pid
     import inspect
 
-    from . import controllers
-
-    cls = getattr(controllers, _CONTROLLER_CLASSES[kind])
+    cls = REGISTRY[kind].cls
     params = inspect.signature(cls.__init__).parameters
     allowed = [n for n, prm in params.items() if n not in ("self", "vehicle", "frame")
                and prm.kind is not inspect.Parameter.VAR_KEYWORD]

@@ -287,12 +287,14 @@ def load_study(path: str | Path) -> Study:
         base = named[0]
     if base.controller_type != "pid":
         from ._engine.control import pack_controller
+        from .controllers import REGISTRY
 
         if pack_controller(_controller_of(base)) is None:
+            compiled = ", ".join(n for n, info in REGISTRY.items() if info.compiled)
             raise StudyError(f"{path}: field 'study.experiment': batch studies run the compiled "
-                             "controllers (pid, lqr, lqg, fl, backstepping, smc, se3 with output "
-                             f"'inputs'); experiment '{base.name}' uses controller "
-                             f"'{base.controller_type}' {base.controller_options or ''}".rstrip())
+                             f"controllers ({compiled}; se3 with output 'inputs'); experiment "
+                             f"'{base.name}' uses controller '{base.controller_type}' "
+                             f"{base.controller_options or ''}".rstrip())
     if model.disturbances is not None:
         try:
             base = replace(base, disturbances=model.disturbances.build())

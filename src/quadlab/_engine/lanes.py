@@ -495,7 +495,7 @@ def physics_step(S, Y, K1, K2, K3, K4, L, dt, method, model):
     (:func:`_step_one`), several in SIMD lanes: the same operations in the same order,
     so the same bits. ``model`` 2 is the quaternion plant (:func:`qaccel`), which advances
     the rows at ``R_Q`` only (the caller derives the Euler rows, see
-    :func:`quadlab.core.euler_from_q`).
+    :func:`.loop.euler_from_q`).
     """
     if model == 2:
         _physics_step_q(S, Y, K1, K2, K3, K4, L, dt, method)

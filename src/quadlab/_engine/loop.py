@@ -1,8 +1,9 @@
-"""The compiled simulation core (numba): integrators, the closed-loop member run, batches.
+"""The compiled closed loop (numba): integrators, the run of a group of members, batches.
 
-One source for every path: :func:`run_group` is the whole closed loop, with the
-built-in cascade, of a group of up to ``NL`` vehicles advanced in lock-step, their
-physics in SIMD lanes (:mod:`quadlab.lanes`). :mod:`quadlab.sim` runs a single
+One source for every path: :func:`run_group` is the whole closed loop, with each member's
+compiled controller (:mod:`.control`), of a group of up to ``NL`` vehicles advanced in
+lock-step, their
+physics in SIMD lanes (:mod:`.lanes`). :mod:`quadlab.sim` runs a single
 simulation as a group of one lane; :func:`run_batch` splits a batch into groups of
 ``NL`` and runs the groups in parallel over the cores (``prange``). A lane's numbers
 do not depend on its neighbours, so member ``k`` of a batch equals its single
@@ -12,14 +13,14 @@ group) between its control instants. Everything runs as plain Python under
 
 Per member, the loop at every control instant ``t_i = i h``:
 
-1. the references of the schedule at ``t_i``;
-2. the external force: force steps of the schedule plus first-order
-   Gauss-Markov turbulence (``F <- a F + std sqrt(1 - a^2) n``, ``a = exp(-h/tau)``);
-3. the payload change (plant mass ``m + dm`` from its time on);
-4. the measurement ``x + bias + std * n`` (sensor noise and bias);
-5. the cascade's command from the measurement, through a delay of ``d`` samples
-   (the hover command before the first one arrives);
-6. rotor commands (mixer, limits), then ``n_sub`` physics steps with the
+1. the reference at ``t_i`` (:func:`reference_at`);
+2. the environment (:func:`env_stage`): the external force (force steps plus first-order
+   Gauss-Markov turbulence, ``F <- a F + std sqrt(1 - a^2) n``, ``a = exp(-h/tau)``), the
+   wind and gust, the payload change (plant mass ``m + dm`` from its time on), and the
+   measurement ``x + bias + std * n`` (sensor noise and bias) with the body rates;
+3. the controller's command from the measurement (:func:`.control.control_step`), through
+   a delay of ``d`` samples (the hover command before the first one arrives);
+4. rotor commands (mixer, limits), then ``n_sub`` physics steps with the
    command held, each recorded (``REC``) and/or folded into streaming step
    metrics (``MS``) and checked for NaN, divergence and bounds.
 
@@ -284,7 +285,7 @@ def euler_lanes(S, E, L):
     (continuous, like the Euler-angle plants'), ``theta`` in [-pi/2, pi/2], and ``eta_dot =
     W(eta)^-1 omega`` (singular at theta = +-90 deg: ``cos theta`` is floored at 1e-12
     there, so the Euler rates are huge but finite; the plant itself is regular). ``E`` is a
-    work array of 16 rows. Without calls (:func:`quadlab.lanes.atan2v`, the sines and
+    work array of 16 rows. Without calls (:func:`.lanes.atan2v`, the sines and
     cosines from ``R``'s third row): one vectorised loop, then row copies.
     """
     for ln in range(L):
@@ -340,7 +341,7 @@ def integrate_step(x, u, p, dt, method, model, fext):
     one step); ``p`` the 12 parameters of
     :func:`quadlab.model.vehicle_params`; ``fext`` (length ``N_EXT``) the force, wind
     and drag, and rotor gyroscopic torque. The step of a one-lane group
-    (:func:`quadlab.lanes.physics_step`), the arithmetic every simulation uses.
+    (:func:`.lanes.physics_step`), the arithmetic every simulation uses.
     Returns ``|cos(theta)|`` at the start of the step.
     """
     S = np.zeros(N_ROWS * NL)
@@ -686,7 +687,7 @@ _W_SAT, _W_DECAY, _W_ROTORS, _W_LAG = range(4)
 @njit(cache=True, error_model="numpy")
 def group_work(n_sub, metrics):
     """Work arrays of a group, allocated once per run: the Runge-Kutta stages
-    (:func:`quadlab.lanes.work_arrays`), the loops' outputs over an interval (for the
+    (:func:`.lanes.work_arrays`), the loops' outputs over an interval (for the
     metrics), per-lane flags (saturated, motor decay, rotors, lag), a lane mask and the
     quaternion plant's Euler work rows.
     """

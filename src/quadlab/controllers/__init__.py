@@ -4,10 +4,15 @@ A Python controller's ``step`` returns one of the command levels of
 :mod:`quadlab.controllers.commands`: U1..U4, :class:`ThrustRates` (with the onboard rate
 loop) or :class:`RotorSpeeds`.
 
-:data:`BUILTIN` maps a name to a factory ``(vehicle, frame) -> Controller`` with the
-default design, so that every built-in controller can be found (and is, by the
+:data:`REGISTRY` is the one table of built-in controllers (name, class, default design,
+compiled or not, what it requires); :data:`BUILTIN` maps a name to its factory
+``(vehicle, frame) -> Controller``. Every built-in controller class is in it (the
 conformance test ``tests/test_controllers.py``).
 """
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 from .base import REFERENCE_NAMES, Controller
 from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
@@ -52,12 +57,63 @@ def _mpc(vehicle, frame="ENU"):
     return MPCController(vehicle, frame)
 
 
+@dataclass(frozen=True)
+class ControllerInfo:
+    """One built-in controller: its name in scenario files and on the command line.
+
+    Attributes
+    ----------
+    name : str
+        ``[controller] type``, ``quadlab compare --controllers``.
+    cls : type
+        The controller class (for ``pid``, :class:`CascadePID`; a scenario gives its gains).
+    factory : callable
+        ``factory(vehicle, frame)``: the default design.
+    compiled : bool
+        True when the engine runs it compiled (single runs, batches, studies, tuning);
+        False: called from Python at the control rate (single runs only).
+    requires : str or None
+        A module it needs beyond quadlab's core dependencies (``"osqp"`` for MPC).
+    position_default : bool
+        A model-based law that flies its outer position loop unless ``position = false``.
+    """
+
+    name: str
+    cls: type
+    factory: Callable[..., Any]
+    compiled: bool = True
+    requires: str | None = None
+    position_default: bool = False
+
+    def available(self) -> bool:
+        """True when what it requires is installed."""
+        if self.requires is None:
+            return True
+        import importlib.util
+
+        return importlib.util.find_spec(self.requires) is not None
+
+
+#: The one registry of built-in controllers: name -> ControllerInfo. Scenario validation,
+#: the CLI's lists and ``quadlab compare`` read it.
+REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
+    ControllerInfo("pid", CascadePID, _pid),
+    ControllerInfo("lqr", LQRController, _lqr),
+    ControllerInfo("lqg", LQGController, _lqg),
+    ControllerInfo("se3", GeometricController, _se3),
+    ControllerInfo("fl", FeedbackLinearization, _fl, position_default=True),
+    ControllerInfo("backstepping", Backstepping, _backstepping, position_default=True),
+    ControllerInfo("smc", SlidingMode, _smc, position_default=True),
+    ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp"),
+)}
+
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.
-BUILTIN = {"pid": _pid, "lqr": _lqr, "lqg": _lqg, "se3": _se3, "fl": _fl,
-           "backstepping": _backstepping, "smc": _smc, "mpc": _mpc}
+BUILTIN = {name: info.factory for name, info in REGISTRY.items()}
 
 __all__ = [
     "BUILTIN",
+    "REGISTRY",
+    "ControllerInfo",
     "Controller",
     "REFERENCE_NAMES",
     "COMMAND_LEVELS",
