@@ -474,3 +474,27 @@ def test_resume_refuses_the_partial_results_of_another_study(tmp_path, monkeypat
     f.write_text(RESUMABLE.replace("seed = 4", "seed = 5"))
     with pytest.raises(errors.StudyError, match="another study"):
         run_study(load_study(f), checkpoint=ck, resume=True)
+
+
+def test_a_scheduler_that_goes_away_ends_the_study_with_a_message(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("dask.distributed")
+    from quadlab.study import load_study, run_study
+
+    monkeypatch.setenv("QUADLAB_DASK_TIMEOUT", "3")
+    f = tmp_path / "s.toml"
+    f.write_text('[study]\nexperiment = "z-step"\nsamples = 40\nchunk = 2\n'
+                 '[parameters]\nm = { dist = "uniform", rel = 0.1 }\n')
+    study = load_study(f)
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                       dashboard_address=None)
+
+    closed = []
+
+    def progress(done, total):
+        if cluster.status.name == "running":
+            cluster.close()  # the scheduler and its worker go away mid-study
+            closed.append(time.perf_counter())
+
+    with pytest.raises(errors.SchedulerError, match="scheduler"):
+        run_study(study, scheduler=cluster.scheduler_address, progress=progress)
+    assert closed and time.perf_counter() - closed[0] < 30

@@ -929,7 +929,15 @@ def _run_dask(scheduler, chunks, members, frame, config, store, progress, done=0
                     raise SchedulerError(f"{label}: the scheduler cancelled the study's work "
                                          "(it lost its connection or restarted)")
                 chunk = futures[fut]
-                store(chunk, fut.result())
+                try:
+                    out = fut.result()
+                except Exception as exc:  # noqa: BLE001 - distributed's cancellations
+                    if "Cancelled" in type(exc).__name__:
+                        raise SchedulerError(f"{label}: the scheduler cancelled the study's "
+                                             "work (it lost its connection or restarted)"
+                                             ) from None
+                    raise
+                store(chunk, out)
                 done += len(chunk)
                 if progress:
                     progress(done, len(members))
@@ -939,7 +947,11 @@ def _run_dask(scheduler, chunks, members, frame, config, store, progress, done=0
             if client.status not in ("running", "connecting"):
                 raise SchedulerError(f"{label}: lost the connection to the scheduler "
                                      f"(client {client.status})")
-            workers = client.scheduler_info().get("workers", {})
+            try:
+                workers = client.scheduler_info().get("workers", {})
+            except (OSError, TimeoutError) as exc:
+                raise SchedulerError(f"{label}: the scheduler stopped answering ({done} of "
+                                     f"{len(members)} members done): {exc}") from None
             if workers:
                 idle_since = None
             else:
@@ -970,6 +982,11 @@ def _wait_some(wait: Any, pending: set, timeout: float) -> tuple[set, set]:
         res = wait(pending, timeout=timeout, return_when="FIRST_COMPLETED")
     except (TimeoutError, asyncio.TimeoutError):
         return set(), pending
+    except Exception as exc:  # noqa: BLE001 - distributed's cancellations, by name
+        if "Cancelled" in type(exc).__name__:
+            raise SchedulerError("lost the connection to the Dask scheduler: it cancelled the "
+                                 f"study's work ({type(exc).__name__})") from None
+        raise
     return set(res.done), set(res.not_done)
 
 
