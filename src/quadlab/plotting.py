@@ -14,7 +14,7 @@ import numpy as np
 from .frames import INPUT_NAMES
 from .sim import SimResult
 
-__all__ = ["pyplot", "stepped_loops", "plot_response", "plot_inputs", "plot_trajectory",
+__all__ = ["pyplot", "shown", "stepped_loops", "plot_response", "plot_inputs", "plot_trajectory",
            "save_figures", "plot_loop_frequency", "plot_histograms", "plot_envelope",
            "plot_heatmap"]
 
@@ -34,6 +34,32 @@ def pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+#: points per line a figure draws at most: about two per pixel column of its width
+_MAX_POINTS = 1600
+
+
+def shown(t: np.ndarray, y: np.ndarray, t_max: float | None = None,
+          n: int = _MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """The points of a line worth drawing: those up to ``t_max`` (all by default), and
+    beyond ``n`` of them, the first, the last and each bucket's minimum and maximum in time
+    order, so the drawn envelope (peaks, steps, chattering) is the full line's.
+    """
+    t = np.asarray(t)
+    y = np.asarray(y)
+    if t_max is not None:
+        k = int(np.searchsorted(t, t_max, side="right")) + 1
+        t, y = t[:k], y[:k]
+    if t.size <= n:
+        return t, y
+    size = -(-2 * t.size // n)  # samples per bucket (two points kept per bucket)
+    m = t.size // size * size
+    seg = y[:m].reshape(-1, size)
+    base = np.arange(0, m, size)
+    idx = np.unique(np.concatenate(([0, t.size - 1], base + np.argmin(seg, axis=1),
+                                    base + np.argmax(seg, axis=1), np.arange(m, t.size))))
+    return t[idx], y[idx]
 
 
 def stepped_loops(result: SimResult) -> list[str]:
@@ -62,8 +88,10 @@ def plot_response(result: SimResult, path: str | Path, loops: list[str] | None =
         m = metrics[loop]
         ref = float(r[-1])
         delta = ref - float(y[0])
-        ax.plot(t, r, "k--", lw=1.0, label="reference")
-        ax.plot(t, y, lw=1.6, label=_LABELS[loop][0])
+        ts = m.settling_time_2pct
+        span = max(1.0, 3.0 * ts) if not math.isnan(ts) else t[-1]
+        ax.plot(*shown(t, r, span), "k--", lw=1.0, label="reference")
+        ax.plot(*shown(t, y, span), lw=1.6, label=_LABELS[loop][0])
         if delta != 0:
             band = 0.02 * abs(delta)
             ax.axhspan(ref - band, ref + band, color="tab:green", alpha=0.15, label="2 % band")
@@ -72,19 +100,18 @@ def plot_response(result: SimResult, path: str | Path, loops: list[str] | None =
             ax.plot(t[kp], y[kp], "rv")
             ax.annotate(f"overshoot {m.overshoot_pct:.1f} %", (t[kp], y[kp]),
                         textcoords="offset points", xytext=(8, 4), fontsize=8, color="r")
-        ts = m.settling_time_2pct
         if not math.isnan(ts):
             ax.axvline(ts, color="tab:purple", lw=1.0, ls=":")
             ax.annotate(f"settling (2 %) {ts:.2f} s", (ts, ref), textcoords="offset points",
                         xytext=(5, -14), fontsize=8, color="tab:purple")
-        span = max(1.0, 3.0 * ts) if not math.isnan(ts) else t[-1]
         ax.set_xlim(0, min(float(t[-1]), span))
         ax.set_ylabel(f"{_LABELS[loop][0]} [{_LABELS[loop][1]}]")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"{result.name}: {result.status.value} ({result.frame})", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.11, right=0.965, top=1 - 0.45 / fig.get_figheight(),
+                        bottom=0.5 / fig.get_figheight(), hspace=0.35)
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -97,15 +124,15 @@ def plot_inputs(result: SimResult, path: str | Path) -> Path:
     fig, axes = plt.subplots(5, 1, figsize=(7.5, 10), sharex=True)
     t = result.t
     for i, ax in enumerate(axes[:4]):
-        ax.plot(t, result.u_cmd[:, i], lw=1.0, label="commanded")
+        ax.plot(*shown(t, result.u_cmd[:, i]), lw=1.0, label="commanded")
         if not np.allclose(result.u[:, i], result.u_cmd[:, i]):
-            ax.plot(t, result.u[:, i], lw=1.0, label="applied")
+            ax.plot(*shown(t, result.u[:, i]), lw=1.0, label="applied")
             ax.legend(fontsize=8)
         ax.set_ylabel(f"{INPUT_NAMES[i]} [{_UNITS[i]}]")
         ax.grid(True, alpha=0.3)
     ax = axes[4]
     for k in range(4):
-        ax.plot(t, result.w[:, k], lw=1.0, label=f"w{k + 1}")
+        ax.plot(*shown(t, result.w[:, k]), lw=1.0, label=f"w{k + 1}")
     v = result.vehicle
     if math.isfinite(v.w_max):
         ax.axhline(v.w_max, color="r", ls="--", lw=1.0, label="w_max")
@@ -122,7 +149,8 @@ def plot_inputs(result: SimResult, path: str | Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=4)
     fig.suptitle(f"{result.name}: inputs ({result.config.actuators} actuators)", fontsize=10)
-    fig.tight_layout()
+    # fixed margins: tight_layout would draw the whole figure once more
+    fig.subplots_adjust(left=0.11, right=0.98, top=0.955, bottom=0.05, hspace=0.12)
     path = Path(path)
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -135,7 +163,9 @@ def plot_trajectory(result: SimResult, path: str | Path) -> Path:
     fig = plt.figure(figsize=(6.5, 5.5))
     ax = fig.add_subplot(projection="3d")
     x, y, z = result.x[:, 0], result.x[:, 2], result.x[:, 4]
-    ax.plot(x, y, z, lw=1.5, label="path")
+    step = max(1, x.size // _MAX_POINTS)  # a smooth path: every step-th point, and the last
+    idx = np.r_[np.arange(0, x.size, step), x.size - 1]
+    ax.plot(x[idx], y[idx], z[idx], lw=1.5, label="path")
     ax.scatter([x[0]], [y[0]], [z[0]], color="k", label="start")
     ref = result.reference
     pts = np.unique(ref[:, :3], axis=0)
