@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from quadlab import SimConfig, Vehicle
+from quadlab._engine.layout import N_SUMMARY, pack_pid
 from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import thesis_gains
 from quadlab.mixer import Mixer
@@ -52,10 +53,7 @@ C_SOURCE = HERE / "c_loop.c"
 #: contract a * b + c either, so the two compute the same bits)
 C_FLAGS = ("-std=c99", "-O3", "-march=native", "-fno-builtin", "-ffp-contract=off", "-fPIC",
            "-shared")
-N_SUMMARY = 19 + 6 * 10
 LOOPS = ("x", "y", "z", "roll", "pitch", "yaw")
-_METHOD = {"forward-euler": 0.0, "backward-euler": 1.0, "tustin": 0.5}
-_AW = {"none": 0.0, "clamping": 1.0, "back-calculation": 2.0}
 
 _D = ctypes.POINTER(ctypes.c_double)
 _I64 = ctypes.POINTER(ctypes.c_int64)
@@ -140,9 +138,7 @@ def pack(vehicles, gains, refs, config, controller_vehicle=None):
     pid = np.zeros((6, 13))
     for i, name in enumerate(LOOPS):
         g = gains.loop(name)
-        pid[i] = [g.kp, g.ki, g.kd, 0.0 if g.n is None else g.n, g.b, g.c, g.u_min, g.u_max,
-                  g.back_gain(), _METHOD[g.integrator], _METHOD[g.filter_method],
-                  _AW[g.anti_windup], g.h]
+        pid[i] = pack_pid(g)  # the engine's PID row, the order c_loop.c reads
     active = np.array([1 if name in gains.loops else 0 for name in LOOPS], dtype=np.int64)
     lim = np.array([config.max_position, config.max_speed, config.max_rate,
                     math.cos(config.max_tilt), config.tilt_dwell, config.max_body_rate,

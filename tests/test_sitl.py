@@ -192,7 +192,7 @@ def test_geodetic_and_actuator_maps_invert():
     np.testing.assert_allclose(outputs_to_rotor_speeds(rotor_speeds_to_outputs(w, v), v), w)
 
 
-def test_a_peer_that_never_connects_or_stops_answering_times_out(capsys):
+def test_a_peer_that_never_connects_or_stops_answering_times_out(capsys, tmp_path):
     sc = experiment("z-step", 1.0)
     bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=0.5)
     t0 = time.monotonic()
@@ -213,7 +213,9 @@ def test_a_peer_that_never_connects_or_stops_answering_times_out(capsys):
     finally:
         silent.close()
         bridge.close()
-    code = main(["sitl", "--experiment", "z-step", "--port", "0", "--connect-timeout", "0.3"])
+    out = tmp_path / "sitl"  # not the working directory: the output lock lives beside it
+    code = main(["sitl", "--experiment", "z-step", "--port", "0", "--connect-timeout", "0.3",
+                 "--out", str(out)])
     assert code == 4
     err = capsys.readouterr().err
     assert "no autopilot connected" in err and "Traceback" not in err
