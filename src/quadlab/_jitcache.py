@@ -1,25 +1,38 @@
-"""Keep numba's on-disk cache consistent with quadlab's sources.
+"""Keep numba's on-disk cache consistent with quadlab's sources, and relocatable.
 
-numba stamps a cached function with the modification time of *its own* file only. The
-compiled core inlines and links functions from other modules (``lanes``, ``model``,
-``_generated``, the controllers), so editing one of those would leave a stale machine
-code copy of the callers in the cache: silently old physics. On import, quadlab hashes
-all of its sources and, when the hash differs from the one stored beside the cache,
-removes its cached functions so that numba compiles them afresh.
+numba stamps a cached function with a stamp of *its own* file only (its modification
+time and size in older numba, its content hash in newer). The compiled core inlines and
+links functions from other modules (``lanes``, ``model``, ``_generated``, the
+controllers), so editing one of those would leave a stale machine code copy of the
+callers in the cache: silently old physics. And a stamp made of file times would throw
+away the caches that the wheel ships (compiled at build time, see ``_engine/warm.py``),
+because installed files get new times.
 
-Only the default cache location (``__pycache__`` next to the modules) is handled; it is
-skipped without a word when the package directory is read-only (numba then caches
-elsewhere, keyed by the installed files' times, which an upgrade renews all at once).
+So on import, quadlab puts its own cache locators in front of numba's: the same places
+(``NUMBA_CACHE_DIR`` if set, else ``__pycache__`` next to the modules, else the user's
+cache folder), for quadlab's files only, stamped with :func:`sources_digest` (every
+quadlab source) and the numpy version. Any edit anywhere in the package makes every
+cached function stale; copying or installing the tree keeps them valid.
+
+If numba's (private) locator classes are not where this module expects them (another
+numba version), the old scheme applies instead: :func:`refresh` hashes the sources and,
+when the hash differs from the one stored beside the cache, removes the cached functions.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
+import sys
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
 _STAMP = "quadlab-sources.sha256"
+
+#: printed (once per process) when quadlab's engine starts compiling
+COMPILING_MESSAGE = ("quadlab: compiling the simulation engine for this machine (about 30 s, "
+                     "once; later runs load it from the cache)")
 
 
 def sources_digest(root: Path = _PACKAGE) -> str:
@@ -31,8 +44,86 @@ def sources_digest(root: Path = _PACKAGE) -> str:
     return h.hexdigest()
 
 
+@functools.cache
+def source_stamp(root: Path = _PACKAGE) -> str:
+    """The stamp of every cached quadlab function: the sources' digest and numpy's version
+    (computed once per process).
+    """
+    try:
+        import numpy
+
+        np_version = numpy.__version__
+    except ImportError:  # pragma: no cover - numba needs numpy
+        np_version = "?"
+    return f"quadlab-{sources_digest(root)}-numpy-{np_version}"
+
+
+def _inside(path: str, root: Path) -> bool:
+    try:
+        Path(path).resolve().relative_to(root)
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+def make_locators(root: Path = _PACKAGE) -> list[type]:
+    """Cache locator classes of numba for the functions defined under ``root``, stamped with
+    :func:`source_stamp`; an empty list if this numba lacks the expected classes.
+    """
+    try:
+        from numba.core import caching
+    except ImportError:  # pragma: no cover
+        return []
+    bases = []
+    for names in (("UserProvidedCacheLocator", "_UserProvidedCacheLocator"),
+                  ("InTreeCacheLocator", "_InTreeCacheLocator"),
+                  ("UserWideCacheLocator", "_UserWideCacheLocator")):
+        base = next((getattr(caching, n) for n in names if hasattr(caching, n)), None)
+        if base is None or not callable(getattr(base, "from_function", None)):
+            return []
+        bases.append(base)
+
+    def from_function(cls, py_func, py_file):
+        if not _inside(py_file, root):
+            return None
+        return super(cls, cls).from_function(py_func, py_file)
+
+    def get_source_stamp(self):
+        return source_stamp(root)
+
+    return [type(f"Quadlab{base.__name__.lstrip('_')}", (base,),
+                 {"from_function": classmethod(from_function),
+                  "get_source_stamp": get_source_stamp, "__module__": __name__})
+            for base in bases]
+
+
+def install_locators(root: Path = _PACKAGE) -> bool:
+    """Put quadlab's locators in front of numba's (once); False if this numba cannot."""
+    try:
+        from numba.core import caching
+
+        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+        classes = impl._locator_classes
+        if not isinstance(classes, list):
+            return False
+        if any(getattr(c, "_quadlab_root", None) == root for c in classes):
+            return True
+        ours = make_locators(root)
+        if not ours:
+            return False
+        for c in ours:
+            c._quadlab_root = root
+        classes[:0] = ours
+        return True
+    except Exception:  # noqa: BLE001 - another numba: fall back to refresh()
+        return False
+
+
 def refresh(root: Path = _PACKAGE) -> bool:
-    """Drop numba cache files under ``root`` if the sources changed; True if it dropped."""
+    """Drop numba cache files under ``root`` if the sources changed; True if it dropped.
+
+    The fallback for a numba without the locator classes :func:`install_locators` needs.
+    """
     if os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("NUMBA_DISABLE_JIT") == "1":
         return False
     stamp = root / "__pycache__" / _STAMP
@@ -52,4 +143,51 @@ def refresh(root: Path = _PACKAGE) -> bool:
         return False
 
 
-refresh()  # on import of quadlab, before any compiled function loads from the cache
+def write_stamp(root: Path = _PACKAGE) -> None:
+    """Record the sources' digest beside the cache (what :func:`refresh` compares)."""
+    stamp = root / "__pycache__" / _STAMP
+    stamp.parent.mkdir(exist_ok=True)
+    stamp.write_text(sources_digest(root) + "\n")
+
+
+_announcer = None
+
+
+def announce_compilation(stream=None, root: Path = _PACKAGE) -> None:
+    """Print :data:`COMPILING_MESSAGE` once, when a quadlab function starts compiling
+    (that is, none of its cached machine code fits); silent when everything loads.
+    """
+    global _announcer
+    if _announcer is not None or os.environ.get("NUMBA_DISABLE_JIT") == "1":
+        return
+    try:
+        from numba.core import event
+    except ImportError:  # pragma: no cover
+        return
+
+    class _Announcer(event.Listener):
+        done = False
+
+        def on_start(self, ev):
+            if self.done:
+                return
+            dispatcher = (ev.data or {}).get("dispatcher")
+            func = getattr(dispatcher, "py_func", None)
+            module = getattr(func, "__module__", "") or ""
+            if module == "quadlab" or module.startswith("quadlab."):
+                self.done = True
+                print(COMPILING_MESSAGE, file=stream or sys.stderr, flush=True)
+
+        def on_end(self, ev):
+            pass
+
+    try:
+        _announcer = _Announcer()
+        event.register("numba:compile", _announcer)
+    except Exception:  # noqa: BLE001 - an announcement is never worth a failure
+        _announcer = None
+
+
+# on import of quadlab, before any compiled function loads from the cache
+if not install_locators():
+    refresh()

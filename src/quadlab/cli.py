@@ -128,6 +128,9 @@ def cli(debug: bool) -> None:
     Exit status: 0 success, 2 invalid input, 3 a run that did not succeed, 4 an output,
     scheduler or link that failed (docs/reliability.md).
     """
+    from ._jitcache import announce_compilation
+
+    announce_compilation()  # one line on stderr if the engine compiles (no valid cache)
 
 
 @cli.command()

@@ -1,0 +1,122 @@
+"""Compile the engine ahead of time into a quadlab tree's numba cache (run at build time).
+
+``python warm.py PACKAGE_DIR [PART ...]`` imports quadlab from ``PACKAGE_DIR`` (the
+``quadlab`` folder of a build tree) without running its ``__init__`` (so only numpy and
+numba are needed, not the rest of quadlab's dependencies), then runs tiny simulations
+through the same Python entry points as a real run, so that numba compiles the engine's
+compiled functions with exactly the argument types the runtime passes and stores them in
+``__pycache__`` beside the modules (through quadlab's cache locators, stamped with the
+sources' digest so that they stay valid when the tree is copied or installed).
+
+PARTS: ``single`` (``simulate_loop`` with a built-in controller: what ``quadlab
+simulate`` runs), ``python`` (a Python controller's run), ``batch`` (``simulate_batch``),
+``helpers`` (reference evaluation and one integration step); default: all.
+
+Best effort: a part that fails prints a warning and the others still run; the exit status
+is the number of failed parts.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+import time
+from pathlib import Path
+
+PARTS = ("single", "python", "batch", "helpers")
+
+
+def _import_engine(package_dir: Path) -> None:
+    """Make ``quadlab`` importable from ``package_dir`` without executing its ``__init__``."""
+    package_dir = package_dir.resolve()
+    spec = importlib.util.spec_from_file_location(
+        "quadlab", package_dir / "__init__.py", submodule_search_locations=[str(package_dir)])
+    sys.modules["quadlab"] = importlib.util.module_from_spec(spec)  # not executed
+    from quadlab import _jitcache
+
+    _jitcache.install_locators(package_dir)
+    _jitcache.refresh(package_dir)  # a build tree reused after an edit: start clean
+
+
+def _single() -> None:
+    from quadlab.controllers.cascade import thesis_gains
+    from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    config = SimConfig(duration=0.05)
+    refs = ReferenceSchedule(initial=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), steps={"z": [(0.01, 1.0)]})
+    simulate_loop(v, thesis_gains("ENU", h=1.0 / config.control_hz), refs, config=config)
+
+
+def _python() -> None:
+    import numpy as np
+
+    from quadlab.sim import SimConfig, simulate_loop
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    hover = v.m * v.g
+
+    class _Hover:
+        def reset(self) -> None:
+            pass
+
+        def step(self, t, x, reference):
+            return np.array([hover, 0.0, 0.0, 0.0])
+
+    simulate_loop(v, _Hover(), config=SimConfig(duration=0.05))
+
+
+def _batch() -> None:
+    from quadlab.batch import BatchMember, simulate_batch
+    from quadlab.controllers.cascade import thesis_gains
+    from quadlab.sim import SimConfig
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    config = SimConfig(duration=0.05)
+    gains = thesis_gains("ENU", h=1.0 / config.control_hz)
+    simulate_batch([BatchMember(v, gains), BatchMember(v, gains)], config=config)
+
+
+def _helpers() -> None:
+    from quadlab.sim import ReferenceSchedule
+
+    ReferenceSchedule().at(0.0)
+
+
+def main(argv: list[str]) -> int:
+    """Warm the parts named in ``argv[1:]`` for the package in ``argv[0]``."""
+    if not argv:
+        print(__doc__, file=sys.stderr)
+        return 2
+    os.environ.pop("NUMBA_DISABLE_JIT", None)
+    os.environ.pop("NUMBA_CACHE_DIR", None)  # into the tree, beside the modules
+    _import_engine(Path(argv[0]))
+    parts = argv[1:] or list(PARTS)
+    failed = 0
+    for part in parts:
+        t0 = time.perf_counter()
+        try:
+            globals()[f"_{part}"]()
+        except Exception as exc:  # noqa: BLE001 - best effort: the runtime compiles it
+            failed += 1
+            print(f"quadlab warm-up: warning: '{part}' failed ({type(exc).__name__}: {exc}); "
+                  "it will compile on first use", file=sys.stderr)
+        else:
+            print(f"quadlab warm-up: compiled '{part}' in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
+    try:
+        from quadlab import _jitcache
+
+        _jitcache.write_stamp(Path(argv[0]).resolve())
+    except OSError as exc:
+        print(f"quadlab warm-up: warning: cannot write the sources stamp ({exc})",
+              file=sys.stderr)
+    return failed
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
