@@ -285,10 +285,13 @@ def test_compare_reports_the_outcome_and_its_message(tmp_path, capsys):
     f = tmp_path / "tumble.toml"
     f.write_text(ISSUE_19)
     out = tmp_path / "cmp"
+    # a run that did not complete: exit 3 (docs/reliability.md), the comparison still written
     assert main(["compare", str(f), "--only-scenarios", "--controllers", "pid", "--out",
-                 str(out), "--no-figures"]) == 0
-    text = capsys.readouterr().out
+                 str(out), "--no-figures"]) == 3
+    captured = capsys.readouterr()
+    text = captured.out
     assert "lost control" in text and "body rate" in text
+    assert "did not complete" in captured.err
     with (out / "comparison.csv").open(encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     assert rows[0]["status"] == "lost control"
