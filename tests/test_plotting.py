@@ -30,3 +30,15 @@ def test_shown_cuts_at_t_max_and_leaves_short_lines_alone():
     assert ts[-1] == t[21] and ts.size == 22  # one point beyond the window
     ts, ys = shown(t, y)
     np.testing.assert_array_equal(ys, y)
+
+
+def test_figures_drawn_in_parallel_are_the_ones_drawn_alone(tmp_path):
+    from quadlab import load_scenarios, simulate
+    from quadlab.plotting import save_all_figures
+
+    results = [simulate(sc) for sc in load_scenarios("thesis")[:2]]
+    alone = save_all_figures(results, tmp_path / "alone", workers=1)
+    parallel = save_all_figures(results, tmp_path / "parallel", workers=2)
+    assert [p.name for p in alone] == [p.name for p in parallel] and len(alone) >= 4
+    for a, b in zip(alone, parallel):
+        assert a.read_bytes() == b.read_bytes(), a.name

@@ -396,6 +396,7 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
     all_metrics: dict[str, dict[str, object]] = {}
     run_info: dict[str, object] = {}
     failed = []
+    drawn: list = []  # results whose figures are drawn after the runs
     for sc in scenarios:
         for note in sc.notes:
             if note not in printed_notes:
@@ -427,11 +428,13 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
         }
         result.to_csv(folder / f"{sc.name}.csv")
         if not no_figures:
-            from .plotting import save_figures
-
-            save_figures(result, folder)
+            drawn.append(result)
         if not result.ok:
             failed.append(sc.name)
+    if drawn:
+        from .plotting import save_all_figures
+
+        save_all_figures(drawn, folder)  # in parallel over the cores
     (folder / "metrics.json").write_text(json.dumps(all_metrics, indent=2), encoding="utf-8")
     (folder / "run.json").write_text(json.dumps(run_info, indent=2), encoding="utf-8")
     click.echo(f"wrote {out_dir}/: metrics.json, run.json, "

@@ -15,8 +15,8 @@ from .frames import INPUT_NAMES
 from .sim import SimResult
 
 __all__ = ["pyplot", "shown", "stepped_loops", "plot_response", "plot_inputs", "plot_trajectory",
-           "save_figures", "plot_loop_frequency", "plot_histograms", "plot_envelope",
-           "plot_heatmap"]
+           "save_figures", "save_all_figures", "plot_loop_frequency", "plot_histograms",
+           "plot_envelope", "plot_heatmap"]
 
 _LABELS = {"x": ("x", "m"), "y": ("y", "m"), "z": ("z", "m"), "roll": ("roll phi", "rad"),
            "pitch": ("pitch theta", "rad"), "yaw": ("yaw psi", "rad")}
@@ -192,6 +192,34 @@ def save_figures(result: SimResult, folder: str | Path) -> list[Path]:
             or any(lp in stepped_loops(result) for lp in ("x", "y"))):
         out.append(plot_trajectory(result, folder / f"{result.name}-trajectory.png"))
     return out
+
+
+def _figures_of(args: tuple[SimResult, str]) -> list[Path]:
+    return save_figures(args[0], args[1])
+
+
+def save_all_figures(results: list[SimResult], folder: str | Path,
+                     workers: int | None = None) -> list[Path]:
+    """:func:`save_figures` of several results, drawn in parallel processes (``workers``,
+    default: the cores, at most one per result; 1 draws them here, one after the other).
+    matplotlib draws on one core, so the thesis's 11 figures take about half the time on
+    two cores.
+    """
+    import os
+
+    folder = Path(folder)
+    n = len(results)
+    if workers is None:
+        workers = min(n, os.cpu_count() or 1)
+    if workers <= 1 or n <= 1:
+        return [p for r in results for p in save_figures(r, folder)]
+    import multiprocessing as mp
+
+    # fork: the workers start with matplotlib and quadlab already imported
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+    with ctx.Pool(workers) as pool:
+        paths = pool.map(_figures_of, [(r, str(folder)) for r in results], chunksize=1)
+    return [p for ps in paths for p in ps]
 
 
 def plot_histograms(result, path: str | Path) -> Path:
