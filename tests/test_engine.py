@@ -2,6 +2,7 @@
 compiled, the readable public functions against their kernels, and the layout as the one
 place that knows an offset."""
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -173,8 +174,12 @@ def test_readable_pid_step_equals_the_kernel(g):
 
 @pytest.mark.parametrize("frame", ["ENU", "NED"])
 @pytest.mark.parametrize("tilt", [False, True])
-def test_readable_cascade_step_equals_the_kernel(frame, tilt):
-    g = thesis_gains(frame).replace(loops=ALL, tilt_compensation=tilt)
+@pytest.mark.parametrize("ff", [False, True])
+def test_readable_cascade_step_equals_the_kernel(frame, tilt, ff):
+    """Also with the feed-forward (ref[REF_VEL:], ref[REF_ACC:] nonzero), on and off, and a
+    position loop whose derivative is partly on the error (c = 0.4)."""
+    g = thesis_gains(frame).replace(loops=ALL, tilt_compensation=tilt, feedforward=ff)
+    g = g.replace(x=dataclasses.replace(g.x, c=0.4))
     P = layout.pack_cascade(g, V.m, V.g, frame)
     Z = np.zeros(layout.N_Z)
     state = cascade_rest()
@@ -182,8 +187,8 @@ def test_readable_cascade_step_equals_the_kernel(frame, tilt):
     u, att, ref = np.zeros(4), np.zeros(2), np.zeros(layout.N_REF)
     for i in range(300):
         x = rng.normal(0.0, 0.3, 12)
-        ref[:6] = rng.normal(0.0, 0.5, 6)
-        u_r, att_r, state = cascade_step(g, state, x, ref[:6], V.m, V.g, frame)
+        ref[:] = rng.normal(0.0, 0.5, layout.N_REF)
+        u_r, att_r, state = cascade_step(g, state, x, ref, V.m, V.g, frame)
         control_step(i * 0.01, 0.01, x, np.zeros(3), ref, P, Z, u, att)
         np.testing.assert_array_equal(u_r, u)
         assert att_r == tuple(att)

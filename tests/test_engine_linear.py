@@ -35,6 +35,17 @@ CASES = {
 }
 
 
+class _Table:
+    """A 'trajectory' that returns the i-th row of given arrays at t = i h (any feed-forward)."""
+
+    def __init__(self, h, ref):
+        self.h, self.ref = h, ref
+
+    def __call__(self, t):
+        r = self.ref[int(round(t / self.h))]
+        return r[0:3].copy(), r[6:9].copy(), r[9:12].copy(), float(r[5])
+
+
 def _is_lqg(ctrl):
     return isinstance(ctrl, LQGController)
 
@@ -58,7 +69,9 @@ def _walk(seed, n=N_STATES, frame="ENU"):
     """States (n, 12) and references (n, 12) of a seeded random walk around hover.
 
     The heading wanders over several turns and the heading references jump across +-pi;
-    the references carry feed-forward and roll/pitch values, which the controllers ignore.
+    the references carry feed-forward (used by a controller with a trajectory, zeroed for
+    the kernel of one without, as the engine's set-point runs have it) and roll/pitch
+    values, which the controllers ignore.
     """
     rng = np.random.default_rng(seed)
     up = 1.0 if frame == "ENU" else -1.0
@@ -103,6 +116,9 @@ def _run_both(ctrl, X, ref):
     P = _pack(ctrl)
     kernel = lqg_step if _is_lqg(ctrl) else lqr_step
     n_z = L.N_LQG_Z if _is_lqg(ctrl) else L.N_LQR_Z
+    if _lqr_of(ctrl).trajectory is None:  # a set-point run: no feed-forward in ref
+        ref = ref.copy()
+        ref[:, L.REF_VEL:] = 0.0
     ctrl.reset()
     Z = np.zeros(L.N_Z)
     Up, Uk, Ak, Sp, Sk = [], [], [], [], []
@@ -144,6 +160,19 @@ def test_kernel_equals_the_class_on_a_random_walk(case, frame):
 
 @pytest.mark.parametrize("frame", ["ENU", "NED"])
 @pytest.mark.parametrize("case", sorted(CASES))
+def test_kernel_equals_the_class_with_feedforward(case, frame):
+    """Nonzero REF_VEL / REF_ACC: the class takes them (and the position and heading) from
+    its trajectory, the kernel from ref; they agree, and the feed-forward changes U."""
+    X, ref = _walk(17 + len(case), frame=frame)
+    ctrl = CASES[case](frame)
+    Up0, _ = _check(ctrl, X, ref)
+    _lqr_of(ctrl).trajectory = _Table(_lqr_of(ctrl).h, ref)
+    Up, _ = _check(ctrl, X, ref)
+    assert np.abs(Up - Up0).max() > 0.01
+
+
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+@pytest.mark.parametrize("case", sorted(CASES))
 def test_kernel_equals_the_class_on_its_closed_loop(case, frame):
     ctrl = CASES[case](frame)
     X, ref = _closed_loop(ctrl, frame)
@@ -157,6 +186,7 @@ def test_zero_state_is_a_reset_controller(case):
     """
     ctrl = CASES[case]("ENU")
     X, ref = _walk(3)
+    ref[:, L.REF_VEL:] = 0.0  # a set-point run (the class has no trajectory)
     P = _pack(ctrl)
     kernel = lqg_step if _is_lqg(ctrl) else lqr_step
     Z = np.zeros(L.N_Z)

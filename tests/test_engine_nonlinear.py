@@ -49,9 +49,21 @@ DESIGNS = {
 FRAMES = ["ENU", "NED"]
 
 
+class _Table:
+    """A 'trajectory' that returns the i-th row of given arrays at t = i h (any feed-forward)."""
+
+    def __init__(self, h, ref):
+        self.h, self.ref = h, ref
+
+    def __call__(self, t):
+        r = self.ref[int(round(t / self.h))]
+        return r[0:3].copy(), r[6:9].copy(), r[9:12].copy(), float(r[5])
+
+
 def _random_walk(frame, n=400, seed=0):
     """States around hover (angles up to about 80 deg, headings over several turns) and
-    12-entry references (feed-forward included, which the controllers ignore)."""
+    12-entry references (feed-forward included: used by a controller with a trajectory,
+    zeroed for the kernel of one without, as the engine's set-point runs have it)."""
     rng = np.random.default_rng(seed + (0 if frame == "ENU" else 1))
     up = 1.0 if frame == "ENU" else -1.0
     xs = np.zeros((n, 12))
@@ -98,6 +110,9 @@ def _compare(ctrl, xs, refs, t=None):
     P = pack(ctrl)
     assert P.shape == (L.N_CP,) and P.dtype == np.float64 and P[L.CP_KIND] == kind
     Z = np.zeros(L.N_Z)
+    if ctrl.trajectory is None:  # a set-point run: no feed-forward in ref
+        refs = refs.copy()
+        refs[:, L.REF_VEL:] = 0.0
     n = len(xs)
     t = np.arange(n) * 0.01 if t is None else t
     U_py, A_py = np.zeros((n, 4)), np.zeros((n, 2))
@@ -130,6 +145,20 @@ def test_kernel_matches_step_on_a_random_walk(design, frame):
     ctrl = DESIGNS[design](V, frame)
     xs, refs = _random_walk(frame)
     _assert_agree(*_compare(ctrl, xs, refs))
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize("design", sorted(DESIGNS))
+def test_kernel_matches_step_with_feedforward(design, frame):
+    """Nonzero REF_VEL / REF_ACC: the class takes them (and the position and heading) from
+    its trajectory, the kernel from ref; they agree, and the feed-forward changes U."""
+    ctrl = DESIGNS[design](V, frame)
+    xs, refs = _random_walk(frame, seed=3)
+    U0 = _compare(ctrl, xs, refs)[0]
+    ctrl.trajectory = _Table(0.01, refs)
+    out = _compare(ctrl, xs, refs)
+    _assert_agree(*out)
+    assert np.abs(out[0] - U0).max() > 1e-3
 
 
 @pytest.mark.parametrize("frame", FRAMES)
@@ -180,7 +209,8 @@ def test_a_changed_gain_changes_the_kernel_output():
         Z = np.zeros(L.N_Z)
         om = np.zeros(3)
         for off in range(L.NL_MASS, L.NL_N):
-            if off == L.NL_POSITION or (type(ctrl) is not SlidingMode and off >= L.NL_GAINS + 8):
+            if off in (L.NL_POSITION, L.NL_FF) or (type(ctrl) is not SlidingMode
+                                                   and off >= L.NL_GAINS + 8):
                 continue
             changed = False
             for factor in (0.5, 20.0):  # a limit may be inactive on one side

@@ -167,6 +167,28 @@ def test_kernel_matches_python_with_random_feed_forward(frame, gains):
 
 
 @pytest.mark.parametrize("frame", ["ENU", "NED"])
+def test_feedforward_off_drops_v_d_and_a_d(frame):
+    """``feedforward=False``: the class keeps the trajectory's position and heading and drops
+    its velocity and acceleration; the kernel (SE3_FF = 0) ignores ref[REF_VEL:]."""
+    rng = np.random.default_rng(5)
+    X, om, ref = _walk(51 + (frame == "NED"), n=80, frame=frame)
+    ref[:, L.REF_VEL:L.REF_VEL + 6] = rng.normal(0.0, 2.0, (len(X), 6))
+    h = 0.01
+    table = _Table(h, ref[:, L.REF_POS:L.REF_POS + 3], ref[:, L.REF_VEL:L.REF_VEL + 3],
+                   ref[:, L.REF_ACC:L.REF_ACC + 3], ref[:, L.REF_ATT + 2])
+    ctrl = GeometricController(V, frame, trajectory=table, feedforward=False)
+    assert L.pack_se3(ctrl)[L.SE3_FF] == 0.0
+    U_py = np.array([ctrl.step(i * h, X[i], np.zeros(6), omega=om[i]) for i in range(len(X))])
+    U_k = np.array([_kernel(ctrl, i * h, X[i], om[i], ref[i])[0] for i in range(len(X))])
+    _assert_agree(U_k, U_py)
+    ref0 = ref.copy()
+    ref0[:, L.REF_VEL:] = 0.0
+    plain = GeometricController(V, frame)
+    U_0 = np.array([_kernel(plain, 0.0, X[i], om[i], ref0[i])[0] for i in range(len(X))])
+    np.testing.assert_array_equal(U_k, U_0)
+
+
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
 @pytest.mark.parametrize("gains", sorted(GAINS))
 def test_kernel_matches_python_on_a_circle(frame, gains):
     up = 1.0 if frame == "ENU" else -1.0

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .controllers import BUILTIN, GeometricController
+from .controllers import BUILTIN, REGISTRY
 from .controllers.cascade import CascadeGains, thesis_gains
 from .metrics import step_metrics, total_variation
 from .scenario import Scenario
@@ -110,8 +110,8 @@ def _controller(name: str, case: Case):
         gains = case.pid or thesis_gains(case.frame).replace(
             loops=("x", "y", "z", "roll", "pitch", "yaw"))
         return gains
-    if name == "se3" and case.trajectory is not None:
-        return GeometricController(case.model, case.frame, trajectory=case.trajectory)
+    if case.trajectory is not None and REGISTRY[name].feedforward:  # tracks with feed-forward
+        return BUILTIN[name](case.model, case.frame, trajectory=case.trajectory)
     return BUILTIN[name](case.model, case.frame)
 
 
@@ -162,11 +162,12 @@ def run_comparison(cases: list[Case], controllers: tuple[str, ...]
             # warm up (JIT loading, first-call costs) on one control period, then time
             simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
                           config=replace(case.config, duration=1.0 / case.config.control_hz),
-                          x0=case.x0, controller_vehicle=case.model)
+                          x0=case.x0, controller_vehicle=case.model, trajectory=case.trajectory)
             t0 = time.perf_counter()
             res = simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
                                 config=case.config, x0=case.x0, name=f"{case.name}-{name}",
-                                disturbances=case.disturbances, controller_vehicle=case.model)
+                                disturbances=case.disturbances, controller_vehicle=case.model,
+                                trajectory=case.trajectory)  # the PID's gains take it here
             wall = time.perf_counter() - t0
             res.position_loop = True
             rows.append(_measure(name, case, res, wall))

@@ -13,7 +13,8 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
                                    # crash_speed, ...)
     [ground]                       # height = 0.0: a ground (m along the world up axis)
     [actuators]                    # model = "ideal" | "rotors", motor_tau
-    [controller]                   # type = "pid", loops, tilt_compensation, tilt_max
+    [controller]                   # type = "pid", loops, tilt_compensation, tilt_max,
+                                   # feedforward (of [references.trajectory])
     [controller.pid]               # options for every loop: n, b, c, integrator, ...
     [controller.gains.z]           # per-loop kp, ki, kd (and any option)
     [initial]                      # position, velocity, attitude (or quaternion), rates
@@ -196,6 +197,7 @@ class ControllerModel(_Strict):
     loops: list[Literal[LOOPS]] = ["z", "roll", "pitch", "yaw"]  # type: ignore[valid-type]
     tilt_compensation: bool = False
     tilt_max: float = Field(0.35, gt=0, lt=math.pi / 2)
+    feedforward: bool = True  # track [references.trajectory] with its velocity, acceleration
     pid: PIDOptionsModel = PIDOptionsModel()
     gains: dict[Literal[LOOPS], LoopGainsModel] = {}  # type: ignore[valid-type]
 
@@ -439,8 +441,10 @@ class Scenario:
         instance of the built-in controller named by ``controller_type``.
         """
         options = dict(self.controller_options)
-        if self.controller_type == "se3" and self.trajectory is not None:
-            options.setdefault("trajectory", self.trajectory)
+        if REGISTRY[self.controller_type].feedforward and self.controller_type != "pid":
+            options.setdefault("feedforward", self.controller.feedforward)  # [controller]
+            if self.trajectory is not None:
+                options.setdefault("trajectory", self.trajectory)
         return _make_controller(self.controller_type, options, self.vehicle, self.frame,
                                 self.controller)
 
@@ -465,7 +469,7 @@ def _make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame
     if kind == "lqg":
         allowed += ["Q", "R", "integral", "h"]
     if kind in _POSITION_DEFAULT:
-        allowed += ["position", "position_bandwidth", "tilt_max"]
+        allowed += ["position", "position_bandwidth", "tilt_max", "trajectory", "feedforward"]
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ValueError(f"unknown option(s) {', '.join(map(repr, unknown))} for controller "
@@ -491,6 +495,7 @@ def simulate(scenario: Scenario, controller: Any = None) -> SimResult:
         scenario.references, frame=scenario.frame,
         config=scenario.config, x0=scenario.x0, name=scenario.name,
         disturbances=scenario.disturbances,
+        trajectory=scenario.trajectory if controller is None else None,  # the PID's
     )  # fmt: skip
     result.notes.extend(scenario.notes)
     result.trajectory = scenario.trajectory
@@ -658,7 +663,8 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
                 g = replace(g, **changes)
             loops[name] = g
         gains = CascadeGains(**loops, loops=tuple(ctrl.loops),
-                             tilt_compensation=ctrl.tilt_compensation, tilt_max=ctrl.tilt_max)
+                             tilt_compensation=ctrl.tilt_compensation, tilt_max=ctrl.tilt_max,
+                             feedforward=ctrl.feedforward)
     except ValueError as exc:
         raise ScenarioError(f"{where}: field 'controller': {exc}") from None
     if "z" in gains.loops and "z" not in ctrl.gains:

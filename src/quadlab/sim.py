@@ -622,6 +622,7 @@ def simulate_loop(
     name: str = "simulation",
     disturbances: Disturbances | None = None,
     controller_vehicle: Vehicle | None = None,
+    trajectory: Any = None,
 ) -> SimResult:
     """Simulate the closed loop of ``vehicle`` with a controller.
 
@@ -647,6 +648,10 @@ def simulate_loop(
         The built-in controller's model of the vehicle (its hover feed-forward uses
         this ``m g``); defaults to ``vehicle``. Give the nominal vehicle to simulate a
         plant that differs from the model (parameter mismatch).
+    trajectory : Trajectory, optional
+        A compiled controller's reference (position, heading) and feed-forward (velocity,
+        acceleration) at every control instant; default the controller's ``trajectory``
+        attribute (the way to give one to the PID cascade's gains).
 
     Returns
     -------
@@ -687,7 +692,7 @@ def simulate_loop(
         )
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     table = None
-    trajectory = getattr(controller, "trajectory", None)
+    trajectory = trajectory or getattr(controller, "trajectory", None)
     if trajectory is not None:  # the set-points and feed-forward of a trajectory
         table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)
     refs = layout.pack_references(references, table)

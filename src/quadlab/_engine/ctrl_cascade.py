@@ -4,6 +4,13 @@ The readable forms are :func:`quadlab.controllers.pid.pid_step` and
 :func:`quadlab.controllers.cascade.cascade_step`; these kernels do the same operations in
 the same order on packed rows (:mod:`.layout`), updating the state in place. The cascade
 kernel has the signature of every controller kernel (see :mod:`.layout`).
+
+With ``P[CAS_FF]`` set, the cascade adds the trajectory's feed-forward (``ref[REF_VEL:]``,
+``ref[REF_ACC:]``, zero for a set-point) after each position loop's PID, as
+:func:`quadlab.controllers.cascade.cascade_step` documents::
+
+    a_x = PID_x + (1 - c_x) Kd_x v_ref_x + a_ref_x        (a_y alike)
+    u_z = PID_z + (1 - c_z) Kd_z v_ref_z + sigma m a_ref_z
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from numba import njit
 
 from .layout import (
     CAS_ACTIVE,
+    CAS_FF,
     CAS_G,
     CAS_M,
     CAS_PID,
@@ -39,8 +47,10 @@ from .layout import (
     PIDS_D,
     PIDS_E,
     PIDS_I,
+    REF_ACC,
     REF_ATT,
     REF_POS,
+    REF_VEL,
     ST_PHI,
     ST_PSI,
     ST_THETA,
@@ -105,14 +115,27 @@ def _loop(P, Z, c, r, y):
     return pid_kernel(P, CAS_PID + c * N_PID, Z, CASZ_PID + c * N_PIDS, r, y)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _d_ff(P, c, v):
+    """``(1 - c) Kd v``: the reference rate ``v`` in loop ``c``'s derivative, so that with
+    the derivative on the measurement (c = 0) D acts on ``v_ref - v``.
+    """
+    po = CAS_PID + c * N_PID
+    return (1.0 - P[po + PID_C]) * P[po + PID_KD] * v
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
     """The cascade's command (loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order)."""
+    ff = P[CAS_FF] != 0.0
     phi_d = ref[REF_ATT]
     theta_d = ref[REF_ATT + 1]
     if P[CAS_ACTIVE] == 1.0:
         ax, _ = _loop(P, Z, 0, ref[REF_POS], xm[ST_X])
         ay, _ = _loop(P, Z, 1, ref[REF_POS + 1], xm[ST_Y])
+        if ff:
+            ax = ax + _d_ff(P, 0, ref[REF_VEL]) + ref[REF_ACC]
+            ay = ay + _d_ff(P, 1, ref[REF_VEL + 1]) + ref[REF_ACC + 1]
         phi_d, theta_d = tilt_setpoints(ax, ay, xm[ST_PSI], P[CAS_SIGMA], P[CAS_G],
                                         P[CAS_TILT_MAX])
     att[0] = phi_d
@@ -120,6 +143,8 @@ def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
     uz = 0.0
     if P[CAS_ACTIVE + 2] == 1.0:
         uz, _ = _loop(P, Z, 2, ref[REF_POS + 2], xm[ST_Z])
+        if ff:
+            uz = uz + _d_ff(P, 2, ref[REF_VEL + 2]) + P[CAS_SIGMA] * P[CAS_M] * ref[REF_ACC + 2]
     u1 = P[CAS_M] * P[CAS_G] + uz
     if P[CAS_TILT_COMP] != 0.0:
         tilt = math.cos(xm[ST_PHI]) * math.cos(xm[ST_THETA])

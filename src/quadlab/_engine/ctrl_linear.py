@@ -8,9 +8,12 @@ one kernel signature (:mod:`.layout`). Their parameters are packed by
 and for the LQG the estimate ``x_hat`` and whether it has been initialised) lives in
 ``Z``, which is zero after a reset, as the classes' ``reset()`` leaves them.
 
-Both use only ``ref[REF_POS:REF_POS + 3]`` and the heading ``ref[REF_ATT + 2]``, as the
-classes do (no feed-forward; the roll and pitch references are ignored and recorded as
-given in ``att``). The integrators step by the controller's own sample time
+Both use ``ref[REF_POS:REF_POS + 3]``, the heading ``ref[REF_ATT + 2]`` and, with
+``P[LQR_FF]`` set, the feed-forward ``ref[REF_VEL:]``, ``ref[REF_ACC:]`` (zero for a
+set-point), as the classes do (:func:`quadlab.controllers.lqr.heading_frame_error`: the
+state reference holds ``v_ref`` and the roll and pitch of ``a_ref``, the command adds
+``sigma m a_ref_z`` to U1); the roll and pitch references of ``ref`` are ignored and
+recorded as given in ``att``. The integrators step by the controller's own sample time
 ``P[LQR_H]``, as the classes do, not by the ``h`` argument.
 
 The LQG's heading-rotated model ``T Ad T^T`` and gain ``T L Tm^T`` are applied as
@@ -34,14 +37,20 @@ from .layout import (
     LQG_Z_NEXT,
     LQG_Z_STARTED,
     LQG_Z_XHAT,
+    LQR_FF,
+    LQR_G,
     LQR_H,
     LQR_INTEGRAL,
     LQR_K,
+    LQR_M,
     LQR_NK,
+    LQR_SIGMA,
     LQR_U0,
     LQR_Z_XI,
+    REF_ACC,
     REF_ATT,
     REF_POS,
+    REF_VEL,
 )
 
 __all__ = ["lqr_step", "lqg_step"]
@@ -73,12 +82,23 @@ def _lqr_law(x, i0, ref, P, Z, u):
     r2 = -s * e0 + c * e2
     v1 = x[i0 + _XD]
     v3 = x[i0 + _YD]
-    r1 = c * v1 + s * v3
-    r3 = -s * v1 + c * v3
     e5 = x[i0 + _ZD]
     e6 = x[i0 + _PHI]
-    e7 = x[i0 + _PHID]
     e8 = x[i0 + _THETA]
+    u1_ff = 0.0
+    if P[LQR_FF] != 0.0:  # the state reference of the trajectory: v_ref, tilt of a_ref
+        v1 = v1 - ref[REF_VEL]
+        v3 = v3 - ref[REF_VEL + 1]
+        e5 = e5 - ref[REF_VEL + 2]
+        ax = ref[REF_ACC]
+        ay = ref[REF_ACC + 1]
+        sg = P[LQR_SIGMA] / P[LQR_G]
+        e8 = e8 - sg * (c * ax + s * ay)
+        e6 = e6 - sg * (s * ax - c * ay)
+        u1_ff = P[LQR_SIGMA] * P[LQR_M] * ref[REF_ACC + 2]
+    r1 = c * v1 + s * v3
+    r3 = -s * v1 + c * v3
+    e7 = x[i0 + _PHID]
     e9 = x[i0 + _THETAD]
     e11 = x[i0 + _PSID]
     xi0 = Z[LQR_Z_XI]
@@ -91,6 +111,7 @@ def _lqr_law(x, i0, ref, P, Z, u):
         if P[LQR_INTEGRAL] != 0.0:
             acc = acc + P[k + 12] * xi0 + P[k + 13] * xi1
         u[r] = P[LQR_U0 + r] - acc
+    u[0] = u[0] + u1_ff
     if P[LQR_INTEGRAL] != 0.0:  # forward Euler, after the command (as the class)
         h = P[LQR_H]
         Z[LQR_Z_XI] = xi0 + h * e4
@@ -110,7 +131,7 @@ def lqr_step(t, h, xm, om, ref, P, Z, u, att):
     om : ndarray (3,)
         Measured body rates (rad/s); unused.
     ref : ndarray (N_REF,)
-        Reference; only the position and the heading are used.
+        Reference: the position, the heading and (with ``P[LQR_FF]``) the feed-forward.
     P : ndarray (N_CP,)
         Parameters packed by :func:`quadlab._engine.layout.pack_lqr`.
     Z : ndarray (N_Z,)
@@ -171,7 +192,7 @@ def lqg_step(t, h, xm, om, ref, P, Z, u, att):
     om : ndarray (3,)
         Measured body rates (rad/s); unused.
     ref : ndarray (N_REF,)
-        Reference; only the position and the heading are used.
+        Reference: the position, the heading and (with ``P[LQR_FF]``) the feed-forward.
     P : ndarray (N_CP,)
         Parameters packed by :func:`quadlab._engine.layout.pack_lqg`.
     Z : ndarray (N_Z,)

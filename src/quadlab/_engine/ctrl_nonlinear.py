@@ -6,11 +6,13 @@ and :class:`~quadlab.controllers.SlidingMode`, written out in scalars with the e
 kernel signature (:mod:`.layout`); their rows are packed by :func:`.layout.pack_fl`,
 :func:`.layout.pack_backstepping` and :func:`.layout.pack_smc`.
 
-As the Python classes do, the kernels read only ``ref[REF_POS:REF_POS + 3]`` and
-``ref[REF_ATT:REF_ATT + 3]``: the feed-forward ``REF_VEL`` / ``REF_ACC`` is not used (the
-set-points are held between samples, so ``y_dot_d = y_dd_d = 0``), and the body rates are
-``W(eta) eta_dot`` of the measured state, not ``om``. The controllers keep no state: ``Z``
-is not used. ``att`` receives the roll and pitch set-points (the classes'
+As the Python classes do, the kernels read ``ref[REF_POS:REF_POS + 3]``,
+``ref[REF_ATT:REF_ATT + 3]`` and, with ``P[NL_FF]`` set, the feed-forward ``REF_VEL`` /
+``REF_ACC`` (zero for a set-point): the position loop's ``a = a_ref + k_p (p_ref - p) + k_d
+(v_ref - v)`` and the z axis's ``y_dot_d = v_ref_z``, ``y_dd_d = a_ref_z`` (the attitude
+set-points are held between samples, ``y_dot_d = y_dd_d = 0``: their rates need the jerk).
+The body rates are ``W(eta) eta_dot`` of the measured state, not ``om``. The controllers
+keep no state: ``Z`` is not used. ``att`` receives the roll and pitch set-points (the classes'
 ``attitude_reference``).
 
 The shared part (:func:`nl_errors`: the set-points and the errors ``e = y - y_d`` per axis
@@ -29,6 +31,7 @@ from .layout import (
     NL_ARM,
     NL_BS_C1,
     NL_BS_C2,
+    NL_FF,
     NL_FL_KD,
     NL_FL_KP,
     NL_G,
@@ -43,11 +46,13 @@ from .layout import (
     NL_SMC_LAM,
     NL_SMC_PHI,
     NL_TILT_MAX,
+    REF_ACC,
     REF_ATT,
     REF_POS,
+    REF_VEL,
 )
 
-__all__ = ["fl_step", "backstepping_step", "smc_step", "nl_errors", "nl_invert"]
+__all__ = ["fl_step", "backstepping_step", "smc_step", "nl_errors", "nl_z_rates", "nl_invert"]
 
 # state indices (thesis order), frozen as compile-time constants
 _X, _XD, _Y, _YD, _Z, _ZD = IX.x, IX.xd, IX.y, IX.yd, IX.z, IX.zd
@@ -90,12 +95,25 @@ def nl_errors(xm, ref, P, att):
         kd = P[NL_KD_POS]
         ax = kp * (ref[REF_POS] - xm[_X]) - kd * xm[_XD]
         ay = kp * (ref[REF_POS + 1] - xm[_Y]) - kd * xm[_YD]
+        if P[NL_FF] != 0.0:  # a_ref + k_p (p_ref - p) + k_d (v_ref - v)
+            ax = ax + kd * ref[REF_VEL] + ref[REF_ACC]
+            ay = ay + kd * ref[REF_VEL + 1] + ref[REF_ACC + 1]
         phi_d, th_d = _tilt_setpoints(ax, ay, xm[_PSI], P[NL_SIGMA], P[NL_G], P[NL_TILT_MAX])
     att[0] = phi_d
     att[1] = th_d
     d = ref[REF_ATT + 2] - xm[_PSI]
     psi_d = xm[_PSI] + math.atan2(math.sin(d), math.cos(d))
     return (xm[_PHI] - phi_d, xm[_TH] - th_d, xm[_PSI] - psi_d, xm[_Z] - ref[REF_POS + 2])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def nl_z_rates(xm, ref, P):
+    """The z axis's ``(e_dot, y_dd_d)``: ``(z_dot - v_ref_z, a_ref_z)`` with the
+    feed-forward, ``(z_dot, 0)`` without.
+    """
+    if P[NL_FF] != 0.0:
+        return xm[_ZD] - ref[REF_VEL + 2], ref[REF_ACC + 2]
+    return xm[_ZD], 0.0
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -152,7 +170,7 @@ def _fl_axis(P, i, e, ed):
 def _bs_axis(P, i, e, ed):
     c1 = P[NL_BS_C1 + i]
     e1 = -e  # y_d - y
-    e2 = ed - c1 * e1  # y_dot - alpha, alpha = c1 e1 (set-point at rest)
+    e2 = ed - c1 * e1  # y_dot - alpha, alpha = y_dot_d + c1 e1 (ed = y_dot - y_dot_d)
     return c1 * (-ed) + e1 - P[NL_BS_C2 + i] * e2
 
 
@@ -172,21 +190,24 @@ def _smc_axis(P, i, e, ed):
 def fl_step(t, h, xm, om, ref, P, Z, u, att):
     """Feedback linearisation: ``v = -k_d e_dot - k_p e`` per axis, then the inversion."""
     e0, e1, e2, e3 = nl_errors(xm, ref, P, att)
+    zd, zdd = nl_z_rates(xm, ref, P)
     nl_invert(xm, _fl_axis(P, 0, e0, xm[_PHID]), _fl_axis(P, 1, e1, xm[_THD]),
-              _fl_axis(P, 2, e2, xm[_PSID]), _fl_axis(P, 3, e3, xm[_ZD]), P, u)
+              _fl_axis(P, 2, e2, xm[_PSID]), _fl_axis(P, 3, e3, zd) + zdd, P, u)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def backstepping_step(t, h, xm, om, ref, P, Z, u, att):
     """Backstepping: ``v = -c1 e_dot + e1 - c2 e2`` per axis, then the inversion."""
     e0, e1, e2, e3 = nl_errors(xm, ref, P, att)
+    zd, zdd = nl_z_rates(xm, ref, P)
     nl_invert(xm, _bs_axis(P, 0, e0, xm[_PHID]), _bs_axis(P, 1, e1, xm[_THD]),
-              _bs_axis(P, 2, e2, xm[_PSID]), _bs_axis(P, 3, e3, xm[_ZD]), P, u)
+              _bs_axis(P, 2, e2, xm[_PSID]), _bs_axis(P, 3, e3, zd) + zdd, P, u)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def smc_step(t, h, xm, om, ref, P, Z, u, att):
     """Sliding mode: ``v = -lam e_dot - k sat(s / phi) - eta s`` per axis, then the inversion."""
     e0, e1, e2, e3 = nl_errors(xm, ref, P, att)
+    zd, zdd = nl_z_rates(xm, ref, P)
     nl_invert(xm, _smc_axis(P, 0, e0, xm[_PHID]), _smc_axis(P, 1, e1, xm[_THD]),
-              _smc_axis(P, 2, e2, xm[_PSID]), _smc_axis(P, 3, e3, xm[_ZD]), P, u)
+              _smc_axis(P, 2, e2, xm[_PSID]), _smc_axis(P, 3, e3, zd) + zdd, P, u)

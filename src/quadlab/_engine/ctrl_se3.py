@@ -6,7 +6,8 @@ written out in scalars with the engine's one kernel signature (:mod:`.layout`). 
 parameters are packed by :func:`.layout.pack_se3`. The reference carries what the Python
 class takes from a trajectory: the desired position ``ref[REF_POS:REF_POS + 3]``, velocity
 ``ref[REF_VEL:REF_VEL + 3]`` and acceleration ``ref[REF_ACC:REF_ACC + 3]`` (world frame)
-and the heading ``ref[REF_ATT + 2]``; a set-point has zero feed-forward. The body rates
+and the heading ``ref[REF_ATT + 2]``; a set-point has zero feed-forward, and
+``P[SE3_FF] = 0`` ignores it (the class's ``feedforward=False``). The body rates
 ``om`` are the ``W`` of the class (the engine always passes them). The controller has no
 state: ``Z`` is not used.
 """
@@ -22,6 +23,7 @@ from .layout import (
     REF_ATT,
     REF_POS,
     REF_VEL,
+    SE3_FF,
     SE3_G,
     SE3_J,
     SE3_KR,
@@ -84,12 +86,14 @@ def se3_step(t, h, xm, om, ref, P, Z, u, att):
     r22 = cy * cx
 
     # desired force (world frame)
+    vr0 = vr1 = vr2 = ar0 = ar1 = ar2 = 0.0
+    if P[SE3_FF] != 0.0:
+        vr0, vr1, vr2 = ref[REF_VEL], ref[REF_VEL + 1], ref[REF_VEL + 2]
+        ar0, ar1, ar2 = ref[REF_ACC], ref[REF_ACC + 1], ref[REF_ACC + 2]
     mgs = sigma * m * g
-    F0 = -kx * (xm[0] - ref[REF_POS]) - kv * (xm[1] - ref[REF_VEL]) + m * ref[REF_ACC]
-    F1 = -kx * (xm[2] - ref[REF_POS + 1]) - kv * (xm[3] - ref[REF_VEL + 1]) \
-        + m * ref[REF_ACC + 1]
-    F2 = -kx * (xm[4] - ref[REF_POS + 2]) - kv * (xm[5] - ref[REF_VEL + 2]) + mgs \
-        + m * ref[REF_ACC + 2]
+    F0 = -kx * (xm[0] - ref[REF_POS]) - kv * (xm[1] - vr0) + m * ar0
+    F1 = -kx * (xm[2] - ref[REF_POS + 1]) - kv * (xm[3] - vr1) + m * ar1
+    F2 = -kx * (xm[4] - ref[REF_POS + 2]) - kv * (xm[5] - vr2) + mgs + m * ar2
     f = sigma * (F0 * r02 + F1 * r12 + F2 * r22)
 
     # desired frame [b1d b2d b3d]

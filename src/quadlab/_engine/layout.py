@@ -318,10 +318,12 @@ N_Z = 64
 # ---- section: cascade (owned by the engine) ----
 # the built-in PID cascade (quadlab.controllers.cascade): tilt compensation (1/0), the
 # position loop's tilt limit (rad), the controller's model m and g, the frame's sigma, the
-# six loops' active flags (x, y, z, roll, pitch, yaw), then their PID rows (6 x N_PID)
+# six loops' active flags (x, y, z, roll, pitch, yaw), then their PID rows (6 x N_PID),
+# then the feed-forward switch (1/0: ref[REF_VEL:], ref[REF_ACC:] used or ignored)
 CAS_TILT_COMP, CAS_TILT_MAX, CAS_M, CAS_G, CAS_SIGMA = 1, 2, 3, 4, 5
 CAS_ACTIVE = 6
 CAS_PID = CAS_ACTIVE + N_LOOPS
+CAS_FF = CAS_PID + N_LOOPS * N_PID
 #: the cascade's state: the six PIDs' states (6 x N_PIDS)
 CASZ_PID = 0
 
@@ -343,6 +345,7 @@ def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
     for c, name in enumerate(LOOPS):
         P[CAS_ACTIVE + c] = 1.0 if name in gains.loops else 0.0
         P[CAS_PID + c * N_PID:CAS_PID + (c + 1) * N_PID] = pack_pid(gains.loop(name))
+    P[CAS_FF] = 1.0 if gains.feedforward else 0.0
     return P
 # ---- end section: cascade ----
 
@@ -353,7 +356,11 @@ LQR_INTEGRAL = 2  # 1.0: LQI (integrators on z and psi); 0.0: plain LQR
 LQR_U0 = 3  # hover command u0 = [m g, 0, 0, 0] (N, N, N, N m), 4 entries
 LQR_NK = 14  # columns of the packed gain (12 state errors, xi_z, xi_psi)
 LQR_K = 7  # gain K, 4 x LQR_NK row-major; columns 12, 13 are zero without the integrators
-N_LQR_P = LQR_K + 4 * LQR_NK  # entries used
+LQR_FF = LQR_K + 4 * LQR_NK  # 1.0: feed-forward of ref[REF_VEL:], ref[REF_ACC:] used; 0.0: not
+LQR_SIGMA = LQR_FF + 1  # thrust direction along body z: +1 ENU, -1 NED
+LQR_G = LQR_FF + 2  # the design's g (m/s^2): the attitude references of a_ref
+LQR_M = LQR_FF + 3  # the design's m (kg): the thrust feed-forward m a_ref
+N_LQR_P = LQR_FF + 4  # entries used
 # LQR state:
 LQR_Z_XI = 0  # integrators xi_z (m s), xi_psi (rad s), 2 entries
 N_LQR_Z = 2
@@ -389,6 +396,10 @@ def _pack_lqr_into(P: np.ndarray, controller) -> None:
     Kp = np.zeros((4, LQR_NK))
     Kp[:, :n] = K
     P[LQR_K:LQR_K + 4 * LQR_NK] = Kp.ravel()
+    P[LQR_FF] = 1.0 if getattr(controller, "feedforward", True) else 0.0
+    P[LQR_SIGMA] = controller.sigma
+    P[LQR_G] = controller.vehicle.g
+    P[LQR_M] = controller.vehicle.m
 
 
 def pack_lqr(controller) -> np.ndarray:
@@ -451,7 +462,8 @@ NL_SMC_LAM = NL_GAINS  # sliding surface slope lam (1/s)
 NL_SMC_K = NL_GAINS + 4  # switching gain k (units/s^2)
 NL_SMC_ETA = NL_GAINS + 8  # proportional reaching gain eta (1/s)
 NL_SMC_PHI = NL_GAINS + 12  # boundary-layer width phi (units/s)
-NL_N = NL_GAINS + 16  # entries used
+NL_FF = NL_GAINS + 16  # 1.0: feed-forward of ref[REF_VEL:], ref[REF_ACC:] used; 0.0: not
+NL_N = NL_FF + 1  # entries used
 
 
 def _pack_model_based(controller, kind):
@@ -468,6 +480,7 @@ def _pack_model_based(controller, kind):
     P[NL_KP_POS] = controller.kp_pos
     P[NL_KD_POS] = controller.kd_pos
     P[NL_TILT_MAX] = controller.tilt_max
+    P[NL_FF] = 1.0 if getattr(controller, "feedforward", True) else 0.0
     return P
 
 
@@ -515,7 +528,8 @@ SE3_KX = 8  # position gain k_x (N/m)
 SE3_KV = 9  # velocity gain k_v (N s/m)
 SE3_KR = 10  # attitude gains k_R per body axis (3, N m/rad)
 SE3_KW = 13  # body-rate gains k_W per body axis (3, N m s/rad)
-N_SE3 = 16  # entries used
+SE3_FF = 16  # 1.0: feed-forward of ref[REF_VEL:], ref[REF_ACC:] used; 0.0: not
+N_SE3 = 17  # entries used
 
 
 def pack_se3(controller) -> np.ndarray:
@@ -546,6 +560,7 @@ def pack_se3(controller) -> np.ndarray:
     P[SE3_KV] = controller.kv
     P[SE3_KR:SE3_KR + 3] = np.broadcast_to(np.asarray(controller.kR, dtype=float), (3,))
     P[SE3_KW:SE3_KW + 3] = np.broadcast_to(np.asarray(controller.kW, dtype=float), (3,))
+    P[SE3_FF] = 1.0 if getattr(controller, "feedforward", True) else 0.0
     return P
 
 

@@ -25,36 +25,37 @@ from .nonlinear import Backstepping, FeedbackLinearization, SlidingMode
 from .pid import PID, PIDGains, pid_step
 
 
-def _pid(vehicle, frame="ENU"):
-    return CascadePID(thesis_gains(frame), vehicle, frame)
+def _pid(vehicle, frame="ENU", feedforward=True, **options):
+    gains = thesis_gains(frame).replace(feedforward=feedforward)
+    return CascadePID(gains, vehicle, frame, **options)
 
 
-def _lqr(vehicle, frame="ENU"):
-    return LQRController(vehicle, frame)
+def _lqr(vehicle, frame="ENU", **options):
+    return LQRController(vehicle, frame, **options)
 
 
-def _lqg(vehicle, frame="ENU"):
-    return LQGController(vehicle, frame)
+def _lqg(vehicle, frame="ENU", **options):
+    return LQGController(vehicle, frame, **options)
 
 
-def _se3(vehicle, frame="ENU"):
-    return GeometricController(vehicle, frame)
+def _se3(vehicle, frame="ENU", **options):
+    return GeometricController(vehicle, frame, **options)
 
 
-def _fl(vehicle, frame="ENU"):
-    return FeedbackLinearization(vehicle, frame, position=True)
+def _fl(vehicle, frame="ENU", **options):
+    return FeedbackLinearization(vehicle, frame, position=True, **options)
 
 
-def _backstepping(vehicle, frame="ENU"):
-    return Backstepping(vehicle, frame, position=True)
+def _backstepping(vehicle, frame="ENU", **options):
+    return Backstepping(vehicle, frame, position=True, **options)
 
 
-def _smc(vehicle, frame="ENU"):
-    return SlidingMode(vehicle, frame, position=True)
+def _smc(vehicle, frame="ENU", **options):
+    return SlidingMode(vehicle, frame, position=True, **options)
 
 
-def _mpc(vehicle, frame="ENU"):
-    return MPCController(vehicle, frame)
+def _mpc(vehicle, frame="ENU", **options):
+    return MPCController(vehicle, frame, **options)
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,8 @@ class ControllerInfo:
     cls : type
         The controller class (for ``pid``, :class:`CascadePID`; a scenario gives its gains).
     factory : callable
-        ``factory(vehicle, frame)``: the default design.
+        ``factory(vehicle, frame, **options)``: the default design (``options`` go to the
+        class, for example ``trajectory=``).
     compiled : bool
         True when the engine runs it compiled (single runs, batches, studies, tuning);
         False: called from Python at the control rate (single runs only).
@@ -76,6 +78,10 @@ class ControllerInfo:
         A module it needs beyond quadlab's core dependencies (``"osqp"`` for MPC).
     position_default : bool
         A model-based law that flies its outer position loop unless ``position = false``.
+    feedforward : bool
+        It takes ``trajectory=`` and ``feedforward=``: tracks a trajectory with its velocity
+        and acceleration feed-forward (the PID cascade through
+        ``CascadeGains.feedforward``).
     """
 
     name: str
@@ -84,6 +90,7 @@ class ControllerInfo:
     compiled: bool = True
     requires: str | None = None
     position_default: bool = False
+    feedforward: bool = True
 
     def available(self) -> bool:
         """True when what it requires is installed."""
@@ -104,7 +111,8 @@ REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("fl", FeedbackLinearization, _fl, position_default=True),
     ControllerInfo("backstepping", Backstepping, _backstepping, position_default=True),
     ControllerInfo("smc", SlidingMode, _smc, position_default=True),
-    ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp"),
+    ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp",
+                   feedforward=False),
 )}
 
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.

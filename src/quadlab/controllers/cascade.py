@@ -18,6 +18,25 @@ Loops (each a :class:`~quadlab.controllers.pid.PIDGains`):
 
 A loop that is not active contributes nothing (``U1 = m g`` for z).
 
+Feed-forward (``CascadeGains.feedforward``, on by default; it acts only when the reference
+carries a trajectory's velocity ``v_ref`` and acceleration ``a_ref``, world frame, so a
+set-point run is unchanged). After each position PID's output (its limits act on the
+feedback part alone)::
+
+    a_x = PID_x(x_ref, x) + (1 - c_x) Kd_x v_ref_x + a_ref_x        (a_y alike)
+    u_z = PID_z(z_ref, z) + (1 - c_z) Kd_z v_ref_z + sigma m a_ref_z
+
+The derivative of a PID acts on ``c r - y`` (set-point weight ``c``, filter ``N``), so
+``(1 - c) Kd v_ref`` completes it to ``Kd (v_ref - v)``: with the derivative on the
+measurement (``c = 0``, the position loops' default) D acts on ``v_ref - v``, the measured
+``v`` through the filter ``N / (s + N)`` and the known ``v_ref`` unfiltered; with ``c = 1``
+the derivative of the error already holds ``v_ref`` and nothing is added. ``a_ref``
+enters the tilt set-points through the same hover inversion as the PID's output, and
+``sigma m a_ref_z`` is the thrust of the vertical acceleration. The attitude and yaw
+loops get no feed-forward (their references' rates need the jerk). ``feedforward=False``
+ignores ``v_ref`` and ``a_ref``: the cascade then chases the moving set-point with its
+position errors alone, as before.
+
 The default gains are thesis Table 5.1 with the z signs corrected for the frame:
 the printed ``(-20, 0.75, -8)`` is unstable in both frames (errata 12); quadlab
 uses ``(20, 0.75, 8)`` in ENU (z up) and ``(-20, -0.75, -8)`` in NED (z down).
@@ -77,6 +96,9 @@ class CascadeGains:
         Divide ``U1`` by ``cos(phi) cos(theta)`` (floored at 0.5).
     tilt_max : float
         Limit on the roll and pitch set-points from the position loop, rad.
+    feedforward : bool
+        Add a trajectory's velocity and acceleration to the x, y and z loops (module
+        docstring); without a trajectory the feed-forward is zero.
     """
 
     z: PIDGains
@@ -88,6 +110,7 @@ class CascadeGains:
     loops: tuple[str, ...] = ("z", "roll", "pitch", "yaw")
     tilt_compensation: bool = False
     tilt_max: float = 0.35
+    feedforward: bool = True
 
     def __post_init__(self) -> None:
         loops = tuple(self.loops)
@@ -167,9 +190,11 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
                  ) -> tuple[NDArray[np.float64], tuple[float, float], CascadeState]:
     """One control sample of the cascade: ``(U, (phi_d, theta_d), new_state)``.
 
-    ``x`` the state (thesis order), ``ref`` ``[x, y, z, phi, theta, psi]``, ``m`` and ``g``
-    the controller's model of the vehicle; ``(phi_d, theta_d)`` are the roll and pitch
-    set-points used (the scenario's, or the position loop's). A pure function: the
+    ``x`` the state (thesis order), ``ref`` ``[x, y, z, phi, theta, psi]`` (optionally
+    followed by the feed-forward ``v_ref`` (3, m/s) and ``a_ref`` (3, m/s^2), world frame,
+    used when ``gains.feedforward``), ``m`` and ``g`` the controller's model of the vehicle;
+    ``(phi_d, theta_d)`` are the roll and pitch set-points used (the scenario's, or the
+    position loop's). A pure function: the
     compiled engine runs the same operations in the same order
     (``quadlab._engine.ctrl_cascade.cascade_kernel``).
     """
@@ -182,12 +207,24 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
         u, _, new[i] = pid_step(gains.loop(name), state[i], r, y)
         return u
 
+    ff = gains.feedforward and len(ref) > 6
+    v_ref, a_ref = (ref[6:9], ref[9:12]) if ff else ((0.0,) * 3, (0.0,) * 3)
+
+    def d_ff(name: str, v: float) -> float:  # (1 - c) Kd v_ref: D acts on v_ref - v
+        lg = gains.loop(name)
+        return (1.0 - lg.c) * lg.kd * v
+
     phi_d, theta_d = float(ref[3]), float(ref[4])
     if "x" in on:
         ax = run("x", ref[0], x[0])
         ay = run("y", ref[1], x[2])
+        if ff:
+            ax = ax + d_ff("x", v_ref[0]) + a_ref[0]
+            ay = ay + d_ff("y", v_ref[1]) + a_ref[1]
         phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, gains.tilt_max)
     uz = run("z", ref[2], x[4]) if "z" in on else 0.0
+    if ff and "z" in on:
+        uz = uz + d_ff("z", v_ref[2]) + sigma * m * a_ref[2]
     u1 = m * g + uz
     if gains.tilt_compensation:
         u1 = u1 / max(math.cos(x[6]) * math.cos(x[8]), 0.5)
@@ -204,12 +241,18 @@ class CascadePID:
     Its ``step`` runs the engine's compiled kernel of :func:`cascade_step` (the one the
     simulator runs inside its loop), so that a run through the Python-controller path
     equals the compiled run bit for bit.
+
+    ``trajectory``: a :class:`~quadlab.trajectory.Trajectory` (``trajectory(t) -> (p, v, a,
+    psi)``); when given, ``step`` takes the position and heading references and the
+    feed-forward from it, as the simulator's reference table does.
     """
 
-    def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU") -> None:
+    def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU", *,
+                 trajectory=None) -> None:
         from .._engine.layout import N_Z, pack_cascade
 
         self.gains = gains
+        self.trajectory = trajectory
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         self._P = pack_cascade(gains, vehicle.m, vehicle.g, self.frame)
@@ -228,6 +271,12 @@ class CascadePID:
 
         ref = np.zeros(N_REF)
         ref[:6] = reference
+        if self.trajectory is not None:
+            p, v, a, psi = self.trajectory(t)
+            ref[0:3] = p
+            ref[5] = psi
+            ref[6:9] = v
+            ref[9:12] = a
         u = np.zeros(4)
         control_step(float(t), self.gains.h, np.ascontiguousarray(x, dtype=float), self._om,
                      ref, self._P, self._Z, u, self.attitude_reference)

@@ -16,8 +16,9 @@ body rates ``W`` (given by the simulator with the quaternion plant; otherwise
 ``W(eta) eta_dot``, singular at +-90 deg). The errors live on SO(3), so the attitude loop
 does not go through the Euler angles: large attitude errors are handled without the
 small-angle assumptions of the thesis's cascade. Feed-forward of velocity and acceleration
-comes from a :class:`~quadlab.trajectory.Trajectory` when one is given; otherwise the
-reference position is a set-point. The desired angular velocity is taken as zero (it needs
+comes from a :class:`~quadlab.trajectory.Trajectory` when one is given (``feedforward=False``
+keeps its position and heading and drops ``v_d``, ``a_d``); otherwise the reference
+position is a set-point. The desired angular velocity is taken as zero (it needs
 the jerk).
 
 Command level (``output``): ``"inputs"`` (default) returns U as above; ``"rates"`` returns
@@ -60,7 +61,8 @@ class GeometricController:
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, trajectory=None,
                  position_bandwidth: float = 2.0, attitude_bandwidth: float = 15.0,
                  damping: float = 0.9, attitude_damping: float = 0.8,
-                 output: str = "inputs", rate_loop: RateLoopGains | dict | None = None) -> None:
+                 output: str = "inputs", rate_loop: RateLoopGains | dict | None = None,
+                 feedforward: bool = True) -> None:
         if output not in COMMAND_LEVELS:
             raise ValueError(f"output must be one of {', '.join(COMMAND_LEVELS)}, got {output!r}")
         if rate_loop is not None and output != "rates":
@@ -85,6 +87,8 @@ class GeometricController:
         self.kR = self.J * attitude_bandwidth**2
         self.kW = 2 * attitude_damping * self.J * attitude_bandwidth
         self.trajectory = trajectory
+        #: use the trajectory's velocity and acceleration (``v_d``, ``a_d``)
+        self.feedforward = bool(feedforward)
 
     def reset(self) -> None:
         """No internal state."""
@@ -102,6 +106,8 @@ class GeometricController:
         v = self.vehicle
         if self.trajectory is not None:
             p_d, v_d, a_d, psi_d = self.trajectory(t)
+            if not self.feedforward:
+                v_d, a_d = np.zeros(3), np.zeros(3)
         else:
             p_d, v_d, a_d, psi_d = ref[:3], np.zeros(3), np.zeros(3), ref[5]
         p = x[[0, 2, 4]]

@@ -59,6 +59,12 @@ class LQGController:
         Standard deviations of the unmodelled velocity increments per control sample (m/s
         for x, y, z; rad/s for roll, pitch, yaw); they define ``Qn``. Smaller values trust
         the model more (less noise, more lag).
+    trajectory : Trajectory, optional
+        The reference to track (``trajectory(t) -> (p, v, a, psi)``), given to the LQR.
+    feedforward : bool
+        The LQR's feed-forward of the trajectory's velocity and acceleration
+        (:mod:`quadlab.controllers.lqr`); the law runs on ``x_hat``, so the attitude
+        references of ``a_ref`` are at the estimated heading.
     **lqr_options
         ``Q``, ``R``, ``integral``, ``h`` of the LQR design.
     """
@@ -67,10 +73,11 @@ class LQGController:
                  measurement_std: ArrayLike = (0.01, 0.01, 0.01, 0.002, 0.002, 0.002, 0.01, 0.01,
                                                0.01),
                  process_std: ArrayLike = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05),
-                 **lqr_options: object) -> None:
+                 trajectory=None, feedforward: bool = True, **lqr_options: object) -> None:
         import control
 
         self.frame = check_frame(frame)
+        lqr_options.update(trajectory=trajectory, feedforward=feedforward)
         self.lqr = LQRController(vehicle, self.frame, **lqr_options)  # type: ignore[arg-type]
         d = self.lqr.design
         mstd = np.asarray(measurement_std, dtype=float)
@@ -97,6 +104,16 @@ class LQGController:
         self.x_hat = np.zeros(12)
         self._u_prev = self.u0.copy()
         self._started = False
+
+    @property
+    def trajectory(self):
+        """The LQR's trajectory (None for set-points)."""
+        return self.lqr.trajectory
+
+    @property
+    def feedforward(self) -> bool:
+        """The LQR's feed-forward switch."""
+        return self.lqr.feedforward
 
     def reset(self) -> None:
         """Forget the estimate; the first measurement initialises it."""

@@ -18,6 +18,22 @@ every heading (the attitude dynamics do not depend on the heading). The integrat
 forward Euler, like the default PID. The controller regulates the full state: it
 tracks position and heading references; roll and pitch references are ignored (they
 are outputs of the position regulation).
+
+Feed-forward (``feedforward=True``, the default; it acts when a ``trajectory`` gives the
+velocity ``v_ref`` and acceleration ``a_ref``, world frame): the state reference is the
+trajectory's point of the hover model, and the input its hover input::
+
+    x_ref = [p_ref, v_ref, phi_ref, 0, theta_ref, 0, psi_ref, 0]   (thesis order)
+    theta_ref = sigma (cos psi a_x + sin psi a_y) / g
+    phi_ref   = sigma (sin psi a_x - cos psi a_y) / g
+    U = u0 + [sigma m a_z, 0, 0, 0] - K e(x - x_ref)
+
+that is ``u_ff = u0 + B^+ a_ref``: the inverse of the hover input map for ``a_ref`` (the
+tilt that gives ``a_x, a_y``, at the measured heading ``psi``; the thrust that gives
+``a_z``); the velocity errors ``v - v_ref`` are rotated into the heading frame with the
+position errors. The attitude rates of the reference (which need the jerk) are taken as
+zero. ``feedforward=False`` uses the trajectory's position and heading only (the moving
+set-point of before).
 """
 
 from __future__ import annotations
@@ -28,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..frames import check_frame
+from ..frames import check_frame, frame_signs
 from ..linear import linearize
 from ..vehicle import Vehicle
 
@@ -120,9 +136,16 @@ def design_lqr(vehicle: Vehicle, frame: str = "ENU", *, Q: ArrayLike | None = No
     return LQRDesign(np.asarray(K), Ad, Bd, Q, R, np.asarray(S), np.asarray(E), h, integral)
 
 
-def heading_frame_error(x: NDArray, ref: NDArray) -> NDArray[np.float64]:
+def heading_frame_error(x: NDArray, ref: NDArray, v_ref: ArrayLike | None = None,
+                        a_ref: ArrayLike | None = None, sigma: float = 1.0,
+                        g: float = 9.81) -> NDArray[np.float64]:
     """The state error ``x - x_ref`` with the position and velocity errors rotated into the
     heading frame (``Rz(-psi)``) and the heading error wrapped to (-pi, pi].
+
+    With ``v_ref`` and ``a_ref`` (m/s, m/s^2, world frame) the state reference holds the
+    velocity ``v_ref`` and the roll and pitch of ``a_ref`` at the heading ``psi = x[10]``
+    (``sigma`` the frame's thrust sign, ``g`` in m/s^2; module docstring); without them,
+    zero velocities and attitudes.
     """
     e = np.asarray(x, dtype=float).copy()
     e[0] -= ref[0]
@@ -130,6 +153,13 @@ def heading_frame_error(x: NDArray, ref: NDArray) -> NDArray[np.float64]:
     e[4] -= ref[2]
     e[10] = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
     c, s = math.cos(x[10]), math.sin(x[10])
+    if v_ref is not None and a_ref is not None:
+        e[1] -= v_ref[0]
+        e[3] -= v_ref[1]
+        e[5] -= v_ref[2]
+        sg = sigma / g
+        e[8] -= sg * (c * a_ref[0] + s * a_ref[1])
+        e[6] -= sg * (s * a_ref[0] - c * a_ref[1])
     e[0], e[2] = c * e[0] + s * e[2], -s * e[0] + c * e[2]
     e[1], e[3] = c * e[1] + s * e[3], -s * e[1] + c * e[3]
     return e
@@ -147,9 +177,15 @@ class LQRController:
     """
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, Q: ArrayLike | None = None,
-                 R: ArrayLike | None = None, integral: bool = True, h: float = 0.01) -> None:
+                 R: ArrayLike | None = None, integral: bool = True, h: float = 0.01,
+                 trajectory=None, feedforward: bool = True) -> None:
         self.vehicle = vehicle
         self.frame = check_frame(frame)
+        self.sigma, _ = frame_signs(self.frame)  # thrust along body z: +1 ENU, -1 NED
+        #: a :class:`~quadlab.trajectory.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
+        self.trajectory = trajectory
+        #: use the trajectory's velocity and acceleration (module docstring)
+        self.feedforward = bool(feedforward)
         self.design = design_lqr(vehicle, self.frame, Q=Q, R=R, integral=integral, h=h)
         self.h = h
         self.u0 = np.array([vehicle.m * vehicle.g, 0.0, 0.0, 0.0])
@@ -160,12 +196,25 @@ class LQRController:
         self.xi[:] = 0.0
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """``U = u0 - K e`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
+        """``U = u0 + u_ff - K e`` for state ``x`` and reference ``[x, y, z, phi, theta,
+        psi]`` (the position and heading from the trajectory when there is one).
+        """
+        ref = np.asarray(reference, dtype=float)
+        v_ref = a_ref = None
+        if self.trajectory is not None:
+            p, v, a, psi = self.trajectory(t)
+            ref = np.array([p[0], p[1], p[2], ref[3], ref[4], psi], dtype=float)
+            if self.feedforward:
+                v_ref, a_ref = v, a
         # position and velocity errors in the heading frame (the design is at heading 0)
-        e = heading_frame_error(np.asarray(x, dtype=float), np.asarray(reference, dtype=float))
+        e = heading_frame_error(np.asarray(x, dtype=float), ref, v_ref, a_ref, self.sigma,
+                                self.vehicle.g)
         if self.design.integral:
             ea = np.concatenate([e, self.xi])
             self.xi += self.h * np.array([e[4], e[10]])  # forward Euler, like the PID
         else:
             ea = e
-        return self.u0 - self.design.K @ ea
+        u = self.u0 - self.design.K @ ea
+        if a_ref is not None:
+            u[0] += self.sigma * self.vehicle.m * a_ref[2]
+        return u

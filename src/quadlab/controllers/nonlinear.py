@@ -25,6 +25,16 @@ designed one. They differ in how ``v`` is chosen (per axis, error ``e = y - y_d`
 
 An optional outer position loop (``position=True``) turns x/y errors into roll/pitch
 set-points as the PID cascade does (PD on the position, heading rotation, tilt limit).
+
+Feed-forward (``feedforward=True``, the default; it acts when a ``trajectory`` gives the
+velocity ``v_ref`` and acceleration ``a_ref``, world frame): the outer law is the tracking
+one, ``a = a_ref + k_p (p_ref - p) + k_d (v_ref - v)`` for x and y, turned into the
+roll/pitch set-points as above, and the z axis tracks with ``y_d = z_ref``,
+``y_dot_d = v_ref_z``, ``y_dd_d = a_ref_z`` (so ``e_dot = z_dot - v_ref_z`` in the laws
+above, and ``y_dd_d`` is added to ``v_z``). The roll, pitch and yaw set-points are held
+between samples (``y_dot_d = y_dd_d = 0``: their rates need the jerk and the yaw rate,
+which the reference does not carry). ``feedforward=False`` uses the trajectory's position
+and heading only (a moving set-point, as before).
 """
 
 from __future__ import annotations
@@ -65,8 +75,13 @@ class _ModelBased:
     """Shared structure: references, the optional position loop, the model inversion."""
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, position: bool = False,
-                 position_bandwidth: float = 1.0, tilt_max: float = 0.35) -> None:
+                 position_bandwidth: float = 1.0, tilt_max: float = 0.35, trajectory=None,
+                 feedforward: bool = True) -> None:
         self.vehicle = vehicle
+        #: a :class:`~quadlab.trajectory.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
+        self.trajectory = trajectory
+        #: use the trajectory's velocity and acceleration (module docstring)
+        self.feedforward = bool(feedforward)
         self.frame = check_frame(frame)
         self.sigma, _ = frame_signs(self.frame)
         self.position = position
@@ -80,11 +95,15 @@ class _ModelBased:
     def reset(self) -> None:
         """No internal state."""
 
-    def _set_points(self, x: NDArray, ref: NDArray) -> tuple[NDArray, float]:
+    def _set_points(self, x: NDArray, ref: NDArray, v_ref: NDArray | None = None,
+                    a_ref: NDArray | None = None) -> tuple[NDArray, float]:
         phi_d, th_d = ref[3], ref[4]
         if self.position:
             ax = self.kp_pos * (ref[0] - x[0]) - self.kd_pos * x[1]
             ay = self.kp_pos * (ref[1] - x[2]) - self.kd_pos * x[3]
+            if v_ref is not None and a_ref is not None:  # a_ref + kp e_p + kd (v_ref - v)
+                ax = ax + self.kd_pos * v_ref[0] + a_ref[0]
+                ay = ay + self.kd_pos * v_ref[1] + a_ref[1]
             phi_d, th_d = tilt_setpoints(ax, ay, x[10], self.sigma, self.vehicle.g,
                                          self.tilt_max)
         self.attitude_reference[:] = (phi_d, th_d)
@@ -97,11 +116,21 @@ class _ModelBased:
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U`` from the state and ``[x, y, z, phi, theta, psi]`` references."""
         x = np.asarray(x, dtype=float)
-        eta_d, z_d = self._set_points(x, np.asarray(reference, dtype=float))
+        ref = np.asarray(reference, dtype=float)
+        v_ref = a_ref = None
+        if self.trajectory is not None:
+            p, vt, at, psi = self.trajectory(t)
+            ref = np.array([p[0], p[1], p[2], ref[3], ref[4], psi], dtype=float)
+            if self.feedforward:
+                v_ref, a_ref = np.asarray(vt, dtype=float), np.asarray(at, dtype=float)
+        eta_d, z_d = self._set_points(x, ref, v_ref, a_ref)
         e = np.array([x[6] - eta_d[0], x[8] - eta_d[1], x[10] - eta_d[2], x[4] - z_d])
-        e_dot = np.array([x[7], x[9], x[11], x[5]])  # set-points held between samples
+        # attitude set-points held between samples; z tracks v_ref_z with the feed-forward
+        zd = x[5] if v_ref is None else x[5] - v_ref[2]
+        e_dot = np.array([x[7], x[9], x[11], zd])
         v = self._law(e, e_dot)
-        return invert_model(x, v[:3], float(v[3]), self.vehicle, self.sigma)
+        v_z = float(v[3]) if a_ref is None else float(v[3]) + float(a_ref[2])
+        return invert_model(x, v[:3], v_z, self.vehicle, self.sigma)
 
 
 class FeedbackLinearization(_ModelBased):
@@ -146,7 +175,7 @@ class Backstepping(_ModelBased):
 
     def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
         e1 = -e  # y_d - y
-        e2 = e_dot - self.c1 * e1  # y_dot - alpha, with alpha = c1 e1 (set-point at rest)
+        e2 = e_dot - self.c1 * e1  # y_dot - alpha, alpha = y_dot_d + c1 e1 (e_dot relative)
         return self.c1 * (-e_dot) + e1 - self.c2 * e2
 
 
