@@ -259,3 +259,35 @@ def test_scenario_files_accept_exactly_the_registered_controllers(tmp_path):
     with pytest.raises(ScenarioError, match="controller.type") as err:
         load_scenarios(f)
     assert all(name in str(err.value) for name in REGISTRY)
+
+
+def test_a_batch_flies_a_shared_trajectory_with_its_feed_forward_as_single_runs_do():
+    circle = Circle(radius=1.0, period=10.0, z=1.0, ramp=2.0)
+    cfg = SimConfig(duration=4.0)
+    g = thesis_gains().replace(loops=ALL)
+    ref = circle.schedule(cfg.duration, 0.01)
+    x0 = np.zeros(12)
+    x0[[0, 4]] = 1.0, 1.0
+    for ctrl in (g, LQRController(V)):
+        members = [BatchMember(V.replace(m=V.m * f), ctrl, ref, x0, controller_vehicle=V,
+                               trajectory=circle) for f in (0.95, 1.05)]
+        res = simulate_batch(members, config=cfg, record="full")
+        for k, mb in enumerate(members):
+            one = simulate_loop(mb.vehicle, ctrl, ref, config=cfg, x0=x0, controller_vehicle=V,
+                                trajectory=circle)
+            np.testing.assert_array_equal(res.member(k).x, one.x)
+        # the feed-forward acts: without the trajectory the same members track worse
+        plain = simulate_batch([BatchMember(mb.vehicle, ctrl, ref, x0, controller_vehicle=V)
+                                for mb in members], config=cfg, record="full")
+        p_d = np.array([circle(t)[0] for t in res.member(0).t])
+        err_ff = np.linalg.norm(res.member(0).x[:, [0, 2, 4]] - p_d, axis=1)[-1000:]
+        err_sp = np.linalg.norm(plain.member(0).x[:, [0, 2, 4]] - p_d, axis=1)[-1000:]
+        assert np.sqrt(np.mean(err_ff**2)) < 0.5 * np.sqrt(np.mean(err_sp**2))
+
+
+def test_a_batch_refuses_members_with_different_trajectories():
+    a, b = Circle(radius=1.0, period=10.0), Circle(radius=2.0, period=10.0)
+    with pytest.raises(ValueError, match="same trajectory"):
+        simulate_batch([BatchMember(V, LQRController(V), trajectory=a),
+                        BatchMember(V, LQRController(V), trajectory=b)],
+                       config=SimConfig(duration=0.1))

@@ -80,6 +80,9 @@ class BatchMember:
     controller_vehicle : Vehicle, optional
         The controller's model of the vehicle (hover feed-forward ``m g``); defaults
         to ``vehicle``. Give the nominal vehicle to study parameter mismatch.
+    trajectory : Trajectory, optional
+        Set-points and feed-forward at every control instant (default: the controller's
+        own ``trajectory``, if it has one); every member of a batch flies the same one.
     """
 
     vehicle: Vehicle
@@ -88,6 +91,7 @@ class BatchMember:
     x0: Any = None
     disturbances: Disturbances = field(default_factory=Disturbances)
     controller_vehicle: Vehicle | None = None
+    trajectory: Any = None
 
 
 @dataclass
@@ -165,6 +169,13 @@ class BatchResult:
             for name, arr in mets.items():
                 cols[f"{loop}.{name}"] = arr
         return cols
+
+
+def _trajectory_of(mb: BatchMember) -> Any:
+    """The trajectory a member flies: its own, or its controller's (None: set-points)."""
+    if mb.trajectory is not None:
+        return mb.trajectory
+    return getattr(mb.gains, "trajectory", None)
 
 
 def _metric_starts(refs: NDArray, n_sub: int, position_loop: bool) -> tuple[NDArray, NDArray]:
@@ -299,9 +310,6 @@ def simulate_batch(
                         f"member {i}: {type(mb.gains).__name__} has no compiled kernel (batches "
                         "run the PID cascade, LQR/LQI, LQG, FL, backstepping, sliding mode and "
                         "SE(3) with output 'inputs'); simulate it alone with simulate_loop")
-                if getattr(mb.gains, "trajectory", None) is not None:
-                    raise ValueError(f"member {i}: a controller with a trajectory runs alone "
-                                     "(simulate_loop); give the batch reference schedules")
                 gains_memo[key] = row
         CP[i] = gains_memo[key]
         HOVER[i, 0] = ctrl.m * ctrl.g
@@ -320,12 +328,23 @@ def simulate_batch(
             dist_memo[key] = layout.pack_environment(mb.disturbances, config.rotor_gyroscopic)
         ENV[i], steps, SENSOR[i], SEEDS[i] = dist_memo[key]
         STEPS[i, : steps.shape[0]] = steps
+    flown = [_trajectory_of(mb) for mb in members]
+    trajectories = {id(t): t for t in flown if t is not None}
+    if len(trajectories) > 1:
+        raise ValueError("every member of a batch flies the same trajectory (or none); "
+                         f"got {len(trajectories)} different ones")
+    if trajectories and any(t is None for t in flown):
+        raise ValueError("some members fly a trajectory and others do not; give it to all")
+    table = np.zeros((1, 0, layout.N_REF))
+    if trajectories:  # one table of set-points and feed-forward, shared by the members
+        (traj,) = trajectories.values()
+        table = layout.reference_table(traj, n_ctrl, lambda k: k * n_sub * dt)[None]
     bounds = layout.pack_limits(config)
     RECS = (np.zeros((n, n_samples, layout.N_COLS)) if full
             else np.zeros((1, 1, layout.N_COLS)))
     SUMMARY = np.zeros((n, layout.N_SUMMARY))
     core.run_batch(layout.Plant(X0, P, ACT, MM, MMinv, W0),
-                   layout.References(REF0, REF_T, REF_V, REF_N, np.zeros((1, 0, layout.N_REF))),
+                   layout.References(REF0, REF_T, REF_V, REF_N, table),
                    layout.Control(CP, HOVER), layout.Environment(ENV, STEPS, SENSOR, SEEDS),
                    layout.Outputs(K0M, REFM, RECS, SUMMARY), dt, n_sub, n_ctrl,
                    INTEGRATORS.index(config.integrator), MODELS.index(config.model), bounds, full,

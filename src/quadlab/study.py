@@ -408,7 +408,7 @@ def _apply(base: Scenario, values: dict[str, float], seed: int) -> BatchMember:
         raise ValueError(f"payload_mass {dist.payload_mass:g} kg leaves the plant a mass of "
                          f"{vehicle.m + dist.payload_mass:g} kg (it must stay > 0)")
     return BatchMember(vehicle, gains, base.references, base.x0, dist,
-                       controller_vehicle=base.vehicle)
+                       controller_vehicle=base.vehicle, trajectory=base.trajectory)
 
 
 def _member_values(study: Study, kind: str) -> tuple[list[str], np.ndarray]:
