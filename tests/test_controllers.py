@@ -12,6 +12,7 @@ import scipy.linalg
 import quadlab.controllers as ctrl_pkg
 from quadlab import Vehicle
 from quadlab.controllers import BUILTIN, Controller, LQRController, bryson, design_lqr
+from quadlab.controllers.lqr import heading_frame_error
 from quadlab.frames import IX
 from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
 
@@ -265,7 +266,7 @@ def test_unconstrained_mpc_is_the_lqr():
     for _ in range(5):
         x = np.zeros(12)
         x[[0, 2, 4, 6, 8]] = rng.normal(scale=[0.01, 0.01, 0.01, 0.002, 0.002])
-        lqr_move = mpc.u0 - mpc.design.K @ mpc._error(x, np.zeros(6))
+        lqr_move = mpc.u0 - mpc.design.K @ heading_frame_error(x, np.zeros(6))
         np.testing.assert_allclose(mpc.step(0.0, x, np.zeros(6)), lqr_move, atol=1e-7)
 
 

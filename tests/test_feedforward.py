@@ -254,3 +254,12 @@ def test_cascade_pid_with_a_trajectory_equals_the_compiled_run():
                            case.references, **kw)
     np.testing.assert_array_equal(compiled.x, python.x)
     np.testing.assert_array_equal(compiled.u_cmd, python.u_cmd)
+
+
+def test_mpc_tracks_the_circle_with_the_same_feed_forward():
+    """MPC (a Python controller, OSQP): the LQR's feed-forward around its moves, the input
+    bounds shifted with it; within 5 cm on the circle (0.54 m without)."""
+    pytest.importorskip("osqp")
+    _, on = _fly("mpc", "ENU")
+    assert on < 0.05
+    assert REGISTRY["mpc"].feedforward

@@ -111,8 +111,7 @@ REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("fl", FeedbackLinearization, _fl, position_default=True),
     ControllerInfo("backstepping", Backstepping, _backstepping, position_default=True),
     ControllerInfo("smc", SlidingMode, _smc, position_default=True),
-    ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp",
-                   feedforward=False),
+    ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp"),
 )}
 
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.

@@ -10,6 +10,13 @@ the heading frame, as in :mod:`quadlab.controllers.lqr`) and ``du = U - u0``::
          du_min <= du_k <= du_max                      (what the rotors can give)
          |phi_k|, |theta_k| <= tilt_max, k = 1..N       (tilt limit)
 
+Feed-forward (``feedforward=True``, the default; it acts with a ``trajectory``): the state
+reference of the first step holds the trajectory's velocity and the roll and pitch its
+acceleration needs, and the moves are taken around ``u0 + u_ff`` with
+``u_ff = [sigma m a_z, 0, 0, 0]``, as in :mod:`quadlab.controllers.lqr` (the input bounds
+shift with it, so the rotors' range is kept). The reference is held over the horizon (no
+preview of the trajectory).
+
 ``P`` is the solution of the discrete Riccati equation, so that without active
 constraints the first move equals the LQR law ``-K e`` for any horizon (a test checks
 it). Only the first move is applied (receding horizon). The QP is built once; each step
@@ -25,7 +32,7 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..frames import check_frame
+from ..frames import check_frame, frame_signs
 from ..mixer import input_range
 from ..vehicle import Vehicle
 from .lqr import design_lqr, heading_frame_error
@@ -38,7 +45,8 @@ class MPCController:
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, horizon: int = 30,
                  Q: ArrayLike | None = None, R: ArrayLike | None = None,
-                 tilt_max: float = 0.35, h: float = 0.01) -> None:
+                 tilt_max: float = 0.35, h: float = 0.01, trajectory=None,
+                 feedforward: bool = True) -> None:
         try:
             import osqp
         except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -51,6 +59,10 @@ class MPCController:
             raise ValueError(f"tilt_max must be in (0, pi/2), got {tilt_max!r}")
         self.vehicle = vehicle
         self.frame = check_frame(frame)
+        self.sigma, _ = frame_signs(self.frame)
+        #: a :class:`~quadlab.trajectory.Trajectory` or None (module docstring)
+        self.trajectory = trajectory
+        self.feedforward = bool(feedforward)
         self.design = d = design_lqr(vehicle, self.frame, Q=Q, R=R, integral=False, h=h)
         self.h = h
         self.horizon = N = horizon
@@ -96,14 +108,24 @@ class MPCController:
         self.solve_times = []
         self.fallbacks = 0
 
-    def _error(self, x: NDArray, ref: NDArray) -> NDArray:
-        return heading_frame_error(x, ref)
-
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """Solve the QP from the current error and apply its first move."""
-        e = self._error(np.asarray(x, dtype=float), np.asarray(reference, dtype=float))
+        ref = np.asarray(reference, dtype=float)
+        v_ref = a_ref = None
+        u_ff = np.zeros(4)
+        if self.trajectory is not None:
+            p, v, a, psi = self.trajectory(t)
+            ref = np.array([p[0], p[1], p[2], ref[3], ref[4], psi], dtype=float)
+            if self.feedforward:
+                v_ref, a_ref = v, a
+                u_ff[0] = self.sigma * self.vehicle.m * a_ref[2]
+        e = heading_frame_error(np.asarray(x, dtype=float), ref, v_ref, a_ref, self.sigma,
+                                self.vehicle.g)
         self._l[:12] = -e
         self._u[:12] = -e
+        n_u = 4 * self.horizon  # the moves' bounds, around u0 + u_ff
+        self._l[self._neq:self._neq + n_u] = np.tile(self.du_min - u_ff, self.horizon)
+        self._u[self._neq:self._neq + n_u] = np.tile(self.du_max - u_ff, self.horizon)
         self.solver.update(l=self._l, u=self._u)
         t0 = time.perf_counter()
         res = self.solver.solve(raise_error=False)
@@ -113,7 +135,7 @@ class MPCController:
             # no solution (infeasible tilt limits): apply the LQR move clipped to the rotors'
             # range and count it, so that the fallback is visible in `fallbacks`
             self.fallbacks += 1
-            du = np.clip(-self.design.K @ e, self.du_min, self.du_max)
+            du = np.clip(-self.design.K @ e, self.du_min - u_ff, self.du_max - u_ff)
         else:
             du = res.x[self._ux:self._ux + 4]
-        return self.u0 + du
+        return self.u0 + u_ff + du
