@@ -446,3 +446,23 @@ def test_simulate_reports_an_infeasible_trajectory_before_the_flight(tmp_path, c
                     .replace("radius = 3.0", "radius = 1.0").replace("[3.0, 0.0", "[1.0, 0.0"))
     assert main(["simulate", str(slow), "--no-figures", "--out", str(tmp_path / "b")]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_speed_and_acceleration_limits_scale_the_times_to_the_fastest_they_allow():
+    from quadlab.trajectory import Waypoints
+
+    pts = ((0.0, 0, 0, 1, 0), (2.0, 1, 0, 1, 0), (3.0, 1, 1, 1, 0), (6.0, 0, 1, 1, 0))
+    free = Waypoints(pts, "min-snap")
+    v0, a0 = free.peaks()
+    fast = Waypoints(pts, "min-snap", max_speed=2.0 * v0)  # twice as fast is allowed
+    np.testing.assert_allclose(fast.times, 0.5 * free.times, rtol=1e-12)
+    v, a = fast.peaks()
+    assert v == pytest.approx(2.0 * v0, rel=1e-9) and a == pytest.approx(4.0 * a0, rel=1e-9)
+    both = Waypoints(pts, "min-snap", max_speed=10 * v0, max_acceleration=0.25 * a0)
+    v, a = both.peaks()
+    assert a == pytest.approx(0.25 * a0, rel=1e-9) and v < 10 * v0  # the binding limit
+    # the same path: positions at corresponding times agree
+    for t in (0.3, 1.7, 2.9, 4.4):
+        np.testing.assert_allclose(both.derivative(2.0 * t), free.derivative(t), atol=1e-12)
+    with pytest.raises(ValueError, match="max_speed"):
+        Waypoints(pts, "min-snap", max_speed=-1.0)

@@ -258,6 +258,9 @@ class TrajectoryModel(_Strict):
     # "rest" (stop at every waypoint); "fixed" waypoint times or "optimal" interior times
     continuity: Literal["smooth", "rest"] = "smooth"
     allocation: Literal["fixed", "optimal"] = "fixed"
+    # min-jerk / min-snap only: scale the times to the fastest these limits allow
+    max_speed: float | None = Field(None, gt=0, le=MAX_SPEED)
+    max_acceleration: float | None = Field(None, gt=0, le=1e3)
 
     def build(self) -> Any:
         """The :class:`~quadlab.trajectory.Trajectory` this table describes."""
@@ -271,7 +274,7 @@ class TrajectoryModel(_Strict):
         if self.type == "figure-eight":
             return tr.FigureEight(self.size, self.period, self.z, self.psi)
         return tr.Waypoints(tuple(self.waypoints), self.type, self.continuity,
-                            self.allocation)
+                            self.allocation, self.max_speed, self.max_acceleration)
 
 
 class ReferencesModel(_Strict):

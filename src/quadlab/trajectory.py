@@ -233,6 +233,12 @@ class Waypoints(Trajectory):
         ``"fixed"`` (default): pass the waypoints at their times; ``"optimal"``: keep the
         first and last times and choose the interior ones that minimise the cost (see
         :attr:`times`).
+    max_speed, max_acceleration : float or None
+        Limits on ``|v|`` (m/s) and ``|a|`` (m/s^2) of the position: the waypoint times
+        (after ``allocation``) are scaled uniformly from the first one, by the factor that
+        makes the trajectory as fast as both limits allow (speeds scale as ``1/k``,
+        accelerations as ``1/k^2``; the path and the optimal coefficients are unchanged by
+        a uniform scaling). The given times then set the proportions only.
 
     Examples
     --------
@@ -245,6 +251,8 @@ class Waypoints(Trajectory):
     kind: str = "min-jerk"
     continuity: str = "smooth"
     allocation: str = "fixed"
+    max_speed: float | None = None
+    max_acceleration: float | None = None
     _t: NDArray = field(init=False, repr=False, compare=False)
     _q: NDArray = field(init=False, repr=False, compare=False)
     _c: NDArray = field(init=False, repr=False, compare=False)
@@ -269,11 +277,41 @@ class Waypoints(Trajectory):
             t = t[0] + np.concatenate([[0.0], np.cumsum(_allocate(np.diff(t), q, k,
                                                                   self.continuity))])
             t[-1] = pts[-1, 0]
+        for name in ("max_speed", "max_acceleration"):
+            lim = getattr(self, name)
+            if lim is not None and not (math.isfinite(lim) and lim > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {lim!r}")
         T = np.diff(t)
         c = np.moveaxis(minimum_derivative(T, q, k, self.continuity)[0], 2, 0)
         object.__setattr__(self, "_t", t)
         object.__setattr__(self, "_q", q)
         object.__setattr__(self, "_c", c)
+        if self.max_speed is not None or self.max_acceleration is not None:
+            v_peak, a_peak = self.peaks()
+            factor = 0.0
+            if self.max_speed is not None:
+                factor = max(factor, v_peak / self.max_speed)
+            if self.max_acceleration is not None:
+                factor = max(factor, math.sqrt(a_peak / self.max_acceleration))
+            if factor == 0.0:
+                raise ValueError("the waypoints do not move: no time scale meets a limit")
+            object.__setattr__(self, "_t", t[0] + factor * (t - t[0]))
+
+    def peaks(self, samples: int = 400) -> tuple[float, float]:
+        """The largest ``|v|`` (m/s) and ``|a|`` (m/s^2) of the position, from ``samples``
+        points per segment (their ends included).
+        """
+        m = self._c.shape[2]
+        s = np.linspace(0.0, 1.0, samples)
+        v_peak = a_peak = 0.0
+        for i, T in enumerate(np.diff(self._t)):
+            rows_v = np.array([_row(m, 1, x) for x in s]) / T
+            rows_a = np.array([_row(m, 2, x) for x in s]) / T**2
+            v = rows_v @ self._c[:3, i, :].T
+            a = rows_a @ self._c[:3, i, :].T
+            v_peak = max(v_peak, float(np.max(np.linalg.norm(v, axis=1))))
+            a_peak = max(a_peak, float(np.max(np.linalg.norm(a, axis=1))))
+        return v_peak, a_peak
 
     @property
     def times(self) -> NDArray:
