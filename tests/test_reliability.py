@@ -306,6 +306,18 @@ def test_a_folder_of_other_files_is_refused_not_replaced(tmp_path, capsys):
     assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
+def test_a_folder_of_the_users_csv_and_json_files_is_refused_not_replaced(tmp_path, capsys):
+    """Files of the kinds quadlab writes are not quadlab's unless a manifest says so."""
+    mine = tmp_path / "userdata"
+    mine.mkdir()
+    (mine / "flight_log_2024.csv").write_text("t,x\n0,1\n")
+    (mine / "settings.json").write_text("{}")
+    code, _, err = run(["simulate", "--experiment", "z-step", "--no-figures", "--out",
+                        str(mine)], capsys)
+    assert code == 2 and "did not write" in err
+    assert sorted(p.name for p in mine.iterdir()) == ["flight_log_2024.csv", "settings.json"]
+
+
 def test_unwritable_output_fails_before_the_work(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("")
@@ -381,6 +393,31 @@ def test_unreachable_scheduler_is_exit_4_within_its_timeout(tmp_path, capsys, mo
     assert code == 4 and "no Dask scheduler answered within 2 s" in err
     assert time.perf_counter() - t0 < 25
     assert not (tmp_path / "o").exists()
+
+
+def test_a_listener_that_is_not_a_dask_scheduler_is_exit_4_not_a_hang(tmp_path, capsys,
+                                                                      monkeypatch):
+    """Something accepts the connection and never answers (a silent TCP listener on
+    loopback): exit 4 within the timeout plus the connection thread's grace."""
+    import socket
+
+    pytest.importorskip("dask.distributed")
+    monkeypatch.setenv("QUADLAB_DASK_TIMEOUT", "2")
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    port = srv.getsockname()[1]
+    f = tmp_path / "s.toml"
+    f.write_text("[study]\nsamples = 2\n[parameters]\nm = { dist = 'uniform', rel = 0.1 }\n")
+    try:
+        t0 = time.perf_counter()
+        code, _, err = run(["montecarlo", str(f), "--scheduler", f"tcp://127.0.0.1:{port}",
+                            "--out", str(tmp_path / "o"), "--no-figures"], capsys)
+        assert code == 4 and "Dask scheduler" in err and "Traceback" not in err
+        assert time.perf_counter() - t0 < 30
+        assert not (tmp_path / "o").exists()
+    finally:
+        srv.close()
 
 
 def test_a_cluster_without_workers_ends_with_a_message(tmp_path, monkeypatch):
@@ -476,6 +513,40 @@ def test_resume_refuses_the_partial_results_of_another_study(tmp_path, monkeypat
         run_study(load_study(f), checkpoint=ck, resume=True)
 
 
+def test_resume_refuses_partial_results_flown_with_another_vehicle_file(tmp_path):
+    """The study and scenario files are unchanged; the vehicle file they point to is not."""
+    from quadlab.study import load_study, run_study
+
+    vf = tmp_path / "v.toml"
+    vehicle = Path(__file__).resolve().parents[1] / "src/quadlab/presets/benigno2015.toml"
+    vf.write_text(vehicle.read_text())
+    sc = tmp_path / "sc.toml"
+    sc.write_text(f'duration = 1.0\nvehicle = {{ file = "{vf.name}" }}\n'
+                  '[references]\nz = [[0.0, 1.0]]\n')
+    f = tmp_path / "s.toml"
+    f.write_text(f'[study]\nscenario = "{sc.name}"\nsamples = 16\nchunk = 8\nseed = 4\n'
+                 '[parameters]\nIxx = { dist = "uniform", rel = 0.1 }\n')
+    ck = tmp_path / "ck"
+    run_study(load_study(f), checkpoint=ck)
+    text = vf.read_text()
+    assert "\nm = " in text
+    vf.write_text(text.replace("\nm = ", "\nm = 1.5 #", 1))
+    with pytest.raises(errors.StudyError, match="another study"):
+        run_study(load_study(f), checkpoint=ck, resume=True)
+
+
+def test_a_run_that_stops_at_its_first_step_reports_it_and_writes_its_results(tmp_path,
+                                                                                capsys):
+    f = tmp_path / "huge.toml"
+    f.write_text("duration = 2.0\n[controller.gains.z]\nkp = 1e11\nki = 0.75\nkd = 8.0\n"
+                 "[references]\nz = [[0.0, 1.0]]\n")
+    out = tmp_path / "o"
+    code, _, err = run(["simulate", str(f), "--no-figures", "--out", str(out)], capsys)
+    assert code == 3 and "did not complete" in err and "internal error" not in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["experiment"]["z"]["overshoot_pct"] is None
+
+
 def test_a_scheduler_that_goes_away_ends_the_study_with_a_message(tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     from quadlab.study import load_study, run_study
@@ -498,3 +569,44 @@ def test_a_scheduler_that_goes_away_ends_the_study_with_a_message(tmp_path, monk
     with pytest.raises(errors.SchedulerError, match="scheduler"):
         run_study(study, scheduler=cluster.scheduler_address, progress=progress)
     assert closed and time.perf_counter() - closed[0] < 30
+
+
+def _cli_process(args, **kw):
+    import subprocess
+
+    code = "import sys; from quadlab.cli import main; sys.exit(main(sys.argv[1:]))"
+    return subprocess.Popen([sys.executable, "-c", code, *args], **kw)
+
+
+def test_sigterm_ends_a_run_like_ctrl_c_leaving_nothing(tmp_path):
+    import signal
+    import subprocess
+
+    f = tmp_path / "long.toml"
+    f.write_text("duration = 300.0\n[references]\nz = [[0.0, 1.0]]\n")
+    out = tmp_path / "o"
+    proc = _cli_process(["simulate", str(f), "--out", str(out), "--no-figures"],
+                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not list(tmp_path.glob(".o.tmp-*")) and time.time() < deadline:
+        time.sleep(0.05)  # until the run has staged its folder (it is working)
+    assert list(tmp_path.glob(".o.tmp-*")), "the run never started"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert not out.exists() and not list(tmp_path.glob(".o.tmp-*"))
+
+
+def test_a_reader_that_goes_away_does_not_lose_the_results(tmp_path):
+    import subprocess
+
+    out = tmp_path / "o"
+    proc = _cli_process(["simulate", "--out", str(out), "--no-figures"],
+                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.readline()  # `quadlab simulate | head -1`
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.wait(timeout=120)
+    assert proc.returncode == 0, err
+    assert "internal error" not in err
+    assert read_manifest(out) and (out / "metrics.json").exists()

@@ -1252,13 +1252,71 @@ def identify_motor_command(
     click.echo(f"wrote {out_file}, {out_file.with_suffix('.json').name} and {fig.name}")
 
 
+class _PipeSafe:
+    """A text stream whose reader may go away (``quadlab simulate | head``): once the pipe
+    is closed, further output is dropped, so that the run finishes and writes its results
+    instead of failing on a message line.
+    """
+
+    def __init__(self, stream: object) -> None:
+        self._stream = stream
+        self._closed = False
+
+    def write(self, text: str) -> int:
+        if not self._closed:
+            try:
+                return self._stream.write(text)  # type: ignore[attr-defined]
+            except BrokenPipeError:
+                self._closed = True
+        return len(text)
+
+    def flush(self) -> None:
+        if not self._closed:
+            try:
+                self._stream.flush()  # type: ignore[attr-defined]
+            except BrokenPipeError:
+                self._closed = True
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._stream, name)
+
+
+def _terminated(signum: int, frame: object) -> None:
+    """SIGINT and SIGTERM (``kill``, ``timeout``) end a run alike: nothing half-written."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; return its exit status."""
+    """Run the CLI; return its exit status (130 after Ctrl-C, 143 after SIGTERM: the run
+    stops as if interrupted, leaving no half-written output).
+    """
+    import signal
+
+    got: dict[str, int] = {}
+
+    def on_term(signum: int, frame: object) -> None:
+        got["signal"] = signum
+        _terminated(signum, frame)
+
+    previous = {}
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            previous[sig] = signal.signal(sig, on_term)
+        except ValueError:  # not the main thread (an embedding application): leave it
+            pass
+    stdout = sys.stdout
+    sys.stdout = _PipeSafe(stdout)  # type: ignore[assignment]
     try:
         cli.main(args=argv, prog_name="quadlab", standalone_mode=True)
     except SystemExit as exc:
         code = exc.code
+        if code == 1 and "signal" in got:  # interrupted: 128 + the signal's number
+            return 128 + int(got["signal"])
         return int(code) if isinstance(code, int) else (0 if code is None else 1)
+    finally:
+        sys.stdout = stdout
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
 
 

@@ -19,10 +19,9 @@ Every command that writes an ``--out`` folder goes through :class:`OutputDir`::
   any) stays as it was. A :class:`~quadlab.errors.RunError` (a run that did not
   succeed but whose summaries are meaningful) still commits, then propagates.
 
-An existing folder is replaced only when it is empty, holds a quadlab
-``manifest.json``, or holds nothing but quadlab's kinds of files (CSV, JSON, PNG,
-Parquet); any other folder (a project folder, ``--out .``) is refused, so that quadlab
-never deletes files it did not write. Single files (``tune --out gains.toml``) are
+An existing folder is replaced only when it is empty or holds a quadlab
+``manifest.json``; any other folder (a project folder, ``--out .``, a folder of the user's
+CSV logs) is refused, so that quadlab never deletes files it did not write. Single files (``tune --out gains.toml``) are
 written with :func:`atomic_path`: to a temporary sibling, then renamed.
 """
 
@@ -45,7 +44,6 @@ __all__ = ["OutputDir", "atomic_path", "MANIFEST", "read_manifest"]
 
 #: The file a complete output folder holds last.
 MANIFEST = "manifest.json"
-_RESULT_SUFFIXES = {".csv", ".json", ".png", ".parquet"}
 
 
 def _why(exc: OSError) -> str:
@@ -62,14 +60,12 @@ def read_manifest(folder: Path) -> dict[str, Any] | None:
 
 
 def _replaceable(folder: Path) -> bool:
-    """Whether an existing folder may be replaced: empty, a quadlab result, or only
-    result-type files (CSV, JSON, PNG, Parquet) of a run that wrote no manifest.
+    """Whether an existing folder may be replaced: empty, or a quadlab result (its
+    ``manifest.json``). Anything else may hold the user's own files (a CSV log, a JSON
+    setting), which replacing the folder whole would delete.
     """
     entries = list(folder.iterdir())
-    if not entries or read_manifest(folder) is not None:
-        return True
-    return all(e.is_file() and not e.is_symlink() and e.suffix.lower() in _RESULT_SUFFIXES
-               for e in entries)
+    return not entries or read_manifest(folder) is not None
 
 
 class OutputDir:
@@ -113,9 +109,9 @@ class OutputDir:
         try:
             if target.is_dir() and not _replaceable(target):
                 raise InputError(
-                    f"--out {target}: the folder holds files quadlab did not write; quadlab "
-                    "replaces an output folder whole, so give a new or empty folder (or one "
-                    "with an earlier quadlab result)")
+                    f"--out {target}: the folder holds files quadlab did not write (it has no "
+                    f"quadlab {MANIFEST}); quadlab replaces an output folder whole, so give a "
+                    "new or empty folder, or one with an earlier quadlab result")
             for stale in (list(self._parent.glob(f".{self._name}.tmp-*"))
                           + list(self._parent.glob(f".{self._name}.old-*"))):
                 shutil.rmtree(stale, ignore_errors=True)  # left by a killed run (we hold the lock)

@@ -41,7 +41,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .controllers import REGISTRY
 from .controllers.cascade import LOOPS, THESIS_TABLE_5_1, Z_SIGN_NOTE, CascadeGains, thesis_gains
@@ -64,9 +71,56 @@ __all__ = ["Scenario", "ScenarioError", "load_scenarios", "simulate", "builtin_s
 
 
 # ------------------------------------------------------------------ schema (pydantic)
+def _number_kind(annotation: Any) -> type | None:
+    """``float`` or ``int`` when a field holds one number (``Annotated`` and ``| None``
+    unwrapped), else None.
+    """
+    import types
+    import typing
+
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _number_kind(typing.get_args(annotation)[0])
+    if origin in (typing.Union, types.UnionType):
+        kinds = {_number_kind(a) for a in typing.get_args(annotation) if a is not type(None)}
+        return kinds.pop() if len(kinds) == 1 else None
+    return annotation if annotation in (float, int) else None
+
+
+def reject_conversions(cls: type[BaseModel], data: Any) -> Any:
+    """Refuse what pydantic would silently convert into a number: ``true``/``false`` and
+    strings (``duration = true`` would run 1 s, ``kp = "20"`` would be 20), except in the
+    fields that parse a unit from a string (``max_tilt = "20 deg"``).
+    """
+    if not isinstance(data, dict):
+        return data
+    with_units = {name for dec in cls.__pydantic_decorators__.field_validators.values()
+                  if dec.info.mode == "before" for name in dec.info.fields}
+    for name, info in cls.model_fields.items():
+        key = info.alias or name
+        if key not in data or _number_kind(info.annotation) is None:
+            continue
+        value = data[key]
+        if isinstance(value, bool) or (isinstance(value, str) and name not in with_units):
+            from pydantic_core import PydanticCustomError
+
+            kind = "a whole number" if _number_kind(info.annotation) is int else "a number"
+            shown = ("true" if value else "false") if isinstance(value, bool) else repr(value)
+            raise PydanticCustomError(
+                "not_a_number", "field '{key}' must be {kind}, got {shown} (a {what})",
+                {"key": key, "kind": kind, "shown": shown,
+                 "what": "boolean" if isinstance(value, bool) else "string"})
+    return data
+
+
 class _Strict(BaseModel):
     # every float finite: NaN and inf anywhere (a waypoint, a gain) are errors naming the field
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_conversions(cls, data: Any) -> Any:
+        return reject_conversions(cls, data)
 
 
 #: Physical ranges of the scenario fields (documented in docs/reliability.md).

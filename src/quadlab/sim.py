@@ -505,7 +505,7 @@ class SimResult:
 
         Loops whose reference never changes get NaN for the relative criteria.
         """
-        from .metrics import step_metrics
+        from .metrics import StepMetrics, step_metrics
 
         out = {}
         for loop, (rc, sc) in self.LOOP_CHANNELS.items():
@@ -516,7 +516,15 @@ class SimResult:
                 k0 = 0  # a set-point that moves continuously is measured from t = 0
             else:
                 k0 = int(changes[-1] + 1)
-            initial = float(y[k0])
+            initial = float(y[k0]) if k0 < y.size else math.nan
+            n = y.size - k0
+            if n < 2 or not (math.isfinite(initial) and math.isfinite(float(r[-1]))):
+                # a run that stopped at its first step (or before the last reference step)
+                nan = math.nan
+                out[loop] = StepMetrics(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
+                                        reason=f"the run stopped after {max(n, 0)} sample(s) "
+                                        "of this step: no response to measure")
+                continue
             out[loop] = step_metrics(self.t[k0:] - self.t[k0], y[k0:], float(r[-1]),
                                      initial=initial)
         return out

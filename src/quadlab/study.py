@@ -60,6 +60,7 @@ from .scenario import (
     _parse_toml,
     _read_text,
     load_scenarios,
+    reject_conversions,
 )
 from .sim import outcome_message, status_of
 from .vehicle import VehicleError
@@ -94,6 +95,11 @@ _SCHEDULER_SCHEMES = ("tcp://", "tls://", "ws://", "wss://", "inproc://", "ucx:/
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_conversions(cls, data: Any) -> Any:
+        return reject_conversions(cls, data)  # true / "20" for a number is an error
 
 
 _Num = Annotated[float, Field(ge=-1e12, le=1e12)]
@@ -765,7 +771,15 @@ def _fingerprint(study: Study, kind: str) -> dict[str, Any]:
 
     from . import __version__
 
+    # everything the members are built from, as loaded (a vehicle or gains file the scenario
+    # points to included): the files' bytes alone would miss an edited vehicle file
+    b = study.base
+    resolved = repr((b.vehicle, b.controller, b.config, b.references, np.asarray(b.x0).tolist(),
+                     b.disturbances, b.controller_type, sorted(b.controller_options.items()),
+                     b.trajectory, sorted(study.parameters.items()),
+                     {k: np.asarray(v).tolist() for k, v in study.sweep.items()}))
     return {"study": study.source, "study_sha256": digest(study.source),
+            "base_sha256": hashlib.sha256(resolved.encode()).hexdigest(),
             "scenario": study.base.source, "scenario_sha256": digest(study.base.source),
             "experiment": study.base.name, "kind": kind, "samples": study.samples,
             "seed": study.seed, "chunk": study.chunk, "quadlab": __version__,
@@ -901,7 +915,7 @@ def _run_dask(scheduler, chunks, members, frame, config, store, progress, done=0
             client = Client(cluster, timeout=connect)
             label = "dask LocalCluster (2 workers)"
         elif isinstance(scheduler, str):
-            client = Client(scheduler, timeout=connect)
+            client = _connect(Client, scheduler, connect)
             label = f"dask {scheduler}"
         else:
             client = Client(scheduler, timeout=connect)  # an existing cluster object (tests)
@@ -972,6 +986,40 @@ def _run_dask(scheduler, chunks, members, frame, config, store, progress, done=0
             except Exception:  # noqa: BLE001
                 pass
     return label
+
+
+def _connect(Client: Any, address: str, timeout: float) -> Any:  # noqa: N803 (a class)
+    """A Dask client of ``address``, or SchedulerError within about ``timeout`` s.
+
+    The connection runs in a daemon thread with a deadline: something that accepts TCP but
+    does not speak Dask's protocol (an HTTP server, a silent listener) makes ``Client``
+    wait past its own timeout, or fail with a strange error (a 3 EiB allocation from a
+    garbled handshake), which must not look like the user's run.
+    """
+    import threading
+
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["client"] = Client(address, timeout=timeout)
+        except BaseException as exc:  # reported below, in the caller's thread
+            box["error"] = exc
+
+    worker = threading.Thread(target=run, name="quadlab-dask-connect", daemon=True)
+    worker.start()
+    worker.join(timeout + 5.0)
+    if worker.is_alive():
+        raise SchedulerError(f"--scheduler {address}: no Dask scheduler answered within "
+                             f"{timeout + 5.0:g} s (something accepts connections there but "
+                             "does not answer as a Dask scheduler)")
+    exc = box.get("error")
+    if exc is None:
+        return box["client"]
+    if isinstance(exc, (OSError, TimeoutError)):
+        raise exc
+    raise SchedulerError(f"--scheduler {address}: not a Dask scheduler (the handshake failed: "
+                         f"{type(exc).__name__}: {str(exc)[:200]})") from None
 
 
 def _wait_some(wait: Any, pending: set, timeout: float) -> tuple[set, set]:
