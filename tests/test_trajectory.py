@@ -466,3 +466,12 @@ def test_speed_and_acceleration_limits_scale_the_times_to_the_fastest_they_allow
         np.testing.assert_allclose(both.derivative(2.0 * t), free.derivative(t), atol=1e-12)
     with pytest.raises(ValueError, match="max_speed"):
         Waypoints(pts, "min-snap", max_speed=-1.0)
+
+
+def test_a_smooth_trajectory_with_too_many_waypoints_is_refused_before_the_solve():
+    from quadlab.trajectory import MAX_SMOOTH_WAYPOINTS, Waypoints
+
+    pts = tuple((float(i), float(i % 3), 0.0, 1.0, 0.0) for i in range(MAX_SMOOTH_WAYPOINTS + 1))
+    with pytest.raises(ValueError, match="at most 200"):
+        Waypoints(pts, "min-snap")
+    assert Waypoints(pts, "min-snap", continuity="rest").times.size == len(pts)

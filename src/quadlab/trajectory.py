@@ -215,6 +215,11 @@ class Trajectory:
         return ReferenceSchedule(initial=(p0[0], p0[1], p0[2], 0.0, 0.0, psi[0]), steps=steps)
 
 
+#: The most waypoints of a smooth minimum-derivative trajectory (its one dense system: 200
+#: waypoints of minimum snap take about 130 MB and under a second here).
+MAX_SMOOTH_WAYPOINTS = 200
+
+
 @dataclass(frozen=True)
 class Waypoints(Trajectory):
     """A minimum-jerk or minimum-snap trajectory through waypoints ``[[t, x, y, z, psi], ...]``.
@@ -271,6 +276,12 @@ class Waypoints(Trajectory):
         if self.allocation not in ALLOCATION:
             raise ValueError(f"allocation must be one of {', '.join(ALLOCATION)}, "
                              f"got {self.allocation!r}")
+        if self.continuity == "smooth" and pts.shape[0] > MAX_SMOOTH_WAYPOINTS:
+            raise ValueError(
+                f"{pts.shape[0]} waypoints: the smooth solve takes at most "
+                f"{MAX_SMOOTH_WAYPOINTS} (one dense system over every segment, its memory "
+                "growing with the square of their number); split the path, or use "
+                "continuity = 'rest'")
         k = _ORDER[self.kind]
         t, q = pts[:, 0], pts[:, 1:]
         if self.allocation == "optimal":
