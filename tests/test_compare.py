@@ -56,3 +56,17 @@ def test_cli_compare(tmp_path, capsys):
     assert (out / "compare-experiment.png").stat().st_size > 10_000
     assert main(["compare", "--controllers", "mpcc", "--out", str(out)]) == 2
     assert "mpcc: unknown" in capsys.readouterr().err
+
+
+def test_a_controller_that_ignores_the_cases_attitude_step_says_so(tmp_path):
+    from quadlab.compare import cases_from_scenarios, format_table, run_comparison
+    from quadlab.scenario import load_scenarios
+
+    f = tmp_path / "roll.toml"
+    f.write_text('name = "roll"\nduration = 2.0\n[references]\nphi = [[0.5, 0.2]]\n')
+    cases = cases_from_scenarios(load_scenarios(f))
+    rows, _ = run_comparison(cases, ("pid", "lqr"))
+    by = {r["controller"]: r for r in rows}
+    assert "note" not in by["pid"]  # the cascade flies the roll set-point
+    assert "not tracked" in by["lqr"]["note"]
+    assert "ignores roll/pitch ref" in format_table(rows)

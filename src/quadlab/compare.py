@@ -134,6 +134,14 @@ def _measure(name: str, case: Case, res: SimResult, wall: float) -> dict[str, An
             m = step_metrics(res.t, y, float(r[-1]), initial=float(y[0]))
             row[f"{axis}.settling_2pct"] = m.settling_time_2pct
             row[f"{axis}.overshoot_pct"] = m.overshoot_pct
+    # an attitude step of the case's own references (a roll-step scenario): only the PID
+    # cascade without its position loop flies roll and pitch set-points; the others
+    # regulate the position and never see it, so their zero error must not read as tracking
+    scheduled = case.references.steps
+    attitude_step = any(scheduled.get(ch) for ch in ("phi", "theta"))
+    flies_attitude = name == "pid" and "x" not in getattr(case.pid, "loops", ("x",))
+    if attitude_step and not flies_attitude:
+        row["note"] = "ignores the case's roll/pitch reference (not tracked)"
     w_hover = case.vehicle.hover_rotor_speed
     row["effort"] = float(np.trapezoid(np.sum((res.w - w_hover) ** 2, axis=1), res.t))
     row["saturated_s"] = float(np.mean(res.saturated.any(axis=1)) * res.t[-1])
@@ -196,7 +204,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             f"{r['case']:<10}{r['controller']:<13}{ts:>14}{f(os_, '.1f'):>7}"
             f"{f(r['rms_position_error']):>10}{f(r['max_position_error']):>10}"
             f"{f(r['effort']):>10}{f(r['saturated_s'], '.2f'):>7}{f(r['chattering']):>9}"
-            f"{f(r['compute_us_per_step'], '.0f'):>9}  {r['status']}")
+            f"{f(r['compute_us_per_step'], '.0f'):>9}  {r['status']}"
+            + (" (ignores roll/pitch ref)" if r.get("note") else ""))
     lines += [f"  {r['case']} / {r['controller']}: {r['message']}" for r in rows
               if r["status"] != "completed" and r.get("message")]
     return "\n".join(lines)
