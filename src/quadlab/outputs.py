@@ -21,8 +21,9 @@ Every command that writes an ``--out`` folder goes through :class:`OutputDir`::
 
 An existing folder is replaced only when it is empty or holds a quadlab
 ``manifest.json``; any other folder (a project folder, ``--out .``, a folder of the user's
-CSV logs) is refused, so that quadlab never deletes files it did not write. Single files (``tune --out gains.toml``) are
-written with :func:`atomic_path`: to a temporary sibling, then renamed.
+CSV logs) is refused, so that quadlab never deletes files it did not write. Single files
+(``tune --out gains.toml``) are written with :func:`atomic_path`: to a temporary sibling,
+then renamed.
 """
 
 from __future__ import annotations
