@@ -149,7 +149,8 @@ def cli(debug: bool) -> None:
     show_default=True,
     help="World frame: ENU (z up, body FLU) or NED (z down, body FRD).",
 )
-@click.option("--psi0", type=float, default=0.0, show_default=True, help="Hover heading, rad.")
+@click.option("--psi0", type=click.FloatRange(-1e4, 1e4), default=0.0, show_default=True,
+              help="Hover heading, rad.")
 @click.option(
     "--set",
     "overrides",
@@ -483,14 +484,15 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
 @click.option("--robust-percentile", type=float, default=95.0, show_default=True,
               help="Percentile of the criterion over the members that is minimised.")
 @click.option("--joint", is_flag=True, help="Tune all loops in one search (default: one by one).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the search.")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
+              help="Seed of the search.")
 @click.option("--controller", "controller_kind", default=None,
               help="Tune another built-in controller on the scenario's experiments (lqr, lqg, "
               "fl, backstepping, smc, se3): its weights or gains; default: the scenario's.")
 @click.option("--maxiter", type=int, default=None,
               help="Generations of differential evolution per search [default: 30; 12 for "
               "--controller].")
-@click.option("--population", type=int, default=None,
+@click.option("--population", type=click.IntRange(5, 100_000), default=None,
               help="Candidates per generation (for the PID each generation is one batch "
               "simulation) [default: 32; 16 for --controller].")
 @click.option("--rate-bandwidth", type=float, default=10.0, show_default=True,
@@ -736,7 +738,8 @@ def export_c_command(scenario: str, experiment: str | None, gains_file: Path | N
               help="Seconds to wait for the autopilot to connect.")
 @click.option("--reply-timeout", type=float, default=10.0, show_default=True,
               help="Seconds to wait for each HIL_ACTUATOR_CONTROLS.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sensor noise.")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
+              help="Seed of the sensor noise.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("sitl"), show_default=True, help="Folder for the flight's CSV.")
 def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_timeout: float,
@@ -991,7 +994,8 @@ _scheduler_option = click.option(
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("quadlab-montecarlo"), show_default=True, help="Output folder.")
 @click.option("--samples", type=int, default=None, help="Override [study] samples.")
-@click.option("--seed", type=int, default=None, help="Override [study] seed.")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=None,
+              help="Override [study] seed.")
 @_scheduler_option
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
