@@ -291,3 +291,64 @@ def test_a_batch_refuses_members_with_different_trajectories():
         simulate_batch([BatchMember(V, LQRController(V), trajectory=a),
                         BatchMember(V, LQRController(V), trajectory=b)],
                        config=SimConfig(duration=0.1))
+
+
+def test_every_path_refuses_a_controller_designed_for_another_period():
+    from quadlab.controllers import LQGController
+
+    cfg = SimConfig(duration=0.1, control_hz=50.0)
+    for c in (LQGController(V), CascadePID(thesis_gains(), V), LQRController(V)):
+        with pytest.raises(ValueError, match="control period"):
+            simulate_loop(V, c, config=cfg)
+        with pytest.raises(ValueError, match="member 0: .*control period"):
+            simulate_batch([BatchMember(V, c)], config=cfg)
+
+
+def test_a_cascade_subclass_runs_its_own_step_and_new_gains_are_flown():
+    class Off(CascadePID):
+        def step(self, t, x, reference):
+            return np.zeros(4)
+
+    g = thesis_gains()
+    assert pack_controller(Off(g, V)) is None
+    fall = simulate_loop(V, Off(g, V), config=SimConfig(duration=0.3))
+    assert fall.x[-1, 4] < -0.3  # no thrust: it falls
+    c = CascadePID(g, V)
+    c.gains = g.replace(loops=ALL, tilt_max=0.05)
+    a = simulate_loop(V, c, REFS, config=SimConfig(duration=2.0))
+    b = simulate_loop(V, _python_path(c), REFS, config=SimConfig(duration=2.0))
+    np.testing.assert_array_equal(a.x, b.x)
+    assert np.max(np.abs(a.reference[:, 4])) <= 0.05 + 1e-15  # the new tilt limit is flown
+    with pytest.raises(ValueError, match="12"):
+        c.step(0.0, np.zeros(6), np.zeros(6))
+
+
+def test_a_trajectory_keeps_the_schedules_attitude_set_points_on_both_paths():
+    from quadlab.controllers import FeedbackLinearization
+    from quadlab.trajectory import Waypoints
+
+    traj = Waypoints(((0, 0, 0, 0, 0), (2, 0, 0, 1.0, 0.3)), "min-snap")
+    sched = ReferenceSchedule(steps={"phi": [(0.2, 0.1)]})
+    cfg = SimConfig(duration=1.0)
+    a = simulate_loop(V, FeedbackLinearization(V, trajectory=traj), sched, config=cfg)
+    b = simulate_loop(V, PythonPath(FeedbackLinearization(V, trajectory=traj)), sched,
+                      config=cfg)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    assert abs(a.x[-1, 6] - 0.1) < 0.01  # it flew the schedule's roll set-point
+
+
+def test_the_python_path_flies_the_trajectory_given_to_simulate_loop():
+    seen = []
+
+    class Probe:
+        def reset(self):
+            pass
+
+        def step(self, t, x, reference):
+            seen.append(np.array(reference))
+            return np.array([V.m * V.g, 0.0, 0.0, 0.0])
+
+    circle = Circle(radius=1.0, period=10.0, z=1.0)
+    res = simulate_loop(V, Probe(), config=SimConfig(duration=4.01), trajectory=circle)
+    np.testing.assert_allclose(seen[400][:3], circle(4.0)[0], atol=1e-12)
+    np.testing.assert_allclose(res.reference[-1, :3], circle(4.0)[0], atol=1e-12)

@@ -249,13 +249,19 @@ def simulate_batch(
     sigma, _ = frame_signs(frame)
     first = members[0].gains
     loops = first.loops if isinstance(first, CascadeGains) else None
+    from .controllers import check_design_period
+
     for i, mb in enumerate(members):
+        try:
+            check_design_period(mb.gains, config.control_hz)
+        except ValueError as exc:
+            raise ValueError(f"member {i}: {exc}") from None
         if isinstance(mb.gains, CascadeGains):
+            if loops is None:
+                raise ValueError(f"member {i}: the PID cascade's gains, but member 0 runs "
+                                 f"{type(first).__name__}: give every member the same kind")
             if mb.gains.loops != loops:
                 raise ValueError(f"member {i}: every member must run the same loops {loops}")
-            if abs(mb.gains.h - h) > 1e-12:
-                raise ValueError(f"member {i}: PID sample time {mb.gains.h:g} s differs from "
-                                 f"1/control_hz = {h:g} s")
         elif loops is not None:
             raise ValueError(f"member {i}: every member must run the PID cascade, as member 0")
     # a controller other than the cascade sets its own attitude: no roll/pitch step metrics

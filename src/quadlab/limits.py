@@ -105,7 +105,7 @@ def single_run_bytes(duration: float, physics_hz: float, control_hz: float,
         total += n_ctrl * TRAJECTORY_BYTES_PER_STEP
         text += f", plus a trajectory table at {control_hz:g} Hz"
     if control_delay:
-        total += 64.0 * control_delay
+        total += 512.0 * control_delay  # the delay line: 16 lanes x 4 commands x 8 bytes
         text += f", plus a delay line of {control_delay} samples"
     return total, text
 

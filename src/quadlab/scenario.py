@@ -628,6 +628,10 @@ def _format_errors(exc: ValidationError, where: str,
             msg = f"unknown key '{loc[-1]}'"
             if allowed:
                 msg += f"; allowed keys here: {', '.join(allowed)}"
+        elif err["type"] == "not_a_number":  # raised for the model: name the field itself
+            key = err.get("ctx", {}).get("key", "")
+            path = ".".join(str(p) for p in (*loc, key))
+            msg = err["msg"].replace(f"field '{key}' ", "", 1)
         elif err["type"] == "string_pattern_mismatch" and loc[-1] == "name":
             msg = ("an experiment name is also a file name (NAME.csv): 1 to 100 letters, "
                    f"digits, '.', '_' or '-', not starting with '.' or '-'; got "

@@ -671,27 +671,19 @@ def simulate_loop(
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
     model_v = controller_vehicle or vehicle
+    from .controllers import check_design_period
+
+    check_design_period(controller, config.control_hz)
     if isinstance(controller, CascadeGains):
-        if abs(controller.h - 1.0 / config.control_hz) > 1e-12:
-            raise ValueError(
-                f"the PID sample time h = {controller.h:g} s differs from the control period "
-                f"1/control_hz = {1 / config.control_hz:g} s"
-            )
         params = layout.pack_cascade(controller, model_v.m, model_v.g, frame)
         position_loop = "x" in controller.loops
     elif isinstance(controller, Controller):
         params = pack_controller(controller)
-        h_design = getattr(controller, "h", None) if params is not None else None
-        if h_design is not None and abs(h_design - 1.0 / config.control_hz) > 1e-12:
-            raise ValueError(
-                f"{type(controller).__name__} was designed for the period h = {h_design:g} s, "
-                f"which differs from the control period 1/control_hz = "
-                f"{1 / config.control_hz:g} s: design it with h = 1/control_hz"
-            )
         if params is None:  # a user's controller (or MPC): called from Python
             return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
                                     rec, method, model, references, dist,
-                                    model_v.m * model_v.g, model_v)
+                                    model_v.m * model_v.g, model_v,
+                                    trajectory or getattr(controller, "trajectory", None))
         position_loop = False
     else:
         raise TypeError(
@@ -763,7 +755,7 @@ class _RateLoop:
 
 
 def _simulate_python(controller, vehicle, frame, config, name, plant, bounds, rec, method,
-                     model, references, dist, hover_thrust, model_vehicle):
+                     model, references, dist, hover_thrust, model_vehicle, trajectory=None):
     """A Python controller's run: the engine's environment stage and physics between its
     control instants, in a one-lane group carried from interval to interval (the same
     operations and the same random numbers as the compiled loop).
@@ -776,8 +768,12 @@ def _simulate_python(controller, vehicle, frame, config, name, plant, bounds, re
     sat = np.zeros(4, dtype=np.int64)
     ref6 = np.zeros(6)
     u_cmd = np.zeros(4)
-    refs = layout.pack_references(references)
-    one = [np.ascontiguousarray(a)[None] for a in (refs.ref0, refs.ref_t, refs.ref_v, refs.ref_n)]
+    table = None
+    if trajectory is not None:  # its positions and heading, as the compiled path flies them
+        table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)[None]
+    refs = layout.pack_references(references, table)
+    REFS = layout.References(*(np.asarray(a)[None] for a in refs[:4]),
+                             np.zeros((1, 0, layout.N_REF)) if table is None else table)
     env, steps, sensor, seed = layout.pack_environment(dist, config.rotor_gyroscopic)
     ENV, STEPS, SENSOR, P = env[None], steps[None], sensor[None], p[None]
     S = np.zeros(layout.N_ROWS * core.NL)
@@ -795,7 +791,7 @@ def _simulate_python(controller, vehicle, frame, config, name, plant, bounds, re
     tilted = np.zeros(1)
     for i in range(n_ctrl):
         t = i * h
-        core.eval_ref_at(t, *one, 0, ref)
+        core.reference_at(i, t, 0, REFS, ref)
         core.env_stage(S, 0, t, P, ENV, STEPS, SENSOR, rng, turb, model, wants_omega, fsteps,
                        xm, om)
         try:

@@ -72,7 +72,7 @@ def pack_controller(controller) -> np.ndarray | None:
     from ..controllers.cascade import CascadePID
     from .layout import pack_cascade
 
-    if isinstance(controller, CascadePID):
+    if type(controller) is CascadePID:  # a subclass may change step(): it runs in Python
         return pack_cascade(controller.gains, controller.vehicle.m, controller.vehicle.g,
                             controller.frame)
     for cls, pack in _packers():

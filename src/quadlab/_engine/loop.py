@@ -952,19 +952,20 @@ def env_stage(S, ln, t, P, ENV, STEPS, SENSOR, rng, turb, model, want_om, fsteps
 @njit(cache=True, error_model="numpy", _nrt=False)
 def reference_at(i, t, b, REFS, ref):
     """The reference vector (``layout.N_REF``) of member ``b`` at control instant ``i``: the
-    schedule's set-points, or the row of the reference table (with its feed-forward) when
-    there is one (``REFS.table``: one table for every member, or one per member).
+    schedule's set-points; with a reference table (``REFS.table``: one for every member, or
+    one per member), its position, heading, velocity and acceleration over them (the roll
+    and pitch set-points stay the schedule's, as a Python controller sees them).
     """
+    eval_ref_at(t, REFS.ref0, REFS.ref_t, REFS.ref_v, REFS.ref_n, b, ref)
+    for c in range(6, N_REF):
+        ref[c] = 0.0
     table = REFS.table
     if table.shape[1] > 0:
         m = b if table.shape[0] > 1 else 0
         r = i if i < table.shape[1] else table.shape[1] - 1
         for c in range(N_REF):
-            ref[c] = table[m, r, c]
-        return
-    eval_ref_at(t, REFS.ref0, REFS.ref_t, REFS.ref_v, REFS.ref_n, b, ref)
-    for c in range(6, N_REF):
-        ref[c] = 0.0
+            if c != REF_ATT and c != REF_ATT + 1:
+                ref[c] = table[m, r, c]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)

@@ -114,11 +114,41 @@ REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp"),
 )}
 
+def design_period(controller: Any) -> float | None:
+    """The sample time (s) a built-in controller was designed for, or None (a controller
+    without one, or a user's): the PID cascade's gains and ``CascadePID`` (``h`` of the
+    loops), LQR/LQI and MPC (``h``), LQG (its LQR's ``h``).
+    """
+    if isinstance(controller, CascadeGains):
+        return controller.h
+    if isinstance(controller, CascadePID):
+        return controller.gains.h
+    if isinstance(controller, LQGController):
+        return controller.lqr.h
+    if isinstance(controller, (LQRController, MPCController)):
+        return controller.h
+    return None
+
+
+def check_design_period(controller: Any, control_hz: float) -> None:
+    """Raise ValueError when a built-in controller was designed for another period than
+    ``1 / control_hz`` (its integrators and discrete design would run at the wrong rate).
+    """
+    h = design_period(controller)
+    if h is not None and abs(h - 1.0 / control_hz) > 1e-12:
+        what = ("the PID sample time" if isinstance(controller, (CascadeGains, CascadePID))
+                else f"{type(controller).__name__}'s design period")
+        raise ValueError(f"{what} h = {h:g} s differs from the control period 1/control_hz = "
+                         f"{1 / control_hz:g} s: design it with h = 1/control_hz")
+
+
 #: name -> factory(vehicle, frame) of every built-in controller with its default design.
 BUILTIN = {name: info.factory for name, info in REGISTRY.items()}
 
 __all__ = [
     "BUILTIN",
+    "design_period",
+    "check_design_period",
     "REGISTRY",
     "ControllerInfo",
     "Controller",

@@ -249,16 +249,27 @@ class CascadePID:
 
     def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU", *,
                  trajectory=None) -> None:
-        from .._engine.layout import N_Z, pack_cascade
+        from .._engine.layout import N_Z
 
-        self.gains = gains
         self.trajectory = trajectory
         self.vehicle = vehicle
         self.frame = check_frame(frame)
-        self._P = pack_cascade(gains, vehicle.m, vehicle.g, self.frame)
+        self.gains = gains  # packed for the kernel (the setter)
         self._Z = np.zeros(N_Z)
         self._om = np.zeros(3)
         self.attitude_reference = np.zeros(2)
+
+    @property
+    def gains(self) -> CascadeGains:
+        """The gains; setting them packs them again (Python path and compiled run alike)."""
+        return self._gains
+
+    @gains.setter
+    def gains(self, gains: CascadeGains) -> None:
+        from .._engine.layout import pack_cascade
+
+        self._gains = gains
+        self._P = pack_cascade(gains, self.vehicle.m, self.vehicle.g, self.frame)
 
     def reset(self) -> None:
         """Zero every integrator, filter and previous error."""
@@ -269,6 +280,11 @@ class CascadePID:
         from .._engine.control import control_step
         from .._engine.layout import N_REF
 
+        x = np.ascontiguousarray(x, dtype=float)
+        reference = np.asarray(reference, dtype=float)
+        if x.shape != (12,) or reference.shape != (6,):  # the kernel does not check bounds
+            raise ValueError(f"CascadePID.step needs a state of 12 and a reference of 6 "
+                             f"values, got shapes {x.shape} and {reference.shape}")
         ref = np.zeros(N_REF)
         ref[:6] = reference
         if self.trajectory is not None:
@@ -278,6 +294,6 @@ class CascadePID:
             ref[6:9] = v
             ref[9:12] = a
         u = np.zeros(4)
-        control_step(float(t), self.gains.h, np.ascontiguousarray(x, dtype=float), self._om,
-                     ref, self._P, self._Z, u, self.attitude_reference)
+        control_step(float(t), self._gains.h, x, self._om, ref, self._P, self._Z, u,
+                     self.attitude_reference)
         return u
