@@ -42,11 +42,11 @@ Ixx = {{ dist = "uniform", rel = 0.1 }}
 """
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     kinds = [name for name, info in REGISTRY.items() if info.compiled]
     times = {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -68,3 +68,32 @@ def test_simulation_benchmark_runs(capsys):
     mod.main(["--repeat", "2"])
     out = capsys.readouterr().out
     assert "solve_ivp" in out and "speed-up" in out
+
+
+def _bench(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    import sys
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod  # its dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_engine_benchmark_runs_against_its_c_loop(capsys):
+    """bench_engine.py as the README shows it, tiny (numbers not asserted; the C loop's
+    final states must equal quadlab's, which it prints)."""
+    _bench("bench_engine").main(["--no-cold", "--batch", "32", "--repeat", "2",
+                                 "--batch-repeat", "1"])
+    out = capsys.readouterr().out
+    assert "quadlab/C" in out and "single flight" in out
+
+
+def test_controller_study_benchmark_runs(capsys):
+    _bench("bench_controllers").main(["--samples", "16", "--repeat", "1"])
+    out = capsys.readouterr().out
+    assert "x PID" in out and "lqr" in out and "16/16" in out
