@@ -97,3 +97,27 @@ def test_controller_study_benchmark_runs(capsys):
     _bench("bench_controllers").main(["--samples", "16", "--repeat", "1"])
     out = capsys.readouterr().out
     assert "x PID" in out and "lqr" in out and "16/16" in out
+
+
+def test_the_readme_module_map_matches_the_tree():
+    """Every module of src/quadlab appears in the README's module map, and nothing else."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "README.md").read_text(encoding="utf-8")
+    block = text.split("## Module map", 1)[1].split("```text", 1)[1].split("```", 1)[0]
+    listed, folder = set(), ""
+    for line in block.splitlines()[1:]:
+        m = re.match(r"^([│ ]*)[├└]── (\S+)", line)
+        if not m:
+            continue
+        depth, name = len(m.group(1)) // 4, m.group(2)
+        if name.endswith("/"):
+            folder = name
+        else:
+            listed.add((folder if depth else "") + name)
+    actual = {p.relative_to(root / "src" / "quadlab").as_posix()
+              for p in (root / "src" / "quadlab").rglob("*.py")}
+    assert actual - listed == set(), "modules missing from the README's module map"
+    assert listed - actual == set(), "the module map lists modules that do not exist"
