@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadlab import IX, Vehicle
+from quadlab import IX, ReferenceSchedule, SimConfig, Vehicle, simulate_loop
 from quadlab.controllers import Controller
-from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
 
 
 class PDController:

@@ -15,7 +15,7 @@ import quadlab.vehicle
 
 @pytest.mark.parametrize(
     "module",
-    [quadlab.vehicle, quadlab.model, quadlab.linear, quadlab.metrics, quadlab.mixer,
+    [quadlab, quadlab.vehicle, quadlab.model, quadlab.linear, quadlab.metrics, quadlab.mixer,
      quadlab.controllers.pid, quadlab.controllers.lqr],
 )
 def test_docstring_examples(module):
@@ -121,3 +121,14 @@ def test_the_readme_module_map_matches_the_tree():
               for p in (root / "src" / "quadlab").rglob("*.py")}
     assert actual - listed == set(), "modules missing from the README's module map"
     assert listed - actual == set(), "the module map lists modules that do not exist"
+
+
+def test_the_namespace_loads_its_heavier_parts_on_use_and_names_a_missing_one():
+    import quadlab
+    from quadlab.study import run_study
+    from quadlab.tuning import tune
+
+    assert quadlab.tune is tune and quadlab.run_study is run_study
+    assert set(quadlab.__all__) <= set(dir(quadlab)) | set(quadlab._LAZY)
+    with pytest.raises(AttributeError, match="no attribute 'simulat'"):
+        quadlab.simulat  # noqa: B018
