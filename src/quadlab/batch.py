@@ -48,6 +48,7 @@ from .sim import (
     SimConfig,
     SimResult,
     _finish,
+    flown_trajectory,
     initial_state,
     outcome_message,
     status_of,
@@ -169,13 +170,6 @@ class BatchResult:
             for name, arr in mets.items():
                 cols[f"{loop}.{name}"] = arr
         return cols
-
-
-def _trajectory_of(mb: BatchMember) -> Any:
-    """The trajectory a member flies: its own, or its controller's (None: set-points)."""
-    if mb.trajectory is not None:
-        return mb.trajectory
-    return getattr(mb.gains, "trajectory", None)
 
 
 def _metric_starts(refs: NDArray, n_sub: int, position_loop: bool) -> tuple[NDArray, NDArray]:
@@ -334,7 +328,7 @@ def simulate_batch(
             dist_memo[key] = layout.pack_environment(mb.disturbances, config.rotor_gyroscopic)
         ENV[i], steps, SENSOR[i], SEEDS[i] = dist_memo[key]
         STEPS[i, : steps.shape[0]] = steps
-    flown = [_trajectory_of(mb) for mb in members]
+    flown = [flown_trajectory(mb.gains, mb.trajectory) for mb in members]
     trajectories = {id(t): t for t in flown if t is not None}
     if len(trajectories) > 1:
         raise ValueError("every member of a batch flies the same trajectory (or none); "

@@ -113,8 +113,12 @@ def reject_conversions(cls: type[BaseModel], data: Any) -> Any:
     return data
 
 
-class _Strict(BaseModel):
-    # every float finite: NaN and inf anywhere (a waypoint, a gain) are errors naming the field
+class StrictModel(BaseModel):
+    """The base of quadlab's file schemas (scenarios, studies): unknown keys refused, values
+    frozen, every float finite (NaN and inf anywhere are errors naming the field), and no
+    silent conversion of ``true`` or a string into a number (:func:`reject_conversions`).
+    """
+
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     @model_validator(mode="before")
@@ -170,7 +174,7 @@ def _finite(v: float, name: str = "value") -> float:
     return v
 
 
-class SimulationModel(_Strict):
+class SimulationModel(StrictModel):
     """``[simulation]``."""
 
     physics_hz: float = Field(1000.0, gt=0, le=MAX_RATE_HZ)
@@ -194,7 +198,7 @@ class SimulationModel(_Strict):
         return parse_quantity(v, "angle", "simulation.max_tilt") if isinstance(v, str) else v
 
 
-class GroundModel(_Strict):
+class GroundModel(StrictModel):
     """``[ground]``: a flat ground; its presence enables contact."""
 
     height: Length = 0.0
@@ -205,14 +209,14 @@ class GroundModel(_Strict):
         return _finite(v, "height")
 
 
-class ActuatorsModel(_Strict):
+class ActuatorsModel(StrictModel):
     """``[actuators]``."""
 
     model: Literal["ideal", "rotors"] = "ideal"
     motor_tau: float | None = Field(None, ge=0, le=60.0)
 
 
-class PIDOptionsModel(_Strict):
+class PIDOptionsModel(StrictModel):
     """``[controller.pid]`` and the options inside ``[controller.gains.LOOP]``."""
 
     n: Annotated[float, Field(gt=0, le=MAX_GAIN)] | Literal["none"] | None = None
@@ -243,7 +247,7 @@ class LoopGainsModel(PIDOptionsModel):
         return super().options()
 
 
-class ControllerModel(_Strict):
+class ControllerModel(StrictModel):
     """``[controller]``."""
 
     type: Literal[tuple(REGISTRY)] = "pid"  # type: ignore[valid-type]
@@ -262,7 +266,7 @@ class ControllerModel(_Strict):
         return v
 
 
-class InitialModel(_Strict):
+class InitialModel(StrictModel):
     """``[initial]``: the state at t = 0 (world frame of the scenario, SI, rad)."""
 
     position: tuple[Length, Length, Length] = (0.0, 0.0, 0.0)
@@ -295,7 +299,7 @@ Step = tuple[Time, Length]
 Waypoint = tuple[Time, Length, Length, Length, Angular]
 
 
-class TrajectoryModel(_Strict):
+class TrajectoryModel(StrictModel):
     """``[references.trajectory]``: a smooth reference (see :mod:`quadlab.trajectory`)."""
 
     type: Literal["circle", "helix", "figure-eight", "min-jerk", "min-snap"]
@@ -331,7 +335,7 @@ class TrajectoryModel(_Strict):
                             self.allocation, self.max_speed, self.max_acceleration)
 
 
-class ReferencesModel(_Strict):
+class ReferencesModel(StrictModel):
     """``[references]``: per-channel steps ``[[time, value], ...]``, waypoints, or a
     smooth ``trajectory`` table.
     """
@@ -382,7 +386,7 @@ def _per_state(table: dict[str, float], field: str) -> tuple[float, ...]:
     return tuple(out)
 
 
-class DisturbancesModel(_Strict):
+class DisturbancesModel(StrictModel):
     """``[disturbances]``: gusts, turbulence, sensor noise and bias, delay, payload."""
 
     force_steps: list[tuple[Time, Force, Force, Force]] = []
@@ -435,7 +439,7 @@ class DisturbancesModel(_Strict):
         )  # fmt: skip
 
 
-class ExperimentModel(_Strict):
+class ExperimentModel(StrictModel):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
     name: str = Field("experiment", pattern=NAME_PATTERN)

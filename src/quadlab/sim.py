@@ -674,6 +674,7 @@ def simulate_loop(
     from .controllers import check_design_period
 
     check_design_period(controller, config.control_hz)
+    trajectory = flown_trajectory(controller, trajectory)
     if isinstance(controller, CascadeGains):
         params = layout.pack_cascade(controller, model_v.m, model_v.g, frame)
         position_loop = "x" in controller.loops
@@ -682,8 +683,7 @@ def simulate_loop(
         if params is None:  # a user's controller (or MPC): called from Python
             return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
                                     rec, method, model, references, dist,
-                                    model_v.m * model_v.g, model_v,
-                                    trajectory or getattr(controller, "trajectory", None))
+                                    model_v.m * model_v.g, model_v, trajectory)
         position_loop = False
     else:
         raise TypeError(
@@ -692,7 +692,6 @@ def simulate_loop(
         )
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     table = None
-    trajectory = trajectory or getattr(controller, "trajectory", None)
     if trajectory is not None:  # the set-points and feed-forward of a trajectory
         table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)
     refs = layout.pack_references(references, table)
@@ -704,6 +703,15 @@ def simulate_loop(
     result = _finish(status, k, rec, vehicle, frame, config, name, xf=xf)
     result.position_loop = position_loop
     return result
+
+
+def flown_trajectory(controller: Any, trajectory: Any = None) -> Any:
+    """The trajectory a run flies: the one given, else the controller's own ``trajectory``
+    (None: the reference schedule's set-points).
+    """
+    if trajectory is not None:
+        return trajectory
+    return getattr(controller, "trajectory", None)
 
 
 def _takes_omega(controller: Any) -> bool:
@@ -770,10 +778,10 @@ def _simulate_python(controller, vehicle, frame, config, name, plant, bounds, re
     u_cmd = np.zeros(4)
     table = None
     if trajectory is not None:  # its positions and heading, as the compiled path flies them
-        table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)[None]
-    refs = layout.pack_references(references, table)
-    REFS = layout.References(*(np.asarray(a)[None] for a in refs[:4]),
-                             np.zeros((1, 0, layout.N_REF)) if table is None else table)
+        table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)
+    # a member axis on every array, as the compiled loop reads them
+    REFS = layout.References(*(np.asarray(a)[None]
+                               for a in layout.pack_references(references, table)))
     env, steps, sensor, seed = layout.pack_environment(dist, config.rotor_gyroscopic)
     ENV, STEPS, SENSOR, P = env[None], steps[None], sensor[None], p[None]
     S = np.zeros(layout.N_ROWS * core.NL)

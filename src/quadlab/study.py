@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from .batch import LOOP_NAMES, BatchMember, simulate_batch
 from .errors import LimitError, SchedulerError, StudyError
@@ -56,11 +56,11 @@ from .scenario import (
     DisturbancesModel,
     Scenario,
     ScenarioError,
+    StrictModel,
     _format_errors,
     _parse_toml,
     _read_text,
     load_scenarios,
-    reject_conversions,
 )
 from .sim import outcome_message, status_of
 from .vehicle import VehicleError
@@ -93,19 +93,10 @@ DASK_NO_WORKER_TIMEOUT = 30.0
 _SCHEDULER_SCHEMES = ("tcp://", "tls://", "ws://", "wss://", "inproc://", "ucx://")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_conversions(cls, data: Any) -> Any:
-        return reject_conversions(cls, data)  # true / "20" for a number is an error
-
-
 _Num = Annotated[float, Field(ge=-1e12, le=1e12)]
 
 
-class Distribution(_Strict):
+class Distribution(StrictModel):
     """One parameter's distribution."""
 
     dist: Literal["normal", "uniform", "lognormal"]
@@ -193,7 +184,7 @@ def member_seeds(seed: int, n: int) -> np.ndarray:
                     lambda g, size: g.integers(0, 2**62, size, dtype=np.int64))
 
 
-class Grid(_Strict):
+class Grid(StrictModel):
     """A sweep axis given as ``start``, ``stop``, ``num`` (linear) or ``log = true``."""
 
     start: _Num
@@ -210,7 +201,7 @@ class Grid(_Strict):
         return np.linspace(self.start, self.stop, self.num)
 
 
-class StudySection(_Strict):
+class StudySection(StrictModel):
     """``[study]``."""
 
     scenario: str = Field("thesis", min_length=1, max_length=4096)
@@ -220,7 +211,7 @@ class StudySection(_Strict):
     chunk: int = Field(2000, ge=1, le=1_000_000)
 
 
-class StudyModel(_Strict):
+class StudyModel(StrictModel):
     """The whole study file."""
 
     study: StudySection = StudySection()

@@ -99,14 +99,26 @@ def pid_kernel(P, po, Z, zo, r, y):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _clip(a, lim):
+    """``min(max(a, -lim), lim)`` with Python's semantics (NaN passes through)."""
+    if -lim > a:
+        a = -lim
+    if lim < a:
+        a = lim
+    return a
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
     """Roll and pitch set-points for desired world accelerations ``(ax, ay)``: the hover
-    linearisation at heading ``psi`` inverted, each clipped to ``+-tilt_max``.
+    linearisation at heading ``psi`` inverted, each clipped to ``+-tilt_max`` (the kernel of
+    :func:`quadlab.controllers.cascade.tilt_setpoints`, for the cascade and the model-based
+    laws alike).
     """
     c = math.cos(psi)
     s = math.sin(psi)
-    theta_d = min(max(sigma * (c * ax + s * ay) / g, -tilt_max), tilt_max)
-    phi_d = min(max(sigma * (s * ax - c * ay) / g, -tilt_max), tilt_max)
+    theta_d = _clip(sigma * (c * ax + s * ay) / g, tilt_max)
+    phi_d = _clip(sigma * (s * ax - c * ay) / g, tilt_max)
     return phi_d, theta_d
 
 

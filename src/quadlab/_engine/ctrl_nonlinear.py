@@ -27,6 +27,7 @@ import math
 from numba import njit
 
 from ..frames import IX
+from .ctrl_cascade import tilt_setpoints
 from .layout import (
     NL_ARM,
     NL_BS_C1,
@@ -60,28 +61,6 @@ _PHI, _PHID, _TH, _THD, _PSI, _PSID = IX.phi, IX.phid, IX.theta, IX.thetad, IX.p
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _clip(a, lim):
-    """``min(max(a, -lim), lim)`` with Python's semantics (NaN passes through)."""
-    if -lim > a:
-        a = -lim
-    if lim < a:
-        a = lim
-    return a
-
-
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _tilt_setpoints(ax, ay, psi, sigma, g, tilt_max):
-    """:func:`quadlab.controllers.cascade.tilt_setpoints`: ``(phi_d, theta_d)`` for the
-    world accelerations ``(ax, ay)`` at heading ``psi``, each clipped to ``+-tilt_max``.
-    """
-    c = math.cos(psi)
-    s = math.sin(psi)
-    theta_d = _clip(sigma * (c * ax + s * ay) / g, tilt_max)
-    phi_d = _clip(sigma * (s * ax - c * ay) / g, tilt_max)
-    return phi_d, theta_d
-
-
-@njit(cache=True, error_model="numpy", _nrt=False)
 def nl_errors(xm, ref, P, att):
     """The errors ``e = y - y_d`` of ``[roll, pitch, yaw, z]``; ``att`` gets the roll and
     pitch set-points (from the position loop if ``P[NL_POSITION]``, else from ``ref``).
@@ -98,7 +77,7 @@ def nl_errors(xm, ref, P, att):
         if P[NL_FF] != 0.0:  # a_ref + k_p (p_ref - p) + k_d (v_ref - v)
             ax = ax + kd * ref[REF_VEL] + ref[REF_ACC]
             ay = ay + kd * ref[REF_VEL + 1] + ref[REF_ACC + 1]
-        phi_d, th_d = _tilt_setpoints(ax, ay, xm[_PSI], P[NL_SIGMA], P[NL_G], P[NL_TILT_MAX])
+        phi_d, th_d = tilt_setpoints(ax, ay, xm[_PSI], P[NL_SIGMA], P[NL_G], P[NL_TILT_MAX])
     att[0] = phi_d
     att[1] = th_d
     d = ref[REF_ATT + 2] - xm[_PSI]

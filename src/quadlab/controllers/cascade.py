@@ -51,6 +51,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine.control import control_step
+from .._engine.layout import N_REF, N_Z, pack_cascade
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .pid import PIDGains, PIDState, pid_step
@@ -249,8 +251,6 @@ class CascadePID:
 
     def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU", *,
                  trajectory=None) -> None:
-        from .._engine.layout import N_Z
-
         self.trajectory = trajectory
         self.vehicle = vehicle
         self.frame = check_frame(frame)
@@ -266,8 +266,6 @@ class CascadePID:
 
     @gains.setter
     def gains(self, gains: CascadeGains) -> None:
-        from .._engine.layout import pack_cascade
-
         self._gains = gains
         self._P = pack_cascade(gains, self.vehicle.m, self.vehicle.g, self.frame)
 
@@ -277,9 +275,6 @@ class CascadePID:
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
-        from .._engine.control import control_step
-        from .._engine.layout import N_REF
-
         x = np.ascontiguousarray(x, dtype=float)
         reference = np.asarray(reference, dtype=float)
         if x.shape != (12,) or reference.shape != (6,):  # the kernel does not check bounds
