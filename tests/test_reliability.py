@@ -610,3 +610,21 @@ def test_a_reader_that_goes_away_does_not_lose_the_results(tmp_path):
     assert proc.returncode == 0, err
     assert "internal error" not in err
     assert read_manifest(out) and (out / "metrics.json").exists()
+
+
+def test_a_stop_request_discards_an_output_whose_interrupt_was_swallowed(tmp_path, monkeypatch):
+    """A signal's KeyboardInterrupt can be lost (raised inside a ctypes callback of numba's
+    compiler); the stop request it leaves still keeps the output from committing."""
+    from quadlab import outputs
+
+    monkeypatch.setattr(outputs, "_STOP_REQUESTED", False)
+    target = tmp_path / "o"
+    outputs.request_stop()
+    with pytest.raises(KeyboardInterrupt):
+        with OutputDir(target, "x") as out:
+            (out.path / "a.csv").write_text("1\n")
+    assert not target.exists() and not list(tmp_path.glob(".o.tmp-*"))
+    outputs.request_stop(False)
+    with OutputDir(target, "x") as out:
+        (out.path / "a.csv").write_text("1\n")
+    assert read_manifest(target)

@@ -1287,6 +1287,9 @@ class _PipeSafe:
 
 def _terminated(signum: int, frame: object) -> None:
     """SIGINT and SIGTERM (``kill``, ``timeout``) end a run alike: nothing half-written."""
+    from .outputs import request_stop
+
+    request_stop()  # holds even where the KeyboardInterrupt below gets swallowed
     raise KeyboardInterrupt
 
 
@@ -1308,6 +1311,9 @@ def main(argv: list[str] | None = None) -> int:
             previous[sig] = signal.signal(sig, on_term)
         except ValueError:  # not the main thread (an embedding application): leave it
             pass
+    from .outputs import request_stop
+
+    request_stop(False)
     stdout = sys.stdout
     sys.stdout = _PipeSafe(stdout)  # type: ignore[assignment]
     try:

@@ -46,6 +46,19 @@ __all__ = ["OutputDir", "atomic_path", "MANIFEST", "read_manifest"]
 #: The file a complete output folder holds last.
 MANIFEST = "manifest.json"
 
+#: Set when the process was asked to stop (SIGINT, SIGTERM): no output commits after it, even
+#: if the KeyboardInterrupt the signal raised was swallowed on its way (numba's compiler
+#: calls back into Python through ctypes, which ignores an exception raised there).
+_STOP_REQUESTED = False
+
+
+def request_stop(stop: bool = True) -> None:
+    """Make every :class:`OutputDir` still open discard its work instead of committing
+    (``stop=False``: clear it, as the CLI does when a command starts).
+    """
+    global _STOP_REQUESTED
+    _STOP_REQUESTED = stop
+
 
 def _why(exc: OSError) -> str:
     return exc.strerror or str(exc)
@@ -156,6 +169,9 @@ class OutputDir:
 
     # ------------------------------------------------------------------ exit
     def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
+        if _STOP_REQUESTED and (exc is None or isinstance(exc, RunError)):
+            self._discard()  # interrupted, though the interrupt itself got lost on its way
+            raise KeyboardInterrupt
         if exc is None or isinstance(exc, RunError):
             try:
                 self.commit()
