@@ -16,3 +16,36 @@ def thesis_vehicle() -> Vehicle:
 def asym_vehicle() -> Vehicle:
     """A vehicle with three different principal moments (Ixx != Iyy != Izz)."""
     return Vehicle.preset("benigno2015").replace(Ixx=7.1e-3, Iyy=9.8e-3, Izz=15.2e-3)
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's headless Chromium driven by Selenium (the one browser fixture of the suite).
+
+    ``.ci/run`` installs ``chromium`` and ``chromium-driver`` with apt-get; the flags keep
+    Chromium off the (closed) network and let it run as root in a container.
+    """
+    import shutil
+    import tempfile
+
+    webdriver = pytest.importorskip("selenium.webdriver")
+    binary = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver_path = shutil.which("chromedriver")
+    if not binary or not driver_path:
+        pytest.fail("the browser tests need Debian's chromium and chromium-driver "
+                    "(apt-get install chromium chromium-driver; .ci/run does this)")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = binary
+    profile = tempfile.mkdtemp(prefix="quadlab-chromium-")
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
+                 "--window-size=1400,1000", f"--user-data-dir={profile}"):
+        opts.add_argument(flag)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    service = webdriver.ChromeService(executable_path=driver_path)
+    drv = webdriver.Chrome(options=opts, service=service)
+    drv.set_page_load_timeout(60)
+    yield drv
+    drv.quit()
+    shutil.rmtree(profile, ignore_errors=True)

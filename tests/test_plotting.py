@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from quadlab.plotting import shown
+from quadlab.report.figures import shown
 
 
 def test_shown_keeps_every_peak_and_the_ends():
@@ -34,7 +34,7 @@ def test_shown_cuts_at_t_max_and_leaves_short_lines_alone():
 
 def test_figures_drawn_in_parallel_are_the_ones_drawn_alone(tmp_path):
     from quadlab import load_scenarios, simulate
-    from quadlab.plotting import save_all_figures
+    from quadlab.report.figures import save_all_figures
 
     results = [simulate(sc) for sc in load_scenarios("thesis")[:2]]
     alone = save_all_figures(results, tmp_path / "alone", workers=1)

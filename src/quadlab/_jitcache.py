@@ -11,8 +11,9 @@ because installed files get new times.
 So on import, quadlab puts its own cache locators in front of numba's: the same places
 (``NUMBA_CACHE_DIR`` if set, else ``__pycache__`` next to the modules, else the user's
 cache folder), for quadlab's files only, stamped with :func:`sources_digest` (every
-quadlab source) and the numpy version. Any edit anywhere in the package makes every
-cached function stale; copying or installing the tree keeps them valid.
+module that uses numba and every package module those import, transitively) and the numpy
+version. An edit to any of those makes every cached function stale; an edit elsewhere (the
+CLI, the schema, the reports) and copying or installing the tree keep them valid.
 
 If numba's (private) locator classes are not where this module expects them (another
 numba version), the old scheme applies instead: :func:`refresh` hashes the sources and,
@@ -21,24 +22,98 @@ when the hash differs from the one stored beside the cache, removes the cached f
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import os
+import re
 import sys
 from pathlib import Path
 
 _PACKAGE = Path(__file__).resolve().parent
 _STAMP = "quadlab-sources.sha256"
+#: a module that defines compiled functions
+_COMPILED = re.compile(r"^\s*@(numba\.)?(njit|jit|vectorize|guvectorize|cfunc|generated_jit)\b",
+                       re.MULTILINE)
 
 #: printed (once per process) when quadlab's engine starts compiling
 COMPILING_MESSAGE = ("quadlab: compiling the simulation engine for this machine (about 30 s, "
                      "once; later runs load it from the cache)")
 
 
+def _imported_files(path: Path, root: Path) -> set[Path]:
+    """The package files that ``path`` imports at module level (relative imports, or absolute
+    ones naming the package), resolved to ``.py`` files under ``root``; imports inside
+    functions are left out (compiled code cannot run them), unresolvable names skipped.
+    """
+    try:
+        tree = ast.parse(path.read_bytes())
+    except (SyntaxError, ValueError):
+        return set()
+    here = path.parent.relative_to(root).parts
+    found: set[Path] = set()
+
+    def add(parts: tuple[str, ...]) -> None:
+        for n in range(len(parts), -1, -1):  # the longest prefix that names a file
+            base = root.joinpath(*parts[:n])
+            for cand in (base.with_suffix(".py") if n else None, base / "__init__.py"):
+                if cand is not None and cand.is_file():
+                    found.add(cand)
+                    return
+
+    def top_level(body: list[ast.stmt]):  # a compiled function sees module globals only
+        for node in body:
+            yield node
+            if isinstance(node, (ast.If, ast.Try)):
+                yield from top_level(node.body + node.orelse
+                                     + getattr(node, "finalbody", [])
+                                     + [s for h in getattr(node, "handlers", []) for s in h.body])
+
+    for node in top_level(tree.body):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                pkg = here[: len(here) - (node.level - 1)] if node.level > 1 else here
+                mod = tuple(node.module.split(".")) if node.module else ()
+            elif node.module and node.module.split(".")[0] == root.name:
+                pkg, mod = (), tuple(node.module.split(".")[1:])
+            else:
+                continue
+            named = [pkg + mod + (a.name,) for a in node.names]
+            modules = [n for n in named if root.joinpath(*n).with_suffix(".py").is_file()
+                       or (root.joinpath(*n) / "__init__.py").is_file()]
+            for n in modules:  # ``from . import _generated`` names a module
+                add(n)
+            if len(modules) < len(named):  # names defined in the module itself
+                add(pkg + mod)
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                parts = alias.name.split(".")
+                if parts[0] == root.name:
+                    add(tuple(parts[1:]))
+    return found
+
+
+def engine_sources(root: Path = _PACKAGE) -> list[Path]:
+    """The files whose code the compiled functions can reach: every module that defines one
+    (a numba decorator), and (transitively) every package module those import. Editing any other module (the
+    CLI, the scenario schema, the reports) leaves the cache valid.
+    """
+    pending = [p for p in root.rglob("*.py")
+               if "__pycache__" not in p.parts and _COMPILED.search(p.read_text(errors="replace"))]
+    seen: set[Path] = set()
+    while pending:
+        path = pending.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        pending.extend(_imported_files(path, root) - seen)
+    return sorted(seen)
+
+
 def sources_digest(root: Path = _PACKAGE) -> str:
-    """SHA-256 over the relative paths and contents of every ``.py`` file of the package."""
+    """SHA-256 over the relative paths and contents of :func:`engine_sources`."""
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
+    for path in engine_sources(root):
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()

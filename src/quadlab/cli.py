@@ -210,7 +210,7 @@ def analyze(
         if as_json:
             click.echo(json.dumps(lin.to_dict(), indent=2))
         else:
-            from .reporting import format_analysis
+            from .report.tables import format_analysis
 
             click.echo(format_analysis(lin))
         return
@@ -245,15 +245,15 @@ def analyze(
             "observability_rank": lin.observability_rank(), "residual": point.residual,
         }, indent=2))
     else:
-        from .reporting import format_operating_point
+        from .report.tables import format_operating_point
 
         click.echo(format_operating_point(lin))
 
 
 def _analyze_loops(source: str, out_dir: Path | None, as_json: bool) -> None:
     """``quadlab analyze SCENARIO --loops``."""
-    from .plotting import plot_loop_frequency
-    from .reporting import format_loop_frequency
+    from .report.figures import plot_loop_frequency
+    from .report.tables import format_loop_frequency
     from .scenario import ScenarioError, load_scenarios
     from .tuning.frequency import scenario_loops
 
@@ -375,7 +375,7 @@ def simulate(
                 click.echo(f"warning: the C code in {controller_c} differs from experiment "
                            f"'{sc.name}''s own controller (other gains, loops or vehicle): "
                            "flying the exported one", err=True)
-    from .reporting import format_simulation
+    from .report.tables import format_simulation
     from .trajectory import check_feasibility
 
     for sc in scenarios:  # a trajectory the vehicle cannot fly is reported before the flight
@@ -433,7 +433,7 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
         if not result.ok:
             failed.append(sc.name)
     if drawn:
-        from .plotting import save_all_figures
+        from .report.figures import save_all_figures
 
         save_all_figures(drawn, folder)  # in parallel over the cores
     (folder / "metrics.json").write_text(json.dumps(all_metrics, indent=2), encoding="utf-8")
@@ -751,7 +751,7 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
     not, 2 for invalid input, 4 when the link failed: the port cannot be opened, or the
     autopilot never connected, stopped answering or sent invalid messages.
     """
-    from .reporting import format_simulation
+    from .report.tables import format_simulation
     from .scenario import ScenarioError, load_scenarios
     from .scenario import simulate as run_one
 
@@ -950,7 +950,7 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler
                                          encoding="utf-8")
     completed = summary["completed"]
     if not no_figures and completed:
-        from .plotting import plot_envelope, plot_heatmap, plot_histograms
+        from .report.figures import plot_envelope, plot_heatmap, plot_histograms
 
         written.append(plot_histograms(result, folder / "histograms.png"))
         try:

@@ -635,7 +635,7 @@ def plot_motor_fit(log: MotorLog, fit: MotorFit, path: str | Path) -> Path:
     """Thrust and torque against w^2 with the fitted lines, and the speed against the
     first-order model.
     """
-    from .plotting import pyplot
+    from .report.figures import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))

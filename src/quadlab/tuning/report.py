@@ -11,7 +11,7 @@ import numpy as np
 from ..controllers.cascade import CascadeGains
 from ..controllers.pid import PIDGains
 from ..mixer import input_range
-from ..plotting import pyplot
+from ..report.figures import pyplot
 from ..sim import simulate_loop
 from ..vehicle import Vehicle
 from .frequency import bode_phase_deg, frequency_response, loop_model, margins

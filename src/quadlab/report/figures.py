@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from .frames import INPUT_NAMES
-from .sim import SimResult
+from ..frames import INPUT_NAMES
+from ..sim import SimResult
 
 __all__ = ["pyplot", "shown", "stepped_loops", "plot_response", "plot_inputs", "plot_trajectory",
            "save_figures", "save_all_figures", "plot_loop_frequency", "plot_histograms",
@@ -308,7 +308,7 @@ def plot_loop_frequency(rows: list[dict], path: str | Path, title: str = "") -> 
     ``L``, ``|S| = |1/(1+L)|`` and ``|T| = |L/(1+L)|``; the phase of ``L``; and the Nyquist
     curve with the unit circle and the ``1/Ms`` circle around -1.
     """
-    from .tuning.frequency import bode_phase_deg, frequency_response
+    from ..tuning.frequency import bode_phase_deg, frequency_response
 
     plt = pyplot()
     fig, axes = plt.subplots(3, len(rows), figsize=(3.8 * len(rows), 9.0), squeeze=False)

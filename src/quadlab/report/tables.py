@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
-from .linear import HoverLinearization
+from ..frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
+from ..linear import HoverLinearization
 
 __all__ = ["format_matrix", "format_analysis", "format_simulation", "THESIS_REPORTED",
            "format_operating_point", "format_loop_frequency"]
@@ -93,7 +93,7 @@ def _fmt(v: float, spec: str = ".3g") -> str:
 
 def format_simulation(result: Any) -> str:
     """Status, notes, step metrics (next to the thesis where it reports them) and peaks."""
-    from .plotting import stepped_loops
+    from .figures import stepped_loops
 
     lines = [f"== {result.name}: {result.status.value} -- {result.message}"]
     metrics = result.metrics()
