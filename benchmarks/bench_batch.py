@@ -20,9 +20,9 @@ import numpy as np
 
 from quadlab import Vehicle
 from quadlab._engine.lanes import NL
-from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import thesis_gains
-from quadlab.sim import ReferenceSchedule, SimConfig
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
 
 
 def members(n, seed=0):

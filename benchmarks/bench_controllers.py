@@ -3,7 +3,7 @@
 Workload: the position flight (10 s, RK4 at 1 kHz, control at 100 Hz, fly to (1, 1, 1) m) of
 the thesis vehicle, N members (default 2,000) with mass and roll inertia drawn +-10 %
 (uniform), each controller designed once on the nominal vehicle. Every study runs through
-``quadlab.study.run_study`` (sampling, packing, the compiled batch, the result tables),
+``quadlab.run_study`` (sampling, packing, the compiled batch, the result tables),
 after one warm-up run that compiles it. Prints the time of each study and its ratio to the
 PID cascade's, measured in the same run (best of ``--repeat``).
 
@@ -19,7 +19,8 @@ import time
 from pathlib import Path
 
 from quadlab.controllers import REGISTRY
-from quadlab.study import load_study, run_study
+from quadlab.studies.run import run_study
+from quadlab.studies.schema import load_study
 
 SCENARIO = """name = "position"
 duration = 10.0

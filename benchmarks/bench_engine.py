@@ -8,10 +8,10 @@ compiled here at run time with the system C compiler (``cc -O3 -march=native -fn
 plus ``-std=c99 -ffp-contract=off`` so that it computes quadlab's numbers, and ``-fopenmp``
 for the batch). Prints, from one run:
 
-* one flight through ``quadlab.sim.simulate_loop`` (median of repeats after a warm-up) and the
+* one flight through ``quadlab.simulate_loop`` (median of repeats after a warm-up) and the
   C loop's single flight (recording every step, as simulate_loop does);
 * a batch of N members (mass and inertia drawn +-20 %, the nominal vehicle as the
-  controller's model) through ``quadlab.batch.simulate_batch`` on all cores and the C loop's
+  controller's model) through ``quadlab.simulate_batch`` on all cores and the C loop's
   OpenMP batch;
 * times, vehicle-steps/s, the time ratios quadlab / C, and how far apart the final states are;
 * the cold start (``quadlab simulate --no-figures`` in a fresh process with an empty
@@ -42,10 +42,11 @@ import numpy as np
 
 from quadlab import SimConfig, Vehicle
 from quadlab._engine.layout import N_SUMMARY, pack_pid
-from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import thesis_gains
 from quadlab.mixer import Mixer
-from quadlab.sim import ReferenceSchedule, simulate_loop
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.inputs import ReferenceSchedule
+from quadlab.simulation.single import simulate_loop
 
 HERE = Path(__file__).resolve().parent
 C_SOURCE = HERE / "c_loop.c"

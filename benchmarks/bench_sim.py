@@ -22,7 +22,8 @@ from scipy.integrate import solve_ivp
 
 from quadlab import Vehicle, dynamics
 from quadlab.controllers import CascadePID, thesis_gains
-from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+from quadlab.simulation.single import simulate_loop
 
 
 def timeit(fn, repeat):

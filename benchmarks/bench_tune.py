@@ -21,7 +21,7 @@ import time
 
 from quadlab import load_scenarios
 from quadlab.tuning import Constraints, tune
-from quadlab.tuning.report import robustness_report
+from quadlab.tuning.robustness import robustness_report
 
 LOOPS = ("z", "roll", "pitch", "yaw")
 

@@ -1,6 +1,6 @@
 /* A plain-C baseline of quadlab's default closed loop (benchmarks/bench_engine.py).
  *
- * The same workload as quadlab.sim.simulate_loop / quadlab.batch.simulate_batch with the
+ * The same workload as quadlab.simulate_loop / quadlab.simulate_batch with the
  * default SimConfig: the quaternion plant (position, velocity, unit quaternion, body rates)
  * integrated with RK4 at dt, renormalised after every step, the Z-Y-X Euler angles (phi and
  * psi unwrapped) and Euler rates derived from it after every step; the built-in cascade

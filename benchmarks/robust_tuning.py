@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from quadlab import load_scenarios
-from quadlab.batch import simulate_batch
-from quadlab.study import load_study, study_members
+from quadlab.simulation.batch import simulate_batch
+from quadlab.studies.members import study_members
+from quadlab.studies.schema import load_study
 from quadlab.tuning import cases_from_study, tune
 
 STUDY = Path(__file__).resolve().parents[1] / "examples" / "studies" / "mass_inertia_mc.toml"

@@ -17,9 +17,9 @@ import numpy as np
 
 from quadlab import load_scenarios
 from quadlab.controllers.cascade import CascadePID
+from quadlab.deploy.sitl import geodetic_to_ned, rotor_speeds_to_outputs
 from quadlab.frames import euler_rates_matrix_inv, ned_to_enu_state, quaternion_to_euler
 from quadlab.mixer import Mixer
-from quadlab.sitl import geodetic_to_ned, rotor_speeds_to_outputs
 
 
 def state_from(msg, frame):
@@ -89,7 +89,7 @@ def main():
     sc = next((s for s in scenarios if s.name == args.experiment), scenarios[0])
     ctrl = None
     if args.controller_c:
-        from quadlab.export_c import CController
+        from quadlab.deploy.export_c import CController
 
         ctrl = CController(args.controller_c)
     print(f"flew {fly(sc, args.port, controller=ctrl)} steps")

@@ -4,11 +4,13 @@ import numpy as np
 import pytest
 
 from quadlab import Vehicle
-from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import thesis_gains
 from quadlab.frames import IX
 from quadlab.metrics import METRIC_NAMES
-from quadlab.sim import Disturbances, ReferenceSchedule, SimConfig, SimStatus, simulate_loop
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
+from quadlab.simulation.results import SimStatus
+from quadlab.simulation.single import simulate_loop
 from quadlab.tuning import loop_margins
 
 V = Vehicle.preset("benigno2015")

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlab.batch import BatchMember, simulate_batch
-from quadlab.sim import simulate_loop
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.single import simulate_loop
 
 _PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_engine.py"
 _spec = importlib.util.spec_from_file_location("bench_engine", _PATH)

@@ -6,14 +6,16 @@ import numpy as np
 import pytest
 
 from quadlab import Vehicle
-from quadlab.compare import default_cases
+from quadlab.config.scenarios import load_scenarios
 from quadlab.controllers import GeometricController, RateLoopGains, RotorSpeeds, ThrustRates
 from quadlab.controllers.commands import RateLoopState, rate_loop_step
 from quadlab.frames import euler_rates_matrix
 from quadlab.mixer import mixing_matrix
-from quadlab.scenario import load_scenarios, simulate
-from quadlab.sim import Disturbances, SimConfig, SimStatus, simulate_loop
-from quadlab.trajectory import tracking_metrics
+from quadlab.simulation.inputs import Disturbances, SimConfig
+from quadlab.simulation.results import SimStatus
+from quadlab.simulation.single import simulate, simulate_loop
+from quadlab.simulation.trajectory import tracking_metrics
+from quadlab.studies.compare import default_cases
 
 V = Vehicle.preset("benigno2015")
 HOVER = V.m * V.g

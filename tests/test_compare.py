@@ -5,8 +5,9 @@ import pytest
 
 from quadlab import Vehicle
 from quadlab.cli import main
-from quadlab.compare import Case, default_cases, format_table, run_comparison
-from quadlab.sim import ReferenceSchedule, SimConfig
+from quadlab.report.tables import format_compare_table
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+from quadlab.studies.compare import Case, default_cases, run_comparison
 
 V = Vehicle.preset("benigno2015")
 
@@ -34,11 +35,11 @@ def test_comparison_rows_and_metrics():
     res = results[("z", "fl")]
     w = res.w - V.hover_rotor_speed
     assert rows[2]["effort"] == pytest.approx(np.trapezoid(np.sum(w**2, axis=1), res.t))
-    assert "z" in format_table(rows)
+    assert "z" in format_compare_table(rows)
 
 
 def test_unknown_controllers_are_named():
-    with pytest.raises(ValueError, match="nope: unknown.*available: pid"):
+    with pytest.raises(ValueError, match=r"unknown controller\(s\) nope; available: pid"):
         run_comparison(default_cases(V)[:1], ("nope",))
 
 
@@ -55,12 +56,13 @@ def test_cli_compare(tmp_path, capsys):
     assert (out / "comparison.csv").read_text().startswith("case,controller,status")
     assert (out / "compare-experiment.png").stat().st_size > 10_000
     assert main(["compare", "--controllers", "mpcc", "--out", str(out)]) == 2
-    assert "mpcc: unknown" in capsys.readouterr().err
+    assert "unknown controller(s) mpcc; available:" in capsys.readouterr().err
 
 
 def test_a_controller_that_ignores_the_cases_attitude_step_says_so(tmp_path):
-    from quadlab.compare import cases_from_scenarios, format_table, run_comparison
-    from quadlab.scenario import load_scenarios
+    from quadlab.config.scenarios import load_scenarios
+    from quadlab.report.tables import format_compare_table
+    from quadlab.studies.compare import cases_from_scenarios, run_comparison
 
     f = tmp_path / "roll.toml"
     f.write_text('name = "roll"\nduration = 2.0\n[references]\nphi = [[0.5, 0.2]]\n')
@@ -69,4 +71,4 @@ def test_a_controller_that_ignores_the_cases_attitude_step_says_so(tmp_path):
     by = {r["controller"]: r for r in rows}
     assert "note" not in by["pid"]  # the cascade flies the roll set-point
     assert "not tracked" in by["lqr"]["note"]
-    assert "ignores roll/pitch ref" in format_table(rows)
+    assert "ignores roll/pitch ref" in format_compare_table(rows)

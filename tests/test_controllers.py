@@ -14,7 +14,8 @@ from quadlab import Vehicle
 from quadlab.controllers import BUILTIN, Controller, LQRController, bryson, design_lqr
 from quadlab.controllers.lqr import heading_frame_error
 from quadlab.frames import IX
-from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+from quadlab.simulation.single import simulate_loop
 
 V = Vehicle.preset("benigno2015")
 
@@ -149,7 +150,7 @@ def test_kalman_error_covariance_is_the_riccati_solution():
 
 def test_lqg_flies_with_noisy_sensors():
     from quadlab.controllers import LQGController
-    from quadlab.sim import Disturbances
+    from quadlab.simulation.inputs import Disturbances
 
     mstd = (0.01, 0.01, 0.01, 0.002, 0.002, 0.002, 0.01, 0.01, 0.01)
     noise = [0.0] * 12

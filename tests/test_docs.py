@@ -125,7 +125,7 @@ def test_the_readme_module_map_matches_the_tree():
 
 def test_the_namespace_loads_its_heavier_parts_on_use_and_names_a_missing_one():
     import quadlab
-    from quadlab.study import run_study
+    from quadlab.studies.run import run_study
     from quadlab.tuning import tune
 
     assert quadlab.tune is tune and quadlab.run_study is run_study

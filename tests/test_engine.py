@@ -14,15 +14,17 @@ from quadlab._engine import layout
 from quadlab._engine.actuators import rotor_command_core
 from quadlab._engine.control import control_step, pack_controller
 from quadlab._engine.ctrl_cascade import pid_kernel
-from quadlab.batch import BatchMember, simulate_batch
 from quadlab.controllers import BUILTIN, CascadePID, thesis_gains
 from quadlab.controllers.cascade import cascade_rest, cascade_step
 from quadlab.controllers.geometric import GeometricController
 from quadlab.controllers.lqr import LQRController
 from quadlab.controllers.pid import PIDGains, PIDState, pid_step
 from quadlab.mixer import Mixer
-from quadlab.sim import Disturbances, ReferenceSchedule, SimConfig, SimStatus, simulate_loop
-from quadlab.trajectory import Circle
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
+from quadlab.simulation.results import SimStatus
+from quadlab.simulation.single import simulate_loop
+from quadlab.simulation.trajectory import Circle
 
 V = Vehicle.preset("benigno2015")
 ALL = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -247,8 +249,9 @@ def test_the_registry_says_which_controllers_run_compiled():
 
 
 def test_scenario_files_accept_exactly_the_registered_controllers(tmp_path):
+    from quadlab.config.scenarios import load_scenarios
     from quadlab.controllers import REGISTRY
-    from quadlab.scenario import ScenarioError, load_scenarios
+    from quadlab.errors import ScenarioError
 
     for name in REGISTRY:
         f = tmp_path / f"{name}.toml"
@@ -325,7 +328,7 @@ def test_a_cascade_subclass_runs_its_own_step_and_new_gains_are_flown():
 
 def test_a_trajectory_keeps_the_schedules_attitude_set_points_on_both_paths():
     from quadlab.controllers import FeedbackLinearization
-    from quadlab.trajectory import Waypoints
+    from quadlab.simulation.trajectory import Waypoints
 
     traj = Waypoints(((0, 0, 0, 0, 0), (2, 0, 0, 1.0, 0.3)), "min-snap")
     sched = ReferenceSchedule(steps={"phi": [(0.2, 0.1)]})

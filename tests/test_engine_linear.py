@@ -9,7 +9,8 @@ from quadlab import Vehicle
 from quadlab._engine import layout as L
 from quadlab._engine.ctrl_linear import lqg_step, lqr_step
 from quadlab.controllers import BUILTIN, LQGController, LQRController
-from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+from quadlab.simulation.single import simulate_loop
 
 V = Vehicle.preset("benigno2015")
 RTOL = 1e-12

@@ -11,7 +11,8 @@ from quadlab._engine import layout as L
 from quadlab._engine.ctrl_nonlinear import backstepping_step, fl_step, smc_step
 from quadlab.controllers import BUILTIN, Backstepping, FeedbackLinearization, SlidingMode
 from quadlab.frames import IX
-from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+from quadlab.simulation.single import simulate_loop
 
 V = Vehicle.preset("benigno2015")
 #: a controller model with three different moments (the gyroscopic terms do not cancel)

@@ -10,7 +10,7 @@ from quadlab._engine import layout as L
 from quadlab._engine.ctrl_se3 import se3_step
 from quadlab.controllers import GeometricController
 from quadlab.frames import euler_rates_matrix
-from quadlab.trajectory import Circle
+from quadlab.simulation.trajectory import Circle
 
 V = Vehicle.preset("benigno2015")
 RTOL = 1e-12

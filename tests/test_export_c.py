@@ -13,9 +13,9 @@ import pytest
 from quadlab import load_scenarios, simulate
 from quadlab.cli import main
 from quadlab.controllers.cascade import CascadePID
-from quadlab.export_c import C_FLAGS, CController, ExportError, export_c
+from quadlab.deploy.export_c import C_FLAGS, CController, ExportError, export_c
 from quadlab.mixer import Mixer
-from quadlab.sim import simulate_loop
+from quadlab.simulation.single import simulate_loop
 
 CC = shutil.which("cc") or shutil.which("gcc")
 pytestmark = pytest.mark.skipif(CC is None, reason="no system C compiler")

@@ -15,7 +15,7 @@ import pytest
 from quadlab import Vehicle
 from quadlab._engine import layout as L
 from quadlab._engine.control import control_step, pack_controller
-from quadlab.compare import _controller, default_cases
+from quadlab.config.scenarios import load_scenarios
 from quadlab.controllers import (
     BUILTIN,
     REGISTRY,
@@ -28,9 +28,9 @@ from quadlab.controllers import (
     thesis_gains,
 )
 from quadlab.controllers.cascade import tilt_setpoints
-from quadlab.scenario import load_scenarios, simulate
-from quadlab.sim import simulate_loop
-from quadlab.trajectory import tracking_metrics
+from quadlab.simulation.single import simulate, simulate_loop
+from quadlab.simulation.trajectory import tracking_metrics
+from quadlab.studies.compare import _controller, default_cases
 
 V = Vehicle.preset("benigno2015")
 ALL = ("x", "y", "z", "roll", "pitch", "yaw")

@@ -1,6 +1,6 @@
 """The ground (issue 19): rest, take-off, landing, a descent that stops, a crash.
 
-Contact model (quadlab.sim): after each physics step a vehicle below the ground is put back
+Contact model (quadlab.simulation): after each physics step a vehicle below the ground is put back
 on it with zero velocity and Euler rates, unless it arrived faster than crash_speed.
 """
 
@@ -11,11 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlab.batch import BatchMember, simulate_batch
 from quadlab.cli import main
+from quadlab.config.scenarios import load_scenarios
+from quadlab.errors import ScenarioError
 from quadlab.frames import IX
-from quadlab.scenario import ScenarioError, load_scenarios, simulate
-from quadlab.sim import SimConfig, SimStatus, simulate_loop
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.inputs import SimConfig
+from quadlab.simulation.results import SimStatus
+from quadlab.simulation.single import simulate, simulate_loop
 from quadlab.vehicle import Vehicle
 
 V = Vehicle.preset("benigno2015")

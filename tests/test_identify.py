@@ -19,7 +19,7 @@ from quadlab.identify import (
     read_motor_log,
     synthetic_motor_log,
 )
-from quadlab.scenario import simulate
+from quadlab.simulation.single import simulate
 
 TRUE = {"b": 8.6e-6, "d": 1.1e-7, "motor_tau": 0.05}
 NOISE = (2.0, 0.02, 0.0005)  # rad/s, N, N m

@@ -3,7 +3,6 @@ kept when only other modules change."""
 
 from quadlab import _jitcache
 
-
 _A = "from numba import njit\n\nfrom .sub import b\n\n\n@njit\ndef f():\n    return b.y\n"
 
 

@@ -133,9 +133,26 @@ def test_lane_step_is_rk4_of_the_model():
     assert cth == pytest.approx(abs(math.cos(x[8])), abs=1e-16)
 
 
-def test_group_array_layout_is_consistent():
-    rows = [lanes.R_X, lanes.R_U, lanes.R_P, lanes.R_F, lanes.R_CTH, lanes.R_Q, lanes.N_ROWS]
-    assert [b - a for a, b in zip(rows, rows[1:])] == [12, 4, 12, 9, 1, lanes.N_Q]
-    assert lanes.N_Q == 13  # position, velocity, quaternion, body rates
-    # the stage point holds 13 rows (the Euler plants use 12), a stage 14 (13 + |cos theta|)
-    assert [w.size for w in work_arrays()] == [13 * NL] + [14 * NL] * 4
+def test_group_array_blocks_tile_the_rows_and_hold_what_is_packed_into_them():
+    """Each block of a group's rows is as wide as what its packer writes (the state, U1..U4,
+    the packed vehicle, the environment's force and wind, cos theta, the quaternion
+    plant's state), and the blocks tile ``[0, N_ROWS)`` without gap or overlap."""
+    from quadlab._engine import layout
+    from quadlab.frames import INPUT_NAMES, STATE_NAMES
+
+    v = Vehicle.preset("benigno2015")
+    widths = {"R_X": len(STATE_NAMES), "R_U": len(INPUT_NAMES),
+              "R_P": len(layout.pack_vehicle(v)),
+              "R_F": 3 + 3 + 2 + 1,  # force, wind velocity, two drag coefficients, gyroscopic
+              "R_CTH": 1,
+              "R_Q": 3 + 3 + 4 + 3}  # position, velocity, unit quaternion, body rates
+    starts = sorted((getattr(lanes, name), name) for name in widths)
+    end = 0
+    for start, name in starts:
+        assert start == end, f"{name} starts at {start}, the previous block ends at {end}"
+        end = start + widths[name]
+    assert end == N_ROWS
+    # the work arrays hold a stage point (the quaternion state) and four stages (its
+    # derivative plus |cos theta|) per lane
+    q = widths["R_Q"]
+    assert [w.size for w in work_arrays()] == [q * NL] + [(q + 1) * NL] * 4

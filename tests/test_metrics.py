@@ -89,9 +89,10 @@ def test_ramp_is_not_a_step():
 
 def test_streaming_metrics_agree_on_a_response_that_is_not_a_step():
     """The batch's streaming metrics use the same rule: a yaw loop left oscillating."""
-    from quadlab.batch import BatchMember, simulate_batch
     from quadlab.controllers.cascade import thesis_gains
-    from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+    from quadlab.simulation.batch import BatchMember, simulate_batch
+    from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
     from quadlab.vehicle import Vehicle
 
     v = Vehicle.preset("benigno2015")

@@ -10,20 +10,17 @@ import math
 import numpy as np
 import pytest
 
-from quadlab.batch import STATUS_NAMES, BatchMember, simulate_batch
 from quadlab.cli import main
+from quadlab.config.scenarios import load_scenarios
 from quadlab.controllers.cascade import thesis_gains
+from quadlab.errors import ScenarioError
 from quadlab.frames import IX
-from quadlab.scenario import ScenarioError, load_scenarios
-from quadlab.sim import (
-    OUTCOMES,
-    Disturbances,
-    ReferenceSchedule,
-    SimConfig,
-    SimStatus,
-    simulate_loop,
-)
-from quadlab.study import load_study, run_study
+from quadlab.simulation.batch import STATUS_NAMES, BatchMember, simulate_batch
+from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
+from quadlab.simulation.results import OUTCOMES, SimStatus
+from quadlab.simulation.single import simulate_loop
+from quadlab.studies.run import run_study
+from quadlab.studies.schema import load_study
 from quadlab.vehicle import Vehicle
 
 V = Vehicle.preset("benigno2015")

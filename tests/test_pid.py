@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from quadlab.controllers.pid import PID, PIDGains
+from quadlab.controllers.pid import PID, PIDGains, PIDState, pid_step
 
 H = 0.01
 
@@ -155,5 +155,17 @@ def test_bad_options(kwargs, match):
         PIDGains(**kwargs)
 
 
-def test_tustin_allows_fast_filter():
-    PIDGains(kd=1.0, n=300.0, filter_method="tustin")
+def test_tustin_allows_a_fast_filter_that_forward_euler_refuses():
+    """At N h = 3 the forward-Euler filter's pole 1 - N h = -2 is unstable (refused); the
+    Tustin filter's, 1 - N h / (1 + N h / 2) = -0.2, is stable: its derivative kick decays
+    by 0.2 per sample."""
+    with pytest.raises(ValueError, match="filter"):
+        PIDGains(kd=1.0, n=300.0, h=0.01, filter_method="forward-euler")
+    g = PIDGains(kp=0.0, ki=0.0, kd=1.0, n=300.0, h=0.01, filter_method="tustin")
+    state, outs = PIDState(), []
+    for _ in range(12):
+        u, _, state = pid_step(g, state, 1.0, 0.0)  # a unit step of the reference
+        outs.append(u)
+    assert outs[0] == pytest.approx(300.0 / 2.5)  # N kd / (1 + N h / 2)
+    ratios = [b / a for a, b in zip(outs, outs[1:])]
+    assert ratios == pytest.approx([-0.2] * len(ratios))

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from quadlab.batch import BatchMember, simulate_batch
+from quadlab.config.scenarios import load_scenarios
 from quadlab.controllers.cascade import thesis_gains
+from quadlab.errors import ScenarioError
 from quadlab.frames import (
     IX,
     euler_to_quaternion,
@@ -21,8 +22,10 @@ from quadlab.frames import (
     quaternion_to_euler,
     rotation_matrix,
 )
-from quadlab.scenario import ScenarioError, load_scenarios, simulate
-from quadlab.sim import Disturbances, ReferenceSchedule, SimConfig, SimStatus, simulate_loop
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
+from quadlab.simulation.results import SimStatus
+from quadlab.simulation.single import simulate, simulate_loop
 from quadlab.vehicle import Vehicle
 
 V = Vehicle.preset("benigno2015")

@@ -27,12 +27,11 @@ def run(args, capsys):
 
 # ------------------------------------------------------------------ the hierarchy
 def test_every_error_class_is_a_quadlab_error():
-    from quadlab.export_c import ExportError
+    from quadlab.deploy.export_c import ExportError
+    from quadlab.errors import GainsError, ScenarioError, StudyError
     from quadlab.identify import IdentificationError
     from quadlab.model import GimbalLockError
-    from quadlab.scenario import GainsError, ScenarioError
-    from quadlab.study import StudyError
-    from quadlab.trajectory import InfeasibleTrajectoryError
+    from quadlab.simulation.trajectory import InfeasibleTrajectoryError
     from quadlab.trim import TrimError
     from quadlab.tuning.zn import NoUltimatePoint
     from quadlab.units import UnitError
@@ -45,7 +44,7 @@ def test_every_error_class_is_a_quadlab_error():
         assert cls.exit_code == 2
     assert errors.RunError.exit_code == 3
     assert errors.OutputError.exit_code == errors.SchedulerError.exit_code == 4
-    from quadlab.sitl import BridgeTimeout
+    from quadlab.deploy.sitl import BridgeTimeout
 
     assert issubclass(BridgeTimeout, errors.InfrastructureError)
     assert issubclass(BridgeTimeout, RuntimeError)
@@ -120,10 +119,11 @@ def test_bad_vehicle_files_exit_2(tmp_path, capsys, content, message):
 
 
 BAD_GAINS = [
-    (b"[z]\nkp = nan", "kp"),
-    (b"[z]\nkpp = 1.0", "kpp"),
-    (b"gains = 5", "gains"),
-    (b"[z]\nkp = 'big'", "kp"),
+    (b"[controller.gains.z]\nkp = nan", "kp"),
+    (b"[controller.gains.z]\nkpp = 1.0", "kpp"),
+    (b"[controller]\ngains = 5", "gains"),
+    (b"[controller.gains.z]\nkp = 'big'", "kp"),
+    (b"[z]\nkp = 1.0", "write [controller.gains.z]"),  # the one form: what tune writes
     (b"[controller]\ntype = 'lqr'\noptions = 3", "options"),
     (b"\xc3\x28", "not valid UTF-8"),
 ]
@@ -198,12 +198,12 @@ def test_debug_shows_the_traceback(tmp_path, capsys):
 
 
 def test_internal_errors_are_one_line(tmp_path, capsys, monkeypatch):
-    import quadlab.scenario
+    import quadlab.config.scenarios
 
     def broken(*a, **k):
         raise KeyError("bug")
 
-    monkeypatch.setattr(quadlab.scenario, "load_scenarios", broken)
+    monkeypatch.setattr(quadlab.config.scenarios, "load_scenarios", broken)
     code, _, err = run(["simulate", "--out", str(tmp_path / "o")], capsys)
     assert code == 1 and "internal error: KeyError" in err and "Traceback" not in err
 
@@ -224,7 +224,7 @@ def test_study_without_a_valid_member_exits_3_with_its_summary(tmp_path, capsys)
 
 def test_compare_keeps_the_scenario_loops_and_exits_3_when_a_run_fails(tmp_path, capsys):
     from quadlab import load_scenarios
-    from quadlab.compare import cases_from_scenarios
+    from quadlab.studies.compare import cases_from_scenarios
 
     sc = tmp_path / "roll.toml"
     sc.write_text('duration = 3.0\n[controller]\nloops = ["z", "roll", "pitch", "yaw"]\n'
@@ -356,7 +356,8 @@ def test_concurrent_runs_into_one_folder_never_mix(tmp_path):
 
 # ------------------------------------------------------------------ studies
 def test_a_larger_study_extends_a_smaller_one(tmp_path):
-    from quadlab.study import load_study, member_seeds, run_study
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study, member_seeds
 
     f = tmp_path / "s.toml"
     f.write_text('[study]\nexperiment = "z-step"\nsamples = 1500\nseed = 3\n[parameters]\n'
@@ -365,17 +366,17 @@ def test_a_larger_study_extends_a_smaller_one(tmp_path):
                  '"gains.z.kp" = { dist = "lognormal", rel_std = 0.2 }\n')
     import dataclasses
 
-    from quadlab.study import _member_values
+    from quadlab.studies.members import member_values
 
     big = load_study(f)
     small = dataclasses.replace(big, samples=40)
-    _, vb = _member_values(big, "montecarlo")
-    _, vs = _member_values(small, "montecarlo")
+    _, vb = member_values(big, "montecarlo")
+    _, vs = member_values(small, "montecarlo")
     np.testing.assert_array_equal(vb[:40], vs)
     np.testing.assert_array_equal(member_seeds(3, 1500)[:40], member_seeds(3, 40))
     # a parameter added to the study leaves the others' values as they were
     fewer = dataclasses.replace(big, parameters={"m": big.parameters["m"]})
-    _, vf = _member_values(fewer, "montecarlo")
+    _, vf = member_values(fewer, "montecarlo")
     np.testing.assert_array_equal(vf[:, 0], vb[:, 2])
     a = run_study(dataclasses.replace(big, samples=24))
     b = run_study(dataclasses.replace(big, samples=8))
@@ -422,7 +423,8 @@ def test_a_listener_that_is_not_a_dask_scheduler_is_exit_4_not_a_hang(tmp_path, 
 
 def test_a_cluster_without_workers_ends_with_a_message(tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
-    from quadlab.study import load_study, run_study
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
 
     monkeypatch.setenv("QUADLAB_DASK_TIMEOUT", "3")
     f = tmp_path / "s.toml"
@@ -440,7 +442,8 @@ def test_a_cluster_without_workers_ends_with_a_message(tmp_path, monkeypatch):
 @pytest.mark.skipif(sys.platform != "linux", reason="kills a worker process")
 def test_a_lost_worker_is_survived_with_identical_numbers(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
-    from quadlab.study import load_study, run_study
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
 
     f = tmp_path / "s.toml"
     f.write_text('[study]\nexperiment = "z-step"\nsamples = 48\nchunk = 4\nseed = 2\n'
@@ -468,7 +471,7 @@ RESUMABLE = ('[study]\nexperiment = "z-step"\nsamples = 40\nchunk = 8\nseed = 4\
 
 
 def test_an_interrupted_study_resumes_to_the_same_numbers(tmp_path, capsys, monkeypatch):
-    import quadlab.study as qs
+    import quadlab.studies.run as qs
 
     f = tmp_path / "s.toml"
     f.write_text(RESUMABLE)
@@ -501,7 +504,8 @@ def test_an_interrupted_study_resumes_to_the_same_numbers(tmp_path, capsys, monk
 
 
 def test_resume_refuses_the_partial_results_of_another_study(tmp_path, monkeypatch):
-    from quadlab.study import load_study, run_study
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
 
     f = tmp_path / "s.toml"
     f.write_text(RESUMABLE)
@@ -515,7 +519,8 @@ def test_resume_refuses_the_partial_results_of_another_study(tmp_path, monkeypat
 
 def test_resume_refuses_partial_results_flown_with_another_vehicle_file(tmp_path):
     """The study and scenario files are unchanged; the vehicle file they point to is not."""
-    from quadlab.study import load_study, run_study
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
 
     vf = tmp_path / "v.toml"
     vehicle = Path(__file__).resolve().parents[1] / "src/quadlab/presets/benigno2015.toml"
@@ -549,7 +554,8 @@ def test_a_run_that_stops_at_its_first_step_reports_it_and_writes_its_results(tm
 
 def test_a_scheduler_that_goes_away_ends_the_study_with_a_message(tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
-    from quadlab.study import load_study, run_study
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
 
     monkeypatch.setenv("QUADLAB_DASK_TIMEOUT", "3")
     f = tmp_path / "s.toml"

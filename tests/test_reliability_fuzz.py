@@ -22,9 +22,11 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
+from quadlab.config.gains import load_gains_file
+from quadlab.config.scenarios import load_scenarios
+from quadlab.config.schema import ExperimentModel
 from quadlab.errors import QuadlabError
-from quadlab.scenario import ExperimentModel, load_gains_file, load_scenarios
-from quadlab.study import StudyModel, check_study_size, load_study
+from quadlab.studies.schema import StudyModel, check_study_size, load_study
 from quadlab.vehicle import Vehicle
 
 EXAMPLES = int(os.environ.get("QUADLAB_FUZZ_EXAMPLES", "40"))

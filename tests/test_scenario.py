@@ -4,7 +4,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlab.scenario import ScenarioError, load_gains_file, load_scenarios, simulate
+from quadlab.config.gains import load_gains_file
+from quadlab.config.scenarios import load_scenarios
+from quadlab.errors import ScenarioError
+from quadlab.simulation.single import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -74,7 +77,7 @@ def test_gains_file(tmp_path):
     g.write_text("[controller.gains.roll]\nkp = 5.0\nki = 0.5\nkd = 0.4\n")
     (s,) = load_scenarios("thesis", load_gains_file(g))[:1]
     assert s.controller.roll.kp == 5.0
-    g.write_text("[gains.rol]\nkp = 5.0\n")
+    g.write_text("[controller.gains.rol]\nkp = 5.0\n")
     with pytest.raises(ScenarioError, match="unknown loop"):
         load_gains_file(g)
 
@@ -169,7 +172,9 @@ def test_controller_options_are_checked(tmp_path):
 
 
 def test_studies_run_compiled_controllers_and_pid_tuning_needs_the_pid(tmp_path):
-    from quadlab.study import StudyError, load_study, run_study
+    from quadlab.errors import StudyError
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
     from quadlab.tuning import tune
 
     sc = tmp_path / "c.toml"

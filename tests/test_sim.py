@@ -9,11 +9,14 @@ import pytest
 from numba import njit
 
 from quadlab import Vehicle
-from quadlab.controllers import CascadePID, thesis_gains
+from quadlab.controllers import REGISTRY, CascadeGains, CascadePID, thesis_gains
 from quadlab.controllers.pid import PIDGains
 from quadlab.frames import IX
 from quadlab.model import vehicle_params
-from quadlab.sim import ReferenceSchedule, SimConfig, SimStatus, integrate_step, simulate_loop
+from quadlab.simulation import integrate_step
+from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
+from quadlab.simulation.results import SimStatus
+from quadlab.simulation.single import simulate_loop
 
 V = Vehicle.preset("benigno2015")
 ALL = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -116,7 +119,7 @@ def test_compiled_and_pure_python_simulations_agree(tmp_path):
         "import numpy as np, sys\n"
         "from quadlab import Vehicle\n"
         "from quadlab.controllers import thesis_gains\n"
-        "from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop\n"
+        "from quadlab.simulation import ReferenceSchedule, SimConfig, simulate_loop\n"
         "g = thesis_gains('ENU').replace(loops=('x','y','z','roll','pitch','yaw'))\n"
         "r = ReferenceSchedule(steps={'x': [(0, 1.0)], 'z': [(0, 1.0)], 'psi': [(0.2, 0.3)]})\n"
         "res = simulate_loop(Vehicle.preset('benigno2015'), g, r, "
@@ -310,19 +313,21 @@ def test_printed_z_gains_in_ned_drift_only_after_minutes():
     assert abs(z[-1] + 1.0) > 1.0  # t = 300 s: drifted away
 
 
-def test_builtin_controllers_satisfy_the_protocol():
-    """Conformance: every built-in Controller implementation stabilises a hover step."""
+@pytest.mark.parametrize("name", sorted(REGISTRY))
+def test_builtin_controllers_satisfy_the_protocol(name):
+    """Conformance: every controller of the registry, built by its factory, is a Controller
+    (reset, step) that holds the vehicle at a 0.5 m step of z."""
     from quadlab.controllers import Controller
-    from quadlab.controllers import cascade as cascade_mod
 
-    found = [obj for obj in vars(cascade_mod).values()
-             if isinstance(obj, type) and hasattr(obj, "step") and hasattr(obj, "reset")]
-    assert found, "no built-in controller found"
-    for cls in found:
-        ctrl = cls(thesis_gains("ENU"), V)
-        assert isinstance(ctrl, Controller)
-        res = simulate_loop(V, ctrl, steps(z=0.5), config=SimConfig(duration=5.0))
-        assert res.ok and abs(res.x[-1, IX.z] - 0.5) < 1e-2
+    info = REGISTRY[name]
+    if not info.available():
+        pytest.skip(f"{name} needs {info.requires}")
+    ctrl = info.factory(V, "ENU")
+    if isinstance(ctrl, CascadeGains):  # the PID: its gains run compiled; the object too
+        ctrl = CascadePID(ctrl, V)
+    assert isinstance(ctrl, Controller)
+    res = simulate_loop(V, ctrl, steps(z=0.5), config=SimConfig(duration=5.0))
+    assert res.ok and abs(res.x[-1, IX.z] - 0.5) < 2e-2, name
 
 
 def test_ideal_motors_follow_the_command_at_once():

@@ -17,9 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from quadlab import load_scenarios, simulate  # noqa: E402
 from quadlab.cli import main  # noqa: E402
 from quadlab.controllers.cascade import CascadePID  # noqa: E402
-from quadlab.frames import enu_to_ned_state, euler_rates_matrix, euler_to_quaternion  # noqa: E402
-from quadlab.mixer import Mixer  # noqa: E402
-from quadlab.sitl import (  # noqa: E402
+from quadlab.deploy.sitl import (  # noqa: E402
     HOME,
     BridgeTimeout,
     MavlinkBridge,
@@ -29,6 +27,8 @@ from quadlab.sitl import (  # noqa: E402
     outputs_to_rotor_speeds,
     rotor_speeds_to_outputs,
 )
+from quadlab.frames import enu_to_ned_state, euler_rates_matrix, euler_to_quaternion  # noqa: E402
+from quadlab.mixer import Mixer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("mavlink_autopilot",
@@ -117,7 +117,7 @@ def test_exported_c_controller_behind_the_endpoint(tmp_path):
 
     if shutil.which("cc") is None:
         pytest.skip("no C compiler")
-    from quadlab.export_c import CController, export_c
+    from quadlab.deploy.export_c import CController, export_c
 
     sc = experiment("position", 2.0)
     export_c(sc, tmp_path)

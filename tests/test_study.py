@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from quadlab.cli import main
-from quadlab.study import StudyError, load_study, run_study
+from quadlab.errors import StudyError
+from quadlab.studies.run import run_study
+from quadlab.studies.schema import load_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "examples" / "studies"
 
@@ -165,7 +167,7 @@ def test_cli_study_errors(tmp_path, capsys, args, message):
 
 
 def test_percentiles_count_unsettled_members_beyond_the_horizon():
-    from quadlab.study import _stats
+    from quadlab.studies.results import _stats
 
     q = _stats(np.array([1.0, 2.0, 3.0, np.nan]), settling=True)
     assert (q["members"], q["not_settled"]) == (4, 1)

@@ -5,8 +5,9 @@ import pytest
 
 from quadlab import Vehicle
 from quadlab.controllers import BUILTIN, GeometricController, LQRController
-from quadlab.sim import SimConfig, simulate_loop
-from quadlab.trajectory import (
+from quadlab.simulation.inputs import SimConfig
+from quadlab.simulation.single import simulate_loop
+from quadlab.simulation.trajectory import (
     Circle,
     FigureEight,
     Helix,
@@ -329,7 +330,8 @@ def test_bad_waypoint_options():
 
 
 def test_scenario_trajectory_options(tmp_path):
-    from quadlab.scenario import ScenarioError, load_scenarios
+    from quadlab.config.scenarios import load_scenarios
+    from quadlab.errors import ScenarioError
 
     f = tmp_path / "t.toml"
     base = ('duration = 8.0\n[controller]\ntype = "se3"\n[references.trajectory]\n'
@@ -416,9 +418,9 @@ def test_trajectory_docs_and_docstrings_run(capsys):
     import re
     from pathlib import Path
 
-    import quadlab.trajectory
+    import quadlab.simulation.trajectory
 
-    assert doctest.testmod(quadlab.trajectory).failed == 0
+    assert doctest.testmod(quadlab.simulation.trajectory).failed == 0
     path = Path(__file__).resolve().parents[1] / "docs" / "trajectories.md"
     text = path.read_text(encoding="utf-8")
     for code in re.findall(r"```python\n(.*?)```", text, flags=re.S):
@@ -449,7 +451,7 @@ def test_simulate_reports_an_infeasible_trajectory_before_the_flight(tmp_path, c
 
 
 def test_speed_and_acceleration_limits_scale_the_times_to_the_fastest_they_allow():
-    from quadlab.trajectory import Waypoints
+    from quadlab.simulation.trajectory import Waypoints
 
     pts = ((0.0, 0, 0, 1, 0), (2.0, 1, 0, 1, 0), (3.0, 1, 1, 1, 0), (6.0, 0, 1, 1, 0))
     free = Waypoints(pts, "min-snap")
@@ -469,7 +471,7 @@ def test_speed_and_acceleration_limits_scale_the_times_to_the_fastest_they_allow
 
 
 def test_a_smooth_trajectory_with_too_many_waypoints_is_refused_before_the_solve():
-    from quadlab.trajectory import MAX_SMOOTH_WAYPOINTS, Waypoints
+    from quadlab.simulation.trajectory import MAX_SMOOTH_WAYPOINTS, Waypoints
 
     pts = tuple((float(i), float(i % 3), 0.0, 1.0, 0.0) for i in range(MAX_SMOOTH_WAYPOINTS + 1))
     with pytest.raises(ValueError, match="at most 200"):

@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 from quadlab import Vehicle, linearize, load_scenarios, plant_nlsys, simulate, trim
 from quadlab.cli import main
-from quadlab.sim import Disturbances
+from quadlab.simulation.inputs import Disturbances
 from quadlab.trim import TrimError, closed_loop_nlsys, flight_dynamics
 from quadlab.tuning.frequency import scenario_loops
 
@@ -140,7 +140,8 @@ def test_python_control_response_equals_quadlab_simulation():
     resp = control.input_output_response(sys, T, np.tile(u, (T.size, 1)).T, np.zeros(12),
                                          solve_ivp_kwargs={"rtol": 1e-10, "atol": 1e-12,
                                                            "method": "DOP853"})
-    from quadlab.sim import SimConfig, simulate_loop
+    from quadlab.simulation.inputs import SimConfig
+    from quadlab.simulation.single import simulate_loop
 
     ours = simulate_loop(V, _Held(u), config=SimConfig(duration=1.0, model="euler-lagrange"))
     np.testing.assert_allclose(resp.states[:, -1], ours.x[-1], atol=1e-7)
@@ -207,7 +208,8 @@ def test_turn_in_wind_holds_on_the_simulators_plant(frame):
     """With wind, a steady turn turns the air-relative velocity: held on the simulator's own
     plant (drag and wind of the disturbance model) the air speed, the climb rate and the tilt
     stay constant."""
-    from quadlab.sim import SimConfig, simulate_loop
+    from quadlab.simulation.inputs import SimConfig
+    from quadlab.simulation.single import simulate_loop
 
     env = Disturbances(wind_velocity=(1.0, 0.5, 0.2), drag_linear=0.3, drag_quadratic=0.05)
     p = trim(V, frame, (4.0, -1.0, 0.5), yaw=0.7, yaw_rate=0.4, environment=env)

@@ -5,7 +5,8 @@ import pytest
 
 from quadlab import load_scenarios
 from quadlab.cli import main
-from quadlab.scenario import load_gains_file, simulate
+from quadlab.config.gains import load_gains_file
+from quadlab.simulation.single import simulate
 from quadlab.tuning.controllers import (
     KNOBS,
     controller_options_toml,

@@ -11,7 +11,7 @@ from quadlab.controllers import thesis_gains
 from quadlab.controllers.cascade import THESIS_TABLE_5_1
 from quadlab.controllers.pid import pid_transfer_function
 from quadlab.linear import loop_gain
-from quadlab.sim import SimConfig
+from quadlab.simulation.inputs import SimConfig
 from quadlab.tuning import (
     Case,
     Constraints,
@@ -105,7 +105,7 @@ def test_double_integrator_diagnosis():
 
 def test_double_integrator_diagnosis_by_simulation():
     """The nonlinear roll loop under plain P control grows at every gain tried."""
-    from quadlab.sim import simulate_loop
+    from quadlab.simulation.single import simulate_loop
     from quadlab.tuning.loops import LoopController, _excite
 
     base = thesis_gains("ENU")
@@ -371,7 +371,7 @@ def test_default_tune_meets_the_limits_and_ideal_beats_table_5_1():
     """The issue's acceptance: the default tune of the four thesis loops meets 10 %
     overshoot with every rotor within its range; with ideal actuators every loop's ITAE is
     below Table 5.1's."""
-    from quadlab.tuning.report import robustness_report
+    from quadlab.tuning.robustness import robustness_report
 
     scenarios = load_scenarios("thesis")
     loops = ("z", "roll", "pitch", "yaw")

@@ -20,12 +20,16 @@ comparison of controllers::
     ['completed', 'completed', 'completed']
 
 ``tune``, ``load_study``, ``run_study`` and ``run_comparison`` load their modules on first
-use (``quadlab.tuning``, ``quadlab.study``, ``quadlab.compare``).
+use (``quadlab.tuning``, ``quadlab.studies``, ``quadlab.studies.compare``).
 """
 
+from typing import Any
+
 from . import _jitcache  # noqa: F401  (first: drops stale compiled code, see _jitcache)
-from .batch import BatchMember, BatchResult, simulate_batch
+from ._version import __version__
+from .config.scenarios import Scenario, load_scenarios
 from .controllers import REGISTRY, CascadeGains, PIDGains, thesis_gains
+from .errors import ScenarioError
 from .frames import FRAMES, INPUT_NAMES, IX, OUTPUT_NAMES, STATE_NAMES, rotation_matrix
 from .linear import HoverLinearization, TransferEntry, linearize
 from .metrics import StepMetrics, step_metrics
@@ -35,19 +39,20 @@ from .model import (
     dynamics,
     dynamics_newton_euler,
 )
-from .scenario import Scenario, ScenarioError, load_scenarios, simulate
-from .sim import (
+from .simulation import (
+    BatchMember,
+    BatchResult,
     Disturbances,
     ReferenceSchedule,
     SimConfig,
     SimResult,
     SimStatus,
+    simulate_batch,
     simulate_loop,
 )
+from .simulation.single import simulate
 from .trim import Linearization, TrimError, TrimPoint, closed_loop_nlsys, plant_nlsys, trim
 from .vehicle import Vehicle, VehicleError
-
-__version__ = "0.1.0"
 
 __all__ = [
     "FRAMES",
@@ -97,11 +102,11 @@ __all__ = [
     "__version__",
 ]
 
-_LAZY = {"tune": "tuning", "load_study": "study", "run_study": "study",
-         "run_comparison": "compare"}
+_LAZY = {"tune": "tuning", "load_study": "studies", "run_study": "studies",
+         "run_comparison": "studies.compare"}
 
 
-def __getattr__(name: str):  # the heavier parts load on first use
+def __getattr__(name: str) -> Any:  # the heavier parts load on first use
     if name in _LAZY:
         import importlib
 

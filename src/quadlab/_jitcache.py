@@ -28,7 +28,9 @@ import hashlib
 import os
 import re
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import IO, Any
 
 _PACKAGE = Path(__file__).resolve().parent
 _STAMP = "quadlab-sources.sha256"
@@ -61,7 +63,8 @@ def _imported_files(path: Path, root: Path) -> set[Path]:
                     found.add(cand)
                     return
 
-    def top_level(body: list[ast.stmt]):  # a compiled function sees module globals only
+    # a compiled function sees module globals only
+    def top_level(body: list[ast.stmt]) -> Iterator[ast.stmt]:
         for node in body:
             yield node
             if isinstance(node, (ast.If, ast.Try)):
@@ -95,8 +98,8 @@ def _imported_files(path: Path, root: Path) -> set[Path]:
 
 def engine_sources(root: Path = _PACKAGE) -> list[Path]:
     """The files whose code the compiled functions can reach: every module that defines one
-    (a numba decorator), and (transitively) every package module those import. Editing any other module (the
-    CLI, the scenario schema, the reports) leaves the cache valid.
+    (a numba decorator), and (transitively) every package module those import. Editing any
+    other module (the CLI, the scenario schema, the reports) leaves the cache valid.
     """
     pending = [p for p in root.rglob("*.py")
                if "__pycache__" not in p.parts and _COMPILED.search(p.read_text(errors="replace"))]
@@ -158,12 +161,12 @@ def make_locators(root: Path = _PACKAGE) -> list[type]:
             return []
         bases.append(base)
 
-    def from_function(cls, py_func, py_file):
+    def from_function(cls: Any, py_func: Callable[..., Any], py_file: str) -> Any:
         if not _inside(py_file, root):
             return None
         return super(cls, cls).from_function(py_func, py_file)
 
-    def get_source_stamp(self):
+    def get_source_stamp(self: Any) -> str:
         return source_stamp(root)
 
     return [type(f"Quadlab{base.__name__.lstrip('_')}", (base,),
@@ -177,7 +180,7 @@ def install_locators(root: Path = _PACKAGE) -> bool:
     try:
         from numba.core import caching
 
-        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+        impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl  # type: ignore[attr-defined]
         classes = impl._locator_classes
         if not isinstance(classes, list):
             return False
@@ -187,7 +190,7 @@ def install_locators(root: Path = _PACKAGE) -> bool:
         if not ours:
             return False
         for c in ours:
-            c._quadlab_root = root
+            c._quadlab_root = root  # type: ignore[attr-defined]  # our mark on the class
         classes[:0] = ours
         return True
     except Exception:  # noqa: BLE001 - another numba: fall back to refresh()
@@ -228,7 +231,7 @@ def write_stamp(root: Path = _PACKAGE) -> None:
 _announcer = None
 
 
-def announce_compilation(stream=None, root: Path = _PACKAGE) -> None:
+def announce_compilation(stream: IO[str] | None = None, root: Path = _PACKAGE) -> None:
     """Print :data:`COMPILING_MESSAGE` once, when a quadlab function starts compiling
     (that is, none of its cached machine code fits); silent when everything loads.
     """
@@ -243,7 +246,7 @@ def announce_compilation(stream=None, root: Path = _PACKAGE) -> None:
     class _Announcer(event.Listener):
         done = False
 
-        def on_start(self, ev):
+        def on_start(self, ev: event.Event) -> None:
             if self.done:
                 return
             dispatcher = (ev.data or {}).get("dispatcher")
@@ -253,7 +256,7 @@ def announce_compilation(stream=None, root: Path = _PACKAGE) -> None:
                 self.done = True
                 print(COMPILING_MESSAGE, file=stream or sys.stderr, flush=True)
 
-        def on_end(self, ev):
+        def on_end(self, ev: event.Event) -> None:
             pass
 
     try:

@@ -14,10 +14,11 @@ import math
 import os
 import sys
 import traceback
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
 from .errors import (
     EXIT_INFRASTRUCTURE,
@@ -33,6 +34,9 @@ from .outputs import OutputDir, atomic_path
 from .units import UnitError
 from .vehicle import Vehicle, VehicleError
 
+if TYPE_CHECKING:  # annotations only (the studies load when a study command runs)
+    from .studies import Study, StudyResult
+
 __all__ = ["main", "cli", "load_vehicle"]
 
 
@@ -44,7 +48,7 @@ def load_vehicle(spec: str, overrides: tuple[str, ...] = ()) -> Vehicle:
     else:
         vehicle = Vehicle.preset(spec)
     if overrides:
-        changes: dict[str, object] = {}
+        changes: dict[str, str] = {}
         fields = {f for f in Vehicle.field_names()}
         for item in overrides:
             key, sep, value = item.partition("=")
@@ -60,7 +64,7 @@ def load_vehicle(spec: str, overrides: tuple[str, ...] = ()) -> Vehicle:
         data = {k: v for k, v in vehicle.to_dict().items()}
         for key, value in changes.items():
             try:
-                data[key] = float(value)  # type: ignore[arg-type]
+                data[key] = float(value)
             except ValueError:
                 data[key] = value
         vehicle = Vehicle.from_mapping(data, origin="--set")
@@ -214,7 +218,7 @@ def analyze(
 
             click.echo(format_analysis(lin))
         return
-    from .sim import Disturbances
+    from .simulation import Disturbances
     from .trim import TrimError, trim
 
     def vec3(text: str, option: str) -> tuple[float, float, float]:
@@ -224,7 +228,7 @@ def analyze(
             parts = ()
         if len(parts) != 3 or not all(math.isfinite(p) for p in parts):
             raise _Fail(f"{option} expects three finite numbers X,Y,Z, got {text!r}")
-        return parts  # type: ignore[return-value]
+        return parts
 
     v3 = vec3(velocity, "--velocity")
     try:
@@ -252,9 +256,10 @@ def analyze(
 
 def _analyze_loops(source: str, out_dir: Path | None, as_json: bool) -> None:
     """``quadlab analyze SCENARIO --loops``."""
+    from .config.scenarios import load_scenarios
+    from .errors import ScenarioError
     from .report.figures import plot_loop_frequency
     from .report.tables import format_loop_frequency
-    from .scenario import ScenarioError, load_scenarios
     from .tuning.frequency import scenario_loops
 
     try:
@@ -306,6 +311,9 @@ def _analyze_loops(source: str, out_dir: Path | None, as_json: bool) -> None:
     help="Run only the named experiment(s) of the scenario (repeatable).",
 )
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--report", "with_report", is_flag=True,
+              help="Also write report.html: one self-contained HTML file (interactive plots, "
+              "3-D flight) built from the folder's files; needs pip install 'quadlab[lab]'.")
 @click.option("--vehicle", "vehicle_spec", default=None,
               help="Preset or vehicle file flown in every experiment instead of the "
               "scenario's (for example one written by 'quadlab identify motor --vehicle').")
@@ -320,6 +328,7 @@ def simulate(
     rotor_limits: bool,
     only: tuple[str, ...],
     no_figures: bool,
+    with_report: bool,
     vehicle_spec: str | None,
     controller_c: Path | None,
 ) -> None:
@@ -332,8 +341,10 @@ def simulate(
     4 when --out cannot be written or another run is writing it (checked before the flights;
     the folder is replaced whole, with a manifest.json, or not at all).
     """
-    from .scenario import ScenarioError, load_gains_file, load_scenarios
-    from .scenario import simulate as run_one
+    from .config.gains import load_gains_file
+    from .config.scenarios import load_scenarios
+    from .errors import ScenarioError
+    from .simulation.single import simulate as run_one
 
     overrides: dict[str, object] = {}
     try:
@@ -357,13 +368,13 @@ def simulate(
         scenarios = [s for s in scenarios if s.name in only]
     exported = None
     if controller_c is not None:
-        from .export_c import CController, ExportError
+        from .deploy.export_c import CController, ExportError
 
         try:
             exported = CController(controller_c)
         except ExportError as exc:
             raise _Fail(f"--controller-c: {exc}") from None
-        from .export_c import controller_digest
+        from .deploy.export_c import controller_digest
 
         for sc in scenarios:
             if sc.frame != exported.frame or abs(sc.config.control_hz * exported.period - 1) \
@@ -376,7 +387,7 @@ def simulate(
                            f"'{sc.name}''s own controller (other gains, loops or vehicle): "
                            "flying the exported one", err=True)
     from .report.tables import format_simulation
-    from .trajectory import check_feasibility
+    from .simulation.trajectory import check_feasibility
 
     for sc in scenarios:  # a trajectory the vehicle cannot fly is reported before the flight
         if sc.trajectory is not None:
@@ -384,7 +395,10 @@ def simulate(
                                        duration=sc.config.duration)
             if not report.ok:
                 click.echo(f"warning: experiment '{sc.name}': {report}", err=True)
-    with OutputDir(out_dir, "simulate") as out:  # checked and locked before the flights
+    from .report.html import building_report
+
+    with OutputDir(out_dir, "simulate") as out, \
+            building_report(out, "simulate", with_report):  # locked before the flights
         _simulate_into(out.path, scenarios, exported, controller_c, no_figures, run_one,
                        format_simulation, out_dir)
 
@@ -426,6 +440,7 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
             "saturation_fraction": result.saturation_fraction(),
             "tracking": result.tracking(skip=min(5.0, 0.25 * float(result.t[-1]))),
             "notes": list(result.notes),
+            "vehicle_fields": result.vehicle.to_dict(),  # what report.html draws
         }
         result.to_csv(folder / f"{sc.name}.csv")
         if not no_figures:
@@ -503,6 +518,10 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
 @click.option("--figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="PNG comparing the step responses (default: next to --out); the Bode and "
               "Nyquist figures go beside it (-bode.png, -nyquist.png).")
+@click.option("--report", "with_report", is_flag=True,
+              help="Also write STEM-report.html beside --out (gains, metrics, interactive "
+              "step responses; self-contained) and the STEM-tune.json it is built from; "
+              "needs pip install 'quadlab[lab]'. PID cascade only.")
 def tune(
     scenario: str,
     method: str,
@@ -526,6 +545,7 @@ def tune(
     rate_bandwidth: float,
     out_file: Path,
     figure: Path | None,
+    with_report: bool,
 ) -> None:
     """Tune the PID loops of SCENARIO (default: thesis) and compare with the start gains.
 
@@ -535,15 +555,11 @@ def tune(
     gains found are written), 2 for invalid input.
     """
     from . import tuning
-    from .scenario import ScenarioError, load_scenarios
-    from .study import StudyError
-    from .tuning.report import (
-        format_comparison,
-        gains_toml,
-        plot_comparison,
-        plot_frequency,
-        robustness_report,
-    )
+    from .config.gains import gains_toml
+    from .config.scenarios import load_scenarios
+    from .errors import ScenarioError, StudyError
+    from .report.tuning import format_comparison, plot_comparison, plot_frequency
+    from .tuning.robustness import robustness_report
 
     if method not in tuning.METHODS:
         raise _Fail(f"unknown --method {method!r}; methods: {', '.join(tuning.METHODS)}")
@@ -585,6 +601,12 @@ def tune(
     except ScenarioError as exc:
         raise _Fail(str(exc)) from None
     kind = controller_kind or scenarios[0].controller_type
+    if with_report:
+        from .report.html import require_plotly
+
+        if kind != "pid":
+            raise _Fail(f"--report: a tuning report covers the PID cascade, not '{kind}'")
+        require_plotly()  # before the search, not after it
     if kind != "pid":
         if method != "optimize":
             raise _Fail(f"--method {method}: Ziegler-Nichols tunes PID loops; '{kind}' is tuned "
@@ -676,6 +698,13 @@ def tune(
         plot_comparison(before, after, f_fig, title=f"step responses: start vs {method}")
         plot_frequency(before, after, f_bode, f_nyq)
     click.echo(f"wrote {out_file}, {fig}, {bode.name} and {nyq.name}")
+    if with_report:
+        from .report.html import tune_data_path, write_report, write_tune_data
+
+        with atomic_path(tune_data_path(out_file)) as f_data:
+            write_tune_data(f_data, before, after, f"quadlab tune: {what}, vehicle "
+                            f"'{result.vehicle.name}', frame {result.frame}", [fig, bode, nyq])
+        click.echo(f"wrote {tune_data_path(out_file)} and {write_report(out_file, 'tune')}")
     if method == "optimize" and not result.feasible:
         raise RunError("no gains met every constraint for loop(s) "
                        + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible)
@@ -699,8 +728,10 @@ def export() -> None:
 def export_c_command(scenario: str, experiment: str | None, gains_file: Path | None,
                      single: bool, out_dir: Path) -> None:
     """Write the scenario's PID cascade (and the mixer) as C99: quadlab_controller.h/.c."""
-    from .export_c import ExportError, export_c
-    from .scenario import ScenarioError, load_gains_file, load_scenarios
+    from .config.gains import load_gains_file
+    from .config.scenarios import load_scenarios
+    from .deploy.export_c import ExportError, export_c
+    from .errors import ScenarioError
 
     try:
         overrides = load_gains_file(gains_file) if gains_file is not None else None
@@ -751,12 +782,13 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
     not, 2 for invalid input, 4 when the link failed: the port cannot be opened, or the
     autopilot never connected, stopped answering or sent invalid messages.
     """
+    from .config.scenarios import load_scenarios
+    from .errors import ScenarioError
     from .report.tables import format_simulation
-    from .scenario import ScenarioError, load_scenarios
-    from .scenario import simulate as run_one
+    from .simulation.single import simulate as run_one
 
     try:
-        from .sitl import BridgeTimeout, MavlinkBridge, SensorNoise
+        from .deploy.sitl import BridgeTimeout, MavlinkBridge, SensorNoise
     except ImportError as exc:
         raise _Fail(f"quadlab sitl needs pymavlink: pip install 'quadlab[sitl]' ({exc})"
                     ) from None
@@ -854,11 +886,12 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
 
 def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | None,
                    seed: int | None, scheduler: str | None, no_figures: bool,
-                   resume: bool = False) -> None:
+                   resume: bool = False, with_report: bool = False) -> None:
     """Shared body of ``quadlab montecarlo`` and ``quadlab sweep``."""
     import dataclasses
 
-    from .study import check_scheduler, check_study_size, load_study, run_study
+    from .studies.run import check_scheduler, run_study
+    from .studies.schema import check_study_size, load_study
 
     study = load_study(study_file)
     if samples is not None:
@@ -884,9 +917,11 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
         click.echo(f"note: --resume: no interrupted run of this study into {out_dir}; "
                    "starting from the first member")
     try:
-        with OutputDir(out_dir, kind) as out:
+        from .report.html import building_report
+
+        with OutputDir(out_dir, kind) as out, building_report(out, kind, with_report):
             _study_into(out.path, out_dir, kind, study, scheduler, no_figures, run_study,
-                        partial, resume)
+                        partial, resume, with_report)
     except RunError:
         shutil.rmtree(partial, ignore_errors=True)  # committed: nothing left to resume
         raise
@@ -898,12 +933,13 @@ def _study_command(kind: str, study_file: Path, out_dir: Path, samples: int | No
     shutil.rmtree(partial, ignore_errors=True)
 
 
-def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler: str | None,
-                no_figures: bool, run_study: object, partial: Path | None = None,
-                resume: bool = False) -> None:
+def _study_into(folder: Path, out_dir: Path, kind: str, study: Study, scheduler: str | None,
+                no_figures: bool, run_study: Callable[..., StudyResult],
+                partial: Path | None = None,
+                resume: bool = False, with_report: bool = False) -> None:
     """Run a study and write its files into ``folder``."""
-    total = study.samples if kind == "montecarlo" else int(  # type: ignore[attr-defined]
-        np.prod([len(v) for v in study.sweep.values()]))  # type: ignore[attr-defined]
+    total = study.samples if kind == "montecarlo" else int(
+        math.prod(len(v) for v in study.sweep.values()))
     with click.progressbar(length=total, label=f"{kind} ({total} members)",
                            file=sys.stderr) as bar:
         last = [0]
@@ -912,7 +948,7 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler
             bar.update(done - last[0])
             last[0] = done
 
-        result = run_study(study, kind, scheduler=scheduler,  # type: ignore[operator]
+        result = run_study(study, kind, scheduler=scheduler,
                            progress=progress, checkpoint=partial, resume=resume)
     study = result.study
     summary = result.summary()
@@ -949,16 +985,23 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: object, scheduler
     (folder / "summary.json").write_text(json.dumps(summary, indent=2, default=float),
                                          encoding="utf-8")
     completed = summary["completed"]
+    envelope = None
+    if (with_report or not no_figures) and completed:
+        from .report.html import write_envelope
+
+        try:
+            envelope = result.envelope(k=100)
+            written.append(write_envelope(folder / "envelope.csv", *envelope))  # for reports
+        except ValueError as exc:
+            click.echo(f"note: no envelope figure: {exc}")
     if not no_figures and completed:
         from .report.figures import plot_envelope, plot_heatmap, plot_histograms
 
         written.append(plot_histograms(result, folder / "histograms.png"))
-        try:
-            t, ys, ref, loop = result.envelope(k=100)
+        if envelope is not None:
+            t, ys, ref, loop = envelope
             written.append(plot_envelope(t, ys, ref, folder / "envelope.png", loop,
                                          f"{study.name}: {ys.shape[0]} responses"))
-        except ValueError as exc:
-            click.echo(f"note: no envelope figure: {exc}")
         if kind == "sweep" and len(result.names) == 2 and result.stepped_loops:
             loop = result.stepped_loops[0]
             written.append(plot_heatmap(result, loop, "itae", folder / "heatmap-itae.png"))
@@ -1000,8 +1043,12 @@ _scheduler_option = click.option(
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
               "into the same --out from the chunks it finished.")
+@click.option("--report", "with_report", is_flag=True,
+              help="Also write report.html (histograms, envelope, tables; self-contained, "
+              "from the folder's files) and envelope.csv; needs pip install 'quadlab[lab]'.")
 def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None,
-               scheduler: str | None, no_figures: bool, resume: bool) -> None:
+               scheduler: str | None, no_figures: bool, resume: bool, with_report: bool
+               ) -> None:
     """Monte Carlo robustness study of STUDY (a TOML file with [parameters] distributions).
 
     Prints the success rate, percentiles of overshoot, settling time and ITAE, and the worst
@@ -1010,7 +1057,8 @@ def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None
     member k depends only on the seed and k, so more --samples extend a study. Exit status
     3 when no member completed (the summary is still written).
     """
-    _study_command("montecarlo", study, out_dir, samples, seed, scheduler, no_figures, resume)
+    _study_command("montecarlo", study, out_dir, samples, seed, scheduler, no_figures, resume,
+                   with_report)
 
 
 @cli.command()
@@ -1021,13 +1069,33 @@ def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
               "into the same --out from the chunks it finished.")
+@click.option("--report", "with_report", is_flag=True,
+              help="Also write report.html (heat maps, histograms, envelope, tables; "
+              "self-contained) and envelope.csv; needs pip install 'quadlab[lab]'.")
 def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool,
-          resume: bool) -> None:
+          resume: bool, with_report: bool) -> None:
     """Parameter sweep of STUDY (a TOML file with a [sweep] grid).
 
     Like montecarlo, plus heat maps of ITAE and overshoot for a two-parameter sweep.
     """
-    _study_command("sweep", study, out_dir, None, None, scheduler, no_figures, resume)
+    _study_command("sweep", study, out_dir, None, None, scheduler, no_figures, resume,
+                   with_report)
+
+
+@cli.command("report")
+@click.argument("path", type=click.Path(exists=True, path_type=Path))
+def report_command(path: Path) -> None:
+    """Write PATH/report.html from an existing output folder of simulate, compare,
+    montecarlo or sweep (the same file their --report writes), or, for PATH a gains file
+    of 'quadlab tune --report', STEM-report.html beside it; print its path.
+
+    One self-contained HTML file (plotly.js inlined; opens offline), read from the
+    folder's files. Exit status 2 without plotly (pip install 'quadlab[lab]') or when the
+    folder lacks a file the report needs (the message names it).
+    """
+    from .report.html import write_report
+
+    click.echo(f"wrote {write_report(path)}")
 
 
 @cli.command()
@@ -1044,8 +1112,11 @@ def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool,
 @click.option("--only-scenarios", is_flag=True,
               help="Run only the given SCENARIOS, not the built-in cases too.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--report", "with_report", is_flag=True,
+              help="Also write report.html: the table and the case figures (embedded) in one "
+              "self-contained HTML file; needs pip install 'quadlab[lab]'.")
 def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: str, frame: str,
-            out_dir: Path, only_scenarios: bool, no_figures: bool) -> None:
+            out_dir: Path, only_scenarios: bool, no_figures: bool, with_report: bool) -> None:
     """Run several controllers on the same cases and metrics (in the spirit of Table 6.1).
 
     The built-in cases: the thesis z and yaw steps, the position flight, a circle, a gust
@@ -1054,16 +1125,10 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
     comparison.csv, comparison.json and one figure per case; exit status 3 when a run did
     not complete (the comparison is still written).
     """
-    from .compare import (
-        CONTROLLERS,
-        NOT_AVAILABLE,
-        cases_from_scenarios,
-        default_cases,
-        format_table,
-        plot_case,
-        run_comparison,
-    )
-    from .scenario import ScenarioError, load_scenarios
+    from .config.scenarios import load_scenarios
+    from .errors import ScenarioError
+    from .report.tables import format_compare_table
+    from .studies.compare import CONTROLLERS, cases_from_scenarios, default_cases, run_comparison
 
     if controllers is None:
         from .controllers import REGISTRY
@@ -1087,19 +1152,22 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
         raise _Fail(str(exc)) from None
     unknown = [c for c in names if c not in CONTROLLERS]
     if unknown:
-        reasons = [f"{c}: {NOT_AVAILABLE[c]}" if c in NOT_AVAILABLE else f"{c}: unknown"
-                   for c in unknown]
-        raise _Fail(f"controllers not available: {'; '.join(reasons)}; available: "
+        raise _Fail(f"unknown controller(s) {', '.join(unknown)}; available: "
                     f"{', '.join(CONTROLLERS)}")
-    with OutputDir(out_dir, "compare") as out:  # checked and locked before the runs
+    from .report.figures import plot_compare_case
+    from .report.html import building_report
+
+    with OutputDir(out_dir, "compare") as out, \
+            building_report(out, "compare", with_report):  # locked before the runs
         try:
             rows, results = run_comparison(cases, names)
         except QuadlabError:
             raise
         except ValueError as exc:
             raise _Fail(str(exc)) from None
-        click.echo(format_table(rows))
-        _write_comparison(out.path, out_dir, rows, results, cases, names, no_figures, plot_case)
+        click.echo(format_compare_table(rows))
+        _write_comparison(out.path, out_dir, rows, results, cases, names, no_figures,
+                          plot_compare_case)
 
 
 def _write_comparison(folder: Path, out_dir: Path, rows: list, results: dict, cases: list,
@@ -1133,6 +1201,26 @@ def _write_comparison(folder: Path, out_dir: Path, rows: list, results: dict, ca
         raise RunError(f"{len(failed)} of {len(rows)} runs did not complete: "
                        + ", ".join(failed[:10]) + (" ..." if len(failed) > 10 else "")
                        + " (the comparison is written)")
+
+
+@cli.command()
+@click.argument("scenario", required=False, default="thesis")
+@click.option("--experiment", default=None,
+              help="The experiment of SCENARIO to fly [default: its first, z-step].")
+@click.option("--port", type=click.IntRange(1, 65535), default=8050, show_default=True,
+              help="Port of the local web server.")
+@click.option("--host", default="127.0.0.1", show_default=True,
+              help="Address to listen on (127.0.0.1: this machine only).")
+@click.option("--no-browser", is_flag=True, help="Print the URL without opening a browser.")
+def lab(scenario: str, experiment: str | None, port: int, host: str, no_browser: bool) -> None:
+    """An interactive PID lab in the browser: gains, response, metrics, Bode, tuning.
+
+    Needs the 'lab' extra (pip install 'quadlab[lab]'); see docs/lab.md.
+    """
+    from .lab import serve
+
+    serve(scenario, experiment, host=host, port=port, open_browser=not no_browser,
+          echo=click.echo)
 
 
 @cli.group()
@@ -1232,7 +1320,7 @@ def identify_motor_command(
     for name, st in fit.stats.items():
         click.echo(f"  {name} residuals: rms {st['rms']:.4g}, R^2 {st['r2']:.5f}, "
                    f"lag-1 autocorrelation {st['lag1_autocorrelation']:.2f}")
-    from .tuning.report import toml_number
+    from .config.gains import toml_number
 
     lines = [f"# quadlab identify motor {data}", "# identified fields (SI); uncertainties in "
              f"{out_file.with_suffix('.json').name}"]
@@ -1245,7 +1333,7 @@ def identify_motor_command(
         for key, value in fields.items():
             est = getattr(fit, key, None)
             extra = (f"  # SE {est.stderr:.3g}, 95 % [{est.ci95[0]:.6g}, {est.ci95[1]:.6g}]"
-                     if hasattr(est, "stderr") else "")
+                     if est is not None and hasattr(est, "stderr") else "")
             lines.append(f"{key} = {toml_number(value)}{extra}")
     fig = out_file.with_suffix(".png")
     with atomic_path(out_file) as f_toml, atomic_path(out_file.with_suffix(".json")) as f_json, \
@@ -1254,6 +1342,58 @@ def identify_motor_command(
         f_json.write_text(json.dumps(fit.to_dict(), indent=2), encoding="utf-8")
         plot_motor_fit(log, fit, f_png)
     click.echo(f"wrote {out_file}, {out_file.with_suffix('.json').name} and {fig.name}")
+
+
+@cli.group()
+def train() -> None:
+    """Train the learning controllers (docs/pid-nn.md)."""
+
+
+@train.command("pid-nn")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("pid_nn.npz"), show_default=True,
+              help="Weights file (.npz, with the settings and seed inside).")
+@click.option("--budget-s", type=click.FloatRange(min=0, min_open=True), default=360.0,
+              show_default=True, help="Wall-clock budget, s.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds flights and search.")
+@click.option("--generations", type=click.IntRange(min=1), default=120, show_default=True,
+              help="Most generations.")
+@click.option("--population", type=click.IntRange(min=2), default=32, show_default=True,
+              help="Candidates per generation (even).")
+@click.option("--flights", type=click.IntRange(min=1), default=32, show_default=True,
+              help="Randomised training flights.")
+@click.option("--hidden", type=click.IntRange(1, 32), default=8, show_default=True,
+              help="Hidden units per network.")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=8.0,
+              show_default=True, help="Length of each flight, s.")
+def train_pidnn_command(out_file: Path, budget_s: float, seed: int, generations: int,
+                        population: int, flights: int, hidden: int, duration: float) -> None:
+    """Train pid-nn's networks (evolution strategy over compiled batches of randomised
+    flights) and write their weights.
+    """
+    from .controllers.pidnn import save_weights
+    from .learn.pidnn import TrainSettings, train_pidnn
+
+    if out_file.suffix != ".npz":
+        raise _Fail(f"--out must name a .npz file, got {out_file}")
+    try:
+        settings = TrainSettings(seed=seed, generations=generations, population=population,
+                                 flights=flights, hidden=hidden, duration=duration,
+                                 budget_s=budget_s)
+    except ValueError as exc:
+        raise _Fail(str(exc)) from None
+    click.echo(f"pid-nn: {settings.population} candidates x {settings.flights} flights per "
+               f"generation, at most {settings.generations} generations or {budget_s:g} s")
+    result = train_pidnn(settings, progress=lambda e: click.echo(
+        f"  generation {int(e['generation']):3d}  J(mean) {e['objective']:.4f}  best "
+        f"{e['best']:.4f}  ({e['elapsed_s']:.0f} s)"))
+    click.echo(f"objective {result.objective:.4f} (the PID: {result.baseline_objective:.4f}); "
+               f"RMS position error {result.rms_ratio:.3f} x the PID's on the training "
+               f"flights; {len(result.history)} generations in {result.elapsed_s:.0f} s "
+               f"(stopped by {result.stopped})")
+    with atomic_path(out_file) as tmp:
+        save_weights(tmp, result.params, result.provenance())
+    click.echo(f"wrote {out_file}")
 
 
 class _PipeSafe:
@@ -1315,7 +1455,7 @@ def main(argv: list[str] | None = None) -> int:
 
     request_stop(False)
     stdout = sys.stdout
-    sys.stdout = _PipeSafe(stdout)  # type: ignore[assignment]
+    sys.stdout = _PipeSafe(stdout)
     try:
         cli.main(args=argv, prog_name="quadlab", standalone_mode=True)
     except SystemExit as exc:

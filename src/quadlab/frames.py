@@ -157,7 +157,7 @@ def euler_rates_matrix_inv(phi: float, theta: float) -> NDArray[np.float64]:
 def body_rates(x: ArrayLike) -> NDArray[np.float64]:
     """Body angular velocity ``omega = W(eta) eta_dot`` of a state vector, rad/s."""
     x = np.asarray(x, dtype=float)
-    eta_dot = x[list(IX.rates)]
+    eta_dot: NDArray[np.float64] = x[list(IX.rates)]
     return euler_rates_matrix(x[IX.phi], x[IX.theta]) @ eta_dot
 
 
@@ -202,9 +202,9 @@ def quaternion_to_euler(q: ArrayLike) -> tuple[float, float, float]:
 
 
 # World ENU -> NED: (east, north, up) -> (north, east, down).
-_P = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_P: NDArray[np.float64] = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 # Body FLU -> FRD: (forward, left, up) -> (forward, right, down).
-_D = np.diag([1.0, -1.0, -1.0])
+_D: NDArray[np.float64] = np.diag([1.0, -1.0, -1.0])
 
 
 def _wrap(a: float) -> float:
@@ -256,9 +256,9 @@ def ned_to_enu_input(u: ArrayLike) -> NDArray[np.float64]:
 
 def world_map_enu_to_ned() -> NDArray[np.float64]:
     """The 3x3 matrix ``P`` with ``v_ned = P @ v_enu`` for world vectors."""
-    return _P.copy()
+    return np.copy(_P)
 
 
 def body_map_flu_to_frd() -> NDArray[np.float64]:
     """The 3x3 matrix ``D`` with ``v_frd = D @ v_flu`` for body vectors."""
-    return _D.copy()
+    return np.copy(_D)

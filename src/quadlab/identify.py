@@ -280,6 +280,11 @@ def read_motor_log(
             return None
         return col
 
+    def needed(role: str) -> NDArray[np.float64]:  # column(role, True): raises if absent
+        col = column(role, True)
+        assert col is not None
+        return col
+
     def factor(role: str, dimension: str, default: str) -> float:
         name = roles.get(role)
         j = names.get(name) if name is not None else None
@@ -290,7 +295,7 @@ def read_motor_log(
             raise IdentificationError(str(exc)) from None
 
     notes: list[str] = []
-    t = column("t", True) * factor("t", "time", "s")
+    t = needed("t") * factor("t", "time", "s")
     w = column("w", False)
     if w is not None and np.nanmax(np.abs(w)) > 0:
         w = w * factor("w", "angular_speed", "rad/s")
@@ -300,14 +305,15 @@ def read_motor_log(
             if w is not None:
                 raise IdentificationError(f"{path}: the speed column {roles.get('w')!r} is "
                                           "zero throughout: the motor never turned")
-            column("w", True)  # raises with the columns found
+            needed("w")  # raises with the columns found
         if motor_poles is None or motor_poles < 2 or motor_poles % 2:
             raise IdentificationError(
                 f"{path}: the log has only the electrical speed "
                 f"({roles.get('w_electrical')!r}); give --motor-poles N (an even number of "
                 "magnet poles) to turn it into the rotor speed")
+        assert we is not None  # needed("w") raised otherwise
         w = we * factor("w_electrical", "angular_speed", "rpm") / (motor_poles / 2)
-    cmd = column("command", True)
+    cmd = needed("command")
     if command == "speed":
         cmd = cmd * factor("command", "angular_speed", "rad/s")
     thrust = column("thrust", False)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +26,9 @@ from numpy.typing import NDArray
 from . import _generated as gen
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .vehicle import Vehicle
+
+if TYPE_CHECKING:  # annotations only
+    from .controllers.cascade import CascadeGains
 
 __all__ = ["HoverLinearization", "TransferEntry", "linearize", "loop_gain", "output_matrix",
            "THESIS_G"]
@@ -96,7 +99,7 @@ class HoverLinearization:
     vehicle: Vehicle
     frame: str
     psi0: float
-    _subs: dict = field(default_factory=dict, repr=False)
+    _subs: dict[str, Any] = field(default_factory=dict, repr=False)
 
     # -------------------------------------------------------------- LTI objects
     def to_control(self) -> Any:
@@ -127,7 +130,8 @@ class HoverLinearization:
     # ---------------------------------------------------------------- analysis
     def markov(self, k: int) -> NDArray[np.float64]:
         """``C A^k B``, the coefficient of ``1/s^(k+1)`` in ``G(s)``."""
-        return self.C @ np.linalg.matrix_power(self.A, k) @ self.B
+        mk: NDArray[np.float64] = self.C @ np.linalg.matrix_power(self.A, k) @ self.B
+        return mk
 
     def nilpotency_index(self) -> int | None:
         """Smallest ``k`` with ``A^k = 0`` (exact zeros), or None if A is not nilpotent."""
@@ -159,8 +163,8 @@ class HoverLinearization:
             sizes += [k] * exactly
         return sizes
 
-    def eigenvalues(self) -> NDArray[np.complex128]:
-        """Eigenvalues of A as computed by LAPACK.
+    def eigenvalues(self) -> NDArray[np.inexact[Any]]:
+        """Eigenvalues of A as computed by LAPACK (a float array when all are real).
 
         For these nilpotent matrices the exact eigenvalues are all 0. LAPACK may
         return round-off instead (up to about ``eps^(1/4) ~ 1e-4`` for a 4x4 Jordan
@@ -250,7 +254,8 @@ class HoverLinearization:
                 remark = "agrees"
             else:
                 remark = "differs (another vehicle, g or heading?)"
-            if (out, inp) in {("x", "U3"), ("y", "U2")} and same_sign and rel < 5e-3:
+            if (e is not None and (out, inp) in {("x", "U3"), ("y", "U2")} and same_sign
+                    and rel < 5e-3):
                 remark = (
                     f"the printed 309.97 is 9.8 x 31.63 from rounded values; "
                     f"{e.symbolic.lstrip('-')} is {abs(value):.4f} here"
@@ -369,3 +374,27 @@ def linearize(vehicle: Vehicle, frame: str = "ENU", psi0: float = 0.0, *,
     x0[10] = psi0
     u0 = np.array([v.m * v.g, 0.0, 0.0, 0.0])
     return HoverLinearization(A, B, C, D, x0, u0, v, frame, psi0)
+
+
+def loop_stability_notes(gains: CascadeGains, vehicle: Vehicle, frame: str) -> list[str]:
+    """Warn about SISO loops that the hover linearisation says are unstable.
+
+    Each attitude/altitude loop is ``k / s^2`` (``k = sigma/m``, ``l/Ixx``,
+    ``l/Iyy``, ``1/Izz``); with a PID the closed loop is
+    ``s^3 + k Kd s^2 + k Kp s + k Ki`` (continuous time, no filter), stable iff
+    ``k Kd > 0``, ``k Kp > 0``, ``k Ki >= 0`` and ``(k Kd)(k Kp) > k Ki`` (Routh).
+    """
+    notes = []
+    for loop in ("z", "roll", "pitch", "yaw"):
+        k = loop_gain(vehicle, loop, frame)
+        if loop not in gains.loops:
+            continue
+        g = gains.loop(loop)
+        a2, a1, a0 = k * g.kd, k * g.kp, k * g.ki
+        if not (a2 > 0 and a1 > 0 and a0 >= 0 and a2 * a1 > a0):
+            notes.append(
+                f"WARNING: the {loop} gains (kp, ki, kd) = ({g.kp:g}, {g.ki:g}, {g.kd:g}) make "
+                f"the hover-linearised {loop} loop unstable in {frame} (Routh test on "
+                f"s^3 + {a2:.4g} s^2 + {a1:.4g} s + {a0:.4g})"
+            )
+    return notes

@@ -200,4 +200,5 @@ def total_variation(u: ArrayLike) -> NDArray[np.float64]:
     u = np.asarray(u, dtype=float)
     if u.ndim == 1:
         u = u[:, None]
-    return np.sum(np.abs(np.diff(u, axis=0)), axis=0)
+    tv: NDArray[np.float64] = np.sum(np.abs(np.diff(u, axis=0)), axis=0)
+    return tv

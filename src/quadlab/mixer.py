@@ -63,7 +63,9 @@ def mixing_matrix(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:
     return M
 
 
-def input_range(vehicle: Vehicle, frame: str = "ENU") -> tuple[NDArray, NDArray]:
+def input_range(
+    vehicle: Vehicle, frame: str = "ENU"
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Smallest and largest value of each of U1..U4 the rotors can give (the other inputs
     free): ``sum_k M_ik w_k^2`` with each ``w_k`` at ``w_min`` or ``w_max``.
     """
@@ -100,14 +102,15 @@ class Mixer:
     @property
     def inverse(self) -> NDArray[np.float64]:
         """``M^-1`` with ``w**2 = M^-1 @ U``."""
-        return np.linalg.inv(self.matrix)
+        return np.linalg.inv(self.matrix)  # type: ignore[return-value]  # float64 in, float64 out
 
     def inputs(self, w: ArrayLike) -> NDArray[np.float64]:
         """``U`` produced by rotor speeds ``w`` (rad/s, shape (4,))."""
         w = np.asarray(w, dtype=float)
         if w.shape != (4,) or not np.all(np.isfinite(w)):
             raise ValueError(f"rotor speeds must be 4 finite numbers in rad/s, got {w!r}")
-        return self.matrix @ (w * w)
+        u: NDArray[np.float64] = self.matrix @ (w * w)
+        return u
 
     def rotor_speeds(self, u: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """Rotor speeds for a command ``U``, clipped to ``[w_min, w_max]``.

@@ -85,8 +85,11 @@ class GimbalLockWarning(RuntimeWarning):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def el_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g,
-                l, Ixx, Iyy, Izz, sigma):  # noqa: E741
+def el_accel_sc(
+    sphi: float, cphi: float, sth: float, cth: float, spsi: float, cpsi: float, dphi: float,
+    dtheta: float, dpsi: float, U1: float, U2: float, U3: float, U4: float, minv: float,
+    g: float, l: float, Ixx: float, Iyy: float, Izz: float, sigma: float,  # noqa: E741
+) -> tuple[float, float, float, float, float, float]:
     """Euler-Lagrange accelerations from the sines and cosines of the angles.
 
     The rotation solves ``J(eta) eta_dd = W^T tau - C eta_dot`` with ``J`` and
@@ -117,8 +120,12 @@ def el_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, dphi, dtheta, dpsi, U1, U2, U3
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def ne_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g,
-                l, Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma):  # noqa: E741
+def ne_accel_sc(
+    sphi: float, cphi: float, sth: float, cth: float, spsi: float, cpsi: float, dphi: float,
+    dtheta: float, dpsi: float, U1: float, U2: float, U3: float, U4: float, minv: float,
+    g: float, l: float, Ixx: float, Iyy: float, Izz: float, iIxx: float, iIyy: float,  # noqa: E741
+    iIzz: float, sigma: float,
+) -> tuple[float, float, float, float, float, float]:
     """Newton-Euler accelerations from the sines and cosines of the angles."""
     xdd, ydd, zdd = gen.trans_accel(sphi, cphi, sth, cth, spsi, cpsi, U1, minv, g, sigma)
     # body rates omega = W eta_dot
@@ -144,8 +151,11 @@ def ne_accel_sc(sphi, cphi, sth, cth, spsi, cpsi, dphi, dtheta, dpsi, U1, U2, U3
 
 
 @njit(cache=True, error_model="numpy")
-def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
-             Ixx, Iyy, Izz, sigma):
+def el_accel(
+    phi: float, theta: float, psi: float, dphi: float, dtheta: float, dpsi: float, U1: float,
+    U2: float, U3: float, U4: float, minv: float, g: float, l: float,  # noqa: E741
+    Ixx: float, Iyy: float, Izz: float, sigma: float,
+) -> tuple[float, float, float, float, float, float, float]:
     """Euler-Lagrange accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``.
 
     Scalars in, a tuple out: cheap to call from compiled loops (no arrays, no
@@ -158,8 +168,11 @@ def el_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  #
 
 
 @njit(cache=True, error_model="numpy")
-def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  # noqa: E741
-             Ixx, Iyy, Izz, iIxx, iIyy, iIzz, sigma):
+def ne_accel(
+    phi: float, theta: float, psi: float, dphi: float, dtheta: float, dpsi: float, U1: float,
+    U2: float, U3: float, U4: float, minv: float, g: float, l: float,  # noqa: E741
+    Ixx: float, Iyy: float, Izz: float, iIxx: float, iIyy: float, iIzz: float, sigma: float,
+) -> tuple[float, float, float, float, float, float, float]:
     """Newton-Euler accelerations ``(xdd, ydd, zdd, phidd, thetadd, psidd, cos(theta))``."""
     sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
     a = ne_accel_sc(sphi, cphi, sth, cth, math.sin(psi), math.cos(psi), dphi, dtheta, dpsi,
@@ -168,7 +181,11 @@ def ne_accel(phi, theta, psi, dphi, dtheta, dpsi, U1, U2, U3, U4, minv, g, l,  #
 
 
 @njit(cache=True, error_model="numpy")
-def _write(x, a, out):
+def _write(
+    x: NDArray[np.float64],
+    a: tuple[float, float, float, float, float, float, float],
+    out: NDArray[np.float64],
+) -> float:
     out[0] = x[1]
     out[1] = a[0]
     out[2] = x[3]
@@ -185,7 +202,9 @@ def _write(x, a, out):
 
 
 @njit(cache=True, error_model="numpy")
-def dynamics_el_core(x, u, p, out):
+def dynamics_el_core(
+    x: NDArray[np.float64], u: NDArray[np.float64], p: NDArray[np.float64], out: NDArray[np.float64]
+) -> float:
     """Euler-Lagrange state derivative into ``out``; returns ``cos(theta)``.
 
     The caller checks the returned ``cos(theta)`` against gimbal lock; when it is
@@ -197,7 +216,9 @@ def dynamics_el_core(x, u, p, out):
 
 
 @njit(cache=True, error_model="numpy")
-def dynamics_ne_core(x, u, p, out):
+def dynamics_ne_core(
+    x: NDArray[np.float64], u: NDArray[np.float64], p: NDArray[np.float64], out: NDArray[np.float64]
+) -> float:
     """Newton-Euler state derivative into ``out``; returns ``cos(theta)``."""
     a = ne_accel(x[6], x[8], x[10], x[7], x[9], x[11], u[0], u[1], u[2], u[3], p[P_MINV],
                  p[P_G], p[P_L], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IIXX], p[P_IIYY],
@@ -235,7 +256,9 @@ def _check_inputs(x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDAr
     return x, u
 
 
-def dynamics(x: ArrayLike, u: ArrayLike, vehicle: Vehicle, frame: str = "ENU") -> NDArray:
+def dynamics(
+    x: ArrayLike, u: ArrayLike, vehicle: Vehicle, frame: str = "ENU"
+) -> NDArray[np.float64]:
     """State derivative ``xdot = f(x, u)`` of the nonlinear model (Euler-Lagrange form).
 
     Parameters
@@ -283,7 +306,7 @@ def dynamics(x: ArrayLike, u: ArrayLike, vehicle: Vehicle, frame: str = "ENU") -
 
 def dynamics_newton_euler(
     x: ArrayLike, u: ArrayLike, vehicle: Vehicle, frame: str = "ENU"
-) -> NDArray:
+) -> NDArray[np.float64]:
     """The same model as :func:`dynamics`, computed by Newton-Euler (body rates)."""
     x, u = _check_inputs(x, u)
     out = np.zeros(12)

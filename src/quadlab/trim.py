@@ -3,7 +3,7 @@ r"""Trim and linearisation anywhere, and the plant as a python-control system.
 **The flight model** used here is the thesis's Euler-Lagrange model
 (:func:`quadlab.dynamics`) plus the steady part of the disturbance model: wind and the
 aerodynamic drag on the air-relative velocity ``v_r = v - wind``,
-``F = -c1 v_r - c2 |v_r| v_r`` (world frame, :class:`quadlab.sim.Disturbances`), the same
+``F = -c1 v_r - c2 |v_r| v_r`` (world frame, :class:`quadlab.Disturbances`), the same
 force the compiled simulator applies::
 
     xdot = f(x, U) = dynamics(x, U) + [0, Fx/m, 0, Fy/m, 0, Fz/m, 0, ...]
@@ -40,8 +40,9 @@ references as inputs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,8 +52,14 @@ from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_s
 from .linear import output_matrix
 from .mixer import mixing_matrix
 from .model import dynamics
-from .sim import Disturbances
+from .simulation import Disturbances
 from .vehicle import Vehicle
+
+if TYPE_CHECKING:  # annotations only (a scenario is read by quadlab.config)
+    from .config.scenarios import Scenario
+
+#: a float64 array (SI values)
+_F64Array = NDArray[np.float64]
 
 __all__ = ["TrimError", "TrimPoint", "Linearization", "flight_dynamics", "trim",
            "linearize_at", "plant_nlsys", "closed_loop_nlsys"]
@@ -82,7 +89,7 @@ def _steady_environment(env: Disturbances | None) -> Disturbances:
     return env
 
 
-def _drag_accel(v: NDArray, vehicle: Vehicle, env: Disturbances) -> NDArray:
+def _drag_accel(v: _F64Array, vehicle: Vehicle, env: Disturbances) -> _F64Array:
     vr = v - np.asarray(env.wind_velocity, dtype=v.dtype)
     speed = math.sqrt(float(np.real(vr @ vr)))
     force = -env.drag_linear * vr - env.drag_quadratic * speed * vr
@@ -90,7 +97,7 @@ def _drag_accel(v: NDArray, vehicle: Vehicle, env: Disturbances) -> NDArray:
 
 
 def flight_dynamics(x: ArrayLike, u: ArrayLike, vehicle: Vehicle, frame: str = "ENU",
-                    environment: Disturbances | None = None) -> NDArray[np.float64]:
+                    environment: Disturbances | None = None) -> _F64Array:
     """``xdot`` of the Euler-Lagrange model plus wind and drag (see the module docstring)."""
     env = _steady_environment(environment)
     x = np.asarray(x, dtype=float)
@@ -119,11 +126,11 @@ class TrimPoint:
         Angle between the body and world vertical axes, rad.
     """
 
-    x: NDArray[np.float64]
-    u: NDArray[np.float64]
-    xdot_expected: NDArray[np.float64]
+    x: _F64Array
+    u: _F64Array
+    xdot_expected: _F64Array
     residual: float
-    rotor_speeds: NDArray[np.float64]
+    rotor_speeds: _F64Array
     tilt: float
     vehicle: Vehicle
     frame: str
@@ -217,7 +224,7 @@ def trim(vehicle: Vehicle, frame: str = "ENU", velocity: ArrayLike = (0.0, 0.0, 
     expected[[1, 3, 5]] = a_req  # the turn's acceleration (zero in straight flight)
     expected[10] = yaw_rate
 
-    def residual(z: NDArray) -> NDArray:
+    def residual(z: _F64Array) -> _F64Array:
         xx = x.copy()
         xx[6], xx[8] = z[0], z[1]
         r = flight_dynamics(xx, z[2:], vehicle, frame, env) - expected
@@ -266,12 +273,12 @@ class Linearization:
     ``method`` says how the Jacobians were computed.
     """
 
-    A: NDArray[np.float64]
-    B: NDArray[np.float64]
-    C: NDArray[np.float64]
-    D: NDArray[np.float64]
-    x0: NDArray[np.float64]
-    u0: NDArray[np.float64]
+    A: _F64Array
+    B: _F64Array
+    C: _F64Array
+    D: _F64Array
+    x0: _F64Array
+    u0: _F64Array
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
     output_names: tuple[str, ...]
@@ -286,8 +293,8 @@ class Linearization:
                           inputs=list(self.input_names), outputs=list(self.output_names),
                           name=f"{self.point.vehicle.name}-trim-{self.point.frame}")
 
-    def eigenvalues(self) -> NDArray[np.complex128]:
-        """Eigenvalues of A."""
+    def eigenvalues(self) -> NDArray[np.inexact[Any]]:
+        """Eigenvalues of A (a float array when they are all real, else complex)."""
         return np.linalg.eigvals(self.A)
 
     def controllability_rank(self) -> int:
@@ -302,7 +309,7 @@ class Linearization:
         return _krylov_rank(self.A.T, self.C.T)
 
 
-def _krylov_rank(A: NDArray, B: NDArray) -> int:
+def _krylov_rank(A: _F64Array, B: _F64Array) -> int:
     blocks, X = [], B.copy()
     for _ in range(A.shape[0]):
         norm = float(np.linalg.norm(X))
@@ -311,7 +318,7 @@ def _krylov_rank(A: NDArray, B: NDArray) -> int:
     return int(np.linalg.matrix_rank(np.hstack(blocks)))
 
 
-def _jacobian(fun: Any, z0: NDArray) -> NDArray:
+def _jacobian(fun: Callable[[_F64Array], _F64Array], z0: _F64Array) -> _F64Array:
     cols = []
     for j in range(z0.size):
         h = _EPS_STEP * max(1.0, abs(z0[j]))
@@ -337,10 +344,10 @@ def linearize_at(point: TrimPoint, *, rotors: bool = False) -> Linearization:
     v, frame, env = point.vehicle, point.frame, point.environment
     C = output_matrix()
     if not rotors:
-        def f_x(x: NDArray) -> NDArray:
+        def f_x(x: _F64Array) -> _F64Array:
             return flight_dynamics(x, point.u, v, frame, env)
 
-        def f_u(u: NDArray) -> NDArray:
+        def f_u(u: _F64Array) -> _F64Array:
             return flight_dynamics(point.x, u, v, frame, env)
 
         A = _jacobian(f_x, point.x.copy())
@@ -355,7 +362,7 @@ def linearize_at(point: TrimPoint, *, rotors: bool = False) -> Linearization:
     if tau > 0:
         z0 = np.concatenate([point.x, w0])
 
-        def f_z(z: NDArray, wc: NDArray) -> NDArray:
+        def f_z(z: _F64Array, wc: _F64Array) -> _F64Array:
             xdot = flight_dynamics(z[:12], M @ (z[12:] ** 2), v, frame, env)
             return np.concatenate([xdot, (wc - z[12:]) / tau])
 
@@ -371,8 +378,8 @@ def linearize_at(point: TrimPoint, *, rotors: bool = False) -> Linearization:
                          cmd_names, tuple(OUTPUT_NAMES), point, "central differences, rotors")
 
 
-def _rk4(x: NDArray, u: NDArray, dt: float, n: int, vehicle: Vehicle, frame: str,
-         env: Disturbances) -> NDArray:
+def _rk4(x: _F64Array, u: _F64Array, dt: float, n: int, vehicle: Vehicle, frame: str,
+         env: Disturbances) -> _F64Array:
     for _ in range(n):
         k1 = flight_dynamics(x, u, vehicle, frame, env)
         k2 = flight_dynamics(x + 0.5 * dt * k1, u, vehicle, frame, env)
@@ -397,24 +404,24 @@ def plant_nlsys(vehicle: Vehicle, frame: str = "ENU", *,
     env = _steady_environment(environment)
 
     if dt is None:
-        def updfcn(t: float, x: NDArray, u: NDArray, params: Any) -> NDArray:
+        def updfcn(t: float, x: _F64Array, u: _F64Array, params: Any) -> _F64Array:
             return flight_dynamics(x, u, vehicle, frame, env)
     else:
         if not (math.isfinite(dt) and dt > 0) or n_sub < 1:
             raise ValueError(f"need dt > 0 and n_sub >= 1, got {dt!r}, {n_sub!r}")
 
-        def updfcn(t: float, x: NDArray, u: NDArray, params: Any) -> NDArray:
+        def updfcn(t: float, x: _F64Array, u: _F64Array, params: Any) -> _F64Array:
             return _rk4(np.asarray(x, dtype=float), np.asarray(u, dtype=float), dt / n_sub,
                         n_sub, vehicle, frame, env)
 
-    def outfcn(t: float, x: NDArray, u: NDArray, params: Any) -> NDArray:
+    def outfcn(t: float, x: _F64Array, u: _F64Array, params: Any) -> _F64Array:
         return np.asarray(x, dtype=float)
 
     return control.nlsys(updfcn, outfcn, states=list(STATE_NAMES), inputs=list(INPUT_NAMES),
                          outputs=list(STATE_NAMES), dt=0 if dt is None else dt, name=name)
 
 
-def closed_loop_nlsys(scenario: Any) -> Any:
+def closed_loop_nlsys(scenario: Scenario) -> Any:
     """The scenario's closed loop (discrete plant and PID cascade) as a python-control system.
 
     Inputs: the references ``x_ref, y_ref, z_ref, phi_ref, theta_ref, psi_ref``; outputs: the
@@ -438,17 +445,17 @@ def closed_loop_nlsys(scenario: Any) -> Any:
     n_c = len(LOOPS) * 3
     ref_names = [f"{n}_ref" for n in ("x", "y", "z", "phi", "theta", "psi")]
 
-    def step(x: NDArray, ref: NDArray, cstate: NDArray) -> tuple[NDArray, NDArray]:
+    def step(x: _F64Array, ref: _F64Array, cstate: _F64Array) -> tuple[_F64Array, _F64Array]:
         c = np.asarray(cstate, dtype=float).reshape(len(LOOPS), 3)
         state = tuple(PIDState(*row) for row in c)
         u, _, new = cascade_step(gains, state, np.asarray(x, dtype=float),
                                  np.asarray(ref, dtype=float), vehicle.m, vehicle.g, frame)
         return u, np.array(new, dtype=float).ravel()
 
-    def c_upd(t: float, c: NDArray, inp: NDArray, params: Any) -> NDArray:
+    def c_upd(t: float, c: _F64Array, inp: _F64Array, params: Any) -> _F64Array:
         return step(inp[:12], inp[12:], c)[1]
 
-    def c_out(t: float, c: NDArray, inp: NDArray, params: Any) -> NDArray:
+    def c_out(t: float, c: _F64Array, inp: _F64Array, params: Any) -> _F64Array:
         return step(inp[:12], inp[12:], c)[0]
 
     ctrl = control.nlsys(c_upd, c_out, states=[f"pid{i}" for i in range(n_c)],

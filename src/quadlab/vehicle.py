@@ -15,19 +15,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from .config.toml import parse_toml, read_toml
 from .errors import VehicleError
 from .units import UnitError, parse_quantity
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on Python 3.10 only
-    import tomli as tomllib
 
 __all__ = ["Vehicle", "VehicleError", "LAYOUTS"]
 
@@ -229,7 +224,8 @@ class Vehicle:
             )
         ref = resources.files("quadlab") / "presets" / f"{name}.toml"
         text = ref.read_text(encoding="utf-8")
-        return cls.from_mapping(tomllib.loads(text), origin=f"preset '{name}'", name=name)
+        data = parse_toml(text, f"preset '{name}'", VehicleError)
+        return cls.from_mapping(data, origin=f"preset '{name}'", name=name)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Vehicle:
@@ -246,25 +242,7 @@ class Vehicle:
             message names the file and the field.
         """
         path = Path(path)
-        try:
-            if path.stat().st_size > 1_000_000:
-                raise VehicleError(f"{path}: {path.stat().st_size} bytes; a vehicle file is at "
-                                   "most 1 MB")
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise VehicleError(f"vehicle file not found: {path}") from None
-        except IsADirectoryError:
-            raise VehicleError(f"{path}: a folder, not a vehicle file") from None
-        except UnicodeDecodeError as exc:
-            raise VehicleError(f"{path}: not a text file (not valid UTF-8 at byte {exc.start});"
-                               " a vehicle file is TOML text") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise VehicleError(f"{path}: not valid TOML: {exc}") from None
-        except RecursionError:
-            raise VehicleError(f"{path}: not valid TOML here: nested too deeply") from None
-        except OSError as exc:
-            raise VehicleError(f"cannot read vehicle file {path}: {exc.strerror or exc}"
-                               ) from None
+        data = read_toml(path, "vehicle file", VehicleError, max_bytes=1_000_000)
         if set(data) == {"vehicle"} and isinstance(data["vehicle"], dict):
             data = data["vehicle"]
         return cls.from_mapping(data, origin=str(path), name=path.stem)

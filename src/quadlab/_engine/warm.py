@@ -41,7 +41,7 @@ def _import_engine(package_dir: Path) -> None:
 
 def _single() -> None:
     from quadlab.controllers.cascade import thesis_gains
-    from quadlab.sim import ReferenceSchedule, SimConfig, simulate_loop
+    from quadlab.simulation import ReferenceSchedule, SimConfig, simulate_loop
     from quadlab.vehicle import Vehicle
 
     v = Vehicle.preset("benigno2015")
@@ -53,7 +53,7 @@ def _single() -> None:
 def _python() -> None:
     import numpy as np
 
-    from quadlab.sim import SimConfig, simulate_loop
+    from quadlab.simulation import SimConfig, simulate_loop
     from quadlab.vehicle import Vehicle
 
     v = Vehicle.preset("benigno2015")
@@ -70,9 +70,8 @@ def _python() -> None:
 
 
 def _batch() -> None:
-    from quadlab.batch import BatchMember, simulate_batch
     from quadlab.controllers.cascade import thesis_gains
-    from quadlab.sim import SimConfig
+    from quadlab.simulation import BatchMember, SimConfig, simulate_batch
     from quadlab.vehicle import Vehicle
 
     v = Vehicle.preset("benigno2015")
@@ -82,7 +81,7 @@ def _batch() -> None:
 
 
 def _helpers() -> None:
-    from quadlab.sim import ReferenceSchedule
+    from quadlab.simulation import ReferenceSchedule
 
     ReferenceSchedule().at(0.0)
 

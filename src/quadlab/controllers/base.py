@@ -2,15 +2,76 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Controller", "REFERENCE_NAMES"]
+__all__ = ["Controller", "REFERENCE_NAMES", "Loop", "LOOP_TABLE", "loop_of_channel",
+           "TrajectoryFunction"]
+
+#: what a controller's ``trajectory`` option accepts: ``trajectory(t) -> (p, v, a, psi)``,
+#: position (m), velocity (m/s) and acceleration (m/s^2) in the world frame and the heading
+#: (rad) at time ``t`` (s); every :class:`quadlab.simulation.Trajectory` is one
+TrajectoryFunction = Callable[
+    [float], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]
+]
 
 #: Order of the reference vector passed to :meth:`Controller.step`.
 REFERENCE_NAMES = ("x", "y", "z", "phi", "theta", "psi")
+
+
+@dataclass(frozen=True)
+class Loop:
+    """One control loop of the cascade and where its signals sit (the one loop table).
+
+    Attributes
+    ----------
+    name : str
+        The loop's name in gains files, metrics and the CLI (``"z"``, ``"roll"``...).
+    channel : str
+        Its reference channel, the name in :data:`REFERENCE_NAMES` (``"phi"`` for roll).
+    state : int
+        Index of the controlled output in the state vector (thesis order).
+    reference : int
+        Column of the reference vector (:data:`REFERENCE_NAMES`).
+    command : int or None
+        The input ``U1..U4`` (0-3) the loop drives directly; None for the position loops,
+        which drive the attitude set-points.
+    unit : str
+        Unit of the controlled output (SI).
+    """
+
+    name: str
+    channel: str
+    state: int
+    reference: int
+    command: int | None
+    unit: str
+
+
+#: loop name -> :class:`Loop`, in the cascade's order (x, y outermost).
+LOOP_TABLE: dict[str, Loop] = {
+    lp.name: lp for lp in (
+        Loop("x", "x", 0, 0, None, "m"),
+        Loop("y", "y", 2, 1, None, "m"),
+        Loop("z", "z", 4, 2, 0, "m"),
+        Loop("roll", "phi", 6, 3, 1, "rad"),
+        Loop("pitch", "theta", 8, 4, 2, "rad"),
+        Loop("yaw", "psi", 10, 5, 3, "rad"),
+    )
+}
+
+
+def loop_of_channel(channel: str) -> Loop:
+    """The loop whose reference channel is ``channel`` (``"phi"`` -> roll)."""
+    for lp in LOOP_TABLE.values():
+        if lp.channel == channel:
+            return lp
+    raise KeyError(f"no loop has the reference channel {channel!r}; channels: "
+                   f"{', '.join(REFERENCE_NAMES)}")
 
 
 @runtime_checkable

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,6 +56,7 @@ from .._engine.control import control_step
 from .._engine.layout import N_REF, N_Z, pack_cascade
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
+from .base import TrajectoryFunction
 from .pid import PIDGains, PIDState, pid_step
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
@@ -141,9 +143,10 @@ class CascadeGains:
         """The gains of one loop by name."""
         if name not in LOOPS:
             raise KeyError(f"unknown loop {name!r}; loops are {', '.join(LOOPS)}")
-        return getattr(self, name)
+        gains: PIDGains = getattr(self, name)
+        return gains
 
-    def replace(self, **changes: object) -> CascadeGains:
+    def replace(self, **changes: Any) -> CascadeGains:
         """A validated copy with some fields changed."""
         return replace(self, **changes)
 
@@ -156,7 +159,7 @@ def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> 
     """
     frame = check_frame(frame)
     sigma, _ = frame_signs(frame)
-    loops = {}
+    loops: dict[str, Any] = {}
     for name, (kp, ki, kd) in THESIS_TABLE_5_1.items():
         if name == "z":
             kp, ki, kd = sigma * abs(kp), sigma * abs(ki), sigma * abs(kd)
@@ -200,6 +203,8 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
     compiled engine runs the same operations in the same order
     (``quadlab._engine.ctrl_cascade.cascade_kernel``).
     """
+    x = np.asarray(x, dtype=np.float64)
+    ref = np.asarray(ref, dtype=np.float64)
     sigma, _ = frame_signs(frame)
     new = list(state)
     on = set(gains.loops)
@@ -244,13 +249,13 @@ class CascadePID:
     simulator runs inside its loop), so that a run through the Python-controller path
     equals the compiled run bit for bit.
 
-    ``trajectory``: a :class:`~quadlab.trajectory.Trajectory` (``trajectory(t) -> (p, v, a,
+    ``trajectory``: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a,
     psi)``); when given, ``step`` takes the position and heading references and the
     feed-forward from it, as the simulator's reference table does.
     """
 
     def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU", *,
-                 trajectory=None) -> None:
+                 trajectory: TrajectoryFunction | None = None) -> None:
         self.trajectory = trajectory
         self.vehicle = vehicle
         self.frame = check_frame(frame)

@@ -122,7 +122,7 @@ def _axes(name: str, value: Any, lo: float = 0.0) -> tuple[float, float, float]:
     if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v < lo):
         raise ValueError(f"rate loop {name} must be a finite number >= {lo:g} or 3 of them "
                          f"(body x, y, z), got {value!r}")
-    return tuple(float(c) for c in v)
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 @dataclass(frozen=True)
@@ -237,4 +237,5 @@ def rate_loop_step(gains: RateLoopGains, state: RateLoopState, omega_d: ArrayLik
                                 w[0] * Jw[1] - w[1] * Jw[0]])
     lim = gains.integral_limit
     new_i = np.clip(integral + h * e, -lim, lim)
-    return tau, RateLoopState(tuple(float(c) for c in new_i), tuple(float(c) for c in w))
+    return tau, RateLoopState((float(new_i[0]), float(new_i[1]), float(new_i[2])),
+                              (float(w[0]), float(w[1]), float(w[2])))

@@ -16,7 +16,7 @@ body rates ``W`` (given by the simulator with the quaternion plant; otherwise
 ``W(eta) eta_dot``, singular at +-90 deg). The errors live on SO(3), so the attitude loop
 does not go through the Euler angles: large attitude errors are handled without the
 small-angle assumptions of the thesis's cascade. Feed-forward of velocity and acceleration
-comes from a :class:`~quadlab.trajectory.Trajectory` when one is given (``feedforward=False``
+comes from a :class:`~quadlab.simulation.Trajectory` when one is given (``feedforward=False``
 keeps its position and heading and drops ``v_d``, ``a_d``); otherwise the reference
 position is a set-point. The desired angular velocity is taken as zero (it needs
 the jerk).
@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..frames import check_frame, euler_rates_matrix, frame_signs, rotation_matrix
 from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
+from .base import TrajectoryFunction
 from .commands import COMMAND_LEVELS, RateLoopGains, RotorSpeeds, ThrustRates
 
 __all__ = ["GeometricController", "vee"]
@@ -58,7 +59,8 @@ def vee(S: NDArray[np.float64]) -> NDArray[np.float64]:
 class GeometricController:
     """SE(3) tracking control as a :class:`~quadlab.controllers.base.Controller`."""
 
-    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, trajectory=None,
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *,
+                 trajectory: TrajectoryFunction | None = None,
                  position_bandwidth: float = 2.0, attitude_bandwidth: float = 15.0,
                  damping: float = 0.9, attitude_damping: float = 0.8,
                  output: str = "inputs", rate_loop: RateLoopGains | dict | None = None,

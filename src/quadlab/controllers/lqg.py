@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..frames import check_frame
 from ..vehicle import Vehicle
+from .base import TrajectoryFunction
 from .lqr import LQRController
 
 __all__ = ["LQGController", "MEASURED_STATES"]
@@ -73,7 +74,8 @@ class LQGController:
                  measurement_std: ArrayLike = (0.01, 0.01, 0.01, 0.002, 0.002, 0.002, 0.01, 0.01,
                                                0.01),
                  process_std: ArrayLike = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05),
-                 trajectory=None, feedforward: bool = True, **lqr_options: object) -> None:
+                 trajectory: TrajectoryFunction | None = None, feedforward: bool = True,
+                 **lqr_options: object) -> None:
         import control
 
         self.frame = check_frame(frame)
@@ -106,7 +108,7 @@ class LQGController:
         self._started = False
 
     @property
-    def trajectory(self):
+    def trajectory(self) -> TrajectoryFunction | None:
         """The LQR's trajectory (None for set-points)."""
         return self.lqr.trajectory
 

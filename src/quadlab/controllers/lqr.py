@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..frames import check_frame, frame_signs
 from ..linear import linearize
 from ..vehicle import Vehicle
+from .base import TrajectoryFunction
 
 __all__ = ["LQRDesign", "LQRController", "bryson", "design_lqr", "heading_frame_error"]
 
@@ -147,13 +148,16 @@ def heading_frame_error(x: NDArray, ref: NDArray, v_ref: ArrayLike | None = None
     (``sigma`` the frame's thrust sign, ``g`` in m/s^2; module docstring); without them,
     zero velocities and attitudes.
     """
-    e = np.asarray(x, dtype=float).copy()
+    x = np.asarray(x, dtype=float)
+    ref = np.asarray(ref, dtype=float)
+    e = x.copy()
     e[0] -= ref[0]
     e[2] -= ref[1]
     e[4] -= ref[2]
     e[10] = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
     c, s = math.cos(x[10]), math.sin(x[10])
     if v_ref is not None and a_ref is not None:
+        v_ref, a_ref = np.asarray(v_ref, dtype=float), np.asarray(a_ref, dtype=float)
         e[1] -= v_ref[0]
         e[3] -= v_ref[1]
         e[5] -= v_ref[2]
@@ -178,11 +182,11 @@ class LQRController:
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, Q: ArrayLike | None = None,
                  R: ArrayLike | None = None, integral: bool = True, h: float = 0.01,
-                 trajectory=None, feedforward: bool = True) -> None:
+                 trajectory: TrajectoryFunction | None = None, feedforward: bool = True) -> None:
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         self.sigma, _ = frame_signs(self.frame)  # thrust along body z: +1 ENU, -1 NED
-        #: a :class:`~quadlab.trajectory.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
+        #: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
         self.trajectory = trajectory
         #: use the trajectory's velocity and acceleration (module docstring)
         self.feedforward = bool(feedforward)

@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..frames import check_frame, frame_signs
 from ..mixer import input_range
 from ..vehicle import Vehicle
+from .base import TrajectoryFunction
 from .lqr import design_lqr, heading_frame_error
 
 __all__ = ["MPCController"]
@@ -45,8 +46,8 @@ class MPCController:
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, horizon: int = 30,
                  Q: ArrayLike | None = None, R: ArrayLike | None = None,
-                 tilt_max: float = 0.35, h: float = 0.01, trajectory=None,
-                 feedforward: bool = True) -> None:
+                 tilt_max: float = 0.35, h: float = 0.01,
+                 trajectory: TrajectoryFunction | None = None, feedforward: bool = True) -> None:
         try:
             import osqp
         except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -60,7 +61,7 @@ class MPCController:
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         self.sigma, _ = frame_signs(self.frame)
-        #: a :class:`~quadlab.trajectory.Trajectory` or None (module docstring)
+        #: a :class:`~quadlab.simulation.Trajectory` or None (module docstring)
         self.trajectory = trajectory
         self.feedforward = bool(feedforward)
         self.design = d = design_lqr(vehicle, self.frame, Q=Q, R=R, integral=False, h=h)

@@ -46,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
+from .base import TrajectoryFunction
 from .cascade import tilt_setpoints
 
 __all__ = ["FeedbackLinearization", "Backstepping", "SlidingMode", "invert_model"]
@@ -75,10 +76,10 @@ class _ModelBased:
     """Shared structure: references, the optional position loop, the model inversion."""
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, position: bool = False,
-                 position_bandwidth: float = 1.0, tilt_max: float = 0.35, trajectory=None,
-                 feedforward: bool = True) -> None:
+                 position_bandwidth: float = 1.0, tilt_max: float = 0.35,
+                 trajectory: TrajectoryFunction | None = None, feedforward: bool = True) -> None:
         self.vehicle = vehicle
-        #: a :class:`~quadlab.trajectory.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
+        #: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
         self.trajectory = trajectory
         #: use the trajectory's velocity and acceleration (module docstring)
         self.feedforward = bool(feedforward)
@@ -110,7 +111,7 @@ class _ModelBased:
         dpsi = math.atan2(math.sin(ref[5] - x[10]), math.cos(ref[5] - x[10]))
         return np.array([phi_d, th_d, x[10] + dpsi]), float(ref[2])
 
-    def _law(self, e: NDArray, e_dot: NDArray, axis: int) -> NDArray:  # pragma: no cover
+    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:  # pragma: no cover
         raise NotImplementedError
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:

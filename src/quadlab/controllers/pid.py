@@ -56,6 +56,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = [
     "PIDGains",
@@ -234,16 +235,16 @@ def pid_step(g: PIDGains, state: PIDState, r: float, y: float) -> tuple[float, f
     return u_sat, u, PIDState(state.s_i + di, s_d, ed)
 
 
-def _poly_sum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _poly_sum(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Sum of two polynomials (coefficients highest power first)."""
     if a.size < b.size:
         a, b = b, a
-    out = a.copy()
+    out: NDArray[np.float64] = a.copy()
     out[a.size - b.size:] += b
     return out
 
 
-def pid_polynomials(g: PIDGains) -> tuple[np.ndarray, np.ndarray]:
+def pid_polynomials(g: PIDGains) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Numerator and denominator (in powers of z, highest first) of the PID's feedback part.
 
     ``C(z) = Kp + Ki I_i(z) + Kd N / (1 + N I_d(z))`` (or ``Kd (z - 1)/(h z)`` without a
@@ -254,13 +255,15 @@ def pid_polynomials(g: PIDGains) -> tuple[np.ndarray, np.ndarray]:
     """
     h = g.h
 
-    def integ(method: str) -> tuple[np.ndarray, np.ndarray]:
+    def integ(method: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         a = _METHOD_C[method]
         return np.array([h * a, h * (1.0 - a)]), np.array([1.0, -1.0])
 
     num, den = np.array([g.kp]), np.array([1.0])
 
-    def add(n1, d1, n2, d2):  # n1/d1 + n2/d2 (np.convolve: polymul without poly1d objects)
+    # n1/d1 + n2/d2 (np.convolve: polymul without poly1d objects)
+    def add(n1: NDArray[np.float64], d1: NDArray[np.float64], n2: NDArray[np.float64],
+            d2: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return (_poly_sum(np.convolve(n1, d2), np.convolve(n2, d1)), np.convolve(d1, d2))
 
     if g.ki != 0:

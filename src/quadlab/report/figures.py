@@ -12,11 +12,12 @@ from typing import Any
 import numpy as np
 
 from ..frames import INPUT_NAMES
-from ..sim import SimResult
+from ..simulation import SimResult
 
 __all__ = ["pyplot", "shown", "stepped_loops", "plot_response", "plot_inputs", "plot_trajectory",
            "save_figures", "save_all_figures", "plot_loop_frequency", "plot_histograms",
-           "plot_envelope", "plot_heatmap"]
+           "plot_envelope", "plot_heatmap", "robust_limits", "plot_compare_case",
+           "histogram_bars"]
 
 _LABELS = {"x": ("x", "m"), "y": ("y", "m"), "z": ("z", "m"), "roll": ("roll phi", "rad"),
            "pitch": ("pitch theta", "rad"), "yaw": ("yaw psi", "rad")}
@@ -60,6 +61,36 @@ def shown(t: np.ndarray, y: np.ndarray, t_max: float | None = None,
     idx = np.unique(np.concatenate(([0, t.size - 1], base + np.argmin(seg, axis=1),
                                     base + np.argmax(seg, axis=1), np.arange(m, t.size))))
     return t[idx], y[idx]
+
+
+def robust_limits(y: np.ndarray, limits: tuple[float | None, float | None] = (None, None),
+                  spike: float = 4.0) -> tuple[float, float, bool]:
+    """Axis limits for a command whose few extreme samples (a derivative kick: the thesis
+    position experiment's U1 peaks at ~832 N for one sample against ~20 N hover) would
+    flatten the rest: ``(low, high, clipped)``.
+
+    The core range is the 0.5-99.5 percentile of ``y`` widened to the finite ``limits``
+    (what the rotors can deliver); when the full range reaches beyond the core by more
+    than ``spike`` times its span, the axis is clipped to the core (plus 8 %) and
+    ``clipped`` is True: the caller marks the peak with an annotation. Otherwise the
+    axis holds the whole line and the limits.
+    """
+    y = np.asarray(y, dtype=float)
+    y = y[np.isfinite(y)]
+    if not y.size:
+        return -1.0, 1.0, False
+    lo, hi = float(np.percentile(y, 0.5)), float(np.percentile(y, 99.5))
+    for v in limits:
+        if v is not None and math.isfinite(v):
+            lo, hi = min(lo, v), max(hi, v)
+    span = hi - lo
+    full_lo, full_hi = float(y.min()), float(y.max())
+    clipped = span > 0 and (full_hi - hi > spike * span or lo - full_lo > spike * span)
+    if not clipped:  # the whole line, and the limits
+        lo, hi = min(lo, full_lo), max(hi, full_hi)
+        span = hi - lo
+    pad = 0.08 * span if span > 0 else max(1e-9, 0.1 * abs(hi))
+    return lo - pad, hi + pad, bool(clipped)
 
 
 def stepped_loops(result: SimResult) -> list[str]:
@@ -123,11 +154,26 @@ def plot_inputs(result: SimResult, path: str | Path) -> Path:
     plt = pyplot()
     fig, axes = plt.subplots(5, 1, figsize=(7.5, 10), sharex=True)
     t = result.t
+    peaks = result.peak_commands()
     for i, ax in enumerate(axes[:4]):
-        ax.plot(*shown(t, result.u_cmd[:, i]), lw=1.0, label="commanded")
-        if not np.allclose(result.u[:, i], result.u_cmd[:, i]):
+        u = result.u_cmd[:, i]
+        rng = peaks[INPUT_NAMES[i]]
+        ax.axhspan(rng["rotor_min"], rng["rotor_max"], color="tab:green", alpha=0.08, lw=0,
+                   label="rotor range")
+        ax.plot(*shown(t, u), lw=1.0, label="commanded")
+        if not np.allclose(result.u[:, i], u):
             ax.plot(*shown(t, result.u[:, i]), lw=1.0, label="applied")
-            ax.legend(fontsize=8)
+        # a one-sample derivative kick would flatten the panel: clip it and say so
+        lo, hi, clipped = robust_limits(u, (rng["rotor_min"], rng["rotor_max"]))
+        ax.set_ylim(lo, hi)
+        if clipped:
+            k = int(np.argmax(np.abs(u)))
+            edge = hi if u[k] > 0 else lo
+            ax.annotate(f"peak {u[k]:.4g} {_UNITS[i]} at t = {t[k]:.3g} s (axis clipped)",
+                        (t[k], edge), xytext=(30, -14 if u[k] > 0 else 14),
+                        textcoords="offset points", fontsize=8, color="tab:red",
+                        va="center", arrowprops={"arrowstyle": "->", "color": "tab:red"})
+        ax.legend(fontsize=7, loc="upper right")
         ax.set_ylabel(f"{INPUT_NAMES[i]} [{_UNITS[i]}]")
         ax.grid(True, alpha=0.3)
     ax = axes[4]
@@ -222,30 +268,62 @@ def save_all_figures(results: list[SimResult], folder: str | Path,
     return [p for ps in paths for p in ps]
 
 
-def plot_histograms(result, path: str | Path) -> Path:
-    """Histograms of overshoot, 2 % settling time and ITAE of the stepped loops of a study."""
+#: Units of the metrics a study histogram shows, per loop (ITAE: s^2 times the loop's unit).
+_METRICS = (("overshoot_pct", "overshoot", "%"), ("settling_time_2pct", "settling time 2 %", "s"),
+            ("itae", "ITAE", None))
+
+
+def histogram_bars(ax: Any, v: np.ndarray, label_missing: str = "not settled") -> tuple[int, int]:
+    """Histogram of the finite values of ``v`` on ``ax`` and, right of it, one bar (red,
+    labelled ``label_missing``) of the members without a value, so none is left out.
+    Returns ``(finite, missing)``.
+    """
+    v = np.asarray(v, dtype=float)
+    fin = v[np.isfinite(v)]
+    missing = int(v.size - fin.size)
+    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 1.0)
+    if hi <= lo:
+        lo, hi = lo - 0.5 * max(abs(lo), 1e-9), hi + 0.5 * max(abs(hi), 1e-9)
+    if fin.size:
+        ax.hist(fin, bins=min(50, max(5, int(np.sqrt(fin.size)))), range=(lo, hi),
+                color="tab:blue", alpha=0.8, label=f"{fin.size} with a value")
+    if missing:
+        width = (hi - lo) / 8
+        x = hi + 1.5 * width
+        ax.bar([x], [missing], width=width, color="tab:red", alpha=0.85,
+               label=f"{missing} {label_missing}")
+        ax.annotate(label_missing, (x, missing), textcoords="offset points", xytext=(0, 3),
+                    ha="center", fontsize=7, color="tab:red")
+        ax.set_xlim(lo - 0.05 * (hi - lo), x + width)
+    ax.set_ylabel("members")
+    return int(fin.size), missing
+
+
+def plot_histograms(result: Any, path: str | Path) -> Path:
+    """Histograms of overshoot, 2 % settling time and ITAE of the stepped loops of a study,
+    over its completed members; the members without a value (never settled) are their
+    own red bar, labelled, not left out.
+    """
     plt = pyplot()
     loops = result.stepped_loops or ["z"]
-    names = (("overshoot_pct", "overshoot [%]"), ("settling_time_2pct", "settling 2 % [s]"),
-             ("itae", "ITAE"))
-    fig, axes = plt.subplots(len(loops), 3, figsize=(10, 2.8 * len(loops) + 0.6), squeeze=False)
+    fig, axes = plt.subplots(len(loops), 3, figsize=(10.5, 3.0 * len(loops) + 0.7),
+                             squeeze=False)
     ok = np.array([s == "completed" for s in result.status])
     for r, loop in enumerate(loops):
-        for c, (m, label) in enumerate(names):
+        unit = _LABELS[loop][1]
+        for c, (m, label, u) in enumerate(_METRICS):
             ax = axes[r, c]
             v = result.metrics[loop][m][ok]
-            fin = v[np.isfinite(v)]
-            if fin.size:
-                ax.hist(fin, bins=min(50, max(5, int(np.sqrt(fin.size)))), color="tab:blue",
-                        alpha=0.8)
-            missing = int(v.size - fin.size)
-            where = ", beyond the horizon" if m.startswith("settl") else ", no value"
-            ax.set_title(f"{loop}: {label}"
-                         + (f"\n{fin.size} shown, {missing} of {v.size} not settled{where}"
-                            if missing else ""), fontsize=9)
+            missing_label = "not settled" if m.startswith("settl") else "no value"
+            histogram_bars(ax, v, missing_label)
+            u = u or f"s^2 {unit}"
+            ax.set_xlabel(f"{label} [{u}]")
+            ax.set_title(f"{loop}: {label}, {v.size} completed members", fontsize=9)
+            ax.legend(fontsize=7)
             ax.grid(True, alpha=0.3)
     fig.suptitle(f"{result.study.name}: {result.n} members, "
-                 f"{100 * result.success_rate():.1f} % completed", fontsize=10)
+                 f"{100 * result.success_rate():.1f} % completed (histograms: the completed "
+                 "ones)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=100)
@@ -255,17 +333,22 @@ def plot_histograms(result, path: str | Path) -> Path:
 
 def plot_envelope(t: np.ndarray, ys: np.ndarray, ref: np.ndarray, path: str | Path,
                   label: str, title: str) -> Path:
-    """Min-max and 5-95 % envelope of many responses, with the median and the reference."""
+    """Min-max and 5-95 % envelope of many responses (``ys``: members x samples), with the
+    median and the reference; ``label`` is the loop (its unit goes on the axis) and the
+    legend says how many members the envelope is drawn from.
+    """
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    n = int(np.asarray(ys).shape[0])
+    name, unit = _LABELS.get(label, (label, "-"))
+    fig, ax = plt.subplots(figsize=(7.5, 3.8))
     ax.fill_between(t, np.nanmin(ys, axis=0), np.nanmax(ys, axis=0), color="tab:blue",
-                    alpha=0.15, label="min-max")
+                    alpha=0.15, label=f"min-max of {n} members")
     ax.fill_between(t, np.nanpercentile(ys, 5, axis=0), np.nanpercentile(ys, 95, axis=0),
                     color="tab:blue", alpha=0.35, label="5-95 %")
     ax.plot(t, np.nanmedian(ys, axis=0), color="tab:blue", lw=1.5, label="median")
     ax.plot(t, ref, "k--", lw=1.0, label="reference")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel(label)
+    ax.set_ylabel(f"{name} [{unit}]")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title(title, fontsize=10)
@@ -276,7 +359,7 @@ def plot_envelope(t: np.ndarray, ys: np.ndarray, ref: np.ndarray, path: str | Pa
     return path
 
 
-def plot_heatmap(result, loop: str, metric: str, path: str | Path) -> Path:
+def plot_heatmap(result: Any, loop: str, metric: str, path: str | Path) -> Path:
     """A metric over a two-parameter sweep (failed members shown in grey)."""
     plt = pyplot()
     a, b = result.names[:2]
@@ -344,5 +427,56 @@ def plot_loop_frequency(rows: list[dict], path: str | Path, title: str = "") -> 
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_compare_case(case: Any, results: dict, controllers: tuple[str, ...] | list[str],
+                      path: str | Path) -> Path:
+    """Overlay the controllers' responses of one ``quadlab compare`` case: x, y, z and yaw
+    against time, the path seen from above, and U1 (its axis clipped, with the peak
+    annotated, when a derivative kick would flatten it). Every axis carries its unit.
+    """
+    plt = pyplot()
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
+    labels = (("x [m]", 0, 0), ("y [m]", 2, 1), ("z [m]", 4, 2), ("yaw psi [rad]", 10, 5))
+    first = results[(case.name, controllers[0])]
+    for ax, (lab, col, rc) in zip(axes.flat[:4], labels):
+        for name in controllers:
+            res = results[(case.name, name)]
+            ax.plot(*shown(res.t, res.x[:, col]), lw=1.2, label=name)
+        ax.plot(*shown(first.t, first.reference[:, rc]), "k--", lw=0.8, label="reference")
+        ax.set_ylabel(lab)
+        ax.set_xlabel("t [s]")
+        ax.grid(True, alpha=0.3)
+    ax = axes.flat[4]
+    for name in controllers:
+        res = results[(case.name, name)]
+        ax.plot(res.x[:, 0], res.x[:, 2], lw=1.0, label=name)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax = axes.flat[5]
+    u_all = []
+    for name in controllers:
+        res = results[(case.name, name)]
+        ax.plot(*shown(res.t, res.u_cmd[:, 0]), lw=1.0, label=name)
+        u_all.append(res.u_cmd[:, 0])
+    rng = first.peak_commands()["U1"]
+    u = np.concatenate(u_all)
+    lo, hi, clipped = robust_limits(u, (rng["rotor_min"], rng["rotor_max"]))
+    ax.set_ylim(lo, hi)
+    if clipped:
+        ax.text(0.98, 0.97, f"axis clipped: peak {u[np.argmax(np.abs(u))]:.4g} N",
+                transform=ax.transAxes, ha="right", va="top", fontsize=7, color="tab:red")
+    ax.set_ylabel("U1 [N]")
+    ax.set_xlabel("t [s]")
+    ax.grid(True, alpha=0.3)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f"{case.name}: {case.description}", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
 from ..frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES
 from ..linear import HoverLinearization
+from ..studies.compare import COMPARED_LOOPS
 
 __all__ = ["format_matrix", "format_analysis", "format_simulation", "THESIS_REPORTED",
            "format_operating_point", "format_loop_frequency"]
@@ -214,4 +216,32 @@ def format_loop_frequency(rows: list[dict[str, Any]], title: str) -> str:
                      f"{f(r['peak_complementary_sensitivity'], '.3f'):>7}"
                      f"{f(r['gain_crossover_rad_s'], '.4g'):>10}  "
                      f"{'yes' if r['stable'] else 'NO ':<6}  {r['loop_model']}")
+    return "\n".join(lines)
+
+
+def format_compare_table(rows: list[dict[str, Any]]) -> str:
+    """The comparison as text, one line per case and controller."""
+    def f(v: Any, spec: str = ".3g") -> str:
+        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+    head = (f"{'case':<10}{'controller':<13}{'ts2% max':>14}{'OS %':>7}{'rms err m':>10}"
+            f"{'max err m':>10}{'effort':>10}{'sat s':>7}{'chatter':>9}{'us/step':>9}  status")
+    lines = [head]
+    for r in rows:
+        axes = [a for a in COMPARED_LOOPS if f"{a}.settling_2pct" in r]
+        if axes:
+            vals = [(r[f"{a}.settling_2pct"], a) for a in axes]
+            worst = max(vals, key=lambda va: math.inf if math.isnan(va[0]) else va[0])
+            ts = f"{f(worst[0])} ({worst[1]})"
+        else:
+            ts = "-"
+        os_ = max((r[f"{a}.overshoot_pct"] for a in axes), default=None)
+        lines.append(
+            f"{r['case']:<10}{r['controller']:<13}{ts:>14}{f(os_, '.1f'):>7}"
+            f"{f(r['rms_position_error']):>10}{f(r['max_position_error']):>10}"
+            f"{f(r['effort']):>10}{f(r['saturated_s'], '.2f'):>7}{f(r['chattering']):>9}"
+            f"{f(r['compute_us_per_step'], '.0f'):>9}  {r['status']}"
+            + (" (ignores roll/pitch ref)" if r.get("note") else ""))
+    lines += [f"  {r['case']} / {r['controller']}: {r['message']}" for r in rows
+              if r["status"] != "completed" and r.get("message")]
     return "\n".join(lines)

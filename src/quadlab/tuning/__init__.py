@@ -11,13 +11,15 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..config.scenarios import Scenario
 from ..controllers.cascade import CascadeGains
-from ..scenario import Scenario
+from ..vehicle import Vehicle
 from .frequency import LoopModel, Margins, loop_model, margins
 from .loops import (
     TUNABLE_LOOPS,
@@ -98,7 +100,7 @@ class TuneResult:
     gains: CascadeGains
     loops: tuple[str, ...]
     experiments: dict[str, LoopExperiment]
-    vehicle: object
+    vehicle: Vehicle
     frame: str
     seconds: float
     n_simulations: int = 0
@@ -126,8 +128,8 @@ def experiments_from(scenarios: list[Scenario], loops: tuple[str, ...]
     base = scenarios[0]
     out = {}
     for loop in loops:
-        col = TUNABLE_LOOPS[loop][0]
-        channel = TUNABLE_LOOPS[loop][2]
+        col = TUNABLE_LOOPS[loop].state
+        channel = TUNABLE_LOOPS[loop].channel
         chosen = None
         for sc in scenarios:
             steps = sc.references.steps.get(channel)
@@ -158,7 +160,9 @@ def cases_from_study(path: str | Path) -> tuple[Case, ...]:
     nominal vehicle as the controller's model; gains the study varies are ignored (the
     tuner chooses the gains).
     """
-    from ..study import StudyError, load_study, study_members
+    from ..errors import StudyError
+    from ..studies.members import study_members
+    from ..studies.schema import load_study
 
     study = load_study(path)
     if not study.parameters:
@@ -190,7 +194,7 @@ def tune(
     percentile: float = 95.0,
     population: int = 32,
     batch: bool = True,
-    progress=None,
+    progress: Callable[[str, int, int, dict[str, float], bool], None] | None = None,
 ) -> TuneResult:
     """Tune ``loops`` of the controller of ``scenarios[0]`` by ``method`` (see METHODS).
 

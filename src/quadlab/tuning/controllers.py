@@ -36,9 +36,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import differential_evolution
 
+from ..config.scenarios import Scenario
+from ..controllers.base import loop_of_channel
 from ..controllers.lqr import DEFAULT_INPUT_MAX, DEFAULT_INTEGRAL_MAX, DEFAULT_STATE_MAX
 from ..mixer import input_range
-from ..scenario import Scenario, simulate
+from ..simulation.single import simulate
 from .optimize import (
     _FAILED,
     CRITERIA,
@@ -51,9 +53,6 @@ from .optimize import (
 __all__ = ["KNOBS", "TUNABLE_CONTROLLERS", "ControllerTuneResult", "tune_controller",
            "tracked_channels", "controller_options_toml"]
 
-_CHANNEL_LOOP = {"x": "x", "y": "y", "z": "z", "phi": "roll", "theta": "pitch", "psi": "yaw"}
-_REF_COL = {"x": 0, "y": 1, "z": 2, "phi": 3, "theta": 4, "psi": 5}
-_STATE_COL = {"x": 0, "y": 2, "z": 4, "phi": 6, "theta": 8, "psi": 10}
 
 
 @dataclass(frozen=True)
@@ -166,7 +165,7 @@ def _steps(sc: Scenario, channels: Sequence[str]) -> dict[str, float]:
     for ch in channels:
         steps = sc.references.steps.get(ch)
         if steps:
-            size = steps[-1][1] - sc.x0[_STATE_COL[ch]]
+            size = steps[-1][1] - sc.x0[loop_of_channel(ch).state]
             if size != 0:
                 out[ch] = float(size)
     return out
@@ -248,13 +247,13 @@ def tune_controller(
                 return _FAILED, math.nan, {f"run '{sc.name}' {res.status.value}": math.inf}
             mets = res.metrics()
             for ch, size in st.items():
-                m = mets[_CHANNEL_LOOP[ch]]
+                m = mets[loop_of_channel(ch).name]
                 _, value = criterion_of(asdict(m), criterion, size)
                 if not math.isfinite(value):
                     value = math.inf
                 total += value if math.isfinite(value) else 1e6  # penalised, not summed
                 raw_total += value  # the reported sum: inf where a criterion is undefined
-                key = f"{sc.name}/{_CHANNEL_LOOP[ch]}"
+                key = f"{sc.name}/{loop_of_channel(ch).name}"
                 if math.isnan(m.settling_time_2pct):
                     viol[f"{key} settling"] = abs(m.steady_state_error) / abs(size)
                 if c.max_overshoot is not None and m.overshoot_pct > c.max_overshoot:
@@ -327,7 +326,7 @@ def controller_options_toml(result: ControllerTuneResult, header: str) -> str:
     """A file that ``quadlab simulate --gains`` reads: ``[controller] type`` and
     ``[controller.options]`` with the tuned options as plain TOML numbers.
     """
-    from .report import toml_number
+    from ..config.gains import toml_number
 
     lines = [f"# {line}" for line in header.splitlines()] + ["", "[controller]",
                                                                f'type = "{result.kind}"', "",

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,7 +45,7 @@ from scipy.signal import cont2discrete
 
 from ..controllers.pid import PIDGains, pid_polynomials
 from ..linear import loop_gain
-from ..sim import Disturbances, SimConfig
+from ..simulation import Disturbances, SimConfig
 from ..vehicle import Vehicle
 
 __all__ = ["LoopModel", "Margins", "loop_model", "margins", "margins_many",
@@ -333,7 +334,7 @@ def scenario_loops(scenario: object, loops: Sequence[str] | None = None) -> list
         model = loop_model(scenario.vehicle, lp, scenario.frame, g.h,  # type: ignore[attr-defined]
                            scenario.config, scenario.disturbances)  # type: ignore[attr-defined]
         m = margins(g, model)
-        row = m.to_dict()
+        row: dict[str, Any] = m.to_dict()
         row.update({"loop": lp, "loop_model": model.describe(),
                     "peak_complementary_sensitivity": complementary_peak(g, model),
                     "_gains": g, "_model": model})

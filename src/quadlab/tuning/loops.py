@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from ..controllers.base import LOOP_TABLE
 from ..controllers.cascade import CascadeGains, CascadePID
 from ..controllers.pid import PIDGains, pid_polynomials, pid_transfer_function
-from ..frames import IX
 from ..linear import loop_gain
-from ..sim import ReferenceSchedule, SimConfig, simulate_loop
+from ..simulation import ReferenceSchedule, SimConfig, SimResult, simulate_loop
 from ..vehicle import Vehicle
 from .zn import (
     NoUltimatePoint,
@@ -45,13 +45,8 @@ __all__ = [
     "DEFAULT_STEP",
 ]
 
-#: loop -> (state index, input index, reference channel)
-TUNABLE_LOOPS = {
-    "z": (IX.z, 0, "z"),
-    "roll": (IX.phi, 1, "phi"),
-    "pitch": (IX.theta, 2, "theta"),
-    "yaw": (IX.psi, 3, "psi"),
-}
+#: The loops that drive an input directly (z, roll, pitch, yaw): rows of the one loop table.
+TUNABLE_LOOPS = {name: lp for name, lp in LOOP_TABLE.items() if lp.command is not None}
 #: Step size used to excite each loop (m or rad), as in the thesis's experiments.
 DEFAULT_STEP = {"z": 1.0, "roll": 0.1, "pitch": 0.1, "yaw": 0.1}
 
@@ -69,8 +64,8 @@ class LoopController:
         self.inner = CascadePID(base, vehicle, frame)
         self.loop = loop
         self.law = law
-        self.col, self.inp, _ = TUNABLE_LOOPS[loop]
-        self.ref_index = {"z": 2, "roll": 3, "pitch": 4, "yaw": 5}[loop]
+        row = TUNABLE_LOOPS[loop]
+        self.col, self.inp, self.ref_index = row.state, row.command, row.reference
         self.h = base.h
         self.hover = vehicle.m * vehicle.g
         self.prev = 0.0
@@ -106,7 +101,7 @@ class ZNResult:
 
 def _excite(loop: str) -> ReferenceSchedule:
     """A small step (0.01 m or rad) that starts the oscillation."""
-    return ReferenceSchedule(steps={TUNABLE_LOOPS[loop][2]: [(0.0, 0.01)]})
+    return ReferenceSchedule(steps={TUNABLE_LOOPS[loop].channel: [(0.0, 0.01)]})
 
 
 def zn_tune(
@@ -150,7 +145,7 @@ def zn_tune(
         def respond(kp: float) -> tuple[np.ndarray, np.ndarray, bool]:
             res = _run_law(vehicle, base, frame, loop,
                            lambda e, dy: sign * (kp * e - kv * dy), 2.0)
-            return res.t, res.x[:, TUNABLE_LOOPS[loop][0]], res.ok
+            return res.t, res.x[:, TUNABLE_LOOPS[loop].state], res.ok
 
         guess = ultimate_point(rate_loop_plant(abs(k), kv, h)).ku
         point = ultimate_point_by_simulation(respond, guess / 10, guess * 10)
@@ -160,7 +155,7 @@ def zn_tune(
         def run_relay(amp: float) -> tuple[np.ndarray, np.ndarray]:
             res = _run_law(vehicle, base, frame, loop,
                            lambda e, dy: sign * (amp * math.copysign(1.0, e) - kv * dy), 4.0)
-            return res.t, res.x[:, TUNABLE_LOOPS[loop][0]]
+            return res.t, res.x[:, TUNABLE_LOOPS[loop].state]
 
         point = relay_experiment(run_relay, d)
     else:
@@ -192,7 +187,8 @@ def bare_loop_diagnosis(vehicle: Vehicle, loop: str, frame: str, h: float) -> st
     return "\n".join(lines)
 
 
-def _run_law(vehicle, base, frame, loop, law, duration):
+def _run_law(vehicle: Vehicle, base: CascadeGains, frame: str, loop: str,
+             law: Callable[[float, float], float], duration: float) -> SimResult:
     ctrl = LoopController(base, vehicle, frame, loop, law)
     return simulate_loop(vehicle, ctrl, _excite(loop), frame=frame,
                          config=SimConfig(duration=duration, control_hz=1.0 / base.h,

@@ -24,7 +24,7 @@ at the closest one, which is returned with what it violates.
 
 The search is scipy's differential evolution (global, Sobol initialisation,
 seeded: the same seed gives the same gains) with each population evaluated as one
-:func:`quadlab.batch.simulate_batch` (``batch=True``, the default; ``batch=False``
+:func:`quadlab.simulate_batch` (``batch=True``, the default; ``batch=False``
 simulates the candidates one at a time: the same search and numbers, slower), then
 a compass-search polish whose steps are also batches. Loops are tuned one after the
 other (``joint=False``; single-axis steps are decoupled), or all in one search.
@@ -48,11 +48,17 @@ from numpy.typing import NDArray
 from scipy.optimize import differential_evolution
 from scipy.stats import qmc
 
-from ..batch import BatchMember, simulate_batch
 from ..controllers.cascade import CascadeGains
 from ..controllers.pid import PIDGains
 from ..mixer import input_range
-from ..sim import Disturbances, ReferenceSchedule, SimConfig, simulate_loop
+from ..simulation import (
+    BatchMember,
+    Disturbances,
+    ReferenceSchedule,
+    SimConfig,
+    simulate_batch,
+    simulate_loop,
+)
 from ..vehicle import Vehicle
 from .frequency import LoopModel, Margins, loop_model, margins_many
 from .loops import DEFAULT_STEP, TUNABLE_LOOPS, loop_gain
@@ -193,8 +199,8 @@ def default_experiment(loop: str, config: SimConfig, x0: np.ndarray | None = Non
                        ) -> LoopExperiment:
     """A single step of ``DEFAULT_STEP[loop]`` at t = 0 from hover."""
     x0 = np.zeros(12) if x0 is None else x0
-    channel = TUNABLE_LOOPS[loop][2]
-    col = TUNABLE_LOOPS[loop][0]
+    channel = TUNABLE_LOOPS[loop].channel
+    col = TUNABLE_LOOPS[loop].state
     size = DEFAULT_STEP[loop]
     refs = ReferenceSchedule(
         initial=(x0[0], x0[2], x0[4], x0[6], x0[8], x0[10]),
@@ -282,7 +288,7 @@ class _Evaluator:
         self.percentile = percentile
         self.batch = batch
         self.n_simulations = 0
-        inp = TUNABLE_LOOPS[exp.loop][1]
+        inp = TUNABLE_LOOPS[exp.loop].command
         self.inp = inp
         self.limits = []
         self.models: list[LoopModel] = []
@@ -404,7 +410,7 @@ def evaluate(
     if marg.stable:
         r = simulate_loop(vehicle, gains, exp.references, frame=frame, config=exp.config,
                           x0=exp.x0, disturbances=exp.disturbances)
-        inp = TUNABLE_LOOPS[exp.loop][1]
+        inp = TUNABLE_LOOPS[exp.loop].command
         lower, upper = input_range(vehicle, frame)
         cmd = r.u_cmd[:, inp]
         info.update({"metrics": r.metrics()[exp.loop],

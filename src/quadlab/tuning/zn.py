@@ -275,7 +275,8 @@ def oscillation_decay(t: np.ndarray, y: np.ndarray, skip: float = 0.3) -> tuple[
 
 
 def ultimate_point_by_simulation(
-    respond: Callable[[float], tuple[np.ndarray, ...]],
+    respond: Callable[[float], tuple[np.ndarray, np.ndarray]
+                      | tuple[np.ndarray, np.ndarray, bool]],
     k_lo: float,
     k_hi: float,
     rtol: float = 1e-3,

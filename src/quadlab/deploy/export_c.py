@@ -46,8 +46,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import __version__
-from ._engine.layout import (
+from .._version import __version__
+from .._engine.layout import (
     CAS_ACTIVE,
     CAS_G,
     CAS_M,
@@ -70,10 +70,10 @@ from ._engine.layout import (
     PID_UMIN,
     pack_cascade,
 )
-from .controllers.cascade import LOOPS, CascadeGains
-from .errors import InputError
-from .frames import frame_signs
-from .mixer import mixing_matrix
+from ..controllers.cascade import LOOPS, CascadeGains
+from ..errors import InputError
+from ..frames import frame_signs
+from ..mixer import mixing_matrix
 
 __all__ = ["export_c", "CController", "ExportError", "C_FLAGS", "compile_shared",
            "controller_digest"]
@@ -136,7 +136,7 @@ typedef {real} quadlab_real;
 /* What the controller was generated for: the world frame and the control period (s). */
 #define QUADLAB_FRAME "{scenario.frame}"
 #define QUADLAB_PERIOD {scenario.controller.h!r}
-/* quadlab.export_c.controller_digest of the gains, loops, options and mixer exported */
+/* quadlab.deploy.export_c.controller_digest of the gains, loops, options and mixer exported */
 #define QUADLAB_DIGEST "{controller_digest(scenario)}"
 
 /* The controller's state: [integrator, derivative filter, previous derivative input] of the

@@ -43,16 +43,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InfrastructureError
-from .frames import (
+from ..errors import InfrastructureError
+from ..frames import (
     IX,
     enu_to_ned_state,
     euler_rates_matrix,
     euler_to_quaternion,
     rotation_matrix,
 )
-from .mixer import mixing_matrix
-from .vehicle import Vehicle
+from ..mixer import mixing_matrix
+from ..vehicle import Vehicle
 
 __all__ = ["MavlinkBridge", "BridgeTimeout", "SensorNoise", "ned_to_geodetic",
            "geodetic_to_ned", "HOME", "outputs_to_rotor_speeds", "rotor_speeds_to_outputs"]
@@ -98,9 +98,9 @@ def geodetic_to_ned(lat: float, lon: float, alt: float,
 
 def outputs_to_rotor_speeds(c: ArrayLike, vehicle: Vehicle) -> NDArray[np.float64]:
     """Rotor speeds (rad/s) for normalised outputs ``c`` in 0..1 (thrust-linear)."""
-    c = np.clip(np.asarray(c, dtype=float)[:4], 0.0, 1.0)
+    s: NDArray[np.float64] = np.clip(np.asarray(c, dtype=float)[:4], 0.0, 1.0)
     lo, hi = vehicle.w_min**2, vehicle.w_max**2
-    return np.sqrt(lo + c * (hi - lo))
+    return np.sqrt(lo + s * (hi - lo))
 
 
 def rotor_speeds_to_outputs(w: ArrayLike, vehicle: Vehicle) -> NDArray[np.float64]:
@@ -294,7 +294,7 @@ class MavlinkBridge:
             self._last_gps = t
             pn = xn[[0, 2, 4]] + nz.gps_position * rng.standard_normal(3)
             vn = v + nz.gps_velocity * rng.standard_normal(3)
-            lat, lon, galt = ned_to_geodetic(*pn, home=self.home)
+            lat, lon, galt = ned_to_geodetic(pn[0], pn[1], pn[2], home=self.home)
             speed = math.hypot(vn[0], vn[1])
             cog = (math.degrees(math.atan2(vn[1], vn[0])) % 360.0) * 100.0
             self._send(m.MAVLink_hil_gps_message(

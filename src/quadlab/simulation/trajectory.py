@@ -8,7 +8,7 @@ reference (world frame, SI) and a heading::
     p, v, a, psi = traj(2.0)
 
 :meth:`Trajectory.schedule` samples it at the control instants into a
-:class:`~quadlab.sim.ReferenceSchedule` (zero-order hold, what the built-in controllers
+:class:`~quadlab.ReferenceSchedule` (zero-order hold, what the built-in controllers
 see); controllers that use feed-forward take the trajectory object itself.
 
 Waypoints ``q_0 .. q_n`` at times ``t_0 < .. < t_n`` (segment durations ``T_i``) are
@@ -41,12 +41,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError
+from ..errors import InputError
+
+if TYPE_CHECKING:  # annotations only (imported where it is used at run time)
+    from ..vehicle import Vehicle
+    from .inputs import ReferenceSchedule
+
+#: a float64 array (SI values)
+_F64Array = NDArray[np.float64]
 
 __all__ = ["Trajectory", "Waypoints", "Circle", "Helix", "FigureEight", "tracking_metrics",
            "minimum_derivative", "check_feasibility", "FeasibilityReport", "Violation",
@@ -63,7 +70,7 @@ CONTINUITY = ("smooth", "rest")
 ALLOCATION = ("fixed", "optimal")
 
 
-def _falling(n: NDArray, r: int) -> NDArray:
+def _falling(n: _F64Array, r: int) -> _F64Array:
     """``n (n-1) .. (n-r+1)`` elementwise (the r-th derivative factor of ``s^n``)."""
     out = np.ones_like(n, dtype=float)
     for j in range(r):
@@ -71,7 +78,7 @@ def _falling(n: NDArray, r: int) -> NDArray:
     return out
 
 
-def _unit_hessian(k: int, m: int) -> NDArray:
+def _unit_hessian(k: int, m: int) -> _F64Array:
     """``H1[i, j] = integral_0^1 (d^k s^i/ds^k)(d^k s^j/ds^k) ds`` for ``i, j < m``."""
     n = np.arange(m, dtype=float)
     f = _falling(n, k)
@@ -81,7 +88,7 @@ def _unit_hessian(k: int, m: int) -> NDArray:
     return H
 
 
-def _row(m: int, r: int, s: float) -> NDArray:
+def _row(m: int, r: int, s: float) -> _F64Array:
     """d^r/ds^r of ``[s^0 .. s^(m-1)]`` at ``s`` (0 or 1)."""
     n = np.arange(m, dtype=float)
     f = _falling(n, r)
@@ -90,7 +97,7 @@ def _row(m: int, r: int, s: float) -> NDArray:
 
 
 def minimum_derivative(durations: ArrayLike, values: ArrayLike, k: int = 4,
-                       continuity: str = "smooth") -> tuple[NDArray, float]:
+                       continuity: str = "smooth") -> tuple[_F64Array, float | _F64Array]:
     """Coefficients and cost of the minimum-``k``-th-derivative polynomial through ``values``.
 
     Parameters
@@ -132,7 +139,7 @@ def minimum_derivative(durations: ArrayLike, values: ArrayLike, k: int = 4,
         tau = float(np.mean(T))
         rows, rhs = [], []
 
-        def seg_row(i: int, r: int, s: float) -> NDArray:
+        def seg_row(i: int, r: int, s: float) -> _F64Array:
             row = np.zeros(n * m)
             row[i * m:(i + 1) * m] = _row(m, r, s) * (tau / T[i]) ** r
             return row
@@ -162,17 +169,18 @@ def minimum_derivative(durations: ArrayLike, values: ArrayLike, k: int = 4,
     return c, np.asarray(cost, dtype=float)
 
 
-def _allocate(T: NDArray, q: NDArray, k: int, continuity: str) -> NDArray:
+def _allocate(T: _F64Array, q: _F64Array, k: int, continuity: str) -> _F64Array:
     """Segment times with the same total minimising the summed x, y, z cost."""
     from scipy.optimize import minimize
 
     total = float(np.sum(T))
 
-    def times(z: NDArray) -> NDArray:
+    def times(z: _F64Array) -> _F64Array:
         w = np.exp(np.concatenate([[0.0], z]) - np.max(np.concatenate([[0.0], z])))
-        return total * w / np.sum(w)
+        out: _F64Array = total * w / np.sum(w)
+        return out
 
-    def cost(z: NDArray) -> float:
+    def cost(z: _F64Array) -> float:
         return float(np.sum(minimum_derivative(times(z), q[:, :3], k, continuity)[1]))
 
     if T.size < 2:
@@ -189,24 +197,26 @@ def _allocate(T: NDArray, q: NDArray, k: int, continuity: str) -> NDArray:
 class Trajectory:
     """Base class: ``__call__(t) -> (position, velocity, acceleration, psi)``."""
 
-    def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:  # pragma: no cover
+    def __call__(  # pragma: no cover
+        self, t: float
+    ) -> tuple[_F64Array, _F64Array, _F64Array, float]:
         """Position, velocity, acceleration (world frame, SI) and heading at ``t``."""
         raise NotImplementedError
 
-    def sample(self, times: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    def sample(self, times: ArrayLike) -> tuple[_F64Array, _F64Array, _F64Array, _F64Array]:
         """Position, velocity, acceleration (n x 3) and heading (n,) at ``times``."""
         out = [self(float(t)) for t in np.asarray(times, dtype=float)]
         return (np.array([o[0] for o in out]), np.array([o[1] for o in out]),
                 np.array([o[2] for o in out]), np.array([o[3] for o in out]))
 
-    def schedule(self, duration: float, h: float = 0.01):
+    def schedule(self, duration: float, h: float = 0.01) -> ReferenceSchedule:
         """The references at every control instant ``i h`` as a ReferenceSchedule."""
-        from .sim import ReferenceSchedule
+        from .inputs import ReferenceSchedule
 
         n = int(round(duration / h))
         times = np.arange(n) * h
         p, _, _, psi = self.sample(times)
-        steps = {"x": [], "y": [], "z": [], "psi": []}
+        steps: dict[str, list[tuple[float, float]]] = {"x": [], "y": [], "z": [], "psi": []}
         for i, t in enumerate(times):
             for c, name in enumerate(("x", "y", "z")):
                 steps[name].append((t, p[i, c]))
@@ -258,9 +268,9 @@ class Waypoints(Trajectory):
     allocation: str = "fixed"
     max_speed: float | None = None
     max_acceleration: float | None = None
-    _t: NDArray = field(init=False, repr=False, compare=False)
-    _q: NDArray = field(init=False, repr=False, compare=False)
-    _c: NDArray = field(init=False, repr=False, compare=False)
+    _t: _F64Array = field(init=False, repr=False, compare=False)
+    _q: _F64Array = field(init=False, repr=False, compare=False)
+    _c: _F64Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         pts = np.array(self.points, dtype=float)
@@ -325,16 +335,16 @@ class Waypoints(Trajectory):
         return v_peak, a_peak
 
     @property
-    def times(self) -> NDArray:
+    def times(self) -> _F64Array:
         """The times (s) at which the trajectory passes the waypoints."""
-        return self._t.copy()
+        return np.copy(self._t)
 
     @property
-    def coefficients(self) -> NDArray:
+    def coefficients(self) -> _F64Array:
         """(4, n, 2k) coefficients: axis (x, y, z, psi), segment, power of ``s``, where
         segment ``i`` is ``sum_j c[a, i, j] s^j`` with ``s = (t - t_i) / T_i``.
         """
-        return self._c.copy()
+        return np.copy(self._c)
 
     @property
     def cost(self) -> float:
@@ -345,19 +355,20 @@ class Waypoints(Trajectory):
         return float(sum(T[i] ** (1 - 2 * k) * self._c[a, i] @ H1 @ self._c[a, i]
                          for a in range(3) for i in range(T.size)))
 
-    def derivative(self, t: float, order: int = 0) -> NDArray:
+    def derivative(self, t: float, order: int = 0) -> _F64Array:
         """The ``order``-th time derivative of ``(x, y, z, psi)`` at ``t`` (held outside)."""
         ts = self._t
         m = self._c.shape[2]
         if t <= ts[0] or t >= ts[-1]:
             if order > 0:
                 return np.zeros(4)
-            return self._q[0].copy() if t <= ts[0] else self._q[-1].copy()
+            return np.copy(self._q[0] if t <= ts[0] else self._q[-1])
         i = int(np.searchsorted(ts, t, side="right") - 1)
         T = ts[i + 1] - ts[i]
-        return self._c[:, i, :] @ _row(m, order, (t - ts[i]) / T) / T**order
+        d: _F64Array = self._c[:, i, :] @ _row(m, order, (t - ts[i]) / T) / T**order
+        return d
 
-    def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+    def __call__(self, t: float) -> tuple[_F64Array, _F64Array, _F64Array, float]:
         """Position, velocity and acceleration at ``t`` (held at the first and last waypoint
         outside).
         """
@@ -370,7 +381,7 @@ class Waypoints(Trajectory):
             return p[:3], v[:3], a[:3], float(p[3])
         return self._rest(t)
 
-    def _rest(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+    def _rest(self, t: float) -> tuple[_F64Array, _F64Array, _F64Array, float]:
         """The rest-to-rest segment's profile at ``t`` (the pre-"smooth" arithmetic)."""
         ts, qs = self._t, self._q
         if t <= ts[0]:
@@ -425,7 +436,7 @@ class Circle(Trajectory):
         ang = w * self.ramp * (s**3 - 0.5 * s**4)
         return ang, rate, acc
 
-    def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+    def __call__(self, t: float) -> tuple[_F64Array, _F64Array, _F64Array, float]:
         """The point on the circle at ``t``."""
         th, w, dw = self._phase(t)
         r = self.radius
@@ -442,7 +453,7 @@ class Helix(Circle):
 
     climb_rate: float = 0.1
 
-    def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+    def __call__(self, t: float) -> tuple[_F64Array, _F64Array, _F64Array, float]:
         """The circle's point at ``t``, raised by the climb."""
         p, v, a, psi = super().__call__(t)
         p[2] = self.z + self.climb_rate * max(t, 0.0)
@@ -461,7 +472,7 @@ class FigureEight(Trajectory):
     z: float = 1.0
     psi: float = 0.0
 
-    def __call__(self, t: float) -> tuple[NDArray, NDArray, NDArray, float]:
+    def __call__(self, t: float) -> tuple[_F64Array, _F64Array, _F64Array, float]:
         """The lemniscate's point at ``t``."""
         w = 2 * math.pi / self.period
         A = self.size
@@ -555,9 +566,9 @@ class FeasibilityReport:
     violations : tuple of Violation
     """
 
-    t: NDArray
-    thrust: NDArray
-    tilt: NDArray
+    t: _F64Array
+    thrust: _F64Array
+    tilt: _F64Array
     thrust_min: float
     thrust_max: float
     max_tilt: float
@@ -584,9 +595,9 @@ class FeasibilityReport:
         return head + ": infeasible:\n" + "\n".join(f"  {v}" for v in self.violations)
 
 
-def _intervals(t: NDArray, bad: NDArray, excess: NDArray, value: NDArray, limit: float,
-               kind: str) -> list[Violation]:
-    out = []
+def _intervals(t: _F64Array, bad: NDArray[np.bool_], excess: _F64Array, value: _F64Array,
+               limit: float, kind: str) -> list[Violation]:
+    out: list[Violation] = []
     idx = np.flatnonzero(bad)
     if idx.size == 0:
         return out
@@ -597,7 +608,7 @@ def _intervals(t: NDArray, bad: NDArray, excess: NDArray, value: NDArray, limit:
     return out
 
 
-def check_feasibility(traj: Trajectory, vehicle: Any, frame: str = "ENU", *,
+def check_feasibility(traj: Trajectory, vehicle: Vehicle, frame: str = "ENU", *,
                       max_tilt: float = math.pi / 2, duration: float | None = None,
                       start: float | None = None, h: float = 0.005,
                       raise_error: bool = False) -> FeasibilityReport:
@@ -632,7 +643,7 @@ def check_feasibility(traj: Trajectory, vehicle: Any, frame: str = "ENU", *,
     -------
     FeasibilityReport
     """
-    from .frames import frame_signs
+    from ..frames import frame_signs
 
     _, gsign = frame_signs(frame)
     if isinstance(traj, Waypoints):

@@ -1,4 +1,6 @@
-"""Robustness reports of gain sets, the gains file, and the tuning figures."""
+"""Presentation of a tuning: the before/after table (text) and the step-response, Bode and
+Nyquist figures.
+"""
 
 from __future__ import annotations
 
@@ -8,66 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers.cascade import CascadeGains
-from ..controllers.pid import PIDGains
-from ..mixer import input_range
-from ..report.figures import pyplot
-from ..sim import simulate_loop
-from ..vehicle import Vehicle
-from .frequency import bode_phase_deg, frequency_response, loop_model, margins
-from .loops import TUNABLE_LOOPS, loop_margins
-from .optimize import LoopExperiment
+from ..tuning.frequency import bode_phase_deg, frequency_response
+from .figures import pyplot
 
-__all__ = ["robustness_report", "format_comparison", "gains_toml", "toml_number",
-           "plot_comparison", "plot_frequency"]
-
-_REF_COL = {"z": 2, "roll": 3, "pitch": 4, "yaw": 5}
-
-
-def robustness_report(vehicle: Vehicle, frame: str, gains: CascadeGains,
-                      experiments: dict[str, LoopExperiment]) -> dict[str, dict[str, Any]]:
-    """Per loop: margins and crossovers, closed-loop poles, step metrics, and whether the
-    commands stayed within what the rotors can deliver.
-
-    The margins (gain, phase, delay, peak sensitivity) are those of the sampled loop with
-    the experiment's motor lag and control delay (:mod:`quadlab.tuning.frequency`); the
-    poles those of the PID on the zero-order-hold double integrator
-    (:func:`~quadlab.tuning.loops.loop_margins`).
-    """
-    lower, upper = input_range(vehicle, frame)
-    out = {}
-    for loop, exp in experiments.items():
-        g = gains.loop(loop)
-        rep = loop_margins(vehicle, loop, g, frame)
-        model = loop_model(vehicle, loop, frame, g.h, exp.config, exp.disturbances)
-        marg = margins(g, model)
-        rep.update({"gain_margin": marg.gain_margin, "gain_margin_db": marg.gain_margin_db,
-                    "phase_margin_deg": marg.phase_margin_deg,
-                    "delay_margin_s": marg.delay_margin_s,
-                    "peak_sensitivity": marg.peak_sensitivity,
-                    "gain_crossover_rad_s": marg.gain_crossover_rad_s,
-                    "phase_crossover_rad_s": marg.phase_crossover_rad_s,
-                    "stable": marg.stable, "loop_model": model.describe()})
-        res = simulate_loop(vehicle, gains, exp.references, frame=frame, config=exp.config,
-                            x0=exp.x0, disturbances=exp.disturbances)
-        y = res.x[:, TUNABLE_LOOPS[loop][0]]
-        m = res.metrics()[loop]
-        inp = TUNABLE_LOOPS[loop][1]
-        cmd = res.u_cmd[:, inp]
-        sat = res.saturation_fraction()
-        rep.update({"kp": g.kp, "ki": g.ki, "kd": g.kd, "n": g.n, "b": g.b, "c": g.c,
-                    "status": res.status.value, "metrics": m.to_dict(),
-                    "command_range": [float(cmd.min()), float(cmd.max())],
-                    "rotor_range": [float(lower[inp]), float(upper[inp])],
-                    "saturation_fraction": sat,
-                    "within_rotor_limits": bool(cmd.min() >= lower[inp] - 1e-9
-                                                and cmd.max() <= upper[inp] + 1e-9
-                                                and sat == 0.0)})
-        rep["_response"] = (res.t, y, res.reference[:, _REF_COL[loop]])
-        rep["_model"] = model
-        rep["_gains"] = g
-        out[loop] = rep
-    return out
+__all__ = ["format_comparison", "plot_comparison", "plot_frequency"]
 
 
 def _f(v: Any, spec: str = ".4g") -> str:
@@ -104,35 +50,6 @@ def format_comparison(before: dict, after: dict, title: str, criterion: str = "i
                 f"  {'ok' if rep['within_rotor_limits'] else 'beyond':6}"
                 f"  {rep['status']}{'' if rep['stable'] else ' (UNSTABLE)'}"
             )
-    return "\n".join(lines)
-
-
-def toml_number(value: float) -> str:
-    """A float as a TOML number, whatever numeric type holds it (numpy scalars included).
-
-    ``repr`` of a Python float is a valid TOML float (``1e-05``, ``2.5``, ``inf``), and
-    it reads back to the same float.
-    """
-    v = float(value)
-    if math.isnan(v):
-        raise ValueError("a gain must be a number, got NaN")
-    text = repr(v)
-    return text if ("." in text or "e" in text or "inf" in text) else text + ".0"
-
-
-def gains_toml(gains: CascadeGains, loops: tuple[str, ...], header: str) -> str:
-    """A gains file: ``[controller.gains.LOOP]`` tables that ``quadlab simulate --gains``
-    (and a scenario's ``[controller.gains]``) accept, with the gains and the structure
-    (filter ``n``, set-point weights ``b``, ``c``) of each loop as plain TOML numbers.
-    """
-    lines = [f"# {line}" for line in header.splitlines()] + [""]
-    for loop in loops:
-        g: PIDGains = gains.loop(loop)
-        n = '"none"' if g.n is None else toml_number(g.n)
-        lines += [f"[controller.gains.{loop}]",
-                  f"kp = {toml_number(g.kp)}", f"ki = {toml_number(g.ki)}",
-                  f"kd = {toml_number(g.kd)}", f"n = {n}", f"b = {toml_number(g.b)}",
-                  f"c = {toml_number(g.c)}", ""]
     return "\n".join(lines)
 
 

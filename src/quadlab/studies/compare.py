@@ -18,29 +18,28 @@ controller on the same cases and measures them the same way:
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from .controllers import BUILTIN, REGISTRY
-from .controllers.cascade import CascadeGains, thesis_gains
-from .metrics import step_metrics, total_variation
-from .scenario import Scenario
-from .sim import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
-from .trajectory import Circle, Trajectory, tracking_metrics
-from .vehicle import Vehicle
+from ..config.scenarios import Scenario
+from ..controllers import BUILTIN, REGISTRY
+from ..controllers.base import LOOP_TABLE, Controller
+from ..controllers.cascade import CascadeGains, thesis_gains
+from ..metrics import step_metrics, total_variation
+from ..simulation import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
+from ..simulation.trajectory import Circle, Trajectory, tracking_metrics
+from ..vehicle import Vehicle
 
 __all__ = ["Case", "default_cases", "cases_from_scenarios", "run_comparison", "CONTROLLERS",
-           "NOT_AVAILABLE"]
+           "COMPARED_LOOPS"]
 
 #: Controllers ``--controllers`` accepts.
 CONTROLLERS = tuple(BUILTIN)
-#: Names from the issue that are not implemented yet, with the reason.
-NOT_AVAILABLE: dict[str, str] = {}
-_AXES = {"x": (0, 0), "y": (2, 1), "z": (4, 2), "yaw": (10, 5)}
+#: the loops whose step metrics a comparison reports (rows of the one loop table)
+COMPARED_LOOPS = {name: LOOP_TABLE[name] for name in ("x", "y", "z", "yaw")}
 
 
 @dataclass(frozen=True)
@@ -105,7 +104,7 @@ def cases_from_scenarios(scenarios: list[Scenario]) -> list[Case]:
                  description=sc.description) for sc in scenarios]
 
 
-def _controller(name: str, case: Case):
+def _controller(name: str, case: Case) -> CascadeGains | Controller:
     if name == "pid":
         gains = case.pid or thesis_gains(case.frame).replace(
             loops=("x", "y", "z", "roll", "pitch", "yaw"))
@@ -127,9 +126,9 @@ def _measure(name: str, case: Case, res: SimResult, wall: float) -> dict[str, An
         err = np.linalg.norm(p - res.reference[:, :3], axis=1)
         row["rms_position_error"] = float(np.sqrt(np.mean(err**2)))
         row["max_position_error"] = float(err.max())
-    for axis, (sc, rc) in _AXES.items():
-        r = res.reference[:, rc]
-        y = res.x[:, sc]
+    for axis, lp in COMPARED_LOOPS.items():
+        r = res.reference[:, lp.reference]
+        y = res.x[:, lp.state]
         if case.trajectory is None and np.any(r != y[0]):
             m = step_metrics(res.t, y, float(r[-1]), initial=float(y[0]))
             row[f"{axis}.settling_2pct"] = m.settling_time_2pct
@@ -155,9 +154,7 @@ def run_comparison(cases: list[Case], controllers: tuple[str, ...]
     """Every controller on every case: rows of metrics and the results behind them."""
     unknown = [c for c in controllers if c not in BUILTIN]
     if unknown:
-        reasons = [f"{c}: {NOT_AVAILABLE[c]}" if c in NOT_AVAILABLE else f"{c}: unknown"
-                   for c in unknown]
-        raise ValueError(f"controllers not available: {'; '.join(reasons)}; available: "
+        raise ValueError(f"unknown controller(s) {', '.join(unknown)}; available: "
                          f"{', '.join(CONTROLLERS)}")
     rows = []
     results = {}
@@ -181,73 +178,3 @@ def run_comparison(cases: list[Case], controllers: tuple[str, ...]
             rows.append(_measure(name, case, res, wall))
             results[(case.name, name)] = res
     return rows, results
-
-
-def format_table(rows: list[dict[str, Any]]) -> str:
-    """The comparison as text, one line per case and controller."""
-    def f(v: Any, spec: str = ".3g") -> str:
-        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
-
-    head = (f"{'case':<10}{'controller':<13}{'ts2% max':>14}{'OS %':>7}{'rms err m':>10}"
-            f"{'max err m':>10}{'effort':>10}{'sat s':>7}{'chatter':>9}{'us/step':>9}  status")
-    lines = [head]
-    for r in rows:
-        axes = [a for a in _AXES if f"{a}.settling_2pct" in r]
-        if axes:
-            vals = [(r[f"{a}.settling_2pct"], a) for a in axes]
-            worst = max(vals, key=lambda va: math.inf if math.isnan(va[0]) else va[0])
-            ts = f"{f(worst[0])} ({worst[1]})"
-        else:
-            ts = "-"
-        os_ = max((r[f"{a}.overshoot_pct"] for a in axes), default=None)
-        lines.append(
-            f"{r['case']:<10}{r['controller']:<13}{ts:>14}{f(os_, '.1f'):>7}"
-            f"{f(r['rms_position_error']):>10}{f(r['max_position_error']):>10}"
-            f"{f(r['effort']):>10}{f(r['saturated_s'], '.2f'):>7}{f(r['chattering']):>9}"
-            f"{f(r['compute_us_per_step'], '.0f'):>9}  {r['status']}"
-            + (" (ignores roll/pitch ref)" if r.get("note") else ""))
-    lines += [f"  {r['case']} / {r['controller']}: {r['message']}" for r in rows
-              if r["status"] != "completed" and r.get("message")]
-    return "\n".join(lines)
-
-
-def plot_case(case: Case, results: dict[tuple[str, str], SimResult], controllers, path) -> None:
-    """Overlay the controllers' responses of one case (x, y, z, yaw; and the path)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
-    labels = (("x [m]", 0), ("y [m]", 2), ("z [m]", 4), ("yaw [rad]", 10))
-    for ax, (lab, col) in zip(axes.flat[:4], labels):
-        for name in controllers:
-            res = results[(case.name, name)]
-            ax.plot(res.t, res.x[:, col], lw=1.2, label=name)
-        ref = results[(case.name, controllers[0])]
-        rc = {0: 0, 2: 1, 4: 2, 10: 5}[col]
-        ax.plot(ref.t, ref.reference[:, rc], "k--", lw=0.8, label="reference")
-        ax.set_ylabel(lab)
-        ax.grid(True, alpha=0.3)
-    ax = axes.flat[4]
-    for name in controllers:
-        res = results[(case.name, name)]
-        ax.plot(res.x[:, 0], res.x[:, 2], lw=1.0, label=name)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax = axes.flat[5]
-    for name in controllers:
-        res = results[(case.name, name)]
-        ax.plot(res.t, res.u_cmd[:, 0], lw=1.0, label=name)
-    ax.set_ylabel("U1 [N]")
-    ax.grid(True, alpha=0.3)
-    axes.flat[0].legend(fontsize=7)
-    fig.suptitle(f"{case.name}: {case.description}", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
-__all__ += ["format_table", "plot_case"]

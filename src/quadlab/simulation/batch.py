@@ -32,34 +32,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._engine import layout
-from ._engine import loop as core
-from ._engine.control import pack_controller
-from ._engine.lanes import NL
-from .controllers.cascade import LOOPS, CascadeGains
-from .frames import check_frame, frame_signs
-from .metrics import METRIC_NAMES
-from .sim import (
-    INTEGRATORS,
-    MODELS,
-    OUTCOMES,
-    Disturbances,
-    ReferenceSchedule,
-    SimConfig,
-    SimResult,
-    _finish,
-    flown_trajectory,
-    initial_state,
-    outcome_message,
-    status_of,
-)
-from .vehicle import Vehicle
+from .._engine import layout
+from .._engine import loop as core
+from .._engine.control import pack_controller
+from .._engine.lanes import NL
+from ..controllers.cascade import LOOPS, CascadeGains
+from ..frames import check_frame, frame_signs
+from ..metrics import METRIC_NAMES
+from ..vehicle import Vehicle
+from .inputs import INTEGRATORS, MODELS, Disturbances, ReferenceSchedule, SimConfig, initial_state
+from .results import OUTCOMES, SimResult, SimStatus, outcome_message, status_of
+from .single import finish_result, flown_trajectory
+
+#: a float64 array (SI values)
+_F64Array = NDArray[np.float64]
 
 __all__ = ["BatchMember", "BatchResult", "simulate_batch", "STATUS_NAMES", "LOOP_NAMES"]
 
 #: Loop names of the summaries, in order.
 LOOP_NAMES = LOOPS
-#: Status code -> name: derived from :data:`quadlab.sim.OUTCOMES` (one table, one enum).
+#: Status code -> name: derived from :data:`.results.OUTCOMES` (one table, one enum).
 STATUS_NAMES = {code: st.value for code, (st, _) in OUTCOMES.items()}
 
 
@@ -116,14 +108,14 @@ class BatchResult:
     """
 
     status: NDArray[np.int64]
-    t_end: NDArray[np.float64]
-    saturation_fraction: NDArray[np.float64]
-    peak_commands: NDArray[np.float64]
-    final_state: NDArray[np.float64]
-    metrics: dict[str, dict[str, NDArray[np.float64]]]
+    t_end: _F64Array
+    saturation_fraction: _F64Array
+    peak_commands: _F64Array
+    final_state: _F64Array
+    metrics: dict[str, dict[str, _F64Array]]
     config: SimConfig
     frame: str
-    records: NDArray[np.float64] | None = None
+    records: _F64Array | None = None
     members: Sequence[BatchMember] = ()
     record_every: int = 1
 
@@ -133,11 +125,16 @@ class BatchResult:
     @property
     def completed(self) -> NDArray[np.bool_]:
         """True where the member completed its run."""
-        return self.status == layout.OK
+        done: NDArray[np.bool_] = self.status == layout.OK
+        return done
+
+    def statuses(self) -> list[SimStatus]:
+        """The status of each member: the :class:`~quadlab.SimStatus` of single runs."""
+        return [status_of(s) for s in self.status]
 
     def status_names(self) -> list[str]:
-        """The status of each member as a word (:class:`quadlab.sim.SimStatus` values)."""
-        return [status_of(s).value for s in self.status]
+        """The status of each member as a word (the :class:`quadlab.SimStatus` values)."""
+        return [st.value for st in self.statuses()]
 
     def messages(self) -> list[str]:
         """Each member's outcome: the time and the cause (as :attr:`SimResult.message`)."""
@@ -146,21 +143,23 @@ class BatchResult:
                 for k, s in enumerate(self.status)]
 
     def member(self, k: int) -> SimResult:
-        """Member ``k`` as a :class:`~quadlab.sim.SimResult` (needs ``record="full"``)."""
+        """Member ``k`` as a :class:`~quadlab.SimResult` (needs ``record="full"``)."""
         if self.records is None:
             raise ValueError("member time series were not kept: run with record='full'")
         status = int(self.status[k])
         n = int(self.t_end[k] / (self.config.dt * self.record_every) + 1e-9)
         m = self.members[k] if self.members else None
-        res = _finish(status, n, self.records[k].copy(), m.vehicle if m else None, self.frame,
-                      self.config, f"member-{k}", xf=self.final_state[k])
+        # a BatchResult built without its members has no vehicle to give (None)
+        vehicle: Any = m.vehicle if m else None
+        res = finish_result(status, n, self.records[k].copy(), vehicle,
+                            self.frame, self.config, f"member-{k}", xf=self.final_state[k])
         res.position_loop = bool(m and isinstance(m.gains, CascadeGains)
                                  and "x" in m.gains.loops)
         return res
 
-    def table(self) -> dict[str, NDArray]:
+    def table(self) -> dict[str, NDArray[Any]]:
         """Flat columns (for CSV/Parquet): status, t_end, peaks, final state, metrics."""
-        cols: dict[str, NDArray] = {"status": np.array(self.status_names()),
+        cols: dict[str, NDArray[Any]] = {"status": np.array(self.status_names()),
                                     "message": np.array(self.messages()),
                                     "t_end": self.t_end,
                                     "saturation_fraction": self.saturation_fraction}
@@ -172,7 +171,7 @@ class BatchResult:
         return cols
 
 
-def _metric_starts(refs: NDArray, n_sub: int, position_loop: bool) -> tuple[NDArray, NDArray]:
+def _metric_starts(refs: _F64Array, n_sub: int, position_loop: bool) -> tuple[_F64Array, _F64Array]:
     """Start index (last reference change) and final reference per loop."""
     k0 = np.zeros(6)
     final = refs[-1].copy()
@@ -243,7 +242,7 @@ def simulate_batch(
     sigma, _ = frame_signs(frame)
     first = members[0].gains
     loops = first.loops if isinstance(first, CascadeGains) else None
-    from .controllers import check_design_period
+    from ..controllers import check_design_period
 
     for i, mb in enumerate(members):
         try:
@@ -284,13 +283,13 @@ def simulate_batch(
     refs_buf = np.zeros((n_ctrl, 6))
     # members often share their vehicle, controller, references or disturbances: pack each
     # distinct object once (keyed by identity; `members` keeps them alive meanwhile)
-    plant_memo: dict = {}
-    gains_memo: dict = {}
-    refs_memo: dict = {}
-    dist_memo: dict = {}
+    plant_memo: dict[int, layout.Plant] = {}
+    gains_memo: dict[tuple[int, float, float], NDArray[np.float64]] = {}
+    refs_memo: dict[int, tuple[Any, _F64Array, _F64Array]] = {}
+    dist_memo: dict[int, tuple[Any, ...]] = {}
     for i, mb in enumerate(members):
         ctrl = mb.controller_vehicle or mb.vehicle
-        key = id(mb.vehicle)
+        key: Any = id(mb.vehicle)  # an object's identity (or with the model's m, g)
         if key not in plant_memo:
             plant_memo[key] = layout.pack_plant(mb.vehicle, frame, config, np.zeros(12))
         plant = plant_memo[key]

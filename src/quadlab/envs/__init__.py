@@ -1,0 +1,73 @@
+"""Gymnasium environments on quadlab's compiled core (``pip install 'quadlab[gym]'``).
+
+Importing this package registers
+
+* ``quadlab/Hover-v0``: reach and hold a hover point from randomised initial states;
+* ``quadlab/Track-v0``: follow a trajectory of :mod:`quadlab.trajectory` (a circle by
+  default, or a figure-eight) from a randomised phase.
+
+Both step quadlab's own plant (the quaternion plant, actuators and disturbances of
+``simulate_loop``) one control period per step, and both have a vector form that steps N
+vehicles in one compiled call::
+
+    import gymnasium as gym
+    import quadlab.envs  # noqa: F401  (registers the environments)
+
+    env = gym.make("quadlab/Hover-v0", action="rates", randomize={"m": ("uniform", 0.8, 1.2)})
+    venv = gym.make_vec("quadlab/Hover-v0", num_envs=1024,
+                        vectorization_mode="vector_entry_point")
+
+Spaces, action maps, reward, termination and randomisation: ``docs/envs.md``. The same
+environments without gymnasium's registry: :class:`QuadEnv`, :class:`QuadVectorEnv`, and
+:func:`env_config` (the checked options) with :class:`EnvCore` (N members, plain numpy).
+"""
+
+from __future__ import annotations
+
+import os
+
+# The vector environment enters the engine's parallel region once per control period (a few
+# ms) and returns to Python in between. OpenMP's default is to let its idle threads spin for
+# a while after a region; they then compete with the Python thread for the cores, which cost
+# 5x in env-steps/s on a loaded 2-core machine (benchmarks/bench_envs.py). Idle threads
+# sleep instead (set before numba starts its OpenMP threads; an explicit setting wins).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+try:
+    import gymnasium
+except ImportError as exc:  # pragma: no cover - exercised by a test that hides gymnasium
+    raise ImportError("quadlab.envs needs gymnasium (>= 1.0): pip install 'quadlab[gym]'") \
+        from exc
+
+from .config import (
+    ACTION_LEVELS,
+    RANDOMIZE_KEYS,
+    TASKS,
+    EnvConfig,
+    EnvError,
+    RewardWeights,
+    env_config,
+)
+from .core import OBS_NAMES, EnvCore
+from .env import HoverEnv, QuadEnv, TrackEnv
+from .vector import QuadVectorEnv
+
+__all__ = ["ACTION_LEVELS", "RANDOMIZE_KEYS", "TASKS", "OBS_NAMES", "EnvConfig", "EnvError",
+           "RewardWeights", "env_config", "EnvCore", "QuadEnv", "HoverEnv", "TrackEnv",
+           "QuadVectorEnv", "ENV_IDS", "register"]
+
+#: The ids this package registers.
+ENV_IDS = ("quadlab/Hover-v0", "quadlab/Track-v0")
+
+
+def register() -> None:
+    """Register the environments with gymnasium (done on import; idempotent)."""
+    for env_id, task in zip(ENV_IDS, TASKS):
+        if env_id in gymnasium.registry:
+            continue
+        gymnasium.register(env_id, entry_point="quadlab.envs.env:QuadEnv",
+                           vector_entry_point="quadlab.envs.vector:QuadVectorEnv",
+                           kwargs={"task": task})
+
+
+register()

@@ -1,0 +1,428 @@
+"""The configuration of an environment: task, vehicle, action level and its affine map,
+reward weights, limits, initial-state spread and domain randomisation, checked once.
+
+Everything here is plain Python (no gymnasium): :func:`env_config` turns the keyword
+arguments of ``gymnasium.make("quadlab/Hover-v0", ...)`` into a frozen :class:`EnvConfig`,
+or raises :class:`EnvError` naming the field and the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from ..controllers.commands import RateLoopGains
+from ..errors import InputError
+from ..frames import check_frame, frame_signs
+from ..mixer import mixing_matrix
+from ..simulation import Disturbances, SimConfig
+from ..simulation.trajectory import Circle, FigureEight, Trajectory
+from ..studies.schema import Distribution
+from ..vehicle import Vehicle
+
+__all__ = ["EnvError", "EnvConfig", "RewardWeights", "RANDOMIZE_KEYS", "ACTION_LEVELS",
+           "TASKS", "env_config"]
+
+#: The action levels (``action=``): U1..U4, collective thrust + body rates, rotor speeds.
+ACTION_LEVELS = ("U", "rates", "rotors")
+#: The tasks.
+TASKS = ("hover", "track")
+
+#: Randomisable parameters: name -> (unit, relative, lower limit). A relative parameter's
+#: distribution is of the factor on its nominal value (``("uniform", 0.8, 1.2)``: 80 % to
+#: 120 %); an absolute one's is of the value itself, in its unit. ``inertia`` scales Ixx,
+#: Iyy and Izz by one factor.
+RANDOMIZE_KEYS: dict[str, tuple[str, bool, float | None]] = {
+    "m": ("kg", True, 0.0),
+    "inertia": ("kg m^2", True, 0.0),
+    "Ixx": ("kg m^2", True, 0.0),
+    "Iyy": ("kg m^2", True, 0.0),
+    "Izz": ("kg m^2", True, 0.0),
+    "l": ("m", True, 0.0),
+    "b": ("N s^2", True, 0.0),
+    "d": ("N m s^2", True, 0.0),
+    "motor_tau": ("s", False, -1.0),
+    "wind_x": ("m/s", False, None),
+    "wind_y": ("m/s", False, None),
+    "wind_z": ("m/s", False, None),
+    "gust_x": ("m/s", False, None),
+    "gust_y": ("m/s", False, None),
+    "gust_z": ("m/s", False, None),
+    "gust_time": ("s", False, None),
+    "gust_duration": ("s", False, -1.0),
+    "drag_linear": ("N s/m", False, -1.0),
+    "drag_quadratic": ("N s^2/m^2", False, -1.0),
+    "turbulence_std": ("N", False, -1.0),
+    "payload_mass": ("kg", False, None),
+    "payload_time": ("s", False, None),
+}
+# (a lower limit of 0.0 means "> 0", -1.0 means ">= 0", None no limit)
+
+_VEHICLE_KEYS = ("m", "Ixx", "Iyy", "Izz", "l", "b", "d")
+
+
+class EnvError(InputError):
+    """An invalid environment configuration; the message names the field and the fix."""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """The weights of the reward of one control period (all >= 0)::
+
+        r = alive - pos |e_p| - vel |e_v| - tilt (1 - R33) - yaw (1 - cos(psi - psi_ref))
+            - rate |omega| - action |a|^2 - smooth |a - a_prev|^2  [- fail, on termination]
+
+    ``e_p`` (m) and ``e_v`` (m/s) are the position and velocity errors against the
+    reference, ``R33`` the cosine of the tilt, ``psi`` the heading (rad), ``omega`` the
+    body rates (rad/s), ``a`` the normalised action in [-1, 1]^4.
+    """
+
+    alive: float = 1.0
+    pos: float = 1.0
+    vel: float = 0.1
+    tilt: float = 0.5
+    yaw: float = 0.1
+    rate: float = 0.05
+    action: float = 0.01
+    smooth: float = 0.05
+    fail: float = 50.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v < 0:
+                raise EnvError(f"reward weight {f.name!r} must be a finite number >= 0, got "
+                               f"{v!r}")
+            object.__setattr__(self, f.name, float(v))
+
+    def as_array(self) -> np.ndarray:
+        """The weights in the order the compiled step reads them (``_engine.step.W_*``)."""
+        return np.array([self.alive, self.pos, self.vel, self.tilt, self.yaw, self.rate,
+                         self.action, self.smooth, self.fail])
+
+
+#: The default spread of the initial state about the reference: position (m, each axis),
+#: velocity (m/s, each axis), roll and pitch (rad), yaw (rad, about the reference heading),
+#: Euler rates (rad/s), each uniform in [-spread, spread].
+INIT_SPREAD = {"position": 0.5, "velocity": 0.5, "attitude": 0.3, "yaw": 0.5, "rates": 0.5}
+
+
+@dataclass(frozen=True)
+class Randomized:
+    """One randomised parameter: its key, the study's :class:`Distribution`, relative or not."""
+
+    key: str
+    dist: Any
+    relative: bool
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """A checked environment configuration (see :func:`env_config` for the fields)."""
+
+    task: str
+    vehicle: Vehicle
+    frame: str
+    action: str
+    config: SimConfig
+    disturbances: Disturbances
+    randomize: tuple[Randomized, ...]
+    reward: RewardWeights
+    rate_loop: RateLoopGains
+    episode_steps: int
+    target: tuple[float, float, float, float]
+    trajectory: Any
+    init_spread: dict[str, float]
+    #: the affine map of the normalised action: physical = center + span * a
+    center: np.ndarray = field(repr=False, compare=False, default=None)
+    span: np.ndarray = field(repr=False, compare=False, default=None)
+    rate_max: tuple[float, float, float] = (4.0, 4.0, 2.0)
+
+    @property
+    def h(self) -> float:
+        """The control period, s."""
+        return self.config.n_sub * self.config.dt
+
+
+def _vehicle(value: Any) -> Vehicle:
+    if isinstance(value, Vehicle):
+        return value
+    if isinstance(value, str):
+        if value in Vehicle.presets():
+            return Vehicle.preset(value)
+        if Path(value).suffix == ".toml" and Path(value).is_file():
+            return Vehicle.from_toml(value)
+        raise EnvError(f"vehicle {value!r} is neither a preset ({', '.join(Vehicle.presets())}) "
+                       "nor a vehicle TOML file")
+    raise EnvError(f"vehicle must be a preset name, a TOML file or a quadlab.Vehicle, got "
+                   f"{type(value).__name__}")
+
+
+def _distribution(key: str, spec: Any, relative: bool, lower: float | None) -> Any:
+    """The study's Distribution of ``randomize[key]`` (tuple shorthand or a study table)."""
+    where = f"randomize[{key!r}]"
+    if isinstance(spec, Mapping):
+        table = dict(spec)
+    elif isinstance(spec, (tuple, list)) and spec and isinstance(spec[0], str):
+        kind, args = spec[0], list(spec[1:])
+        if kind == "uniform" and len(args) == 2:
+            table = {"dist": "uniform", "low": args[0], "high": args[1]}
+        elif kind == "normal" and len(args) in (2, 4):
+            table = {"dist": "normal", "mean": args[0], "std": args[1]}
+            if len(args) == 4:
+                table["bounds"] = (args[2], args[3])
+        elif kind == "lognormal" and len(args) == 1:
+            table = {"dist": "lognormal", "rel_std": args[0]}
+        else:
+            raise EnvError(f"{where} = {spec!r}: write ('uniform', low, high), ('normal', mean, "
+                           "std[, low, high]), ('lognormal', log_std) or a study table such as "
+                           "{'dist': 'uniform', 'rel': 0.2}")
+    else:
+        raise EnvError(f"{where} = {spec!r}: write a tuple such as ('uniform', 0.8, 1.2) or a "
+                       "study table such as {'dist': 'uniform', 'rel': 0.2}")
+    if relative and table.get("dist") == "lognormal":
+        table.setdefault("median", 1.0)
+    try:
+        dist = Distribution(**table)
+    except ValidationError as exc:
+        msgs = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'table'}: {e['msg']}"
+                         for e in exc.errors())
+        raise EnvError(f"{where}: {msgs}") from None
+    except TypeError as exc:
+        raise EnvError(f"{where}: {exc}") from None
+    # the smallest value it can give (factors for a relative parameter, with nominal 1)
+    if lower is not None:
+        lo = _lowest(dist, 1.0 if relative else 0.0)
+        what = "factor" if relative else "value"
+        bad = lo <= 0.0 if lower == 0.0 else lo < 0.0
+        if bad:
+            need = "> 0" if lower == 0.0 else ">= 0"
+            raise EnvError(f"{where}: the {what} can reach {lo:g}, but {key} must stay {need}"
+                           f"{' (a factor of its nominal value)' if relative else ''}: give a "
+                           f"range with low {need}" + (" or bounds" if dist.dist == "normal"
+                                                       else ""))
+    return dist
+
+
+def _lowest(dist: Any, nominal: float) -> float:
+    """The lowest value a distribution can draw (``-inf`` for an unbounded normal)."""
+    if dist.dist == "uniform":
+        lo = dist.low if dist.rel is None else nominal * (1 - dist.rel)
+    elif dist.dist == "normal":
+        lo = -math.inf
+    else:
+        lo = 0.0 if dist.median is None and nominal == 0 else 1e-300
+    if dist.bounds is not None:
+        lo = max(lo, dist.bounds[0])
+    return lo
+
+
+def _randomize(value: Any) -> tuple[Randomized, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, Mapping):
+        raise EnvError(f"randomize must be a mapping of parameter -> distribution, got "
+                       f"{type(value).__name__}")
+    out = []
+    for key in sorted(value):
+        if key not in RANDOMIZE_KEYS:
+            raise EnvError(f"unknown randomisation key randomize[{key!r}]; keys: "
+                           f"{', '.join(RANDOMIZE_KEYS)}")
+        unit, relative, lower = RANDOMIZE_KEYS[key]
+        out.append(Randomized(key, _distribution(key, value[key], relative, lower), relative))
+    keys = {r.key for r in out}
+    if "inertia" in keys and keys & {"Ixx", "Iyy", "Izz"}:
+        raise EnvError("randomize: give 'inertia' (one factor for Ixx, Iyy, Izz) or the "
+                       "separate 'Ixx', 'Iyy', 'Izz', not both")
+    return tuple(out)
+
+
+def _trajectory(value: Any, sigma: float) -> Any:
+    if value is None or value == "circle":
+        return Circle(radius=1.0, period=8.0, z=1.5 * sigma)
+    if value == "figure-eight":
+        return FigureEight(size=1.0, period=10.0, z=1.5 * sigma)
+    if isinstance(value, Trajectory):
+        return value
+    raise EnvError(f"trajectory must be 'circle', 'figure-eight' or a quadlab trajectory "
+                   f"(quadlab.trajectory.Trajectory), got {value!r}")
+
+
+def _scenario(value: Any) -> Any:
+    if value is None:
+        return None
+    from .. import Scenario, load_scenarios
+
+    if isinstance(value, Scenario):
+        return value
+    if isinstance(value, (str, Path)):
+        return load_scenarios(value)[0]
+    raise EnvError(f"scenario must be a quadlab.Scenario, a scenario file or a built-in name, "
+                   f"got {type(value).__name__}")
+
+
+def _action_map(vehicle: Vehicle, frame: str, level: str,
+                rate_max: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """``(center, span)``: the physical command is ``center + span * a`` for a in [-1, 1]."""
+    th = vehicle.m * vehicle.g
+    if level == "U":
+        return (np.array([th, 0.0, 0.0, 0.0]),
+                np.array([th, 0.25 * th, 0.25 * th, 0.25 * th * vehicle.d / vehicle.b]))
+    if level == "rates":
+        return np.array([th, 0.0, 0.0, 0.0]), np.array([th, *rate_max])
+    M = mixing_matrix(vehicle, frame)
+    w2 = np.linalg.solve(M, np.array([th, 0.0, 0.0, 0.0]))
+    wh = np.sqrt(np.clip(w2, 0.0, None))
+    up = vehicle.w_max - wh if math.isfinite(vehicle.w_max) else wh
+    span = np.minimum(np.minimum(up, wh - vehicle.w_min), wh)
+    span = np.where(span > 0, span, wh)
+    return wh, span
+
+
+def env_config(task: str = "hover", *, vehicle: Any = "benigno2015", scenario: Any = None,
+               action: str = "U", frame: str | None = None, episode_seconds: float | None = None,
+               config: SimConfig | None = None, disturbances: Disturbances | None = None,
+               randomize: Mapping[str, Any] | None = None,
+               reward: RewardWeights | Mapping[str, float] | None = None,
+               target: Any = None, trajectory: Any = None,
+               init_spread: Mapping[str, float] | None = None,
+               rate_loop: RateLoopGains | Mapping[str, Any] | None = None,
+               rate_max: Any = (4.0, 4.0, 2.0)) -> EnvConfig:
+    """Check an environment's options and return its :class:`EnvConfig`.
+
+    Parameters
+    ----------
+    task : {"hover", "track"}
+    vehicle : str or Vehicle
+        A preset name, a vehicle TOML file or a :class:`quadlab.Vehicle` (the nominal one:
+        the action map and the rate loop use it; randomisation varies the plant's).
+    scenario : Scenario, str or Path, optional
+        Takes the vehicle, frame, simulation settings (actuators, limits, ground),
+        disturbances and, for tracking, the trajectory of a scenario (its first experiment).
+    action : {"U", "rates", "rotors"}
+        The command level of the normalised action (see ``docs/envs.md``).
+    frame : {"ENU", "NED"}, optional
+        Default the scenario's, else ENU.
+    episode_seconds : float, optional
+        The time limit (truncation), s: default 5 (hover) or 10 (track).
+    config : SimConfig, optional
+        Rates, integrator, plant, actuators and limits. Default: 1 kHz RK4 quaternion plant,
+        100 Hz control, ``actuators="rotors"``, a ground at height 0, ``max_distance`` 5 m.
+    disturbances : Disturbances, optional
+        The base disturbances of every episode (randomisation overrides fields).
+    randomize : mapping, optional
+        Parameter -> distribution (:data:`RANDOMIZE_KEYS`), drawn at every reset.
+    reward : RewardWeights or mapping, optional
+    target : 3 or 4 floats, optional
+        Hover point ``(x, y, z[, psi])`` (m, rad); default 1.5 m above the origin.
+    trajectory : "circle", "figure-eight" or Trajectory, optional
+        The tracking reference (default a 1 m circle at 1.5 m, 8 s per lap).
+    init_spread : mapping, optional
+        Overrides of :data:`INIT_SPREAD`.
+    rate_loop : RateLoopGains or mapping, optional
+        The onboard rate loop of ``action="rates"``.
+    rate_max : 3 floats
+        Body rates (rad/s) of a normalised rate action of 1.
+
+    Raises
+    ------
+    EnvError
+        On any invalid option, naming it.
+    """
+    if task not in TASKS:
+        raise EnvError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
+    if action not in ACTION_LEVELS:
+        raise EnvError(f"unknown action level action={action!r}; levels: "
+                       f"{', '.join(map(repr, ACTION_LEVELS))} (U1..U4, collective thrust + body "
+                       "rates, rotor speeds)")
+    sc = _scenario(scenario)
+    veh = _vehicle(sc.vehicle if sc is not None and vehicle == "benigno2015" else vehicle)
+    try:
+        frame = check_frame(frame or (sc.frame if sc is not None else "ENU"))
+    except ValueError as exc:
+        raise EnvError(f"frame: {exc}") from None
+    sigma, _ = frame_signs(frame)
+    if episode_seconds is None:
+        episode_seconds = 5.0 if task == "hover" else 10.0
+    if isinstance(episode_seconds, bool) or not isinstance(episode_seconds, (int, float)) \
+            or not math.isfinite(episode_seconds) or episode_seconds <= 0:
+        raise EnvError(f"episode_seconds must be a number > 0 s, got {episode_seconds!r}")
+    try:
+        if config is None:
+            base = sc.config if sc is not None else SimConfig(actuators="rotors",
+                                                                ground_height=0.0,
+                                                                max_distance=5.0)
+        else:
+            base = config
+        config = dataclasses.replace(base, duration=float(episode_seconds))
+    except ValueError as exc:
+        raise EnvError(f"config: {exc}") from None
+    if not isinstance(config, SimConfig):
+        raise EnvError("config must be a quadlab.SimConfig")
+    dist = disturbances if disturbances is not None else (
+        sc.disturbances if sc is not None else Disturbances())
+    if not isinstance(dist, Disturbances):
+        raise EnvError("disturbances must be a quadlab.Disturbances")
+    if dist.control_delay:
+        raise EnvError("disturbances.control_delay is not supported by the environments "
+                       "(give 0): the agent's action applies in its own control period")
+    if any(dist.sensor_noise_std) or any(dist.sensor_bias):
+        raise EnvError("disturbances.sensor_noise_std and sensor_bias are not supported by the "
+                       "environments (the observation is the true state): give zeros")
+    if isinstance(reward, Mapping):
+        unknown = sorted(set(reward) - {f.name for f in dataclasses.fields(RewardWeights)})
+        if unknown:
+            raise EnvError(f"unknown reward weight(s) {', '.join(map(repr, unknown))}; weights: "
+                           f"{', '.join(f.name for f in dataclasses.fields(RewardWeights))}")
+        reward = RewardWeights(**reward)
+    reward = reward or RewardWeights()
+    try:
+        rl = RateLoopGains.from_options(rate_loop)
+        rl.sub_steps(config.physics_hz, config.control_hz)
+    except ValueError as exc:
+        raise EnvError(f"rate_loop: {exc}") from None
+    rate_max = tuple(float(v) for v in np.broadcast_to(np.asarray(rate_max, dtype=float), (3,)))
+    if not all(math.isfinite(v) and v > 0 for v in rate_max):
+        raise EnvError(f"rate_max must be 3 body rates > 0 rad/s, got {rate_max!r}")
+    if target is None:
+        target = (0.0, 0.0, 1.5 * sigma, 0.0)
+    target = tuple(float(v) for v in target)
+    if len(target) == 3:
+        target = target + (0.0,)
+    if len(target) != 4 or not all(math.isfinite(v) for v in target):
+        raise EnvError(f"target must be (x, y, z[, psi]) finite numbers (m, rad), got {target!r}")
+    spread = dict(INIT_SPREAD)
+    for k, v in dict(init_spread or {}).items():
+        if k not in INIT_SPREAD:
+            raise EnvError(f"unknown init_spread key {k!r}; keys: {', '.join(INIT_SPREAD)}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v)
+                                                                          and v >= 0):
+            raise EnvError(f"init_spread[{k!r}] must be a number >= 0, got {v!r}")
+        spread[k] = float(v)
+    traj = None
+    if task == "track":
+        traj = _trajectory(trajectory if trajectory is not None
+                           else (sc.trajectory if sc is not None else None), sigma)
+    elif trajectory is not None:
+        raise EnvError("trajectory is for the tracking task (quadlab/Track-v0)")
+    rnd = _randomize(randomize)
+    if any(r.key == "motor_tau" for r in rnd) and config.actuators != "rotors":
+        raise EnvError("randomize['motor_tau'] needs config.actuators = 'rotors'")
+    if config.ground_height is not None:
+        z0 = sigma * target[2] - spread["position"]
+        if task == "hover" and z0 < config.ground_height:
+            raise EnvError(f"target height {sigma * target[2]:g} m minus the initial spread "
+                           f"{spread['position']:g} m is below the ground "
+                           f"({config.ground_height:g} m): raise the target")
+    center, span = _action_map(veh, frame, action, rate_max)
+    n = config.duration * config.control_hz
+    return EnvConfig(task, veh, frame, action, config, dist, rnd, reward, rl, int(round(n)),
+                     target, traj, spread, center, span, rate_max)
