@@ -9,9 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from quadlab import load_scenarios
-from quadlab.config.gains import load_gains_file
+from quadlab.config.gains import gains_toml, load_gains_file, toml_number
 from quadlab.controllers import thesis_gains
-from quadlab.config.gains import gains_toml, toml_number
 
 finite = st.floats(min_value=-1e12, max_value=1e12, allow_nan=False, allow_infinity=False)
 weight = st.floats(min_value=0.0, max_value=1.0)

@@ -46,7 +46,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._version import __version__
 from .._engine.layout import (
     CAS_ACTIVE,
     CAS_G,
@@ -70,6 +69,7 @@ from .._engine.layout import (
     PID_UMIN,
     pack_cascade,
 )
+from .._version import __version__
 from ..controllers.cascade import LOOPS, CascadeGains
 from ..errors import InputError
 from ..frames import frame_signs

@@ -142,8 +142,9 @@ class EnvConfig:
     trajectory: Any
     init_spread: dict[str, float]
     #: the affine map of the normalised action: physical = center + span * a
-    center: np.ndarray = field(repr=False, compare=False, default=None)
-    span: np.ndarray = field(repr=False, compare=False, default=None)
+    #: (set by env_config after its checks)
+    center: np.ndarray = field(repr=False, compare=False, default=None)  # type: ignore[arg-type]
+    span: np.ndarray = field(repr=False, compare=False, default=None)  # type: ignore[arg-type]
     rate_max: tuple[float, float, float] = (4.0, 4.0, 2.0)
 
     @property

@@ -70,7 +70,7 @@ class QuadVectorEnv(VectorEnv):
         """Reset every member (``seed``: an int seeds member ``k`` with ``seed + k``; a list
         gives each its own; None keeps the generators, fresh ones on the first reset).
         """
-        super().reset(seed=seed)
+        super().reset(seed=seed if isinstance(seed, int) else None)
         core = self._core
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:

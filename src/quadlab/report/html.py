@@ -207,7 +207,7 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
 
     _, spin = _rotor_geometry(vehicle, frame)
     text = [f"{k + 1} {'CW' if spin[k] < 0 else 'CCW'}" for k in range(4)]
-    styles = [
+    styles: list[dict[str, Any]] = [
         {"name": "travelled", "mode": "lines", "line": {"color": "#1f77b4", "width": 4}},
         {"name": "arms", "mode": "lines", "line": {"color": "#333333", "width": 7}},
         {"name": "rotors 1, 3: clockwise (seen from above)", "mode": "lines",
