@@ -229,9 +229,11 @@ _LITERAL = re.compile(
     r"|\b(?:P|p_l|ACT|act|ENV|env_l|CP|cp_l|OPTS|SENSOR|sensor_l|SUMMARY)\[\w+, \d+\]")
 
 
-@pytest.mark.parametrize("path", ["sim.py", "batch.py", "_engine/loop.py", "_engine/lanes.py",
-                                  "_engine/control.py", "_engine/ctrl_cascade.py",
-                                  "_engine/actuators.py"])
+@pytest.mark.parametrize("path", ["simulation/single.py", "simulation/batch.py",
+                                  "simulation/results.py", "simulation/inputs.py",
+                                  "_engine/loop.py", "_engine/lanes.py", "_engine/control.py",
+                                  "_engine/ctrl_cascade.py", "_engine/ctrl_nn.py",
+                                  "_engine/step.py", "_engine/actuators.py"])
 def test_no_literal_offset_into_a_packed_array_outside_the_layout(path):
     text = (_SRC / path).read_text()
     hits = [m.group(0) for m in _LITERAL.finditer(text)]

@@ -10,6 +10,7 @@ from numba import njit
 
 from .ctrl_cascade import cascade_kernel
 from .ctrl_linear import lqg_step, lqr_step
+from .ctrl_nn import pidnn_kernel
 from .ctrl_nonlinear import backstepping_step, fl_step, smc_step
 from .ctrl_se3 import se3_step
 from .layout import (
@@ -19,6 +20,7 @@ from .layout import (
     K_FL,
     K_LQG,
     K_LQR,
+    K_PIDNN,
     K_SE3,
     K_SMC,
     N_CP,
@@ -26,6 +28,7 @@ from .layout import (
     pack_fl,
     pack_lqg,
     pack_lqr,
+    pack_pidnn,
     pack_se3,
     pack_smc,
 )
@@ -49,6 +52,8 @@ def control_step(t, h, xm, om, ref, P, Z, u, att):
         smc_step(t, h, xm, om, ref, P, Z, u, att)
     elif kind == K_SE3:
         se3_step(t, h, xm, om, ref, P, Z, u, att)
+    elif kind == K_PIDNN:
+        pidnn_kernel(t, h, xm, om, ref, P, Z, u, att)
     else:
         for j in range(4):
             u[j] = np.nan
@@ -70,11 +75,15 @@ def pack_controller(controller) -> np.ndarray | None:
     kernel (a user's controller, MPC, or a command level other than U1..U4).
     """
     from ..controllers.cascade import CascadePID
+    from ..controllers.pidnn import PIDNN
     from .layout import pack_cascade
 
     if type(controller) is CascadePID:  # a subclass may change step(): it runs in Python
         return pack_cascade(controller.gains, controller.vehicle.m, controller.vehicle.g,
                             controller.frame)
+    if type(controller) is PIDNN:  # a subclass may change step(): it runs in Python
+        return pack_pidnn(controller.params, controller.vehicle.m, controller.vehicle.g,
+                          controller.frame)
     for cls, pack in _packers():
         if type(controller) is cls:  # a subclass may change step(): it runs in Python
             if getattr(controller, "output", "inputs") != "inputs":

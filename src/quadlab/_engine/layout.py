@@ -306,6 +306,8 @@ N_REF = 12
 
 # ------------------------------------------------------------------ controller kinds
 K_CASCADE, K_LQR, K_LQG, K_FL, K_BACKSTEPPING, K_SMC, K_SE3 = range(7)
+#: the PID cascade complemented by a neural network (ctrl_nn.py)
+K_PIDNN = 7
 
 # ------------------------------------------------------------------ controller parameters
 #: every controller's packed parameters start with its kind
@@ -565,3 +567,66 @@ def pack_se3(controller) -> np.ndarray:
 
 
 # ---- end section: se3 ----
+
+# ---- section: pid-nn (ctrl_nn.py) ----
+# The PID cascade complemented by a neural network (quadlab.controllers.pidnn): its row is
+# the cascade's row (the CAS_* offsets above, read by the same PID kernels) followed by two
+# small MLPs, one shared by the x and y axes and one for z (world frame, z positive up),
+# each mapping NN_IN inputs f through NN_HIDDEN tanh units to one tanh output,
+# tanh(sum_k w2_k (tanh(W1_k f + b1_k) - tanh(b1_k))) (zero at f = 0), which is scaled and
+# added to that axis's position-loop output (a_x, a_y in m/s^2; u_z in N).
+NN_IN = 3  # inputs per axis: position error (m), velocity error (m/s), error integral (m s)
+NN_HMAX = 32  # largest hidden layer the row has room for
+NN_HIDDEN = CAS_FF + 1  # the hidden units H of both networks (as a float, <= NN_HMAX)
+NN_SCALE = NN_HIDDEN + 1  # input scales (NN_IN): 1/m, s/m, 1/(m s)
+NN_ACC_MAX = NN_SCALE + NN_IN  # bound of the x and y outputs (m/s^2)
+NN_THRUST_MAX = NN_ACC_MAX + 1  # bound of the z output as an acceleration (m/s^2; times m)
+NN_INT_MAX = NN_THRUST_MAX + 1  # the error integrals are clipped to +-this (m s)
+#: one network's block: W1 (NN_HMAX x NN_IN, row-major, rows beyond H zero), b1 (NN_HMAX),
+#: w2 (NN_HMAX)
+NNW_W1 = 0
+NNW_B1 = NNW_W1 + NN_HMAX * NN_IN
+NNW_W2 = NNW_B1 + NN_HMAX
+NN_NET = NNW_W2 + NN_HMAX  # length of one network's block
+NN_NET_XY = NN_INT_MAX + 1  # the horizontal network (x and y alike)
+NN_NET_Z = NN_NET_XY + NN_NET  # the vertical network
+N_NN_P = NN_NET_Z + NN_NET  # entries used
+#: the state: the cascade's six PID states (CASZ_PID), then the integrals of the position
+#: errors x, y, z (3, m s; z positive up)
+NNZ_INT = CASZ_PID + N_LOOPS * N_PIDS
+N_NN_Z = NNZ_INT + 3  # entries used
+
+
+def _pack_net(P: np.ndarray, start: int, net, name: str) -> None:
+    """Write one network (``w1`` (H, NN_IN), ``b1`` (H,), ``w2`` (H,)) at ``start``."""
+    w1 = np.asarray(net.w1, dtype=float)
+    hidden = w1.shape[0]
+    if w1.shape != (hidden, NN_IN) or not 1 <= hidden <= NN_HMAX:
+        raise ValueError(f"the {name} network's w1 must be H x {NN_IN} with 1 <= H <= "
+                         f"{NN_HMAX}, got shape {w1.shape}")
+    P[start + NNW_W1:start + NNW_W1 + hidden * NN_IN] = w1.ravel()
+    P[start + NNW_B1:start + NNW_B1 + hidden] = net.b1
+    P[start + NNW_W2:start + NNW_W2 + hidden] = net.w2
+
+
+def pack_pidnn(params, m: float, g: float, frame: str = "ENU") -> np.ndarray:
+    """The row (kind ``K_PIDNN``) of :class:`~quadlab.controllers.pidnn.PIDNNParams`: the
+    cascade row of ``params.base`` (``m``, ``g`` the controller's model, as
+    :func:`pack_cascade`), then the two networks and their scales.
+    """
+    P = pack_cascade(params.base, m, g, frame)
+    P[CP_KIND] = K_PIDNN
+    hidden = params.xy.hidden
+    if params.z.hidden != hidden:
+        raise ValueError(f"both networks need the same hidden size, got {hidden} (xy) and "
+                         f"{params.z.hidden} (z)")
+    P[NN_HIDDEN] = hidden
+    P[NN_SCALE:NN_SCALE + NN_IN] = params.input_scale
+    P[NN_ACC_MAX] = params.accel_max
+    P[NN_THRUST_MAX] = params.thrust_accel_max
+    P[NN_INT_MAX] = params.integral_max
+    _pack_net(P, NN_NET_XY, params.xy, "xy")
+    _pack_net(P, NN_NET_Z, params.z, "z")
+    assert N_NN_P <= N_CP
+    return P
+# ---- end section: pid-nn ----

@@ -10,9 +10,11 @@ compiled or not, what it requires); :data:`BUILTIN` maps a name to its factory
 conformance test ``tests/test_controllers.py``).
 """
 
+from __future__ import annotations
+
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .base import REFERENCE_NAMES, Controller
 from .cascade import LOOPS, CascadeGains, CascadePID, thesis_gains
@@ -23,39 +25,48 @@ from .lqr import LQRController, LQRDesign, bryson, design_lqr
 from .mpc import MPCController
 from .nonlinear import Backstepping, FeedbackLinearization, SlidingMode
 from .pid import PID, PIDGains, pid_step
+from .pidnn import PIDNN, PIDNNParams
+
+if TYPE_CHECKING:  # annotations only
+    from ..vehicle import Vehicle
 
 
-def _pid(vehicle, frame="ENU", feedforward=True, **options):
+def _pid(vehicle: Vehicle, frame: str = "ENU", feedforward: bool = True,
+         **options: Any) -> CascadePID:
     gains = thesis_gains(frame).replace(feedforward=feedforward)
     return CascadePID(gains, vehicle, frame, **options)
 
 
-def _lqr(vehicle, frame="ENU", **options):
+def _lqr(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> LQRController:
     return LQRController(vehicle, frame, **options)
 
 
-def _lqg(vehicle, frame="ENU", **options):
+def _lqg(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> LQGController:
     return LQGController(vehicle, frame, **options)
 
 
-def _se3(vehicle, frame="ENU", **options):
+def _se3(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> GeometricController:
     return GeometricController(vehicle, frame, **options)
 
 
-def _fl(vehicle, frame="ENU", **options):
+def _fl(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> FeedbackLinearization:
     return FeedbackLinearization(vehicle, frame, position=True, **options)
 
 
-def _backstepping(vehicle, frame="ENU", **options):
+def _backstepping(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> Backstepping:
     return Backstepping(vehicle, frame, position=True, **options)
 
 
-def _smc(vehicle, frame="ENU", **options):
+def _smc(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> SlidingMode:
     return SlidingMode(vehicle, frame, position=True, **options)
 
 
-def _mpc(vehicle, frame="ENU", **options):
+def _mpc(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> MPCController:
     return MPCController(vehicle, frame, **options)
+
+
+def _pidnn(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> PIDNN:
+    return PIDNN(vehicle, frame, **options)
 
 
 @dataclass(frozen=True)
@@ -112,6 +123,7 @@ REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("backstepping", Backstepping, _backstepping, position_default=True),
     ControllerInfo("smc", SlidingMode, _smc, position_default=True),
     ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp"),
+    ControllerInfo("pid-nn", PIDNN, _pidnn),
 )}
 
 def design_period(controller: Any) -> float | None:
@@ -123,6 +135,8 @@ def design_period(controller: Any) -> float | None:
         return controller.h
     if isinstance(controller, CascadePID):
         return controller.gains.h
+    if isinstance(controller, PIDNN):
+        return controller.h
     if isinstance(controller, LQGController):
         return controller.lqr.h
     if isinstance(controller, (LQRController, MPCController)):
@@ -165,6 +179,8 @@ __all__ = [
     "PID",
     "PIDGains",
     "pid_step",
+    "PIDNN",
+    "PIDNNParams",
     "GeometricController",
     "FeedbackLinearization",
     "Backstepping",

@@ -1,0 +1,407 @@
+"""``pid-nn``: the thesis's PID cascade complemented by a small neural network (section 6.1).
+
+The cascade (:mod:`quadlab.controllers.cascade`, all six loops) stays as it is; two small
+multilayer perceptrons add a bounded residual to the outputs of its position loops, the
+desired world accelerations ``a_x``, ``a_y`` and the thrust correction ``u_z``, before
+they become tilt set-points and ``U1``::
+
+        r --(+)-- e --> PID_x ----------(+)--> a_x --> tilt set-points --> roll/pitch PIDs
+             |   |                        ^
+             |   +--> [e, ev, s] --> NN --+  (A tanh(.), m/s^2)
+             y
+
+    a_x = PID_x(x_ref, x) + ff_x + A   tanh(MLP_xy(k * [e_x, ev_x, s_x]))    (a_y alike)
+    u_z = PID_z(z_ref, z) + ff_z + m T tanh(MLP_z (k * [e_z, ev_z, s_z]))    (z up)
+    MLP(f) = w2 . (tanh(W1 f + b1) - tanh(b1))        (zero at f = 0)
+
+per axis: ``e`` the position error (m), ``ev`` the velocity error (m/s: the reference
+velocity, zero for a set-point, minus the velocity), ``s`` the integral of ``e`` (m s,
+clipped to ``+-integral_max``), ``k`` the input scales; ``A`` (``accel_max``) and ``T``
+(``thrust_accel_max``) bound the residuals; ``m`` is the controller's model mass. One
+network serves x and y (the same weights: the law stays symmetric under the swap of x and
+y, so one set of weights flies ENU and NED alike), the other z, in "z up" coordinates
+(``sigma (z_ref - z)``), so the same weights serve both frames.
+
+Why there: the outer loops are where the thesis's PID is weakest (a PD on position with
+no integral, an altitude integral of ``Ki = 0.75`` that takes tens of seconds to absorb a
+wrong mass), while the attitude loops are fast and well damped. A residual there keeps the
+PID's structure, its limits (``tilt_max`` still clips the set-points) and its tuning, and
+with every weight zero the controller is exactly the PID.
+
+:func:`pidnn_step` is the readable, pure form (numpy); the engine runs the same operations
+in its compiled kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`), so ``pid-nn`` flies
+in single runs, batches, Monte Carlo studies and sweeps at compiled speed. The shipped
+weights (``controllers/weights/pid_nn.npz``) come from ``quadlab train pid-nn``
+(:mod:`quadlab.learn.pidnn`); docs/pid-nn.md has their evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._engine.layout import N_REF
+from ..frames import check_frame, frame_signs
+from ..vehicle import Vehicle
+from .cascade import LOOPS, CascadeGains, CascadeState, cascade_rest, thesis_gains, tilt_setpoints
+from .pid import pid_step
+
+__all__ = ["MLP", "PIDNNParams", "PIDNN", "PIDNNState", "pidnn_step", "pidnn_rest",
+           "load_weights", "save_weights", "shipped_weights_path", "N_INPUTS"]
+
+#: inputs of each network: position error, velocity error, error integral
+N_INPUTS = 3
+#: the largest hidden layer the compiled row holds (``quadlab._engine.layout.NN_HMAX``)
+MAX_HIDDEN = 32
+
+
+def _frozen(a: ArrayLike, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
+    arr = np.array(a, dtype=float)
+    if arr.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite")
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class MLP:
+    """One network: ``N_INPUTS`` inputs, ``H`` tanh hidden units, one tanh output,
+    ``tanh(w2 . (tanh(W1 f + b1) - tanh(b1)))``: each hidden unit is shifted to be zero at
+    ``f = 0``, so the network adds nothing at the reference at rest (no output bias).
+
+    Attributes
+    ----------
+    w1 : numpy.ndarray, shape (H, N_INPUTS)
+    b1 : numpy.ndarray, shape (H,)
+    w2 : numpy.ndarray, shape (H,)
+    """
+
+    w1: NDArray[np.float64]
+    b1: NDArray[np.float64]
+    w2: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        w1 = np.asarray(self.w1, dtype=float)
+        if w1.ndim != 2 or w1.shape[1] != N_INPUTS or not 1 <= w1.shape[0] <= MAX_HIDDEN:
+            raise ValueError(f"w1 must be H x {N_INPUTS} with 1 <= H <= {MAX_HIDDEN}, "
+                             f"got shape {w1.shape}")
+        hidden = w1.shape[0]
+        object.__setattr__(self, "w1", _frozen(w1, (hidden, N_INPUTS), "w1"))
+        object.__setattr__(self, "b1", _frozen(self.b1, (hidden,), "b1"))
+        object.__setattr__(self, "w2", _frozen(self.w2, (hidden,), "w2"))
+
+    @property
+    def hidden(self) -> int:
+        """The number of hidden units H."""
+        return int(self.w1.shape[0])
+
+    @property
+    def size(self) -> int:
+        """The number of weights."""
+        return self.hidden * (N_INPUTS + 2)
+
+    @classmethod
+    def zeros(cls, hidden: int) -> MLP:
+        """A network whose output is exactly zero."""
+        return cls(np.zeros((hidden, N_INPUTS)), np.zeros(hidden), np.zeros(hidden))
+
+    def vector(self) -> NDArray[np.float64]:
+        """The weights as one vector: ``w1`` (row-major), ``b1``, ``w2``."""
+        return np.concatenate([self.w1.ravel(), self.b1, self.w2])
+
+    @classmethod
+    def from_vector(cls, theta: ArrayLike, hidden: int) -> MLP:
+        """The network of a vector laid out as :meth:`vector`."""
+        v = np.asarray(theta, dtype=float)
+        n = hidden * N_INPUTS
+        if v.shape != (hidden * (N_INPUTS + 2),):
+            raise ValueError(f"a network of {hidden} hidden units has "
+                             f"{hidden * (N_INPUTS + 2)} weights, got shape {v.shape}")
+        return cls(v[:n].reshape(hidden, N_INPUTS), v[n:n + hidden], v[n + hidden:])
+
+    def __call__(self, f: ArrayLike) -> float:
+        """``tanh(w2 . (tanh(W1 f + b1) - tanh(b1)))``, in (-1, 1)."""
+        hidden = np.tanh(self.w1 @ np.asarray(f, dtype=float) + self.b1) - np.tanh(self.b1)
+        return float(np.tanh(self.w2 @ hidden))
+
+
+def _all_loops(frame: str) -> CascadeGains:
+    return thesis_gains(frame).replace(loops=LOOPS)
+
+
+@dataclass(frozen=True, eq=False)
+class PIDNNParams:
+    """The parameters of ``pid-nn``: the base cascade and the two networks.
+
+    Attributes
+    ----------
+    base : CascadeGains
+        The PID cascade (all six loops active: the networks act on the position loops).
+    xy, z : MLP
+        The horizontal network (x and y alike) and the vertical one (z up); the same hidden
+        size.
+    input_scale : tuple of 3 float
+        Scales of the inputs: position error (1/m), velocity error (s/m), integral (1/(m s)).
+    accel_max : float
+        Bound of the x and y residuals, m/s^2.
+    thrust_accel_max : float
+        Bound of the z residual as an acceleration, m/s^2 (times the model mass: N).
+    integral_max : float
+        The error integrals are clipped to ``+-integral_max``, m s.
+    """
+
+    base: CascadeGains
+    xy: MLP
+    z: MLP
+    input_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    accel_max: float = 3.0
+    thrust_accel_max: float = 3.0
+    integral_max: float = 2.0
+
+    def __post_init__(self) -> None:
+        if set(self.base.loops) != set(LOOPS):
+            raise ValueError(f"pid-nn needs every loop of its base cascade active "
+                             f"({', '.join(LOOPS)}), got {', '.join(self.base.loops)}")
+        if self.xy.hidden != self.z.hidden:
+            raise ValueError(f"both networks need the same hidden size, got {self.xy.hidden} "
+                             f"(xy) and {self.z.hidden} (z)")
+        scale = tuple(float(s) for s in self.input_scale)
+        if len(scale) != N_INPUTS or not all(math.isfinite(s) and s > 0 for s in scale):
+            raise ValueError(f"input_scale needs {N_INPUTS} positive finite values, got "
+                             f"{self.input_scale!r}")
+        object.__setattr__(self, "input_scale", scale)
+        for name in ("accel_max", "thrust_accel_max", "integral_max"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+            object.__setattr__(self, name, v)
+
+    @property
+    def hidden(self) -> int:
+        """The hidden size of both networks."""
+        return self.xy.hidden
+
+    @classmethod
+    def zeros(cls, base: CascadeGains | None = None, hidden: int = 8,
+              **options: Any) -> PIDNNParams:
+        """Zero weights: exactly the PID cascade ``base`` (default: the thesis gains, all
+        loops, ENU).
+        """
+        return cls(base or _all_loops("ENU"), MLP.zeros(hidden), MLP.zeros(hidden), **options)
+
+    def vector(self) -> NDArray[np.float64]:
+        """Every weight as one vector: the xy network's, then the z network's."""
+        return np.concatenate([self.xy.vector(), self.z.vector()])
+
+    def with_vector(self, theta: ArrayLike) -> PIDNNParams:
+        """A copy with the weights of a vector laid out as :meth:`vector`."""
+        v = np.asarray(theta, dtype=float)
+        n = self.xy.size
+        if v.shape != (2 * n,):
+            raise ValueError(f"pid-nn with {self.hidden} hidden units has {2 * n} weights, "
+                             f"got shape {v.shape}")
+        return replace(self, xy=MLP.from_vector(v[:n], self.hidden),
+                       z=MLP.from_vector(v[n:], self.hidden))
+
+    def replace(self, **changes: Any) -> PIDNNParams:
+        """A validated copy with some fields changed."""
+        return replace(self, **changes)
+
+
+#: the state of pid-nn: the cascade's state and the three error integrals (m s)
+PIDNNState = tuple[CascadeState, tuple[float, float, float]]
+
+
+def pidnn_rest() -> PIDNNState:
+    """Every PID and integral at rest."""
+    return cascade_rest(), (0.0, 0.0, 0.0)
+
+
+def _clip(a: float, lim: float) -> float:
+    return min(max(a, -lim), lim)
+
+
+def pidnn_step(params: PIDNNParams, state: PIDNNState, x: ArrayLike, ref: ArrayLike,
+               m: float, g: float, frame: str = "ENU"
+               ) -> tuple[NDArray[np.float64], tuple[float, float], PIDNNState]:
+    """One control sample of pid-nn: ``(U, (phi_d, theta_d), new_state)``.
+
+    Arguments as :func:`quadlab.controllers.cascade.cascade_step` (``ref`` with the
+    feed-forward ``v_ref``, ``a_ref`` optionally after its first six entries). A pure
+    function: the compiled kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`) runs the
+    same operations in the same order.
+    """
+    gains = params.base
+    sigma, _ = frame_signs(frame)
+    cas, s = state
+    x = np.asarray(x, dtype=np.float64)
+    ref = np.asarray(ref, dtype=np.float64)
+    new = list(cas)
+    s_new = list(s)
+    h = gains.h
+    scale = np.asarray(params.input_scale)
+
+    def run(name: str, r: float, y: float) -> float:
+        i = LOOPS.index(name)
+        u, _, new[i] = pid_step(gains.loop(name), cas[i], r, y)
+        return u
+
+    def d_ff(name: str, v: float) -> float:  # (1 - c) Kd v_ref: D acts on v_ref - v
+        lg = gains.loop(name)
+        return (1.0 - lg.c) * lg.kd * v
+
+    def residual(net: MLP, j: int, e: float, ev: float) -> float:
+        r = net(scale * np.array([e, ev, s[j]]))
+        s_new[j] = _clip(s[j] + h * e, params.integral_max)
+        return r
+
+    ff = gains.feedforward and len(ref) > 6
+    v_ref, a_ref = (ref[6:9], ref[9:12]) if ff else ((0.0,) * 3, (0.0,) * 3)
+    # every loop is active (PIDNNParams checks it)
+    ax = run("x", ref[0], x[0])
+    ay = run("y", ref[1], x[2])
+    if ff:
+        ax = ax + d_ff("x", v_ref[0]) + a_ref[0]
+        ay = ay + d_ff("y", v_ref[1]) + a_ref[1]
+    rx = residual(params.xy, 0, ref[0] - x[0], v_ref[0] - x[1])
+    ry = residual(params.xy, 1, ref[1] - x[2], v_ref[1] - x[3])
+    ax = ax + params.accel_max * rx
+    ay = ay + params.accel_max * ry
+    phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, gains.tilt_max)
+    uz = run("z", ref[2], x[4])
+    if ff:
+        uz = uz + d_ff("z", v_ref[2]) + sigma * m * a_ref[2]
+    rz = residual(params.z, 2, sigma * (ref[2] - x[4]), sigma * (v_ref[2] - x[5]))
+    uz = uz + m * params.thrust_accel_max * rz
+    u1 = m * g + uz
+    if gains.tilt_compensation:
+        u1 = u1 / max(math.cos(x[6]) * math.cos(x[8]), 0.5)
+    u = np.array([u1, run("roll", phi_d, x[6]), run("pitch", theta_d, x[8]),
+                  run("yaw", ref[5], x[10])])
+    return u, (phi_d, theta_d), (tuple(new), (s_new[0], s_new[1], s_new[2]))
+
+
+# ------------------------------------------------------------------ the weights file
+def shipped_weights_path() -> Path:
+    """The weights that ship with quadlab (``controllers/weights/pid_nn.npz``)."""
+    return Path(str(resources.files("quadlab.controllers") / "weights" / "pid_nn.npz"))
+
+
+def save_weights(path: str | Path, params: PIDNNParams, provenance: dict[str, Any]) -> None:
+    """Write the networks, their scales and ``provenance`` (JSON: the training settings,
+    seed, objective) to an ``.npz`` file. The base cascade is not stored: the weights fly
+    on the thesis gains of the frame (all loops), as they were trained.
+    """
+    with open(path, "wb") as fh:  # a file object: np.savez adds no suffix
+        np.savez(fh, xy_w1=params.xy.w1, xy_b1=params.xy.b1, xy_w2=params.xy.w2,
+                 z_w1=params.z.w1, z_b1=params.z.b1, z_w2=params.z.w2,
+                 input_scale=np.array(params.input_scale),
+                 accel_max=params.accel_max, thrust_accel_max=params.thrust_accel_max,
+                 integral_max=params.integral_max,
+                 provenance=np.array(json.dumps(provenance, sort_keys=True)))
+
+
+def load_weights(path: str | Path | None = None, frame: str = "ENU",
+                 base: CascadeGains | None = None) -> tuple[PIDNNParams, dict[str, Any]]:
+    """``(params, provenance)`` of a weights file (default: the shipped one), on ``base``
+    (default: the thesis gains of ``frame``, all loops).
+
+    Raises
+    ------
+    ValueError
+        For a file that is not a pid-nn weights file (the message names the missing or bad
+        entry).
+    """
+    path = shipped_weights_path() if path is None else Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a pid-nn weights file ({exc})") from None
+    try:
+        nets = {n: MLP(data[f"{n}_w1"], data[f"{n}_b1"], data[f"{n}_w2"]) for n in ("xy", "z")}
+        params = PIDNNParams(base or _all_loops(check_frame(frame)), nets["xy"], nets["z"],
+                             tuple(float(v) for v in data["input_scale"]),  # type: ignore[arg-type]
+                             float(data["accel_max"]), float(data["thrust_accel_max"]),
+                             float(data["integral_max"]))
+        provenance = json.loads(str(data["provenance"])) if "provenance" in data else {}
+    except KeyError as exc:
+        raise ValueError(f"{path}: not a pid-nn weights file (no entry {exc})") from None
+    return params, provenance
+
+
+class PIDNN:
+    """``pid-nn`` as a :class:`~quadlab.controllers.base.Controller`: the thesis's PID
+    cascade (all six loops) plus the networks of :class:`PIDNNParams`.
+
+    Its ``step`` runs :func:`pidnn_step` in Python (numpy); the simulator and the batches
+    run the compiled kernel instead (the tests check that both agree).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The controller's model (hover thrust ``m g``, the residual thrust scale ``m``).
+    frame : {"ENU", "NED"}
+    params : PIDNNParams, optional
+        Default: the shipped weights on the thesis gains of ``frame`` (all loops).
+    weights : str or path, optional
+        A weights file of ``quadlab train pid-nn`` instead of the shipped one.
+    trajectory : Trajectory, optional
+        Position, heading and feed-forward from it, as :class:`CascadePID` does.
+    feedforward : bool
+        Use a trajectory's velocity and acceleration (the cascade's ``feedforward``).
+    """
+
+    def __init__(self, vehicle: Vehicle, frame: str = "ENU", *,
+                 params: PIDNNParams | None = None, weights: str | Path | None = None,
+                 trajectory: Any = None, feedforward: bool = True) -> None:
+        self.vehicle = vehicle
+        self.frame = check_frame(frame)
+        if params is None:
+            params, _ = load_weights(weights, self.frame)
+        elif weights is not None:
+            raise ValueError("give pid-nn either params or weights, not both")
+        self.params = params.replace(base=params.base.replace(feedforward=bool(feedforward)))
+        self.trajectory = trajectory
+        self.feedforward = bool(feedforward)
+        self._state: PIDNNState = pidnn_rest()
+        self.attitude_reference = np.zeros(2)
+
+    @property
+    def h(self) -> float:
+        """The sample time of the loops, s."""
+        return self.params.base.h
+
+    def reset(self) -> None:
+        """Every integrator, filter and error integral back to zero."""
+        self._state = pidnn_rest()
+
+    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
+        """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
+        x = np.asarray(x, dtype=float)
+        reference = np.asarray(reference, dtype=float)
+        if x.shape != (12,) or reference.shape != (6,):
+            raise ValueError(f"PIDNN.step needs a state of 12 and a reference of 6 values, "
+                             f"got shapes {x.shape} and {reference.shape}")
+        ref = np.zeros(N_REF)
+        ref[:6] = reference
+        if self.trajectory is not None:
+            p, v, a, psi = self.trajectory(t)
+            ref[0:3] = p
+            ref[5] = psi
+            ref[6:9] = v
+            ref[9:12] = a
+        u, att, self._state = pidnn_step(self.params, self._state, x, ref, self.vehicle.m,
+                                         self.vehicle.g, self.frame)
+        self.attitude_reference = np.array(att)
+        return u
+

@@ -1,0 +1,301 @@
+"""The lab's Dash app: the page's layout and its callbacks (thin: the work is in compute).
+
+:func:`create_app` builds one app for one experiment. The page holds every value (the
+fields, the toggles, the id of an optimisation job it started); each callback is a function
+of what the page sends, so two tabs never see each other's changes.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from typing import Any
+
+import dash
+from dash import Input, Output, State, ctx, dcc, html, no_update
+
+from . import compute
+from .compute import FIELDS, LabSpec, field_id, slider_id
+
+__all__ = ["create_app", "layout", "register_callbacks"]
+
+_LABELS = {"kp": "Kp", "ki": "Ki", "kd": "Kd", "N": "N", "b": "b", "c": "c"}
+_METRIC_LABELS = {"rise_time": "rise s", "overshoot_pct": "OS %", "settling_time_2pct":
+                  "ts 2% s", "settling_time_5pct": "ts 5% s", "dead_time": "dead s",
+                  "peak_time": "peak s", "steady_state_error": "ss err", "iae": "IAE",
+                  "ise": "ISE", "itae": "ITAE"}
+_CELL = {"padding": "2px 6px", "textAlign": "right", "fontSize": "12px",
+         "borderBottom": "1px solid #ddd"}
+
+
+#: Dash 4's slider has its own number box: off, the lab's boxes are the ones (Dash 2, 3: none)
+_SLIDER_EXTRA: dict[str, Any] = (
+    {"allow_direct_input": False}
+    if "allow_direct_input" in inspect.signature(dcc.Slider.__init__).parameters else {})
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+def _loop_panel(loop: str, values: dict[str, float]) -> html.Div:
+    rows = []
+    for f in FIELDS:
+        v = values[field_id(loop, f)]
+        lo, hi = compute.slider_range(f, v)
+        rows.append(html.Tr([
+            html.Td(_LABELS[f], style={"width": "28px", "fontSize": "13px"},
+                    title=compute._FIELD_HELP[f]),
+            html.Td(dcc.Input(id=field_id(loop, f), type="number", value=v, step="any",
+                              debounce=False, style={"width": "80px", "fontSize": "12px",
+                                     "height": "20px"})),
+            html.Td(dcc.Slider(id=slider_id(loop, f), min=lo, max=hi, value=v,
+                               step=(hi - lo) / 200.0, marks=None, updatemode="mouseup",
+                               **_SLIDER_EXTRA),
+                    style={"width": "200px"}),
+        ]))
+    return html.Div([html.B(f"{loop} loop"), html.Table(rows, style={"width": "100%"})],
+                    style={"border": "1px solid #ccc", "borderRadius": "4px",
+                           "padding": "4px 8px", "marginBottom": "6px"})
+
+
+def metrics_table(spec: LabSpec, ev: compute.Evaluation) -> html.Table:
+    """The step metrics of each loop (cells ``metric-{loop}-{name}``) beside the thesis's."""
+    head = html.Tr([html.Th("loop", style=_CELL)]
+                   + [html.Th(_METRIC_LABELS[n], style=_CELL) for n in compute.METRIC_NAMES]
+                   + [html.Th("thesis OS %", style=_CELL), html.Th("thesis ts s", style=_CELL)])
+    rows = [head]
+    for lp in spec.loops:
+        m = (ev.metrics or {}).get(lp, {})
+        th = ev.thesis.get(lp)
+        rows.append(html.Tr(
+            [html.Td(lp, style={**_CELL, "textAlign": "left"})]
+            + [html.Td(_fmt(m.get(n)), id=f"metric-{lp}-{n}", style=_CELL)
+               for n in compute.METRIC_NAMES]
+            + [html.Td(_fmt(th[0]) if th else "", id=f"thesis-{lp}-overshoot_pct",
+                       style=_CELL),
+               html.Td(_fmt(th[1]) if th else "", id=f"thesis-{lp}-settling_time",
+                       style=_CELL)]))
+    return html.Table(rows, style={"borderCollapse": "collapse"})
+
+
+def layout(spec: LabSpec) -> html.Div:
+    """The page: fields and sliders per loop, toggles, the figures and the metrics."""
+    values = compute.initial_values(spec)
+    first = compute.evaluate(spec, values, spec.scenario.frame, spec.scenario.config.actuators)
+    radio = {"display": "inline-block", "marginRight": "18px"}
+    graph: Any = {"displaylogo": False}
+    tunable = list(spec.tunable)
+    controls = html.Div([
+        html.Span("frame ", style={"fontSize": "13px"}),
+        dcc.RadioItems(id="lab-frame", options=list(compute.FRAMES_LAB),
+                       value=spec.scenario.frame, inline=True, style=radio),
+        html.Span("actuators ", style={"fontSize": "13px"}),
+        dcc.RadioItems(id="lab-actuators",
+                       options=[{"label": "ideal", "value": "ideal"},
+                                {"label": "rotors (limits, motor lag)", "value": "rotors"}],
+                       value=spec.scenario.config.actuators, inline=True, style=radio),
+        html.Span("loop ", style={"fontSize": "13px"}),
+        dcc.Dropdown(id="lab-loop", options=tunable, value=tunable[0] if tunable else None,
+                     clearable=False, style={"width": "110px", "display": "inline-block",
+                                             "verticalAlign": "middle"}),
+        html.Button("optimise", id="lab-optimise", n_clicks=0,
+                    disabled=not tunable, style={"marginLeft": "10px"},
+                    title="tune the loop (quadlab.tuning.tune, quick settings)"),
+        html.Progress(id="lab-progress-bar", value="0", max="1",
+                      style={"marginLeft": "8px", "width": "120px"}),
+        html.Span(id="lab-progress", style={"fontSize": "12px", "marginLeft": "6px"}),
+        html.Button("download gains (TOML)", id="lab-download-button", n_clicks=0,
+                    style={"marginLeft": "14px"}),
+        dcc.Download(id="lab-download"),
+    ], style={"display": "flex", "alignItems": "center", "flexWrap": "wrap", "gap": "4px"})
+    notes = [html.Div(f"note: {n}", style={"fontSize": "12px", "color": "#555"})
+             for n in spec.scenario.notes]
+    return html.Div([
+        html.H3("quadlab lab", style={"margin": "4px 0"}),
+        html.Div(spec.description, style={"fontSize": "13px"}),
+        *notes,
+        controls,
+        html.Div("; ".join(first.messages), id="lab-message",
+                 style={"color": "#b00020", "fontSize": "13px", "minHeight": "18px",
+                        "margin": "4px 0", "whiteSpace": "pre-wrap"}),
+        html.Div([
+            html.Div([_loop_panel(lp, values) for lp in spec.loops],
+                     style={"flex": "0 0 330px"}),
+            html.Div([
+                html.Div(metrics_table(spec, first), id="lab-metrics"),
+                html.Div([
+                    dcc.Graph(id="lab-response", figure=first.response, config=graph,
+                              style={"flex": "1 1 50%", "minWidth": "0"}),
+                    dcc.Graph(id="lab-bode", figure=first.bode, config=graph,
+                              style={"flex": "1 1 50%", "minWidth": "0"}),
+                ], style={"display": "flex"}),
+                dcc.Graph(id="lab-commands", figure=first.commands, config=graph),
+            ], style={"flex": "1 1 700px", "minWidth": "0"}),
+        ], style={"display": "flex", "gap": "12px"}),
+        dcc.Store(id="lab-job"),
+        dcc.Store(id="lab-tuned"),
+        dcc.Interval(id="lab-poll", interval=300, disabled=True),
+    ], style={"fontFamily": "sans-serif", "margin": "8px"})
+
+
+def _values(spec: LabSpec, raw: list[Any]) -> dict[str, Any]:
+    return dict(zip(compute.field_ids(spec), raw))
+
+
+def register_callbacks(app: dash.Dash, spec: LabSpec) -> None:
+    """The page's callbacks (each a function of the values the page sends)."""
+    ids = compute.field_ids(spec)
+    gain_states = [State(i, "value") for i in ids]
+
+    for loop in spec.loops:
+        _register_sync(app, loop)
+
+    @app.callback(
+        Output("lab-response", "figure"), Output("lab-commands", "figure"),
+        Output("lab-bode", "figure"), Output("lab-metrics", "children"),
+        Output("lab-message", "children"),
+        [Input(i, "value") for i in ids], Input("lab-frame", "value"),
+        Input("lab-actuators", "value"), Input("lab-loop", "value"),
+        prevent_initial_call=True)
+    def update(*args: Any) -> tuple[Any, ...]:
+        raw, (frame, actuators, loop) = list(args[:-3]), args[-3:]
+        trig = ctx.triggered_id
+        # a field of another loop than the Bode plot's leaves that plot as it is
+        other = isinstance(trig, str) and trig.startswith("gain-") \
+            and trig.split("-")[1] != loop
+        ev = compute.evaluate(spec, _values(spec, raw), frame, actuators, loop,
+                              with_bode=not other)
+        message = "; ".join(ev.messages)
+        if ev.response is None:
+            return no_update, no_update, no_update, no_update, message
+        bode = no_update if ev.bode is None else ev.bode
+        return ev.response, ev.commands, bode, metrics_table(spec, ev), message
+
+    @app.callback(
+        Output("lab-job", "data"), Output("lab-poll", "disabled"),
+        Output("lab-progress", "children"), Output("lab-progress-bar", "value"),
+        Output("lab-tuned", "data"), Output("lab-optimise", "disabled"),
+        Input("lab-optimise", "n_clicks"), Input("lab-poll", "n_intervals"),
+        State("lab-job", "data"), *gain_states, State("lab-frame", "value"),
+        State("lab-actuators", "value"), State("lab-loop", "value"),
+        prevent_initial_call=True)
+    def optimise(_clicks: int, _n: int, job: str | None, *args: Any) -> tuple[Any, ...]:
+        raw, (frame, actuators, loop) = list(args[:-3]), args[-3:]
+        if ctx.triggered_id == "lab-optimise":
+            try:
+                job_id = compute.start_optimisation(spec, _values(spec, raw), frame,
+                                                    actuators, loop)
+            except compute.LabError as exc:
+                return no_update, True, f"cannot optimise: {exc}", "0", no_update, False
+            return job_id, False, f"optimising {loop}...", "0", no_update, True
+        state = compute.poll_optimisation(job)
+        if state["state"] == "running":
+            return (no_update, False, state["text"], str(state["fraction"]), no_update,
+                    True)
+        tuned = ({"loop": state["loop"], "values": state["values"], "job": job}
+                 if state["state"] == "done" else no_update)
+        return None, True, state["text"], "1" if tuned is not no_update else "0", tuned, \
+            False
+
+    @app.callback(
+        Output("lab-download", "data"), Input("lab-download-button", "n_clicks"),
+        *gain_states, State("lab-frame", "value"), State("lab-actuators", "value"),
+        prevent_initial_call=True)
+    def download(_clicks: int, *args: Any) -> Any:
+        raw, (frame, actuators) = list(args[:-2]), args[-2:]
+        try:
+            text = compute.gains_file_text(spec, _values(spec, raw), frame, actuators)
+        except compute.LabError:
+            return no_update  # the page already shows the field's message
+        return {"content": text, "filename": f"{spec.experiment}-gains.toml",
+                "type": "application/toml"}
+
+
+_SYNC_JS = """
+function(...args) {
+    const loop = %(loop)s, flips = %(flips)s, names = %(fields)s, n = names.length;
+    const dc = window.dash_clientside, nu = dc.no_update;
+    const fields = args.slice(0, n), sliders = args.slice(n, 2 * n), tuned = args[2 * n];
+    const trig = (dc.callback_context.triggered[0] || {prop_id: ""}).prop_id.split(".")[0];
+    const out = new Array(2 * n + (flips ? 9 : 0)).fill(nu);
+    const isNum = v => typeof v === "number" && isFinite(v);
+    const span = v => v === 0 ? [0, 1] : [Math.min(0, 3 * v), Math.max(0, 3 * v)];
+    if (trig === "lab-tuned") {
+        if (!tuned || tuned.loop !== loop) { return out; }
+        names.forEach((f, i) => { out[i] = out[n + i] = tuned.values[f]; });
+        return out;
+    }
+    if (trig === "lab-frame") {
+        ["kp", "ki", "kd"].forEach((f, k) => {
+            const i = names.indexOf(f), v = fields[i];
+            if (isNum(v)) {
+                const [lo, hi] = span(-v);
+                out[i] = out[n + i] = -v;
+                out.splice(2 * n + 3 * k, 3, lo, hi, (hi - lo) / 200);
+            }
+        });
+        return out;
+    }
+    names.forEach((f, i) => {
+        if (trig === "gain-" + loop + "-" + f) {
+            if (isNum(fields[i])) { out[n + i] = fields[i]; }
+        } else if (trig === "slider-" + loop + "-" + f && sliders[i] !== null) {
+            out[i] = sliders[i];
+        }
+    });
+    return out;
+}
+"""
+
+
+def _register_sync(app: dash.Dash, loop: str) -> None:
+    """Each field and its slider follow each other; the z gains change sign with the
+    frame (z up in ENU, down in NED); an optimisation's result fills the loop's fields.
+
+    In the browser (a clientside callback): no request to the server for it.
+    """
+    flips = loop == "z"
+    outputs = ([Output(field_id(loop, f), "value") for f in FIELDS]
+               + [Output(slider_id(loop, f), "value") for f in FIELDS])
+    if flips:
+        outputs += [Output(slider_id(loop, f), p) for f in ("kp", "ki", "kd")
+                    for p in ("min", "max", "step")]
+    inputs = ([Input(field_id(loop, f), "value") for f in FIELDS]
+              + [Input(slider_id(loop, f), "value") for f in FIELDS]
+              + [Input("lab-tuned", "data")])
+    if flips:
+        inputs.append(Input("lab-frame", "value"))
+    code = _SYNC_JS % {"loop": json.dumps(loop), "flips": json.dumps(flips),
+                       "fields": json.dumps(list(FIELDS))}
+    app.clientside_callback(code, *outputs, *inputs, prevent_initial_call=True)
+
+
+def create_app(scenario: str | None = None, experiment: str | None = None) -> dash.Dash:
+    """The lab for one experiment (default: the first of the 'thesis' scenario, z-step).
+
+    Parameters
+    ----------
+    scenario : str, optional
+        A scenario file or a built-in scenario's name (default ``"thesis"``).
+    experiment : str, optional
+        The experiment of the scenario to fly (default: its first).
+
+    Returns
+    -------
+    dash.Dash
+        Run it with ``app.run(port=8050)`` or in a notebook with
+        ``app.run(jupyter_mode="inline")`` (:func:`quadlab.lab.show`).
+
+    Raises
+    ------
+    quadlab.lab.LabError, quadlab.errors.ScenarioError
+        For a scenario or experiment the lab cannot show.
+    """
+    spec = compute.load_spec(scenario, experiment)
+    app = dash.Dash(__name__, title="quadlab lab", update_title=None,
+                    serve_locally=True)
+    app.layout = layout(spec)
+    register_callbacks(app, spec)
+    app.quadlab_spec = spec  # type: ignore[attr-defined]
+    return app

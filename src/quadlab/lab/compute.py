@@ -1,0 +1,598 @@
+"""The lab's work without Dash: fields -> gains -> flight -> figures, metrics and messages.
+
+Every function here is a pure function of its arguments (the figures are plain plotly
+dicts), except the optimisation jobs, which run in threads and are kept in a table keyed by
+a random job id that only the browser tab that started the job holds. Nothing here stores
+per-user state: the page holds the values of its fields, and every callback gets them.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import uuid
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from quadlab.config.gains import gains_toml  # the one writer of the gains file
+from quadlab.config.scenarios import Scenario, load_scenarios
+from quadlab.controllers.cascade import CascadeGains
+from quadlab.controllers.pid import PIDGains, pid_polynomials
+from quadlab.errors import InputError
+from quadlab.frames import INPUT_NAMES
+from quadlab.metrics import METRIC_NAMES
+from quadlab.mixer import input_range
+from quadlab.report.figures import stepped_loops
+from quadlab.report.tables import THESIS_REPORTED
+from quadlab.simulation.single import simulate as simulate_scenario
+from quadlab.tuning.frequency import bode_phase_deg, frequency_response, loop_model, margins
+from quadlab.tuning.loops import TUNABLE_LOOPS
+
+__all__ = ["FIELDS", "LabError", "LabSpec", "Evaluation", "load_spec", "field_id",
+           "slider_id", "field_ids", "initial_values", "slider_range", "parse_gains",
+           "evaluate", "gains_file_text", "values_of", "start_optimisation",
+           "poll_optimisation", "QUICK_TUNING", "METRIC_NAMES", "FRAMES_LAB", "ACTUATORS_LAB"]
+
+#: The fields of each loop, as they appear in the element ids ``gain-{loop}-{field}``.
+FIELDS = ("kp", "ki", "kd", "N", "b", "c")
+#: The PIDGains attribute behind each field.
+_ATTR = {"kp": "kp", "ki": "ki", "kd": "kd", "N": "n", "b": "b", "c": "c"}
+_FIELD_HELP = {"kp": "proportional gain", "ki": "integral gain, 1/s",
+               "kd": "derivative gain, s", "N": "derivative filter, rad/s (0: no filter)",
+               "b": "set-point weight of P", "c": "set-point weight of D"}
+FRAMES_LAB = ("ENU", "NED")
+ACTUATORS_LAB = ("ideal", "rotors")
+#: The quick settings of the "optimise" button (a few seconds per loop on 2 cores).
+QUICK_TUNING = {"maxiter": 15, "population": 16, "seed": 0}
+#: Plotted samples per control period (the records are at the physics rate).
+_PLOT_PER_CONTROL = 1
+
+
+class LabError(InputError):
+    """Bad input to the lab (a scenario it cannot run, an unknown experiment); exit 2."""
+
+
+@dataclass(frozen=True)
+class LabSpec:
+    """What one lab page shows: an experiment of a scenario and its active PID loops.
+
+    Attributes
+    ----------
+    source : str
+        The scenario file or built-in name.
+    experiment : str
+        The experiment's name.
+    experiments : tuple of str
+        Every experiment of the scenario.
+    scenario : Scenario
+        The experiment as loaded (its own frame and actuators).
+    loops : tuple of str
+        The active loops of its PID cascade (one panel of fields each).
+    tunable : tuple of str
+        The loops with a Bode plot and an "optimise" button (z, roll, pitch, yaw).
+    """
+
+    source: str
+    experiment: str
+    experiments: tuple[str, ...]
+    scenario: Scenario
+    loops: tuple[str, ...]
+    tunable: tuple[str, ...]
+
+    @property
+    def description(self) -> str:
+        """A one-line title of the experiment."""
+        sc = self.scenario
+        text = f"{self.source}: experiment '{self.experiment}'"
+        return text + (f" ({sc.description})" if sc.description else "")
+
+
+@lru_cache(maxsize=32)
+def _scenario(source: str, experiment: str, frame: str) -> Scenario:
+    """The experiment read as if its file said ``frame = FRAME`` (cached: it is immutable)."""
+    for sc in load_scenarios(source, {"frame": frame}):
+        if sc.name == experiment:
+            return sc
+    raise LabError(f"no experiment named {experiment!r} in {source}")  # pragma: no cover
+
+
+def load_spec(source: str | None = None, experiment: str | None = None) -> LabSpec:
+    """Load the experiment a lab page shows (default: the first of the 'thesis' scenario).
+
+    Raises
+    ------
+    LabError
+        For an unknown experiment, or one whose controller is not the PID cascade.
+    quadlab.errors.ScenarioError
+        For a scenario file that does not load.
+    """
+    source = str(source) if source is not None else "thesis"
+    scenarios = load_scenarios(source)
+    names = tuple(sc.name for sc in scenarios)
+    if experiment is None:
+        experiment = names[0]
+    if experiment not in names:
+        raise LabError(f"--experiment: no experiment named {experiment!r} in {source}; "
+                       f"experiments: {', '.join(names)}")
+    sc = scenarios[names.index(experiment)]
+    if sc.controller_type != "pid":
+        raise LabError(f"experiment '{experiment}' of {source} flies controller "
+                       f"'{sc.controller_type}'; the lab tunes the PID cascade (choose an "
+                       "experiment with [controller] type = \"pid\")")
+    loops = sc.controller.loops
+    tunable = tuple(lp for lp in loops if lp in TUNABLE_LOOPS)
+    return LabSpec(source, experiment, names, sc, loops, tunable)
+
+
+# ------------------------------------------------------------------ fields and gains
+def field_id(loop: str, name: str) -> str:
+    """The element id of a numeric field: ``gain-{loop}-{name}``."""
+    return f"gain-{loop}-{name}"
+
+
+def slider_id(loop: str, name: str) -> str:
+    """The element id of a field's slider: ``slider-{loop}-{name}``."""
+    return f"slider-{loop}-{name}"
+
+
+def field_ids(spec: LabSpec) -> list[str]:
+    """Every field id of a page, loop by loop, in :data:`FIELDS` order."""
+    return [field_id(lp, f) for lp in spec.loops for f in FIELDS]
+
+
+def values_of(gains: PIDGains) -> dict[str, float]:
+    """The field values of one loop's gains (N = 0 for no filter)."""
+    out = {f: float(getattr(gains, _ATTR[f])) for f in FIELDS if f != "N"}
+    out["N"] = 0.0 if gains.n is None else float(gains.n)
+    return out
+
+
+def initial_values(spec: LabSpec) -> dict[str, float]:
+    """Field id -> value, from the experiment's own gains."""
+    out = {}
+    for lp in spec.loops:
+        for f, v in values_of(spec.scenario.controller.loop(lp)).items():
+            out[field_id(lp, f)] = v
+    return out
+
+
+def slider_range(name: str, value: float) -> tuple[float, float]:
+    """The span of a field's slider around its value (gains: 0 to 3 times the value)."""
+    if name in ("b", "c"):
+        return 0.0, max(1.0, float(value))
+    if name == "N":
+        return 0.0, max(199.0, 2.0 * float(value))
+    v = float(value)
+    if v == 0.0 or not math.isfinite(v):
+        return 0.0, 1.0
+    lo, hi = sorted((0.0, 3.0 * v))
+    return lo, hi
+
+
+def _number(raw: Any, where: str, help_text: str) -> tuple[float | None, str | None]:
+    """A field's value as a finite float, or a message naming the field and the fix."""
+    if raw is None or (isinstance(raw, str) and not raw.strip()):
+        return None, f"{where} ({help_text}): not a number; type a number"
+    if isinstance(raw, bool):
+        return None, f"{where} ({help_text}): {raw!r} is not a number; type a number"
+    try:
+        v = float(raw)
+    except (TypeError, ValueError):
+        return None, f"{where} ({help_text}): {str(raw)[:40]!r} is not a number; type a number"
+    if not math.isfinite(v):
+        return None, f"{where} ({help_text}): {v!r} is not a finite number; type a number"
+    return v, None
+
+
+def parse_gains(spec: LabSpec, values: Mapping[str, Any], frame: str
+                ) -> tuple[CascadeGains | None, list[str]]:
+    """The cascade gains of the page's fields, or None and one message per bad field.
+
+    The experiment's other PID options (limits, anti-windup, discretisation, sample
+    time) are kept; N = 0 means no derivative filter.
+    """
+    errors: list[str] = []
+    base = _scenario(spec.source, spec.experiment, frame).controller
+    changes: dict[str, PIDGains] = {}
+    for lp in spec.loops:
+        parsed: dict[str, float] = {}
+        for f in FIELDS:
+            fid = field_id(lp, f)
+            v, err = _number(values.get(fid), fid, f"{lp} {_FIELD_HELP[f]}")
+            if err:
+                errors.append(err)
+            elif f == "N" and v is not None and v < 0:
+                errors.append(f"{fid} ({lp} {_FIELD_HELP[f]}): {v:g} is negative; the "
+                              "filter is a number > 0 rad/s, or 0 for none")
+            elif v is not None:
+                parsed[f] = v
+        if len(parsed) < len(FIELDS):
+            continue
+        kwargs: dict[str, Any] = {_ATTR[f]: parsed[f] for f in FIELDS}
+        kwargs["n"] = None if parsed["N"] == 0 else parsed["N"]
+        try:
+            changes[lp] = replace(base.loop(lp), **kwargs)
+        except ValueError as exc:
+            errors.append(f"{lp} loop: {exc}")
+    if errors:
+        return None, errors
+    try:
+        return base.replace(**changes), []
+    except ValueError as exc:
+        return None, [f"gains: {exc}"]
+
+
+def _configured(spec: LabSpec, gains: CascadeGains, frame: str, actuators: str) -> Scenario:
+    """The experiment in ``frame`` with ``actuators`` and the page's gains."""
+    if frame not in FRAMES_LAB:
+        raise LabError(f"frame must be one of {', '.join(FRAMES_LAB)}, got {frame!r}")
+    if actuators not in ACTUATORS_LAB:
+        raise LabError(f"actuators must be one of {', '.join(ACTUATORS_LAB)}, got "
+                       f"{actuators!r}")
+    sc = _scenario(spec.source, spec.experiment, frame)
+    config = sc.config
+    if actuators != config.actuators:
+        own = spec.scenario.config
+        tau = own.motor_tau if actuators == "rotors" and own.actuators == "rotors" else None
+        config = replace(config, actuators=actuators, motor_tau=tau)
+    return replace(sc, controller=gains, config=config)
+
+
+# ------------------------------------------------------------------ figures (plain dicts)
+def _stacked(rows: int, titles: list[str], height: int, log_x: bool = False) -> dict:
+    """A plotly layout of ``rows`` panels stacked over one shared time (or frequency) axis."""
+    gap = 0.06 if rows > 1 else 0.0
+    span = (1.0 - gap * (rows - 1)) / rows
+    layout: dict[str, Any] = {
+        "height": height, "margin": {"l": 60, "r": 20, "t": 50, "b": 40},
+        "showlegend": True, "legend": {"orientation": "h", "y": 1.0, "yanchor": "bottom",
+                                       "x": 1.0, "xanchor": "right", "font": {"size": 10}},
+        "uirevision": "keep",  # keep the user's zoom across updates
+        "annotations": [],
+    }
+    for i in range(rows):
+        top = 1.0 - i * (span + gap)
+        suffix = "" if i == 0 else str(i + 1)
+        layout[f"yaxis{suffix}"] = {"domain": [top - span, top], "title": {"text": titles[i]},
+                                    "anchor": f"x{suffix}"}
+        layout[f"xaxis{suffix}"] = {"anchor": f"y{suffix}", "matches": "x" if i else None,
+                                    "showticklabels": i == rows - 1}
+        if log_x:
+            layout[f"xaxis{suffix}"]["type"] = "log"
+        if layout[f"xaxis{suffix}"]["matches"] is None:
+            del layout[f"xaxis{suffix}"]["matches"]
+    return layout
+
+
+def _ls(a: Any, digits: int = 6) -> list[float]:
+    """An array as a JSON-friendly list, rounded (the plots need no more; the page less)."""
+    return np.round(np.asarray(a, dtype=float), digits).tolist()
+
+
+def _title(text: str) -> dict:
+    return {"text": text, "font": {"size": 13}, "x": 0.01, "xanchor": "left"}
+
+
+def _axis(i: int) -> tuple[str, str]:
+    suffix = "" if i == 0 else str(i + 1)
+    return f"x{suffix}", f"y{suffix}"
+
+
+_UNITS = {"x": "m", "y": "m", "z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
+_INPUT_UNITS = ("N", "N", "N", "N m")
+
+
+def response_figure(result: Any, loops: list[str]) -> dict:
+    """The response of each stepped loop and its reference (the nonlinear closed loop)."""
+    step = max(1, result.config.n_sub // _PLOT_PER_CONTROL)
+    t = _ls(result.t[::step])
+    layout = _stacked(len(loops), [f"{lp} [{_UNITS[lp]}]" for lp in loops],
+                      max(300, 150 * len(loops) + 90))
+    layout[f"xaxis{len(loops) if len(loops) > 1 else ''}"]["title"] = {"text": "t [s]"}
+    data = []
+    for i, lp in enumerate(loops):
+        rc, sc = result.LOOP_CHANNELS[lp]
+        xa, ya = _axis(i)
+        data.append({"type": "scatter", "mode": "lines", "x": t,
+                     "y": _ls(result.x[::step, sc]), "name": lp, "xaxis": xa, "yaxis": ya,
+                     "line": {"width": 2}})
+        data.append({"type": "scatter", "mode": "lines", "x": t,
+                     "y": _ls(result.reference[::step, rc]), "name": f"{lp} reference",
+                     "xaxis": xa, "yaxis": ya, "line": {"dash": "dash", "color": "black",
+                                                         "width": 1}})
+    layout["title"] = _title(f"{result.name}: {result.status.value}")
+    return {"data": data, "layout": layout}
+
+
+def commands_figure(result: Any) -> dict:
+    """U1..U4 as commanded, with the band the rotors can deliver shaded."""
+    step = max(1, result.config.n_sub // _PLOT_PER_CONTROL)
+    t = _ls(result.t[::step])
+    lower, upper = input_range(result.vehicle, result.frame)
+    layout = _stacked(4, [f"{n} [{u}]" for n, u in zip(INPUT_NAMES, _INPUT_UNITS)], 420)
+    layout["xaxis4"]["title"] = {"text": "t [s]"}
+    t_end = float(result.t[-1]) if len(result.t) else 1.0
+    shapes, data = [], []
+    for i, name in enumerate(INPUT_NAMES):
+        xa, ya = _axis(i)
+        data.append({"type": "scatter", "mode": "lines", "x": t,
+                     "y": _ls(result.u_cmd[::step, i]), "name": name, "xaxis": xa,
+                     "yaxis": ya, "line": {"shape": "hv", "width": 1.5}})
+        shapes.append({"type": "rect", "xref": xa, "yref": ya, "x0": 0.0, "x1": t_end,
+                       "y0": float(lower[i]), "y1": float(upper[i]), "layer": "below",
+                       "fillcolor": "rgba(40, 160, 70, 0.12)", "line": {"width": 0}})
+        for level in (lower[i], upper[i]):
+            shapes.append({"type": "line", "xref": xa, "yref": ya, "x0": 0.0, "x1": t_end,
+                           "y0": float(level), "y1": float(level),
+                           "line": {"color": "rgba(40, 120, 60, 0.7)", "dash": "dot",
+                                    "width": 1}})
+    layout["shapes"] = shapes
+    layout["showlegend"] = False
+    layout["title"] = _title(f"commands ({result.config.actuators} actuators; shaded: what "
+                             "the rotors can deliver)")
+    return {"data": data, "layout": layout}
+
+
+def _db(v: float | None) -> str:
+    return "inf" if v is None else f"{v:.3g}"
+
+
+def bode_figure(gains: PIDGains, model: Any, loop: str) -> tuple[dict, Any]:
+    """The sampled loop's Bode plot with its gain and phase margins; and the margins."""
+    w_plot = np.logspace(-1.0, math.log10(math.pi / model.h * (1 - 1e-6)), 400)
+    w, L = frequency_response(gains, model, w_plot)
+    m = margins(gains, model)
+    layout = _stacked(2, ["|L| [dB]", "arg L [deg]"], 300, log_x=True)
+    layout["xaxis2"]["title"] = {"text": "w [rad/s]"}
+    mag = _ls(20.0 * np.log10(np.maximum(np.abs(L), 1e-300)))
+    phase = _ls(bode_phase_deg(L, gains, model))
+    data = [{"type": "scatter", "mode": "lines", "x": _ls(w), "y": mag, "name": "|L|",
+             "xaxis": "x", "yaxis": "y"},
+            {"type": "scatter", "mode": "lines", "x": _ls(w), "y": phase, "name": "arg L",
+             "xaxis": "x2", "yaxis": "y2"}]
+    shapes = [{"type": "line", "xref": "x domain", "yref": "y", "x0": 0, "x1": 1, "y0": 0,
+               "y1": 0, "line": {"color": "black", "width": 0.7}},
+              {"type": "line", "xref": "x2 domain", "yref": "y2", "x0": 0, "x1": 1,
+               "y0": -180, "y1": -180, "line": {"color": "black", "width": 0.7}}]
+    if m.gain_crossover_rad_s:
+        for ya in ("y", "y2"):
+            shapes.append({"type": "line", "xref": "x", "yref": f"{ya} domain",
+                           "x0": m.gain_crossover_rad_s, "x1": m.gain_crossover_rad_s,
+                           "y0": 0, "y1": 1, "line": {"color": "red", "dash": "dot"}})
+    if m.phase_crossover_rad_s:
+        for ya in ("y", "y2"):
+            shapes.append({"type": "line", "xref": "x", "yref": f"{ya} domain",
+                           "x0": m.phase_crossover_rad_s, "x1": m.phase_crossover_rad_s,
+                           "y0": 0, "y1": 1, "line": {"color": "blue", "dash": "dot"}})
+    layout["shapes"] = shapes
+    layout["showlegend"] = False
+    pm = "none" if m.phase_margin_deg is None else f"{m.phase_margin_deg:.1f} deg"
+    layout["title"] = _title(f"{loop} loop L(exp(jwh)): GM {_db(m.gain_margin_db)} dB, PM {pm}, "
+                             f"Ms {m.peak_sensitivity:.2f}" + ("" if m.stable else " - UNSTABLE"))
+    return {"data": data, "layout": layout}, m
+
+
+def _max_pole(gains: PIDGains, model: Any) -> float:
+    """The largest |pole| of the sampled closed loop (``den_C den_P + num_C num_P``)."""
+    num_c, den_c = pid_polynomials(gains)
+    num_p, den_p = model.polynomials()
+    char = np.polyadd(np.polymul(den_c, den_p), np.polymul(num_c, num_p))
+    roots = np.roots(np.trim_zeros(char, "f"))
+    return float(np.abs(roots).max()) if roots.size else 0.0
+
+
+def _empty(title: str) -> dict:
+    return {"data": [], "layout": {"title": _title(title),
+                                   "height": 200, "xaxis": {"visible": False},
+                                   "yaxis": {"visible": False}}}
+
+
+# ------------------------------------------------------------------ one evaluation
+@dataclass
+class Evaluation:
+    """What one change of the page's inputs produces.
+
+    ``response``, ``commands`` and ``bode`` are plotly figure dicts (None: keep the figure
+    shown, the input was bad); ``metrics`` maps loop -> metric name -> value (None where
+    undefined); ``thesis`` maps loop -> ``(overshoot %, settling time s)`` where the thesis
+    reports them; ``messages`` are shown in the page (empty: all well).
+    """
+
+    response: dict | None = None
+    commands: dict | None = None
+    bode: dict | None = None
+    metrics: dict[str, dict[str, float | None]] | None = None
+    thesis: dict[str, tuple[float, float]] = field(default_factory=dict)
+    messages: list[str] = field(default_factory=list)
+    status: str = ""
+    seconds_simulation: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        """True if the flight ran and completed and nothing needs saying."""
+        return not self.messages
+
+
+def evaluate(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
+             actuators: str = "ideal", bode_loop: str | None = None, *,
+             with_bode: bool = True) -> Evaluation:
+    """Simulate the page's experiment with its fields' gains; figures, metrics, messages.
+
+    A pure function of its arguments: bad fields give messages and no figures, an
+    unstable loop or a flight that does not complete gives figures and a message; it
+    never raises for anything a user can type. ``with_bode=False`` leaves ``bode`` None
+    (the page keeps its Bode plot when another loop's field changed).
+    """
+    gains, errors = parse_gains(spec, values, frame)
+    if gains is None:
+        return Evaluation(messages=errors)
+    try:
+        sc = _configured(spec, gains, frame, actuators)
+        t0 = time.perf_counter()
+        result = simulate_scenario(sc)
+        seconds = time.perf_counter() - t0
+    except (ValueError, OverflowError, FloatingPointError) as exc:
+        return Evaluation(messages=[f"the flight could not run: {exc}"])
+    out = Evaluation(status=result.status.value, seconds_simulation=seconds)
+    if not result.ok:
+        out.messages.append(f"the flight did not complete: {result.status.value}: "
+                            f"{result.message}")
+    loops = stepped_loops(result) or [lp for lp in spec.loops if lp in TUNABLE_LOOPS][:1] \
+        or ["z"]
+    out.response = response_figure(result, loops)
+    out.commands = commands_figure(result)
+    with np.errstate(all="ignore"):
+        metrics = result.metrics()
+    out.metrics = {lp: metrics[lp].to_dict() for lp in spec.loops}
+    out.thesis = {lp: THESIS_REPORTED[(spec.experiment, lp)] for lp in spec.loops
+                  if (spec.experiment, lp) in THESIS_REPORTED}
+    loop = bode_loop if bode_loop in spec.tunable else (spec.tunable[0] if spec.tunable
+                                                         else None)
+    unstable = []
+    for lp in spec.tunable:
+        g = gains.loop(lp)
+        model = loop_model(sc.vehicle, lp, frame, g.h, sc.config, sc.disturbances)
+        if lp == loop and with_bode:
+            out.bode, m = bode_figure(g, model, lp)
+            pole = m.max_pole
+        else:
+            pole = _max_pole(g, model)  # the poles alone: no frequency grid
+        if not pole < 1.0:
+            unstable.append(f"{lp} (max |pole| {pole:.4f})")
+    if unstable:
+        out.messages.append("unstable choice: the sampled loop of " + ", ".join(unstable)
+                            + " has a pole outside the unit circle (hover linearisation); "
+                            "change the gains or their signs (NED: z gains negative)")
+    if loop is None and with_bode:
+        out.bode = _empty("no z, roll, pitch or yaw loop active: no Bode plot")
+    return out
+
+
+def gains_file_text(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
+                    actuators: str = "ideal") -> str:
+    """The page's gains as the file ``quadlab simulate --gains FILE`` reads.
+
+    Raises
+    ------
+    LabError
+        When a field is bad (the message names it).
+    """
+    gains, errors = parse_gains(spec, values, frame)
+    if gains is None:
+        raise LabError("; ".join(errors))
+    rotors = " --rotor-limits" if actuators == "rotors" else ""
+    header = (f"quadlab lab: gains of {spec.source}, experiment '{spec.experiment}', frame "
+              f"{frame}, {actuators} actuators\n"
+              f"use: quadlab simulate {spec.source} --experiment {spec.experiment} "
+              f"--gains THIS_FILE{rotors}")
+    if frame != spec.scenario.frame:
+        header += (f"\nnote: these gains are for frame {frame}; the scenario file says "
+                   f"{spec.scenario.frame}")
+    return gains_toml(gains, spec.loops, header)
+
+
+# ------------------------------------------------------------------ optimisation jobs
+@dataclass
+class _Job:
+    loop: str
+    generation: int = 0
+    total: int = 1
+    state: str = "running"  # running, done, error
+    text: str = ""
+    values: dict[str, float] = field(default_factory=dict)
+    started: float = field(default_factory=time.monotonic)
+    seconds: float = 0.0
+
+
+_JOBS: dict[str, _Job] = {}
+_JOBS_LOCK = threading.Lock()
+_TUNER_LOCK = threading.Lock()  # one tuner at a time: it uses every core
+_MAX_JOBS = 8
+_JOB_TTL = 600.0
+
+
+def _forget_old_jobs() -> None:
+    now = time.monotonic()
+    with _JOBS_LOCK:
+        for key in [k for k, j in _JOBS.items() if j.state != "running"
+                    and now - j.started > _JOB_TTL]:
+            del _JOBS[key]
+
+
+def start_optimisation(spec: LabSpec, values: Mapping[str, Any], frame: str, actuators: str,
+                       loop: str, *, settings: Mapping[str, int] | None = None) -> str:
+    """Start tuning one loop from the page's gains in a thread; returns the job's id.
+
+    The tuner is :func:`quadlab.tuning.tune` (``method="optimize"``, its default
+    criterion and constraints) with :data:`QUICK_TUNING` settings.
+
+    Raises
+    ------
+    LabError
+        For a bad field, a loop that cannot be tuned, or too many jobs at once.
+    """
+    if loop not in spec.tunable:
+        raise LabError(f"cannot optimise loop {loop!r}: the tunable active loops are "
+                       f"{', '.join(spec.tunable) or 'none'}")
+    gains, errors = parse_gains(spec, values, frame)
+    if gains is None:
+        raise LabError("; ".join(errors))
+    sc = _configured(spec, gains, frame, actuators)
+    _forget_old_jobs()
+    with _JOBS_LOCK:
+        if sum(j.state == "running" for j in _JOBS.values()) >= _MAX_JOBS:
+            raise LabError(f"{_MAX_JOBS} optimisations are running; wait for one to finish")
+        opts = dict(QUICK_TUNING, **(settings or {}))
+        job_id = uuid.uuid4().hex
+        job = _Job(loop, total=int(opts["maxiter"]))
+        _JOBS[job_id] = job
+    threading.Thread(target=_run_job, args=(job, sc, loop, opts), daemon=True,
+                     name=f"quadlab-lab-tune-{job_id[:8]}").start()
+    return job_id
+
+
+def _run_job(job: _Job, sc: Scenario, loop: str, opts: dict[str, int]) -> None:
+    from quadlab.tuning import tune
+
+    def progress(label: str, gen: int, total: int, best: dict[str, float],
+                 feasible: bool) -> None:
+        job.generation, job.total = gen, max(total, 1)
+        crit = best.get(loop)
+        job.text = (f"generation {gen}/{total}, best ITAE {crit:.4g}"
+                    + ("" if feasible else " (constraints not met yet)")
+                    if crit is not None else f"generation {gen}/{total}")
+
+    try:
+        job.text = "waiting for another optimisation to finish"
+        with _TUNER_LOCK:
+            job.text = "starting"
+            res = tune([sc], method="optimize", loops=(loop,), progress=progress,
+                       maxiter=int(opts["maxiter"]), population=int(opts["population"]),
+                       seed=int(opts["seed"]))
+        job.values = values_of(res.gains.loop(loop))
+        job.seconds = time.monotonic() - job.started
+        verdict = "" if res.feasible else " (no gains met every constraint: the closest found)"
+        job.text = f"optimised {loop} in {job.seconds:.1f} s, {res.n_simulations} flights" \
+            + verdict
+        job.state = "done"
+    except Exception as exc:  # noqa: BLE001 - reported in the page, never a dead server
+        job.text = f"the optimisation of {loop} failed: {type(exc).__name__}: {exc}"
+        job.state = "error"
+
+
+def poll_optimisation(job_id: str | None) -> dict[str, Any]:
+    """The state of a job: ``state`` (running, done, error, unknown), ``fraction`` done,
+    ``text``, ``loop`` and (when done) the tuned field ``values``.
+    """
+    with _JOBS_LOCK:
+        job = _JOBS.get(job_id or "")
+    if job is None:
+        return {"state": "unknown", "fraction": 0.0, "text": "no such optimisation",
+                "loop": None, "values": {}}
+    return {"state": job.state, "fraction": min(1.0, job.generation / job.total),
+            "text": job.text, "loop": job.loop, "values": dict(job.values)}
