@@ -21,7 +21,7 @@ from setuptools.command.build_py import build_py
 class build_py_warm(build_py):  # noqa: N801 - setuptools' command naming
     """``build_py``, then the engine's warm-up in the build tree."""
 
-    def run(self):
+    def run(self) -> None:
         """Copy the sources, then warm the engine's cache in the build tree."""
         super().run()
         if getattr(self, "editable_mode", False) or self.dry_run:
