@@ -12,14 +12,18 @@ small random actions, ``--n`` vehicles. Prints env-steps/s of
   per period, plus a controller, minus the Python round trip of every step);
 
 and the ratios vector / (a) and vector / (b). Measure on a quiet machine: the numbers scale
-with the free cores.
+with the free cores. The first line also gives the ``OMP_WAIT_POLICY`` the run had (``import
+quadlab.envs`` sets ``PASSIVE`` unless the environment sets it) and numba's threading layer;
+compare the policies with two runs:
 
     python benchmarks/bench_envs.py [--n 1024] [--steps 300] [--threads K] [--tiny]
+    OMP_WAIT_POLICY=ACTIVE python benchmarks/bench_envs.py
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import gymnasium as gym
@@ -83,8 +87,18 @@ def engine_rate(n: int, steps: int) -> float:
     return n * steps / dt
 
 
-def main(argv: list[str] | None = None) -> dict[str, float]:
-    """Run the benchmark and print its table; returns the rates and ratios."""
+def omp_setting() -> str:
+    """``OMP_WAIT_POLICY`` of this process and who set it (the environment or
+    ``import quadlab.envs``); it matters for numba's ``omp`` threading layer only.
+    """
+    value = os.environ.get("OMP_WAIT_POLICY", "unset")
+    return f"OMP_WAIT_POLICY={value} (from {quadlab.envs.OMP_WAIT_POLICY_SOURCE})"
+
+
+def main(argv: list[str] | None = None) -> dict[str, float | str]:
+    """Run the benchmark and print its table; returns the rates, ratios and the
+    ``OMP_WAIT_POLICY`` setting it ran with.
+    """
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1024, help="vehicles (default 1024)")
     ap.add_argument("--steps", type=int, default=300, help="env-steps per vehicle (default 300)")
@@ -105,11 +119,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     single = singles_rate(n, single_steps)
     engine = engine_rate(n, steps)
     out = {"vector": vec, "singles": single, "engine": engine,
-           "vector_over_singles": vec / single, "vector_over_engine": vec / engine}
+           "vector_over_singles": vec / single, "vector_over_engine": vec / engine,
+           "omp_wait_policy": omp_setting()}
     import numba
 
     print(f"quadlab/Hover-v0, N = {n} vehicles, one env-step = one control period (0.01 s, "
-          f"10 physics steps), {numba.get_num_threads()} threads")
+          f"10 physics steps), {numba.get_num_threads()} threads, threading layer "
+          f"{numba.threading_layer()}, {out['omp_wait_policy']}")
     print(f"  vector env (one compiled call per step)   {vec:12.4g} env-steps/s")
     print(f"  (a) N single envs in a Python loop        {single:12.4g} env-steps/s   "
           f"vector / (a) = {vec / single:.3g}x")

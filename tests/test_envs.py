@@ -4,7 +4,9 @@ docs' example and the benchmark.
 """
 
 import importlib
+import os
 import re
+import subprocess
 import sys
 from pathlib import Path
 
@@ -209,6 +211,28 @@ def test_the_time_limit_truncates_with_status_completed():
     ({"reward": {"speed": 1.0}}, "speed"),
     ({"vehicle": "no-such-vehicle"}, "vehicle"),
     ({"disturbances": quadlab.Disturbances(control_delay=2)}, "control_delay"),
+    # every option's type and shape (the review's values first)
+    ({"target": "abc"}, "target"),
+    ({"target": 5}, "target"),
+    ({"target": (0.0, 0.0)}, "target"),
+    ({"init_spread": 0.5}, "init_spread"),
+    ({"init_spread": {"position": "far"}}, "init_spread['position']"),
+    ({"rate_max": "fast"}, "rate_max"),
+    ({"rate_max": (1, 2)}, "rate_max"),
+    ({"rate_max": (1.0, 2.0, -3.0)}, "rate_max"),
+    ({"config": "fast"}, "config"),
+    ({"scenario": "nope"}, "scenario"),
+    ({"scenario": 5}, "scenario"),
+    ({"reward": 5}, "reward"),
+    ({"disturbances": "windy"}, "disturbances"),
+    ({"episode_seconds": "long"}, "episode_seconds"),
+    ({"episode_seconds": 0.001}, "episode_seconds"),
+    ({"frame": 5}, "frame"),
+    ({"vehicle": 5}, "vehicle"),
+    ({"rate_loop": {"kp": "x"}}, "rate_loop"),
+    ({"randomize": ["m"]}, "randomize"),
+    ({"trajectory": "circle"}, "trajectory"),
+    ({"speed": 3.0}, "speed"),
 ])
 def test_bad_configuration_is_a_quadlab_input_error_naming_the_field(options, field):
     from quadlab.errors import InputError
@@ -216,6 +240,74 @@ def test_bad_configuration_is_a_quadlab_input_error_naming_the_field(options, fi
     with pytest.raises(EnvError) as exc:
         gym.make("quadlab/Hover-v0", **options)
     assert isinstance(exc.value, InputError) and field in str(exc.value)
+
+
+def test_a_scenario_that_does_not_load_keeps_its_message_and_cause():
+    with pytest.raises(EnvError, match=r"^scenario: .*'nope'.*built-in: thesis") as exc:
+        QuadEnv("hover", scenario="nope")
+    assert isinstance(exc.value.__cause__, quadlab.ScenarioError)
+
+
+@pytest.mark.parametrize("options, where", [
+    # the review's case: -5..-4 kg on the 1.2 kg vehicle
+    ({"randomize": {"payload_mass": ("uniform", -5, -4), "payload_time": ("uniform", 0.5, 0.6)}},
+     "randomize['payload_mass']"),
+    ({"randomize": {"payload_mass": ("normal", 0.0, 0.1)}}, "randomize['payload_mass']"),
+    ({"disturbances": quadlab.Disturbances(payload_mass=-1.2, payload_time=1.0)},
+     "disturbances.payload_mass"),
+    # each alone is fine; together the lightest vehicle (0.6 kg) drops all of its mass
+    ({"randomize": {"m": ("uniform", 0.5, 1.0)},
+      "disturbances": quadlab.Disturbances(payload_mass=-0.6, payload_time=1.0)},
+     "disturbances.payload_mass"),
+])
+def test_a_payload_that_can_leave_no_mass_is_an_error_naming_it(options, where):
+    with pytest.raises(EnvError) as exc:
+        gym.make("quadlab/Hover-v0", **options)
+    msg = str(exc.value)
+    assert msg.startswith(where) and "payload_mass" in msg and "m = 1.2 kg" in msg
+
+
+def test_a_payload_that_keeps_some_mass_draws_it():
+    env = QuadEnv("hover", randomize={"m": ("uniform", 0.5, 1.0),
+                                      "payload_mass": ("uniform", -0.55, -0.5)},
+                  disturbances=quadlab.Disturbances(payload_time=0.1))
+    env.reset(seed=0)
+    total = env.plant_vehicle.m + env._core.episode_disturbances[0].payload_mass
+    assert 0.0 < total < env.plant_vehicle.m
+
+
+def test_a_bad_trajectory_names_the_class_that_exists():
+    with pytest.raises(EnvError) as exc:
+        QuadEnv("track", trajectory=5)
+    path = re.search(r"\((quadlab\.[\w.]+)\)", str(exc.value)).group(1)
+    module, name = path.rsplit(".", 1)
+    from quadlab.simulation.trajectory import Trajectory
+
+    assert getattr(importlib.import_module(module), name) is Trajectory
+
+
+def test_track_follows_the_scenarios_waypoints_or_trajectory():
+    from quadlab.simulation.trajectory import Circle, Waypoints
+
+    still = {"position": 0, "velocity": 0, "attitude": 0, "yaw": 0, "rates": 0}
+    env = gym.make("quadlab/Track-v0", scenario=str(ROOT / "examples" / "waypoints.toml"),
+                   init_spread=still)
+    traj = env.unwrapped.config.trajectory
+    assert isinstance(traj, Waypoints)
+    assert traj.points[1] == (6.0, 2.0, 0.0, 2.0, 0.0)  # the file's second waypoint
+    assert np.allclose(traj(12.0)[0], (2.0, 2.0, 2.0))
+    env.reset(seed=0)
+    assert np.allclose(env.unwrapped.state()[[0, 2, 4]], (0.0, 0.0, 2.0))  # the first one
+    # a smooth [references.trajectory] is used as it is, with the scenario's SimConfig
+    cfg = quadlab.envs.env_config("track", scenario=str(ROOT / "examples" / "circle_se3.toml"))
+    assert cfg.trajectory == Circle(radius=1.0, period=10.0, z=1.0, ramp=3.0)
+    assert (cfg.config.actuators, cfg.config.ground_height, cfg.config.max_distance) == \
+        ("ideal", None, 50.0)
+    # a trajectory given explicitly wins; steps alone are no trajectory
+    cfg = quadlab.envs.env_config("track", scenario="thesis", trajectory="figure-eight")
+    assert type(cfg.trajectory).__name__ == "FigureEight"
+    with pytest.raises(EnvError, match="no trajectory the tracking environment can follow"):
+        quadlab.envs.env_config("track", scenario="thesis")
 
 
 def test_without_gymnasium_the_import_says_how_to_install_it(monkeypatch):
@@ -249,4 +341,23 @@ def test_the_benchmark_runs_tiny(capsys):
         sys.path.pop(0)
     out = bench_envs.main(["--tiny"])
     assert out["vector"] > 0 and out["singles"] > 0 and out["engine"] > 0
-    assert "vector / (a)" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "vector / (a)" in text
+    policy = os.environ["OMP_WAIT_POLICY"]  # set on import unless the environment did
+    assert f"OMP_WAIT_POLICY={policy} (from {quadlab.envs.OMP_WAIT_POLICY_SOURCE})" in text
+
+
+def test_an_explicit_omp_wait_policy_is_kept_and_the_benchmark_prints_it():
+    """The docs' override, run as a user would: the variable set before the import wins,
+    and the benchmark's first line says so; unset, importing quadlab.envs sets PASSIVE.
+    """
+    env = dict(os.environ, OMP_WAIT_POLICY="ACTIVE")
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_envs.py"), "--tiny"],
+                         env=env, capture_output=True, text=True, check=True).stdout
+    assert "OMP_WAIT_POLICY=ACTIVE (from environment)" in out.splitlines()[0]
+    env.pop("OMP_WAIT_POLICY")
+    code = ("import os, quadlab.envs; print(os.environ['OMP_WAIT_POLICY'], "
+            "quadlab.envs.OMP_WAIT_POLICY_SOURCE)")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout
+    assert out.split() == ["PASSIVE", "quadlab.envs"]

@@ -355,3 +355,18 @@ def test_reference_schedule_semantics():
     assert r.at(1.0 - 1e-12)[2] == 3.0  # instants within 1e-9 s of a step take it
     assert r.at(2.4)[2] == 3.0 and r.at(100.0)[2] == 4.0 and r.at(100.0)[0] == 7.0
     assert ReferenceSchedule(initial=(1, 2, 3, 4, 5, 6)).at(3.0).tolist() == [1, 2, 3, 4, 5, 6]
+
+
+def test_a_payload_drop_heavier_than_the_vehicle_is_refused_by_single_runs_and_batches():
+    from quadlab.simulation import BatchMember, Disturbances, simulate_batch
+
+    drop = Disturbances(payload_time=0.5, payload_mass=-5.0)  # 1.2 kg vehicle
+    with pytest.raises(ValueError, match="payload_mass.*1.2 \\+ \\(-5\\) = -3.8 kg"):
+        simulate_loop(V, thesis_gains(), steps(z=0.5), disturbances=drop)
+    ok = BatchMember(V, thesis_gains(), steps(z=0.5))
+    with pytest.raises(ValueError, match="member 1: disturbance payload_mass"):
+        simulate_batch([ok, BatchMember(V, thesis_gains(), steps(z=0.5), disturbances=drop)],
+                       config=SimConfig(duration=0.5))
+    light = Disturbances(payload_time=0.5, payload_mass=-1.0)  # a drop that leaves 0.2 kg
+    assert simulate_loop(V, thesis_gains(), steps(z=0.5), disturbances=light,
+                         config=SimConfig(duration=0.6)).t[-1] > 0

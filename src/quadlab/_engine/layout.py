@@ -69,7 +69,7 @@ N_ACT = 4
 
 
 def pack_actuators(vehicle, config) -> np.ndarray:
-    """The actuator row of a vehicle under a :class:`~quadlab.sim.SimConfig`."""
+    """The actuator row of a vehicle under a :class:`~quadlab.SimConfig`."""
     rotors = config.actuators == "rotors"
     tau = vehicle.motor_tau if config.motor_tau is None else config.motor_tau
     act = np.zeros(N_ACT)
@@ -81,7 +81,7 @@ def pack_actuators(vehicle, config) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ outcome codes
-# (quadlab.sim.OUTCOMES maps each to its SimStatus and cause): completed, NaN or infinity,
+# (quadlab.simulation.OUTCOMES maps each to its SimStatus and cause): completed, NaN or infinity,
 # speed or Euler rate beyond its limit, |position| beyond its limit, pitch at +-90 deg, a
 # Python controller's bad command, ground impact too fast, tilted too long, body rate too
 # high, too far from the reference
@@ -97,7 +97,7 @@ N_BOUNDS = 11
 
 
 def pack_limits(config) -> np.ndarray:
-    """The limits and the ground of a :class:`~quadlab.sim.SimConfig`."""
+    """The limits and the ground of a :class:`~quadlab.SimConfig`."""
     b = np.zeros(N_BOUNDS)
     b[B_POS], b[B_SPEED], b[B_RATE] = config.max_position, config.max_speed, config.max_rate
     b[B_COS_TILT] = math.cos(config.max_tilt)
@@ -127,7 +127,7 @@ FS_T, FS_F = 0, 1
 
 
 def pack_environment(dist, gyroscopic: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """``(env, steps, sensor, seed)`` of a :class:`~quadlab.sim.Disturbances`; ``gyroscopic``
+    """``(env, steps, sensor, seed)`` of a :class:`~quadlab.Disturbances`; ``gyroscopic``
     switches the rotors' gyroscopic torque on.
     """
     env = np.zeros(N_ENV)
@@ -264,7 +264,7 @@ def pack_plant(vehicle, frame: str, config, x0) -> Plant:
 
 
 def pack_references(schedule, table=None) -> References:
-    """A :class:`~quadlab.sim.ReferenceSchedule` (and an optional reference table, n x
+    """A :class:`~quadlab.ReferenceSchedule` (and an optional reference table, n x
     N_REF) as :class:`References` (no member axis).
     """
     from ..controllers.base import REFERENCE_NAMES

@@ -3,7 +3,7 @@
 One source for every path: :func:`run_group` is the whole closed loop, with each member's
 compiled controller (:mod:`.control`), of a group of up to ``NL`` vehicles advanced in
 lock-step, their
-physics in SIMD lanes (:mod:`.lanes`). :mod:`quadlab.sim` runs a single
+physics in SIMD lanes (:mod:`.lanes`). :mod:`quadlab.simulation` runs a single
 simulation as a group of one lane; :func:`run_batch` splits a batch into groups of
 ``NL`` and runs the groups in parallel over the cores (``prange``). A lane's numbers
 do not depend on its neighbours, so member ``k`` of a batch equals its single
@@ -844,18 +844,18 @@ def eval_refs(n_ctrl, h, ref0, ref_t, ref_v, ref_n, out):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def force_at_lane(t, GUST, ln, out):
-    """Force steps of lane ``ln``: ``GUST[ln]`` rows [t, Fx, Fy, Fz]; the last row with
+def force_at_lane(t, FORCE_STEPS, ln, out):
+    """Force steps of lane ``ln``: ``FORCE_STEPS[ln]`` rows [t, Fx, Fy, Fz]; the last row with
     time <= t holds.
     """
     out[0] = 0.0
     out[1] = 0.0
     out[2] = 0.0
-    for j in range(GUST.shape[1]):
-        if t + 1e-9 >= GUST[ln, j, 0]:
-            out[0] = GUST[ln, j, 1]
-            out[1] = GUST[ln, j, 2]
-            out[2] = GUST[ln, j, 3]
+    for j in range(FORCE_STEPS.shape[1]):
+        if t + 1e-9 >= FORCE_STEPS[ln, j, 0]:
+            out[0] = FORCE_STEPS[ln, j, 1]
+            out[1] = FORCE_STEPS[ln, j, 2]
+            out[2] = FORCE_STEPS[ln, j, 3]
 
 
 @njit(cache=True, error_model="numpy")

@@ -3,8 +3,9 @@
 Importing this package registers
 
 * ``quadlab/Hover-v0``: reach and hold a hover point from randomised initial states;
-* ``quadlab/Track-v0``: follow a trajectory of :mod:`quadlab.trajectory` (a circle by
-  default, or a figure-eight) from a randomised phase.
+* ``quadlab/Track-v0``: follow a trajectory of :mod:`quadlab.simulation.trajectory` (a
+  circle by default, a figure-eight, any trajectory object, or a scenario's) from a
+  randomised phase.
 
 Both step quadlab's own plant (the quaternion plant, actuators and disturbances of
 ``simulate_loop``) one control period per step, and both have a vector form that steps N
@@ -17,21 +18,16 @@ vehicles in one compiled call::
     venv = gym.make_vec("quadlab/Hover-v0", num_envs=1024,
                         vectorization_mode="vector_entry_point")
 
-Spaces, action maps, reward, termination and randomisation: ``docs/envs.md``. The same
+Spaces, action maps, reward, termination and randomisation: ``docs/envs.md``. Importing
+this package sets ``OMP_WAIT_POLICY=PASSIVE`` for the whole process unless it is already set
+(why and how to override: the "Throughput" section of ``docs/envs.md``). The same
 environments without gymnasium's registry: :class:`QuadEnv`, :class:`QuadVectorEnv`, and
 :func:`env_config` (the checked options) with :class:`EnvCore` (N members, plain numpy).
 """
 
 from __future__ import annotations
 
-import os
-
-# The vector environment enters the engine's parallel region once per control period (a few
-# ms) and returns to Python in between. OpenMP's default is to let its idle threads spin for
-# a while after a region; they then compete with the Python thread for the cores, which cost
-# 5x in env-steps/s on a loaded 2-core machine (benchmarks/bench_envs.py). Idle threads
-# sleep instead (set before numba starts its OpenMP threads; an explicit setting wins).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+from . import _omp  # first: OMP_WAIT_POLICY=PASSIVE for the process unless set (see _omp)
 
 try:
     import gymnasium
@@ -52,9 +48,13 @@ from .core import OBS_NAMES, EnvCore
 from .env import HoverEnv, QuadEnv, TrackEnv
 from .vector import QuadVectorEnv
 
+#: Who chose ``OMP_WAIT_POLICY`` for this process: ``"environment"`` (set before
+#: ``import quadlab.envs``) or ``"quadlab.envs"`` (its default ``PASSIVE``, set on import).
+OMP_WAIT_POLICY_SOURCE = _omp.SOURCE
+
 __all__ = ["ACTION_LEVELS", "RANDOMIZE_KEYS", "TASKS", "OBS_NAMES", "EnvConfig", "EnvError",
            "RewardWeights", "env_config", "EnvCore", "QuadEnv", "HoverEnv", "TrackEnv",
-           "QuadVectorEnv", "ENV_IDS", "register"]
+           "QuadVectorEnv", "ENV_IDS", "OMP_WAIT_POLICY_SOURCE", "register"]
 
 #: The ids this package registers.
 ENV_IDS = ("quadlab/Hover-v0", "quadlab/Track-v0")

@@ -23,7 +23,7 @@ from ..errors import InputError
 from ..frames import check_frame, frame_signs
 from ..mixer import mixing_matrix
 from ..simulation import Disturbances, SimConfig
-from ..simulation.trajectory import Circle, FigureEight, Trajectory
+from ..simulation.trajectory import Circle, FigureEight, Trajectory, Waypoints
 from ..studies.schema import Distribution
 from ..vehicle import Vehicle
 
@@ -153,16 +153,42 @@ class EnvConfig:
         return self.config.n_sub * self.config.dt
 
 
+#: The options of :func:`env_config` (after ``task``), in the order of its signature.
+OPTIONS = ("vehicle", "scenario", "action", "frame", "episode_seconds", "config", "disturbances",
+           "randomize", "reward", "target", "trajectory", "init_spread", "rate_loop", "rate_max")
+
+
+def _is_number(v: Any) -> bool:
+    """A real number (int, float or numpy scalar; not a bool)."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+        v, (bool, np.bool_))
+
+
+def _numbers(name: str, value: Any, sizes: tuple[int, ...], what: str) -> tuple[float, ...]:
+    """``value`` as a tuple of finite floats whose length is one of ``sizes``, or an
+    EnvError naming ``name`` and saying ``what`` is expected.
+    """
+    if isinstance(value, np.ndarray):
+        value = value.tolist() if value.ndim == 1 else None
+    if not isinstance(value, (tuple, list)) or len(value) not in sizes \
+            or not all(_is_number(v) and math.isfinite(v) for v in value):
+        raise EnvError(f"{name} must be {what}, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
 def _vehicle(value: Any) -> Vehicle:
     if isinstance(value, Vehicle):
         return value
-    if isinstance(value, str):
-        if value in Vehicle.presets():
+    if isinstance(value, (str, Path)):
+        if isinstance(value, str) and value in Vehicle.presets():
             return Vehicle.preset(value)
         if Path(value).suffix == ".toml" and Path(value).is_file():
-            return Vehicle.from_toml(value)
-        raise EnvError(f"vehicle {value!r} is neither a preset ({', '.join(Vehicle.presets())}) "
-                       "nor a vehicle TOML file")
+            try:
+                return Vehicle.from_toml(value)
+            except InputError as exc:
+                raise EnvError(f"vehicle: {exc}") from None
+        raise EnvError(f"vehicle {str(value)!r} is neither a preset "
+                       f"({', '.join(Vehicle.presets())}) nor a vehicle TOML file")
     raise EnvError(f"vehicle must be a preset name, a TOML file or a quadlab.Vehicle, got "
                    f"{type(value).__name__}")
 
@@ -214,16 +240,49 @@ def _distribution(key: str, spec: Any, relative: bool, lower: float | None) -> A
 
 
 def _lowest(dist: Any, nominal: float) -> float:
-    """The lowest value a distribution can draw (``-inf`` for an unbounded normal)."""
+    """The lowest value a distribution can draw about ``nominal`` (``-inf`` for an unbounded
+    normal; a lognormal of a positive median gives ``1e-300``, "above zero").
+    """
     if dist.dist == "uniform":
-        lo = dist.low if dist.rel is None else nominal * (1 - dist.rel)
+        lo = dist.low if dist.rel is None else min(nominal * (1 - dist.rel),
+                                                   nominal * (1 + dist.rel))
     elif dist.dist == "normal":
-        lo = -math.inf
+        std = dist.std if dist.std is not None else dist.rel_std * abs(nominal)
+        mean = nominal if dist.mean is None else dist.mean
+        lo = mean if std == 0 else -math.inf
     else:
-        lo = 0.0 if dist.median is None and nominal == 0 else 1e-300
+        med = nominal if dist.median is None else dist.median
+        lo = 1e-300 if med > 0 else (0.0 if med == 0 else -math.inf)
     if dist.bounds is not None:
         lo = max(lo, dist.bounds[0])
     return lo
+
+
+def _check_total_mass(vehicle: Vehicle, dist: Disturbances,
+                      rnd: tuple[Randomized, ...]) -> None:
+    """EnvError unless the plant's mass after the payload change, ``m * factor +
+    payload_mass``, stays > 0 for every draw (the worst case over the ranges).
+    """
+    by_key = {r.key: r for r in rnd}
+    if "payload_mass" not in by_key and dist.payload_mass == 0:
+        return
+    f_lo = _lowest(by_key["m"].dist, 1.0) if "m" in by_key else 1.0
+    if "payload_mass" in by_key:
+        p_lo = _lowest(by_key["payload_mass"].dist, dist.payload_mass)
+        where = "randomize['payload_mass']"
+    else:
+        p_lo = dist.payload_mass
+        where = f"disturbances.payload_mass = {p_lo:g} kg"
+    m_lo = vehicle.m * f_lo
+    if m_lo + p_lo > 0:
+        return
+    mass = (f"m = {vehicle.m:g} kg x the lowest factor {f_lo:g} of randomize['m']"
+            if "m" in by_key else f"the vehicle's mass m = {vehicle.m:g} kg")
+    raise EnvError(f"{where}: the plant's mass after the payload change, m + payload_mass, can "
+                   f"reach {m_lo:g} + ({p_lo:g}) = {m_lo + p_lo:g} kg ({mass}), but it must stay "
+                   f"> 0: keep payload_mass above {-m_lo:g} kg (a drop must be less than the "
+                   "lightest vehicle's mass)" + (" and give a normal distribution bounds"
+                                        if math.isinf(p_lo) else ""))
 
 
 def _randomize(value: Any) -> tuple[Randomized, ...]:
@@ -246,15 +305,50 @@ def _randomize(value: Any) -> tuple[Randomized, ...]:
     return tuple(out)
 
 
+_HOW_TRAJECTORY = ("pass trajectory='circle', 'figure-eight' or a trajectory object "
+                   "(quadlab.simulation.trajectory.Trajectory, e.g. Waypoints(...)), or use a "
+                   "scenario with [references.trajectory] or references.waypoints")
+
+
 def _trajectory(value: Any, sigma: float) -> Any:
-    if value is None or value == "circle":
+    if value is None or (isinstance(value, str) and value == "circle"):
         return Circle(radius=1.0, period=8.0, z=1.5 * sigma)
-    if value == "figure-eight":
+    if isinstance(value, str) and value == "figure-eight":
         return FigureEight(size=1.0, period=10.0, z=1.5 * sigma)
     if isinstance(value, Trajectory):
         return value
     raise EnvError(f"trajectory must be 'circle', 'figure-eight' or a quadlab trajectory "
-                   f"(quadlab.trajectory.Trajectory), got {value!r}")
+                   f"(quadlab.simulation.trajectory.Trajectory), got {value!r}")
+
+
+def _scenario_trajectory(sc: Any) -> Trajectory:
+    """The trajectory a tracking env follows for scenario ``sc``: its smooth
+    ``[references.trajectory]``, or :class:`Waypoints` (minimum jerk, smooth) through its
+    ``references.waypoints`` (x, y, z and psi stepping at the same times; the initial
+    reference at t = 0 first if the waypoints start later); anything else is an EnvError.
+    """
+    if sc.trajectory is not None:
+        return sc.trajectory
+    steps = sc.references.steps
+    channels = ("x", "y", "z", "psi")
+    times = [t for t, _ in steps.get("x", ())]
+    waypoints = (bool(times) and set(steps) == set(channels)
+                 and all([t for t, _ in steps[ch]] == times for ch in channels))
+    if not waypoints:
+        have = ", ".join(sorted(steps)) if steps else "none"
+        raise EnvError(f"scenario {sc.name!r} ({sc.source}) has no trajectory the tracking "
+                       f"environment can follow (no [references.trajectory] and no "
+                       f"references.waypoints; its step references: {have}): "
+                       + _HOW_TRAJECTORY)
+    rows = [(t, *(steps[ch][i][1] for ch in channels)) for i, t in enumerate(times)]
+    if rows[0][0] > 0:
+        ini = sc.references.initial
+        rows.insert(0, (0.0, ini[0], ini[1], ini[2], ini[5]))
+    try:
+        return Waypoints(tuple(rows))
+    except ValueError as exc:
+        raise EnvError(f"scenario {sc.name!r}: its references.waypoints give no trajectory "
+                       f"({exc}): " + _HOW_TRAJECTORY) from None
 
 
 def _scenario(value: Any) -> Any:
@@ -265,7 +359,10 @@ def _scenario(value: Any) -> Any:
     if isinstance(value, Scenario):
         return value
     if isinstance(value, (str, Path)):
-        return load_scenarios(value)[0]
+        try:
+            return load_scenarios(value)[0]
+        except InputError as exc:  # ScenarioError: keep its message, name the option
+            raise EnvError(f"scenario: {exc}") from exc
     raise EnvError(f"scenario must be a quadlab.Scenario, a scenario file or a built-in name, "
                    f"got {type(value).__name__}")
 
@@ -288,7 +385,7 @@ def _action_map(vehicle: Vehicle, frame: str, level: str,
     return wh, span
 
 
-def env_config(task: str = "hover", *, vehicle: Any = "benigno2015", scenario: Any = None,
+def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None,
                action: str = "U", frame: str | None = None, episode_seconds: float | None = None,
                config: SimConfig | None = None, disturbances: Disturbances | None = None,
                randomize: Mapping[str, Any] | None = None,
@@ -296,56 +393,73 @@ def env_config(task: str = "hover", *, vehicle: Any = "benigno2015", scenario: A
                target: Any = None, trajectory: Any = None,
                init_spread: Mapping[str, float] | None = None,
                rate_loop: RateLoopGains | Mapping[str, Any] | None = None,
-               rate_max: Any = (4.0, 4.0, 2.0)) -> EnvConfig:
+               rate_max: Any = (4.0, 4.0, 2.0), **unknown: Any) -> EnvConfig:
     """Check an environment's options and return its :class:`EnvConfig`.
 
     Parameters
     ----------
     task : {"hover", "track"}
-    vehicle : str or Vehicle
+    vehicle : str, Path or Vehicle, optional
         A preset name, a vehicle TOML file or a :class:`quadlab.Vehicle` (the nominal one:
-        the action map and the rate loop use it; randomisation varies the plant's).
+        the action map and the rate loop use it; randomisation varies the plant's). Default
+        the scenario's, else ``"benigno2015"``.
     scenario : Scenario, str or Path, optional
-        Takes the vehicle, frame, simulation settings (actuators, limits, ground),
-        disturbances and, for tracking, the trajectory of a scenario (its first experiment).
+        A scenario (its first experiment) supplies the defaults of ``vehicle``, ``frame``,
+        ``config`` and ``disturbances``, and for tracking the ``trajectory`` (its
+        ``[references.trajectory]``, or :class:`~quadlab.simulation.trajectory.Waypoints`
+        through its ``references.waypoints``). Its ``config`` replaces the environment's
+        default whole: the scenario's actuators, limits and ground (quadlab's ``SimConfig``
+        defaults where the file sets none: ideal actuators, no ground, ``max_distance``
+        50 m). Its duration, references (hover), initial state and controller are not used.
     action : {"U", "rates", "rotors"}
         The command level of the normalised action (see ``docs/envs.md``).
     frame : {"ENU", "NED"}, optional
         Default the scenario's, else ENU.
     episode_seconds : float, optional
-        The time limit (truncation), s: default 5 (hover) or 10 (track).
+        The time limit (truncation), s, a whole number of control periods: default 5
+        (hover) or 10 (track), also with a scenario.
     config : SimConfig, optional
-        Rates, integrator, plant, actuators and limits. Default: 1 kHz RK4 quaternion plant,
-        100 Hz control, ``actuators="rotors"``, a ground at height 0, ``max_distance`` 5 m.
+        Rates, integrator, plant, actuators and limits. Default the scenario's, else a 1 kHz
+        RK4 quaternion plant, 100 Hz control, ``actuators="rotors"``, a ground at height 0,
+        ``max_distance`` 5 m.
     disturbances : Disturbances, optional
         The base disturbances of every episode (randomisation overrides fields).
     randomize : mapping, optional
         Parameter -> distribution (:data:`RANDOMIZE_KEYS`), drawn at every reset.
     reward : RewardWeights or mapping, optional
     target : 3 or 4 floats, optional
-        Hover point ``(x, y, z[, psi])`` (m, rad); default 1.5 m above the origin.
+        Hover point ``(x, y, z[, psi])`` (m, rad); default 1.5 m above the origin. Hover
+        only.
     trajectory : "circle", "figure-eight" or Trajectory, optional
-        The tracking reference (default a 1 m circle at 1.5 m, 8 s per lap).
+        The tracking reference (default the scenario's, else a 1 m circle at 1.5 m, 8 s per
+        lap). Tracking only.
     init_spread : mapping, optional
         Overrides of :data:`INIT_SPREAD`.
     rate_loop : RateLoopGains or mapping, optional
         The onboard rate loop of ``action="rates"``.
-    rate_max : 3 floats
-        Body rates (rad/s) of a normalised rate action of 1.
+    rate_max : float or 3 floats
+        Body rates (rad/s, > 0) of a normalised rate action of 1 (one number: all three).
 
     Raises
     ------
     EnvError
-        On any invalid option, naming it.
+        On any invalid option, naming it, also an unknown option. A scenario that does not
+        load is an EnvError ``"scenario: ..."`` carrying the :class:`~quadlab.ScenarioError`
+        message (and chained to it).
     """
-    if task not in TASKS:
+    if unknown:
+        names = ", ".join(map(repr, sorted(unknown)))
+        raise EnvError(f"unknown environment option(s) {names}; options: {', '.join(OPTIONS)}")
+    if not isinstance(task, str) or task not in TASKS:
         raise EnvError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
-    if action not in ACTION_LEVELS:
+    if not isinstance(action, str) or action not in ACTION_LEVELS:
         raise EnvError(f"unknown action level action={action!r}; levels: "
                        f"{', '.join(map(repr, ACTION_LEVELS))} (U1..U4, collective thrust + body "
                        "rates, rotor speeds)")
     sc = _scenario(scenario)
-    veh = _vehicle(sc.vehicle if sc is not None and vehicle == "benigno2015" else vehicle)
+    if vehicle is None:
+        vehicle = sc.vehicle if sc is not None else "benigno2015"
+    veh = _vehicle(vehicle)
     try:
         frame = check_frame(frame or (sc.frame if sc is not None else "ENU"))
     except ValueError as exc:
@@ -353,70 +467,66 @@ def env_config(task: str = "hover", *, vehicle: Any = "benigno2015", scenario: A
     sigma, _ = frame_signs(frame)
     if episode_seconds is None:
         episode_seconds = 5.0 if task == "hover" else 10.0
-    if isinstance(episode_seconds, bool) or not isinstance(episode_seconds, (int, float)) \
-            or not math.isfinite(episode_seconds) or episode_seconds <= 0:
+    if not _is_number(episode_seconds) or not math.isfinite(episode_seconds) \
+            or episode_seconds <= 0:
         raise EnvError(f"episode_seconds must be a number > 0 s, got {episode_seconds!r}")
+    if config is None:
+        config = sc.config if sc is not None else SimConfig(actuators="rotors",
+                                                            ground_height=0.0, max_distance=5.0)
+    elif not isinstance(config, SimConfig):
+        raise EnvError(f"config must be a quadlab.SimConfig, got {type(config).__name__}")
+    periods = float(episode_seconds) * config.control_hz
+    if abs(periods - round(periods)) > 1e-9 * max(1.0, periods) or round(periods) < 1:
+        raise EnvError(f"episode_seconds = {episode_seconds!r} s must be a whole number >= 1 of "
+                       f"control periods (1/control_hz = {1 / config.control_hz:g} s)")
     try:
-        if config is None:
-            base = sc.config if sc is not None else SimConfig(actuators="rotors",
-                                                                ground_height=0.0,
-                                                                max_distance=5.0)
-        else:
-            base = config
-        config = dataclasses.replace(base, duration=float(episode_seconds))
-    except ValueError as exc:
+        config = dataclasses.replace(config, duration=float(episode_seconds))
+    except ValueError as exc:  # pragma: no cover - the checks above cover duration
         raise EnvError(f"config: {exc}") from None
-    if not isinstance(config, SimConfig):
-        raise EnvError("config must be a quadlab.SimConfig")
     dist = disturbances if disturbances is not None else (
         sc.disturbances if sc is not None else Disturbances())
     if not isinstance(dist, Disturbances):
-        raise EnvError("disturbances must be a quadlab.Disturbances")
+        raise EnvError(f"disturbances must be a quadlab.Disturbances, got {type(dist).__name__}")
     if dist.control_delay:
         raise EnvError("disturbances.control_delay is not supported by the environments "
                        "(give 0): the agent's action applies in its own control period")
     if any(dist.sensor_noise_std) or any(dist.sensor_bias):
         raise EnvError("disturbances.sensor_noise_std and sensor_bias are not supported by the "
                        "environments (the observation is the true state): give zeros")
-    if isinstance(reward, Mapping):
-        unknown = sorted(set(reward) - {f.name for f in dataclasses.fields(RewardWeights)})
-        if unknown:
-            raise EnvError(f"unknown reward weight(s) {', '.join(map(repr, unknown))}; weights: "
-                           f"{', '.join(f.name for f in dataclasses.fields(RewardWeights))}")
-        reward = RewardWeights(**reward)
-    reward = reward or RewardWeights()
+    reward = _reward(reward)
     try:
         rl = RateLoopGains.from_options(rate_loop)
         rl.sub_steps(config.physics_hz, config.control_hz)
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise EnvError(f"rate_loop: {exc}") from None
-    rate_max = tuple(float(v) for v in np.broadcast_to(np.asarray(rate_max, dtype=float), (3,)))
-    if not all(math.isfinite(v) and v > 0 for v in rate_max):
+    if _is_number(rate_max):
+        rate_max = (rate_max,) * 3
+    rate_max = _numbers("rate_max", rate_max, (3,), "3 body rates > 0 rad/s (p, q, r) or one "
+                        "number for all three")
+    if not all(v > 0 for v in rate_max):
         raise EnvError(f"rate_max must be 3 body rates > 0 rad/s, got {rate_max!r}")
+    if target is not None and task != "hover":
+        raise EnvError("target is for the hover task (quadlab/Hover-v0); the tracking task "
+                       "follows trajectory")
     if target is None:
         target = (0.0, 0.0, 1.5 * sigma, 0.0)
-    target = tuple(float(v) for v in target)
+    target = _numbers("target", target, (3, 4), "(x, y, z[, psi]): 3 or 4 finite numbers (m, "
+                      "rad)")
     if len(target) == 3:
         target = target + (0.0,)
-    if len(target) != 4 or not all(math.isfinite(v) for v in target):
-        raise EnvError(f"target must be (x, y, z[, psi]) finite numbers (m, rad), got {target!r}")
-    spread = dict(INIT_SPREAD)
-    for k, v in dict(init_spread or {}).items():
-        if k not in INIT_SPREAD:
-            raise EnvError(f"unknown init_spread key {k!r}; keys: {', '.join(INIT_SPREAD)}")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v)
-                                                                          and v >= 0):
-            raise EnvError(f"init_spread[{k!r}] must be a number >= 0, got {v!r}")
-        spread[k] = float(v)
+    spread = _init_spread(init_spread)
     traj = None
     if task == "track":
-        traj = _trajectory(trajectory if trajectory is not None
-                           else (sc.trajectory if sc is not None else None), sigma)
+        if trajectory is None and sc is not None:
+            traj = _scenario_trajectory(sc)
+        else:
+            traj = _trajectory(trajectory, sigma)
     elif trajectory is not None:
         raise EnvError("trajectory is for the tracking task (quadlab/Track-v0)")
     rnd = _randomize(randomize)
     if any(r.key == "motor_tau" for r in rnd) and config.actuators != "rotors":
         raise EnvError("randomize['motor_tau'] needs config.actuators = 'rotors'")
+    _check_total_mass(veh, dist, rnd)
     if config.ground_height is not None:
         z0 = sigma * target[2] - spread["position"]
         if task == "hover" and z0 < config.ground_height:
@@ -427,3 +537,35 @@ def env_config(task: str = "hover", *, vehicle: Any = "benigno2015", scenario: A
     n = config.duration * config.control_hz
     return EnvConfig(task, veh, frame, action, config, dist, rnd, reward, rl, int(round(n)),
                      target, traj, spread, center, span, rate_max)
+
+
+def _reward(value: Any) -> RewardWeights:
+    if value is None:
+        return RewardWeights()
+    if isinstance(value, RewardWeights):
+        return value
+    if not isinstance(value, Mapping):
+        raise EnvError(f"reward must be a quadlab.envs.RewardWeights or a mapping of its "
+                       f"weights, got {type(value).__name__}")
+    names = [f.name for f in dataclasses.fields(RewardWeights)]
+    unknown = sorted(set(value) - set(names), key=str)
+    if unknown:
+        raise EnvError(f"unknown reward weight(s) {', '.join(map(repr, unknown))}; weights: "
+                       f"{', '.join(names)}")
+    return RewardWeights(**value)
+
+
+def _init_spread(value: Any) -> dict[str, float]:
+    spread = dict(INIT_SPREAD)
+    if value is None:
+        return spread
+    if not isinstance(value, Mapping):
+        raise EnvError(f"init_spread must be a mapping of {', '.join(INIT_SPREAD)} to spreads "
+                       f"(m, m/s, rad, rad, rad/s), got {value!r}")
+    for k, v in value.items():
+        if k not in INIT_SPREAD:
+            raise EnvError(f"unknown init_spread key {k!r}; keys: {', '.join(INIT_SPREAD)}")
+        if not _is_number(v) or not (math.isfinite(v) and v >= 0):
+            raise EnvError(f"init_spread[{k!r}] must be a number >= 0, got {v!r}")
+        spread[k] = float(v)
+    return spread

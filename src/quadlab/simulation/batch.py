@@ -323,6 +323,10 @@ def simulate_batch(
         REF_V[i, :, : r.ref_v.shape[1]] = r.ref_v
         REF_N[i] = r.ref_n
         key = id(mb.disturbances)
+        try:
+            mb.disturbances.check_mass(mb.vehicle)
+        except ValueError as exc:
+            raise ValueError(f"member {i}: {exc}") from None
         if key not in dist_memo:
             dist_memo[key] = layout.pack_environment(mb.disturbances, config.rotor_gyroscopic)
         ENV[i], steps, SENSOR[i], SEEDS[i] = dist_memo[key]

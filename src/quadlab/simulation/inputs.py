@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from .._engine import layout
 from .._engine.loop import eval_ref
 from ..controllers.base import REFERENCE_NAMES
+from ..vehicle import Vehicle
 
 #: Fixed-step integrators.
 INTEGRATORS = ("euler", "rk2", "rk4")
@@ -155,6 +156,14 @@ class Disturbances:
                 raise ValueError(f"disturbance {name} must be >= 0, got {val!r}")
         if not math.isfinite(self.gust_time):
             raise ValueError("disturbance gust_time must be finite")
+
+    def check_mass(self, vehicle: Vehicle) -> None:
+        """ValueError when the payload change would leave the plant a mass <= 0."""
+        if self.payload_mass and not vehicle.m + self.payload_mass > 0:
+            raise ValueError(
+                f"disturbance payload_mass: the plant's mass after the change would be "
+                f"{vehicle.m:g} + ({self.payload_mass:g}) = {vehicle.m + self.payload_mass:g} "
+                f"kg; it must stay > 0 (a drop is at most the vehicle's mass minus a little)")
 
     @property
     def active(self) -> bool:

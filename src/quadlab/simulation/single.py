@@ -138,6 +138,7 @@ def simulate_loop(
     """
     config = config or SimConfig()
     dist = disturbances or Disturbances()
+    dist.check_mass(vehicle)
     frame, plant, x0, bounds, rec, method, model = _prepare(vehicle, frame, config, x0)
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
