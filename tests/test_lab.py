@@ -51,9 +51,29 @@ def test_the_page_shows_what_quadlab_simulate_computes(spec, values):
     assert ev.thesis == {"z": (19.0, 2.6)}  # the thesis's values, from report.tables
     z = ev.response["data"][0]
     assert z["name"] == "z" and z["y"][-1] == pytest.approx(1.0, abs=1e-3)
-    assert len(ev.commands["data"]) == 4 and len(ev.commands["layout"]["shapes"]) == 12
+    assert len(ev.commands["data"]) == 4 and len(ev.commands["layout"]["shapes"]) == 4
     assert "GM" in ev.bode["layout"]["title"]["text"]
     json.dumps([ev.response, ev.commands, ev.bode])  # plain, serialisable figures
+
+
+def test_the_figures_draw_every_sample_from_fewer_points(spec, values):
+    """Runs of equal values keep their ends only: the same line (linear and "hv"), and a
+    step reference or a command that stays 0 is a few points instead of 1000."""
+    import numpy as np
+
+    t = [0.01 * i for i in range(1001)]
+    y = [0.0] * 300 + [1.0] * 400 + [float("nan")] * 3 + [0.5 * i for i in range(298)]
+    x2, y2 = compute._runs(t, y)
+    assert len(x2) == 2 + 2 + 3 + 298
+    finite = [i for i, v in enumerate(y2) if v == v]
+    assert np.allclose(np.interp(t, [x2[i] for i in finite], [y2[i] for i in finite])[:700],
+                       y[:700])  # linear: the same line
+    held = [y2[max(i for i, x in enumerate(x2) if x <= tt)] for tt in t[:700]]
+    assert held == y[:700]  # "hv": the same steps
+    ev = compute.evaluate(spec, values)
+    ref = ev.response["data"][1]
+    assert ref["name"] == "z reference" and len(ref["x"]) <= 4 and ref["y"][-1] == 1.0
+    assert [len(d["x"]) for d in ev.commands["data"][1:]] == [2, 2, 2]  # U2..U4 stay 0
 
 
 def test_a_new_gain_changes_the_metrics_and_the_response(spec, values):
@@ -73,7 +93,8 @@ def test_a_new_gain_changes_the_metrics_and_the_response(spec, values):
     ("gain-roll-ki", float("nan"), ["gain-roll-ki", "finite"]),
     ("gain-yaw-kd", float("inf"), ["gain-yaw-kd", "finite"]),
     ("gain-z-N", -5.0, ["gain-z-N", "negative"]),
-    ("gain-z-N", 250.0, ["z loop", "n*h"]),
+    ("gain-z-N", 250.0, ["gain-z-N", "N h = 2.5 >= 2", "forward-Euler", "N < 200 at h = 0.01 s"]),
+    ("gain-z-N", 200.0, ["gain-z-N", "N h = 2 >= 2"]),
     ("gain-pitch-b", True, ["gain-pitch-b", "not a number"]),
 ])
 def test_a_bad_field_gets_a_message_naming_it_and_keeps_the_figures(spec, values, field, raw,
@@ -82,6 +103,17 @@ def test_a_bad_field_gets_a_message_naming_it_and_keeps_the_figures(spec, values
     text = "; ".join(ev.messages)
     assert all(w in text for w in words), text
     assert ev.response is None and ev.metrics is None  # the page keeps what it shows
+
+
+def test_the_messages_are_short_and_say_what_the_lab_can_change(spec, values):
+    huge = "; ".join(compute.evaluate(spec, {**values, "gain-z-kp": 1e308}).messages)
+    assert "z (max |pole| 4.167e+303)" in huge and len(huge) < 500, huge
+    assert "signs of the z gains" in huge  # the z loop: its signs are the frame's
+    roll = "; ".join(compute.evaluate(spec, {**values, "gain-roll-kp": -5.0}).messages)
+    assert "roll (max |pole| 1.064)" in roll and "NED" not in roll and "z gains" not in roll
+    n = "; ".join(compute.evaluate(spec, {**values, "gain-z-N": 300.0}).messages)
+    assert "backward-euler" not in n and "shorten h" not in n  # not the lab's to change
+    assert compute.evaluate(spec, {**values, "gain-z-N": 199.0}).ok
 
 
 def test_an_unstable_choice_and_a_diverging_flight_are_said_in_the_page(spec, values):
@@ -154,24 +186,94 @@ def test_optimise_runs_the_tuner_in_a_job_of_its_own(spec, values):
         compute.start_optimisation(spec, values, "ENU", "ideal", "x")
 
 
-def test_the_downloaded_gains_run_in_quadlab_simulate(spec, values, tmp_path, capsys,
-                                                      monkeypatch):
-    """The download's text, saved under its file name, run by docs/lab.md's command."""
+def _flip_z(values):
+    return {**values, **{f"gain-z-{k}": -values[f"gain-z-{k}"] for k in ("kp", "ki", "kd")}}
+
+
+def _run_download(spec, values, frame, actuators, folder, monkeypatch, capsys):
+    """Save the download under its name, run the command its header prints, there."""
     import shlex
 
-    text = compute.gains_file_text(spec, {**values, "gain-z-kp": 25.0, "gain-z-N": 0.0})
-    (tmp_path / f"{spec.experiment}-gains.toml").write_text(text, encoding="utf-8")
+    name, text = compute.download_file(spec, values, frame, actuators)
+    (folder / name).write_text(text, encoding="utf-8")
+    line = re.search(r"^#\s+(quadlab simulate .*)$", text, flags=re.M).group(1)
+    args = shlex.split(line)
+    monkeypatch.chdir(folder)
+    code = main(args[1:])
+    err = capsys.readouterr().err
+    out = folder / args[args.index("--out") + 1]
+    return name, code, err, json.loads((out / "metrics.json").read_text())[spec.experiment]
+
+
+def _same_metrics(got, ev):
+    for lp, metrics in ev.metrics.items():
+        for key, value in metrics.items():
+            if value is None:
+                assert got[lp][key] is None, (lp, key)
+            else:
+                assert got[lp][key] == pytest.approx(value, rel=1e-9, abs=1e-12), (lp, key)
+
+
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+@pytest.mark.parametrize("actuators", ["ideal", "rotors"])
+def test_the_download_flies_what_the_page_showed(spec, values, frame, actuators, tmp_path,
+                                                 capsys, monkeypatch):
+    """The download's text, saved under its name, run by the command its header prints:
+    the page's metrics, in every frame and with either actuators."""
+    page = {**values, "gain-z-kp": 25.0, "gain-z-N": 0.0}
+    page = _flip_z(page) if frame == "NED" else page
+    ev = compute.evaluate(spec, page, frame, actuators)
+    assert ev.metrics is not None, ev.messages
+    name, code, err, got = _run_download(spec, page, frame, actuators, tmp_path, monkeypatch,
+                                         capsys)
+    assert code == (0 if ev.status == "completed" else 3), err
+    _same_metrics(got, ev)
+    own = (frame, actuators) == ("ENU", "ideal")  # the thesis's: a gains file does
+    assert name == ("z-step-gains.toml" if own else f"z-step-{frame}-{actuators}.toml")
+
+
+def test_the_download_keeps_the_pages_ideal_actuators_for_a_rotor_scenario(
+        tmp_path, capsys, monkeypatch):
+    spec = compute.load_spec(str(ROOT / "examples" / "waypoints.toml"))
+    assert spec.scenario.config.actuators == "rotors"
+    page = {**compute.initial_values(spec), "gain-x-kp": 1.5}
+    for actuators in ("ideal", "rotors"):
+        ev = compute.evaluate(spec, page, "ENU", actuators)
+        folder = tmp_path / actuators
+        folder.mkdir()
+        _, code, err, got = _run_download(spec, page, "ENU", actuators, folder, monkeypatch,
+                                          capsys)
+        assert code == 0, err
+        _same_metrics(got, ev)
+    assert got["x"]["itae"] != pytest.approx(
+        compute.evaluate(spec, page, "ENU", "ideal").metrics["x"]["itae"], rel=1e-6)
+
+
+def test_the_documented_download_commands_run(spec, values, tmp_path, capsys, monkeypatch):
+    """docs/lab.md's commands for the two forms of the download, as a user types them."""
+    import shlex
+
+    page = {**values, "gain-z-kp": 25.0, "gain-z-N": 0.0}
+    pages = {}
+    for frame in ("ENU", "NED"):
+        vals = _flip_z(page) if frame == "NED" else page
+        name, text = compute.download_file(spec, vals, frame, "ideal")
+        (tmp_path / name).write_text(text, encoding="utf-8")
+        pages[name] = compute.evaluate(spec, vals, frame, "ideal")
     doc = (ROOT / "docs" / "lab.md").read_text(encoding="utf-8")
-    line = re.search(r"^\s*(quadlab simulate .*--gains .*)$", doc, flags=re.M).group(1)
-    args = shlex.split(line, comments=True)
+    lines = re.findall(r"^\s*(quadlab simulate \S+.*--out .*)$", doc, flags=re.M)
+    assert len(lines) == 2 and any("--gains" in ln for ln in lines)
     monkeypatch.chdir(tmp_path)
-    assert main(args[1:]) == 0, capsys.readouterr().err
-    out = tmp_path / args[args.index("--out") + 1]
-    got = json.loads((out / "metrics.json").read_text())["z-step"]["z"]
-    ev = compute.evaluate(spec, {**values, "gain-z-kp": 25.0, "gain-z-N": 0.0})
-    assert got["overshoot_pct"] == pytest.approx(ev.metrics["z"]["overshoot_pct"], rel=1e-9)
+    for line in lines:
+        args = shlex.split(line, comments=True)
+        (name,) = [a for a in args if a in pages]
+        assert main(args[1:]) == 0, capsys.readouterr().err
+        out = tmp_path / args[args.index("--out") + 1]
+        _same_metrics(json.loads((out / "metrics.json").read_text())["z-step"], pages[name])
     with pytest.raises(compute.LabError, match="gain-z-kd"):
         compute.gains_file_text(spec, {**values, "gain-z-kd": "x"})
+    with pytest.raises(compute.LabError, match="lab-frame"):
+        compute.download_file(spec, values, "XYZ")
 
 
 def test_the_dash_callbacks_answer_over_http(spec, values):
@@ -192,6 +294,10 @@ def test_the_dash_callbacks_answer_over_http(spec, values):
     assert resp.status_code == 200, resp.data[:500]
     data = resp.get_json()["response"]["lab-download"]["data"]
     assert "[controller.gains.z]" in data["content"] and data["filename"] == "z-step-gains.toml"
+    body["state"][-2]["value"] = "NED"  # another frame than the scenario's: a scenario file
+    data = client.post("/_dash-update-component", json=body).get_json()["response"][
+        "lab-download"]["data"]
+    assert data["filename"] == "z-step-NED-ideal.toml" and 'frame = "NED"' in data["content"]
     # a bad field: the main callback answers with a message, never a server error
     outs = [("lab-response", "figure"), ("lab-commands", "figure"), ("lab-bode", "figure"),
             ("lab-metrics", "children"), ("lab-message", "children")]
@@ -206,6 +312,38 @@ def test_the_dash_callbacks_answer_over_http(spec, values):
     resp = client.post("/_dash-update-component", json=body)
     assert resp.status_code == 200, resp.data[:500]
     assert "gain-z-N" in resp.get_json()["response"]["lab-message"]["children"]
+
+
+def _main_body(spec, values, frame="ENU", actuators="ideal"):
+    outs = [("lab-response", "figure"), ("lab-commands", "figure"), ("lab-bode", "figure"),
+            ("lab-metrics", "children"), ("lab-message", "children")]
+    ids = compute.field_ids(spec)
+    return {"output": ".." + "...".join(f"{i}.{p}" for i, p in outs) + "..",
+            "outputs": [{"id": i, "property": p} for i, p in outs],
+            "inputs": [{"id": i, "property": "value", "value": values[i]} for i in ids]
+            + [{"id": "lab-frame", "property": "value", "value": frame},
+               {"id": "lab-actuators", "property": "value", "value": actuators},
+               {"id": "lab-loop", "property": "value", "value": "z"}],
+            "state": [], "changedPropIds": ["lab-frame.value"]}
+
+
+def test_a_bad_toggle_posted_to_dash_gets_a_message_not_a_server_error(spec, values, caplog):
+    from quadlab.lab import create_app
+
+    client = create_app("thesis", "z-step").server.test_client()
+    for frame, actuators, where in (("XYZ", "ideal", "lab-frame"), (None, "ideal", "lab-frame"),
+                                    (5, "ideal", "lab-frame"), ("ENU", "fast", "lab-actuators"),
+                                    ("NED", None, "lab-actuators")):
+        resp = client.post("/_dash-update-component",
+                           json=_main_body(spec, values, frame, actuators))
+        assert resp.status_code == 200, resp.data[:500]
+        message = resp.get_json()["response"]["lab-message"]["children"]
+        assert message.startswith(f"{where}: must be one of") and repr(
+            frame if where == "lab-frame" else actuators) in message, message
+    assert not [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL")]
+    # the download and the optimise button refuse it too (no file, a message)
+    with pytest.raises(compute.LabError, match="lab-actuators"):
+        compute.start_optimisation(spec, values, "ENU", "fast", "z")
 
 
 def test_show_runs_the_app_inline_for_jupyter(monkeypatch):
@@ -229,6 +367,13 @@ def test_the_lab_rejects_what_it_cannot_show(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "dash", None)  # the extra not installed
     assert main(["lab", "--no-browser"]) == 2
     assert "install it with: pip install 'quadlab[lab]'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("port", ["abc", "70000", "-1", "8050.5"])
+def test_a_bad_port_is_named(capsys, port):
+    assert main(["lab", "--no-browser", "--port", port]) == 2
+    err = capsys.readouterr().err
+    assert f"--port: a port number 1-65535, got '{port}'" in err, err
 
 
 def test_a_port_in_use_is_named(capsys):
@@ -482,3 +627,16 @@ def test_the_lab_benchmark_runs(capsys):
     bench.main(["--repeat", "2"])
     out = capsys.readouterr().out
     assert "x the bare flight" in out and "over HTTP" in out
+
+
+def test_the_benchmarks_browser_round_trip_runs(browser, served_app):
+    """`bench_lab.py --browser N`'s measurement (its Chromium is the fixture's here)."""
+    import importlib.util
+
+    path = ROOT / "benchmarks" / "bench_lab.py"
+    spec = importlib.util.spec_from_file_location("bench_lab", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    (row,) = bench.browser_round_trips(browser, served_app, 1)
+    sent, answered, metrics, drawn = row
+    assert 0 < sent < answered <= drawn and answered <= metrics

@@ -270,10 +270,16 @@ def test_the_documented_commands_run_as_chained(source, tmp_path, monkeypatch, c
         if args[1] == "compare":
             assert "pid-nn" in cap.out
     assert (tmp_path / "pid_nn.npz").exists()
-    f = tmp_path / "own.toml"  # the scenario option of docs/pid-nn.md, on the trained file
-    f.write_text('duration = 1.0\n[controller]\ntype = "pid-nn"\n'
-                 'options = { weights = "pid_nn.npz" }\n')
-    assert simulate(load_scenarios(f)[0]).ok
+    # the scenario of docs/pid-nn.md that flies one's own weights, on the trained file, run
+    # from another folder: the weights are found beside the scenario
+    doc = (ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8")
+    (block,) = [b for b in re.findall(r"```toml\n(.*?)```", doc, flags=re.S) if "mine" in b]
+    (tmp_path / "mine.toml").write_text("duration = 1.0\n" + block, encoding="utf-8")
+    (tmp_path / "run").mkdir()
+    monkeypatch.chdir(tmp_path / "run")
+    assert main(["simulate", "../mine.toml", "--no-figures", "--out", "o"]) == 0
+    out = capsys.readouterr().out
+    assert "== pid: completed" in out and "== mine: completed" in out
 
 
 def test_the_same_weights_fly_ned_as_the_mirror_of_enu():
@@ -285,3 +291,229 @@ def test_the_same_weights_fly_ned_as_the_mirror_of_enu():
         rows, _ = run_comparison(cases, ("pid-nn",))
         rms[frame] = [r["rms_position_error"] for r in rows]
     np.testing.assert_allclose(rms["NED"], rms["ENU"], rtol=1e-9)
+
+
+# ------------------------------------------------ the review of pid-nn (scenario, train, docs)
+def _write(path, text):
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+_NN = '[controller]\ntype = "pid-nn"\n'
+_Z_STEP = '[[experiment]]\nname = "a"\nreferences = { z = [[0.0, 1.0]] }\n'
+
+
+def test_pid_nn_flies_the_scenario_gains_as_its_base_cascade(tmp_path):
+    plain = _write(tmp_path / "plain.toml", "duration = 2.0\n" + _NN + _Z_STEP)
+    stiff = _write(tmp_path / "stiff.toml",
+                   "duration = 2.0\n" + _NN + "[controller.gains.z]\nkp = 40\n" + _Z_STEP)
+    (a,), (b,) = load_scenarios(plain), load_scenarios(stiff)
+    base = b.make_controller().params.base
+    assert base.z.kp == 40.0 and set(base.loops) == set(LOOPS)
+    assert a.make_controller().params.base.z.kp == thesis_gains().z.kp
+    za, zb = simulate(a).x[:, 4], simulate(b).x[:, 4]
+    assert np.max(np.abs(za - zb)) > 0.05  # kp = 40 is flown, not the default
+
+
+def test_simulate_gains_reach_pid_nn(tmp_path, capsys):
+    sc = _write(tmp_path / "s.toml", "duration = 2.0\n" + _NN + _Z_STEP)
+    gains = _write(tmp_path / "g.toml", "[controller.gains.z]\nkp = 40.0\n")
+    itae = []
+    for extra in ([], ["--gains", str(gains)]):
+        out = tmp_path / f"out{len(extra)}"
+        assert main(["simulate", str(sc), "--no-figures", "--out", str(out), *extra]) == 0
+        itae.append(__import__("json").loads((out / "metrics.json").read_text())["a"]["z"]["itae"])
+    capsys.readouterr()
+    assert itae[1] != pytest.approx(itae[0], rel=1e-3)
+
+
+@pytest.mark.parametrize("loops, ok", [('["z"]', False), ('["z", "roll", "pitch", "yaw"]', False),
+                                       ('["x", "y", "z", "roll", "pitch", "yaw"]', True)])
+def test_pid_nn_loops_are_all_six_or_an_error(tmp_path, loops, ok):
+    from quadlab.errors import ScenarioError
+
+    f = _write(tmp_path / "l.toml", f"duration = 1.0\n{_NN}loops = {loops}\n")
+    if ok:
+        assert set(load_scenarios(f)[0].controller.loops) == set(LOOPS)
+    else:
+        with pytest.raises(ScenarioError, match=r"controller\.loops.*all six"):
+            load_scenarios(f)
+
+
+def test_a_weights_file_is_relative_to_the_scenario_not_the_cwd(tmp_path, monkeypatch):
+    folder = tmp_path / "study"
+    folder.mkdir()
+    save_weights(folder / "mine.npz", _random_params("ENU", seed=3), {"seed": 3})
+    f = _write(folder / "s.toml",
+               'duration = 1.0\n[controller]\ntype = "pid-nn"\n'
+               'options = { weights = "mine.npz" }\n' + _Z_STEP)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    (sc,) = load_scenarios(Path("..") / "study" / "s.toml")
+    np.testing.assert_array_equal(sc.make_controller().params.vector(),
+                                  _random_params("ENU", seed=3).vector())
+    assert simulate(sc).ok
+    assert f.exists()
+
+
+@pytest.mark.parametrize("options, message, never", [
+    ('{ weights = "own.toml" }', "not a pid-nn weights file (.npz written by quadlab train "
+     "pid-nn)", "pickle"),
+    ("{ weights = 5 }", "options.weights: a file name", "PathLike"),
+    ('{ weights = "missing.npz" }', "no such weights file", "Errno"),
+    ("{ params = 1 }", "unknown option(s) 'params'", "trajectory"),
+])
+def test_bad_weights_options_are_named(tmp_path, options, message, never):
+    from quadlab.errors import ScenarioError
+
+    f = _write(tmp_path / "own.toml", f"duration = 1.0\n{_NN}options = {options}\n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenarios(f)
+    text = str(err.value)
+    assert message in text and never not in text and "controller.options" in text
+    if "unknown" in message:  # the options offered are the ones a file can set
+        assert "weights" in text and "feedforward" in text and "params (" not in text
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--seed", "-1"], "--seed"),
+    (["--duration", "1e9", "--generations", "1"], "--duration"),
+    (["--duration", "0.5"], "at least 1 s"),
+    (["--budget-s", "inf"], "--budget-s: budget_s must be a finite positive number of seconds"),
+])
+def test_bad_train_settings_exit_2_naming_the_option(args, message, capsys, monkeypatch):
+    import quadlab.learn.pidnn as trainer
+
+    monkeypatch.setattr(trainer, "train_pidnn", _no_training)
+    assert main(["train", "pid-nn", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "internal error" not in err
+
+
+def _no_training(*args, **kwargs):
+    raise AssertionError("the training started before its input was checked")
+
+
+def test_an_unwritable_out_is_refused_before_training(tmp_path, capsys, monkeypatch):
+    import quadlab.learn.pidnn as trainer
+
+    monkeypatch.setattr(trainer, "train_pidnn", _no_training)
+    (tmp_path / "a_file").write_text("")
+    assert main(["train", "pid-nn", "--out", str(tmp_path / "a_file" / "w.npz")]) == 4
+    assert "--out" in capsys.readouterr().err
+
+
+def test_the_trainer_refuses_a_flight_beyond_the_memory_limit():
+    from quadlab.errors import LimitError
+
+    with pytest.raises(LimitError, match="memory"):
+        train_pidnn(TrainSettings(duration=1e9, generations=1))
+    with pytest.raises(ValueError, match="seed"):
+        TrainSettings(seed=-1)
+
+
+def test_train_help_says_what_an_interrupted_training_writes(capsys):
+    assert main(["train", "pid-nn", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "writes nothing" in text and "--generations 92 --budget-s 3000" in text
+
+
+def test_compare_help_lists_every_default_controller(capsys):
+    assert main(["compare", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for name in REGISTRY:
+        assert f" {name}" in text, name
+
+
+def test_no_deep_learning_framework_is_loaded_to_fly_pid_nn():
+    import subprocess
+    import sys
+
+    code = ("import sys, quadlab.controllers.pidnn as p; from quadlab import Vehicle; "
+            "p.PIDNN(Vehicle.preset('benigno2015')); "
+            "print(sorted(m for m in ('torch', 'tensorflow', 'jax', 'keras', 'onnxruntime') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
+    doc = (ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8")
+    assert "numpy only" not in doc
+
+
+def test_the_docs_say_which_command_reproduces_the_shipped_weights():
+    _, prov = load_weights()
+    doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
+    n = prov["generations_run"]
+    assert f"quadlab train pid-nn --generations {n} --budget-s 3000" in doc
+    assert "the shipped weights: defaults" not in doc
+    assert prov["stopped"] == "budget" and prov["settings"]["generations"] > n
+
+
+def test_the_documented_position_and_gust_details_reproduce():
+    from quadlab.studies.compare import default_cases, run_comparison
+
+    doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
+    os_pid, os_nn = map(float, re.search(r"x overshoot ([\d.]+) % -> ([\d.]+) %", doc).groups())
+    e_pid, e_nn = map(float, re.search(r"more effort \(([\d.]+) -> ([\d.]+)\)", doc).groups())
+    cases = [c for c in default_cases(V) if c.name in ("position", "gust")]
+    rows, _ = run_comparison(cases, ("pid", "pid-nn"))
+    got = {(r["case"], r["controller"]): r for r in rows}
+    assert got[("position", "pid")]["x.overshoot_pct"] == pytest.approx(os_pid, abs=0.006)
+    assert got[("position", "pid-nn")]["x.overshoot_pct"] == pytest.approx(os_nn, abs=0.06)
+    assert got[("gust", "pid")]["effort"] == pytest.approx(e_pid, abs=6e-4)
+    assert got[("gust", "pid-nn")]["effort"] == pytest.approx(e_nn, abs=6e-3)
+
+
+def test_the_monte_carlo_studies_draw_valid_unclipped_plants_as_documented():
+    from quadlab import load_study
+
+    nominal = V
+    for name in ("pid", "nn"):
+        study = load_study(ROOT / "examples" / "studies" / f"pidnn_mc_{name}.toml")
+        p = study.parameters
+        for field in ("m", "Ixx", "Iyy"):
+            assert p[field].dist == "uniform" and p[field].rel == 0.2 and p[field].bounds is None
+        izz = p["Izz"]
+        assert izz.bounds is None and izz.low == pytest.approx(0.8 * nominal.Izz)
+        assert izz.high <= 0.8 * (nominal.Ixx + nominal.Iyy)  # valid for every Ixx, Iyy
+    doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
+    assert "mass and each inertia uniform within +-20 %" not in doc
+    assert f"{izz.high:g} kg m^2" in doc and f"({izz.low:g})" in doc
+
+
+def test_the_documented_monte_carlo_populations_reproduce():
+    """The table's populations (which members have a z overshoot) on a quarter of the members:
+    the counts scale, the medians stay near the documented ones."""
+    from dataclasses import replace as dc_replace
+
+    from quadlab import load_study, run_study
+
+    doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
+    assert "over 1237 | 11.2 [17.2] over 2000" in doc
+    res = {}
+    for name in ("pid", "nn"):
+        study = load_study(ROOT / "examples" / "studies" / f"pidnn_mc_{name}.toml")
+        r = run_study(dc_replace(study, samples=500))  # member k depends only on (seed, k)
+        assert r.success_rate() == 1.0
+        res[name] = r.columns()
+    pid_z = np.asarray(res["pid"]["z.overshoot_pct"], float)
+    nn_z = np.asarray(res["nn"]["z.overshoot_pct"], float)
+    defined = np.isfinite(pid_z)
+    assert defined.mean() == pytest.approx(1237 / 2000, abs=0.05)  # 0.594 on these 500
+    assert np.all(np.isfinite(nn_z))
+    rows = re.search(r"where defined \| ([\d.]+) \[[\d.]+\] over 1237 \| ([\d.]+) \[[\d.]+\] "
+                     r"over 2000 \| \| z overshoot %, the same 1237 \| [\d.]+ \[[\d.]+\] +\| "
+                     r"([\d.]+) \[", doc)
+    pid_med, nn_all, nn_same = map(float, rows.groups())
+    assert np.median(pid_z[defined]) == pytest.approx(pid_med, abs=0.6)  # 500 of 2000
+    assert np.median(nn_z) == pytest.approx(nn_all, abs=0.6)
+    assert np.median(nn_z[defined]) == pytest.approx(nn_same, abs=0.6)
+
+
+def test_simulate_reports_no_step_metrics_for_unstepped_roll_and_pitch(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["simulate", str(ROOT / "examples" / "pidnn_mismatch.toml"), "--no-figures",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "not a step response" not in text

@@ -400,12 +400,12 @@ def simulate(
     with OutputDir(out_dir, "simulate") as out, \
             building_report(out, "simulate", with_report):  # locked before the flights
         _simulate_into(out.path, scenarios, exported, controller_c, no_figures, run_one,
-                       format_simulation, out_dir)
+                       format_simulation, out_dir, gains_file)
 
 
 def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c: Path | None,
                    no_figures: bool, run_one: object, format_simulation: object,
-                   out_dir: Path) -> None:
+                   out_dir: Path, gains_file: Path | None = None) -> None:
     """The flights of ``quadlab simulate``, their files written into ``folder``."""
     printed_notes: set[str] = set()
     all_metrics: dict[str, dict[str, object]] = {}
@@ -441,6 +441,7 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
             "tracking": result.tracking(skip=min(5.0, 0.25 * float(result.t[-1]))),
             "notes": list(result.notes),
             "vehicle_fields": result.vehicle.to_dict(),  # what report.html draws
+            "gains_file": str(gains_file) if gains_file is not None else None,
         }
         result.to_csv(folder / f"{sc.name}.csv")
         if not no_figures:
@@ -1098,11 +1099,19 @@ def report_command(path: Path) -> None:
     click.echo(f"wrote {write_report(path)}")
 
 
+def _compare_default_help() -> str:
+    """The help of ``compare --controllers``: its default, every registered controller."""
+    from .controllers import REGISTRY
+
+    names = [n if i.requires is None else f"{n} (when {i.requires} is installed)"
+             for n, i in REGISTRY.items()]
+    return ("Comma-separated controllers to compare [default: every built-in one: "
+            f"{', '.join(names)}]; pid-nn flies its shipped weights.")
+
+
 @cli.command()
 @click.argument("scenarios", nargs=-1)
-@click.option("--controllers", default=None,
-              help="Comma-separated controllers to compare [default: pid, lqr, lqg, se3, fl, "
-              "backstepping, smc, and mpc when OSQP is installed].")
+@click.option("--controllers", default=None, help=_compare_default_help())
 @click.option("--vehicle", "vehicle_spec", default="benigno2015", show_default=True,
               help="Vehicle of the built-in cases (preset or TOML file).")
 @click.option("--frame", type=click.Choice(FRAMES, case_sensitive=False), default="ENU",
@@ -1207,12 +1216,12 @@ def _write_comparison(folder: Path, out_dir: Path, rows: list, results: dict, ca
 @click.argument("scenario", required=False, default="thesis")
 @click.option("--experiment", default=None,
               help="The experiment of SCENARIO to fly [default: its first, z-step].")
-@click.option("--port", type=click.IntRange(1, 65535), default=8050, show_default=True,
-              help="Port of the local web server.")
+@click.option("--port", default="8050", show_default=True, metavar="PORT",  # serve checks it
+              help="Port of the local web server (1-65535).")
 @click.option("--host", default="127.0.0.1", show_default=True,
               help="Address to listen on (127.0.0.1: this machine only).")
 @click.option("--no-browser", is_flag=True, help="Print the URL without opening a browser.")
-def lab(scenario: str, experiment: str | None, port: int, host: str, no_browser: bool) -> None:
+def lab(scenario: str, experiment: str | None, port: str, host: str, no_browser: bool) -> None:
     """An interactive PID lab in the browser: gains, response, metrics, Bode, tuning.
 
     Needs the 'lab' extra (pip install 'quadlab[lab]'); see docs/lab.md.
@@ -1355,7 +1364,8 @@ def train() -> None:
               help="Weights file (.npz, with the settings and seed inside).")
 @click.option("--budget-s", type=click.FloatRange(min=0, min_open=True), default=360.0,
               show_default=True, help="Wall-clock budget, s.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seeds flights and search.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seeds flights and search (>= 0).")
 @click.option("--generations", type=click.IntRange(min=1), default=120, show_default=True,
               help="Most generations.")
 @click.option("--population", type=click.IntRange(min=2), default=32, show_default=True,
@@ -1370,9 +1380,14 @@ def train_pidnn_command(out_file: Path, budget_s: float, seed: int, generations:
                         population: int, flights: int, hidden: int, duration: float) -> None:
     """Train pid-nn's networks (evolution strategy over compiled batches of randomised
     flights) and write their weights.
+
+    The budget stops it after as many generations as fit on this machine; --generations 92
+    --budget-s 3000 reproduces the shipped weights (docs/pid-nn.md). --out is checked
+    before the training. Ctrl+C (or SIGTERM) stops it and writes nothing: an interrupted
+    training's weights are lost (exit status 130).
     """
     from .controllers.pidnn import save_weights
-    from .learn.pidnn import TrainSettings, train_pidnn
+    from .learn.pidnn import TrainSettings, check_training_memory, train_pidnn
 
     if out_file.suffix != ".npz":
         raise _Fail(f"--out must name a .npz file, got {out_file}")
@@ -1380,8 +1395,11 @@ def train_pidnn_command(out_file: Path, budget_s: float, seed: int, generations:
         settings = TrainSettings(seed=seed, generations=generations, population=population,
                                  flights=flights, hidden=hidden, duration=duration,
                                  budget_s=budget_s)
-    except ValueError as exc:
-        raise _Fail(str(exc)) from None
+    except ValueError as exc:  # name the option: "budget_s must ..." -> "--budget-s: ..."
+        field = str(exc).split(" ", 1)[0]
+        raise _Fail(f"--{field.replace('_', '-')}: {exc}") from None
+    check_training_memory(settings, "--duration (with --population and --flights)")
+    _check_out_file(out_file, "--out")  # before minutes of training, not after
     click.echo(f"pid-nn: {settings.population} candidates x {settings.flights} flights per "
                f"generation, at most {settings.generations} generations or {budget_s:g} s")
     result = train_pidnn(settings, progress=lambda e: click.echo(
@@ -1394,6 +1412,28 @@ def train_pidnn_command(out_file: Path, budget_s: float, seed: int, generations:
     with atomic_path(out_file) as tmp:
         save_weights(tmp, result.params, result.provenance())
     click.echo(f"wrote {out_file}")
+
+
+def _check_out_file(path: Path, option: str) -> None:
+    """An OutputError (exit status 4) naming ``option`` unless ``path`` can be written: its
+    folder exists or can be made, takes a new file, and ``path`` is not a folder.
+    """
+    import tempfile
+
+    from .errors import OutputError
+
+    if path.is_dir():
+        raise OutputError(f"{option} {path}: is a folder, not a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.stem}.probe-"):
+            pass
+    except (FileExistsError, NotADirectoryError):
+        raise OutputError(f"{option} {path}: cannot make its folder {path.parent} (a part of "
+                          "that path is a file)") from None
+    except OSError as exc:
+        raise OutputError(f"{option} {path}: cannot write into {path.parent} "
+                          f"({exc.strerror or exc})") from None
 
 
 class _PipeSafe:

@@ -183,6 +183,13 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
                              feedforward=ctrl.feedforward)
     except ValueError as exc:
         raise ScenarioError(f"{where}: field 'controller': {exc}") from None
+    if ctrl.type == "pid-nn":  # the networks act on the position loops: all six loops fly
+        if "loops" in ctrl.model_fields_set and set(ctrl.loops) != set(LOOPS):
+            raise ScenarioError(
+                f"{where}: field 'controller.loops': pid-nn flies all six loops of its "
+                f"cascade ({', '.join(LOOPS)}), got {', '.join(ctrl.loops)}; drop 'loops' "
+                "or list all six")
+        gains = gains.replace(loops=LOOPS)  # its base cascade: these gains, every loop
     if "z" in gains.loops and "z" not in ctrl.gains:
         notes.append(Z_SIGN_NOTE)
     notes.extend(loop_stability_notes(gains, vehicle, frame))
@@ -252,10 +259,15 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
     kind, options = ctrl.type, dict(ctrl.options)
     if kind != "pid":
         try:  # build it once so that a bad option fails at load time, naming the field
+            if kind == "pid-nn":  # a weights file is relative to the scenario file
+                from ..controllers.pidnn import scenario_options
+
+                options = scenario_options(options, base_dir)
             make_controller(kind, options, vehicle, frame, gains)
         except (ValueError, TypeError, ImportError) as exc:
             raise ScenarioError(f"{where}: field 'controller.options': {exc}") from None
-        notes = [n for n in notes if n != Z_SIGN_NOTE]
+        if kind != "pid-nn":  # pid-nn flies these gains, z signs included
+            notes = [n for n in notes if n != Z_SIGN_NOTE]
     elif options:
         raise ScenarioError(f"{where}: field 'controller.options': the pid controller takes "
                             "its settings from [controller.gains] and [controller.pid]")
@@ -363,6 +375,8 @@ def make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame:
     params = inspect.signature(cls.__init__).parameters  # type: ignore[misc]
     allowed = [n for n, prm in params.items() if n not in ("self", "vehicle", "frame")
                and prm.kind is not inspect.Parameter.VAR_KEYWORD]
+    if kind == "pid-nn":  # base: the scenario's gains (below); params: not from a file
+        allowed = [n for n in allowed if n not in ("base", "params")]
     if kind == "lqg":
         allowed += ["Q", "R", "integral", "h"]
     if kind in _POSITION_DEFAULT:
@@ -374,6 +388,8 @@ def make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame:
     kwargs = dict(options)
     if kind in _POSITION_DEFAULT:
         kwargs.setdefault("position", True)
+    if kind == "pid-nn":  # the residual on the scenario's own cascade
+        kwargs["base"] = pid
     for key, value in list(kwargs.items()):
         if isinstance(value, list):
             kwargs[key] = tuple(value) if key not in ("Q", "R") else np.asarray(value, float)

@@ -30,9 +30,15 @@ with every weight zero the controller is exactly the PID.
 
 :func:`pidnn_step` is the readable, pure form (numpy); the engine runs the same operations
 in its compiled kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`), so ``pid-nn`` flies
-in single runs, batches, Monte Carlo studies and sweeps at compiled speed. The shipped
-weights (``controllers/weights/pid_nn.npz``) come from ``quadlab train pid-nn``
-(:mod:`quadlab.learn.pidnn`); docs/pid-nn.md has their evaluation.
+in single runs, batches, Monte Carlo studies and sweeps at compiled speed. No
+deep-learning framework is involved at run time: the network's inference is numpy here and
+plain compiled arithmetic in the engine (quadlab itself still loads numba and scipy). The
+shipped weights (``controllers/weights/pid_nn.npz``) come from ``quadlab train pid-nn``
+(:mod:`quadlab.learn.pidnn`) on the thesis gains; docs/pid-nn.md has their evaluation.
+
+In a scenario, ``[controller] type = "pid-nn"`` flies the residual on the scenario's own
+cascade (``[controller.gains]``, ``[controller.pid]``, ``tilt_max``, the control rate), with
+all six loops; :func:`scenario_options` checks its ``options`` table.
 """
 
 from __future__ import annotations
@@ -54,7 +60,8 @@ from .cascade import LOOPS, CascadeGains, CascadeState, cascade_rest, thesis_gai
 from .pid import pid_step
 
 __all__ = ["MLP", "PIDNNParams", "PIDNN", "PIDNNState", "pidnn_step", "pidnn_rest",
-           "load_weights", "save_weights", "shipped_weights_path", "N_INPUTS"]
+           "load_weights", "save_weights", "shipped_weights_path", "scenario_options",
+           "SCENARIO_OPTIONS", "N_INPUTS"]
 
 #: inputs of each network: position error, velocity error, error integral
 N_INPUTS = 3
@@ -299,7 +306,8 @@ def shipped_weights_path() -> Path:
 def save_weights(path: str | Path, params: PIDNNParams, provenance: dict[str, Any]) -> None:
     """Write the networks, their scales and ``provenance`` (JSON: the training settings,
     seed, objective) to an ``.npz`` file. The base cascade is not stored: the weights fly
-    on the thesis gains of the frame (all loops), as they were trained.
+    on the cascade :func:`load_weights` is given (default the thesis gains of the frame, all
+    loops, the gains they were trained on).
     """
     with open(path, "wb") as fh:  # a file object: np.savez adds no suffix
         np.savez(fh, xy_w1=params.xy.w1, xy_b1=params.xy.b1, xy_w2=params.xy.w2,
@@ -310,23 +318,34 @@ def save_weights(path: str | Path, params: PIDNNParams, provenance: dict[str, An
                  provenance=np.array(json.dumps(provenance, sort_keys=True)))
 
 
+#: what a weights file is, for the messages about one that is not
+_WEIGHTS_FILE = "a pid-nn weights file (.npz written by quadlab train pid-nn)"
+
+
 def load_weights(path: str | Path | None = None, frame: str = "ENU",
                  base: CascadeGains | None = None) -> tuple[PIDNNParams, dict[str, Any]]:
     """``(params, provenance)`` of a weights file (default: the shipped one), on ``base``
-    (default: the thesis gains of ``frame``, all loops).
+    (default: the thesis gains of ``frame``, all loops). The file is read with
+    ``allow_pickle=False``: a weights file holds plain arrays only.
 
     Raises
     ------
     ValueError
-        For a file that is not a pid-nn weights file (the message names the missing or bad
-        entry).
+        For a missing file or one that is not a pid-nn weights file (the message names the
+        file and, for an ``.npz`` of other arrays, the missing or bad entry).
     """
+    if path is not None and not isinstance(path, (str, Path)):
+        raise ValueError(f"weights: a file name is needed, got {path!r}")
     path = shipped_weights_path() if path is None else Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such weights file" + (" (a folder)" if path.is_dir()
+                                                             else ""))
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: not a pid-nn weights file ({exc})") from None
+    except Exception:  # noqa: BLE001 - numpy raises many kinds; none is worth showing
+        # (for a pickle or a text file numpy's own message suggests unsafe loading)
+        raise ValueError(f"{path}: not {_WEIGHTS_FILE}") from None
     try:
         nets = {n: MLP(data[f"{n}_w1"], data[f"{n}_b1"], data[f"{n}_w2"]) for n in ("xy", "z")}
         params = PIDNNParams(base or _all_loops(check_frame(frame)), nets["xy"], nets["z"],
@@ -335,8 +354,46 @@ def load_weights(path: str | Path | None = None, frame: str = "ENU",
                              float(data["integral_max"]))
         provenance = json.loads(str(data["provenance"])) if "provenance" in data else {}
     except KeyError as exc:
-        raise ValueError(f"{path}: not a pid-nn weights file (no entry {exc})") from None
+        raise ValueError(f"{path}: not {_WEIGHTS_FILE}: no entry {exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{path}: not {_WEIGHTS_FILE}: {exc}") from None
     return params, provenance
+
+
+#: the options of ``[controller] type = "pid-nn"`` a scenario file may set, and what they are
+SCENARIO_OPTIONS = {
+    "weights": "a file written by quadlab train pid-nn, relative to the scenario file",
+    "feedforward": "true or false, as [controller] feedforward",
+}
+
+
+def scenario_options(options: dict[str, Any], base_dir: Path | None = None) -> dict[str, Any]:
+    """The ``[controller] options`` of a pid-nn scenario, checked, with ``weights`` resolved
+    relative to ``base_dir`` (the scenario file's folder, as vehicle files are).
+
+    Raises
+    ------
+    ValueError
+        For an option other than :data:`SCENARIO_OPTIONS` or a value of the wrong kind (the
+        message names ``options.KEY``).
+    """
+    unknown = sorted(set(options) - set(SCENARIO_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown option(s) {', '.join(map(repr, unknown))} for controller "
+                         f"'pid-nn'; options: " + "; ".join(
+                             f"{k} ({v})" for k, v in SCENARIO_OPTIONS.items()))
+    out = dict(options)
+    if "weights" in out:
+        w = out["weights"]
+        if not isinstance(w, str) or not w.strip():
+            raise ValueError(f"options.weights: a file name (a string) is needed, got {w!r}")
+        path = Path(w).expanduser()
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        out["weights"] = str(path.absolute())  # the same file if the cwd changes later
+    if "feedforward" in out and not isinstance(out["feedforward"], bool):
+        raise ValueError(f"options.feedforward: true or false, got {out['feedforward']!r}")
+    return out
 
 
 class PIDNN:
@@ -352,9 +409,13 @@ class PIDNN:
         The controller's model (hover thrust ``m g``, the residual thrust scale ``m``).
     frame : {"ENU", "NED"}
     params : PIDNNParams, optional
-        Default: the shipped weights on the thesis gains of ``frame`` (all loops).
+        Default: the shipped weights on ``base``.
     weights : str or path, optional
         A weights file of ``quadlab train pid-nn`` instead of the shipped one.
+    base : CascadeGains, optional
+        The PID cascade the networks complement (every loop active; a scenario passes its
+        own ``[controller]`` gains). Default: the thesis gains of ``frame``. The shipped
+        weights were trained on the thesis gains: on other gains the residual is untested.
     trajectory : Trajectory, optional
         Position, heading and feed-forward from it, as :class:`CascadePID` does.
     feedforward : bool
@@ -363,13 +424,14 @@ class PIDNN:
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *,
                  params: PIDNNParams | None = None, weights: str | Path | None = None,
-                 trajectory: Any = None, feedforward: bool = True) -> None:
+                 trajectory: Any = None, feedforward: bool = True,
+                 base: CascadeGains | None = None) -> None:
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         if params is None:
-            params, _ = load_weights(weights, self.frame)
-        elif weights is not None:
-            raise ValueError("give pid-nn either params or weights, not both")
+            params, _ = load_weights(weights, self.frame, base)
+        elif weights is not None or base is not None:
+            raise ValueError("give pid-nn either params, or weights and/or base, not both")
         self.params = params.replace(base=params.base.replace(feedforward=bool(feedforward)))
         self.trajectory = trajectory
         self.feedforward = bool(feedforward)

@@ -24,7 +24,7 @@ from typing import Any
 
 from ..errors import InfrastructureError, InputError
 
-__all__ = ["create_app", "show", "serve", "require_dash", "LabDependencyError",
+__all__ = ["create_app", "show", "serve", "parse_port", "require_dash", "LabDependencyError",
            "INSTALL_HINT"]
 
 INSTALL_HINT = "install it with: pip install 'quadlab[lab]'"
@@ -93,8 +93,23 @@ def _check_port(host: str, port: int) -> None:
                                       f"{exc.strerror or exc}") from None
 
 
+def parse_port(port: int | str) -> int:
+    """The port of ``--port`` as a number, or an :class:`~quadlab.errors.InputError`
+    (exit 2) naming ``--port`` and the range.
+    """
+    try:
+        value = int(port.strip()) if isinstance(port, str) else port
+    except ValueError:
+        value = None
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 < value < 65536:
+        shown = repr(port)[:40]
+        raise InputError(f"--port: a port number 1-65535, got {shown} (for example "
+                         "--port 8051)")
+    return value
+
+
 def serve(scenario: str | None = None, experiment: str | None = None, *,
-          host: str = "127.0.0.1", port: int = 8050, open_browser: bool = True,
+          host: str = "127.0.0.1", port: int | str = 8050, open_browser: bool = True,
           echo: Callable[[str], Any] = print) -> None:
     """Serve the lab on ``host:port`` until interrupted (the ``quadlab lab`` command).
 
@@ -110,8 +125,7 @@ def serve(scenario: str | None = None, experiment: str | None = None, *,
     quadlab.errors.InfrastructureError
         When the address cannot be bound (a port in use).
     """
-    if not (isinstance(port, int) and 0 < port < 65536):
-        raise InputError(f"--port must be within 1..65535, got {port!r}")
+    port = parse_port(port)
     app = create_app(scenario, experiment)
     _check_port(host, port)
     shown = "127.0.0.1" if host in ("0.0.0.0", "") else host

@@ -205,11 +205,10 @@ def register_callbacks(app: dash.Dash, spec: LabSpec) -> None:
     def download(_clicks: int, *args: Any) -> Any:
         raw, (frame, actuators) = list(args[:-2]), args[-2:]
         try:
-            text = compute.gains_file_text(spec, _values(spec, raw), frame, actuators)
+            name, text = compute.download_file(spec, _values(spec, raw), frame, actuators)
         except compute.LabError:
             return no_update  # the page already shows the field's message
-        return {"content": text, "filename": f"{spec.experiment}-gains.toml",
-                "type": "application/toml"}
+        return {"content": text, "filename": name, "type": "application/toml"}
 
 
 _SYNC_JS = """

@@ -8,19 +8,24 @@ per-user state: the page holds the values of its fields, and every callback gets
 
 from __future__ import annotations
 
+import json
 import math
+import re
 import threading
 import time
 import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from quadlab.config.gains import gains_toml  # the one writer of the gains file
-from quadlab.config.scenarios import Scenario, load_scenarios
+from quadlab.config.gains import gains_toml, toml_number  # the one writer of the gains file
+from quadlab.config.scenarios import Scenario, builtin_scenarios, load_scenarios
+from quadlab.config.toml import parse_toml, read_text
 from quadlab.controllers.cascade import CascadeGains
 from quadlab.controllers.pid import PIDGains, pid_polynomials
 from quadlab.errors import InputError
@@ -35,7 +40,8 @@ from quadlab.tuning.loops import TUNABLE_LOOPS
 
 __all__ = ["FIELDS", "LabError", "LabSpec", "Evaluation", "load_spec", "field_id",
            "slider_id", "field_ids", "initial_values", "slider_range", "parse_gains",
-           "evaluate", "gains_file_text", "values_of", "start_optimisation",
+           "evaluate", "gains_file_text", "download_file", "check_toggles", "values_of",
+           "start_optimisation",
            "poll_optimisation", "QUICK_TUNING", "METRIC_NAMES", "FRAMES_LAB", "ACTUATORS_LAB"]
 
 #: The fields of each loop, as they appear in the element ids ``gain-{loop}-{field}``.
@@ -189,14 +195,31 @@ def _number(raw: Any, where: str, help_text: str) -> tuple[float | None, str | N
     return v, None
 
 
+def check_toggles(frame: Any, actuators: Any = "ideal") -> list[str]:
+    """One message per bad toggle value (``lab-frame``, ``lab-actuators``); empty if both
+    are valid. Checked before anything reads the scenario with them.
+    """
+    errors = []
+    for where, value, allowed in (("lab-frame", frame, FRAMES_LAB),
+                                  ("lab-actuators", actuators, ACTUATORS_LAB)):
+        if not (isinstance(value, str) and value in allowed):
+            shown = repr(value)[:40]
+            errors.append(f"{where}: must be one of {', '.join(allowed)}, got {shown}; choose "
+                          "one of the buttons")
+    return errors
+
+
 def parse_gains(spec: LabSpec, values: Mapping[str, Any], frame: str
                 ) -> tuple[CascadeGains | None, list[str]]:
     """The cascade gains of the page's fields, or None and one message per bad field.
 
     The experiment's other PID options (limits, anti-windup, discretisation, sample
-    time) are kept; N = 0 means no derivative filter.
+    time) are kept; N = 0 means no derivative filter. A bad ``frame`` is a message too
+    (checked before the scenario is read in it).
     """
-    errors: list[str] = []
+    errors: list[str] = check_toggles(frame)
+    if errors:
+        return None, errors
     base = _scenario(spec.source, spec.experiment, frame).controller
     changes: dict[str, PIDGains] = {}
     for lp in spec.loops:
@@ -207,8 +230,10 @@ def parse_gains(spec: LabSpec, values: Mapping[str, Any], frame: str
             if err:
                 errors.append(err)
             elif f == "N" and v is not None and v < 0:
-                errors.append(f"{fid} ({lp} {_FIELD_HELP[f]}): {v:g} is negative; the "
+                errors.append(f"{fid} ({lp} {_FIELD_HELP[f]}): {v:.4g} is negative; the "
                               "filter is a number > 0 rad/s, or 0 for none")
+            elif f == "N" and v is not None and (err := _filter_error(base.loop(lp), v)):
+                errors.append(f"{fid}: {err}")
             elif v is not None:
                 parsed[f] = v
         if len(parsed) < len(FIELDS):
@@ -225,6 +250,18 @@ def parse_gains(spec: LabSpec, values: Mapping[str, Any], frame: str
         return base.replace(**changes), []
     except ValueError as exc:
         return None, [f"gains: {exc}"]
+
+
+def _filter_error(gains: PIDGains, n: float) -> str | None:
+    """Why the derivative filter ``N = n`` cannot run in this loop, or None.
+
+    A forward-Euler filter is unstable for ``N h >= 2`` (the lab can change neither the
+    sample time ``h`` nor the discretisation: they are the scenario's).
+    """
+    if n == 0 or gains.filter_method != "forward-euler" or n * gains.h < 2.0:
+        return None
+    return (f"N h = {n * gains.h:.4g} >= 2 makes the forward-Euler filter unstable; N < "
+            f"{2.0 / gains.h:.4g} at h = {gains.h:.4g} s (or 0 for no filter)")
 
 
 def _configured(spec: LabSpec, gains: CascadeGains, frame: str, actuators: str) -> Scenario:
@@ -271,7 +308,23 @@ def _stacked(rows: int, titles: list[str], height: int, log_x: bool = False) -> 
 
 def _ls(a: Any, digits: int = 6) -> list[float]:
     """An array as a JSON-friendly list, rounded (the plots need no more; the page less)."""
-    return np.round(np.asarray(a, dtype=float), digits).tolist()
+    a = np.asarray(a, dtype=float)
+    with np.errstate(all="ignore"):  # a diverged flight's 1e300s stay as they are
+        return np.where(np.abs(a) < 1e12, np.round(a, digits), a).tolist()
+
+
+def _runs(t: list[float], y: list[float]) -> tuple[list[float], list[float]]:
+    """``(t, y)`` without the inner points of runs of equal ``y``: the same line drawn
+    (each run keeps its first and last point) from fewer points, a faster redraw (a step
+    reference, a command that stays 0, is 2 to 4 points instead of 1000).
+    """
+    a = np.asarray(y, dtype=float)
+    if a.size < 3:
+        return t, y
+    with np.errstate(invalid="ignore"):
+        inner = np.r_[False, (a[1:-1] == a[:-2]) & (a[1:-1] == a[2:]), False]
+    keep = np.flatnonzero(~inner)
+    return [t[i] for i in keep], [y[i] for i in keep]
 
 
 def _title(text: str) -> dict:
@@ -298,13 +351,13 @@ def response_figure(result: Any, loops: list[str]) -> dict:
     for i, lp in enumerate(loops):
         rc, sc = result.LOOP_CHANNELS[lp]
         xa, ya = _axis(i)
-        data.append({"type": "scatter", "mode": "lines", "x": t,
-                     "y": _ls(result.x[::step, sc]), "name": lp, "xaxis": xa, "yaxis": ya,
-                     "line": {"width": 2}})
-        data.append({"type": "scatter", "mode": "lines", "x": t,
-                     "y": _ls(result.reference[::step, rc]), "name": f"{lp} reference",
-                     "xaxis": xa, "yaxis": ya, "line": {"dash": "dash", "color": "black",
-                                                         "width": 1}})
+        x, y = _runs(t, _ls(result.x[::step, sc]))
+        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y, "name": lp,
+                     "xaxis": xa, "yaxis": ya, "line": {"width": 2}})
+        x, y = _runs(t, _ls(result.reference[::step, rc]))
+        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y,
+                     "name": f"{lp} reference", "xaxis": xa, "yaxis": ya,
+                     "line": {"dash": "dash", "color": "black", "width": 1}})
     layout["title"] = _title(f"{result.name}: {result.status.value}")
     return {"data": data, "layout": layout}
 
@@ -320,17 +373,15 @@ def commands_figure(result: Any) -> dict:
     shapes, data = [], []
     for i, name in enumerate(INPUT_NAMES):
         xa, ya = _axis(i)
-        data.append({"type": "scatter", "mode": "lines", "x": t,
-                     "y": _ls(result.u_cmd[::step, i]), "name": name, "xaxis": xa,
-                     "yaxis": ya, "line": {"shape": "hv", "width": 1.5}})
+        x, y = _runs(t, _ls(result.u_cmd[::step, i]))
+        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y, "name": name,
+                     "xaxis": xa, "yaxis": ya, "line": {"shape": "hv", "width": 1.5}})
+        # one shape per panel (the band, its edges dotted): fewer shapes, a faster redraw
         shapes.append({"type": "rect", "xref": xa, "yref": ya, "x0": 0.0, "x1": t_end,
                        "y0": float(lower[i]), "y1": float(upper[i]), "layer": "below",
-                       "fillcolor": "rgba(40, 160, 70, 0.12)", "line": {"width": 0}})
-        for level in (lower[i], upper[i]):
-            shapes.append({"type": "line", "xref": xa, "yref": ya, "x0": 0.0, "x1": t_end,
-                           "y0": float(level), "y1": float(level),
-                           "line": {"color": "rgba(40, 120, 60, 0.7)", "dash": "dot",
-                                    "width": 1}})
+                       "fillcolor": "rgba(40, 160, 70, 0.12)",
+                       "line": {"color": "rgba(40, 120, 60, 0.7)", "dash": "dot",
+                                "width": 1}})
     layout["shapes"] = shapes
     layout["showlegend"] = False
     layout["title"] = _title(f"commands ({result.config.actuators} actuators; shaded: what "
@@ -373,7 +424,7 @@ def bode_figure(gains: PIDGains, model: Any, loop: str) -> tuple[dict, Any]:
     layout["showlegend"] = False
     pm = "none" if m.phase_margin_deg is None else f"{m.phase_margin_deg:.1f} deg"
     layout["title"] = _title(f"{loop} loop L(exp(jwh)): GM {_db(m.gain_margin_db)} dB, PM {pm}, "
-                             f"Ms {m.peak_sensitivity:.2f}" + ("" if m.stable else " - UNSTABLE"))
+                             f"Ms {m.peak_sensitivity:.3g}" + ("" if m.stable else " - UNSTABLE"))
     return {"data": data, "layout": layout}, m
 
 
@@ -428,6 +479,9 @@ def evaluate(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
     never raises for anything a user can type. ``with_bode=False`` leaves ``bode`` None
     (the page keeps its Bode plot when another loop's field changed).
     """
+    errors = check_toggles(frame, actuators)
+    if errors:
+        return Evaluation(messages=errors)
     gains, errors = parse_gains(spec, values, frame)
     if gains is None:
         return Evaluation(messages=errors)
@@ -453,47 +507,187 @@ def evaluate(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
                   if (spec.experiment, lp) in THESIS_REPORTED}
     loop = bode_loop if bode_loop in spec.tunable else (spec.tunable[0] if spec.tunable
                                                          else None)
-    unstable = []
+    unstable, unstable_loops = [], []
     for lp in spec.tunable:
         g = gains.loop(lp)
         model = loop_model(sc.vehicle, lp, frame, g.h, sc.config, sc.disturbances)
-        if lp == loop and with_bode:
-            out.bode, m = bode_figure(g, model, lp)
-            pole = m.max_pole
-        else:
-            pole = _max_pole(g, model)  # the poles alone: no frequency grid
+        with np.errstate(all="ignore"):  # huge gains: the numbers overflow, the verdict holds
+            if lp == loop and with_bode:
+                out.bode, m = bode_figure(g, model, lp)
+                pole = m.max_pole
+            else:
+                pole = _max_pole(g, model)  # the poles alone: no frequency grid
         if not pole < 1.0:
-            unstable.append(f"{lp} (max |pole| {pole:.4f})")
+            unstable.append(f"{lp} (max |pole| {pole:.4g})")
+            unstable_loops.append(lp)
     if unstable:
+        hint = "change the gains"
+        if "z" in unstable_loops:
+            hint += (" or the signs of the z gains (positive in ENU, z up; negative in NED, "
+                     "z down)")
         out.messages.append("unstable choice: the sampled loop of " + ", ".join(unstable)
-                            + " has a pole outside the unit circle (hover linearisation); "
-                            "change the gains or their signs (NED: z gains negative)")
+                            + (" has a pole" if len(unstable) == 1 else " have poles")
+                            + " outside the unit circle (hover linearisation); " + hint)
     if loop is None and with_bode:
         out.bode = _empty("no z, roll, pitch or yaw loop active: no Bode plot")
     return out
 
 
+def _source_data(source: str) -> tuple[dict[str, Any], Path | None]:
+    """The parsed TOML of a scenario file or built-in scenario, and the file's folder."""
+    path = Path(source)
+    if path.exists() or source.endswith(".toml"):
+        text = read_text(path, "scenario file", LabError)
+        return parse_toml(text, str(path), LabError), path.resolve().parent
+    if source not in builtin_scenarios():  # pragma: no cover - load_spec checked it
+        raise LabError(f"no scenario named {source!r}")
+    text = (resources.files("quadlab") / "scenarios" / f"{source}.toml").read_text(
+        encoding="utf-8")
+    return parse_toml(text, f"built-in scenario '{source}'", LabError), None
+
+
+def _merged(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with the tables of ``over`` merged in, key by key (neither is changed)."""
+    out = dict(base)
+    for key, value in over.items():
+        old = out.get(key)
+        out[key] = (_merged(old, value) if isinstance(old, dict) and isinstance(value, dict)
+                    else value)
+    return out
+
+
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.match(key) else json.dumps(key)
+
+
+def _toml_value(value: Any) -> str:
+    """A TOML value (inline: tables as ``{k = v}``) of what a TOML file can hold."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return toml_number(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # its escapes are TOML's basic-string escapes
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{_toml_key(str(k))} = {_toml_value(v)}"
+                               for k, v in value.items()) + "}"
+    raise LabError(f"cannot write {type(value).__name__} {value!r} in a scenario file")
+
+
+def _toml_document(data: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """TOML lines of ``data``: its values, then one ``[table]`` per nested table."""
+    lines = [f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in data.items()
+             if not isinstance(v, Mapping)]
+    for k, v in data.items():
+        if isinstance(v, Mapping):
+            name = f"{prefix}{_toml_key(str(k))}"
+            inner = _toml_document(v, name + ".")
+            own = not v or any(not isinstance(x, Mapping) for x in v.values())
+            lines += ["", f"[{name}]", *inner] if own else inner  # no empty [a] before [a.b]
+    return lines
+
+
+def _gains_tables(gains: CascadeGains, loops: tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    """The ``[controller.gains.LOOP]`` tables of ``gains`` (what :func:`gains_toml` writes)."""
+    out = {}
+    for lp in loops:
+        g = gains.loop(lp)
+        out[lp] = {"kp": float(g.kp), "ki": float(g.ki), "kd": float(g.kd),
+                   "n": "none" if g.n is None else float(g.n), "b": float(g.b),
+                   "c": float(g.c)}
+    return out
+
+
+def _scenario_text(spec: LabSpec, gains: CascadeGains, frame: str, actuators: str,
+                   header: str) -> str:
+    """The experiment as one complete scenario file, in ``frame`` with ``actuators`` and
+    the page's gains (what :func:`_configured` flies).
+    """
+    data, folder = _source_data(spec.source)
+    experiments = data.pop("experiment", None) or [{}]
+    own = next((e for e in experiments if isinstance(e, dict)
+                and _merged(data, e).get("name") == spec.experiment), None)
+    if own is None:  # pragma: no cover - load_spec found it
+        raise LabError(f"no experiment named {spec.experiment!r} in {spec.source}")
+    one = _merged(data, own)
+    one["name"] = spec.experiment
+    one["frame"] = frame
+    if actuators != spec.scenario.config.actuators:  # as _configured: the vehicle's lag
+        one["actuators"] = {"model": actuators}
+    vehicle = one.get("vehicle")
+    if isinstance(vehicle, dict) and isinstance(vehicle.get("file"), str) \
+            and folder is not None and not Path(vehicle["file"]).is_absolute():
+        one["vehicle"] = {"file": str(folder / vehicle["file"])}  # read from anywhere
+    one = _merged(one, {"controller": {"gains": _gains_tables(gains, spec.loops)}})
+    lines = [f"# {line}" for line in header.splitlines()] + [""]
+    return "\n".join(lines + _toml_document(one)) + "\n"
+
+
+def _source_arg(source: str) -> str:
+    """The scenario as a command names it: a file's absolute path, or the built-in name."""
+    path = Path(source)
+    return str(path.resolve()) if path.exists() else source
+
+
+def download_file(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
+                  actuators: str = "ideal") -> tuple[str, str]:
+    """The page's download: ``(file name, TOML text)`` that flies what the page showed.
+
+    With the scenario's own frame and actuators it is a gains file
+    (``[controller.gains.LOOP]`` tables, :func:`quadlab.config.gains.gains_toml`) for
+    ``quadlab simulate SCENARIO --experiment EXPERIMENT --gains FILE``. With another frame
+    or actuators (which a gains file cannot carry) it is a complete scenario file of the
+    experiment in that frame, with those actuators and the gains, for ``quadlab simulate
+    FILE``. Its header says which, and the command, with the file's name.
+
+    Raises
+    ------
+    LabError
+        When a field or a toggle is bad (the message names it).
+    """
+    errors = check_toggles(frame, actuators)
+    gains, more = parse_gains(spec, values, frame) if not errors else (None, [])
+    if gains is None:
+        raise LabError("; ".join(errors + more))
+    sc = spec.scenario
+    own_frame, own_act = sc.frame, sc.config.actuators
+    what = (f"experiment '{spec.experiment}' of {spec.source}, frame {frame}, {actuators} "
+            "actuators, the page's gains")
+    if frame == own_frame and actuators == own_act:
+        name = f"{spec.experiment}-gains.toml"
+        header = (f"quadlab lab: gains of {what} (the scenario's own frame and actuators)\n"
+                  "fly what the page showed (in the folder of this file):\n"
+                  f"  quadlab simulate {_source_arg(spec.source)} --experiment "
+                  f"{spec.experiment} --gains {name} --no-figures --out lab-run")
+        return name, gains_toml(gains, spec.loops, header)
+    name = f"{spec.experiment}-{frame}-{actuators}.toml"
+    differ = [f"frame {own_frame}" if frame != own_frame else "",
+              f"{own_act} actuators" if actuators != own_act else ""]
+    header = (f"quadlab lab: {what}\n"
+              f"a complete scenario file: the scenario says {' and '.join(d for d in differ if d)}"
+              ", which a gains file cannot change\n"
+              "fly what the page showed (in the folder of this file):\n"
+              f"  quadlab simulate {name} --no-figures --out lab-run")
+    return name, _scenario_text(spec, gains, frame, actuators, header)
+
+
 def gains_file_text(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
                     actuators: str = "ideal") -> str:
-    """The page's gains as the file ``quadlab simulate --gains FILE`` reads.
+    """The text of the page's download (:func:`download_file`).
 
     Raises
     ------
     LabError
         When a field is bad (the message names it).
     """
-    gains, errors = parse_gains(spec, values, frame)
-    if gains is None:
-        raise LabError("; ".join(errors))
-    rotors = " --rotor-limits" if actuators == "rotors" else ""
-    header = (f"quadlab lab: gains of {spec.source}, experiment '{spec.experiment}', frame "
-              f"{frame}, {actuators} actuators\n"
-              f"use: quadlab simulate {spec.source} --experiment {spec.experiment} "
-              f"--gains THIS_FILE{rotors}")
-    if frame != spec.scenario.frame:
-        header += (f"\nnote: these gains are for frame {frame}; the scenario file says "
-                   f"{spec.scenario.frame}")
-    return gains_toml(gains, spec.loops, header)
+    return download_file(spec, values, frame, actuators)[1]
 
 
 # ------------------------------------------------------------------ optimisation jobs
@@ -539,9 +733,10 @@ def start_optimisation(spec: LabSpec, values: Mapping[str, Any], frame: str, act
     if loop not in spec.tunable:
         raise LabError(f"cannot optimise loop {loop!r}: the tunable active loops are "
                        f"{', '.join(spec.tunable) or 'none'}")
-    gains, errors = parse_gains(spec, values, frame)
+    errors = check_toggles(frame, actuators)
+    gains, more = parse_gains(spec, values, frame) if not errors else (None, [])
     if gains is None:
-        raise LabError("; ".join(errors))
+        raise LabError("; ".join(errors + more))
     sc = _configured(spec, gains, frame, actuators)
     _forget_old_jobs()
     with _JOBS_LOCK:

@@ -45,14 +45,19 @@ from quadlab.vehicle import Vehicle
 from .._engine.layout import C_R, C_UC, C_X, ST_X, ST_Y, ST_Z
 from ..controllers.cascade import LOOPS, thesis_gains
 from ..controllers.pidnn import PIDNN, PIDNNParams
+from ..limits import RECORD_COLUMNS, check_memory
 
 __all__ = ["TrainSettings", "TrainResult", "Flight", "training_flights", "evaluate",
-           "objective", "train_pidnn"]
+           "objective", "train_pidnn", "training_bytes", "check_training_memory"]
 
 #: a failed flight (crashed, diverged, out of bounds) adds this to the objective
 FAIL_PENALTY = 10.0
 #: members simulated per batch call (bounds the memory of the recorded flights)
 _CHUNK = 512
+#: the shortest training flight, s
+MIN_DURATION = 1.0
+#: the training flights' control rate, Hz (``SimConfig``'s default)
+_CONTROL_HZ = 100.0
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,7 @@ class TrainSettings:
     Attributes
     ----------
     seed : int
-        Seeds the flights and the strategy.
+        Seeds the flights and the strategy (>= 0).
     generations : int
         Upper bound on the generations (``budget_s`` may stop it earlier).
     population : int
@@ -72,7 +77,8 @@ class TrainSettings:
     hidden : int
         Hidden units of each network.
     duration : float
-        Length of each flight, s.
+        Length of each flight, s (at least ``MIN_DURATION``; the memory limit bounds it:
+        :func:`check_training_memory`).
     sigma : float
         Standard deviation of the perturbations of the weights.
     learning_rate : float
@@ -110,7 +116,7 @@ class TrainSettings:
     rotor_fraction: float = 0.5
 
     def __post_init__(self) -> None:
-        ints = {"generations": 1, "population": 2, "flights": 1, "hidden": 1}
+        ints = {"seed": 0, "generations": 1, "population": 2, "flights": 1, "hidden": 1}
         for name, lo in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
@@ -119,11 +125,15 @@ class TrainSettings:
             raise ValueError(f"population must be even (antithetic pairs), got {self.population}")
         if self.hidden > 32:
             raise ValueError(f"hidden must be at most 32 (the compiled row), got {self.hidden}")
-        positive = ("duration", "sigma", "learning_rate", "budget_s")
-        for name in positive:
+        unit = {"duration": " of seconds", "budget_s": " of seconds"}
+        for name in ("duration", "sigma", "learning_rate", "budget_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {getattr(self, name)!r}")
+                raise ValueError(f"{name} must be a finite positive number{unit.get(name, '')}, "
+                                 f"got {getattr(self, name)!r}")
+        if self.duration < MIN_DURATION:
+            raise ValueError(f"duration must be at least {MIN_DURATION:g} s (each flight has two "
+                             f"waypoint changes per axis and a gust), got {self.duration!r}")
         for name in ("effort_weight", "motor_tau_max", "gust_max"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
@@ -200,7 +210,28 @@ def training_flights(settings: TrainSettings, nominal: Vehicle) -> list[Flight]:
 
 
 def _config(settings: TrainSettings) -> SimConfig:
-    return SimConfig(duration=settings.duration)
+    return SimConfig(duration=settings.duration, control_hz=_CONTROL_HZ)
+
+
+def training_bytes(settings: TrainSettings) -> tuple[float, str]:
+    """Estimated bytes of one batch call of the training, and how the estimate is made: a
+    chunk of members, each recording ``duration x control rate`` rows of
+    :data:`quadlab.limits.RECORD_COLUMNS` numbers, twice (the record and the errors made
+    from it).
+    """
+    members = min(_CHUNK, (settings.population + 1) * settings.flights)
+    rows = settings.duration * _CONTROL_HZ + 1
+    total = 2.0 * members * rows * RECORD_COLUMNS * 8
+    return total, (f"{members} flights of {settings.duration:g} s x {_CONTROL_HZ:g} Hz x "
+                   f"{RECORD_COLUMNS} recorded columns x 8 bytes, twice")
+
+
+def check_training_memory(settings: TrainSettings, where: str = "training") -> None:
+    """Raise :class:`quadlab.errors.LimitError` (naming ``where``) when a batch call of the
+    training would need more memory than the limit (:func:`quadlab.limits.check_memory`).
+    """
+    estimate, how = training_bytes(settings)
+    check_memory(estimate, where, how)
 
 
 def evaluate(candidates: Sequence[PIDNNParams], flights: Sequence[Flight], nominal: Vehicle,
@@ -319,6 +350,7 @@ def train_pidnn(settings: TrainSettings | None = None, nominal: Vehicle | None =
     each generation's history entry.
     """
     settings = settings or TrainSettings()
+    check_training_memory(settings)  # before any flight is recorded
     nominal = nominal or Vehicle.preset("benigno2015")
     t0 = time.perf_counter()
     flights = training_flights(settings, nominal)

@@ -90,6 +90,16 @@ def finish_result(status: int, k: int, rec: NDArray[np.float64], vehicle: Vehicl
                      rec[:, C_R:C_R + 6], status_of(status), msg, vehicle, frame, config, name)
 
 
+def _flies_position(controller: Any) -> bool:
+    """Whether a compiled controller sets its own roll and pitch from a position loop (their
+    step metrics are then not reported, as for the cascade with x and y; batches alike).
+    """
+    gains = getattr(controller, "gains", None)
+    if isinstance(gains, CascadeGains):  # CascadePID: the loops say
+        return "x" in gains.loops
+    return bool(getattr(controller, "position", True))  # LQR, SE(3), pid-nn: always
+
+
 def simulate_loop(
     vehicle: Vehicle,
     controller: CascadeGains | Controller,
@@ -157,7 +167,7 @@ def simulate_loop(
             return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
                                     rec, method, model, references, dist,
                                     model_v.m * model_v.g, model_v, trajectory)
-        position_loop = False
+        position_loop = _flies_position(controller)
     else:
         raise TypeError(
             "controller must be CascadeGains or an object with reset() and "
