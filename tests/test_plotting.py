@@ -1,6 +1,7 @@
 """What a figure draws of a long line keeps the line's envelope."""
 
 import numpy as np
+import pytest
 
 from quadlab.report.figures import shown
 
@@ -72,7 +73,15 @@ def test_study_histograms_show_the_unsettled_members_as_their_own_bar(monkeypatc
     bars = [c for c in settling.containers if c.get_label() == "3 not settled"]
     assert bars and bars[0].patches[0].get_height() == 3  # the failed member is not counted
     assert sum(p.get_height() for p in settling.containers[0].patches) == 3  # the settled
-    assert any(t.get_text() == "not settled" for t in settling.texts)
+    # the bar is a category beyond a break, not a value: right of every value, its own tick
+    x_bar = bars[0].patches[0].get_x() + 0.5 * bars[0].patches[0].get_width()
+    assert bars[0].patches[0].get_x() > 1.0  # the largest settling time
+    ticks = dict(zip(settling.get_xticks(), (t.get_text() for t in settling.get_xticklabels())))
+    assert ticks[x_bar] == "not settled"
+    assert all(x <= 1.0 + 1e-9 for x, text in ticks.items() if text != "not settled")
+    assert settling.get_xlim()[1] > x_bar
+    assert any(line.get_linestyle() == "--" and 1.0 < line.get_xdata()[0] < x_bar
+               for line in settling.get_lines())  # the break
     assert settling.get_xlabel() == "settling time 2 % [s]"
     assert overshoot.get_xlabel() == "overshoot [%]" and itae.get_xlabel() == "ITAE [s^2 m]"
     assert "6 completed members" in settling.get_title()
@@ -98,7 +107,7 @@ def test_u1_panel_is_clipped_around_the_derivative_kick(monkeypatch):
 
     res = simulate([s for s in load_scenarios("thesis") if s.name == "z-step"][0])
     u1 = res.u_cmd[:, 0]
-    assert u1.max() > 800  # the one-sample kick, against ~20 N hover
+    assert u1.max() > 800  # the one-sample kick, against m g = 11.8 N at hover
     lo, hi, clipped = robust_limits(u1, (0.0, 34.6))
     assert clipped and 34.6 < hi < 50 and lo < 0
     assert robust_limits(np.sin(np.linspace(0, 9, 500)), (-2.0, 2.0))[2] is False
@@ -115,3 +124,97 @@ def test_u1_panel_is_clipped_around_the_derivative_kick(monkeypatch):
     time_axes = [a for a in axes if a.get_xlabel() != "x [m]"]  # all but the path from above
     assert len(time_axes) == 5 and all(a.get_xlabel() == "t [s]" for a in time_axes)
     assert all("[" in a.get_ylabel() for a in axes)  # every quantity with its unit
+
+
+def test_compare_panels_draw_numerical_noise_flat(monkeypatch):
+    from types import SimpleNamespace
+
+    from quadlab.report.figures import MIN_SPAN, plot_compare_case
+
+    t = np.linspace(0.0, 5.0, 501)
+    x = np.zeros((t.size, 12))
+    x[:, 0] = 1e-14 * np.sin(7 * t)  # LQR's noise on x, y and yaw
+    x[:, 2] = -3e-15 * np.cos(5 * t)
+    x[:, 10] = 2e-14 * np.sin(3 * t)
+    x[:, 4] = 1.0 - np.exp(-3 * t)  # the z step
+    ref = np.zeros((t.size, 6))
+    ref[:, 2] = 1.0
+    res = SimpleNamespace(t=t, x=x, reference=ref, u_cmd=np.full((t.size, 4), 11.8),
+                          peak_commands=lambda: {"U1": {"rotor_min": 0.0, "rotor_max": 34.6}})
+    saved = _capture(monkeypatch)
+    plot_compare_case(SimpleNamespace(name="z-step", description="z step"),
+                      {("z-step", "lqr"): res}, ("lqr",), "unused.png")
+    ax_x, ax_y, ax_z, ax_yaw, ax_path = saved[0].axes[:5]
+    for ax in (ax_x, ax_y, ax_yaw):
+        lo, hi = ax.get_ylim()
+        assert hi - lo >= MIN_SPAN and lo < -1e-14 and hi > 2e-14  # the noise is a flat line
+    assert ax_path.get_xlim()[1] - ax_path.get_xlim()[0] >= MIN_SPAN
+    lo, hi = ax_z.get_ylim()
+    assert lo <= 0.0 and 1.0 <= hi < 1.2  # a real response keeps its own range
+
+
+def test_simulate_with_figures_prints_no_worker_traceback(tmp_path):
+    """The figure workers of two experiments must not inherit the CLI's SIGTERM handler
+    (the pool's shutdown would print 'KeyboardInterrupt' tracebacks from each).
+    """
+    import subprocess
+    import sys
+
+    code = "import sys; from quadlab.cli import main; sys.exit(main())"
+    out = tmp_path / "results"
+    for _ in range(2):  # the race shows often, not always: twice
+        proc = subprocess.run([sys.executable, "-c", code, "simulate", "--out", str(out),
+                               "--experiment", "z-step", "--experiment", "position"],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
+    assert (out / "position-response.png").is_file() and (out / "z-step-inputs.png").is_file()
+
+
+def _handlers(args):
+    import signal
+
+    return [(signal.getsignal(signal.SIGTERM) == signal.SIG_DFL,
+             signal.getsignal(signal.SIGINT) == signal.SIG_IGN)]
+
+
+def test_figure_workers_have_the_default_signal_handlers(monkeypatch, tmp_path):
+    import multiprocessing as mp
+    import signal
+    import threading
+
+    import quadlab.report.figures as figures
+
+    if "fork" not in mp.get_all_start_methods() or threading.active_count() > 1:
+        pytest.skip("no fork pool here (no fork, or other threads: figures drawn in-process)")
+    monkeypatch.setattr(figures, "_figures_of", _handlers)  # what each worker has
+
+    def on_term(signum, frame):  # like the CLI's
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        got = figures.save_all_figures([object(), object()], tmp_path, workers=2)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert got == [(True, True)] * 2  # SIGTERM default, SIGINT ignored, in each worker
+
+
+def test_ned_trajectory_is_drawn_east_north_up(monkeypatch):
+    from types import SimpleNamespace
+
+    from quadlab.report.figures import plot_trajectory
+
+    x = np.zeros((50, 12))
+    x[:, 0] = np.linspace(0.0, 2.0, 50)  # north
+    x[:, 2] = np.linspace(0.0, 1.0, 50)  # east
+    x[:, 4] = -np.linspace(0.0, 3.0, 50)  # climbing (z down)
+    ref = np.zeros((50, 6))
+    res = SimpleNamespace(x=x, reference=ref, frame="NED", name="n")
+    saved = _capture(monkeypatch)
+    plot_trajectory(res, "unused.png")
+    ax = saved[0].axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == (
+        "East = y_NED [m]", "North = x_NED [m]", "Up = -z_NED [m]")
+    xs, ys, zs = ax.get_lines()[0].get_data_3d()
+    assert xs[-1] == 1.0 and ys[-1] == 2.0 and zs[-1] == 3.0  # up is up, not mirrored

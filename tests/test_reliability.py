@@ -634,3 +634,32 @@ def test_a_stop_request_discards_an_output_whose_interrupt_was_swallowed(tmp_pat
     with OutputDir(target, "x") as out:
         (out.path / "a.csv").write_text("1\n")
     assert read_manifest(target)
+
+
+def test_figures_are_drawn_here_when_other_threads_run(tmp_path, monkeypatch):
+    """A fork while another Python thread holds a lock can leave the child waiting for ever
+    (seen in CI: a worker stuck on a futex after a test had started a server thread), so with
+    other threads alive the figures are drawn in this process, without a pool."""
+    import multiprocessing as mp
+
+    from quadlab import Vehicle, thesis_gains
+    from quadlab.report import figures
+    from quadlab.simulation import ReferenceSchedule, SimConfig, simulate_loop
+
+    v = Vehicle.preset("benigno2015")
+    results = [simulate_loop(v, thesis_gains(), ReferenceSchedule(steps={"z": [(0.0, 1.0)]}),
+                             config=SimConfig(duration=0.5), name=f"r{i}") for i in range(2)]
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a process pool was started while another thread ran")
+
+    monkeypatch.setattr(mp, "get_context", no_pool)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait, daemon=True)
+    other.start()
+    try:
+        paths = figures.save_all_figures(results, tmp_path, workers=2)
+    finally:
+        stop.set()
+        other.join()
+    assert paths and all(p.exists() for p in paths)

@@ -62,6 +62,10 @@ def test_report_is_self_contained_and_holds_the_thesis_values(flown):
     assert "(axis clipped" in text  # U1's 832 N kick is annotated, the axis readable
     for name in ("z-step-outputs", "z-step-inputs", "z-step-flight3d"):
         assert f'data-name="{name}"' in text
+    from plotly.offline import get_plotlyjs
+
+    # the figures' data (docs/reports.md, "Size"): 881 kB before rounding and fewer frames
+    assert len(text.encode()) - len(get_plotlyjs().encode()) < 600_000
 
 
 def test_report_in_a_browser_renders_and_plays(flown, browser, tmp_path):
@@ -143,13 +147,21 @@ def test_a_missing_file_is_named(flown, tmp_path, capsys):
     assert main(["report", str(tmp_path / "nowhere")]) == 2
 
 
-def test_sweep_report_has_heat_maps(tmp_path, capsys):
-    study = tmp_path / "sweep.toml"
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    """``quadlab sweep`` of a 3 x 2 roll grid with ``--report`` (its envelope.csv too)."""
+    tmp = tmp_path_factory.mktemp("sweep")
+    study = tmp / "sweep.toml"
     study.write_text('[study]\nscenario = "thesis"\nexperiment = "roll-step"\n\n[sweep]\n'
                      '"gains.roll.kp" = { start = 2.0, stop = 8.0, num = 3 }\n'
                      '"gains.roll.kd" = { start = 0.4, stop = 1.2, num = 2 }\n')
-    sw = tmp_path / "sw"
+    sw = tmp / "sw"
     assert main(["sweep", str(study), "--out", str(sw), "--no-figures", "--report"]) == 0
+    return sw
+
+
+def test_sweep_report_has_heat_maps(swept, capsys):
+    sw = swept
     text = (sw / "report.html").read_text(encoding="utf-8")
     assert 'data-name="map-roll-itae"' in text and '"type":"heatmap"' in text
     assert 'data-name="hist-roll.settling_time_2pct"' in text
@@ -186,9 +198,10 @@ def test_flight_animation_draws_the_attitude(monkeypatch):
     assert len(fig.layout.sliders[0].steps) == 11
     arms = fig.frames[-1].data[1]  # rotor 1 at +x, 3 at -x; then 2 at +y, 4 at -y (rolled)
     p2 = np.array([arms.x[3], arms.y[3], arms.z[3]])
-    assert np.allclose(p2, [0.0, v.l * np.cos(0.5), 1.0 + v.l * np.sin(0.5)], atol=1e-5)
+    # drawn at 1e-4 of the box (~1.2 m here)
+    assert np.allclose(p2, [0.0, v.l * np.cos(0.5), 1.0 + v.l * np.sin(0.5)], atol=1e-4)
     p1 = np.array([arms.x[0], arms.y[0], arms.z[0]])
-    assert np.allclose(p1, [v.l, 0.0, 1.0], atol=1e-5)  # a roll leaves the x arm in place
+    assert np.allclose(p1, [v.l, 0.0, 1.0], atol=1e-4)  # a roll leaves the x arm in place
     assert "drawn" not in fig.layout.title.text  # to scale
     x[:, 2] = 20.0 * t  # a 40 m flight: the vehicle is drawn larger, and the title says so
     assert "(vehicle drawn 10 times its size)" in flight_animation(t, x, v).layout.title.text
@@ -225,7 +238,228 @@ def test_docs_commands_run_as_a_user_chains_them(tmp_path, monkeypatch, capsys):
     assert cmp.count('src="data:image/png;base64,') == 6  # the six cases' figures
     assert "plotly.js v" not in cmp  # no interactive figure: no library either
     assert "<td>z-step</td><td>pid</td><td>completed</td>" in cmp
+    assert "<th>z ts2% [s]</th>" in cmp and "<th>z OS [%]</th>" in cmp  # settling times
+    assert "plotly.js is embedded" not in cmp and "holds no plotly.js" in cmp
     tune = (tmp_path / "gains-report.html").read_text(encoding="utf-8")
     assert 'data-name="tune-roll"' in tune and "[controller.gains.roll]" in tune
     assert main(["report", "gains.toml"]) == 0  # rebuilt from gains-tune.json
     assert (tmp_path / "gains-report.html").read_text(encoding="utf-8") == tune
+
+
+def _hover(frame, psi, n=21):
+    import numpy as np
+
+    t = np.linspace(0.0, 1.0, n)
+    x = np.zeros((n, 12))
+    x[:, 4] = 1.0 if frame == "ENU" else -1.0  # 1 m up
+    x[:, 10] = psi
+    return t, x
+
+
+def _drawn(fig, k=-1):
+    """The traces of frame ``k`` by name (the animated ones: travelled ... rotor numbers)."""
+    import numpy as np
+
+    names = [tr.name for tr in fig.data[1:]]
+    return {name: np.array([tr.x, tr.y, tr.z], dtype=float).T
+            for name, tr in zip(names, fig.frames[k].data)}
+
+
+def test_ned_flight_is_drawn_as_the_same_vehicle_not_its_mirror_image():
+    import numpy as np
+
+    from quadlab import Vehicle
+    from quadlab.report.html import flight_animation
+
+    v = Vehicle.preset("benigno2015")
+    # the same physical attitude: heading 30 deg east of north; ENU measures psi from east
+    # towards north, NED from north towards east
+    ned = flight_animation(*_hover("NED", np.radians(30.0)), v, "NED")
+    enu = flight_animation(*_hover("ENU", np.radians(60.0)), v, "ENU")
+    a, b = _drawn(ned), _drawn(enu)
+    assert set(a) == set(b) and len(a) == 7
+    for name in a:  # arms, both spin arrows, nose, thrust axis, rotor numbers
+        np.testing.assert_allclose(a[name], b[name], atol=2e-4, err_msg=name)
+    assert list(ned.frames[-1].data[6].text or ned.data[7].text) == \
+        list(enu.data[7].text)  # "1 CW", "2 CCW", ... at the same places
+    nose = a["nose (body +x)"][0]
+    assert np.isclose(np.degrees(np.arctan2(nose[0], nose[1])), 30.0, atol=0.1)  # from N
+    scene = ned.layout.scene
+    assert (scene.xaxis.title.text, scene.yaxis.title.text, scene.zaxis.title.text) == (
+        "East = y_NED [m]", "North = x_NED [m]", "Up = -z_NED [m]")
+    assert scene.zaxis.range[0] < scene.zaxis.range[1] and a["arms"][0, 2] > 0.5  # up is up
+    # the spin arrows of rotor 2 (left of the nose): counter-clockwise seen from above in
+    # the drawn frame: its points' angle about the rotor centre grows along the arc
+    arms = a["arms"]
+    centre = arms[3]  # rotor 2
+    ccw = a["rotors 2, 4: counter-clockwise"]
+    arc = ccw[: np.flatnonzero(np.isnan(ccw[:, 0]))[0]]
+    ang = np.unwrap(np.arctan2(arc[:, 1] - centre[1], arc[:, 0] - centre[0]))
+    assert np.all(np.diff(ang) > 0)
+    # rotor 2 is on the left of the nose seen from above (z up, right-handed)
+    middle = arms[[0, 1, 3, 4]].mean(axis=0)
+    fwd, side = nose - middle, centre - middle
+    assert fwd[0] * side[1] - fwd[1] * side[0] > 0
+
+
+def test_positive_yaw_turns_the_nose_counter_clockwise_seen_from_above_in_enu():
+    import numpy as np
+
+    from quadlab import Vehicle
+    from quadlab.report.html import flight_animation
+
+    v = Vehicle.preset("benigno2015")
+    t, x = _hover("ENU", 0.0)
+    x[:, 10] = np.linspace(0.0, 1.0, t.size)  # psi 0 -> 1 rad
+    fig = flight_animation(t, x, v, "ENU", max_frames=5)
+    heading = [np.arctan2(*(_drawn(fig, k)["nose (body +x)"][0, 1::-1])) for k in range(5)]
+    assert np.all(np.diff(heading) > 0) and np.isclose(heading[-1], 1.0, atol=1e-3)
+    t, x = _hover("NED", 0.0)
+    x[:, 10] = np.linspace(0.0, 1.0, t.size)  # NED psi: clockwise seen from above
+    fig = flight_animation(t, x, v, "NED", max_frames=5)
+    heading = [np.arctan2(*(_drawn(fig, k)["nose (body +x)"][0, 1::-1])) for k in range(5)]
+    assert np.all(np.diff(heading) < 0)  # north towards east: clockwise on the screen
+
+
+def test_figure_legends_and_slider_are_readable():
+    import numpy as np
+
+    from quadlab import INPUT_NAMES, STATE_NAMES, Vehicle
+    from quadlab.report.html import _input_figure, _time_figure, flight_animation, require_plotly
+
+    go = require_plotly()
+    n = 400
+    t = np.linspace(0.0, 4.0, n)
+    d = {"t": t}
+    for name in STATE_NAMES:
+        d[name] = np.sin(t)
+    for name in ("ref_x", "ref_y", "ref_z", "ref_phi", "ref_theta", "ref_psi"):
+        d[name] = np.ones(n)
+    for u in INPUT_NAMES:
+        d[f"{u}_cmd"] = 2 * np.sin(t)
+        d[u] = np.clip(d[f"{u}_cmd"], -1, 1)  # applied differs in all four panels
+    fig = _time_figure(go, d, "e")
+    lines = [tr.name for tr in fig.data if tr.name != "reference"]
+    assert lines == ["x", "y", "z", "roll phi", "pitch theta", "yaw psi"]
+    assert all(tr.showlegend is not False for tr in fig.data if tr.name != "reference")
+    v = Vehicle.preset("benigno2015")
+    peaks = {u: {"rotor_min": -1.0, "rotor_max": 1.0} for u in INPUT_NAMES}
+    fig = _input_figure(go, d, "e", peaks, v)
+    applied = [tr for tr in fig.data if tr.name == "applied"]
+    assert len(applied) == 4 and [tr.showlegend for tr in applied].count(True) == 1
+    states = np.zeros((n, 12))
+    anim = flight_animation(t, states, v)
+    slider = anim.layout.sliders[0]
+    assert len(slider.steps) == 100 and slider.font.color == "rgba(0,0,0,0)"  # no tick text
+    assert slider.currentvalue.prefix == "t = " and slider.steps[50].label == f"{t[202]:.2f}"
+
+
+def _copy(flown, tmp_path, keep_manifest=False):
+    copy = tmp_path / "copy"
+    shutil.copytree(flown, copy)
+    if not keep_manifest:
+        (copy / "manifest.json").unlink()  # a folder put together by hand
+    return copy
+
+
+@pytest.mark.parametrize("text, field", [("{}", "holds no experiment"),
+                                          ("[]", "field '(top level: experiments by name)' "
+                                                 "must be an object, got a list"),
+                                          ('{"z-step": {"status": 3}}',
+                                           "field 'z-step.status' must be a string"),
+                                          ('{"z-step": {"status": "completed", '
+                                           '"peak_commands": {"U1": {"peak_abs": "big"}}}}',
+                                           "'z-step.peak_commands.U1.peak_abs' must be")])
+def test_a_hand_edited_run_json_is_an_input_error_naming_the_field(flown, tmp_path, capsys,
+                                                                   text, field):
+    copy = _copy(flown, tmp_path)
+    (copy / "run.json").write_text(text)
+    assert main(["report", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert "run.json" in err and field in err and "internal error" not in err
+
+
+def test_a_changed_file_is_refused_when_the_manifest_says_otherwise(flown, tmp_path, capsys):
+    copy = _copy(flown, tmp_path, keep_manifest=True)
+    lines = (copy / "z-step.csv").read_text().splitlines(keepends=True)
+    (copy / "z-step.csv").write_text("".join(lines[:-100]))  # truncated at a line's end
+    assert main(["report", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert "z-step.csv: changed since quadlab wrote it (sha256 differs from manifest.json)" \
+        in err
+
+
+def test_a_cut_row_an_empty_cell_and_nan_cells_are_named(flown, tmp_path, capsys):
+    copy = _copy(flown, tmp_path)
+    path = copy / "z-step.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:-1]) + lines[-1][:25])  # cut mid-way
+    assert main(["report", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert f"z-step.csv, line {len(lines)}: " in err and "cut mid-way" in err
+    cells = lines[7].split(",")
+    cells[3] = ""
+    path.write_text("".join(lines[:7]) + ",".join(cells) + "".join(lines[8:]))
+    assert main(["report", str(copy)]) == 2
+    assert "z-step.csv, line 8: empty cell in column 4" in capsys.readouterr().err
+    header = lines[0].strip().split(",")
+    k = header.index("z")
+    for i in (40, 41, 42):
+        cells = lines[i].split(",")
+        cells[k] = "nan"
+        lines[i] = ",".join(cells)
+    path.write_text("".join(lines))
+    assert main(["report", str(copy)]) == 0
+    text = (copy / "report.html").read_text(encoding="utf-8")
+    assert f"z-step.csv: NaN or inf values in z (3 of {len(lines) - 1})" in text
+
+
+def test_other_gains_and_a_lost_flight_are_marked(tmp_path, capsys):
+    gains = tmp_path / "g.toml"
+    gains.write_text("[controller.gains.z]\nkp = 10.0\nki = 0.5\nkd = 5.0\n")
+    out = tmp_path / "g"
+    assert main(["simulate", "--out", str(out), "--no-figures", "--experiment", "z-step",
+                 "--gains", str(gains), "--report"]) == 0
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert "19 %, 2.6 s (thesis gains; this run used other gains)" in text
+    assert "flown with the gains of" in text
+    run = json.loads((out / "run.json").read_text())
+    run["z-step"]["status"] = "lost control"
+    (out / "manifest.json").unlink()
+    (out / "run.json").write_text(json.dumps(run))
+    assert main(["report", str(out)]) == 0
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert '<td class="bad">lost control</td>' in text
+    assert '<td class="bad">z-step (lost control)</td>' in text
+    capsys.readouterr()
+
+
+def test_a_hand_edited_envelope_is_an_input_error(swept, tmp_path, capsys):
+    copy = tmp_path / "sw"
+    shutil.copytree(swept, copy)
+    (copy / "manifest.json").unlink()
+    env = copy / "envelope.csv"
+    lines = env.read_text().splitlines(keepends=True)
+    env.write_text("# my envelope\n" + "".join(lines[1:]))
+    assert main(["report", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert "envelope.csv, line 1: expected '# quadlab envelope: loop LOOP" in err
+    assert "internal error" not in err
+    (copy / "summary.json").write_text('{"loops": []}')
+    env.write_text("".join(lines))
+    assert main(["report", str(copy)]) == 2
+    assert "summary.json: field 'loops' must be an object, got a list" in \
+        capsys.readouterr().err
+
+
+def test_a_tune_data_file_without_loops_and_a_scenario_toml(tmp_path, capsys):
+    gains = tmp_path / "gains.toml"
+    gains.write_text("[controller.gains.roll]\nkp = 6.0\nki = 0.5\nkd = 0.8\n")
+    (tmp_path / "gains-tune.json").write_text('{"title": "hand-made"}')
+    assert main(["report", str(gains)]) == 2
+    err = capsys.readouterr().err
+    assert "gains-tune.json: field 'loops' is missing" in err
+    assert main(["report", str(ROOT / "examples" / "waypoints.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "not an output folder of quadlab nor a gains file written by quadlab tune " \
+           "--report" in err and "quadlab tune --out" not in err

@@ -66,8 +66,8 @@ def shown(t: np.ndarray, y: np.ndarray, t_max: float | None = None,
 def robust_limits(y: np.ndarray, limits: tuple[float | None, float | None] = (None, None),
                   spike: float = 4.0) -> tuple[float, float, bool]:
     """Axis limits for a command whose few extreme samples (a derivative kick: the thesis
-    position experiment's U1 peaks at ~832 N for one sample against ~20 N hover) would
-    flatten the rest: ``(low, high, clipped)``.
+    position experiment's U1 peaks at ~832 N for one sample against the m g = 1.2 x 9.81 =
+    11.8 N of hover) would flatten the rest: ``(low, high, clipped)``.
 
     The core range is the 0.5-99.5 percentile of ``y`` widened to the finite ``limits``
     (what the rotors can deliver); when the full range reaches beyond the core by more
@@ -204,21 +204,31 @@ def plot_inputs(result: SimResult, path: str | Path) -> Path:
 
 
 def plot_trajectory(result: SimResult, path: str | Path) -> Path:
-    """3-D path of the centre of mass with the reference waypoints."""
+    """3-D path of the centre of mass with the reference waypoints, in a right-handed
+    frame with up up (a NED flight as East, North, Up).
+    """
     plt = pyplot()
     fig = plt.figure(figsize=(6.5, 5.5))
     ax = fig.add_subplot(projection="3d")
-    x, y, z = result.x[:, 0], result.x[:, 2], result.x[:, 4]
+    ned = result.frame == "NED"
+    # a right-handed display with up up: NED drawn as East, North, Up = y, x, -z (a
+    # rotation; reversing z alone would mirror the flight), as the HTML report draws it
+    cols, sign = ((2, 0, 4), (1.0, 1.0, -1.0)) if ned else ((0, 2, 4), (1.0, 1.0, 1.0))
+    x, y, z = (sign[i] * result.x[:, c] for i, c in enumerate(cols))
     step = max(1, x.size // _MAX_POINTS)  # a smooth path: every step-th point, and the last
     idx = np.r_[np.arange(0, x.size, step), x.size - 1]
     ax.plot(x[idx], y[idx], z[idx], lw=1.5, label="path")
     ax.scatter([x[0]], [y[0]], [z[0]], color="k", label="start")
     ref = result.reference
     pts = np.unique(ref[:, :3], axis=0)
+    if ned:
+        pts = np.column_stack([pts[:, 1], pts[:, 0], -pts[:, 2]])
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], color="r", marker="x", label="reference")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]" + (" (down)" if result.frame == "NED" else ""))
+    labels = (("East = y_NED [m]", "North = x_NED [m]", "Up = -z_NED [m]") if ned
+              else ("x [m]", "y [m]", "z [m]"))
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    ax.set_zlabel(labels[2])
     ax.legend(fontsize=8)
     ax.set_title(f"{result.name}: trajectory ({result.frame})", fontsize=10)
     fig.tight_layout()
@@ -244,6 +254,23 @@ def _figures_of(args: tuple[SimResult, str]) -> list[Path]:
     return save_figures(args[0], args[1])
 
 
+def _worker_signals() -> None:
+    """Initializer of the figure workers: the default signal handlers, not the ones the
+    forked parent (the CLI) installed. The pool ends its workers with SIGTERM; under the
+    CLI's handler each would raise KeyboardInterrupt and print a traceback. Ctrl-C is the
+    parent's to handle: the workers ignore SIGINT and end with the pool.
+    """
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+#: Seconds the parallel figure workers get (plus 10 s per result) before they are given up
+#: and the figures drawn in this process.
+FIGURE_TIMEOUT_S = 60.0
+
+
 def save_all_figures(results: list[SimResult], folder: str | Path,
                      workers: int | None = None) -> list[Path]:
     """:func:`save_figures` of several results, drawn in parallel processes (``workers``,
@@ -257,14 +284,23 @@ def save_all_figures(results: list[SimResult], folder: str | Path,
     n = len(results)
     if workers is None:
         workers = min(n, os.cpu_count() or 1)
-    if workers <= 1 or n <= 1:
-        return [p for r in results for p in save_figures(r, folder)]
     import multiprocessing as mp
+    import threading
 
-    # fork: the workers start with matplotlib and quadlab already imported
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-    with ctx.Pool(workers) as pool:
-        paths = pool.map(_figures_of, [(r, str(folder)) for r in results], chunksize=1)
+    # fork: the workers start with matplotlib and quadlab already imported. A fork while
+    # other Python threads run (a web server, a test harness) can copy a lock one of them
+    # holds, and the child then waits on it for ever: draw here, one after the other.
+    if (workers <= 1 or n <= 1 or threading.active_count() > 1
+            or "fork" not in mp.get_all_start_methods()):
+        return [p for r in results for p in save_figures(r, folder)]
+    ctx = mp.get_context("fork")
+    with ctx.Pool(workers, initializer=_worker_signals) as pool:
+        pending = pool.map_async(_figures_of, [(r, str(folder)) for r in results], chunksize=1)
+        try:  # a worker that never answers must not hang the command: draw here instead
+            paths = pending.get(timeout=FIGURE_TIMEOUT_S + 10.0 * n)
+        except mp.TimeoutError:
+            pool.terminate()
+            return [p for r in results for p in save_figures(r, folder)]
     return [p for ps in paths for p in ps]
 
 
@@ -274,10 +310,14 @@ _METRICS = (("overshoot_pct", "overshoot", "%"), ("settling_time_2pct", "settlin
 
 
 def histogram_bars(ax: Any, v: np.ndarray, label_missing: str = "not settled") -> tuple[int, int]:
-    """Histogram of the finite values of ``v`` on ``ax`` and, right of it, one bar (red,
-    labelled ``label_missing``) of the members without a value, so none is left out.
+    """Histogram of the finite values of ``v`` on ``ax`` and, right of it beyond a break,
+    one bar (red) of the members without a value, so none is left out. That bar is a
+    category, not a value: the value axis's ticks stop at the largest value, a dashed line
+    and a break mark separate the bar, and its tick is labelled ``label_missing``.
     Returns ``(finite, missing)``.
     """
+    from matplotlib.ticker import MaxNLocator
+
     v = np.asarray(v, dtype=float)
     fin = v[np.isfinite(v)]
     missing = int(v.size - fin.size)
@@ -289,12 +329,20 @@ def histogram_bars(ax: Any, v: np.ndarray, label_missing: str = "not settled") -
                 color="tab:blue", alpha=0.8, label=f"{fin.size} with a value")
     if missing:
         width = (hi - lo) / 8
-        x = hi + 1.5 * width
+        x = hi + 2.0 * width
         ax.bar([x], [missing], width=width, color="tab:red", alpha=0.85,
                label=f"{missing} {label_missing}")
-        ax.annotate(label_missing, (x, missing), textcoords="offset points", xytext=(0, 3),
+        ax.annotate(f"{missing}", (x, missing), textcoords="offset points", xytext=(0, 3),
                     ha="center", fontsize=7, color="tab:red")
         ax.set_xlim(lo - 0.05 * (hi - lo), x + width)
+        cut = hi + 0.9 * width  # the break between the value axis and the category
+        ax.axvline(cut, color="0.4", ls="--", lw=0.8)
+        ax.annotate("//", (cut, 0.0), xycoords=("data", "axes fraction"), ha="center",
+                    va="center", fontsize=9, color="0.3", annotation_clip=False)
+        ticks = [float(t) for t in MaxNLocator(5).tick_values(lo, hi)
+                 if lo - 1e-9 * (hi - lo) <= t <= hi + 1e-9 * (hi - lo)]
+        ax.set_xticks([*ticks, x], labels=[f"{t:.4g}" for t in ticks] + [label_missing])
+        ax.get_xticklabels()[-1].set_color("tab:red")
     ax.set_ylabel("members")
     return int(fin.size), missing
 
@@ -431,21 +479,60 @@ def plot_loop_frequency(rows: list[dict], path: str | Path, title: str = "") -> 
     return path
 
 
+#: The smallest span of a compare panel's axis, in its unit (m or rad): a flat response
+#: (LQR holds x, y and yaw at 1e-14 of numerical noise) stays a flat line, not a
+#: full-height curve.
+MIN_SPAN = 1e-3
+
+
+def _step_size(result: Any, col: int, rc: int) -> float:
+    """The size of the reference step of one channel: final reference minus initial state."""
+    r = np.asarray(result.reference[:, rc], dtype=float)
+    if not r.size:
+        return 0.0
+    return float(np.nanmax(np.abs(r - float(result.x[0, col]))))
+
+
+def _floored_limits(y: np.ndarray, step: float = 0.0) -> tuple[float, float]:
+    """Axis limits of ``y`` (5 % margins) spanning at least ``max(MIN_SPAN, 1e-3 x step)``,
+    centred on the data: numerical noise is drawn flat.
+    """
+    y = np.asarray(y, dtype=float)
+    y = y[np.isfinite(y)]
+    if not y.size:
+        return -0.5 * MIN_SPAN, 0.5 * MIN_SPAN
+    lo, hi = float(y.min()), float(y.max())
+    pad = 0.05 * (hi - lo)
+    lo, hi = lo - pad, hi + pad
+    floor = max(MIN_SPAN, 1e-3 * abs(step))
+    if hi - lo < floor:
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - 0.5 * floor, mid + 0.5 * floor
+    return lo, hi
+
+
 def plot_compare_case(case: Any, results: dict, controllers: tuple[str, ...] | list[str],
                       path: str | Path) -> Path:
     """Overlay the controllers' responses of one ``quadlab compare`` case: x, y, z and yaw
     against time, the path seen from above, and U1 (its axis clipped, with the peak
-    annotated, when a derivative kick would flatten it). Every axis carries its unit.
+    annotated, when a derivative kick would flatten it). Every axis carries its unit; a
+    time axis spans at least :data:`MIN_SPAN` (or 1e-3 of the channel's reference step),
+    so numerical noise on a held channel stays flat.
     """
     plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
     labels = (("x [m]", 0, 0), ("y [m]", 2, 1), ("z [m]", 4, 2), ("yaw psi [rad]", 10, 5))
     first = results[(case.name, controllers[0])]
     for ax, (lab, col, rc) in zip(axes.flat[:4], labels):
+        drawn = []
         for name in controllers:
             res = results[(case.name, name)]
             ax.plot(*shown(res.t, res.x[:, col]), lw=1.2, label=name)
-        ax.plot(*shown(first.t, first.reference[:, rc]), "k--", lw=0.8, label="reference")
+            drawn.append(res.x[:, col])
+        ref = first.reference[:, rc]
+        ax.plot(*shown(first.t, ref), "k--", lw=0.8, label="reference")
+        ax.set_ylim(*_floored_limits(np.concatenate([*drawn, ref]),
+                                     _step_size(first, col, rc)))
         ax.set_ylabel(lab)
         ax.set_xlabel("t [s]")
         ax.grid(True, alpha=0.3)
@@ -453,6 +540,9 @@ def plot_compare_case(case: Any, results: dict, controllers: tuple[str, ...] | l
     for name in controllers:
         res = results[(case.name, name)]
         ax.plot(res.x[:, 0], res.x[:, 2], lw=1.0, label=name)
+    paths = [results[(case.name, name)].x for name in controllers]
+    ax.set_xlim(*_floored_limits(np.concatenate([p[:, 0] for p in paths])))
+    ax.set_ylim(*_floored_limits(np.concatenate([p[:, 2] for p in paths])))
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")

@@ -1,8 +1,11 @@
 """Self-contained HTML reports of quadlab output folders (Plotly; the ``lab`` extra).
 
 A report is one file, ``report.html``, that opens offline from ``file://``: plotly.js is
-embedded once, inline, and the few static figures it shows are embedded as ``data:`` URIs;
-nothing is fetched from the network. It is built from the files of an output folder only
+embedded once, inline (not at all in a report without an interactive figure), and the few
+static figures it shows are embedded as ``data:`` URIs; nothing is fetched from the network.
+What it reads is checked: against the folder's ``manifest.json`` (sha256) when there is one,
+and for the shape of each JSON field and CSV row it uses (:class:`ReportError`, naming the
+file and the field or line). It is built from the files of an output folder only
 (``run.json``, ``metrics.json``, the CSV of each flight, ``members.csv``, ``summary.json``,
 ``envelope.csv``, ``comparison.csv``, ...), so ``quadlab simulate --report`` and ``quadlab
 report DIR`` on the same folder give the same report. See ``docs/reports.md``.
@@ -26,6 +29,7 @@ import csv
 import html
 import json
 import math
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -44,7 +48,7 @@ REPORT = "report.html"
 #: Points a line of an interactive time plot keeps at most (per-bucket min and max).
 MAX_POINTS = 1500
 #: Frames of a flight animation at most.
-MAX_FRAMES = 150
+MAX_FRAMES = 100
 #: Members whose metrics a study report bins at most before it says it sampled them.
 MAX_MEMBERS = 200_000
 
@@ -89,7 +93,7 @@ def _rotor_geometry(vehicle: Any, frame: str) -> tuple[np.ndarray, tuple[int, ..
     return body, tuple(SPIN)
 
 
-def _ring(centre: np.ndarray, radius: float, spin: int, up: np.ndarray, n: int = 16
+def _ring(centre: np.ndarray, radius: float, spin: int, up: np.ndarray, n: int = 12
           ) -> np.ndarray:
     """A 300-degree arc around ``centre`` in the rotor plane (body frame) ending in an
     arrowhead that points the way the rotor turns seen from above (``up``: the body axis
@@ -131,13 +135,37 @@ def _body_shapes(vehicle: Any, frame: str) -> dict[str, np.ndarray]:
             "labels": labels}
 
 
-def _placed(points: np.ndarray, R: np.ndarray, p: np.ndarray) -> dict[str, list]:
-    w = points @ R.T + p
-    return {"x": _list(w[:, 0]), "y": _list(w[:, 1]), "z": _list(w[:, 2])}
+#: World to display coordinates of a flight drawn in 3-D, per frame. The display is
+#: right-handed with its z axis up on the screen: ENU as it is; NED as (East, North, Up) =
+#: (y, x, -z), a proper rotation (det +1), so nothing is mirrored: a rotor that turns
+#: clockwise seen from above turns clockwise on the screen, the left rotor is on the left.
+DISPLAY = {"ENU": np.eye(3),
+           "NED": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])}
+_AXIS_TITLES = {"ENU": ("x = East [m]", "y = North [m]", "z = Up [m]"),
+                "NED": ("East = y_NED [m]", "North = x_NED [m]", "Up = -z_NED [m]")}
 
 
-def _list(v: np.ndarray) -> list:
-    return [None if not math.isfinite(float(x)) else float(f"{x:.6g}") for x in v]
+def _placed(points: np.ndarray, R: np.ndarray, p: np.ndarray, D: np.ndarray, decimals: int
+            ) -> dict[str, list]:
+    w = (points @ R.T + p) @ D.T
+    return _xyz(w, decimals)
+
+
+def _xyz(w: np.ndarray, decimals: int) -> dict[str, list]:
+    """Points of a 3-D trace rounded to ``decimals`` decimals (metres: a fixed resolution
+    of the drawn box, so 1e-16 of rounding noise is written 0), None for NaN.
+    """
+    q = np.round(w, decimals) + 0.0  # + 0.0: no -0.0
+    return {c: [None if not math.isfinite(v) else v for v in q[:, i].tolist()]
+            for i, c in enumerate("xyz")}
+
+
+def _list(v: np.ndarray, digits: int = 5) -> list:
+    """Numbers for a figure's JSON: ``digits`` significant digits (the report's size is
+    mostly these), None for NaN and inf (a gap in the line).
+    """
+    spec = f".{digits}g"
+    return [None if not math.isfinite(float(x)) else float(format(x, spec)) for x in v]
 
 
 def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", *,
@@ -160,8 +188,9 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
         flight more than 20 arm lengths long the vehicle is drawn 2, 5, 10, ... times its
         size, and the title says so.
     frame : str
-        "ENU" (z up, body FLU) or "NED" (z down, body FRD; the z axis is drawn reversed
-        so that up is up on the screen).
+        "ENU" (z up, body FLU) or "NED" (z down, body FRD). The figure's axes are a
+        right-handed frame with z up (:data:`DISPLAY`): ENU as it is; NED drawn as East =
+        y, North = x, Up = -z (a rotation, not a mirror), the axis titles saying so.
     title : str
         The figure's title.
     max_frames : int
@@ -181,9 +210,14 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
         raise ValueError(f"flight_animation: states must have shape (n, 12) with n = "
                          f"len(times) = {t.size}, got {x.shape}")
     frame = frame.upper()
-    pos = x[:, [0, 2, 4]]
+    if frame not in DISPLAY:
+        raise ValueError(f"flight_animation: frame must be 'ENU' or 'NED', got {frame!r}")
+    D = DISPLAY[frame]
+    world = x[:, [0, 2, 4]]
+    pos = world @ D.T  # display coordinates
     # a flight much longer than the vehicle would hide it: draw it larger, and say so
-    extent = float(np.nanmax(np.ptp(pos, axis=0))) if np.isfinite(pos).any() else 0.0
+    finite = np.isfinite(pos).all(axis=1)  # a diverged run's NaN rows are gaps
+    extent = float(np.max(np.ptp(pos[finite], axis=0))) if finite.any() else 0.0
     scale = 1.0
     for nice in (2, 5, 10, 20, 50, 100, 200, 500, 1000):
         if 0.05 * extent > scale * vehicle.l:
@@ -194,15 +228,18 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
     step = max(1, n // MAX_POINTS)
     path_idx = np.r_[np.arange(0, n, step), n - 1]
 
+    # the resolution of the drawn points: 1e-4 of the box (a pixel is ~1e-3 of it)
+    box = extent + 4.0 * scale * vehicle.l
+    decimals = max(0, 4 - math.floor(math.log10(box)))
+
     def vehicle_traces(k: int) -> list[dict[str, Any]]:
         R = rotation_matrix(float(x[k, 6]), float(x[k, 8]), float(x[k, 10]))
-        p = pos[k]
+        p = world[k]
         trail = idx[idx <= k]  # the path flown so far, at the animation's instants
         return [
-            {"x": _list(pos[trail, 0]), "y": _list(pos[trail, 1]), "z": _list(pos[trail, 2])},
-            _placed(shapes["arms"], R, p), _placed(shapes["cw"], R, p),
-            _placed(shapes["ccw"], R, p), _placed(shapes["nose"], R, p),
-            _placed(shapes["thrust"], R, p), _placed(shapes["labels"], R, p),
+            _xyz(pos[trail], decimals),
+            *(_placed(shapes[part], R, p, D, decimals)
+              for part in ("arms", "cw", "ccw", "nose", "thrust", "labels")),
         ]
 
     _, spin = _rotor_geometry(vehicle, frame)
@@ -239,9 +276,14 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
     ranges = np.column_stack([centre - half, centre + half])
     dt_frame = float(t[idx[-1]] - t[idx[0]]) / max(1, len(idx) - 1)
     play_ms = int(min(200, max(30, 1000 * dt_frame)))
+    # plotly draws the label of every step under the rail (100 unreadable labels) and
+    # shows the same label as the current value: keep the labels (the current time) and
+    # draw the tick labels transparent; the current value says the time
     slider = {
-        "active": 0, "currentvalue": {"prefix": "t = ", "suffix": " s"}, "pad": {"t": 40},
-        "len": 0.9, "x": 0.05,
+        "active": 0, "currentvalue": {"prefix": "t = ", "suffix": " s",
+                                      "font": {"size": 13, "color": "#222"}},
+        "pad": {"t": 40}, "len": 0.9, "x": 0.05, "font": {"color": "rgba(0,0,0,0)"},
+        "minorticklen": 2, "ticklen": 4,
         "steps": [{"label": f"{t[k]:.2f}", "method": "animate",
                    "args": [[f"f{j}"], {"mode": "immediate", "frame": {"duration": 0,
                                                                      "redraw": True},
@@ -256,19 +298,17 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
          "args": [[None], {"frame": {"duration": 0, "redraw": False}, "mode": "immediate",
                            "transition": {"duration": 0}}]},
     ]
-    zlabel = "z [m]" + (" (down; axis reversed)" if frame == "NED" else " (up)")
-    zaxis: dict[str, Any] = {"title": {"text": zlabel}, "range": list(ranges[2])}
-    if frame == "NED":
-        zaxis["range"] = list(ranges[2][::-1])
+    titles = _AXIS_TITLES[frame]
     fig = go.Figure(data=data, frames=frames)
     fig.update_layout(
         title={"text": (title or "flight") + (f" (vehicle drawn {scale:g} times its size)"
                                                if scale > 1 else ""), "font": {"size": 14}},
         height=620, margin={"l": 0, "r": 0, "t": 40, "b": 0},
         legend={"x": 0.0, "y": 1.0, "font": {"size": 10}},
-        scene={"xaxis": {"title": {"text": "x [m]"}, "range": list(ranges[0])},
-               "yaxis": {"title": {"text": "y [m]"}, "range": list(ranges[1])},
-               "zaxis": zaxis, "aspectmode": "manual",
+        scene={"xaxis": {"title": {"text": titles[0]}, "range": list(ranges[0])},
+               "yaxis": {"title": {"text": titles[1]}, "range": list(ranges[1])},
+               "zaxis": {"title": {"text": titles[2]}, "range": list(ranges[2])},
+               "aspectmode": "manual",
                "aspectratio": {"x": float(half[0] / half.max()),
                                "y": float(half[1] / half.max()),
                                "z": float(half[2] / half.max())}},
@@ -282,9 +322,18 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
 
 # ---------------------------------------------------------------------------- helpers
 def _decimate(t: np.ndarray, y: np.ndarray) -> tuple[list, list]:
+    """The points of a line worth drawing (:func:`quadlab.report.figures.shown`), without
+    most inner points of runs of equal values (a step reference, a command held at zero):
+    the line drawn through the rest is the same; one point in 30 stays, for the hover.
+    """
     from .figures import shown
 
     ts, ys = shown(t, y, n=MAX_POINTS)
+    if ys.size > 2:
+        same = np.zeros(ys.size, dtype=bool)
+        same[1:-1] = (ys[1:-1] == ys[:-2]) & (ys[1:-1] == ys[2:])
+        same[::30] = False
+        ts, ys = ts[~same], ys[~same]
     return _list(ts), _list(ys)
 
 
@@ -293,7 +342,35 @@ def _need(folder: Path, name: str, what: str) -> Path:
     if not path.is_file():
         raise ReportError(f"{folder}: no {name} ({what}); the report needs it: give the "
                           "output folder of a complete quadlab run")
+    _verify(path)
     return path
+
+
+def _verify(path: Path) -> None:
+    """Refuse a file that differs from what quadlab wrote: when its folder has a
+    ``manifest.json`` listing it, its sha256 must be the manifest's. (A report drawn from a
+    truncated or hand-edited file would show something no run produced; refusing, rather
+    than warning, keeps a report what its folder's run computed.)
+    """
+    import hashlib
+
+    from ..outputs import read_manifest
+
+    manifest = read_manifest(path.parent)
+    if not manifest:
+        return
+    files = manifest.get("files")
+    entry = next((f for f in files if isinstance(f, dict) and f.get("name") == path.name),
+                 None) if isinstance(files, list) else None
+    if entry is None or not isinstance(entry.get("sha256"), str):
+        return
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    if h.hexdigest() != entry["sha256"]:
+        raise ReportError(f"{path}: changed since quadlab wrote it (sha256 differs from "
+                          "manifest.json); run the command again to rebuild the folder")
 
 
 def _json(folder: Path, name: str, what: str) -> Any:
@@ -304,27 +381,156 @@ def _json(folder: Path, name: str, what: str) -> Any:
         raise ReportError(f"{path}: not valid JSON ({exc})") from None
 
 
+_TYPE_NAMES = {dict: "an object", list: "a list", str: "a string", float: "a number",
+               int: "a number", bool: "true or false", type(None): "null"}
+
+
+def _kind(value: Any) -> str:
+    return _TYPE_NAMES.get(type(value), type(value).__name__)
+
+
+def _check(value: Any, types: tuple[type, ...], path: Path, field: str) -> Any:
+    """``value`` if it is one of ``types`` (a number: int or float, not bool), else a
+    :class:`ReportError` naming the file and the field.
+    """
+    ok = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
+    if not ok:
+        want = " or ".join(dict.fromkeys(_TYPE_NAMES.get(t, t.__name__) for t in types))
+        raise ReportError(f"{path}: field '{field}' must be {want}, got {_kind(value)} "
+                          f"({json.dumps(value)[:60]}); the file is not as quadlab wrote it")
+    return value
+
+
+_NUM = (int, float)
+_OPT_NUM = (int, float, type(None))
+_OPT_STR = (str, type(None))
+
+
+def _check_run(run: Any, path: Path) -> dict[str, dict[str, Any]]:
+    """The shape and types of the ``run.json`` fields a simulate report uses."""
+    _check(run, (dict,), path, "(top level: experiments by name)")
+    if not run:
+        raise ReportError(f"{path}: holds no experiment (an empty object); the file is not "
+                          "as quadlab simulate wrote it")
+    for name, r in run.items():
+        _check(r, (dict,), path, name)
+        for key, types in (("status", (str,)), ("message", _OPT_STR), ("frame", (str,)),
+                           ("vehicle", _OPT_STR), ("actuators", _OPT_STR),
+                           ("saturation_fraction", _NUM), ("notes", (list,)),
+                           ("metric_notes", (dict,)), ("tracking", (dict, type(None))),
+                           ("peak_commands", (dict,)), ("vehicle_fields", (dict,)),
+                           ("gains_file", _OPT_STR)):
+            if key in r:
+                _check(r[key], types, path, f"{name}.{key}")
+        if "status" not in r:
+            raise ReportError(f"{path}: field '{name}.status' is missing")
+        if r.get("frame", "ENU") not in DISPLAY:
+            raise ReportError(f"{path}: field '{name}.frame' must be \"ENU\" or \"NED\", "
+                              f"got {r['frame']!r}")
+        for i, note in enumerate(r.get("notes", [])):
+            _check(note, (str,), path, f"{name}.notes[{i}]")
+        if r.get("tracking") is not None:
+            _check(r["tracking"].get("rms_position_error"), _NUM, path,
+                   f"{name}.tracking.rms_position_error")
+        for u, peak in r.get("peak_commands", {}).items():
+            _check(peak, (dict,), path, f"{name}.peak_commands.{u}")
+            for key in ("peak_abs", "rotor_min", "rotor_max"):
+                _check(peak.get(key), _OPT_NUM, path, f"{name}.peak_commands.{u}.{key}")
+    return run
+
+
+def _check_metrics(metrics: Any, path: Path) -> dict[str, Any]:
+    """The shape and types of ``metrics.json``: experiment -> loop -> metric -> number."""
+    _check(metrics, (dict,), path, "(top level: experiments by name)")
+    for name, loops in metrics.items():
+        _check(loops, (dict,), path, name)
+        for loop, m in loops.items():
+            _check(m, (dict,), path, f"{name}.{loop}")
+            for key, v in m.items():
+                if not isinstance(v, str):
+                    _check(v, _OPT_NUM, path, f"{name}.{loop}.{key}")
+    return metrics
+
+
 def _read_table(path: Path) -> tuple[list[str], list[list[str]]]:
+    """The header and rows of a CSV table; a row whose length is not the header's (a row
+    cut mid-way) is a :class:`ReportError` naming the file and the line.
+    """
+    rows = []
     with path.open(encoding="utf-8", newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        raise ReportError(f"{path}: empty (no header line)")
-    return rows[0], rows[1:]
+        reader = csv.reader(fh)
+        try:
+            header = next(reader)
+        except StopIteration:
+            raise ReportError(f"{path}: empty (no header line)") from None
+        except csv.Error as exc:
+            raise ReportError(f"{path}, line 1: {exc}") from None
+        try:
+            for row in reader:
+                if len(row) != len(header):
+                    raise ReportError(f"{path}, line {reader.line_num}: {len(row)} cells "
+                                      f"where the header has {len(header)} (a row cut "
+                                      "mid-way, or a hand-edited line)")
+                rows.append(row)
+        except csv.Error as exc:
+            raise ReportError(f"{path}, line {reader.line_num}: {exc}") from None
+    return header, rows
+
+
+def _bad_line(path: Path, width: int, skip: int) -> str:
+    """Where a numeric CSV that numpy refused goes wrong: 'line N: what' (1-based, of the
+    first line numpy could not read), from a scan of the text.
+    """
+    with path.open(encoding="utf-8", newline="") as fh:
+        for no, line in enumerate(fh, start=1):
+            if no <= skip or line.lstrip().startswith("#"):
+                continue
+            cells = line.rstrip("\r\n").split(",")
+            if len(cells) != width:
+                return (f"line {no}: {len(cells)} values where the header has {width} "
+                        "(a row cut mid-way, or a hand-edited line)")
+            for i, cell in enumerate(cells):
+                if not cell.strip():
+                    return f"line {no}: empty cell in column {i + 1}"
+                try:
+                    float(cell)
+                except ValueError:
+                    return f"line {no}: {cell.strip()[:30]!r} in column {i + 1} is not a number"
+    return "no readable rows"
 
 
 def _read_flight(path: Path) -> dict[str, np.ndarray]:
     try:
         with path.open(encoding="utf-8") as fh:
             header = fh.readline().strip().split(",")
-        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ReportError(f"{path}: cannot read the flight's CSV ({exc})") from None
     need = ["t", *STATE_NAMES, *INPUT_NAMES, *(f"{u}_cmd" for u in INPUT_NAMES), *_REF_NAMES]
     missing = [c for c in need if c not in header]
-    if missing or data.shape[1] != len(header):
+    if missing:
         raise ReportError(f"{path}: not a quadlab flight CSV (missing columns: "
-                          f"{', '.join(missing) or 'row length'})")
+                          f"{', '.join(missing)})")
+    try:
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError, UnicodeDecodeError):
+        raise ReportError(f"{path}, {_bad_line(path, len(header), 1)}") from None
+    if data.shape[1] != len(header) or data.shape[0] == 0:
+        raise ReportError(f"{path}: {data.shape[0]} rows of {data.shape[1]} values under a "
+                          f"header of {len(header)} columns")
     return {name: data[:, i] for i, name in enumerate(header)}
+
+
+def _nonfinite_note(path: Path, d: dict[str, np.ndarray], columns: list[str]) -> str:
+    """What a figure drawn from ``columns`` of ``d`` leaves out: '' or a sentence naming
+    the columns with NaN or inf values and how many (plotly draws them as gaps).
+    """
+    bad = [(c, int(np.count_nonzero(~np.isfinite(d[c])))) for c in columns if c in d]
+    bad = [(c, k) for c, k in bad if k]
+    if not bad:
+        return ""
+    return (f"{path.name}: NaN or inf values in " + ", ".join(f"{c} ({k} of {d[c].size})"
+                                                             for c, k in bad)
+            + ": drawn as gaps in the plots below (the run diverged, or the file holds them).")
 
 
 def _float(text: str) -> float:
@@ -342,10 +548,24 @@ def _fmt(v: Any, spec: str = ".3g") -> str:
     return str(v)
 
 
+class _Bad(str):
+    """A table cell drawn in the ``.bad`` style (red): a status other than completed."""
+
+
+def _cell(c: Any) -> str:
+    if isinstance(c, _Bad):
+        return f'<td class="bad">{html.escape(str(c))}</td>'
+    return f"<td>{html.escape(_fmt(c))}</td>"
+
+
+def _status(text: Any) -> Any:
+    """A status cell: ``completed`` plain, anything else highlighted."""
+    return text if text == "completed" else _Bad(text)
+
+
 def _table(header: list[str], rows: list[list[Any]], cls: str = "") -> str:
     head = "".join(f"<th>{html.escape(str(h))}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in row) + "</tr>"
-                   for row in rows)
+    body = "".join("<tr>" + "".join(_cell(c) for c in row) + "</tr>" for row in rows)
     return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
 
@@ -368,6 +588,9 @@ class _Page:
         self.parts.append(text)
 
     def figure(self, fig: Any, name: str) -> None:
+        for tr in fig.data:  # plotly adds markers to a line of < 20 points (a step, cut
+            if tr.type == "scatter" and tr.mode is None:  # to its ends): lines only
+                tr.mode = "lines"
         div = fig.to_html(full_html=False, include_plotlyjs=self.figures == 0,
                           div_id=f"fig-{self.figures}-{name}", auto_play=False,
                           config={"displaylogo": False, "responsive": True})
@@ -430,6 +653,10 @@ def _vehicle_of(run: dict[str, Any], folder: Path, name: str) -> Any:
                           "'quadlab simulate' again to write them") from None
 
 
+_CHANNEL_COLOR = {"x": "#1f77b4", "y": "#2ca02c", "z": "#9467bd", "roll": "#d62728",
+                  "pitch": "#ff7f0e", "yaw": "#8c564b"}
+
+
 def _time_figure(go: Any, d: dict[str, np.ndarray], name: str) -> Any:
     from plotly.subplots import make_subplots
 
@@ -443,9 +670,10 @@ def _time_figure(go: Any, d: dict[str, np.ndarray], name: str) -> Any:
         rc, sc = _LOOPS[loop]
         tt, yy = _decimate(t, d[STATE_NAMES[sc]])
         tr, rr = _decimate(t, d[_REF_NAMES[rc]])
-        fig.add_trace(go.Scatter(x=tt, y=yy, name=loop, line={"color": "#1f77b4"},
-                                   legendgroup="y", showlegend=i == 0,
-                                   hovertemplate=f"{loop} %{{y:.4g}} at %{{x:.3f}} s"),
+        label = _LOOP_LABEL[loop].split(" [")[0]
+        fig.add_trace(go.Scatter(x=tt, y=yy, name=label, line={"color": _CHANNEL_COLOR[loop]},
+                                 legendgroup=loop,
+                                 hovertemplate=f"{label} %{{y:.4g}} at %{{x:.3f}} s"),
                       row=r, col=c)
         fig.add_trace(go.Scatter(x=tr, y=rr, name="reference",
                                    line={"color": "#000", "dash": "dash", "width": 1},
@@ -467,6 +695,7 @@ def _input_figure(go: Any, d: dict[str, np.ndarray], name: str, peaks: dict[str,
 
     fig = make_subplots(rows=5, cols=1, shared_xaxes=True, vertical_spacing=0.035)
     t = d["t"]
+    applied_shown = False  # one legend entry for the applied commands of the four panels
     for i, u in enumerate(INPUT_NAMES):
         row = i + 1
         lo = peaks.get(u, {}).get("rotor_min")
@@ -479,12 +708,13 @@ def _input_figure(go: Any, d: dict[str, np.ndarray], name: str, peaks: dict[str,
                                    showlegend=i == 0, line={"color": "#1f77b4"},
                                    hovertemplate=f"{u} commanded %{{y:.4g}} {_U_UNITS[i]}"
                                                  " at %{x:.3f} s"), row=row, col=1)
-        if not np.allclose(d[u], d[f"{u}_cmd"]):
+        if not np.allclose(d[u], d[f"{u}_cmd"], equal_nan=True):
             ta, ya = _decimate(t, d[u])
             fig.add_trace(go.Scatter(x=ta, y=ya, name="applied", legendgroup="a",
-                                       showlegend=True, line={"color": "#ff7f0e"},
-                                       hovertemplate=f"{u} applied %{{y:.4g}} at %{{x:.3f}} s"),
+                                     showlegend=not applied_shown, line={"color": "#ff7f0e"},
+                                     hovertemplate=f"{u} applied %{{y:.4g}} at %{{x:.3f}} s"),
                           row=row, col=1)
+            applied_shown = True
         y_lo, y_hi, clipped = robust_limits(d[f"{u}_cmd"], (lo, hi))
         fig.update_yaxes(title_text=f"{u} [{_U_UNITS[i]}]", range=[y_lo, y_hi], row=row, col=1)
         if clipped:
@@ -525,8 +755,10 @@ def _simulate_report(folder: Path, page: _Page) -> None:
     from .tables import THESIS_REPORTED
 
     go = require_plotly()
-    run = _json(folder, "run.json", "the settings and status of each experiment")
-    metrics = _json(folder, "metrics.json", "the step metrics of each experiment")
+    run = _check_run(_json(folder, "run.json", "the settings and status of each experiment"),
+                     folder / "run.json")
+    metrics = _check_metrics(_json(folder, "metrics.json", "the step metrics of each "
+                                   "experiment"), folder / "metrics.json")
     flights = {}
     for name in run:
         flights[name] = _read_flight(_need(folder, f"{name}.csv",
@@ -534,7 +766,8 @@ def _simulate_report(folder: Path, page: _Page) -> None:
     page.h(2, "Settings")
     rows = []
     for name, r in run.items():
-        rows.append([name, r.get("status"), r.get("message"), r.get("frame"), r.get("vehicle"),
+        rows.append([name, _status(r.get("status")), r.get("message"), r.get("frame"),
+                     r.get("vehicle"),
                      r.get("actuators"), f"{100 * float(r.get('saturation_fraction', 0)):.1f} %",
                      f"{flights[name]['t'][-1]:g} s, {flights[name]['t'].size} samples"])
     page.raw(_table(["experiment", "status", "message", "frame", "vehicle", "actuators",
@@ -545,6 +778,11 @@ def _simulate_report(folder: Path, page: _Page) -> None:
     page.h(2, "Step metrics next to the thesis")
     page.p("Thesis values: chapter 6 (overshoot %, 2 % settling time), where it reports them. "
            "'-': no value (no step, or the response did not settle).")
+    other = [name for name, r in run.items() if r.get("gains_file")]
+    if other:
+        page.p(f"{', '.join(other)}: flown with the gains of {run[other[0]]['gains_file']} "
+               "(--gains), not the thesis's: the thesis column gives the thesis's values for "
+               "its own gains, not a target for this run.", "bad")
     rows = []
     for name, r in run.items():
         tr = r.get("tracking")
@@ -555,10 +793,13 @@ def _simulate_report(folder: Path, page: _Page) -> None:
         for loop in _stepped(r):
             m = metrics.get(name, {}).get(loop, {})
             th = THESIS_REPORTED.get((name, loop))
-            rows.append([name, loop, m.get("rise_time"), m.get("overshoot_pct"),
+            thesis = f"{th[0]:g} %, {th[1]:g} s" if th else ""
+            if th and r.get("gains_file"):
+                thesis += " (thesis gains; this run used other gains)"
+            label = name if r.get("status") == "completed" else _Bad(f"{name} ({r['status']})")
+            rows.append([label, loop, m.get("rise_time"), m.get("overshoot_pct"),
                          m.get("settling_time_2pct"), m.get("settling_time_5pct"),
-                         m.get("steady_state_error"), m.get("itae"),
-                         f"{th[0]:g} %, {th[1]:g} s" if th else ""])
+                         m.get("steady_state_error"), m.get("itae"), thesis])
     page.raw(_table(["experiment", "loop", "rise [s]", "overshoot [%]", "settling 2 % [s]",
                      "settling 5 % [s]", "steady-state error", "ITAE", "thesis (OS, ts 2 %)"],
                     rows))
@@ -566,7 +807,7 @@ def _simulate_report(folder: Path, page: _Page) -> None:
             for name, r in run.items() for u, p in r.get("peak_commands", {}).items()]
     page.h(3, "Peak commands against what the rotors can deliver")
     page.raw(_table(["experiment", "input", "peak |command|", "rotor min", "rotor max"], rows))
-    n_max = max(d["t"].size for d in flights.values())
+    n_max = max(d["t"].size for d in flights.values())  # run.json holds one at least
     if n_max > MAX_POINTS:
         page.notes.append(f"Time plots draw at most {MAX_POINTS} points per line out of up to "
                           f"{n_max} samples: the minimum and maximum of each bucket of samples "
@@ -575,11 +816,21 @@ def _simulate_report(folder: Path, page: _Page) -> None:
     page.notes.append(f"The 3-D animations show at most {MAX_FRAMES} instants, evenly spaced "
                       "in time; the attitude is the recorded phi, theta, psi (Z-Y-X), the arms "
                       "are the vehicle's arm length l to scale, the spin directions those of "
-                      "the mixer (quadlab.mixer.SPIN).")
+                      "the mixer (quadlab.mixer.SPIN). The 3-D axes are right-handed with up "
+                      "up: a NED flight is drawn as East, North, Up (y, x, -z), so nothing is "
+                      "mirrored.")
     for name, d in flights.items():
         r = run[name]
         vehicle = _vehicle_of(r, folder, name)
         page.h(2, f"Experiment {name}")
+        if r.get("status") != "completed":
+            page.p(f"Status: {r.get('status')} ({r.get('message')}).", "bad")
+        gaps = _nonfinite_note(folder / f"{name}.csv", d, ["t", *STATE_NAMES, *INPUT_NAMES,
+                                                           *(f"{u}_cmd" for u in INPUT_NAMES),
+                                                           *_REF_NAMES, "w1", "w2", "w3",
+                                                           "w4"])
+        if gaps:
+            page.p(gaps, "bad")
         page.figure(_time_figure(go, d, name), f"{name}-outputs")
         page.figure(_input_figure(go, d, name, r.get("peak_commands", {}), vehicle),
                     f"{name}-inputs")
@@ -629,9 +880,30 @@ def _histogram(go: Any, v: np.ndarray, title: str, xlabel: str, not_settled_labe
     return fig
 
 
+def _check_summary(summary: Any, path: Path) -> dict[str, Any]:
+    """The shape and types of the ``summary.json`` fields a study report uses."""
+    _check(summary, (dict,), path, "(top level)")
+    for key, types in (("status_counts", (dict,)), ("loops", (dict,)), ("worst", (list,)),
+                       ("failures", (list,)), ("worst_by", _OPT_STR)):
+        if key in summary:
+            _check(summary[key], types, path, key)
+    for loop, d in summary.get("loops", {}).items():
+        _check(d, (dict,), path, f"loops.{loop}")
+        for m, q in d.items():
+            _check(q, (dict,), path, f"loops.{loop}.{m}")
+    for key in ("worst", "failures"):
+        for i, c in enumerate(summary.get(key, [])):
+            _check(c, (dict,), path, f"{key}[{i}]")
+            if "member" not in c:
+                raise ReportError(f"{path}: field '{key}[{i}].member' is missing")
+            _check(c.get("parameters"), (dict,), path, f"{key}[{i}].parameters")
+    return summary
+
+
 def _study_report(folder: Path, page: _Page, kind: str) -> None:
     go = require_plotly()
-    summary = _json(folder, "summary.json", "the study's summary")
+    summary = _check_summary(_json(folder, "summary.json", "the study's summary"),
+                             folder / "summary.json")
     params, cols = _members(folder)
     status = cols["status"]
     ok = np.array([s == "completed" for s in status])
@@ -689,7 +961,8 @@ def _study_report(folder: Path, page: _Page, kind: str) -> None:
     env = folder / "envelope.csv"
     page.h(2, "Envelope of the responses")
     if env.is_file():
-        page.figure(_envelope_figure(go, env), "envelope")
+        _verify(env)
+        page.figure(_envelope_figure(go, env, page), "envelope")
     else:
         page.p("No envelope.csv in the folder: the run that wrote it drew no envelope "
                "(--no-figures without --report, or no completed member).", "bad")
@@ -713,14 +986,33 @@ def write_envelope(path: Path, t: np.ndarray, ys: np.ndarray, ref: np.ndarray, l
     return path
 
 
-def _envelope_figure(go: Any, path: Path) -> Any:
+_ENVELOPE_META = re.compile(r"# quadlab envelope: loop (\S+), unit (\S+), members (\d+)$")
+_ENVELOPE_COLUMNS = "t,reference,min,p5,median,p95,max"
+
+
+def _envelope_figure(go: Any, path: Path, page: _Page | None = None) -> Any:
     with path.open(encoding="utf-8") as fh:
-        meta = fh.readline().lstrip("# ").strip()
-    info = dict(p.strip().split(" ", 1) for p in meta.split(":", 1)[1].split(","))
+        first, second = fh.readline().rstrip("\r\n"), fh.readline().rstrip("\r\n")
+    meta = _ENVELOPE_META.match(first)
+    if meta is None:
+        raise ReportError(f"{path}, line 1: expected '# quadlab envelope: loop LOOP, unit "
+                          f"UNIT, members N' (as quadlab writes it), got {first[:60]!r}")
+    if second.lstrip("# ").strip() != _ENVELOPE_COLUMNS:
+        raise ReportError(f"{path}, line 2: expected the columns '# {_ENVELOPE_COLUMNS}', "
+                          f"got {second[:60]!r}")
+    info = dict(zip(("loop", "unit", "members"), meta.groups()))
     try:
         q = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
-    except ValueError as exc:
-        raise ReportError(f"{path}: cannot read ({exc})") from None
+    except ValueError:
+        raise ReportError(f"{path}, {_bad_line(path, 7, 2)}") from None
+    if q.shape[1] != 7 or q.shape[0] == 0:
+        raise ReportError(f"{path}: {q.shape[0]} rows of {q.shape[1]} values; expected rows "
+                          f"of the 7 columns {_ENVELOPE_COLUMNS}")
+    if page is not None:
+        cols = dict(zip(_ENVELOPE_COLUMNS.split(","), q.T))
+        gaps = _nonfinite_note(path, cols, list(cols))
+        if gaps:
+            page.p(gaps, "bad")
     t = q[:, 0]
     fig = go.Figure()
     for lo, hi, label, alpha in ((2, 6, "min-max", 0.15), (3, 5, "5-95 %", 0.35)):
@@ -778,15 +1070,34 @@ def _sweep_maps(go: Any, page: _Page, params: list[str], cols: dict[str, list[st
 
 
 # ---------------------------------------------------------------------------- compare
+#: The metric columns of comparison.csv the compare table shows, and their headings.
+_COMPARE_HEADS = {"overshoot_pct": "OS [%]", "settling_2pct": "ts2% [s]",
+                  "settling_time_2pct": "ts2% [s]", "itae": "ITAE",
+                  "rms_position_error": "RMS error [m]"}
+_COMPARE_METRICS = tuple(_COMPARE_HEADS)
+
+
 def _compare_report(folder: Path, page: _Page) -> None:
-    header, rows = _read_table(_need(folder, "comparison.csv", "the table of the runs"))
+    path = _need(folder, "comparison.csv", "the table of the runs")
+    header, rows = _read_table(path)
+    missing = [h for h in ("case", "controller", "status") if h not in header]
+    if missing:
+        raise ReportError(f"{path}, line 1: no column {', '.join(missing)} (the header is "
+                          "not as quadlab compare wrote it)")
     page.h(2, "Controllers x cases")
-    want = [h for h in ("case", "controller", "status") if h in header]
-    metrics = [h for h in header if h.endswith(("overshoot_pct", "settling_time_2pct", "itae",
-                                                "rms_position_error"))]
+    want = ["case", "controller", "status"]
+    metrics = [h for h in header if h.endswith(_COMPARE_METRICS)]
     keep = want + metrics + [h for h in ("message",) if h in header]
     ix = [header.index(h) for h in keep]
-    page.raw(_table(keep, [[_maybe_num(row[i]) for i in ix] for row in rows]))
+    shown_as = [_COMPARE_HEADS.get(h.rsplit(".", 1)[-1], "") for h in keep]
+    heads = [f"{h.rsplit('.', 1)[0]} {s}" if s and "." in h else h
+             for h, s in zip(keep, shown_as)]
+    st = keep.index("status")
+    page.raw(_table(heads, [[_status(row[i]) if j == st else _maybe_num(row[i])
+                             for j, i in enumerate(ix)] for row in rows]))
+    if any(row[header.index("status")] != "completed" for row in rows):
+        page.p("Red: a run that did not complete (its metrics are those of the part flown).",
+               "bad")
     other = [h for h in header if h not in keep]
     if other:
         page.p("More columns in comparison.csv: " + ", ".join(other))
@@ -796,6 +1107,7 @@ def _compare_report(folder: Path, page: _Page) -> None:
         page.notes.append("compare writes no time series, only its figures: the responses are "
                           "its PNG figures, embedded (not interactive).")
         for f in figs:
+            _verify(f)
             page.image(f, f.stem.removeprefix("compare-"))
     else:
         page.p("No compare-*.png figures in the folder (run without --no-figures to have "
@@ -855,6 +1167,41 @@ def write_tune_data(path: Path, before: dict, after: dict, title: str,
     return Path(path)
 
 
+def _check_tune(data: Any, path: Path) -> None:
+    """The shape and types of the ``STEM-tune.json`` fields a tune report uses."""
+    _check(data, (dict,), path, "(top level)")
+    if "loops" not in data:
+        raise ReportError(f"{path}: field 'loops' is missing (the tuned loops); the file is "
+                          "not as quadlab tune --report wrote it")
+    _check(data["loops"], (dict,), path, "loops")
+    if not data["loops"]:
+        raise ReportError(f"{path}: field 'loops' holds no loop")
+    _check(data.get("title", ""), (str,), path, "title")
+    _check(data.get("figures", []), (list,), path, "figures")
+    for i, f in enumerate(data.get("figures", [])):
+        _check(f, (str,), path, f"figures[{i}]")
+    for loop, d in data["loops"].items():
+        _check(d, (dict,), path, f"loops.{loop}")
+        for label in ("start", "tuned"):
+            where = f"loops.{loop}.{label}"
+            rep = _check(d.get(label), (dict,), path, where)
+            for key in ("kp", "ki", "kd", "n", "b", "c", "gain_margin_db", "phase_margin_deg",
+                        "delay_margin_s", "peak_sensitivity"):
+                _check(rep.get(key), _OPT_NUM, path, f"{where}.{key}")
+            _check(rep.get("metrics", {}), (dict,), path, f"{where}.metrics")
+            rsp = _check(rep.get("response"), (dict,), path, f"{where}.response")
+            sizes = set()
+            for key in ("t", "y", "reference"):
+                v = _check(rsp.get(key), (list,), path, f"{where}.response.{key}")
+                if not all(isinstance(e, _OPT_NUM) and not isinstance(e, bool) for e in v):
+                    raise ReportError(f"{path}: field '{where}.response.{key}' must be a "
+                                      "list of numbers")
+                sizes.add(len(v))
+            if len(sizes) != 1:
+                raise ReportError(f"{path}: fields '{where}.response.t, y, reference' must "
+                                  "have the same length")
+
+
 def _tune_report(gains_file: Path, page: _Page) -> None:
     go = require_plotly()
     data_path = tune_data_path(gains_file)
@@ -865,6 +1212,7 @@ def _tune_report(gains_file: Path, page: _Page) -> None:
         data = json.loads(data_path.read_text(encoding="utf-8"))
     except ValueError as exc:
         raise ReportError(f"{data_path}: not valid JSON ({exc})") from None
+    _check_tune(data, data_path)
     page.p(data.get("title", ""))
     page.h(2, "Gains and metrics, start and tuned")
     rows = []
@@ -889,15 +1237,18 @@ def _tune_report(gains_file: Path, page: _Page) -> None:
         fig = go.Figure()
         s, u = d["start"]["response"], d["tuned"]["response"]
         t0 = np.asarray(s["t"], dtype=float)
-        for label, rsp, color in (("start", s, "#ff7f0e"), ("tuned", u, "#1f77b4")):
+        # the colours of gains.png (matplotlib's first two): start blue, tuned orange
+        for label, rsp, color in (("start", s, "#1f77b4"), ("tuned", u, "#ff7f0e")):
             tt, yy = _decimate(np.asarray(rsp["t"], float), np.asarray(rsp["y"], float))
             fig.add_trace(go.Scatter(x=tt, y=yy, name=label, line={"color": color}))
         tr, rr = _decimate(t0, np.asarray(s["reference"], dtype=float))
         fig.add_trace(go.Scatter(x=tr, y=rr, name="reference",
                                  line={"color": "#000", "dash": "dash", "width": 1}))
         fig.update_layout(title={"text": f"{loop}: start vs tuned"}, xaxis_title="t [s]",
-                          yaxis_title=_LOOP_LABEL.get(loop, loop), height=360,
-                          hovermode="x")
+                          yaxis_title=_LOOP_LABEL.get(loop, loop), height=380,
+                          hovermode="x", margin={"r": 30, "t": 80},
+                          legend={"orientation": "h", "x": 1.0, "xanchor": "right",
+                                  "y": 1.02, "yanchor": "bottom"})
         page.figure(fig, f"tune-{loop}")
     pngs = [Path(f) for f in data.get("figures", [])]
     pngs = [f if f.is_file() else gains_file.parent / f.name for f in pngs]
@@ -909,6 +1260,23 @@ def _tune_report(gains_file: Path, page: _Page) -> None:
 
 
 # ---------------------------------------------------------------------------- entry points
+def _is_gains_file(path: Path) -> bool:
+    """Whether ``path`` is a gains file (what ``quadlab tune`` writes: a TOML file of
+    ``[controller.gains.LOOP]`` tables, or of ``[controller]`` type and options), not a
+    scenario or another TOML file.
+    """
+    from ..config.gains import load_gains_file
+    from ..errors import QuadlabError
+
+    if path.suffix != ".toml":
+        return False
+    try:
+        load_gains_file(path)
+    except QuadlabError:
+        return False
+    return True
+
+
 def report_kind(path: Path) -> str:
     """What wrote ``path``: "simulate", "compare", "montecarlo", "sweep" (an output
     folder: its manifest.json, else the files it holds) or "tune" (a gains file).
@@ -917,10 +1285,11 @@ def report_kind(path: Path) -> str:
 
     path = Path(path)
     if path.is_file():
-        if tune_data_path(path).is_file() or path.suffix == ".toml":
+        if tune_data_path(path).is_file() or _is_gains_file(path):
             return "tune"
-        raise ReportError(f"{path}: not an output folder of quadlab (give the --out folder of "
-                          "simulate, compare, montecarlo or sweep, or the gains file of tune)")
+        raise ReportError(f"{path}: not an output folder of quadlab nor a gains file written "
+                          "by quadlab tune --report (give the --out folder of simulate, "
+                          "compare, montecarlo or sweep, or the gains file of tune)")
     if not path.is_dir():
         raise ReportError(f"{path}: no such folder")
     manifest = read_manifest(path) or {}
@@ -959,8 +1328,13 @@ def build_report(path: Path, kind: str | None = None, name: str | None = None) -
         _study_report(path, page, kind)
     else:
         _tune_report(path, page)
-    page.notes.append("Self-contained: plotly.js is embedded once and every figure is in this "
-                      "file; nothing is fetched from the network.")
+    if page.figures:
+        page.notes.append("Self-contained: plotly.js is embedded once and every figure is in "
+                          "this file; nothing is fetched from the network.")
+    else:
+        page.notes.append("Self-contained: this report has no interactive figure, so it holds "
+                          "no plotly.js; its figures are PNG images embedded in this file; "
+                          "nothing is fetched from the network.")
     return page.render(f"Report of {name} by quadlab {__version__}. Plots: drag "
                        "to zoom, double-click to reset, hover for values.")
 
