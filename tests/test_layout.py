@@ -214,3 +214,15 @@ def test_what_the_tuner_writes_is_what_gains_files_and_study_keys_read(tmp_path)
     assert member.gains.loop("z").kp == 30.0
     assert member.gains.loop("z").kd == tuned.loop("z").kd
     assert member.gains.loop("roll") == tuned.loop("roll")
+
+
+def test_every_name_of_the_public_namespace_is_documented():
+    undocumented = []
+    for name in quadlab.__all__:
+        obj = getattr(quadlab, name)
+        if isinstance(obj, (str, tuple, list, dict, int, float)):  # constants: the module says
+            continue
+        if not (getattr(obj, "__doc__", None) or "").strip():
+            undocumented.append(name)
+    assert undocumented == []
+    assert quadlab.__doc__ and "import quadlab as ql" in quadlab.__doc__
