@@ -153,6 +153,50 @@ def test_the_build_warm_up_leaves_nothing_to_compile_for_simulate(tmp_path):
     assert _jitcache.COMPILING_MESSAGE not in out.stderr
 
 
+def test_the_build_warm_up_covers_the_environments_without_gymnasium(tmp_path):
+    """The ``envs`` part of warm.py compiles the environments' stepping through
+    ``quadlab.envs.core`` with gymnasium blocked (the build environment has none), and a
+    vector environment's step from that copy then compiles nothing."""
+    pytest.importorskip("gymnasium")
+    copy = tmp_path / "site" / "quadlab"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    block = tmp_path / "block"
+    block.mkdir()
+    (block / "gymnasium.py").write_text("raise ImportError('no gymnasium in a build')\n")
+    env = _env()
+    env["PYTHONPATH"] = str(block)
+    warm = subprocess.run([sys.executable, str(copy / "_engine" / "warm.py"), str(copy),
+                           "envs"], env=env, capture_output=True, text=True)
+    assert warm.returncode == 0 and "compiled 'envs'" in warm.stderr, warm.stderr
+    assert list((copy / "_engine" / "__pycache__").glob("step.step_members-*.nbi"))
+    run = textwrap.dedent("""
+        import sys
+        from numba.core import event
+        compiled = []
+        class L(event.Listener):
+            def on_start(self, ev):
+                f = ev.data["dispatcher"].py_func
+                compiled.append(f.__module__ + "." + f.__qualname__)
+            def on_end(self, ev):
+                pass
+        event.register("numba:compile", L())
+        import gymnasium
+        import numpy as np
+        import quadlab.envs
+        assert quadlab.envs.__file__.startswith(sys.argv[1]), quadlab.envs.__file__
+        envs = gymnasium.make_vec("quadlab/Hover-v0", num_envs=17,
+                                  vectorization_mode="vector_entry_point")
+        envs.reset(seed=0)
+        envs.step(np.zeros((17, 4), dtype=np.float32))
+        print("COMPILED", [c for c in compiled if c.startswith("quadlab._engine.step")])
+    """)
+    env = _env()
+    env["PYTHONPATH"] = str(copy.parent)
+    out = subprocess.run([sys.executable, "-c", run, str(copy)], env=env,
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert "COMPILED []" in out.stdout, out.stdout[-2000:] + out.stderr[-2000:]
+
+
 def test_a_compilation_of_quadlab_is_announced_once():
     import io
 

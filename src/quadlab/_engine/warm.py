@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-PARTS = ("single", "python", "batch", "helpers")
+PARTS = ("single", "python", "batch", "helpers", "envs")
 
 
 def _import_engine(package_dir: Path) -> None:
@@ -84,6 +84,30 @@ def _helpers() -> None:
     from quadlab.simulation import ReferenceSchedule
 
     ReferenceSchedule().at(0.0)
+
+
+def _envs() -> None:
+    """The Gymnasium environments' stepping (``_engine/step.py``), through ``envs.core``, which
+    needs no gymnasium (absent from the build environment): its package is registered
+    without running its ``__init__``, as :func:`_import_engine` does for quadlab's.
+    """
+    import numpy as np
+
+    package = sys.modules["quadlab"]
+    folder = Path(package.__path__[0]) / "envs"
+    spec = importlib.util.spec_from_file_location(
+        "quadlab.envs", folder / "__init__.py", submodule_search_locations=[str(folder)])
+    sys.modules.setdefault("quadlab.envs", importlib.util.module_from_spec(spec))
+    from quadlab.envs.config import env_config
+    from quadlab.envs.core import EnvCore
+
+    for task in ("hover", "track"):
+        for action in ("U", "rates", "rotors"):
+            for n in (1, 17):  # one group of 16 lanes steps serially, several in parallel
+                core = EnvCore(env_config(task, action=action), n)
+                core.seed_members(0)
+                core.reset(np.ones(n, dtype=bool))
+                core.step(np.zeros((n, 4)))
 
 
 def main(argv: list[str]) -> int:
