@@ -36,6 +36,7 @@ import urllib.request
 
 from quadlab import simulate
 from quadlab.lab import compute, create_app
+from quadlab.lab.app import update_request
 
 
 def _medians_ms(fns: dict, repeat: int) -> dict[str, float]:
@@ -51,19 +52,6 @@ def _medians_ms(fns: dict, repeat: int) -> dict[str, float]:
             fn()
             times[key].append(time.perf_counter() - t0)
     return {k: 1e3 * statistics.median(v) for k, v in times.items()}
-
-
-def _body(spec, values) -> dict:
-    outs = [("lab-response", "figure"), ("lab-commands", "figure"), ("lab-bode", "figure"),
-            ("lab-metrics", "children"), ("lab-message", "children")]
-    ids = compute.field_ids(spec)
-    return {"output": ".." + "...".join(f"{i}.{p}" for i, p in outs) + "..",
-            "outputs": [{"id": i, "property": p} for i, p in outs],
-            "inputs": [{"id": i, "property": "value", "value": values[i]} for i in ids]
-            + [{"id": "lab-frame", "property": "value", "value": "ENU"},
-               {"id": "lab-actuators", "property": "value", "value": "ideal"},
-               {"id": "lab-loop", "property": "value", "value": spec.tunable[0]}],
-            "state": [], "changedPropIds": [f"{ids[0]}"]}
 
 
 _WATCH = """
@@ -172,7 +160,8 @@ def main(argv: list[str] | None = None) -> None:
     changed = {**values, first: values[first] * 1.5}
     app = create_app(args.scenario, args.experiment)
     client = app.server.test_client()
-    body = _body(spec, changed)
+    body = update_request(spec, changed, loop=spec.tunable[0],
+                          changed=compute.field_ids(spec)[0])
 
     def dash_endpoint() -> None:
         resp = client.post("/_dash-update-component", json=body)

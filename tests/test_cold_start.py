@@ -113,6 +113,21 @@ def test_editing_another_module_makes_the_cache_stale(tmp_path):
     assert _probe(root) == ["relpkg.mod"]
 
 
+# the start of a subprocess that lists, in ``compiled``, every function numba compiles
+_COMPILED_LISTENER = textwrap.dedent("""
+    import sys
+    from numba.core import event
+    compiled = []
+    class L(event.Listener):
+        def on_start(self, ev):
+            f = ev.data["dispatcher"].py_func
+            compiled.append(f.__module__ + "." + f.__qualname__)
+        def on_end(self, ev):
+            pass
+    event.register("numba:compile", L())
+""")
+
+
 def test_the_build_warm_up_leaves_nothing_to_compile_for_simulate(tmp_path):
     """warm.py on a copy of the package (what setup.py runs on the build tree), then the
     real ``quadlab simulate --no-figures`` from that copy compiles nothing.
@@ -128,17 +143,7 @@ def test_the_build_warm_up_leaves_nothing_to_compile_for_simulate(tmp_path):
     assert not list(copy.rglob("*.pyc"))
     for p in copy.rglob("*.py"):  # as an installation from the wheel would
         os.utime(p, (1_000_000_000, 1_000_000_000))
-    run = textwrap.dedent("""
-        import sys
-        from numba.core import event
-        compiled = []
-        class L(event.Listener):
-            def on_start(self, ev):
-                f = ev.data["dispatcher"].py_func
-                compiled.append(f.__module__ + "." + f.__qualname__)
-            def on_end(self, ev):
-                pass
-        event.register("numba:compile", L())
+    run = _COMPILED_LISTENER + textwrap.dedent("""
         import quadlab
         assert quadlab.__file__.startswith(sys.argv[1]), quadlab.__file__
         from quadlab.cli import main
@@ -169,17 +174,7 @@ def test_the_build_warm_up_covers_the_environments_without_gymnasium(tmp_path):
                            "envs"], env=env, capture_output=True, text=True)
     assert warm.returncode == 0 and "compiled 'envs'" in warm.stderr, warm.stderr
     assert list((copy / "_engine" / "__pycache__").glob("step.step_members-*.nbi"))
-    run = textwrap.dedent("""
-        import sys
-        from numba.core import event
-        compiled = []
-        class L(event.Listener):
-            def on_start(self, ev):
-                f = ev.data["dispatcher"].py_func
-                compiled.append(f.__module__ + "." + f.__qualname__)
-            def on_end(self, ev):
-                pass
-        event.register("numba:compile", L())
+    run = _COMPILED_LISTENER + textwrap.dedent("""
         import gymnasium
         import numpy as np
         import quadlab.envs

@@ -21,8 +21,19 @@ pytest.importorskip("dash")
 from quadlab import load_scenarios, simulate  # noqa: E402
 from quadlab.cli import main  # noqa: E402
 from quadlab.lab import compute  # noqa: E402
+from quadlab.lab.app import update_request  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench_lab():
+    """benchmarks/bench_lab.py as a module (its measurement is tested here)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_lab", ROOT / "benchmarks" / "bench_lab.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
 
 
 @pytest.fixture(scope="module")
@@ -314,19 +325,6 @@ def test_the_dash_callbacks_answer_over_http(spec, values):
     assert "gain-z-N" in resp.get_json()["response"]["lab-message"]["children"]
 
 
-def _main_body(spec, values, frame="ENU", actuators="ideal"):
-    outs = [("lab-response", "figure"), ("lab-commands", "figure"), ("lab-bode", "figure"),
-            ("lab-metrics", "children"), ("lab-message", "children")]
-    ids = compute.field_ids(spec)
-    return {"output": ".." + "...".join(f"{i}.{p}" for i, p in outs) + "..",
-            "outputs": [{"id": i, "property": p} for i, p in outs],
-            "inputs": [{"id": i, "property": "value", "value": values[i]} for i in ids]
-            + [{"id": "lab-frame", "property": "value", "value": frame},
-               {"id": "lab-actuators", "property": "value", "value": actuators},
-               {"id": "lab-loop", "property": "value", "value": "z"}],
-            "state": [], "changedPropIds": ["lab-frame.value"]}
-
-
 def test_a_bad_toggle_posted_to_dash_gets_a_message_not_a_server_error(spec, values, caplog):
     from quadlab.lab import create_app
 
@@ -335,7 +333,7 @@ def test_a_bad_toggle_posted_to_dash_gets_a_message_not_a_server_error(spec, val
                                     (5, "ideal", "lab-frame"), ("ENU", "fast", "lab-actuators"),
                                     ("NED", None, "lab-actuators")):
         resp = client.post("/_dash-update-component",
-                           json=_main_body(spec, values, frame, actuators))
+                           json=update_request(spec, values, frame, actuators))
         assert resp.status_code == 200, resp.data[:500]
         message = resp.get_json()["response"]["lab-message"]["children"]
         assert message.startswith(f"{where}: must be one of") and repr(
@@ -498,21 +496,6 @@ def _wait(predicate, timeout=20.0):
     raise AssertionError("timed out")
 
 
-_WATCH = """
-window.__lab = {input: [], metrics: [], plots: {}};
-new MutationObserver(() => window.__lab.metrics.push(performance.now()))
-    .observe(document.getElementById('lab-metrics'), {subtree: true, childList: true,
-                                                      characterData: true});
-for (const id of ['lab-response', 'lab-commands', 'lab-bode']) {
-    window.__lab.plots[id] = [];
-    document.getElementById(id).querySelector('.js-plotly-plot')
-        .on('plotly_afterplot', () => window.__lab.plots[id].push(performance.now()));
-}
-document.getElementById('gain-z-kp').addEventListener('input',
-    () => window.__lab.input.push(performance.now()));
-"""
-
-
 def _type(box, text):
     from selenium.webdriver.common.keys import Keys
 
@@ -532,7 +515,7 @@ def test_the_page_in_a_browser_follows_a_new_gain(browser, served_app, tmp_path)
     y_js = ("const g = document.getElementById('lab-response').querySelector('.js-plotly-plot');"
             "return g && g.data ? g.data[0].y.slice(0, 400) : null;")
     y_before = _wait(lambda: browser.execute_script(y_js))
-    browser.execute_script(_WATCH)
+    browser.execute_script(_bench_lab()._WATCH)
     box = browser.find_element(By.ID, "gain-z-kp")
     assert box.tag_name == "input" and float(box.get_attribute("value")) == 20.0
     _type(box, "3")
@@ -618,12 +601,7 @@ def test_the_position_experiment_has_a_panel_per_loop():
 
 
 def test_the_lab_benchmark_runs(capsys):
-    import importlib.util
-
-    path = ROOT / "benchmarks" / "bench_lab.py"
-    spec = importlib.util.spec_from_file_location("bench_lab", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _bench_lab()
     bench.main(["--repeat", "2"])
     out = capsys.readouterr().out
     assert "x the bare flight" in out and "over HTTP" in out
@@ -631,12 +609,7 @@ def test_the_lab_benchmark_runs(capsys):
 
 def test_the_benchmarks_browser_round_trip_runs(browser, served_app):
     """`bench_lab.py --browser N`'s measurement (its Chromium is the fixture's here)."""
-    import importlib.util
-
-    path = ROOT / "benchmarks" / "bench_lab.py"
-    spec = importlib.util.spec_from_file_location("bench_lab", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _bench_lab()
     (row,) = bench.browser_round_trips(browser, served_app, 1)
     sent, answered, metrics, drawn = row
     assert 0 < sent < answered <= drawn and answered <= metrics

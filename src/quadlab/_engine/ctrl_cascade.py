@@ -136,27 +136,34 @@ def _d_ff(P, c, v):
     return (1.0 - P[po + PID_C]) * P[po + PID_KD] * v
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
-    """The cascade's command (loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order)."""
-    ff = P[CAS_FF] != 0.0
-    phi_d = ref[REF_ATT]
-    theta_d = ref[REF_ATT + 1]
-    if P[CAS_ACTIVE] == 1.0:
-        ax, _ = _loop(P, Z, 0, ref[REF_POS], xm[ST_X])
-        ay, _ = _loop(P, Z, 1, ref[REF_POS + 1], xm[ST_Y])
-        if ff:
-            ax = ax + _d_ff(P, 0, ref[REF_VEL]) + ref[REF_ACC]
-            ay = ay + _d_ff(P, 1, ref[REF_VEL + 1]) + ref[REF_ACC + 1]
-        phi_d, theta_d = tilt_setpoints(ax, ay, xm[ST_PSI], P[CAS_SIGMA], P[CAS_G],
-                                        P[CAS_TILT_MAX])
+@njit(cache=True, error_model="numpy", inline="always")
+def position_commands(P, Z, xm, ref):
+    """The x and y loops' accelerations (with their feed-forward when it is on)."""
+    ax, _ = _loop(P, Z, 0, ref[REF_POS], xm[ST_X])
+    ay, _ = _loop(P, Z, 1, ref[REF_POS + 1], xm[ST_Y])
+    if P[CAS_FF] != 0.0:
+        ax = ax + _d_ff(P, 0, ref[REF_VEL]) + ref[REF_ACC]
+        ay = ay + _d_ff(P, 1, ref[REF_VEL + 1]) + ref[REF_ACC + 1]
+    return ax, ay
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def altitude_command(P, Z, xm, ref):
+    """The z loop's command beyond hover (with its feed-forward when it is on)."""
+    uz, _ = _loop(P, Z, 2, ref[REF_POS + 2], xm[ST_Z])
+    if P[CAS_FF] != 0.0:
+        uz = uz + _d_ff(P, 2, ref[REF_VEL + 2]) + P[CAS_SIGMA] * P[CAS_M] * ref[REF_ACC + 2]
+    return uz
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def thrust_and_attitude(P, Z, xm, ref, uz, phi_d, theta_d, u, att):
+    """The rest of the cascade, from the altitude command ``uz`` and the attitude
+    set-points: ``U1 = m g + uz`` (divided by the tilt when compensated), the roll, pitch
+    and yaw loops into ``u``, the set-points into ``att``.
+    """
     att[0] = phi_d
     att[1] = theta_d
-    uz = 0.0
-    if P[CAS_ACTIVE + 2] == 1.0:
-        uz, _ = _loop(P, Z, 2, ref[REF_POS + 2], xm[ST_Z])
-        if ff:
-            uz = uz + _d_ff(P, 2, ref[REF_VEL + 2]) + P[CAS_SIGMA] * P[CAS_M] * ref[REF_ACC + 2]
     u1 = P[CAS_M] * P[CAS_G] + uz
     if P[CAS_TILT_COMP] != 0.0:
         tilt = math.cos(xm[ST_PHI]) * math.cos(xm[ST_THETA])
@@ -173,3 +180,18 @@ def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
         u[2], _ = _loop(P, Z, 4, theta_d, xm[ST_THETA])
     if P[CAS_ACTIVE + 5] == 1.0:
         u[3], _ = _loop(P, Z, 5, ref[REF_ATT + 2], xm[ST_PSI])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
+    """The cascade's command (loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order)."""
+    phi_d = ref[REF_ATT]
+    theta_d = ref[REF_ATT + 1]
+    if P[CAS_ACTIVE] == 1.0:
+        ax, ay = position_commands(P, Z, xm, ref)
+        phi_d, theta_d = tilt_setpoints(ax, ay, xm[ST_PSI], P[CAS_SIGMA], P[CAS_G],
+                                        P[CAS_TILT_MAX])
+    uz = 0.0
+    if P[CAS_ACTIVE + 2] == 1.0:
+        uz = altitude_command(P, Z, xm, ref)
+    thrust_and_attitude(P, Z, xm, ref, uz, phi_d, theta_d, u, att)

@@ -22,7 +22,13 @@ import math
 
 from numba import njit
 
-from .ctrl_cascade import _clip, _d_ff, _loop, tilt_setpoints
+from .ctrl_cascade import (
+    _clip,
+    altitude_command,
+    position_commands,
+    thrust_and_attitude,
+    tilt_setpoints,
+)
 from .layout import (
     CAS_ACTIVE,
     CAS_FF,
@@ -30,7 +36,6 @@ from .layout import (
     CAS_M,
     CAS_PID,
     CAS_SIGMA,
-    CAS_TILT_COMP,
     CAS_TILT_MAX,
     NN_ACC_MAX,
     NN_HIDDEN,
@@ -45,13 +50,10 @@ from .layout import (
     NNW_W2,
     NNZ_INT,
     PID_H,
-    REF_ACC,
     REF_ATT,
     REF_POS,
     REF_VEL,
-    ST_PHI,
     ST_PSI,
-    ST_THETA,
     ST_VX,
     ST_VY,
     ST_VZ,
@@ -101,40 +103,17 @@ def pidnn_kernel(t, h, xm, om, ref, P, Z, u, att):
     phi_d = ref[REF_ATT]
     theta_d = ref[REF_ATT + 1]
     if P[CAS_ACTIVE] == 1.0:
-        ax, _ = _loop(P, Z, 0, ref[REF_POS], xm[ST_X])
-        ay, _ = _loop(P, Z, 1, ref[REF_POS + 1], xm[ST_Y])
-        if ff:
-            ax = ax + _d_ff(P, 0, ref[REF_VEL]) + ref[REF_ACC]
-            ay = ay + _d_ff(P, 1, ref[REF_VEL + 1]) + ref[REF_ACC + 1]
+        ax, ay = position_commands(P, Z, xm, ref)
         rx = _residual(P, NN_NET_XY, hidden, Z, 0, ref[REF_POS] - xm[ST_X], vx - xm[ST_VX], hs)
         ry = _residual(P, NN_NET_XY, hidden, Z, 1, ref[REF_POS + 1] - xm[ST_Y],
                        vy - xm[ST_VY], hs)
         ax = ax + P[NN_ACC_MAX] * rx
         ay = ay + P[NN_ACC_MAX] * ry
         phi_d, theta_d = tilt_setpoints(ax, ay, xm[ST_PSI], sigma, P[CAS_G], P[CAS_TILT_MAX])
-    att[0] = phi_d
-    att[1] = theta_d
     uz = 0.0
     if P[CAS_ACTIVE + 2] == 1.0:
-        uz, _ = _loop(P, Z, 2, ref[REF_POS + 2], xm[ST_Z])
-        if ff:
-            uz = uz + _d_ff(P, 2, ref[REF_VEL + 2]) + sigma * P[CAS_M] * ref[REF_ACC + 2]
+        uz = altitude_command(P, Z, xm, ref)
         rz = _residual(P, NN_NET_Z, hidden, Z, 2, sigma * (ref[REF_POS + 2] - xm[ST_Z]),
                        sigma * (vz - xm[ST_VZ]), hs)
         uz = uz + P[CAS_M] * P[NN_THRUST_MAX] * rz
-    u1 = P[CAS_M] * P[CAS_G] + uz
-    if P[CAS_TILT_COMP] != 0.0:
-        tilt = math.cos(xm[ST_PHI]) * math.cos(xm[ST_THETA])
-        if tilt < 0.5:
-            tilt = 0.5
-        u1 = u1 / tilt
-    u[0] = u1
-    u[1] = 0.0
-    u[2] = 0.0
-    u[3] = 0.0
-    if P[CAS_ACTIVE + 3] == 1.0:
-        u[1], _ = _loop(P, Z, 3, phi_d, xm[ST_PHI])
-    if P[CAS_ACTIVE + 4] == 1.0:
-        u[2], _ = _loop(P, Z, 4, theta_d, xm[ST_THETA])
-    if P[CAS_ACTIVE + 5] == 1.0:
-        u[3], _ = _loop(P, Z, 5, ref[REF_ATT + 2], xm[ST_PSI])
+    thrust_and_attitude(P, Z, xm, ref, uz, phi_d, theta_d, u, att)

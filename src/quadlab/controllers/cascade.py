@@ -242,6 +242,28 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
     return u, (phi_d, theta_d), tuple(new)
 
 
+def step_inputs(who: str, t: float, x: ArrayLike, reference: ArrayLike,
+                trajectory: TrajectoryFunction | None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The state (checked, contiguous) and the engine's reference row of one ``step`` of the
+    cascade's controllers: ``[x, y, z, phi, theta, psi]``, then the trajectory's position,
+    heading, velocity and acceleration at ``t`` over them when there is one.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    if x.shape != (12,) or reference.shape != (6,):  # the kernels do not check bounds
+        raise ValueError(f"{who}.step needs a state of 12 and a reference of 6 values, got "
+                         f"shapes {x.shape} and {reference.shape}")
+    ref = np.zeros(N_REF)
+    ref[:6] = reference
+    if trajectory is not None:
+        p, v, a, psi = trajectory(t)
+        ref[0:3] = p
+        ref[5] = psi
+        ref[6:9] = v
+        ref[9:12] = a
+    return x, ref
+
 class CascadePID:
     """The built-in cascaded PID as a :class:`~quadlab.controllers.base.Controller`.
 
@@ -280,19 +302,7 @@ class CascadePID:
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
-        x = np.ascontiguousarray(x, dtype=float)
-        reference = np.asarray(reference, dtype=float)
-        if x.shape != (12,) or reference.shape != (6,):  # the kernel does not check bounds
-            raise ValueError(f"CascadePID.step needs a state of 12 and a reference of 6 "
-                             f"values, got shapes {x.shape} and {reference.shape}")
-        ref = np.zeros(N_REF)
-        ref[:6] = reference
-        if self.trajectory is not None:
-            p, v, a, psi = self.trajectory(t)
-            ref[0:3] = p
-            ref[5] = psi
-            ref[6:9] = v
-            ref[9:12] = a
+        x, ref = step_inputs("CascadePID", t, x, reference, self.trajectory)
         u = np.zeros(4)
         control_step(float(t), self._gains.h, x, self._om, ref, self._P, self._Z, u,
                      self.attitude_reference)

@@ -53,10 +53,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._engine.layout import N_REF
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
-from .cascade import LOOPS, CascadeGains, CascadeState, cascade_rest, thesis_gains, tilt_setpoints
+from .cascade import (
+    LOOPS,
+    CascadeGains,
+    CascadeState,
+    cascade_rest,
+    step_inputs,
+    thesis_gains,
+    tilt_setpoints,
+)
 from .pid import pid_step
 
 __all__ = ["MLP", "PIDNNParams", "PIDNN", "PIDNNState", "pidnn_step", "pidnn_rest",
@@ -449,19 +456,7 @@ class PIDNN:
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
-        x = np.asarray(x, dtype=float)
-        reference = np.asarray(reference, dtype=float)
-        if x.shape != (12,) or reference.shape != (6,):
-            raise ValueError(f"PIDNN.step needs a state of 12 and a reference of 6 values, "
-                             f"got shapes {x.shape} and {reference.shape}")
-        ref = np.zeros(N_REF)
-        ref[:6] = reference
-        if self.trajectory is not None:
-            p, v, a, psi = self.trajectory(t)
-            ref[0:3] = p
-            ref[5] = psi
-            ref[6:9] = v
-            ref[9:12] = a
+        x, ref = step_inputs("PIDNN", t, x, reference, self.trajectory)
         u, att, self._state = pidnn_step(self.params, self._state, x, ref, self.vehicle.m,
                                          self.vehicle.g, self.frame)
         self.attitude_reference = np.array(att)

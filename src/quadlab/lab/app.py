@@ -143,6 +143,29 @@ def _values(spec: LabSpec, raw: list[Any]) -> dict[str, Any]:
     return dict(zip(compute.field_ids(spec), raw))
 
 
+#: What the page's main callback redraws, and the toggles it reads after the gain fields.
+UPDATE_OUTPUTS = (("lab-response", "figure"), ("lab-commands", "figure"),
+                  ("lab-bode", "figure"), ("lab-metrics", "children"),
+                  ("lab-message", "children"))
+UPDATE_TOGGLES = ("lab-frame", "lab-actuators", "lab-loop")
+
+
+def update_request(spec: LabSpec, values: dict[str, Any], frame: Any = "ENU",
+                   actuators: Any = "ideal", loop: Any = "z",
+                   changed: str = "lab-frame.value") -> dict[str, Any]:
+    """The body the page posts to Dash's ``/_dash-update-component`` when ``changed``
+    changes: every gain field's value, then the frame, actuators and Bode-loop toggles
+    (what the benchmark and the tests post to time or probe the server).
+    """
+    ids = compute.field_ids(spec)
+    return {"output": ".." + "...".join(f"{i}.{p}" for i, p in UPDATE_OUTPUTS) + "..",
+            "outputs": [{"id": i, "property": p} for i, p in UPDATE_OUTPUTS],
+            "inputs": [{"id": i, "property": "value", "value": values[i]} for i in ids]
+            + [{"id": i, "property": "value", "value": v}
+               for i, v in zip(UPDATE_TOGGLES, (frame, actuators, loop))],
+            "state": [], "changedPropIds": [changed]}
+
+
 def register_callbacks(app: dash.Dash, spec: LabSpec) -> None:
     """The page's callbacks (each a function of the values the page sends)."""
     ids = compute.field_ids(spec)
@@ -152,11 +175,9 @@ def register_callbacks(app: dash.Dash, spec: LabSpec) -> None:
         _register_sync(app, loop)
 
     @app.callback(
-        Output("lab-response", "figure"), Output("lab-commands", "figure"),
-        Output("lab-bode", "figure"), Output("lab-metrics", "children"),
-        Output("lab-message", "children"),
-        [Input(i, "value") for i in ids], Input("lab-frame", "value"),
-        Input("lab-actuators", "value"), Input("lab-loop", "value"),
+        *[Output(i, p) for i, p in UPDATE_OUTPUTS],
+        [Input(i, "value") for i in ids],
+        *[Input(i, "value") for i in UPDATE_TOGGLES],
         prevent_initial_call=True)
     def update(*args: Any) -> tuple[Any, ...]:
         raw, (frame, actuators, loop) = list(args[:-3]), args[-3:]
