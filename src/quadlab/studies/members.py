@@ -116,7 +116,7 @@ def _nominal(base: Scenario, name: str) -> float:
         return float(getattr(base.controller.loop(parts[1]), parts[2]))
     d = base.disturbances
     f = parts[1]
-    if f.startswith("wind_"):
+    if f.startswith("force_"):  # added to the scenario's own force steps: nominal 0 N
         return 0.0
     return float(getattr(d, f))
 
