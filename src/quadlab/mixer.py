@@ -43,7 +43,8 @@ def rotor_positions(vehicle: Vehicle) -> NDArray[np.float64]:
     """Rotor positions in the FLU body frame, shape (4, 2): (x_k, y_k), m."""
     offset = 0.0 if vehicle.layout == "+" else math.pi / 4
     ang = offset + np.arange(4) * math.pi / 2
-    return vehicle.l * np.column_stack([np.cos(ang), np.sin(ang)])
+    pos: NDArray[np.float64] = vehicle.l * np.column_stack([np.cos(ang), np.sin(ang)])
+    return pos
 
 
 def mixing_matrix(vehicle: Vehicle, frame: str = "ENU") -> NDArray[np.float64]:

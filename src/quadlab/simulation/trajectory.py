@@ -163,7 +163,9 @@ def minimum_derivative(durations: ArrayLike, values: ArrayLike, k: int = 4,
         c = sol[: n * m].reshape(n, m, -1)
     else:
         raise ValueError(f"continuity must be one of {', '.join(CONTINUITY)}, got {continuity!r}")
-    cost = sum(T[i] ** (1 - 2 * k) * np.einsum("ja,jl,la->a", c[i], H1, c[i]) for i in range(n))
+    cost = np.zeros(c.shape[2])
+    for i in range(n):
+        cost += T[i] ** (1 - 2 * k) * np.einsum("ja,jl,la->a", c[i], H1, c[i])
     if q.ndim == 1:
         return c[:, :, 0], float(cost[0])
     return c, np.asarray(cost, dtype=float)

@@ -150,8 +150,8 @@ def frequency_response(gains: PIDGains, model: LoopModel,
     num_c, den_c = pid_polynomials(gains)
     num_p, den_p = model.polynomials()
     z = np.exp(1j * w * model.h)
-    L = (np.polyval(num_c, z) * np.polyval(num_p, z)
-         / (np.polyval(den_c, z) * np.polyval(den_p, z)))
+    L = np.asarray(np.polyval(num_c, z) * np.polyval(num_p, z)
+                   / (np.polyval(den_c, z) * np.polyval(den_p, z)), dtype=np.complex128)
     return w, L
 
 
