@@ -18,6 +18,17 @@ def asym_vehicle() -> Vehicle:
     return Vehicle.preset("benigno2015").replace(Ixx=7.1e-3, Iyy=9.8e-3, Izz=15.2e-3)
 
 
+def browser_missing(selenium: bool, binary: str | None, driver: str | None) -> str:
+    """What the browser tests lack, as one line that says what to install ('' for nothing)."""
+    need = [what for what, have in (("selenium (pip install selenium)", selenium),
+                                    ("chromium", binary), ("chromium-driver", driver)) if not have]
+    if not need:
+        return ""
+    return ("browser tests skipped: they need " + ", ".join(need)
+            + " (on Debian: apt-get install chromium chromium-driver; .ci/run installs them "
+            "and sets CI=true, which makes a missing browser a failure)")
+
+
 @pytest.fixture(scope="session")
 def browser():
     """Debian's headless Chromium driven by Selenium (the one browser fixture of the suite).
@@ -28,12 +39,16 @@ def browser():
     import shutil
     import tempfile
 
-    webdriver = pytest.importorskip("selenium.webdriver")
+    try:
+        from selenium import webdriver
+    except ImportError:
+        webdriver = None
     binary = shutil.which("chromium") or shutil.which("chromium-browser")
     driver_path = shutil.which("chromedriver")
-    if not binary or not driver_path:
-        pytest.fail("the browser tests need Debian's chromium and chromium-driver "
-                    "(apt-get install chromium chromium-driver; .ci/run does this)")
+    missing = browser_missing(webdriver is not None, binary, driver_path)
+    if missing:
+        # CI keeps running them: there a missing browser is a failure, not a skip
+        (pytest.fail if os.environ.get("CI", "").lower() == "true" else pytest.skip)(missing)
     opts = webdriver.ChromeOptions()
     opts.binary_location = binary
     profile = tempfile.mkdtemp(prefix="quadlab-chromium-")
