@@ -1,0 +1,79 @@
+"""The test toolchain is pinned: the README's test command and CI install the same pins, every
+test tool is pinned exactly, the runtime dependencies are not, and the suite runs with them."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TEST_COMMAND = re.compile(r"^python3 -m venv \.venv && \.venv/bin/pip install .*pytest$", re.M)
+
+
+def _refresh_pins():
+    spec = importlib.util.spec_from_file_location("refresh_pins",
+                                                  ROOT / "scripts" / "refresh_pins.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _pins() -> dict[str, str]:
+    pins = {}
+    for line in (ROOT / "test-constraints.txt").read_text(encoding="utf-8").splitlines():
+        if not line.strip() or line.startswith("#"):
+            continue
+        m = re.fullmatch(r"([a-z0-9-]+)==([A-Za-z0-9.+!-]+)", line)
+        assert m, f"test-constraints.txt: {line!r} is not NAME==VERSION"
+        pins[m.group(1)] = m.group(2)
+    return pins
+
+
+def _normal(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def test_the_readme_and_ci_run_the_same_pinned_test_command():
+    (readme,) = TEST_COMMAND.findall((ROOT / "README.md").read_text(encoding="utf-8"))
+    (ci,) = TEST_COMMAND.findall((ROOT / ".ci" / "run").read_text(encoding="utf-8"))
+    assert readme == ci
+    assert "-c test-constraints.txt" in readme and '".[test]"' in readme
+    assert "export CI=true" in (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+
+
+def test_every_test_tool_is_pinned_and_no_runtime_dependency_is():
+    pins = _pins()
+    tools = _refresh_pins().TOOLS
+    assert set(tools) <= set(pins), set(tools) - set(pins)
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    runtime = {_normal(re.split(r"[<>=;\[ ]", d, maxsplit=1)[0]) for d in project["dependencies"]}
+    assert not runtime & set(pins), "runtime dependencies keep their ranges, unpinned"
+    # every tool of the test extra is in the extra (the pins constrain, they install nothing)
+    extra = {_normal(re.split(r"[<>=;\[ ]", d, maxsplit=1)[0])
+             for d in project["optional-dependencies"]["test"]}
+    assert set(tools) <= extra
+
+
+def test_the_pins_file_is_what_the_refresh_script_renders():
+    module = _refresh_pins()
+    pins = _pins()
+    assert (ROOT / "test-constraints.txt").read_text(encoding="utf-8") == module.render(pins)
+    assert not set(pins) & module.SHARED
+
+
+@pytest.mark.parametrize("tool", _refresh_pins().TOOLS)
+def test_the_installed_test_tools_are_the_pinned_ones(tool):
+    installed = importlib.metadata.version(tool)
+    assert installed == _pins()[tool], (
+        f"{tool} {installed} is installed, test-constraints.txt pins {_pins()[tool]}: install "
+        "the test tools with the README's command (pip install -c test-constraints.txt "
+        "'.[test]')")
