@@ -316,7 +316,8 @@ def test_without_gymnasium_the_import_says_how_to_install_it(monkeypatch):
         monkeypatch.delitem(sys.modules, k)
     monkeypatch.setitem(sys.modules, "gymnasium", None)
     try:
-        with pytest.raises(ImportError, match=re.escape("pip install 'quadlab[gym]'")):
+        hint = "pip install 'gymnasium>=1.0' (or pip install '.[gym]'"
+        with pytest.raises(ImportError, match=re.escape(hint)):
             importlib.import_module("quadlab.envs")
     finally:
         for k in [k for k in sys.modules if k.startswith("quadlab.envs")]:

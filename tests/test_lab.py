@@ -364,7 +364,8 @@ def test_the_lab_rejects_what_it_cannot_show(capsys, monkeypatch):
     assert "the lab tunes the PID cascade" in capsys.readouterr().err
     monkeypatch.setitem(sys.modules, "dash", None)  # the extra not installed
     assert main(["lab", "--no-browser"]) == 2
-    assert "install it with: pip install 'quadlab[lab]'" in capsys.readouterr().err
+    assert ("install it with: pip install 'plotly>=5.18' 'dash>=2.14' (or pip install "
+            "'.[lab]'") in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("port", ["abc", "70000", "-1", "8050.5"])

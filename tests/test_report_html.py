@@ -129,12 +129,13 @@ def test_without_plotly_the_command_says_how_to_install_it(flown, tmp_path, monk
     monkeypatch.setitem(sys.modules, "plotly", None)
     monkeypatch.setitem(sys.modules, "plotly.graph_objects", None)
     assert main(["report", str(flown)]) == 2
-    assert "install it with: pip install 'quadlab[lab]'" in capsys.readouterr().err
+    assert ("install it with: pip install 'plotly>=5.18' 'dash>=2.14' (or pip install "
+            "'.[lab]'") in capsys.readouterr().err
     out = tmp_path / "none"
     code = main(["simulate", "--out", str(out), "--no-figures", "--experiment", "z-step",
                  "--report"])
     assert code == 2 and not out.exists()  # failed before the flights, nothing written
-    assert "pip install 'quadlab[lab]'" in capsys.readouterr().err
+    assert "pip install 'plotly>=5.18' 'dash>=2.14'" in capsys.readouterr().err
 
 
 def test_a_missing_file_is_named(flown, tmp_path, capsys):

@@ -77,3 +77,18 @@ def test_the_installed_test_tools_are_the_pinned_ones(tool):
         f"{tool} {installed} is installed, test-constraints.txt pins {_pins()[tool]}: install "
         "the test tools with the README's command (pip install -c test-constraints.txt "
         "'.[test]')")
+
+
+def test_install_hints_name_packages_pip_can_install():
+    """No package index serves quadlab[lab]: the hints give the extras' own packages."""
+    from quadlab._extras import extra_requirements, install_hint
+
+    for extra in ("lab", "mpc", "sitl", "gym", "distributed"):
+        assert extra_requirements(extra), extra
+        assert install_hint(extra).startswith("pip install '") and f"'.[{extra}]'" in \
+            install_hint(extra)
+    source = "\n".join(p.read_text(encoding="utf-8")
+                       for p in (ROOT / "src" / "quadlab").rglob("*.py"))
+    assert "quadlab[" not in source
+    used = set(re.findall(r"install_hint\([\"'](\w+)[\"']\)", source))
+    assert used and all(extra_requirements(e) for e in used), used

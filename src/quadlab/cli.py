@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from ._extras import install_hint
 from .errors import (
     EXIT_INFRASTRUCTURE,
     EXIT_INTERNAL,
@@ -33,6 +34,9 @@ from .linear import linearize
 from .outputs import OutputDir, atomic_path
 from .units import UnitError
 from .vehicle import Vehicle, VehicleError
+
+#: the install command of the reports' and the lab's packages, for the help texts
+_LAB = install_hint("lab")
 
 if TYPE_CHECKING:  # annotations only (the studies load when a study command runs)
     from .studies import Study, StudyResult
@@ -313,7 +317,7 @@ def _analyze_loops(source: str, out_dir: Path | None, as_json: bool) -> None:
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html: one self-contained HTML file (interactive plots, "
-              "3-D flight) built from the folder's files; needs pip install 'quadlab[lab]'.")
+              "3-D flight) built from the folder's files; needs " + _LAB + ".")
 @click.option("--vehicle", "vehicle_spec", default=None,
               help="Preset or vehicle file flown in every experiment instead of the "
               "scenario's (for example one written by 'quadlab identify motor --vehicle').")
@@ -522,7 +526,7 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
 @click.option("--report", "with_report", is_flag=True,
               help="Also write STEM-report.html beside --out (gains, metrics, interactive "
               "step responses; self-contained) and the STEM-tune.json it is built from; "
-              "needs pip install 'quadlab[lab]'. PID cascade only.")
+              "needs " + _LAB + ". PID cascade only.")
 def tune(
     scenario: str,
     method: str,
@@ -791,7 +795,7 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
     try:
         from .deploy.sitl import BridgeTimeout, MavlinkBridge, SensorNoise
     except ImportError as exc:
-        raise _Fail(f"quadlab sitl needs pymavlink: pip install 'quadlab[sitl]' ({exc})"
+        raise _Fail(f"quadlab sitl needs pymavlink: {install_hint('sitl')} ({exc})"
                     ) from None
     for name, v in (("--connect-timeout", connect_timeout), ("--reply-timeout", reply_timeout)):
         if not (math.isfinite(v) and v > 0):
@@ -1029,7 +1033,8 @@ _scheduler_option = click.option(
     "--scheduler",
     default=None,
     help="Run on Dask: 'local' starts a LocalCluster here, or tcp://HOST:PORT of a running "
-    "scheduler (needs pip install 'quadlab[distributed]'). Default: in-process, all cores.",
+    "scheduler (needs " + install_hint("distributed") + "). Default: in-process, all "
+    "cores.",
 )
 
 
@@ -1046,7 +1051,7 @@ _scheduler_option = click.option(
               "into the same --out from the chunks it finished.")
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html (histograms, envelope, tables; self-contained, "
-              "from the folder's files) and envelope.csv; needs pip install 'quadlab[lab]'.")
+              "from the folder's files) and envelope.csv; needs " + _LAB + ".")
 def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None,
                scheduler: str | None, no_figures: bool, resume: bool, with_report: bool
                ) -> None:
@@ -1072,7 +1077,7 @@ def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None
               "into the same --out from the chunks it finished.")
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html (heat maps, histograms, envelope, tables; "
-              "self-contained) and envelope.csv; needs pip install 'quadlab[lab]'.")
+              "self-contained) and envelope.csv; needs " + _LAB + ".")
 def sweep(study: Path, out_dir: Path, scheduler: str | None, no_figures: bool,
           resume: bool, with_report: bool) -> None:
     """Parameter sweep of STUDY (a TOML file with a [sweep] grid).
@@ -1091,8 +1096,8 @@ def report_command(path: Path) -> None:
     of 'quadlab tune --report', STEM-report.html beside it; print its path.
 
     One self-contained HTML file (plotly.js inlined; opens offline), read from the
-    folder's files. Exit status 2 without plotly (pip install 'quadlab[lab]') or when the
-    folder lacks a file the report needs (the message names it).
+    folder's files. Exit status 2 without plotly (the message says how to install it) or
+    when the folder lacks a file the report needs (the message names it).
     """
     from .report.html import write_report
 
@@ -1123,7 +1128,7 @@ def _compare_default_help() -> str:
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html: the table and the case figures (embedded) in one "
-              "self-contained HTML file; needs pip install 'quadlab[lab]'.")
+              "self-contained HTML file; needs " + _LAB + ".")
 def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: str, frame: str,
             out_dir: Path, only_scenarios: bool, no_figures: bool, with_report: bool) -> None:
     """Run several controllers on the same cases and metrics (in the spirit of Table 6.1).
@@ -1224,7 +1229,8 @@ def _write_comparison(folder: Path, out_dir: Path, rows: list, results: dict, ca
 def lab(scenario: str, experiment: str | None, port: str, host: str, no_browser: bool) -> None:
     """An interactive PID lab in the browser: gains, response, metrics, Bode, tuning.
 
-    Needs the 'lab' extra (pip install 'quadlab[lab]'); see docs/lab.md.
+    Needs Dash and Plotly (the 'lab' extra; without them the message says how to install
+    them).
     """
     from .lab import serve
 

@@ -1,6 +1,6 @@
 """Linear MPC on the hover model with input and tilt constraints, solved with OSQP.
 
-Optional: needs ``pip install 'quadlab[mpc]'`` (the OSQP solver).
+Optional: needs the OSQP solver (``pip install osqp``, the ``mpc`` extra).
 
 At every control instant, with ``e`` the state error (position and velocity errors in
 the heading frame, as in :mod:`quadlab.controllers.lqr`) and ``du = U - u0``::
@@ -32,6 +32,7 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._extras import install_hint
 from ..frames import check_frame, frame_signs
 from ..mixer import input_range
 from ..vehicle import Vehicle
@@ -51,7 +52,7 @@ class MPCController:
         try:
             import osqp
         except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError("the MPC controller needs OSQP: pip install 'quadlab[mpc]'") from exc
+            raise ImportError(f"the MPC controller needs OSQP: {install_hint('mpc')}") from exc
         from scipy import sparse
 
         if not (isinstance(horizon, int) and horizon >= 1):

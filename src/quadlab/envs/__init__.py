@@ -1,4 +1,4 @@
-"""Gymnasium environments on quadlab's compiled core (``pip install 'quadlab[gym]'``).
+"""Gymnasium environments on quadlab's compiled core (``pip install gymnasium``: the ``gym`` extra).
 
 Importing this package registers
 
@@ -27,12 +27,13 @@ environments without gymnasium's registry: :class:`QuadEnv`, :class:`QuadVectorE
 
 from __future__ import annotations
 
+from .._extras import install_hint
 from . import _omp  # first: OMP_WAIT_POLICY=PASSIVE for the process unless set (see _omp)
 
 try:
     import gymnasium
 except ImportError as exc:  # pragma: no cover - exercised by a test that hides gymnasium
-    raise ImportError("quadlab.envs needs gymnasium (>= 1.0): pip install 'quadlab[gym]'") \
+    raise ImportError(f"quadlab.envs needs gymnasium: {install_hint('gym')}") \
         from exc
 
 from .config import (

@@ -1,6 +1,6 @@
 """``quadlab lab``: an interactive PID lab in the browser (Dash), or inline in Jupyter.
 
-Needs the ``lab`` extra (``pip install 'quadlab[lab]'``: Dash and Plotly), imported on
+Needs the ``lab`` extra (Dash and Plotly: ``pip install plotly dash``), imported on
 first use; the rest of quadlab never imports it::
 
     from quadlab.lab import create_app, show
@@ -22,12 +22,13 @@ import webbrowser
 from collections.abc import Callable
 from typing import Any
 
+from .._extras import install_hint
 from ..errors import InfrastructureError, InputError
 
 __all__ = ["create_app", "show", "serve", "parse_port", "require_dash", "LabDependencyError",
            "INSTALL_HINT"]
 
-INSTALL_HINT = "install it with: pip install 'quadlab[lab]'"
+INSTALL_HINT = f"install it with: {install_hint('lab')}"
 
 
 class LabDependencyError(InputError):

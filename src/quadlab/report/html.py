@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from .._extras import install_hint
 from ..errors import InputError, RunError
 from ..frames import INPUT_NAMES, STATE_NAMES, rotation_matrix
 
@@ -52,7 +53,7 @@ MAX_FRAMES = 100
 #: Members whose metrics a study report bins at most before it says it sampled them.
 MAX_MEMBERS = 200_000
 
-_INSTALL = "install it with: pip install 'quadlab[lab]'"
+_INSTALL = f"install it with: {install_hint('lab')}"
 _LOOPS = {"x": (0, 0), "y": (1, 2), "z": (2, 4), "roll": (3, 6), "pitch": (4, 8),
           "yaw": (5, 10)}
 _LOOP_LABEL = {"x": "x [m]", "y": "y [m]", "z": "z [m]", "roll": "roll phi [rad]",

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from .._extras import install_hint
 from ..config.scenarios import Scenario
 from ..controllers.cascade import LOOPS as LOOP_NAMES
 from ..errors import SchedulerError, StudyError
@@ -59,7 +60,7 @@ def run_study(
     scheduler : str, optional
         None for in-process (all cores via numba), ``"local"`` for a Dask LocalCluster
         started here, or a Dask scheduler address ``tcp://HOST:PORT`` (needs
-        ``pip install quadlab[distributed]``).
+        ``pip install 'dask[distributed]'``).
     progress : callable, optional
         ``progress(done, total)`` after each chunk.
     checkpoint : path, optional
@@ -303,7 +304,7 @@ def _run_dask(scheduler: Any, chunks: list[list[int]], members: list[BatchMember
         from dask.distributed import Client, LocalCluster, wait
     except ImportError:
         raise StudyError("a Dask scheduler needs the distributed extra: "
-                         "pip install 'quadlab[distributed]'") from None
+                         + install_hint("distributed")) from None
     connect = _dask_timeout(DASK_CONNECT_TIMEOUT)
     no_worker = _dask_timeout(DASK_NO_WORKER_TIMEOUT)
     cluster = None
