@@ -1,7 +1,8 @@
 """Build hook: compile the simulation engine ahead of time into the wheel.
 
 Everything else about the package is in ``pyproject.toml``. After setuptools copies the
-sources into the build tree, ``build_py`` runs ``quadlab/_engine/warm.py`` on that tree in
+sources into the build tree, ``build_py`` copies the manual (``docs/*.md``, read by
+``quadlab docs``) into ``quadlab/docs`` and runs ``quadlab/_engine/warm.py`` on that tree in
 a subprocess, so that the wheel (and the installation) carries numba's cache of the
 engine for this machine and the first run loads it instead of compiling for half a
 minute. Best effort: if the warm-up fails, the build goes on with a warning and the
@@ -10,6 +11,7 @@ engine compiles on first use there) and when ``QUADLAB_NO_WARMUP=1``.
 """
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,10 +24,16 @@ class build_py_warm(build_py):  # noqa: N801 - setuptools' command naming
     """``build_py``, then the engine's warm-up in the build tree."""
 
     def run(self) -> None:
-        """Copy the sources, then warm the engine's cache in the build tree."""
+        """Copy the sources and the manual, then warm the engine's cache in the build tree."""
         super().run()
         if getattr(self, "editable_mode", False) or self.dry_run:
             return
+        manual = Path(__file__).resolve().parent / "docs"
+        if manual.is_dir():  # the manual, for `quadlab docs` in an installation
+            target = Path(self.build_lib) / "quadlab" / "docs"
+            target.mkdir(parents=True, exist_ok=True)
+            for page in manual.glob("*.md"):
+                shutil.copyfile(page, target / page.name)
         if os.environ.get("QUADLAB_NO_WARMUP") == "1":
             print("quadlab: QUADLAB_NO_WARMUP=1: the engine will compile on first use")
             return

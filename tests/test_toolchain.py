@@ -92,3 +92,24 @@ def test_install_hints_name_packages_pip_can_install():
     assert "quadlab[" not in source
     used = set(re.findall(r"install_hint\([\"'](\w+)[\"']\)", source))
     assert used and all(extra_requirements(e) for e in used), used
+
+
+def test_help_texts_name_the_manual_an_installed_quadlab_has(capsys):
+    """--help points at `quadlab docs TOPIC`, not at files of the source tree, and every
+    page it names is there (the wheel carries them: tests/test_cold_start.py)."""
+    from quadlab import _manual
+    from quadlab.cli import main
+
+    source = (ROOT / "src" / "quadlab" / "cli.py").read_text(encoding="utf-8")
+    named = set(re.findall(r"quadlab docs ([a-z-]+)", source))
+    assert named and named <= set(_manual.pages()), named - set(_manual.pages())
+    helps = re.findall(r'help="([^"]*)"', source) + re.findall(r'"""(.*?)"""', source, re.S)[1:]
+    assert not [h for h in helps if "docs/" in h], "a --help names a file of the source tree"
+    assert main(["docs"]) == 0
+    listing = capsys.readouterr().out
+    assert all(f"  {name} " in listing for name in _manual.pages())
+    assert main(["docs", "reliability"]) == 0
+    assert capsys.readouterr().out == (ROOT / "docs" / "reliability.md").read_text(
+        encoding="utf-8")
+    assert main(["docs", "nosuch"]) == 2
+    assert "no page 'nosuch'" in capsys.readouterr().err

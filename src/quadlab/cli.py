@@ -1,6 +1,6 @@
 """The ``quadlab`` command line: a thin layer over the Python API.
 
-Exit statuses (``docs/reliability.md``): 0 success, 2 invalid input, 3 a run or study
+Exit statuses (``quadlab docs reliability``): 0 success, 2 invalid input, 3 a run or study
 that did not succeed (its summaries are still written), 4 an infrastructure failure (an
 output that cannot be written or is locked by another run, an unreachable Dask
 scheduler, a lost link), 1 an internal error (a bug: the message says so; ``quadlab
@@ -134,7 +134,7 @@ def cli(debug: bool) -> None:
     """quadlab: model, analyse and simulate quadrotors (thesis: Benigno, UFERSA 2015).
 
     Exit status: 0 success, 2 invalid input, 3 a run that did not succeed, 4 an output,
-    scheduler or link that failed (docs/reliability.md).
+    scheduler or link that failed (quadlab docs reliability).
     """
     from ._jitcache import announce_compilation
 
@@ -1359,9 +1359,33 @@ def identify_motor_command(
     click.echo(f"wrote {out_file}, {out_file.with_suffix('.json').name} and {fig.name}")
 
 
+@cli.command("docs")
+@click.argument("topic", required=False, default=None)
+def docs_command(topic: str | None) -> None:
+    """Read quadlab's manual: without TOPIC, list its pages; with one, print it.
+
+    The pages are the manual of quadlab's source, installed with it (e.g. quadlab docs
+    reliability: the exit statuses and limits).
+    """
+    from . import _manual
+
+    if topic is None:
+        found = _manual.pages()
+        if not found:
+            raise _Fail("this installation of quadlab has no manual pages")
+        click.echo(f"quadlab's manual ({_manual.folder()}); read a page with quadlab docs TOPIC:")
+        for name, path in found.items():
+            click.echo(f"  {name:<16} {_manual.title(path)}")
+        return
+    try:
+        click.echo(_manual.page(topic), nl=False)
+    except QuadlabError as exc:
+        raise click.BadParameter(str(exc), param_hint="TOPIC") from None
+
+
 @cli.group()
 def train() -> None:
-    """Train the learning controllers (docs/pid-nn.md)."""
+    """Train the learning controllers (quadlab docs pid-nn)."""
 
 
 @train.command("pid-nn")
@@ -1388,7 +1412,7 @@ def train_pidnn_command(out_file: Path, budget_s: float, seed: int, generations:
     flights) and write their weights.
 
     The budget stops it after as many generations as fit on this machine; --generations 92
-    --budget-s 3000 reproduces the shipped weights (docs/pid-nn.md). --out is checked
+    --budget-s 3000 reproduces the shipped weights (quadlab docs pid-nn). --out is checked
     before the training. Ctrl+C (or SIGTERM) stops it and writes nothing: an interrupted
     training's weights are lost (exit status 130).
     """
