@@ -101,3 +101,24 @@ def test_symbolic_model_matches_numerical_dynamics(d, asym_vehicle):
     xdot = dynamics(x, u, v)
     np.testing.assert_allclose(xdot[[7, 9, 11]], etadd, rtol=1e-11)
     np.testing.assert_allclose(xdot[[1, 3, 5]], tr, rtol=1e-12)
+
+
+def test_write_goes_to_the_source_checkout_or_where_out_says(tmp_path, monkeypatch, capsys):
+    """--write regenerates src/quadlab/_generated.py of a source checkout; from an installed
+    copy (site-packages) it refuses and names --out, which writes where it says."""
+    from pathlib import Path
+
+    from quadlab import derivation
+
+    installed = tmp_path / "site-packages" / "quadlab" / "_generated.py"
+    installed.parent.mkdir(parents=True)
+    installed.write_text("old\n")
+    monkeypatch.setattr(derivation, "GENERATED_PATH", installed)
+    assert derivation.main(["--write"]) == 2
+    assert "installed copy" in capsys.readouterr().err and installed.read_text() == "old\n"
+    out = tmp_path / "gen.py"
+    assert derivation.main(["--write", "--out", str(out)]) == 0
+    assert derivation.check_generated(out)
+    # this test's own tree is a source checkout: --write would write there
+    assert derivation.source_checkout(Path(derivation.__file__).with_name("_generated.py")) \
+        == (Path(derivation.__file__).resolve().parents[2] / "pyproject.toml").is_file()

@@ -277,16 +277,39 @@ def check_generated(path: Path = GENERATED_PATH) -> bool:
     return path.read_text(encoding="utf-8") == generate_source()
 
 
+def source_checkout(path: Path = GENERATED_PATH) -> bool:
+    """True if ``path`` is the ``src/quadlab/_generated.py`` of a source checkout (an
+    editable install or the tree on ``sys.path``), not an installed copy.
+    """
+    root = path.resolve().parents[2]
+    return path.resolve().parent.parent.name == "src" and (root / "pyproject.toml").is_file()
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Command-line entry: ``python -m quadlab.derivation [--write | --check]``."""
+    """Command-line entry: ``python -m quadlab.derivation [--write [--out FILE] | --check]``.
+
+    ``--write`` regenerates the source checkout's ``src/quadlab/_generated.py``; run from an
+    installed copy (site-packages) it refuses, unless ``--out`` names the file to write.
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--write", action="store_true", help="regenerate _generated.py")
+    group.add_argument("--write", action="store_true",
+                       help="regenerate src/quadlab/_generated.py of the source checkout")
     group.add_argument("--check", action="store_true", help="compare with the shipped file")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="with --write: the file to write instead")
     args = parser.parse_args(argv)
+    if args.out is not None and not args.write:
+        parser.error("--out goes with --write")
     if args.write:
-        GENERATED_PATH.write_text(generate_source(), encoding="utf-8")
-        print(f"wrote {GENERATED_PATH}")
+        out = args.out or GENERATED_PATH
+        if args.out is None and not source_checkout(GENERATED_PATH):
+            print(f"error: this quadlab is an installed copy ({GENERATED_PATH.parent}), not a "
+                  "source checkout: run it where quadlab is installed with pip install -e . "
+                  "from its source, or give --out FILE", file=sys.stderr)
+            return 2
+        out.write_text(generate_source(), encoding="utf-8")
+        print(f"wrote {out}")
         return 0
     ok = check_generated()
     print("generated expressions match the derivation" if ok else "MISMATCH: run --write")
