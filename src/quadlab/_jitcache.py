@@ -23,11 +23,13 @@ when the hash differs from the one stored beside the cache, removes the cached f
 from __future__ import annotations
 
 import ast
+import atexit
 import functools
 import hashlib
 import os
 import re
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -39,8 +41,16 @@ _COMPILED = re.compile(r"^\s*@(numba\.)?(njit|jit|vectorize|guvectorize|cfunc|ge
                        re.MULTILINE)
 
 #: printed (once per process) when quadlab's engine starts compiling
-COMPILING_MESSAGE = ("quadlab: compiling the simulation engine for this machine (about 30 s, "
-                     "once; later runs load it from the cache)")
+COMPILING_MESSAGE = ("quadlab: compiling the simulation engine for this machine, once (later "
+                     "runs load it from the cache)...")
+#: printed when the process ends, after a compilation: its real duration
+COMPILED_MESSAGE = "quadlab: compiling took {seconds:.0f} s"
+#: written beside the engine by the build's warm-up when a part failed (what failed and why)
+WARM_FAILED = "quadlab-warm-failed.txt"
+#: lock file beside a cache: numba's cache saves of quadlab's functions hold it
+_LOCK = "quadlab-cache.lock"
+#: cache folders of quadlab's functions (what the save lock applies to)
+_CACHE_PATHS: set[str] = set()
 
 
 def _imported_files(path: Path, root: Path) -> set[Path]:
@@ -164,7 +174,10 @@ def make_locators(root: Path = _PACKAGE) -> list[type]:
     def from_function(cls: Any, py_func: Callable[..., Any], py_file: str) -> Any:
         if not _inside(py_file, root):
             return None
-        return super(cls, cls).from_function(py_func, py_file)
+        locator = super(cls, cls).from_function(py_func, py_file)
+        if locator is not None:
+            _CACHE_PATHS.add(os.path.normpath(locator.get_cache_path()))
+        return locator
 
     def get_source_stamp(self: Any) -> str:
         return source_stamp(root)
@@ -195,6 +208,53 @@ def install_locators(root: Path = _PACKAGE) -> bool:
         return True
     except Exception:  # noqa: BLE001 - another numba: fall back to refresh()
         return False
+
+
+def install_save_lock() -> bool:
+    """Make numba's saves into quadlab's caches atomic across processes (once).
+
+    numba saves a new entry by reading the index, choosing the first free data file name,
+    writing the index, then the data. Two processes that compile different specialisations of
+    one function at once (the build's parallel warm-up, Dask workers compiling on first use)
+    can both choose the same name, and the index can then point at the other's machine code.
+    Holding an exclusive lock on a file beside the cache for the whole save closes that
+    window. POSIX only (``fcntl``); elsewhere saves stay as numba does them.
+    """
+    try:
+        import fcntl
+
+        from numba.core import caching
+
+        cls = caching.IndexDataCacheFile
+        original = cls.save
+    except (ImportError, AttributeError):  # pragma: no cover - another platform or numba
+        return False
+    if getattr(original, "_quadlab_locked", False):
+        return True
+
+    def save(self: Any, key: Any, data: Any) -> Any:
+        path = getattr(self, "_cache_path", None)
+        if path is None or os.path.normpath(path) not in _CACHE_PATHS:
+            return original(self, key, data)
+        try:
+            fd = os.open(os.path.join(path, _LOCK), os.O_CREAT | os.O_RDWR, 0o644)
+        except OSError:  # a read-only cache: numba's own save fails quietly as well
+            return original(self, key, data)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            return original(self, key, data)
+        finally:
+            os.close(fd)  # and with it the lock
+
+    save._quadlab_locked = True  # type: ignore[attr-defined]
+    cls.save = save
+    return True
+
+
+def remove_locks(root: Path = _PACKAGE) -> None:
+    """Remove the save locks' files under ``root`` (the build's warm-up, before packing)."""
+    for lock in root.rglob(_LOCK):
+        lock.unlink(missing_ok=True)
 
 
 def refresh(root: Path = _PACKAGE) -> bool:
@@ -231,9 +291,26 @@ def write_stamp(root: Path = _PACKAGE) -> None:
 _announcer = None
 
 
+def warm_failure(root: Path = _PACKAGE) -> str:
+    """What the build's warm-up recorded as failed (empty if it did not fail)."""
+    try:
+        return (root / "_engine" / WARM_FAILED).read_text(encoding="utf-8").strip()
+    except OSError:
+        return ""
+
+
+def _is_quadlab(ev: Any) -> bool:
+    dispatcher = (ev.data or {}).get("dispatcher")
+    module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+    return module == "quadlab" or module.startswith("quadlab.")
+
+
 def announce_compilation(stream: IO[str] | None = None, root: Path = _PACKAGE) -> None:
-    """Print :data:`COMPILING_MESSAGE` once, when a quadlab function starts compiling
-    (that is, none of its cached machine code fits); silent when everything loads.
+    """Say once, when a quadlab function starts compiling (none of its cached machine code
+    fits), that the engine compiles, and when the process ends how long compiling took;
+    silent when everything loads. Only in the process that asked: a forked worker that
+    compiles says nothing (its parent speaks for the run). If the build's warm-up failed,
+    the first line says why, once.
     """
     global _announcer
     if _announcer is not None or os.environ.get("NUMBA_DISABLE_JIT") == "1":
@@ -242,30 +319,48 @@ def announce_compilation(stream: IO[str] | None = None, root: Path = _PACKAGE) -
         from numba.core import event
     except ImportError:  # pragma: no cover
         return
+    pid = os.getpid()
 
     class _Announcer(event.Listener):
         done = False
+        depth = 0
+        started = 0.0
+        seconds = 0.0
 
         def on_start(self, ev: event.Event) -> None:
-            if self.done:
+            if os.getpid() != pid or not _is_quadlab(ev):
                 return
-            dispatcher = (ev.data or {}).get("dispatcher")
-            func = getattr(dispatcher, "py_func", None)
-            module = getattr(func, "__module__", "") or ""
-            if module == "quadlab" or module.startswith("quadlab."):
+            if self.depth == 0:
+                self.started = time.perf_counter()
+            self.depth += 1
+            if not self.done:
                 self.done = True
-                print(COMPILING_MESSAGE, file=stream or sys.stderr, flush=True)
+                failed = warm_failure(root)
+                note = f" (the install's ahead-of-time compile failed: {failed})" if failed else ""
+                print(COMPILING_MESSAGE + note, file=stream or sys.stderr, flush=True)
 
         def on_end(self, ev: event.Event) -> None:
-            pass
+            if os.getpid() != pid or not _is_quadlab(ev) or self.depth == 0:
+                return
+            self.depth -= 1
+            if self.depth == 0:
+                self.seconds += time.perf_counter() - self.started
+
+        def report(self) -> None:
+            if os.getpid() == pid and self.done:
+                print(COMPILED_MESSAGE.format(seconds=self.seconds), file=stream or sys.stderr,
+                      flush=True)
 
     try:
         _announcer = _Announcer()
         event.register("numba:compile", _announcer)
+        atexit.register(_announcer.report)
     except Exception:  # noqa: BLE001 - an announcement is never worth a failure
         _announcer = None
 
 
 # on import of quadlab, before any compiled function loads from the cache
-if not install_locators():
+if install_locators():
+    install_save_lock()
+else:
     refresh()

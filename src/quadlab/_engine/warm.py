@@ -12,19 +12,28 @@ PARTS: ``single`` (``simulate_loop`` with a built-in controller: what ``quadlab
 simulate`` runs), ``python`` (a Python controller's run), ``batch`` (``simulate_batch``),
 ``helpers`` (reference evaluation and one integration step); default: all.
 
+Without PARTS, the parts run in two processes at once (``GROUPS``: ``single`` beside the
+rest, about the same compile time each), unless ``QUADLAB_WARM_JOBS=1`` or the machine has
+one core; numba's cache saves hold a lock meanwhile (``_jitcache.install_save_lock``).
+
 Best effort: a part that fails prints a warning and the others still run; the exit status
-is the number of failed parts.
+is the number of failed parts, and what failed is written to ``_jitcache.WARM_FAILED``
+beside this file, so that the first run that compiles says why (pip hides a build's output).
 """
 
 from __future__ import annotations
 
 import importlib.util
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 PARTS = ("single", "python", "batch", "helpers", "envs")
+#: the parts of each process of a parallel warm-up (about 55 s and 60 s of CPU on 2026's
+#: 2-core machines)
+GROUPS = (("single",), ("python", "batch", "helpers", "envs"))
 
 
 def _import_engine(package_dir: Path) -> None:
@@ -36,6 +45,7 @@ def _import_engine(package_dir: Path) -> None:
     from quadlab import _jitcache
 
     _jitcache.install_locators(package_dir)
+    _jitcache.install_save_lock()
     _jitcache.refresh(package_dir)  # a build tree reused after an edit: start clean
 
 
@@ -110,6 +120,40 @@ def _envs() -> None:
                 core.step(np.zeros((n, 4)))
 
 
+def _run_parts(parts: list[str]) -> list[str]:
+    """Warm ``parts`` in this process; the failures, one line each."""
+    failures = []
+    for part in parts:
+        t0 = time.perf_counter()
+        try:
+            globals()[f"_{part}"]()
+        except Exception as exc:  # noqa: BLE001 - best effort: the runtime compiles it
+            failures.append(f"'{part}' failed ({type(exc).__name__}: {exc})")
+            print(f"quadlab warm-up: warning: {failures[-1]}; it will compile on first use",
+                  file=sys.stderr)
+        else:
+            print(f"quadlab warm-up: compiled '{part}' in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
+    return failures
+
+
+def _run_groups(package_dir: Path) -> list[str]:
+    """Warm every part, each of ``GROUPS`` in its own process at once; the failures."""
+    env = {**os.environ, "QUADLAB_WARM_CHILD": "1"}
+    procs = [subprocess.Popen([sys.executable, __file__, str(package_dir), *group], env=env,
+                              stderr=subprocess.PIPE, text=True) for group in GROUPS]
+    failures = []
+    for group, proc in zip(GROUPS, procs):
+        _, err = proc.communicate()
+        sys.stderr.write(err)
+        lines = [ln.split("warning: ", 1)[1].split("; it will", 1)[0]
+                 for ln in err.splitlines() if ln.startswith("quadlab warm-up: warning: '")]
+        if proc.returncode and not lines:  # died without saying which part
+            lines = [f"{', '.join(group)}: exit status {proc.returncode}: {err.strip()[-300:]}"]
+        failures += lines
+    return failures
+
+
 def main(argv: list[str]) -> int:
     """Warm the parts named in ``argv[1:]`` for the package in ``argv[0]``."""
     if not argv:
@@ -117,28 +161,31 @@ def main(argv: list[str]) -> int:
         return 2
     os.environ.pop("NUMBA_DISABLE_JIT", None)
     os.environ.pop("NUMBA_CACHE_DIR", None)  # into the tree, beside the modules
-    _import_engine(Path(argv[0]))
-    parts = argv[1:] or list(PARTS)
-    failed = 0
-    for part in parts:
-        t0 = time.perf_counter()
-        try:
-            globals()[f"_{part}"]()
-        except Exception as exc:  # noqa: BLE001 - best effort: the runtime compiles it
-            failed += 1
-            print(f"quadlab warm-up: warning: '{part}' failed ({type(exc).__name__}: {exc}); "
-                  "it will compile on first use", file=sys.stderr)
-        else:
-            print(f"quadlab warm-up: compiled '{part}' in {time.perf_counter() - t0:.1f} s",
-                  file=sys.stderr)
-    try:
-        from quadlab import _jitcache
+    package_dir = Path(argv[0]).resolve()
+    _import_engine(package_dir)
+    from quadlab import _jitcache
 
-        _jitcache.write_stamp(Path(argv[0]).resolve())
+    record = package_dir / "_engine" / _jitcache.WARM_FAILED
+    parallel = (not argv[1:] and os.environ.get("QUADLAB_WARM_JOBS") != "1"
+                and (os.cpu_count() or 1) > 1)
+    if parallel:
+        record.unlink(missing_ok=True)
+        failures = _run_groups(package_dir)
+    else:
+        failures = _run_parts(argv[1:] or list(PARTS))
+    if os.environ.get("QUADLAB_WARM_CHILD") == "1":
+        return len(failures)  # a process of a parallel warm-up: its parent records and stamps
+    try:
+        if failures:
+            record.write_text("; ".join(failures) + "\n", encoding="utf-8")
+        else:
+            record.unlink(missing_ok=True)
+        _jitcache.remove_locks(package_dir)
+        _jitcache.write_stamp(package_dir)
     except OSError as exc:
         print(f"quadlab warm-up: warning: cannot write the sources stamp ({exc})",
               file=sys.stderr)
-    return failed
+    return len(failures)
 
 
 if __name__ == "__main__":
