@@ -72,3 +72,27 @@ def test_a_controller_that_ignores_the_cases_attitude_step_says_so(tmp_path):
     assert "note" not in by["pid"]  # the cascade flies the roll set-point
     assert "not tracked" in by["lqr"]["note"]
     assert "ignores roll/pitch ref" in format_compare_table(rows)
+
+
+def test_compare_says_which_default_controller_it_leaves_out_and_draws_quietly(
+        tmp_path, capsys, monkeypatch, caplog):
+    """Without OSQP the default set leaves MPC out with a note (not silently), and the
+    figures draw without matplotlib's warnings."""
+    import importlib.util
+    import logging
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "osqp" else real(name, *a))
+    sc = tmp_path / "s.toml"
+    sc.write_text('duration = 2.0\n[references]\nx = [[0.0, 0.5]]\ny = [[0.0, 0.3]]\n')
+    out = tmp_path / "cmp"
+    with caplog.at_level(logging.WARNING):
+        assert main(["compare", str(sc), "--only-scenarios", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "note: mpc is left out: it needs the Python package osqp (pip install osqp)" in \
+        cap.err
+    assert "mpc" not in {d["controller"] for d in json.loads(
+        (out / "comparison.json").read_text())}
+    assert not [r for r in caplog.records if r.name.startswith("matplotlib")], caplog.text
+    assert "Ignoring fixed" not in cap.err

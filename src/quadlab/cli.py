@@ -1148,6 +1148,10 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
         from .controllers import REGISTRY
 
         names = tuple(name for name, info in REGISTRY.items() if info.available())
+        for name, info in REGISTRY.items():
+            if not info.available():  # said, not silently dropped
+                click.echo(f"note: {name} is left out: it needs the Python package "
+                           f"{info.requires} (pip install {info.requires})", err=True)
     else:
         names = tuple(c.strip() for c in controllers.split(",") if c.strip())
     if not names:

@@ -541,11 +541,16 @@ def plot_compare_case(case: Any, results: dict, controllers: tuple[str, ...] | l
         res = results[(case.name, name)]
         ax.plot(res.x[:, 0], res.x[:, 2], lw=1.0, label=name)
     paths = [results[(case.name, name)].x for name in controllers]
-    ax.set_xlim(*_floored_limits(np.concatenate([p[:, 0] for p in paths])))
-    ax.set_ylim(*_floored_limits(np.concatenate([p[:, 2] for p in paths])))
+    # equal scales: both spans widened to the larger, centred, and the box (not the limits)
+    # adjusted, so that matplotlib has no fixed limits to ignore (and nothing to warn about)
+    limits = [_floored_limits(np.concatenate([p[:, k] for p in paths])) for k in (0, 2)]
+    half = 0.5 * max(hi - lo for lo, hi in limits)
+    (x_lo, x_hi), (y_lo, y_hi) = limits
+    ax.set_xlim(0.5 * (x_lo + x_hi) - half, 0.5 * (x_lo + x_hi) + half)
+    ax.set_ylim(0.5 * (y_lo + y_hi) - half, 0.5 * (y_lo + y_hi) + half)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(True, alpha=0.3)
     ax = axes.flat[5]
     u_all = []
