@@ -1,0 +1,61 @@
+"""The numbers the docs show from a run are what the current code gives (scripts/docs_numbers.py
+writes them; here a fresh run must agree within its stated tolerance, timings masked)."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("docs_numbers",
+                                               ROOT / "scripts" / "docs_numbers.py")
+numbers = importlib.util.module_from_spec(_spec)
+sys.modules["docs_numbers"] = numbers  # its dataclasses look their module up
+_spec.loader.exec_module(numbers)
+
+
+@pytest.mark.parametrize("name", sorted(n for n, g in numbers.GENERATORS.items() if g.in_tests))
+def test_a_page_block_agrees_with_a_fresh_run(name):
+    page = numbers.read_block(name)
+    fresh = numbers.GENERATORS[name].make()
+    assert numbers.differences(name, page, fresh) == [], (
+        "regenerate with: python scripts/docs_numbers.py " + name)
+
+
+def test_every_marked_block_has_a_generator():
+    marked = set()
+    for page in [ROOT / "README.md", *(ROOT / "docs").glob("*.md")]:
+        marked |= set(re.findall(r"<!-- numbers: ([\w-]+) ", page.read_text(encoding="utf-8")))
+    assert marked == set(numbers.GENERATORS)
+
+
+def test_the_comparison_catches_a_changed_number_and_ignores_a_timing():
+    head = ("case      controller         ts2% max   OS % rms err m max err m    effort  sat s  "
+            "chatter  us/step  status")
+    row = ("circle    pid                       -      -   0.00315   0.00322       174   0.02"
+           "     71.8       12  completed")
+    page = f"```text\n{head}\n{row}\n```\n"
+    assert numbers.differences("compare", page, page.replace("     12  ", "   1700  ")) == []
+    assert numbers.differences("compare", page, page.replace("0.00315", "0.00316")) == []
+    changed = numbers.differences("compare", page, page.replace("0.00315", "0.00415"))
+    assert changed and "0.00315" in changed[0] and "0.00415" in changed[0]
+    assert numbers.differences("compare", page, page.replace("completed", "crashed"))
+    tuned = "(the robust tune: 20,880 simulations in 23 s here; x)\n| a | 21.34 |\n"
+    assert numbers.differences("robust-tuning", tuned, tuned.replace("23 s", "61 s")) == []
+    assert numbers.differences("robust-tuning", tuned, tuned.replace("21.34", "20.75"))
+    assert numbers.differences("robust-tuning", tuned, tuned.replace("20,880", "20,752"))
+
+
+def test_a_block_not_run_here_holds_what_its_generator_writes():
+    """The install timings take minutes: their block is checked for its text, its numbers
+    being timings (tests/test_cold_start.py builds and times the wheel in the suite)."""
+    for name, gen in numbers.GENERATORS.items():
+        if gen.in_tests:
+            continue
+        page = numbers.read_block(name)
+        assert page.strip() and "T" in gen.mask(page), name
+        assert "python scripts/docs_numbers.py " + name in page.replace("\n", " ")
