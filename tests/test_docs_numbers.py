@@ -29,7 +29,8 @@ def test_a_page_block_agrees_with_a_fresh_run(name):
 def test_every_marked_block_has_a_generator():
     marked = set()
     for page in [ROOT / "README.md", *(ROOT / "docs").glob("*.md")]:
-        marked |= set(re.findall(r"<!-- numbers: ([\w-]+) ", page.read_text(encoding="utf-8")))
+        marked |= set(re.findall(r"<!-- numbers: ([\w-]+) \(written by",
+                                  page.read_text(encoding="utf-8")))
     assert marked == set(numbers.GENERATORS)
 
 
