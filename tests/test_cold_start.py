@@ -314,7 +314,9 @@ def test_concurrent_saves_into_one_cache_keep_every_entry(tmp_path):
     assert "COMPILED []" in out.stdout, out.stdout + out.stderr[-2000:]
 
 
-def test_a_compilation_of_quadlab_is_announced_once():
+@pytest.fixture
+def announcer():
+    """A fresh compile announcer writing into a buffer: ``(listener, buffer)``."""
     import io
 
     from numba.core import event
@@ -324,57 +326,47 @@ def test_a_compilation_of_quadlab_is_announced_once():
     _jitcache._announcer = None
     try:
         _jitcache.announce_compilation(buf)
-        listener = _jitcache._announcer
-        assert listener is not None
-
-        class _D:
-            def __init__(self, module):
-                self.py_func = type("F", (), {"__module__": module})()
-
-        listener.on_start(event.Event("numba:compile", event.EventStatus.START,
-                                      data={"dispatcher": _D("numpy.foo")}))
-        assert buf.getvalue() == ""
-        ours = {"dispatcher": _D("quadlab._engine.loop")}
-        for _ in range(2):
-            listener.on_start(event.Event("numba:compile", event.EventStatus.START, data=ours))
-            time.sleep(0.05)
-            listener.on_end(event.Event("numba:compile", event.EventStatus.END, data=ours))
-        assert buf.getvalue() == _jitcache.COMPILING_MESSAGE + "\n"
-        assert 0.1 <= listener.seconds < 5  # the real time spent compiling
-        listener.report()  # at exit
-        assert buf.getvalue().splitlines()[1] == _jitcache.COMPILED_MESSAGE.format(
-            seconds=listener.seconds)
+        assert _jitcache._announcer is not None
+        yield _jitcache._announcer, buf
     finally:
         if _jitcache._announcer is not None and _jitcache._announcer is not saved:
             event.unregister("numba:compile", _jitcache._announcer)
         _jitcache._announcer = saved
 
 
-def test_a_forked_worker_that_compiles_says_nothing(monkeypatch):
-    import io
-
+def _compile_event(module, status):
     from numba.core import event
 
-    buf = io.StringIO()
-    saved = _jitcache._announcer
-    _jitcache._announcer = None
-    try:
-        _jitcache.announce_compilation(buf)
-        listener = _jitcache._announcer
-        parent = os.getpid()
-        monkeypatch.setattr(os, "getpid", lambda: parent + 1)  # in a forked child
+    dispatcher = type("D", (), {"py_func": type("F", (), {"__module__": module})()})()
+    return event.Event("numba:compile", status, data={"dispatcher": dispatcher})
 
-        class _D:
-            py_func = type("F", (), {"__module__": "quadlab.frames"})()
 
-        listener.on_start(event.Event("numba:compile", event.EventStatus.START,
-                                      data={"dispatcher": _D()}))
-        listener.report()
-        assert buf.getvalue() == ""
-    finally:
-        if _jitcache._announcer is not None and _jitcache._announcer is not saved:
-            event.unregister("numba:compile", _jitcache._announcer)
-        _jitcache._announcer = saved
+def test_a_compilation_of_quadlab_is_announced_once(announcer):
+    from numba.core.event import EventStatus
+
+    listener, buf = announcer
+    listener.on_start(_compile_event("numpy.foo", EventStatus.START))
+    assert buf.getvalue() == ""
+    for _ in range(2):
+        listener.on_start(_compile_event("quadlab._engine.loop", EventStatus.START))
+        time.sleep(0.05)
+        listener.on_end(_compile_event("quadlab._engine.loop", EventStatus.END))
+    assert buf.getvalue() == _jitcache.COMPILING_MESSAGE + "\n"
+    assert 0.1 <= listener.seconds < 5  # the real time spent compiling
+    listener.report()  # at exit
+    assert buf.getvalue().splitlines()[1] == _jitcache.COMPILED_MESSAGE.format(
+        seconds=listener.seconds)
+
+
+def test_a_forked_worker_that_compiles_says_nothing(announcer, monkeypatch):
+    from numba.core.event import EventStatus
+
+    listener, buf = announcer
+    parent = os.getpid()
+    monkeypatch.setattr(os, "getpid", lambda: parent + 1)  # in a forked child
+    listener.on_start(_compile_event("quadlab.frames", EventStatus.START))
+    listener.report()
+    assert buf.getvalue() == ""
 
 
 @pytest.mark.parametrize("missing", ["CacheImpl", "InTreeCacheLocator"])
