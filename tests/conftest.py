@@ -24,9 +24,9 @@ def browser_missing(selenium: bool, binary: str | None, driver: str | None) -> s
                                     ("chromium", binary), ("chromium-driver", driver)) if not have]
     if not need:
         return ""
-    return ("browser tests skipped: they need " + ", ".join(need)
+    return ("the browser tests need " + ", ".join(need)
             + " (on Debian: apt-get install chromium chromium-driver; .ci/run installs them "
-            "and sets CI=true, which makes a missing browser a failure)")
+            "and sets CI=true, which makes a missing browser a failure, not a skip)")
 
 
 @pytest.fixture(scope="session")

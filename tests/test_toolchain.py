@@ -113,3 +113,28 @@ def test_help_texts_name_the_manual_an_installed_quadlab_has(capsys):
         encoding="utf-8")
     assert main(["docs", "nosuch"]) == 2
     assert "no page 'nosuch'" in capsys.readouterr().err
+
+
+def test_a_missing_browser_skips_in_one_line_and_fails_under_ci(tmp_path):
+    """Without chromium the browser tests skip with one line saying what to install; with
+    CI=true (as .ci/run sets) they fail instead, so CI keeps running them."""
+    import os
+    import subprocess
+
+    from conftest import browser_missing
+
+    assert browser_missing(True, "/usr/bin/chromium", "/usr/bin/chromedriver") == ""
+    line = browser_missing(False, None, "/usr/bin/chromedriver")
+    assert "\n" not in line and "selenium" in line and "chromium" in line
+    assert "apt-get install chromium chromium-driver" in line
+    test = "tests/test_lab.py::test_the_page_in_a_browser_follows_a_new_gain"
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    env["PATH"] = str(Path(sys.executable).parent)  # no chromium on it
+    skipped = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider",
+                              test], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert skipped.returncode == 0 and "1 skipped" in skipped.stdout, skipped.stdout[-1500:]
+    assert "the browser tests need chromium, chromium-driver" in skipped.stdout
+    failed = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                             test], cwd=ROOT, env={**env, "CI": "true"}, capture_output=True,
+                            text=True)
+    assert failed.returncode != 0 and "the browser tests need" in failed.stdout
