@@ -138,3 +138,11 @@ def test_a_missing_browser_skips_in_one_line_and_fails_under_ci(tmp_path):
                              test], cwd=ROOT, env={**env, "CI": "true"}, capture_output=True,
                             text=True)
     assert failed.returncode != 0 and "the browser tests need" in failed.stdout
+
+
+def test_python_dash_m_quadlab_is_the_command():
+    import subprocess
+
+    done = subprocess.run([sys.executable, "-m", "quadlab", "docs", "nosuch"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and "no page 'nosuch'" in done.stderr
