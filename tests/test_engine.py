@@ -15,7 +15,7 @@ from quadlab._engine.actuators import rotor_command_core
 from quadlab._engine.control import control_step, pack_controller
 from quadlab._engine.ctrl_cascade import pid_kernel
 from quadlab.controllers import BUILTIN, CascadePID, thesis_gains
-from quadlab.controllers.cascade import cascade_rest, cascade_step
+from quadlab.controllers.cascade import cascade_start, cascade_step
 from quadlab.controllers.geometric import GeometricController
 from quadlab.controllers.lqr import LQRController
 from quadlab.controllers.pid import PIDGains, PIDState, pid_step
@@ -184,12 +184,14 @@ def test_readable_cascade_step_equals_the_kernel(frame, tilt, ff):
     g = g.replace(x=dataclasses.replace(g.x, c=0.4))
     P = layout.pack_cascade(g, V.m, V.g, frame)
     Z = np.zeros(layout.N_Z)
-    state = cascade_rest()
+    state = None
     rng = np.random.default_rng(2)
     u, att, ref = np.zeros(4), np.zeros(2), np.zeros(layout.N_REF)
     for i in range(300):
         x = rng.normal(0.0, 0.3, 12)
         ref[:] = rng.normal(0.0, 0.5, layout.N_REF)
+        if state is None:  # the kernel starts itself (bumpless) at its first sample
+            state = cascade_start(g, x)
         u_r, att_r, state = cascade_step(g, state, x, ref, V.m, V.g, frame)
         control_step(i * 0.01, 0.01, x, np.zeros(3), ref, P, Z, u, att)
         np.testing.assert_array_equal(u_r, u)

@@ -11,6 +11,10 @@ With ``P[CAS_FF]`` set, the cascade adds the trajectory's feed-forward (``ref[RE
 
     a_x = PID_x + (1 - c_x) Kd_x v_ref_x + a_ref_x        (a_y alike)
     u_z = PID_z + (1 - c_z) Kd_z v_ref_z + sigma m a_ref_z
+
+With ``P[CAS_BUMPLESS]`` set, the first sample (``Z[CASZ_STARTED] == 0``) first starts every
+PID at its equilibrium at the measurement (:func:`start_loops`, the kernel of
+:func:`quadlab.controllers.cascade.cascade_start`).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from numba import njit
 
 from .layout import (
     CAS_ACTIVE,
+    CAS_BUMPLESS,
     CAS_FF,
     CAS_G,
     CAS_M,
@@ -29,6 +34,7 @@ from .layout import (
     CAS_TILT_COMP,
     CAS_TILT_MAX,
     CASZ_PID,
+    CASZ_STARTED,
     N_PID,
     N_PIDS,
     PID_AW,
@@ -96,6 +102,31 @@ def pid_kernel(P, po, Z, zo, r, y):
     Z[zo + PIDS_D] = new_sd
     Z[zo + PIDS_E] = ed
     return u_sat, u
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def pid_start_kernel(P, po, Z, zo, y):
+    """Start the PID at ``P[po]`` / ``Z[zo]`` at its equilibrium at the measurement ``y``
+    (the kernel of :func:`quadlab.controllers.pid.pid_start`): with ``r = y`` its output is
+    zero, the trim of every loop of the cascade.
+    """
+    ed = P[po + PID_C] * y - y
+    Z[zo + PIDS_I] = -(P[po + PID_KP] * (P[po + PID_B] * y - y))
+    Z[zo + PIDS_D] = P[po + PID_KD] * ed
+    Z[zo + PIDS_E] = ed
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def start_loops(P, Z, xm):
+    """The bumpless start: at the first sample with ``P[CAS_BUMPLESS]`` set, every loop
+    (x, y, z, roll, pitch, yaw) starts at its equilibrium at the measured state ``xm``.
+    """
+    if P[CAS_BUMPLESS] == 0.0 or Z[CASZ_STARTED] != 0.0:
+        return
+    cols = (ST_X, ST_Y, ST_Z, ST_PHI, ST_THETA, ST_PSI)
+    for c in range(6):
+        pid_start_kernel(P, CAS_PID + c * N_PID, Z, CASZ_PID + c * N_PIDS, xm[cols[c]])
+    Z[CASZ_STARTED] = 1.0
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -185,6 +216,7 @@ def thrust_and_attitude(P, Z, xm, ref, uz, phi_d, theta_d, u, att):
 @njit(cache=True, error_model="numpy", _nrt=False)
 def cascade_kernel(t, h, xm, om, ref, P, Z, u, att):
     """The cascade's command (loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order)."""
+    start_loops(P, Z, xm)
     phi_d = ref[REF_ATT]
     theta_d = ref[REF_ATT + 1]
     if P[CAS_ACTIVE] == 1.0:

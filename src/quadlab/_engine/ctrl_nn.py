@@ -26,6 +26,7 @@ from .ctrl_cascade import (
     _clip,
     altitude_command,
     position_commands,
+    start_loops,
     thrust_and_attitude,
     tilt_setpoints,
 )
@@ -93,6 +94,7 @@ def pidnn_kernel(t, h, xm, om, ref, P, Z, u, att):
     """The command of the PID cascade plus its networks (the kernel signature of
     :mod:`.layout`; loops x, y, z, roll, pitch, yaw in :data:`LOOPS` order).
     """
+    start_loops(P, Z, xm)
     ff = P[CAS_FF] != 0.0
     hidden = int(P[NN_HIDDEN])
     hs = P[CAS_PID + PID_H]  # the loops' sample time, as the Python class uses

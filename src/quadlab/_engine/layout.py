@@ -18,7 +18,8 @@ Every compiled controller is a kernel with the one signature::
 * ``P`` (N_CP,) the controller's packed parameters (its section below, written once by its
   pack function);
 * ``Z`` (N_Z,) the controller's state, zero at the start of a run (the controller's
-  ``reset()``), updated in place;
+  ``reset()``), updated in place; a kernel that starts from the first measurement (the
+  cascade's bumpless start, LQG's estimate) does so at its first sample;
 * ``u`` (4,) receives U1..U4 (N, N, N, N m);
 * ``att`` (2,) receives the roll and pitch set-points to record (what the Python class
   exposes as ``attitude_reference``; ``ref[REF_ATT]``, ``ref[REF_ATT + 1]`` if it has none).
@@ -321,13 +322,18 @@ N_Z = 64
 # the built-in PID cascade (quadlab.controllers.cascade): tilt compensation (1/0), the
 # position loop's tilt limit (rad), the controller's model m and g, the frame's sigma, the
 # six loops' active flags (x, y, z, roll, pitch, yaw), then their PID rows (6 x N_PID),
-# then the feed-forward switch (1/0: ref[REF_VEL:], ref[REF_ACC:] used or ignored)
+# then the feed-forward switch (1/0: ref[REF_VEL:], ref[REF_ACC:] used or ignored), then
+# the bumpless start (1/0: the first sample starts every PID at its equilibrium at the
+# measurement, or from zero)
 CAS_TILT_COMP, CAS_TILT_MAX, CAS_M, CAS_G, CAS_SIGMA = 1, 2, 3, 4, 5
 CAS_ACTIVE = 6
 CAS_PID = CAS_ACTIVE + N_LOOPS
 CAS_FF = CAS_PID + N_LOOPS * N_PID
-#: the cascade's state: the six PIDs' states (6 x N_PIDS)
+CAS_BUMPLESS = CAS_FF + 1
+#: the cascade's state: the six PIDs' states (6 x N_PIDS), then 1.0 once the first sample
+#: has started them (0.0 at rest: the bumpless start is still to come)
 CASZ_PID = 0
+CASZ_STARTED = CASZ_PID + N_LOOPS * N_PIDS
 
 
 def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
@@ -348,6 +354,7 @@ def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
         P[CAS_ACTIVE + c] = 1.0 if name in gains.loops else 0.0
         P[CAS_PID + c * N_PID:CAS_PID + (c + 1) * N_PID] = pack_pid(gains.loop(name))
     P[CAS_FF] = 1.0 if gains.feedforward else 0.0
+    P[CAS_BUMPLESS] = 1.0 if gains.bumpless else 0.0
     return P
 # ---- end section: cascade ----
 
@@ -577,7 +584,7 @@ def pack_se3(controller) -> np.ndarray:
 # added to that axis's position-loop output (a_x, a_y in m/s^2; u_z in N).
 NN_IN = 3  # inputs per axis: position error (m), velocity error (m/s), error integral (m s)
 NN_HMAX = 32  # largest hidden layer the row has room for
-NN_HIDDEN = CAS_FF + 1  # the hidden units H of both networks (as a float, <= NN_HMAX)
+NN_HIDDEN = CAS_BUMPLESS + 1  # the hidden units H of both networks (as a float, <= NN_HMAX)
 NN_SCALE = NN_HIDDEN + 1  # input scales (NN_IN): 1/m, s/m, 1/(m s)
 NN_ACC_MAX = NN_SCALE + NN_IN  # bound of the x and y outputs (m/s^2)
 NN_THRUST_MAX = NN_ACC_MAX + 1  # bound of the z output as an acceleration (m/s^2; times m)
@@ -591,9 +598,9 @@ NN_NET = NNW_W2 + NN_HMAX  # length of one network's block
 NN_NET_XY = NN_INT_MAX + 1  # the horizontal network (x and y alike)
 NN_NET_Z = NN_NET_XY + NN_NET  # the vertical network
 N_NN_P = NN_NET_Z + NN_NET  # entries used
-#: the state: the cascade's six PID states (CASZ_PID), then the integrals of the position
-#: errors x, y, z (3, m s; z positive up)
-NNZ_INT = CASZ_PID + N_LOOPS * N_PIDS
+#: the state: the cascade's six PID states (CASZ_PID) and its start flag (CASZ_STARTED),
+#: then the integrals of the position errors x, y, z (3, m s; z positive up)
+NNZ_INT = CASZ_STARTED + 1
 N_NN_Z = NNZ_INT + 3  # entries used
 
 

@@ -62,10 +62,14 @@ def load_gains_file(path: str | Path) -> dict[str, Any]:
             raise GainsError(format_validation_error(
                 exc, f"{path}: controller", ControllerModel)) from None
         return {"controller": dict(data)}
-    extra = sorted(set(data) - {"gains"})
+    extra = sorted(set(data) - {"gains", "bumpless"})
     if extra:
         raise GainsError(f"{path}: a gains file's [controller] holds [controller.gains.LOOP] "
-                         f"tables only, not {', '.join(extra)} (the scenario holds those)")
+                         f"tables and 'bumpless' only, not {', '.join(extra)} (the scenario "
+                         "holds those)")
+    if "bumpless" in data and not isinstance(data["bumpless"], bool):
+        raise GainsError(f"{path}: 'controller.bumpless' must be true or false, got "
+                         f"{data['bumpless']!r}")
     gains = data.get("gains", {})
     if not isinstance(gains, dict):
         raise GainsError(f"{path}: 'controller.gains' must be a table of "
@@ -80,7 +84,10 @@ def load_gains_file(path: str | Path) -> dict[str, Any]:
         except ValidationError as exc:
             raise GainsError(format_validation_error(
                 exc, f"{path}: [controller.gains.{loop}]", LoopGainsModel)) from None
-    return {"controller": {"gains": gains}}
+    out: dict[str, Any] = {"gains": gains}
+    if "bumpless" in data:
+        out["bumpless"] = data["bumpless"]
+    return {"controller": out}
 
 
 __all__ = ["load_gains_file", "gains_toml", "toml_number"]

@@ -180,7 +180,7 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
             loops[name] = g
         gains = CascadeGains(**loops, loops=tuple(ctrl.loops),
                              tilt_compensation=ctrl.tilt_compensation, tilt_max=ctrl.tilt_max,
-                             feedforward=ctrl.feedforward)
+                             feedforward=ctrl.feedforward, bumpless=ctrl.bumpless)
     except ValueError as exc:
         raise ScenarioError(f"{where}: field 'controller': {exc}") from None
     if ctrl.type == "pid-nn":  # the networks act on the position loops: all six loops fly

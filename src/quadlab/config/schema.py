@@ -255,6 +255,7 @@ class ControllerModel(StrictModel):
     tilt_compensation: bool = False
     tilt_max: float = Field(0.35, gt=0, lt=math.pi / 2)
     feedforward: bool = True  # track [references.trajectory] with its velocity, acceleration
+    bumpless: bool = True  # start every PID at its equilibrium at the first measurement
     pid: PIDOptionsModel = PIDOptionsModel()
     gains: dict[Literal[LOOPS], LoopGainsModel] = {}  # type: ignore[valid-type]
 

@@ -37,6 +37,14 @@ loops get no feed-forward (their references' rates need the jerk). ``feedforward
 ignores ``v_ref`` and ``a_ref``: the cascade then chases the moving set-point with its
 position errors alone, as before.
 
+Bumpless start (``CascadeGains.bumpless``, on by default): at the first sample every loop
+starts at its equilibrium at the measured state (:func:`cascade_start`, each loop by
+:func:`~quadlab.controllers.pid.pid_start`): a loop that starts at its reference commands its
+trim, zero beyond the hover feed-forward ``m g`` in ``U1``, whatever its set-point weights,
+so a vehicle that starts where its references are stays there. ``bumpless=False`` starts
+every PID from zero as the thesis's Simulink model does (``[controller] bumpless = false``);
+from rest at the origin, where every thesis experiment starts, the two are the same.
+
 The default gains are thesis Table 5.1 with the z signs corrected for the frame:
 the printed ``(-20, 0.75, -8)`` is unstable in both frames (errata 12); quadlab
 uses ``(20, 0.75, 8)`` in ENU (z up) and ``(-20, -0.75, -8)`` in NED (z down).
@@ -57,10 +65,10 @@ from .._engine.layout import N_REF, N_Z, pack_cascade
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
-from .pid import PIDGains, PIDState, pid_step
+from .pid import PIDGains, PIDState, pid_start, pid_step
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
-           "cascade_rest", "CascadeState", "tilt_setpoints",
+           "cascade_rest", "cascade_start", "CascadeState", "tilt_setpoints",
            "THESIS_TABLE_5_1", "Z_SIGN_NOTE"]
 
 #: Loop names, in the order of the compiled parameter arrays.
@@ -103,6 +111,9 @@ class CascadeGains:
     feedforward : bool
         Add a trajectory's velocity and acceleration to the x, y and z loops (module
         docstring); without a trajectory the feed-forward is zero.
+    bumpless : bool
+        Start every loop at its equilibrium at the first measurement (:func:`cascade_start`);
+        False: from zero (the thesis's Simulink start).
     """
 
     z: PIDGains
@@ -115,6 +126,7 @@ class CascadeGains:
     tilt_compensation: bool = False
     tilt_max: float = 0.35
     feedforward: bool = True
+    bumpless: bool = True
 
     def __post_init__(self) -> None:
         loops = tuple(self.loops)
@@ -190,6 +202,20 @@ def cascade_rest() -> CascadeState:
     return tuple(PIDState() for _ in LOOPS)
 
 
+def cascade_start(gains: CascadeGains, x: ArrayLike) -> CascadeState:
+    """The state of the first sample at the measured state ``x`` (thesis order): with
+    ``gains.bumpless`` every loop at its equilibrium at its measurement
+    (:func:`~quadlab.controllers.pid.pid_start`: x, y, z, phi, theta, psi), else every loop at
+    rest (:func:`cascade_rest`). The compiled kernel does this at its first sample
+    (``quadlab._engine.ctrl_cascade.start_loops``).
+    """
+    if not gains.bumpless:
+        return cascade_rest()
+    x = np.asarray(x, dtype=np.float64)
+    return tuple(pid_start(gains.loop(name), float(x[col]))
+                 for name, col in zip(LOOPS, (0, 2, 4, 6, 8, 10)))
+
+
 def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: ArrayLike,
                  m: float, g: float, frame: str = "ENU"
                  ) -> tuple[NDArray[np.float64], tuple[float, float], CascadeState]:
@@ -199,7 +225,8 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
     followed by the feed-forward ``v_ref`` (3, m/s) and ``a_ref`` (3, m/s^2), world frame,
     used when ``gains.feedforward``), ``m`` and ``g`` the controller's model of the vehicle;
     ``(phi_d, theta_d)`` are the roll and pitch set-points used (the scenario's, or the
-    position loop's). A pure function: the
+    position loop's). The first sample's ``state`` is :func:`cascade_start` at the first
+    measurement (the compiled kernel starts itself). A pure function: the
     compiled engine runs the same operations in the same order
     (``quadlab._engine.ctrl_cascade.cascade_kernel``).
     """
@@ -297,7 +324,8 @@ class CascadePID:
         self._P = pack_cascade(gains, self.vehicle.m, self.vehicle.g, self.frame)
 
     def reset(self) -> None:
-        """Zero every integrator, filter and previous error."""
+        """Zero every integrator, filter and previous error (with ``gains.bumpless`` the next
+        ``step`` starts them at its measurement)."""
         self._Z[:] = 0.0
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:

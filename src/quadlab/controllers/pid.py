@@ -44,6 +44,12 @@ Standard (ISA) form: ``Kp (e + 1/(Ti s) e + Td s e)``, so ``Ki = Kp / Ti`` and
 
 State: :class:`PIDState` ``(s_i, s_d, e_prev)``: the integrator state, the derivative
 filter state and the previous derivative input (for the unfiltered derivative).
+:class:`PIDState()` is the zero start (Simulink's); :func:`pid_start` the bumpless start,
+the equilibrium at the first measurement ``y0``: ``s_i = u_trim - Kp (b - 1) y0`` (the
+integrator holds the trim minus what the set-point-weighted P term gives at ``r = y0``),
+``s_d = Kd (c - 1) y0`` and ``e_prev = (c - 1) y0`` (the derivative has already seen
+``c r - y`` at ``r = y0``), so that a loop that starts at its reference commands exactly
+``u_trim`` (zero for every loop of the cascade: its hover thrust ``m g`` is a feed-forward).
 :func:`pid_step` is a pure function: it returns the command and the new state. The compiled
 engine's kernel (``quadlab._engine.ctrl_cascade.pid_kernel``) does the same operations in
 the same order on packed rows.
@@ -62,6 +68,7 @@ __all__ = [
     "PIDGains",
     "PID",
     "pid_step",
+    "pid_start",
     "METHODS",
     "ANTI_WINDUP",
     "PIDState",
@@ -205,6 +212,23 @@ class PIDState(NamedTuple):
     s_i: float = 0.0
     s_d: float = 0.0
     e_prev: float = 0.0
+
+
+def pid_start(g: PIDGains, y: float) -> PIDState:
+    """The bumpless start at the measurement ``y``: the state in which the PID, given
+    ``r = y``, commands zero, whatever its set-point weights (the module docstring; the
+    compiled engine's kernel is ``quadlab._engine.ctrl_cascade.pid_start_kernel``).
+
+    Examples
+    --------
+    >>> g = PIDGains(kp=2.0, ki=1.0, kd=0.5, b=0.5, c=0.0)
+    >>> pid_step(g, pid_start(g, 3.0), 3.0, 3.0)[0]
+    0.0
+    >>> pid_step(g, PIDState(), 3.0, 3.0)[0]  # the zero start kicks
+    -153.0
+    """
+    ed = g.c * y - y
+    return PIDState(-(g.kp * (g.b * y - y)), g.kd * ed, ed)
 
 
 def pid_step(g: PIDGains, state: PIDState, r: float, y: float) -> tuple[float, float, PIDState]:

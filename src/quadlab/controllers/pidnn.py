@@ -60,6 +60,7 @@ from .cascade import (
     CascadeGains,
     CascadeState,
     cascade_rest,
+    cascade_start,
     step_inputs,
     thesis_gains,
     tilt_setpoints,
@@ -67,6 +68,7 @@ from .cascade import (
 from .pid import pid_step
 
 __all__ = ["MLP", "PIDNNParams", "PIDNN", "PIDNNState", "pidnn_step", "pidnn_rest",
+           "pidnn_start",
            "load_weights", "save_weights", "shipped_weights_path", "scenario_options",
            "SCENARIO_OPTIONS", "N_INPUTS"]
 
@@ -238,6 +240,15 @@ PIDNNState = tuple[CascadeState, tuple[float, float, float]]
 def pidnn_rest() -> PIDNNState:
     """Every PID and integral at rest."""
     return cascade_rest(), (0.0, 0.0, 0.0)
+
+
+def pidnn_start(params: PIDNNParams, x: ArrayLike) -> PIDNNState:
+    """The state of the first sample at the measured state ``x``: the cascade's
+    :func:`~quadlab.controllers.cascade.cascade_start` (bumpless unless
+    ``params.base.bumpless`` is off) and the integrals at zero (the networks' residual is
+    zero at the reference).
+    """
+    return cascade_start(params.base, x), (0.0, 0.0, 0.0)
 
 
 def _clip(a: float, lim: float) -> float:
@@ -442,7 +453,7 @@ class PIDNN:
         self.params = params.replace(base=params.base.replace(feedforward=bool(feedforward)))
         self.trajectory = trajectory
         self.feedforward = bool(feedforward)
-        self._state: PIDNNState = pidnn_rest()
+        self._state: PIDNNState | None = None  # started at the first step
         self.attitude_reference = np.zeros(2)
 
     @property
@@ -451,13 +462,15 @@ class PIDNN:
         return self.params.base.h
 
     def reset(self) -> None:
-        """Every integrator, filter and error integral back to zero."""
-        self._state = pidnn_rest()
+        """Every integrator, filter and error integral back to zero (with the base's
+        ``bumpless`` the next ``step`` starts the PIDs at its measurement)."""
+        self._state = None
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
         """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
         x, ref = step_inputs("PIDNN", t, x, reference, self.trajectory)
-        u, att, self._state = pidnn_step(self.params, self._state, x, ref, self.vehicle.m,
+        state = pidnn_start(self.params, x) if self._state is None else self._state
+        u, att, self._state = pidnn_step(self.params, state, x, ref, self.vehicle.m,
                                          self.vehicle.g, self.frame)
         self.attitude_reference = np.array(att)
         return u

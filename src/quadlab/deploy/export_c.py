@@ -13,7 +13,7 @@ state lives in the caller's ``quadlab_controller_t``. Double precision by defaul
 
 API::
 
-    typedef struct { quadlab_real s[6][3]; } quadlab_controller_t;
+    typedef struct { quadlab_real s[6][3]; int started; } quadlab_controller_t;
     void quadlab_controller_init(quadlab_controller_t *c);
     void quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],
                                  const quadlab_real ref[6], quadlab_real u[4]);
@@ -22,7 +22,9 @@ API::
 ``x`` is the state in the thesis order in the scenario's frame, ``ref`` the references
 ``[x, y, z, phi, theta, psi]`` (entries of inactive loops are ignored; with the position loop
 on, ``phi`` and ``theta`` come from it), ``u`` the command ``U1..U4``; one call per control
-period from ``init``. ``quadlab_mixer`` gives the rotor speeds (rad/s) for a command, each
+period from ``init``; with the scenario's bumpless start (``[controller] bumpless``, the
+default) the first ``step`` after ``init`` starts every loop at its equilibrium at that
+measurement, as the engine does. ``quadlab_mixer`` gives the rotor speeds (rad/s) for a command, each
 clipped to ``[w_min, w_max]``.
 
 :class:`CController` compiles the exported files with the system C compiler and runs them
@@ -48,6 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._engine.layout import (
     CAS_ACTIVE,
+    CAS_BUMPLESS,
     CAS_G,
     CAS_M,
     CAS_PID,
@@ -118,6 +121,8 @@ def controller_digest(scenario: Any) -> str:
 
 def _header(scenario: Any, single: bool, summary: str) -> str:
     real = "float" if single else "double"
+    bumpless_note = ("; the next step\n * starts every loop at its equilibrium at its measurement "
+                     "(bumpless)" if scenario.controller.bumpless else "")
     return f"""/* quadlab_controller.h: the PID cascade of quadlab scenario '{scenario.name}'.
  *
 {summary}
@@ -140,12 +145,14 @@ typedef {real} quadlab_real;
 #define QUADLAB_DIGEST "{controller_digest(scenario)}"
 
 /* The controller's state: [integrator, derivative filter, previous derivative input] of the
- * loops x, y, z, roll, pitch, yaw (in that order). */
+ * loops x, y, z, roll, pitch, yaw (in that order), and whether the first step has started
+ * them (the bumpless start). */
 typedef struct {{
     quadlab_real s[6][3];
+    int started;
 }} quadlab_controller_t;
 
-/* Zero every integrator, filter and previous error (the simulation's start). */
+/* Zero every integrator, filter and previous error (the simulation's start){bumpless_note}. */
 void quadlab_controller_init(quadlab_controller_t *c);
 
 /* One control period: state x (thesis order: x, x', y, y', z, z', phi, phi', theta, theta',
@@ -180,6 +187,14 @@ def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> s
     on = {name: packed[CAS_ACTIVE + i] == 1.0 for i, name in enumerate(LOOPS)}
     body = []
     body.append(f"    quadlab_real phi_d = ref[3], theta_d = ref[4], uz = {L(0.0)}, u1, raw;")
+    if packed[CAS_BUMPLESS] != 0.0:
+        body.append("""    if (!c->started) {
+        int i;
+        for (i = 0; i < 6; ++i) {
+            ql_pid_start(&QL_PID[i], c->s[i], x[QL_LOOP_COL[i]]);
+        }
+        c->started = 1;
+    }""")
     if on["x"]:
         body.append("""    {
         const quadlab_real ax = ql_pid(&QL_PID[0], c->s[0], ref[0], x[0], &raw);
@@ -230,6 +245,19 @@ static void ql_tilt_setpoints(quadlab_real ax, quadlab_real ay, quadlab_real psi
 }
 
 """ if on["x"] else ""
+    start_helper = """/* quadlab's pid_start: the PID's equilibrium at the measurement y (zero output at r = y) */
+static void ql_pid_start(const ql_pid_params *p, quadlab_real s[3], quadlab_real y)
+{
+    const quadlab_real ed = p->c * y - y;
+    s[0] = -(p->kp * (p->b * y - y));
+    s[1] = p->kd * ed;
+    s[2] = ed;
+}
+
+/* the measured state's column of each loop: x, y, z, phi, theta, psi */
+static const int QL_LOOP_COL[6] = {0, 2, 4, 6, 8, 10};
+
+""" if packed[CAS_BUMPLESS] != 0.0 else ""
     return f"""/* quadlab_controller.c: see quadlab_controller.h.
  *
 {summary}
@@ -306,7 +334,7 @@ static quadlab_real ql_pid(const ql_pid_params *p, quadlab_real s[3], quadlab_re
     return u_sat;
 }}
 
-{position_helpers}void quadlab_controller_init(quadlab_controller_t *c)
+{start_helper}{position_helpers}void quadlab_controller_init(quadlab_controller_t *c)
 {{
     int i, j;
     for (i = 0; i < 6; ++i) {{
@@ -314,6 +342,7 @@ static quadlab_real ql_pid(const ql_pid_params *p, quadlab_real s[3], quadlab_re
             c->s[i][j] = {L(0.0)};
         }}
     }}
+    c->started = 0;
 }}
 
 void quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],
@@ -349,7 +378,8 @@ def _summary(scenario: Any, gains: CascadeGains, single: bool) -> str:
              f"{'single' if single else 'double'} precision.",
              f" * Active loops: {', '.join(gains.loops)}; tilt compensation "
              f"{'on' if gains.tilt_compensation else 'off'}; position-loop tilt limit "
-             f"{gains.tilt_max:g} rad.",
+             f"{gains.tilt_max:g} rad; "
+             f"{'bumpless start' if gains.bumpless else 'zero start'}.",
              " * Gains (parallel form u = Kp (b r - y) + Ki I(z) (r - y) + Kd N/(1 + N I(z)) "
              "(c r - y)):"]
     for name in gains.loops:
@@ -440,7 +470,10 @@ class CController:
         real = ctypes.c_float if self.single else ctypes.c_double
         self._real = real
         self._dtype = np.float32 if self.single else np.float64
-        self._state = (real * 18)()
+        class _State(ctypes.Structure):
+            _fields_ = [("s", real * 18), ("started", ctypes.c_int)]
+
+        self._state = _State()
         ptr = ctypes.POINTER(real)
         self._lib.quadlab_controller_init.argtypes = [ctypes.c_void_p]
         self._lib.quadlab_controller_step.argtypes = [ctypes.c_void_p, ptr, ptr, ptr]
