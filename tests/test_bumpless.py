@@ -13,9 +13,10 @@ from quadlab._engine import layout
 from quadlab._engine.control import control_step
 from quadlab.config.gains import load_gains_file
 from quadlab.controllers import CascadePID, thesis_gains
-from quadlab.controllers.cascade import LOOPS
+from quadlab.controllers.cascade import LOOPS, cascade_start, cascade_step
 from quadlab.controllers.pid import PIDGains, PIDState, pid_start, pid_step
 from quadlab.controllers.pidnn import PIDNN
+from quadlab.errors import GainsError
 from quadlab.mixer import Mixer
 from quadlab.simulation.single import simulate_loop
 
@@ -50,11 +51,15 @@ def test_kernel_starts_like_cascade_start():
     P = layout.pack_cascade(g, V.m, V.g, "ENU")
     Z, u, att = np.zeros(layout.N_Z), np.zeros(4), np.zeros(2)
     x = np.random.default_rng(1).normal(0.0, 0.5, 12)
+    x[[6, 8]] = 0.0  # level: the position loop's attitude set-points (zero at its reference)
     ref = np.zeros(layout.N_REF)
     ref[:6] = x[[0, 2, 4, 6, 8, 10]]
     control_step(0.0, 0.01, x, np.zeros(3), ref, P, Z, u, att)
     np.testing.assert_array_equal(u, [V.m * V.g, 0.0, 0.0, 0.0])  # at the reference: trim
     assert Z[layout.CASZ_STARTED] == 1.0
+    u_r, _, state = cascade_step(g, cascade_start(g, x), x, ref, V.m, V.g, "ENU")
+    np.testing.assert_array_equal(u_r, u)
+    np.testing.assert_array_equal(np.ravel(state), Z[:layout.CASZ_STARTED])
     off = layout.pack_cascade(g.replace(bumpless=False), V.m, V.g, "ENU")
     Z[:] = 0.0
     control_step(0.0, 0.01, x, np.zeros(3), ref, off, Z, u, att)
@@ -150,24 +155,25 @@ def test_scenario_bumpless_is_the_default_and_false_keeps_the_zero_start(tmp_pat
 
 def test_gains_file_may_set_bumpless(tmp_path):
     path = tmp_path / "g.toml"
-    path.write_text("[controller]\nbumpless = false\n[controller.gains.z]\nkp = 3.0\n")
+    path.write_text("[controller]\nbumpless = true\n[controller.gains.z]\nkp = 3.0\n")
     over = load_gains_file(path)
-    assert over["controller"]["bumpless"] is False
+    assert over["controller"]["bumpless"] is True
     sc = load_scenarios("thesis", over)[0]
-    assert not sc.controller.bumpless and sc.controller.z.kp == 3.0
+    assert sc.controller.bumpless and sc.controller.z.kp == 3.0
     path.write_text("[controller]\nbumpless = 1\n")
-    with pytest.raises(Exception, match="bumpless"):
+    with pytest.raises(GainsError, match="bumpless"):
         load_gains_file(path)
 
 
-def test_thesis_experiments_are_the_same_with_either_start():
-    """Every thesis experiment starts at rest at the origin, where the bumpless start is the
-    zero start: the reproduction (bumpless = false) is unchanged bit for bit."""
-    for sc in load_scenarios("thesis"):
-        a = simulate(sc)
-        b = simulate(load_scenarios("thesis", {"controller": {"bumpless": False}})[
-            [s.name for s in load_scenarios("thesis")].index(sc.name)])
-        np.testing.assert_array_equal(a.x, b.x)
+def test_thesis_reproduction_keeps_the_zero_start():
+    """The thesis scenarios start every PID from zero (bumpless = false), as the Simulink
+    model does; each starts at rest at the origin, where the bumpless start is the same, bit
+    for bit."""
+    thesis = load_scenarios("thesis")
+    bumpless = load_scenarios("thesis", {"controller": {"bumpless": True}})
+    for a, b in zip(thesis, bumpless):
+        assert not a.controller.bumpless and b.controller.bumpless
+        np.testing.assert_array_equal(simulate(a).x, simulate(b).x)
 
 
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,

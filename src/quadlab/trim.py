@@ -427,6 +427,9 @@ def closed_loop_nlsys(scenario: Scenario) -> Any:
     Inputs: the references ``x_ref, y_ref, z_ref, phi_ref, theta_ref, psi_ref``; outputs: the
     12 states and ``U1..U4``. Only the PID cascade with ideal actuators and no disturbances is
     connected this way (other controllers and the rotor model run in :func:`quadlab.simulate`).
+    The controller's initial states are the caller's: zero is the zero start; the bumpless
+    start is ``np.ravel(cascade_start(gains, x0))``
+    (:func:`quadlab.controllers.cascade.cascade_start`).
     """
     import control
 

@@ -325,7 +325,8 @@ class CascadePID:
 
     def reset(self) -> None:
         """Zero every integrator, filter and previous error (with ``gains.bumpless`` the next
-        ``step`` starts them at its measurement)."""
+        ``step`` starts them at its measurement).
+        """
         self._Z[:] = 0.0
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:

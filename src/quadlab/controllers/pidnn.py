@@ -463,7 +463,8 @@ class PIDNN:
 
     def reset(self) -> None:
         """Every integrator, filter and error integral back to zero (with the base's
-        ``bumpless`` the next ``step`` starts the PIDs at its measurement)."""
+        ``bumpless`` the next ``step`` starts the PIDs at its measurement).
+        """
         self._state = None
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:

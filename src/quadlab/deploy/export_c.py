@@ -24,8 +24,8 @@ API::
 on, ``phi`` and ``theta`` come from it), ``u`` the command ``U1..U4``; one call per control
 period from ``init``; with the scenario's bumpless start (``[controller] bumpless``, the
 default) the first ``step`` after ``init`` starts every loop at its equilibrium at that
-measurement, as the engine does. ``quadlab_mixer`` gives the rotor speeds (rad/s) for a command, each
-clipped to ``[w_min, w_max]``.
+measurement, as the engine does. ``quadlab_mixer`` gives the rotor speeds (rad/s) for a
+command, each clipped to ``[w_min, w_max]``.
 
 :class:`CController` compiles the exported files with the system C compiler and runs them
 through ``ctypes`` as a quadlab :class:`~quadlab.controllers.base.Controller`, so that a
@@ -245,7 +245,7 @@ static void ql_tilt_setpoints(quadlab_real ax, quadlab_real ay, quadlab_real psi
 }
 
 """ if on["x"] else ""
-    start_helper = """/* quadlab's pid_start: the PID's equilibrium at the measurement y (zero output at r = y) */
+    start_helper = """/* pid_start: the PID's equilibrium at the measurement y (u = 0 at r = y) */
 static void ql_pid_start(const ql_pid_params *p, quadlab_real s[3], quadlab_real y)
 {
     const quadlab_real ed = p->c * y - y;
