@@ -194,6 +194,7 @@ def tune(
     percentile: float = 95.0,
     population: int = 32,
     batch: bool = True,
+    horizon: float | None = 5.0,
     progress: Callable[[str, int, int, dict[str, float], bool], None] | None = None,
 ) -> TuneResult:
     """Tune ``loops`` of the controller of ``scenarios[0]`` by ``method`` (see METHODS).
@@ -224,7 +225,8 @@ def tune(
         opt = optimize_gains(base.vehicle, start, exps, frame=base.frame, criterion=criterion,
                              constraints=c, structure=structure, cases=cases,
                              percentile=percentile, seed=seed, maxiter=maxiter,
-                             population=population, joint=joint, batch=batch, progress=progress)
+                             population=population, joint=joint, batch=batch,
+                             horizon=horizon, progress=progress)
         return TuneResult(method, start, opt.gains, loops, exps, base.vehicle, base.frame,
                           opt.seconds, opt.n_simulations, list(opt.notes),
                           outcomes=opt.outcomes, constraints=c, cases=tuple(cases or ()))

@@ -34,6 +34,7 @@ the margins with python-control's ``stability_margins``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -82,17 +83,8 @@ class LoopModel:
 
     def polynomials(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Numerator and denominator of ``P(z) z^-delay`` in powers of z, highest first."""
-        k, h, tau = self.k, self.h, self.motor_tau
-        if tau > 0:
-            num, den, _ = cont2discrete(([k], np.polymul([tau, 1.0], [1.0, 0.0, 0.0])), h,
-                                        method="zoh")
-            num = np.trim_zeros(np.atleast_1d(np.squeeze(num)), "f")
-            den = np.asarray(den, dtype=float)
-        else:
-            num = np.array([k * h * h / 2, k * h * h / 2])
-            den = np.array([1.0, -2.0, 1.0])
-        den = np.concatenate([den, np.zeros(self.delay)])
-        return np.asarray(num, dtype=float), den
+        num, den = _plant_polynomials(self.k, self.h, self.motor_tau, self.delay)
+        return num.copy(), den.copy()
 
     def describe(self) -> str:
         """One line: what the loop model contains."""
@@ -102,6 +94,24 @@ class LoopModel:
         if self.delay:
             parts.append(f"control delay {self.delay} sample(s)")
         return ", ".join(parts)
+
+
+@functools.lru_cache(maxsize=256)
+def _plant_polynomials(k: float, h: float, tau: float, delay: int
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:meth:`LoopModel.polynomials` (cached: the tuner asks for the same few models at
+    every generation).
+    """
+    if tau > 0:
+        num, den, _ = cont2discrete(([k], np.polymul([tau, 1.0], [1.0, 0.0, 0.0])), h,
+                                    method="zoh")
+        num = np.trim_zeros(np.atleast_1d(np.squeeze(num)), "f")
+        den = np.asarray(den, dtype=float)
+    else:
+        num = np.array([k * h * h / 2, k * h * h / 2])
+        den = np.array([1.0, -2.0, 1.0])
+    den = np.concatenate([den, np.zeros(delay)])
+    return np.asarray(num, dtype=float), den
 
 
 def loop_model(vehicle: Vehicle, loop: str, frame: str, h: float,

@@ -62,6 +62,7 @@ from ..simulation import (
 from ..vehicle import Vehicle
 from .frequency import LoopModel, Margins, loop_model, margins_many
 from .loops import DEFAULT_STEP, TUNABLE_LOOPS, loop_gain
+from .uncertainty import STANDARD, Uncertainty
 
 __all__ = ["CRITERIA", "STRUCTURE", "Constraints", "Case", "LoopExperiment", "OptimizeResult",
            "LoopOutcome", "optimize_gains", "evaluate", "default_experiment"]
@@ -90,9 +91,24 @@ class Constraints:
     actuator_limits : bool
         No rotor beyond its speed range, the loop's command within its input's range.
     min_gain_margin_db, min_phase_margin_deg, min_delay_margin_s, max_sensitivity : float
-        Margins of the sampled loop with motor lag and control delay (dB, degrees, s);
-        ``max_sensitivity`` bounds ``Ms = max |1/(1 + L)|`` (default 2: the usual robustness
-        bound, about 30 degrees of phase margin and 6 dB of gain margin at least).
+        Margins of the sampled loop with motor lag and control delay (dB, degrees, s) on the
+        robust loop model (below); ``max_sensitivity`` bounds ``Ms = max |1/(1 + L)|``
+        (default 2: the usual robustness bound, about 30 degrees of phase margin and 6 dB of
+        gain margin at least).
+    min_delay_margin_periods : float or None
+        Lower limit of the delay margin in control periods (default 2), beside
+        ``min_delay_margin_s``.
+    model_motor_tau : float
+        The robust loop model's motor lag, s: the margins are those of the loop with at
+        least this lag (default 0.02 s, a typical real motor; 0: the plant's own lag only).
+        The uncertainty set's larger lags are flown (``uncertainty``).
+    model_extra_delay : int
+        Control periods of delay the robust loop model adds to the plant's (default 1).
+    uncertainty : Uncertainty or None
+        The search also flies every candidate that meets the other constraints on the
+        extremes of this set (:meth:`~quadlab.tuning.uncertainty.Uncertainty.search_cases`,
+        through the rotor layer), each of which must complete and settle within the set's
+        overshoot limit (default: the standard set; None: nominal only).
     """
 
     max_overshoot: float | None = 10.0
@@ -101,12 +117,18 @@ class Constraints:
     min_phase_margin_deg: float | None = None
     min_delay_margin_s: float | None = None
     max_sensitivity: float | None = 2.0
+    min_delay_margin_periods: float | None = 2.0
+    model_motor_tau: float = 0.02
+    model_extra_delay: int = 1
+    uncertainty: Uncertainty | None = STANDARD
 
     def __post_init__(self) -> None:
         checks = {"max_overshoot": (0.0, "a percentage >= 0"),
                   "min_gain_margin_db": (0.0, "dB >= 0"),
                   "min_phase_margin_deg": (0.0, "degrees >= 0 (and < 90)"),
                   "min_delay_margin_s": (0.0, "seconds >= 0"),
+                  "min_delay_margin_periods": (0.0, "control periods >= 0"),
+                  "model_motor_tau": (0.0, "seconds >= 0"),
                   "max_sensitivity": (1.0, "a number >= 1 (Ms is never below 1)")}
         for name, (low, what) in checks.items():
             v = getattr(self, name)
@@ -115,6 +137,10 @@ class Constraints:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v < low:
                 raise ValueError(f"constraint {name} must be {what}, got {v!r}")
+        if isinstance(self.model_extra_delay, bool) or not isinstance(self.model_extra_delay, int) \
+                or not 0 <= self.model_extra_delay <= 100:
+            raise ValueError("constraint model_extra_delay must be a whole number of control "
+                             f"periods within 0..100, got {self.model_extra_delay!r}")
         if self.min_phase_margin_deg is not None and self.min_phase_margin_deg >= 90:
             raise ValueError("constraint min_phase_margin_deg must be below 90 degrees, got "
                              f"{self.min_phase_margin_deg!r}")
@@ -123,7 +149,15 @@ class Constraints:
     def frequency(self) -> bool:
         """True if a margin or the sensitivity is constrained."""
         return any(v is not None for v in (self.min_gain_margin_db, self.min_phase_margin_deg,
-                                          self.min_delay_margin_s, self.max_sensitivity))
+                                          self.min_delay_margin_s, self.max_sensitivity,
+                                          self.min_delay_margin_periods))
+
+    def robust_model(self, model: LoopModel) -> LoopModel:
+        """The loop model the margins are constrained on: ``model`` with at least
+        ``model_motor_tau`` of motor lag and ``model_extra_delay`` more periods of delay.
+        """
+        return replace(model, motor_tau=max(model.motor_tau, float(self.model_motor_tau)),
+                       delay=model.delay + self.model_extra_delay)
 
     def describe(self) -> str:
         """The constraints in one line."""
@@ -134,10 +168,17 @@ class Constraints:
         for name, label, unit in (("min_gain_margin_db", "GM >=", " dB"),
                                   ("min_phase_margin_deg", "PM >=", " deg"),
                                   ("min_delay_margin_s", "delay margin >=", " s"),
+                                  ("min_delay_margin_periods", "delay margin >=", " periods"),
                                   ("max_sensitivity", "Ms <=", "")):
             v = getattr(self, name)
             if v is not None:
                 parts.append(f"{label} {v:g}{unit}")
+        if self.frequency and (self.model_motor_tau or self.model_extra_delay):
+            parts.append(f"margins with motor lag >= {1000 * self.model_motor_tau:g} ms and "
+                         f"delay +{self.model_extra_delay}")
+        if self.uncertainty is not None and not self.uncertainty.empty:
+            parts.append(f"overshoot <= {self.uncertainty.max_overshoot:g} % under the "
+                         "uncertainty set's extremes")
         return ", ".join(parts)
 
 
@@ -221,13 +262,15 @@ class _Response:
     saturation: float  # fraction of time with a rotor beyond its limits
 
 
+_KEY = {"itae": "itae", "iae": "iae", "ise": "ise", "settling": "settling_time_2pct"}
+
+
 def criterion_of(metrics: Any, criterion: str, step: float) -> tuple[float, float]:
     """``(raw, normalised)`` criterion of a step response: the ITAE, IAE, ISE or 2 % settling
     time from ``metrics`` (a mapping of :data:`quadlab.metrics.METRIC_NAMES`), and the same
     divided by the step (``|step|``, ``step^2`` for ISE, 1 for settling); NaN if undefined.
     """
-    key = {"itae": "itae", "iae": "iae", "ise": "ise", "settling": "settling_time_2pct"}
-    raw = float(metrics[key[criterion]])
+    raw = float(metrics[_KEY[criterion]])
     norm = {"itae": abs(step), "iae": abs(step), "ise": step * step, "settling": 1.0}[criterion]
     return raw, (raw / norm if math.isfinite(raw) else math.nan)
 
@@ -236,17 +279,22 @@ def _violation(excess: float) -> float:
     return _PENALTY * (1.0 + min(max(excess, 0.0), 1e3))
 
 
-def _margin_violations(m: Margins, c: Constraints) -> dict[str, float]:
+def _margin_violations(m: Margins, c: Constraints, h: float) -> dict[str, float]:
     out = {}
+    if not m.stable:
+        out["robust stability"] = min(m.max_pole - 1.0, 1.0) + 1.0
+        return out
+    dm_min = c.min_delay_margin_s
+    if c.min_delay_margin_periods is not None:
+        dm_min = max(dm_min or 0.0, c.min_delay_margin_periods * h)
     if c.min_gain_margin_db is not None and m.gain_margin_db is not None \
             and m.gain_margin_db < c.min_gain_margin_db:
         out["gain margin"] = (c.min_gain_margin_db - m.gain_margin_db) / 20.0
     if c.min_phase_margin_deg is not None and m.phase_margin_deg is not None \
             and m.phase_margin_deg < c.min_phase_margin_deg:
         out["phase margin"] = (c.min_phase_margin_deg - m.phase_margin_deg) / 90.0
-    if c.min_delay_margin_s is not None and m.delay_margin_s is not None \
-            and m.delay_margin_s < c.min_delay_margin_s:
-        out["delay margin"] = (c.min_delay_margin_s - m.delay_margin_s) / c.min_delay_margin_s
+    if dm_min and m.delay_margin_s is not None and m.delay_margin_s < dm_min:
+        out["delay margin"] = (dm_min - m.delay_margin_s) / dm_min
     if c.max_sensitivity is not None and m.peak_sensitivity > c.max_sensitivity:
         out["peak sensitivity"] = (m.peak_sensitivity - c.max_sensitivity) / c.max_sensitivity
     return out
@@ -299,21 +347,46 @@ class _Evaluator:
             # the loop gain and the motor lag are the plant's (each member's own vehicle)
             self.models.append(loop_model(case.vehicle, exp.loop, frame, h, exp.config,
                                           case.disturbances))
-        # the margins reported: the nominal vehicle's (the first case when not robust)
-        self.nominal_model = (loop_model(nominal, exp.loop, frame, h, exp.config,
-                                         exp.disturbances) if nominal is not None
-                              else self.models[0])
+        # the margins constrained: each plant's robust loop model (Constraints.robust_model)
+        self.h = h
+        self.robust_models = [constraints.robust_model(m) for m in self.models]
+        # the margins reported: the nominal vehicle's robust model (the first case's when not
+        # robust)
+        self.nominal_model = (constraints.robust_model(
+            loop_model(nominal, exp.loop, frame, h, exp.config, exp.disturbances))
+            if nominal is not None else self.robust_models[0])
+        # the uncertainty set's extremes (constraints only), flown through the rotor layer
+        # with the nominal controller model
+        unc = constraints.uncertainty
+        base = nominal if nominal is not None else self.cases[0].vehicle
+        self.guards: list[Case] = []
+        self.guard_names: list[str] = []
+        if unc is not None:
+            for uc in unc.search_cases(base):
+                dist = exp.disturbances
+                if uc.extra_delay:
+                    dist = replace(dist, control_delay=dist.control_delay + uc.extra_delay)
+                self.guards.append(Case(uc.vehicle, dist, base))
+                self.guard_names.append(uc.name)
+            self.guard_config = unc.config(exp.config)
 
-    def _responses(self, jobs: list[tuple[CascadeGains, int]]) -> list[_Response]:
+    def _responses(self, jobs: list[tuple[CascadeGains, int]],
+                   cases: Sequence[Case] | None = None, config: SimConfig | None = None
+                   ) -> list[_Response]:
+        """The responses of ``(gains, case index)`` jobs (default: the evaluator's cases and
+        the experiment's settings).
+        """
         loop, exp, inp = self.exp.loop, self.exp, self.inp
+        cases = self.cases if cases is None else cases
+        config = exp.config if config is None else config
         self.n_simulations += len(jobs)
         if not jobs:
             return []
         if self.batch:
-            members = [BatchMember(self.cases[j].vehicle, g, exp.references, exp.x0,
-                                   self.cases[j].disturbances, self.cases[j].controller_vehicle)
+            members = [BatchMember(cases[j].vehicle, g, exp.references, exp.x0,
+                                   cases[j].disturbances, cases[j].controller_vehicle)
                        for g, j in jobs]
-            res = simulate_batch(members, frame=self.frame, config=exp.config)
+            res = simulate_batch(members, frame=self.frame, config=config)
             done = res.completed
             names = res.status_names()
             out = []
@@ -325,9 +398,9 @@ class _Evaluator:
             return out
         out = []
         for g, j in jobs:
-            case = self.cases[j]
+            case = cases[j]
             r = simulate_loop(case.vehicle, g, exp.references, frame=self.frame,
-                              config=exp.config, x0=exp.x0, disturbances=case.disturbances,
+                              config=config, x0=exp.x0, disturbances=case.disturbances,
                               controller_vehicle=case.controller_vehicle)
             mets = r.metrics()[loop].to_dict()
             mets = {k: (math.nan if v is None else float(v)) for k, v in mets.items()}
@@ -345,8 +418,12 @@ class _Evaluator:
         loop = self.exp.loop
         pid = [g.loop(loop) for g in gains]
         quick = not (report or self.constraints.frequency)
-        per_case = [margins_many(pid, model, stability_only=quick) for model in self.models]
-        nominal_m = (per_case[0] if self.nominal_model is self.models[0]
+        per_case = [margins_many(pid, model, stability_only=True) for model in self.models]
+        robust = ([margins_many(pid, model, stability_only=quick)
+                   for model in self.robust_models]
+                  if self.constraints.frequency or report else None)
+        nominal_m = (robust[0] if robust is not None and self.nominal_model
+                     is self.robust_models[0]
                      else margins_many(pid, self.nominal_model, stability_only=quick))
         jobs, slots = [], []
         for i, g in enumerate(gains):
@@ -359,10 +436,12 @@ class _Evaluator:
         for (_, j), i, r in zip(jobs, slots, responses):
             upper, span = self.limits[j]
             value, raw, viol = _score(r, self.exp, self.criterion, self.constraints, upper, span)
-            mviol = _margin_violations(per_case[j][i], self.constraints)
+            mviol = (_margin_violations(robust[j][i], self.constraints, self.h)
+                     if robust is not None and self.constraints.frequency else {})
             viol.update(mviol)
             value += sum(_violation(v) for v in mviol.values())
             by_gain.setdefault(i, []).append((value, raw, viol))
+        self._guard(gains, by_gain)
         out = []
         for i in range(len(gains)):
             nominal = nominal_m[i]
@@ -383,6 +462,56 @@ class _Evaluator:
                 out.append((float(np.percentile(values, self.percentile)),
                             float(np.percentile(raws, self.percentile)), worst, nominal))
         return out
+
+
+    def _guard(self, gains: Sequence[CascadeGains],
+               by_gain: dict[int, list[tuple[float, float, dict[str, float]]]]) -> None:
+        """Fly every candidate whose nominal run completed on the uncertainty set's extremes
+        (in place, on its first row): the criterion becomes the worst over the nominal plant
+        and the extremes (robust performance), and what the extremes violate is added. A
+        candidate not flown there counts as violating every extreme by the most a violation
+        counts, so that none gains by failing nominally.
+        """
+        unc = self.constraints.uncertainty
+        if not self.guards or unc is None:
+            return
+        ok = [i for i, rows in by_gain.items() if rows[0][0] < _FAILED]
+        for i, rows in by_gain.items():
+            if i not in ok:
+                value, raw, old = rows[0]
+                rows[0] = (value + len(self.guards) * _violation(1.0), raw,
+                           {**old, "uncertainty set": math.inf})
+        jobs = [(gains[i], j) for i in ok for j in range(len(self.guards))]
+        responses = self._responses(jobs, self.guards, self.guard_config)
+        scale = abs(self.exp.step)
+        worst: dict[int, float] = {}
+        penalty: dict[int, float] = {}
+        extra: dict[int, dict[str, float]] = {}
+        for (_, j), r, i in zip(jobs, responses, [i for i in ok for _ in self.guards]):
+            name = self.guard_names[j]
+            viol = {}
+            if not r.completed:
+                viol[f"{name}: run"] = 1.0
+            else:
+                m = r.metrics
+                value = criterion_of(m, self.criterion, self.exp.step)[1]
+                if math.isfinite(value):
+                    worst[i] = max(worst.get(i, 0.0), value)
+                if math.isnan(m["settling_time_2pct"]):
+                    viol[f"{name}: settling"] = min(abs(m["steady_state_error"]) / scale, 1.0)
+                if m["overshoot_pct"] > unc.max_overshoot:
+                    viol[f"{name}: overshoot"] = min(
+                        (m["overshoot_pct"] - unc.max_overshoot) / 100.0, 1.0)
+            if viol:  # one extreme counts at most _violation(1.0)
+                penalty[i] = penalty.get(i, 0.0) + _violation(min(sum(viol.values()), 1.0))
+                extra.setdefault(i, {}).update(viol)
+        for i in ok:
+            value, raw, old = by_gain[i][0]
+            nominal = criterion_of({_KEY[self.criterion]: raw}, self.criterion,
+                                   self.exp.step)[1]
+            if math.isfinite(nominal) and worst.get(i, 0.0) > nominal:
+                value += worst[i] - nominal
+            by_gain[i][0] = (value + penalty.get(i, 0.0), raw, {**old, **extra.get(i, {})})
 
 
 def evaluate(
@@ -441,18 +570,22 @@ class _Var:
 
 
 def _variables(vehicle: Vehicle, loop: str, frame: str, base: PIDGains,
-               structure: tuple[str, ...]) -> list[_Var]:
-    """Decision variables of one loop: log10 (w, zeta, r), and the structure."""
+               structure: tuple[str, ...], integral: bool = False) -> list[_Var]:
+    """Decision variables of one loop: log10 (w, zeta, r), and the structure;
+    ``integral``: integral action required (no "integral" switch, ``r`` above the half-decade
+    that means none).
+    """
     del vehicle, frame
+    r_lo = math.log10(_R[0]) + (0.5 + 1e-9 if integral else 0.0)
     out = [_Var(loop, "w", math.log10(_W[0]), math.log10(_W[1])),
            _Var(loop, "zeta", math.log10(_ZETA[0]), math.log10(_ZETA[1])),
-           _Var(loop, "r", math.log10(_R[0]), math.log10(_R[1]))]
+           _Var(loop, "r", r_lo, math.log10(_R[1]))]
     if "n" in structure:
         out.append(_Var(loop, "n", math.log10(_N_MIN), math.log10(1.0 / base.h)))
     for name in ("b", "c"):
         if name in structure:
             out.append(_Var(loop, name, 0.0, 1.0))
-    if "integral" in structure:
+    if "integral" in structure and not integral:
         out.append(_Var(loop, "integral", 0.0, 1.0, integer=True))
     return out
 
@@ -597,6 +730,28 @@ def _why(viol: dict[str, float]) -> str:
     return ", ".join(parts)
 
 
+def _mirrored(vehicle: Vehicle, frame: str, start: CascadeGains,
+              experiments: dict[str, LoopExperiment]) -> bool:
+    """True if tuning pitch is the same problem as tuning roll: a vehicle with ``Ixx ==
+    Iyy``, the same loop gain and input range, the same start gains, and experiments that
+    differ only by stepping theta instead of phi from rest at the origin.
+    """
+    roll, pitch = experiments.get("roll"), experiments.get("pitch")
+    if roll is None or pitch is None or vehicle.Ixx != vehicle.Iyy:
+        return False
+    lower, upper = input_range(vehicle, frame)
+    if lower[1] != lower[2] or upper[1] != upper[2] \
+            or loop_gain(vehicle, "roll", frame) != loop_gain(vehicle, "pitch", frame):
+        return False
+    if start.roll != start.pitch or roll.step != pitch.step or roll.config != pitch.config \
+            or roll.disturbances != pitch.disturbances or np.any(roll.x0) or np.any(pitch.x0):
+        return False
+    rr, pr = roll.references, pitch.references
+    return (tuple(rr.initial) == tuple(pr.initial) and not any(rr.initial)
+            and set(rr.steps) == {"phi"} and set(pr.steps) == {"theta"}
+            and tuple(rr.steps["phi"]) == tuple(pr.steps["theta"]))
+
+
 def optimize_gains(
     vehicle: Vehicle,
     start: CascadeGains,
@@ -616,6 +771,7 @@ def optimize_gains(
     joint: bool = False,
     batch: bool = True,
     polish: bool = True,
+    horizon: float | None = 5.0,
     progress: Callable[[str, int, int, dict[str, float], bool], None] | None = None,
 ) -> OptimizeResult:
     """Tune the loops in ``experiments`` (``loop -> LoopExperiment``) from ``start``.
@@ -637,6 +793,12 @@ def optimize_gains(
         of SIMD lanes, one per core of a 2-core machine), generations.
     batch : bool
         Evaluate each population as one batch (False: one simulation at a time).
+    horizon : float or None
+        The search simulates each experiment for at most this long, s (default 3 s: every
+        response the constraints accept settles well within it; None: the experiment's
+        whole duration). The criterion is the same integral, cut at the horizon; the start
+        and the result are then scored over the whole run, as reported, and a response that
+        is not settled by the horizon is infeasible.
     progress : callable, optional
         ``progress(label, generation, maxiter, best, feasible)`` after each generation;
         ``best`` maps each loop to the best candidate's criterion in the report's units
@@ -662,13 +824,24 @@ def optimize_gains(
             raise ValueError(f"loop {loop!r} is not active in the scenario")
     if cases is not None and not list(cases):
         raise ValueError("robust tuning needs at least one case")
+    if horizon is not None and not (isinstance(horizon, (int, float)) and horizon > 0
+                                    and math.isfinite(horizon)):
+        raise ValueError(f"horizon must be > 0 s (or None), got {horizon!r}")
     k = {lp: float(loop_gain(vehicle, lp, frame)) for lp in loops}
     t0 = time.perf_counter()
 
-    def evaluators(lps: Sequence[str], nominal: bool = False) -> dict[str, _Evaluator]:
+    def evaluators(lps: Sequence[str], nominal: bool = False, search: bool = False
+                   ) -> dict[str, _Evaluator]:
         out = {}
         for lp in lps:
             exp = experiments[lp]
+            if search and horizon is not None:
+                # the horizon runs from the last reference change of any channel
+                last = max((t for seq in exp.references.steps.values() for t, _ in seq),
+                           default=0.0)
+                if exp.config.duration > last + horizon:
+                    exp = replace(exp, config=replace(exp.config,
+                                                      duration=float(last + horizon)))
             cs = ([Case(vehicle, exp.disturbances)] if cases is None or nominal
                   else list(cases))
             out[lp] = _Evaluator(frame, exp, cs, criterion, c, percentile, batch,
@@ -680,10 +853,22 @@ def optimize_gains(
     notes = []
     n_sims = 0
     for group in groups:
+        if group == ("pitch",) and ("roll",) in groups and cases is None \
+                and _mirrored(vehicle, frame, start, experiments):
+            # the same search on the same problem would find the same gains
+            current = current.replace(pitch=replace(current.roll))
+            notes.append("pitch: the same problem as roll (the vehicle is symmetric, the "
+                         "experiments mirror each other): roll's gains, without a second "
+                         "search")
+            continue
         variables: list[_Var] = []
         for lp in group:
-            variables += _variables(vehicle, lp, frame, start.loop(lp), structure)
-        evs = evaluators(group)
+            # the altitude loop's hover feed-forward is the controller's m g: with a mass the
+            # uncertainty set changes, only integral action removes the offset
+            integral = (lp == "z" and c.uncertainty is not None
+                        and c.uncertainty.mass_inertia > 0)
+            variables += _variables(vehicle, lp, frame, start.loop(lp), structure, integral)
+        evs = evaluators(group, search=True)
         search = _Search(evs, variables, current, k, progress, maxiter)
         bounds = [(v.lo, v.hi) for v in variables]
         integrality = [v.integer for v in variables]
