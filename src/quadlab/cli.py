@@ -491,6 +491,11 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
               help="Lower limit of the delay margin, s.")
 @click.option("--max-sensitivity", type=float, default=2.0, show_default=True,
               help="Upper limit of the peak sensitivity Ms = max |1/(1+L)| ('inf': none).")
+@click.option("--uncertainty", "uncertainty_spec", default="standard", show_default=True,
+              help="The uncertainty set the search flies and the robustness table checks: "
+              "'standard' (motor lag 10, 20, 40 ms; delay +1 period; mass and inertia +-20 %; "
+              "overshoot <= 15 %), 'none', or e.g. 'lag=20,50;delay=2;mass=10;overshoot=20' "
+              "(ms, periods, %, %; omitted keys keep the standard values).")
 @click.option("--robust", "robust_file", type=click.Path(dir_okay=False, path_type=Path),
               default=None,
               help="Monte Carlo study file: tune over its vehicles (a percentile of the "
@@ -535,6 +540,7 @@ def tune(
     min_phase_margin: float | None,
     min_delay_margin: float | None,
     max_sensitivity: float,
+    uncertainty_spec: str,
     robust_file: Path | None,
     robust_members: int,
     robust_percentile: float,
@@ -587,12 +593,20 @@ def tune(
         raise _Fail(f"--robust-percentile must be within 0..100, got {robust_percentile}")
     if math.isnan(max_sensitivity) or max_sensitivity < 1:
         raise _Fail(f"--max-sensitivity must be >= 1 (or inf for none), got {max_sensitivity}")
+    from .tuning.uncertainty import STANDARD, Uncertainty
+
+    try:
+        unc = (STANDARD if uncertainty_spec.strip().lower() == "standard"
+               else Uncertainty.parse(uncertainty_spec))
+    except ValueError as exc:
+        raise _Fail(f"--uncertainty: {exc}") from None
     try:
         constraints = tuning.Constraints(
             max_overshoot=max_overshoot, actuator_limits=not ignore_actuator_limits,
             min_gain_margin_db=min_gain_margin, min_phase_margin_deg=min_phase_margin,
             min_delay_margin_s=min_delay_margin,
-            max_sensitivity=None if math.isinf(max_sensitivity) else max_sensitivity)
+            max_sensitivity=None if math.isinf(max_sensitivity) else max_sensitivity,
+            uncertainty=None if unc.empty else unc)
     except ValueError as exc:
         option = str(exc).split()[1].replace("_", "-").replace("-deg", "").replace("-db", "")
         option = option.replace("-s", "") if option.endswith("margin-s") else option
@@ -685,20 +699,33 @@ def tune(
             click.echo(f"  {loop}: {criterion} {outcome.criterion:.4g} ({scope}), "
                        + ("every constraint met" if outcome.feasible else
                           "INFEASIBLE: violates " + ", ".join(outcome.violations)))
+    from .tuning.uncertainty import format_table, robustness_table, table_ok, table_toml
+
+    rob_rows = robustness_table(result.vehicle, result.frame, result.gains,
+                                result.experiments, unc)
+    robust_ok = table_ok(rob_rows)
+    click.echo(format_table(rob_rows, unc, "robustness of the tuned gains"))
     header = (f"quadlab tune {scenario} --method {method} --loops {','.join(loop_list)}\n"
               f"vehicle {result.vehicle.name}, frame {result.frame} (the z gains' signs are "
               f"the frame's); use with: quadlab simulate {scenario} --gains {out_file.name}")
     if method == "optimize" and not result.feasible:
         header += ("\nINFEASIBLE: the closest gains found; loops violating a constraint: "
                    + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible))
+    if not robust_ok:
+        header += ("\nNOT ROBUST: beyond the uncertainty set's limits: "
+                   + ", ".join(f"{r['case']} / {r['loop']}" for r in rob_rows if not r["ok"]))
     fig = figure or out_file.with_suffix(".png")
     bode, nyq = fig.with_name(fig.stem + "-bode.png"), fig.with_name(fig.stem + "-nyquist.png")
+    rob_file = out_file.with_name(out_file.stem + "-robustness.toml")
     with atomic_path(out_file) as f_gains, atomic_path(fig) as f_fig, \
-            atomic_path(bode) as f_bode, atomic_path(nyq) as f_nyq:
+            atomic_path(bode) as f_bode, atomic_path(nyq) as f_nyq, \
+            atomic_path(rob_file) as f_rob:
         f_gains.write_text(gains_toml(result.gains, loop_list, header), encoding="utf-8")
+        f_rob.write_text(f"# the gains of {out_file.name} flown on the uncertainty set\n"
+                         + table_toml(rob_rows, unc), encoding="utf-8")
         plot_comparison(before, after, f_fig, title=f"step responses: start vs {method}")
         plot_frequency(before, after, f_bode, f_nyq)
-    click.echo(f"wrote {out_file}, {fig}, {bode.name} and {nyq.name}")
+    click.echo(f"wrote {out_file}, {rob_file.name}, {fig}, {bode.name} and {nyq.name}")
     if with_report:
         from .report.html import tune_data_path, write_report, write_tune_data
 
@@ -710,6 +737,9 @@ def tune(
         raise RunError("no gains met every constraint for loop(s) "
                        + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible)
                        + " (the closest found were written; relax a constraint)")
+    if method == "optimize" and not robust_ok:
+        raise RunError("the tuned gains go beyond the uncertainty set's limits (the table "
+                       f"above, {rob_file.name}); the gains were written")
 
 
 @cli.group()

@@ -423,7 +423,7 @@ class _Evaluator:
                    for model in self.robust_models]
                   if self.constraints.frequency or report else None)
         nominal_m = (robust[0] if robust is not None and self.nominal_model
-                     is self.robust_models[0]
+                     == self.robust_models[0]
                      else margins_many(pid, self.nominal_model, stability_only=quick))
         jobs, slots = [], []
         for i, g in enumerate(gains):
@@ -466,16 +466,17 @@ class _Evaluator:
 
     def _guard(self, gains: Sequence[CascadeGains],
                by_gain: dict[int, list[tuple[float, float, dict[str, float]]]]) -> None:
-        """Fly every candidate whose nominal run completed on the uncertainty set's extremes
-        (in place, on its first row): the criterion becomes the worst over the nominal plant
-        and the extremes (robust performance), and what the extremes violate is added. A
-        candidate not flown there counts as violating every extreme by the most a violation
-        counts, so that none gains by failing nominally.
+        """Fly every candidate that meets the nominal constraints on the uncertainty set's
+        extremes (in place, on its first row): the criterion becomes the worst over the
+        nominal plant and the extremes (robust performance), and what the extremes violate
+        is added. A candidate not flown there (it violates a nominal constraint) counts as
+        violating every extreme by the most a violation counts, so that none gains by
+        failing nominally.
         """
         unc = self.constraints.uncertainty
         if not self.guards or unc is None:
             return
-        ok = [i for i, rows in by_gain.items() if rows[0][0] < _FAILED]
+        ok = [i for i, rows in by_gain.items() if not any(viol for _, _, viol in rows)]
         for i, rows in by_gain.items():
             if i not in ok:
                 value, raw, old = rows[0]
