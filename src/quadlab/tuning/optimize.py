@@ -78,6 +78,7 @@ _PENALTY = 1e6
 _FAILED = 1e11
 _UNSTABLE = 1e12
 _N_MIN = 5.0  # rad/s, lowest derivative filter searched
+_GUARD_SETTLE = 4.0 / 3.0  # the uncertainty set's extremes settle within 80 % of the horizon
 
 
 @dataclass(frozen=True)
@@ -301,8 +302,11 @@ def _margin_violations(m: Margins, c: Constraints, h: float) -> dict[str, float]
 
 
 def _score(r: _Response, exp: LoopExperiment, criterion: str, c: Constraints,
-           upper: float, span: float) -> tuple[float, float, dict[str, float]]:
-    """(penalised normalised value, criterion in report units, violations)."""
+           upper: float, span: float, settle_by: float | None = None
+           ) -> tuple[float, float, dict[str, float]]:
+    """(penalised normalised value, criterion in report units, violations); ``settle_by``:
+    the 2 % settling time (from the step) a response must meet (None: within the run).
+    """
     if not r.completed:
         return _FAILED, math.nan, {"run": math.inf}
     m = r.metrics
@@ -313,6 +317,8 @@ def _score(r: _Response, exp: LoopExperiment, criterion: str, c: Constraints,
     viol = {}
     if math.isnan(m["settling_time_2pct"]):  # a loop that has not settled is not tuned
         viol["settling"] = abs(m["steady_state_error"]) / scale
+    elif settle_by is not None and m["settling_time_2pct"] > settle_by:
+        viol["settling"] = (m["settling_time_2pct"] - settle_by) / settle_by
     if c.max_overshoot is not None and m["overshoot_pct"] > c.max_overshoot:
         viol["overshoot"] = (m["overshoot_pct"] - c.max_overshoot) / 100.0
     if c.actuator_limits:
@@ -327,8 +333,10 @@ class _Evaluator:
 
     def __init__(self, frame: str, exp: LoopExperiment, cases: Sequence[Case],
                  criterion: str, constraints: Constraints, percentile: float,
-                 batch: bool, nominal: Vehicle | None = None) -> None:
+                 batch: bool, nominal: Vehicle | None = None,
+                 settle_by: float | None = None) -> None:
         self.frame = frame
+        self.settle_by = settle_by
         self.exp = exp
         self.cases = list(cases)
         self.criterion = criterion
@@ -435,7 +443,8 @@ class _Evaluator:
         by_gain: dict[int, list[tuple[float, float, dict[str, float]]]] = {}
         for (_, j), i, r in zip(jobs, slots, responses):
             upper, span = self.limits[j]
-            value, raw, viol = _score(r, self.exp, self.criterion, self.constraints, upper, span)
+            value, raw, viol = _score(r, self.exp, self.criterion, self.constraints, upper, span,
+                                      self.settle_by)
             mviol = (_margin_violations(robust[j][i], self.constraints, self.h)
                      if robust is not None and self.constraints.frequency else {})
             viol.update(mviol)
@@ -500,6 +509,10 @@ class _Evaluator:
                     worst[i] = max(worst.get(i, 0.0), value)
                 if math.isnan(m["settling_time_2pct"]):
                     viol[f"{name}: settling"] = min(abs(m["steady_state_error"]) / scale, 1.0)
+                elif self.settle_by is not None \
+                        and m["settling_time_2pct"] > _GUARD_SETTLE * self.settle_by:
+                    lim = _GUARD_SETTLE * self.settle_by
+                    viol[f"{name}: settling"] = min((m["settling_time_2pct"] - lim) / lim, 1.0)
                 if m["overshoot_pct"] > unc.max_overshoot:
                     viol[f"{name}: overshoot"] = min(
                         (m["overshoot_pct"] - unc.max_overshoot) / 100.0, 1.0)
@@ -713,6 +726,27 @@ def _compass(search: _Search, x: NDArray[np.float64], fx: float, max_iter: int =
     return x, fx
 
 
+#: bandwidths of the textbook designs seeding a robust search, rad/s
+_TEXTBOOK_W = (1.0, 2.0, 3.0, 4.5, 6.0, 8.0, 11.0, 16.0)
+
+
+def _textbook(variables: list[_Var], current: CascadeGains, k: dict[str, float]
+              ) -> list[NDArray[np.float64]]:
+    """Decision vectors of textbook PIDs on ``k/s^2`` at the bandwidths
+    :data:`_TEXTBOOK_W` (every loop of the group alike).
+    """
+    out = []
+    for w in _TEXTBOOK_W:
+        g = current
+        for lp in dict.fromkeys(v.loop for v in variables):
+            base = g.loop(lp)
+            n = min(10.0 * w, 1.0 / base.h)
+            g = g.replace(**{lp: replace(base, kp=w * w / k[lp], kd=1.4 * w / k[lp],
+                                         ki=0.2 * w**3 / k[lp], n=n, b=0.5, c=0.0)})
+        out.append(_encode(g, variables, k))
+    return out
+
+
 def sobol_population(d: int, n: int, seed: int) -> NDArray[np.float64]:
     """``n`` points of a scrambled, seeded Sobol sequence in the unit cube ``[0, 1)^d``: the
     first ``n`` of the next power of two (where the sequence has its balance properties).
@@ -836,17 +870,21 @@ def optimize_gains(
         out = {}
         for lp in lps:
             exp = experiments[lp]
+            settle_by = None
             if search and horizon is not None:
-                # the horizon runs from the last reference change of any channel
+                # the horizon runs from the last reference change of any channel; a response
+                # cut there must have settled within 60 % of it (one that enters the band
+                # just before the cut may leave it later)
                 last = max((t for seq in exp.references.steps.values() for t, _ in seq),
                            default=0.0)
                 if exp.config.duration > last + horizon:
                     exp = replace(exp, config=replace(exp.config,
                                                       duration=float(last + horizon)))
+                    settle_by = 0.6 * horizon
             cs = ([Case(vehicle, exp.disturbances)] if cases is None or nominal
                   else list(cases))
             out[lp] = _Evaluator(frame, exp, cs, criterion, c, percentile, batch,
-                                 nominal=vehicle)
+                                 nominal=vehicle, settle_by=settle_by)
         return out
 
     groups = [loops] if joint else [(lp,) for lp in loops]
@@ -876,6 +914,12 @@ def optimize_gains(
         lo, hi = np.array(bounds).T
         init = lo + sobol_population(len(bounds), population, seed) * (hi - lo)
         init[0] = _encode(current, variables, k)  # the start is a candidate too
+        if c.uncertainty is not None:
+            # and, for the robust search, textbook designs along the bandwidth (damping 0.7,
+            # integral ratio 0.2, b = 0.5, c = 0): the narrow robust region is found from
+            # there rather than by chance
+            for row, x in zip(range(1, population), _textbook(variables, current, k)):
+                init[row] = x
         de = differential_evolution(search.de_objective, bounds, seed=seed, maxiter=maxiter,
                                     tol=1e-6, polish=False, callback=search.generation, init=init,
                                     vectorized=True, updating="deferred",
