@@ -23,8 +23,7 @@ from quadlab.tuning.uncertainty import format_table, robustness_table, table_ok
 
 LOOPS = ("z", "roll", "pitch", "yaw")
 #: the previous release's defaults
-OLD = Constraints(min_delay_margin_periods=None, model_motor_tau=0.0, model_extra_delay=0,
-                  uncertainty=None)
+OLD = Constraints.nominal()
 
 
 def old_tune(scenarios):

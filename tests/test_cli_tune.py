@@ -44,7 +44,7 @@ def test_tune_then_simulate_with_the_optimised_file(tmp_path, capsys):
     out = tmp_path / "opt.toml"
     code = main(["tune", str(EXAMPLES / "derivative_on_measurement.toml"), "--loops", "roll",
                  "--maxiter", "4", "--population", "16", "--max-overshoot", "5",
-                 "--out", str(out)])
+                 "--nominal", "--out", str(out)])  # a small nominal search
     cap = capsys.readouterr()
     assert code == 0, cap.err
     assert "simulations in" in cap.out and "every constraint met" in cap.out

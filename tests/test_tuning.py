@@ -233,7 +233,7 @@ def test_batch_and_one_at_a_time_score_the_same():
     """The population's batch and single simulations give the same objective values."""
     start = thesis_gains("ENU")
     exp = default_experiment("roll", SimConfig(duration=2.0))
-    c = Constraints(max_overshoot=10.0, max_sensitivity=2.0)
+    c = Constraints.nominal(max_overshoot=10.0, max_sensitivity=2.0)
     sets = [start.replace(roll=start.roll.with_gains(k * start.roll.kp, start.roll.ki,
                                                      f * start.roll.kd))
             for k, f in ((1, 1), (3, 2), (0.2, 5), (40, 0.1), (1e4, 1e-3))]
@@ -243,6 +243,13 @@ def test_batch_and_one_at_a_time_score_the_same():
     single = _Evaluator("ENU", exp, [Case(V)], "itae", c, 50.0, batch=False)(sets)
     assert any(b[0] >= 1e12 for b in batch)  # an unstable candidate is among them
     assert any(not b[2] for b in batch) and any(b[2] for b in batch)
+    for b, s in zip(batch, single):
+        assert b[0] == pytest.approx(s[0], rel=1e-9)
+        assert set(b[2]) == set(s[2])
+    # and with the robust defaults (the uncertainty set's extremes flown too)
+    batch = _Evaluator("ENU", exp, [Case(V)], "itae", Constraints(), 50.0, batch=True)(sets)
+    single = _Evaluator("ENU", exp, [Case(V)], "itae", Constraints(), 50.0,
+                        batch=False)(sets)
     for b, s in zip(batch, single):
         assert b[0] == pytest.approx(s[0], rel=1e-9)
         assert set(b[2]) == set(s[2])
@@ -272,7 +279,8 @@ def test_ideal_loops_share_one_normalised_optimum():
     start = start.replace(yaw=g.with_gains(g.kp * kr / ky, g.ki * kr / ky, g.kd * kr / ky))
     cfg = SimConfig(duration=2.0)
     exps = {lp: default_experiment(lp, cfg) for lp in ("roll", "yaw")}
-    res = optimize_gains(V, start, exps, actuator_limits=False, maxiter=4, population=8)
+    res = optimize_gains(V, start, exps, maxiter=4, population=8,
+                         constraints=Constraints.nominal(actuator_limits=False))
     r, y = res.gains.roll, res.gains.yaw
     assert r.kp * kr == pytest.approx(y.kp * ky, rel=1e-6)
     assert r.kd * kr == pytest.approx(y.kd * ky, rel=1e-6)
@@ -343,7 +351,8 @@ def test_robust_tuning_holds_on_every_case():
     exp = {"roll": default_experiment("roll", SimConfig(duration=2.0))}
     cases = [Case(V.replace(Ixx=V.Ixx * f), controller_vehicle=V) for f in (0.7, 1.0, 1.4)]
     res = optimize_gains(V, start, exp, maxiter=3, population=8, cases=cases,
-                         max_overshoot=10.0, constraints=Constraints(max_sensitivity=1.8))
+                         max_overshoot=10.0,
+                         constraints=Constraints.nominal(max_sensitivity=1.8))
     assert res.outcomes["roll"].feasible
     for case in cases:
         _, info = evaluate(case.vehicle, "ENU", res.gains, exp["roll"], max_overshoot=10.0)
@@ -382,7 +391,9 @@ def test_default_tune_meets_the_limits_and_ideal_beats_table_5_1():
         assert rep[lp]["metrics"]["overshoot_pct"] <= 10.0 + 1e-9
         assert rep[lp]["within_rotor_limits"] and rep[lp]["saturation_fraction"] == 0.0
         assert rep[lp]["peak_sensitivity"] <= 2.0 + 1e-9
-    ideal = tune(scenarios, "optimize", loops, actuator_limits=False)
+    # the nominal tuner (--nominal) with the thesis's ideal actuators
+    ideal = tune(scenarios, "optimize", loops,
+                 constraints=Constraints.nominal(actuator_limits=False))
     table = robustness_report(ideal.vehicle, ideal.frame, ideal.start, ideal.experiments)
     got = robustness_report(ideal.vehicle, ideal.frame, ideal.gains, ideal.experiments)
     for lp in loops:

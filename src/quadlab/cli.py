@@ -496,6 +496,10 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
               "'standard' (motor lag 10, 20, 40 ms; delay +1 period; mass and inertia +-20 %; "
               "overshoot <= 15 %), 'none', or e.g. 'lag=20,50;delay=2;mass=10;overshoot=20' "
               "(ms, periods, %, %; omitted keys keep the standard values).")
+@click.option("--nominal", is_flag=True,
+              help="Tune on the nominal model only (the previous release's default): margins "
+              "on the scenario's own loop model, no delay-margin limit, no uncertainty set "
+              "in the search (the robustness table is still printed).")
 @click.option("--robust", "robust_file", type=click.Path(dir_okay=False, path_type=Path),
               default=None,
               help="Monte Carlo study file: tune over its vehicles (a percentile of the "
@@ -541,6 +545,7 @@ def tune(
     min_delay_margin: float | None,
     max_sensitivity: float,
     uncertainty_spec: str,
+    nominal: bool,
     robust_file: Path | None,
     robust_members: int,
     robust_percentile: float,
@@ -601,12 +606,13 @@ def tune(
     except ValueError as exc:
         raise _Fail(f"--uncertainty: {exc}") from None
     try:
-        constraints = tuning.Constraints(
+        robust = {} if nominal else {"uncertainty": None if unc.empty else unc}
+        constraints = (tuning.Constraints.nominal if nominal else tuning.Constraints)(
             max_overshoot=max_overshoot, actuator_limits=not ignore_actuator_limits,
             min_gain_margin_db=min_gain_margin, min_phase_margin_deg=min_phase_margin,
             min_delay_margin_s=min_delay_margin,
             max_sensitivity=None if math.isinf(max_sensitivity) else max_sensitivity,
-            uncertainty=None if unc.empty else unc)
+            **robust)
     except ValueError as exc:
         option = str(exc).split()[1].replace("_", "-").replace("-deg", "").replace("-db", "")
         option = option.replace("-s", "") if option.endswith("margin-s") else option
@@ -671,7 +677,7 @@ def tune(
                              maxiter=maxiter, joint=joint, rate_bandwidth=rate_bandwidth,
                              constraints=constraints, structure=parts, cases=cases,
                              percentile=robust_percentile, population=population,
-                             progress=progress)
+                             horizon=None if nominal else 5.0, progress=progress)
     except (ValueError, tuning.NoUltimatePoint) as exc:
         raise _Fail(str(exc)) from None
     finally:
@@ -737,7 +743,7 @@ def tune(
         raise RunError("no gains met every constraint for loop(s) "
                        + ", ".join(lp for lp, o in result.outcomes.items() if not o.feasible)
                        + " (the closest found were written; relax a constraint)")
-    if method == "optimize" and not robust_ok:
+    if method == "optimize" and not robust_ok and not nominal:
         raise RunError("the tuned gains go beyond the uncertainty set's limits (the table "
                        f"above, {rob_file.name}); the gains were written")
 

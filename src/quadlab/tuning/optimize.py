@@ -153,6 +153,16 @@ class Constraints:
                                           self.min_delay_margin_s, self.max_sensitivity,
                                           self.min_delay_margin_periods))
 
+    @classmethod
+    def nominal(cls, **changes: Any) -> Constraints:
+        """The nominal constraints (the previous release's defaults): margins on the plant's
+        own loop model, no delay-margin limit, no uncertainty set; ``changes`` as the
+        fields.
+        """
+        base = {"min_delay_margin_periods": None, "model_motor_tau": 0.0,
+                "model_extra_delay": 0, "uncertainty": None}
+        return cls(**{**base, **changes})
+
     def robust_model(self, model: LoopModel) -> LoopModel:
         """The loop model the margins are constrained on: ``model`` with at least
         ``model_motor_tau`` of motor lag and ``model_extra_delay`` more periods of delay.
