@@ -46,7 +46,7 @@ def table(res, start_rep=None):
 def main():
     scenarios = load_scenarios("thesis")
     tune(scenarios, "optimize", ("roll",), maxiter=1)  # compile / load the core first
-    c = Constraints(max_overshoot=10.0, actuator_limits=True, max_sensitivity=2.0)
+    c = Constraints.nominal(max_overshoot=10.0, actuator_limits=True, max_sensitivity=2.0)
     t0 = time.perf_counter()
     fast = tune(scenarios, "optimize", LOOPS, constraints=c)
     t_fast = time.perf_counter() - t0
@@ -65,7 +65,7 @@ def main():
     table(fast)
     print("ideal actuators (--ignore-actuator-limits), Ms <= 2:")
     ideal = tune(scenarios, "optimize", LOOPS,
-                 constraints=Constraints(max_overshoot=10.0, actuator_limits=False,
+                 constraints=Constraints.nominal(max_overshoot=10.0, actuator_limits=False,
                                          max_sensitivity=2.0))
     start = robustness_report(ideal.vehicle, ideal.frame, ideal.start, ideal.experiments)
     rep = table(ideal, start)

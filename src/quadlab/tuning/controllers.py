@@ -208,7 +208,7 @@ def tune_controller(
             notes.append("the margin and sensitivity constraints apply to the PID loops only "
                          f"and are not used for '{kind}'")
         c = replace(c, min_gain_margin_db=None, min_phase_margin_deg=None,
-                    min_delay_margin_s=None, max_sensitivity=None)
+                    min_delay_margin_s=None, max_sensitivity=None, min_delay_margin_periods=None)
     base_opts = dict(scenarios[0].controller_options) if \
         scenarios[0].controller_type == kind else {}
     channels = tracked_channels(kind, base_opts)
