@@ -72,3 +72,33 @@ def test_a_controller_that_ignores_the_cases_attitude_step_says_so(tmp_path):
     assert "note" not in by["pid"]  # the cascade flies the roll set-point
     assert "not tracked" in by["lqr"]["note"]
     assert "ignores roll/pitch ref" in format_compare_table(rows)
+
+
+def test_retune_flies_the_pid_tuned_on_each_case(tmp_path, capsys):
+    """--retune: 'pid-retuned' beside 'pid', its z, roll, pitch and yaw tuned on the case's own
+    plant (here 20 % heavier than the controller's model) by the default tune, its position
+    loops the case's; the table and comparison.json carry it."""
+    from quadlab.controllers.cascade import thesis_gains
+    from quadlab.studies.compare import RETUNED, retuned_pid
+
+    path = tmp_path / "heavy.toml"
+    path.write_text('vehicle = "benigno2015"\nduration = 6.0\n[controller]\n'
+                    'loops = ["z", "roll", "pitch", "yaw"]\n'
+                    '[references]\nz = [[0.0, 1.0]]\n')
+    code = main(["compare", str(path), "--only-scenarios", "--controllers", "pid", "--retune",
+                 "--no-figures", "--out", str(tmp_path / "cmp")])
+    out = capsys.readouterr().out
+    assert code == 0 and RETUNED in out
+    rows = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert [r["controller"] for r in rows] == ["pid", RETUNED]
+    pid, retuned = rows
+    assert retuned["z.overshoot_pct"] <= 10.0 + 1e-6 < pid["z.overshoot_pct"]  # Table 5.1: 18.6
+    # on a heavier plant the tune runs on that plant (the controller keeps its model)
+    case = default_cases(V)[-1]
+    assert case.name == "mismatch"
+    cache: dict = {}
+    g = retuned_pid(case, cache)
+    thesis = thesis_gains("ENU")
+    assert g.loops == ("x", "y", "z", "roll", "pitch", "yaw")
+    assert g.x == thesis.x and g.y == thesis.y and g.z != thesis.z
+    assert retuned_pid(case, cache) is g and len(cache) == 1  # one tune per distinct plant

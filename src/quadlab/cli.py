@@ -1157,11 +1157,15 @@ def _compare_default_help() -> str:
 @click.option("--only-scenarios", is_flag=True,
               help="Run only the given SCENARIOS, not the built-in cases too.")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+@click.option("--retune", is_flag=True,
+              help="Also fly 'pid-retuned': the PID with z, roll, pitch and yaw tuned on each "
+              "case (the default 'quadlab tune' on the case's vehicle and disturbances).")
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html: the table and the case figures (embedded) in one "
               "self-contained HTML file; needs pip install 'quadlab[lab]'.")
 def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: str, frame: str,
-            out_dir: Path, only_scenarios: bool, no_figures: bool, with_report: bool) -> None:
+            out_dir: Path, only_scenarios: bool, no_figures: bool, retune: bool,
+            with_report: bool) -> None:
     """Run several controllers on the same cases and metrics (in the spirit of Table 6.1).
 
     The built-in cases: the thesis z and yaw steps, the position flight, a circle, a gust
@@ -1173,7 +1177,13 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
     from .config.scenarios import load_scenarios
     from .errors import ScenarioError
     from .report.tables import format_compare_table
-    from .studies.compare import CONTROLLERS, cases_from_scenarios, default_cases, run_comparison
+    from .studies.compare import (
+        CONTROLLERS,
+        RETUNED,
+        cases_from_scenarios,
+        default_cases,
+        run_comparison,
+    )
 
     if controllers is None:
         from .controllers import REGISTRY
@@ -1195,16 +1205,22 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
             cases += cases_from_scenarios(loaded)
     except (ScenarioError, VehicleError, UnitError) as exc:
         raise _Fail(str(exc)) from None
-    unknown = [c for c in names if c not in CONTROLLERS]
+    unknown = [c for c in names if c not in CONTROLLERS and c != RETUNED]
     if unknown:
         raise _Fail(f"unknown controller(s) {', '.join(unknown)}; available: "
                     f"{', '.join(CONTROLLERS)}")
+    if retune and RETUNED not in names:
+        at = names.index("pid") + 1 if "pid" in names else len(names)
+        names = names[:at] + (RETUNED,) + names[at:]
     from .report.figures import plot_compare_case
     from .report.html import building_report
 
     with OutputDir(out_dir, "compare") as out, \
             building_report(out, "compare", with_report):  # locked before the runs
         try:
+            if RETUNED in names:
+                click.echo(f"{RETUNED}: tuning z, roll, pitch and yaw on each case (the "
+                           "default quadlab tune)", err=True)
             rows, results = run_comparison(cases, names)
         except QuadlabError:
             raise

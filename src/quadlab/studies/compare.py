@@ -34,7 +34,7 @@ from ..simulation.trajectory import Circle, Trajectory, tracking_metrics
 from ..vehicle import Vehicle
 
 __all__ = ["Case", "default_cases", "cases_from_scenarios", "run_comparison", "CONTROLLERS",
-           "COMPARED_LOOPS"]
+           "COMPARED_LOOPS", "RETUNED", "retuned_pid"]
 
 #: Controllers ``--controllers`` accepts.
 CONTROLLERS = tuple(BUILTIN)
@@ -104,6 +104,45 @@ def cases_from_scenarios(scenarios: list[Scenario]) -> list[Case]:
                  description=sc.description) for sc in scenarios]
 
 
+#: the controller name of the PID retuned on each case (``run_comparison(retune=True)``)
+RETUNED = "pid-retuned"
+#: the loops the retune tunes (as ``quadlab tune``); x and y keep the case's gains
+RETUNED_LOOPS = ("z", "roll", "pitch", "yaw")
+
+
+def retuned_pid(case: Case, cache: dict[str, CascadeGains] | None = None, *,
+                seed: int = 0) -> CascadeGains:
+    """The case's PID (as ``pid`` flies it) with z, roll, pitch and yaw tuned by the default
+    ``quadlab tune`` (:func:`quadlab.tuning.optimize_gains`, every default: the same search,
+    criterion and constraints) on the case's plant, controller model and disturbances: each
+    loop's step from hover at the case's control and physics rates. The position loops keep
+    their gains (``quadlab tune`` does not tune them). ``cache`` shares one tune among the
+    cases with the same plant, model, disturbances, frame and rates.
+    """
+    from ..tuning import Case as TuneCase
+    from ..tuning import default_experiment, optimize_gains
+
+    base = _controller("pid", case)
+    assert isinstance(base, CascadeGains)
+    cfg = replace(case.config, duration=10.0)
+    key = repr((case.vehicle, case.model, case.disturbances, case.frame, cfg.control_hz,
+                cfg.physics_hz, cfg.actuators, base, seed))
+    if cache is not None and key in cache:
+        return cache[key]
+    start = base.replace(loops=RETUNED_LOOPS)
+    exps = {}
+    for lp in RETUNED_LOOPS:
+        exp = default_experiment(lp, cfg)
+        exps[lp] = replace(exp, disturbances=case.disturbances)
+    plant = None if case.vehicle == case.model else [
+        TuneCase(case.vehicle, case.disturbances, case.model)]
+    res = optimize_gains(case.model, start, exps, frame=case.frame, cases=plant, seed=seed)
+    gains = res.gains.replace(loops=base.loops)
+    if cache is not None:
+        cache[key] = gains
+    return gains
+
+
 def _controller(name: str, case: Case) -> CascadeGains | Controller:
     if name == "pid":
         gains = case.pid or thesis_gains(case.frame).replace(
@@ -138,7 +177,7 @@ def _measure(name: str, case: Case, res: SimResult, wall: float) -> dict[str, An
     # regulate the position and never see it, so their zero error must not read as tracking
     scheduled = case.references.steps
     attitude_step = any(scheduled.get(ch) for ch in ("phi", "theta"))
-    flies_attitude = name == "pid" and "x" not in getattr(case.pid, "loops", ("x",))
+    flies_attitude = name in ("pid", RETUNED) and "x" not in getattr(case.pid, "loops", ("x",))
     if attitude_step and not flies_attitude:
         row["note"] = "ignores the case's roll/pitch reference (not tracked)"
     w_hover = case.vehicle.hover_rotor_speed
@@ -149,19 +188,29 @@ def _measure(name: str, case: Case, res: SimResult, wall: float) -> dict[str, An
     return row
 
 
-def run_comparison(cases: list[Case], controllers: tuple[str, ...]
+def run_comparison(cases: list[Case], controllers: tuple[str, ...], *, retune: bool = False
                    ) -> tuple[list[dict[str, Any]], dict[tuple[str, str], SimResult]]:
-    """Every controller on every case: rows of metrics and the results behind them."""
-    unknown = [c for c in controllers if c not in BUILTIN]
+    """Every controller on every case: rows of metrics and the results behind them.
+
+    ``retune``: also fly :data:`RETUNED` (``"pid-retuned"``, right after ``pid``), the PID
+    tuned on each case by :func:`retuned_pid`; it may also be named in ``controllers``.
+    """
+    controllers = tuple(controllers)
+    if retune and RETUNED not in controllers:
+        at = controllers.index("pid") + 1 if "pid" in controllers else len(controllers)
+        controllers = controllers[:at] + (RETUNED,) + controllers[at:]
+    unknown = [c for c in controllers if c not in BUILTIN and c != RETUNED]
     if unknown:
         raise ValueError(f"unknown controller(s) {', '.join(unknown)}; available: "
                          f"{', '.join(CONTROLLERS)}")
     rows = []
     results = {}
+    tuned: dict[str, CascadeGains] = {}
     for case in cases:
         for name in controllers:
             try:
-                ctrl = _controller(name, case)
+                ctrl = (retuned_pid(case, tuned) if name == RETUNED
+                        else _controller(name, case))
             except ImportError as exc:
                 raise ValueError(f"{name}: {exc}") from None
             # warm up (JIT loading, first-call costs) on one control period, then time
