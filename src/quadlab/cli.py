@@ -606,13 +606,17 @@ def tune(
     except ValueError as exc:
         raise _Fail(f"--uncertainty: {exc}") from None
     try:
-        robust = {} if nominal else {"uncertainty": None if unc.empty else unc}
-        constraints = (tuning.Constraints.nominal if nominal else tuning.Constraints)(
+        constraints = tuning.Constraints(
             max_overshoot=max_overshoot, actuator_limits=not ignore_actuator_limits,
             min_gain_margin_db=min_gain_margin, min_phase_margin_deg=min_phase_margin,
             min_delay_margin_s=min_delay_margin,
             max_sensitivity=None if math.isinf(max_sensitivity) else max_sensitivity,
-            **robust)
+            uncertainty=None if unc.empty else unc)
+        if nominal:
+            constraints = tuning.Constraints.nominal(**{
+                f: getattr(constraints, f) for f in (
+                    "max_overshoot", "actuator_limits", "min_gain_margin_db",
+                    "min_phase_margin_deg", "min_delay_margin_s", "max_sensitivity")})
     except ValueError as exc:
         option = str(exc).split()[1].replace("_", "-").replace("-deg", "").replace("-db", "")
         option = option.replace("-s", "") if option.endswith("margin-s") else option
