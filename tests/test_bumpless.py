@@ -123,18 +123,11 @@ def _scenario(tmp_path, bumpless=None, at=(1.0, 0.5, 2.0)):
     text = f"""
 vehicle = "benigno2015"
 duration = 3.0
-[actuators]
-model = "rotors"
+actuators = {{ model = "rotors" }}
 [controller]
 loops = ["x", "y", "z", "roll", "pitch", "yaw"]
 {"" if bumpless is None else f"bumpless = {str(bumpless).lower()}"}
-[controller.gains.z]
-kp = 13.95
-ki = 12.24
-kd = 5.2
-n = 10.7
-b = 0.69
-c = 0.23
+gains.z = {{ kp = 13.95, ki = 12.24, kd = 5.2, n = 10.7, b = 0.69, c = 0.23 }}
 [initial]
 position = [{at[0]}, {at[1]}, {at[2]}]
 [references]
