@@ -239,4 +239,6 @@ def test_jacobian_zeroing_is_per_row():
     with pytest.raises(TrimError, match="yaw_rate"):
         trim(V, "ENU", yaw_rate=1e6)
     with pytest.raises(TrimError, match="thrust"):
+        trim(V, "ENU", (1e4, 0.0, 0.0), environment=Disturbances(drag_quadratic=0.1))
+    with pytest.raises(TrimError, match="velocity: every value must be within"):
         trim(V, "ENU", (1e300, 0.0, 0.0), environment=Disturbances(drag_quadratic=0.1))

@@ -8,7 +8,9 @@
     │   ├── VehicleError              vehicle parameters (``.field`` names the field)
     │   ├── StudyError                a Monte Carlo or sweep study file
     │   ├── GainsError                a gains file (also a ScenarioError)
-    │   └── LimitError                a run larger than the limits (memory, size)
+    │   ├── LimitError                a run larger than the limits (memory, size)
+    │   └── ArgumentError             an argument of a Python API function (``.argument``)
+    │       └── ArgumentTypeError     ... of the wrong type (also a TypeError)
     ├── RunError                      a run or study that did not succeed: exit status 3
     └── InfrastructureError           the machine, not the input: exit status 4
         ├── OutputError               an --out that cannot be written, or is locked
@@ -22,8 +24,9 @@ traceback (``quadlab --debug ...`` shows one). See ``docs/reliability.md``.
 from __future__ import annotations
 
 __all__ = ["QuadlabError", "InputError", "ScenarioError", "VehicleError", "StudyError",
-           "GainsError", "LimitError", "RunError", "InfrastructureError", "OutputError",
-           "SchedulerError", "EXIT_OK", "EXIT_INPUT", "EXIT_RUN", "EXIT_INFRASTRUCTURE",
+           "GainsError", "LimitError", "ArgumentError", "ArgumentTypeError", "RunError",
+           "InfrastructureError", "OutputError", "SchedulerError", "EXIT_OK", "EXIT_INPUT",
+           "EXIT_RUN", "EXIT_INFRASTRUCTURE",
            "EXIT_INTERNAL", "exit_code_of"]
 
 #: Exit statuses of the ``quadlab`` command.
@@ -72,6 +75,23 @@ class LimitError(InputError):
     """
 
 
+class ArgumentError(InputError):
+    """An invalid argument of a Python API function (``simulate_loop``, ``trim``, an
+    environment's ``step``, ...): the message names it, and so does ``.argument``.
+    """
+
+    def __init__(self, message: str, argument: str | None = None) -> None:
+        super().__init__(message)
+        self.argument = argument
+
+
+class ArgumentTypeError(ArgumentError, TypeError):
+    """An argument of the wrong type; also a ``TypeError``, so that code which caught the
+    ``TypeError`` (or the ``AttributeError`` of a duck-typed call) of earlier versions by
+    ``TypeError`` keeps working.
+    """
+
+
 class RunError(QuadlabError):
     """A run or study that did not succeed (its results may still have been written)."""
 
@@ -93,9 +113,12 @@ class SchedulerError(InfrastructureError):
 
 
 def exit_code_of(exc: BaseException) -> int:
-    """The CLI exit status for an exception (1 for anything that is not a QuadlabError)."""
+    """The CLI exit status for an exception (1 for anything that is not a QuadlabError;
+    4 for an out-of-memory and for an operating-system I/O error: a full disk, a lost
+    device).
+    """
     if isinstance(exc, QuadlabError):
         return exc.exit_code
-    if isinstance(exc, MemoryError):
+    if isinstance(exc, (MemoryError, OSError)):
         return EXIT_INFRASTRUCTURE
     return EXIT_INTERNAL

@@ -26,6 +26,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
+
 __all__ = [
     "FRAMES",
     "STATE_NAMES",
@@ -90,9 +92,11 @@ GIMBAL_WARN_COS = math.sin(math.radians(1.0))
 
 
 def check_frame(frame: str) -> str:
-    """Return the frame name in upper case, or raise ``ValueError`` naming the choices."""
+    """Return the frame name in upper case, or raise an InputError (a ``ValueError``) naming
+    the choices.
+    """
     if not isinstance(frame, str) or frame.upper() not in FRAMES:
-        raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+        raise InputError(f"frame must be one of {', '.join(FRAMES)}, got {frame!r}")
     return frame.upper()
 
 
@@ -145,7 +149,7 @@ def euler_rates_matrix_inv(phi: float, theta: float) -> NDArray[np.float64]:
     """``W(eta)^-1``: ``eta_dot = W^-1 @ omega``; singular at ``cos(theta) = 0``."""
     cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
     if abs(ct) < GIMBAL_LOCK_COS:
-        raise ValueError(
+        raise InputError(
             f"gimbal lock: theta = {theta!r} rad is within {GIMBAL_LOCK_COS:g} of +-pi/2, where "
             "Z-Y-X Euler angles are singular"
         )
@@ -189,7 +193,7 @@ def quaternion_to_euler(q: ArrayLike) -> tuple[float, float, float]:
     q = np.asarray(q, dtype=float)
     n = float(np.linalg.norm(q))
     if q.shape != (4,) or not (math.isfinite(n) and n > 0):
-        raise ValueError(f"a quaternion is 4 finite numbers [w, x, y, z], not all zero; got {q}")
+        raise InputError(f"a quaternion is 4 finite numbers [w, x, y, z], not all zero; got {q}")
     w, x, y, z = q / n
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))

@@ -21,7 +21,8 @@ import re
 from .errors import LimitError
 
 __all__ = ["DEFAULT_MAX_MEMORY", "ENV_MAX_MEMORY", "RECORD_COLUMNS", "max_memory",
-           "parse_size", "format_size", "check_memory", "single_run_bytes", "study_bytes"]
+           "parse_size", "format_size", "check_memory", "single_run_bytes", "study_bytes",
+           "batch_bytes"]
 
 #: Default memory limit of one run, bytes.
 DEFAULT_MAX_MEMORY = 4e9
@@ -118,4 +119,23 @@ def study_bytes(members: float, chunk: float, duration: float, control_hz: float
     total = members * (STUDY_BYTES_PER_MEMBER + 8 * outputs) + per_chunk
     text = (f"{members:g} members x ({STUDY_BYTES_PER_MEMBER} + {8 * outputs:g}) bytes, plus "
             f"chunks of {min(chunk, members):g} members x {reference_steps:g} reference steps")
+    return total, text
+
+
+#: Bytes per member of :func:`quadlab.simulate_batch` beyond its references: the packed
+#: plant, controller row (512 numbers), environment, summary and metrics arrays.
+BATCH_BYTES_PER_MEMBER = 6400
+
+
+def batch_bytes(members: float, reference_steps: float, force_steps: float,
+                samples: float = 0.0) -> tuple[float, str]:
+    """Estimated bytes of :func:`quadlab.simulate_batch` of ``members`` members with at
+    most ``reference_steps`` steps per reference and ``force_steps`` force steps, keeping
+    ``samples`` recorded rows per member (``record="full"``; 0 for summaries).
+    """
+    per = BATCH_BYTES_PER_MEMBER + 96 * reference_steps + 32 * force_steps
+    total = members * (per + samples * RECORD_COLUMNS * 8)
+    text = f"{members:g} members x {per:g} bytes"
+    if samples:
+        text += f", plus {samples:g} recorded rows x {RECORD_COLUMNS} columns x 8 bytes each"
     return total, text

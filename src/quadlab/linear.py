@@ -24,6 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _generated as gen
+from ._args import MAX_ANGLE, instance, number
+from .errors import ArgumentError, InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .vehicle import Vehicle
 
@@ -307,7 +309,7 @@ def loop_gain(vehicle: Vehicle, loop: str, frame: str = "ENU") -> float:
     gains = {"z": sigma / vehicle.m, "roll": vehicle.l / vehicle.Ixx,
              "pitch": vehicle.l / vehicle.Iyy, "yaw": 1.0 / vehicle.Izz}
     if loop not in gains:
-        raise ValueError(f"unknown loop {loop!r}; loops with a k/s^2 plant: {', '.join(gains)}")
+        raise InputError(f"unknown loop {loop!r}; loops with a k/s^2 plant: {', '.join(gains)}")
     return gains[loop]
 
 
@@ -352,18 +354,20 @@ def linearize(vehicle: Vehicle, frame: str = "ENU", psi0: float = 0.0, *,
     >>> float(lin.A[1, 8])  # x'' = -g theta in the z-down frame (thesis A(2,9))
     -9.81
     """
+    instance(vehicle, Vehicle, "vehicle", "a quadlab.Vehicle (Vehicle.preset(NAME), not a "
+             "preset's name)")
+    frame = check_frame(frame)
     if at is not None:
-        from .trim import linearize_at
+        from .trim import TrimPoint, linearize_at
 
-        if at.vehicle != vehicle or at.frame != check_frame(frame):
-            raise ValueError("the trim point was computed for another vehicle or frame")
+        instance(at, TrimPoint, "at", "a quadlab.TrimPoint (quadlab.trim(...)) or None")
+        if at.vehicle != vehicle or at.frame != frame:
+            raise ArgumentError("at: the trim point was computed for another vehicle or "
+                                "frame", "at")
         return linearize_at(at, rotors=rotors)
     if rotors:
-        raise ValueError("rotors=True needs a trim point (at=quadlab.trim(...))")
-    frame = check_frame(frame)
-    psi0 = float(psi0)
-    if not math.isfinite(psi0):
-        raise ValueError(f"psi0 must be a finite angle in rad, got {psi0!r}")
+        raise ArgumentError("rotors=True needs a trim point (at=quadlab.trim(...))", "rotors")
+    psi0 = number(psi0, "psi0", lo=-MAX_ANGLE, hi=MAX_ANGLE, unit="rad")
     sigma, _ = frame_signs(frame)
     v = vehicle
     A, B = gen.hover_jacobians(v.m, v.g, v.l, v.Ixx, v.Iyy, v.Izz, sigma, psi0)

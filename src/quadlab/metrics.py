@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
+
 __all__ = ["StepMetrics", "step_metrics", "METRIC_NAMES", "total_variation",
            "not_a_step_reason"]
 
@@ -139,15 +141,15 @@ def step_metrics(
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or y.shape != t.shape:
-        raise ValueError(f"t and y must be 1-D of the same length, got {t.shape} and {y.shape}")
+        raise InputError(f"t and y must be 1-D of the same length, got {t.shape} and {y.shape}")
     if t.size < 2:
-        raise ValueError("a step response needs at least 2 samples")
+        raise InputError("a step response needs at least 2 samples")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
-        raise ValueError("t and y must be finite")
+        raise InputError("t and y must be finite")
     if np.any(np.diff(t) <= 0):
-        raise ValueError("t must be strictly increasing")
+        raise InputError("t must be strictly increasing")
     if not (math.isfinite(reference) and math.isfinite(initial)):
-        raise ValueError("reference and initial must be finite")
+        raise InputError("reference and initial must be finite")
     e = reference - y
     tau = t - t[0]
     iae = float(np.trapezoid(np.abs(e), t))

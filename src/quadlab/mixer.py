@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
 from .frames import frame_signs
 from .vehicle import Vehicle
 
@@ -109,7 +110,7 @@ class Mixer:
         """``U`` produced by rotor speeds ``w`` (rad/s, shape (4,))."""
         w = np.asarray(w, dtype=float)
         if w.shape != (4,) or not np.all(np.isfinite(w)):
-            raise ValueError(f"rotor speeds must be 4 finite numbers in rad/s, got {w!r}")
+            raise InputError(f"rotor speeds must be 4 finite numbers in rad/s, got {w!r}")
         u: NDArray[np.float64] = self.matrix @ (w * w)
         return u
 
@@ -126,7 +127,7 @@ class Mixer:
         """
         u = np.ascontiguousarray(u, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"U must be 4 finite numbers [U1, U2, U3, U4], got {u!r}")
+            raise InputError(f"U must be 4 finite numbers [U1, U2, U3, U4], got {u!r}")
         w2 = self.inverse @ u
         lo, hi = self.vehicle.w_min**2, self.vehicle.w_max**2
         saturated = (w2 < lo) | (w2 > hi)

@@ -230,15 +230,15 @@ def _check_inputs(x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64], NDAr
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     if x.shape != (12,):
-        raise ValueError(f"state x must have shape (12,) in the thesis order, got {x.shape}")
+        raise InputError(f"state x must have shape (12,) in the thesis order, got {x.shape}")
     if u.shape != (4,):
-        raise ValueError(f"input u must have shape (4,) = [U1, U2, U3, U4], got {u.shape}")
+        raise InputError(f"input u must have shape (4,) = [U1, U2, U3, U4], got {u.shape}")
     if not np.all(np.isfinite(x)):
         bad = [i for i in range(12) if not np.isfinite(x[i])]
-        raise ValueError(f"state x has non-finite entries at indices {bad}")
+        raise InputError(f"state x has non-finite entries at indices {bad}")
     if not np.all(np.isfinite(u)):
         bad = [i for i in range(4) if not np.isfinite(u[i])]
-        raise ValueError(f"input u has non-finite entries at indices {bad}")
+        raise InputError(f"input u has non-finite entries at indices {bad}")
     theta = x[IX.theta]
     ct = abs(math.cos(theta))
     if ct < GIMBAL_LOCK_COS:

@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._args import MAX_ANGLE, MAX_SPEED, instance, number, vector
 from .errors import InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .linear import output_matrix
@@ -73,7 +74,10 @@ class TrimError(InputError):
 
 
 def _steady_environment(env: Disturbances | None) -> Disturbances:
-    env = env or Disturbances()
+    if env is None:
+        env = Disturbances()
+    instance(env, Disturbances, "environment", "a quadlab.Disturbances (wind and drag) or None",
+             type_error=TrimError)
     unsteady = []
     if env.force_steps:
         unsteady.append("force_steps")
@@ -169,14 +173,16 @@ def trim(vehicle: Vehicle, frame: str = "ENU", velocity: ArrayLike = (0.0, 0.0, 
     TrimError
         For a non-finite input, or a condition beyond the rotors or the tilt limit.
     """
+    instance(vehicle, Vehicle, "vehicle", "a quadlab.Vehicle (Vehicle.preset(NAME))",
+             type_error=TrimError)
     frame = check_frame(frame)
     env = _steady_environment(environment)
-    v = np.asarray(velocity, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise TrimError(f"velocity must be 3 finite numbers (m/s), got {velocity!r}")
-    for name, val in (("yaw", yaw), ("yaw_rate", yaw_rate), ("tilt_max", tilt_max)):
-        if not math.isfinite(val):
-            raise TrimError(f"{name} must be finite, got {val!r}")
+    v = vector(velocity, "velocity", 3, bound=MAX_SPEED, unit="m/s", error=TrimError,
+               type_error=TrimError)
+    yaw = number(yaw, "yaw", lo=-MAX_ANGLE, hi=MAX_ANGLE, unit="rad", error=TrimError,
+                 type_error=TrimError)
+    yaw_rate = number(yaw_rate, "yaw_rate", unit="rad/s", error=TrimError, type_error=TrimError)
+    tilt_max = number(tilt_max, "tilt_max", unit="rad", error=TrimError, type_error=TrimError)
     if not 0 < tilt_max < math.pi / 2:
         raise TrimError(f"tilt_max must lie in (0, pi/2) rad, got {tilt_max!r}")
     sigma, _ = frame_signs(frame)

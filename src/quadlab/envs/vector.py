@@ -18,6 +18,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..errors import InputError
 from .config import env_config
 from .core import STATUS_FLYING, EnvCore, physical_action
 from .env import spaces_of
@@ -74,7 +75,7 @@ class QuadVectorEnv(VectorEnv):
         core = self._core
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
-                raise ValueError(f"reset(seed=...) needs {self.num_envs} seeds, got {len(seed)}")
+                raise InputError(f"reset(seed=...) needs {self.num_envs} seeds, got {len(seed)}")
             for b, s in enumerate(seed):
                 core.rngs[b] = np.random.default_rng(s)
         elif seed is not None or not self._started:

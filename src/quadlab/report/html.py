@@ -207,11 +207,11 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
     t = np.asarray(times, dtype=float)
     x = np.asarray(states, dtype=float)
     if x.ndim != 2 or x.shape[1] != 12 or x.shape[0] != t.size or t.size == 0:
-        raise ValueError(f"flight_animation: states must have shape (n, 12) with n = "
+        raise InputError(f"flight_animation: states must have shape (n, 12) with n = "
                          f"len(times) = {t.size}, got {x.shape}")
     frame = frame.upper()
     if frame not in DISPLAY:
-        raise ValueError(f"flight_animation: frame must be 'ENU' or 'NED', got {frame!r}")
+        raise InputError(f"flight_animation: frame must be 'ENU' or 'NED', got {frame!r}")
     D = DISPLAY[frame]
     world = x[:, [0, 2, 4]]
     pos = world @ D.T  # display coordinates

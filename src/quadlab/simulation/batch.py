@@ -25,19 +25,23 @@ two loops get NaN in the summaries when the position loop is on.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .._args import describe, instance
 from .._engine import layout
 from .._engine import loop as core
 from .._engine.control import pack_controller
 from .._engine.lanes import NL
+from ..controllers.base import Controller
 from ..controllers.cascade import LOOPS, CascadeGains
+from ..errors import ArgumentTypeError, InputError, LimitError
 from ..frames import check_frame, frame_signs
+from ..limits import batch_bytes, check_memory
 from ..metrics import METRIC_NAMES
 from ..vehicle import Vehicle
 from .inputs import INTEGRATORS, MODELS, Disturbances, ReferenceSchedule, SimConfig, initial_state
@@ -145,7 +149,7 @@ class BatchResult:
     def member(self, k: int) -> SimResult:
         """Member ``k`` as a :class:`~quadlab.SimResult` (needs ``record="full"``)."""
         if self.records is None:
-            raise ValueError("member time series were not kept: run with record='full'")
+            raise InputError("member time series were not kept: run with record='full'")
         status = int(self.status[k])
         n = int(self.t_end[k] / (self.config.dt * self.record_every) + 1e-9)
         m = self.members[k] if self.members else None
@@ -184,6 +188,24 @@ def _metric_starts(refs: _F64Array, n_sub: int, position_loop: bool) -> tuple[_F
     return k0, final
 
 
+def _check_member(mb: Any, i: int) -> None:
+    """An ArgumentTypeError naming member ``i`` and its field unless ``mb`` is a
+    BatchMember of a Vehicle, references and disturbances.
+    """
+    where = f"members[{i}]"
+    instance(mb, BatchMember, where, "a quadlab.BatchMember(vehicle, gains, references)")
+    instance(mb.vehicle, Vehicle, f"{where}.vehicle", "a quadlab.Vehicle")
+    instance(mb.references, ReferenceSchedule, f"{where}.references",
+             "a quadlab.ReferenceSchedule")
+    instance(mb.disturbances, Disturbances, f"{where}.disturbances", "a quadlab.Disturbances")
+    if mb.controller_vehicle is not None:
+        instance(mb.controller_vehicle, Vehicle, f"{where}.controller_vehicle",
+                 "a quadlab.Vehicle or None")
+    if not isinstance(mb.gains, CascadeGains) and not isinstance(mb.gains, Controller):
+        raise ArgumentTypeError(f"{where}.gains must be quadlab.CascadeGains or a built-in "
+                                f"controller, got {describe(mb.gains)}", f"{where}.gains")
+
+
 def simulate_batch(
     members: Sequence[BatchMember],
     *,
@@ -217,27 +239,40 @@ def simulate_batch(
     BatchResult
     """
     frame = check_frame(frame)
-    config = config or SimConfig()
+    config = SimConfig() if config is None else instance(
+        config, SimConfig, "config", "a quadlab.SimConfig or None")
+    if isinstance(members, (str, bytes, Mapping)) or not isinstance(members, Iterable):
+        raise ArgumentTypeError(f"members must be a sequence of quadlab.BatchMember, got "
+                                f"{describe(members)}", "members")
+    if not isinstance(record_every, (int, np.integer)) or isinstance(record_every, bool):
+        raise ArgumentTypeError(f"record_every must be an integer, got "
+                                f"{describe(record_every)}", "record_every")
     if record not in ("summary", "full"):
-        raise ValueError(f"record must be 'summary' or 'full', got {record!r}")
+        raise InputError(f"record must be 'summary' or 'full', got {record!r}")
     if not (isinstance(lanes, int) and 1 <= lanes <= NL):
-        raise ValueError(f"lanes must be an integer from 1 to {NL}, got {lanes!r}")
+        raise InputError(f"lanes must be an integer from 1 to {NL}, got {lanes!r}")
     members = list(members)
     n = len(members)
     if n == 0:
-        raise ValueError("a batch needs at least one member")
+        raise InputError("a batch needs at least one member")
     n_sub, n_ctrl, dt = config.n_sub, config.n_ctrl, config.dt
     if record_every < 1 or (n_ctrl * n_sub) % record_every:
-        raise ValueError(f"record_every must be >= 1 and divide the {n_ctrl * n_sub} steps of "
+        raise InputError(f"record_every must be >= 1 and divide the {n_ctrl * n_sub} steps of "
                          f"the run, got {record_every}")
     n_samples = n_ctrl * n_sub // record_every + 1
     full = record == "full"
     if full and n * n_samples * layout.N_COLS * 8 > max_record_bytes:
-        raise ValueError(
+        raise LimitError(
             f"record='full' needs {n * n_samples * layout.N_COLS * 8 / 1e9:.1f} GB for {n} "
             "members; "
             "use record='summary' (metrics per member) or fewer members"
         )
+    for i, mb in enumerate(members):  # the members' types, before anything is packed
+        _check_member(mb, i)
+    kmax_ref = max(max([len(s) for s in mb.references.steps.values()] + [1]) for mb in members)
+    kmax_steps = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
+    estimate, how = batch_bytes(n, kmax_ref, kmax_steps, n_samples if full else 0)
+    check_memory(estimate, "simulate_batch", how)  # before any array of the batch exists
     h = 1.0 / config.control_hz
     sigma, _ = frame_signs(frame)
     first = members[0].gains
@@ -248,19 +283,17 @@ def simulate_batch(
         try:
             check_design_period(mb.gains, config.control_hz)
         except ValueError as exc:
-            raise ValueError(f"member {i}: {exc}") from None
+            raise InputError(f"member {i}: {exc}") from None
         if isinstance(mb.gains, CascadeGains):
             if loops is None:
-                raise ValueError(f"member {i}: the PID cascade's gains, but member 0 runs "
+                raise InputError(f"member {i}: the PID cascade's gains, but member 0 runs "
                                  f"{type(first).__name__}: give every member the same kind")
             if mb.gains.loops != loops:
-                raise ValueError(f"member {i}: every member must run the same loops {loops}")
+                raise InputError(f"member {i}: every member must run the same loops {loops}")
         elif loops is not None:
-            raise ValueError(f"member {i}: every member must run the PID cascade, as member 0")
+            raise InputError(f"member {i}: every member must run the PID cascade, as member 0")
     # a controller other than the cascade sets its own attitude: no roll/pitch step metrics
     position_loop = loops is None or "x" in loops
-    kmax_ref = max(max([len(s) for s in mb.references.steps.values()] + [1]) for mb in members)
-    kmax_steps = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
     X0 = np.zeros((n, layout.N_STATE))
     P = np.zeros((n, layout.N_PARAMS))
     ACT = np.zeros((n, layout.N_ACT))
@@ -297,7 +330,7 @@ def simulate_batch(
                                                 plant.act, plant.w0)
         X0[i] = initial_state(mb.x0)
         if config.ground_height is not None and sigma * X0[i, 4] < config.ground_height - 1e-9:
-            raise ValueError(f"member {i}: the initial position is below the ground")
+            raise InputError(f"member {i}: the initial position is below the ground")
         key = (id(mb.gains), ctrl.m, ctrl.g)
         if key not in gains_memo:
             if isinstance(mb.gains, CascadeGains):
@@ -305,7 +338,7 @@ def simulate_batch(
             else:
                 row = pack_controller(mb.gains)
                 if row is None:
-                    raise ValueError(
+                    raise InputError(
                         f"member {i}: {type(mb.gains).__name__} has no compiled kernel (batches "
                         "run the PID cascade, LQR/LQI, LQG, FL, backstepping, sliding mode and "
                         "SE(3) with output 'inputs'); simulate it alone with simulate_loop")
@@ -326,7 +359,7 @@ def simulate_batch(
         try:
             mb.disturbances.check_mass(mb.vehicle)
         except ValueError as exc:
-            raise ValueError(f"member {i}: {exc}") from None
+            raise InputError(f"member {i}: {exc}") from None
         if key not in dist_memo:
             dist_memo[key] = layout.pack_environment(mb.disturbances, config.rotor_gyroscopic)
         ENV[i], steps, SENSOR[i], SEEDS[i] = dist_memo[key]
@@ -334,10 +367,10 @@ def simulate_batch(
     flown = [flown_trajectory(mb.gains, mb.trajectory) for mb in members]
     trajectories = {id(t): t for t in flown if t is not None}
     if len(trajectories) > 1:
-        raise ValueError("every member of a batch flies the same trajectory (or none); "
+        raise InputError("every member of a batch flies the same trajectory (or none); "
                          f"got {len(trajectories)} different ones")
     if trajectories and any(t is None for t in flown):
-        raise ValueError("some members fly a trajectory and others do not; give it to all")
+        raise InputError("some members fly a trajectory and others do not; give it to all")
     table = np.zeros((1, 0, layout.N_REF))
     if trajectories:  # one table of set-points and feed-forward, shared by the members
         (traj,) = trajectories.values()

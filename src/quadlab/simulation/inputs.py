@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from .._engine import layout
 from .._engine.loop import eval_ref
 from ..controllers.base import REFERENCE_NAMES
+from ..errors import InputError
 from ..vehicle import Vehicle
 
 #: Fixed-step integrators.
@@ -42,21 +43,21 @@ class ReferenceSchedule:
 
     def __post_init__(self) -> None:
         if len(self.initial) != 6 or not all(math.isfinite(v) for v in self.initial):
-            raise ValueError(
+            raise InputError(
                 "reference 'initial' must be 6 finite numbers [x, y, z, phi, theta, psi]"
             )
         clean = {}
         for name, seq in self.steps.items():
             if name not in REFERENCE_NAMES:
-                raise ValueError(
+                raise InputError(
                     f"unknown reference channel {name!r}; channels: {', '.join(REFERENCE_NAMES)}"
                 )
             pairs = tuple((float(t), float(v)) for t, v in seq)
             times = [t for t, _ in pairs]
             if any(not (math.isfinite(t) and math.isfinite(v)) for t, v in pairs):
-                raise ValueError(f"reference '{name}': times and values must be finite")
+                raise InputError(f"reference '{name}': times and values must be finite")
             if any(t < 0 for t in times) or times != sorted(times):
-                raise ValueError(f"reference '{name}': step times must be >= 0 and increasing")
+                raise InputError(f"reference '{name}': step times must be >= 0 and increasing")
             clean[name] = pairs
         object.__setattr__(self, "steps", clean)
 
@@ -121,46 +122,46 @@ class Disturbances:
         steps = tuple(tuple(float(v) for v in row) for row in self.force_steps)
         for row in steps:
             if len(row) != 4 or not all(math.isfinite(v) for v in row):
-                raise ValueError("disturbance force_steps rows must be 4 finite numbers "
+                raise InputError("disturbance force_steps rows must be 4 finite numbers "
                                  "[t (s), Fx, Fy, Fz (N)]")
         if [r[0] for r in steps] != sorted(r[0] for r in steps):
-            raise ValueError("disturbance force_steps times must increase")
+            raise InputError("disturbance force_steps times must increase")
         object.__setattr__(self, "force_steps", steps)
         for name in ("sensor_noise_std", "sensor_bias"):
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != 12 or not all(math.isfinite(x) for x in v):
-                raise ValueError(f"disturbance {name} must be 12 finite numbers (thesis order)")
+                raise InputError(f"disturbance {name} must be 12 finite numbers (thesis order)")
             if name == "sensor_noise_std" and any(x < 0 for x in v):
-                raise ValueError("disturbance sensor_noise_std must be >= 0")
+                raise InputError("disturbance sensor_noise_std must be >= 0")
             object.__setattr__(self, name, v)
         if not (math.isfinite(self.turbulence_std) and self.turbulence_std >= 0):
-            raise ValueError(f"turbulence_std must be >= 0 N, got {self.turbulence_std!r}")
+            raise InputError(f"turbulence_std must be >= 0 N, got {self.turbulence_std!r}")
         if not (math.isfinite(self.turbulence_tau) and self.turbulence_tau > 0):
-            raise ValueError(f"turbulence_tau must be > 0 s, got {self.turbulence_tau!r}")
+            raise InputError(f"turbulence_tau must be > 0 s, got {self.turbulence_tau!r}")
         if isinstance(self.control_delay, bool) or not isinstance(self.control_delay, int) \
                 or self.control_delay < 0:
-            raise ValueError(f"control_delay must be a whole number of samples >= 0, got "
+            raise InputError(f"control_delay must be a whole number of samples >= 0, got "
                              f"{self.control_delay!r}")
         if math.isnan(self.payload_time) or not math.isfinite(self.payload_mass):
-            raise ValueError("payload_time and payload_mass must be numbers")
+            raise InputError("payload_time and payload_mass must be numbers")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
         for name in ("wind_velocity", "gust_velocity"):
             v = tuple(float(c) for c in getattr(self, name))
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
-                raise ValueError(f"disturbance {name} must be 3 finite numbers (m/s, world)")
+                raise InputError(f"disturbance {name} must be 3 finite numbers (m/s, world)")
             object.__setattr__(self, name, v)
         for name in ("drag_linear", "drag_quadratic", "gust_duration"):
             val = getattr(self, name)
             if not (math.isfinite(val) and val >= 0):
-                raise ValueError(f"disturbance {name} must be >= 0, got {val!r}")
+                raise InputError(f"disturbance {name} must be >= 0, got {val!r}")
         if not math.isfinite(self.gust_time):
-            raise ValueError("disturbance gust_time must be finite")
+            raise InputError("disturbance gust_time must be finite")
 
     def check_mass(self, vehicle: Vehicle) -> None:
         """ValueError when the payload change would leave the plant a mass <= 0."""
         if self.payload_mass and not vehicle.m + self.payload_mass > 0:
-            raise ValueError(
+            raise InputError(
                 f"disturbance payload_mass: the plant's mass after the change would be "
                 f"{vehicle.m:g} + ({self.payload_mass:g}) = {vehicle.m + self.payload_mass:g} "
                 f"kg; it must stay > 0 (a drop is at most the vehicle's mass minus a little)")
@@ -238,51 +239,51 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.rotor_gyroscopic, bool):
-            raise ValueError("rotor_gyroscopic must be true or false")
+            raise InputError("rotor_gyroscopic must be true or false")
         if not (isinstance(self.max_tilt, (int, float)) and 0 < self.max_tilt <= math.pi):
-            raise ValueError(f"simulation 'max_tilt' must be in (0, pi] rad, got "
+            raise InputError(f"simulation 'max_tilt' must be in (0, pi] rad, got "
                              f"{self.max_tilt!r}")
         if not (isinstance(self.tilt_dwell, (int, float)) and math.isfinite(self.tilt_dwell)
                 and self.tilt_dwell >= 0):
-            raise ValueError(f"simulation 'tilt_dwell' must be a finite number >= 0 s, got "
+            raise InputError(f"simulation 'tilt_dwell' must be a finite number >= 0 s, got "
                              f"{self.tilt_dwell!r}")
         if self.ground_height is not None and not (
                 isinstance(self.ground_height, (int, float))
                 and math.isfinite(self.ground_height)):
-            raise ValueError(f"ground 'height' must be a finite number (m), got "
+            raise InputError(f"ground 'height' must be a finite number (m), got "
                              f"{self.ground_height!r}")
         for name in ("duration", "physics_hz", "control_hz", "max_position", "max_speed",
                      "max_rate", "max_body_rate", "max_distance", "crash_speed"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"simulation '{name}' must be a finite number > 0, got {v!r}")
+                raise InputError(f"simulation '{name}' must be a finite number > 0, got {v!r}")
         ratio = self.physics_hz / self.control_hz
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(
+            raise InputError(
                 f"physics_hz ({self.physics_hz:g}) must be a whole multiple of control_hz "
                 f"({self.control_hz:g})"
             )
         n = self.duration * self.control_hz
         if abs(n - round(n)) > 1e-6 or round(n) < 1:
-            raise ValueError(
+            raise InputError(
                 f"duration ({self.duration:g} s) must be a whole number of control periods "
                 f"(1/control_hz = {1 / self.control_hz:g} s)"
             )
         if self.integrator not in INTEGRATORS:
-            raise ValueError(
+            raise InputError(
                 f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}"
             )
         if self.model not in MODELS:
-            raise ValueError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
+            raise InputError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.actuators not in ACTUATORS:
-            raise ValueError(
+            raise InputError(
                 f"actuators must be one of {', '.join(ACTUATORS)}, got {self.actuators!r}"
             )
         if self.motor_tau is not None:
             if not (math.isfinite(self.motor_tau) and self.motor_tau >= 0):
-                raise ValueError(f"motor_tau must be >= 0 s, got {self.motor_tau!r}")
+                raise InputError(f"motor_tau must be >= 0 s, got {self.motor_tau!r}")
             if self.motor_tau > 0 and self.actuators != "rotors":
-                raise ValueError("a motor lag (motor_tau > 0) needs actuators = 'rotors'")
+                raise InputError("a motor lag (motor_tau > 0) needs actuators = 'rotors'")
 
     @property
     def n_sub(self) -> int:
@@ -304,7 +305,7 @@ def initial_state(x0: Any) -> NDArray[np.float64]:
     """A checked copy of an initial state (zeros for None)."""
     x: NDArray[np.float64] = np.zeros(12) if x0 is None else np.asarray(x0, dtype=float).copy()
     if x.shape != (12,) or not np.all(np.isfinite(x)):
-        raise ValueError("initial state must be 12 finite numbers in the thesis order")
+        raise InputError("initial state must be 12 finite numbers in the thesis order")
     return x
 
 

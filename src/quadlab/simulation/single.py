@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._args import describe, instance
 from .._engine import layout
 from .._engine import loop as core
 from .._engine.control import pack_controller
@@ -40,7 +41,9 @@ from ..controllers.commands import (
     ThrustRates,
     rate_loop_step,
 )
+from ..errors import ArgumentTypeError, InputError
 from ..frames import check_frame, euler_rates_matrix, frame_signs
+from ..limits import check_memory, single_run_bytes
 from ..vehicle import Vehicle
 from .inputs import INTEGRATORS, MODELS, Disturbances, ReferenceSchedule, SimConfig, initial_state
 from .results import SimResult, outcome_message, status_of
@@ -60,7 +63,7 @@ def _prepare(
     if config.ground_height is not None:
         sigma, _ = frame_signs(frame)
         if sigma * x0[4] < config.ground_height - 1e-9:
-            raise ValueError(f"the initial position is below the ground (height "
+            raise InputError(f"the initial position is below the ground (height "
                              f"{sigma * x0[4]:g} m < ground height {config.ground_height:g} m)")
     n = config.n_ctrl * config.n_sub + 1
     rec = np.zeros((n, N_COLS))
@@ -146,9 +149,26 @@ def simulate_loop(
     -------
     SimResult
     """
-    config = config or SimConfig()
-    dist = disturbances or Disturbances()
+    instance(vehicle, Vehicle, "vehicle", "a quadlab.Vehicle (Vehicle.preset(NAME), not a "
+             "preset's name)")
+    config = SimConfig() if config is None else instance(
+        config, SimConfig, "config", "a quadlab.SimConfig or None")
+    dist = Disturbances() if disturbances is None else instance(
+        disturbances, Disturbances, "disturbances", "a quadlab.Disturbances or None")
+    if references is not None:
+        instance(references, ReferenceSchedule, "references",
+                 "a quadlab.ReferenceSchedule or None")
+    if controller_vehicle is not None:
+        instance(controller_vehicle, Vehicle, "controller_vehicle", "a quadlab.Vehicle or None")
+    if not isinstance(controller, (CascadeGains, Controller)):
+        raise ArgumentTypeError(
+            "controller must be CascadeGains or an object with reset() and "
+            f"step(t, x, reference); got {describe(controller)}", "controller")
     dist.check_mass(vehicle)
+    estimate, how = single_run_bytes(config.duration, config.physics_hz, config.control_hz,
+                                     flown_trajectory(controller, trajectory) is not None,
+                                     dist.control_delay)
+    check_memory(estimate, "simulate_loop", how)  # before the record is allocated
     frame, plant, x0, bounds, rec, method, model = _prepare(vehicle, frame, config, x0)
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
@@ -168,11 +188,8 @@ def simulate_loop(
                                     rec, method, model, references, dist,
                                     model_v.m * model_v.g, model_v, trajectory)
         position_loop = _flies_position(controller)
-    else:
-        raise TypeError(
-            "controller must be CascadeGains or an object with reset() and "
-            f"step(t, x, reference); got {type(controller).__name__}"
-        )
+    else:  # pragma: no cover - checked above
+        raise ArgumentTypeError(f"controller: got {describe(controller)}", "controller")
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     table = None
     if trajectory is not None:  # the set-points and feed-forward of a trajectory
@@ -237,7 +254,7 @@ class _RateLoop:
         try:
             self.gains = RateLoopGains.from_options(gains)
         except ValueError as exc:
-            raise ValueError(f"controller {type(controller).__name__}.rate_loop: {exc}") from None
+            raise InputError(f"controller {type(controller).__name__}.rate_loop: {exc}") from None
         self.n_phys = self.gains.sub_steps(config.physics_hz, config.control_hz)
         self.h = self.n_phys * dt
         self.J = np.array([vehicle.Ixx, vehicle.Iyy, vehicle.Izz])

@@ -124,9 +124,9 @@ def minimum_derivative(durations: ArrayLike, values: ArrayLike, k: int = 4,
     q = np.asarray(values, dtype=float)
     n, m = T.size, 2 * k
     if k not in (3, 4):
-        raise ValueError(f"k must be 3 (minimum jerk) or 4 (minimum snap), got {k}")
+        raise InputError(f"k must be 3 (minimum jerk) or 4 (minimum snap), got {k}")
     if T.ndim != 1 or n == 0 or q.shape[:1] != (n + 1,) or q.ndim > 2 or not np.all(T > 0):
-        raise ValueError("need n > 0 positive durations and n + 1 values")
+        raise InputError("need n > 0 positive durations and n + 1 values")
     q2 = q.reshape(n + 1, -1)
     H1 = _unit_hessian(k, m)
     if continuity == "rest":
@@ -162,7 +162,7 @@ def minimum_derivative(durations: ArrayLike, values: ArrayLike, k: int = 4,
         sol = np.linalg.solve(K, np.vstack([np.zeros((n * m, q2.shape[1])), b]))
         c = sol[: n * m].reshape(n, m, -1)
     else:
-        raise ValueError(f"continuity must be one of {', '.join(CONTINUITY)}, got {continuity!r}")
+        raise InputError(f"continuity must be one of {', '.join(CONTINUITY)}, got {continuity!r}")
     cost = np.zeros(c.shape[2])
     for i in range(n):
         cost += T[i] ** (1 - 2 * k) * np.einsum("ja,jl,la->a", c[i], H1, c[i])
@@ -277,19 +277,19 @@ class Waypoints(Trajectory):
     def __post_init__(self) -> None:
         pts = np.array(self.points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 5 or pts.shape[0] < 2:
-            raise ValueError("waypoints need at least 2 rows [t, x, y, z, psi]")
+            raise InputError("waypoints need at least 2 rows [t, x, y, z, psi]")
         if not np.all(np.isfinite(pts)) or np.any(np.diff(pts[:, 0]) <= 0):
-            raise ValueError("waypoint times must be finite and strictly increasing")
+            raise InputError("waypoint times must be finite and strictly increasing")
         if self.kind not in _PROFILES:
-            raise ValueError(f"kind must be one of {', '.join(_PROFILES)}, got {self.kind!r}")
+            raise InputError(f"kind must be one of {', '.join(_PROFILES)}, got {self.kind!r}")
         if self.continuity not in CONTINUITY:
-            raise ValueError(f"continuity must be one of {', '.join(CONTINUITY)}, "
+            raise InputError(f"continuity must be one of {', '.join(CONTINUITY)}, "
                              f"got {self.continuity!r}")
         if self.allocation not in ALLOCATION:
-            raise ValueError(f"allocation must be one of {', '.join(ALLOCATION)}, "
+            raise InputError(f"allocation must be one of {', '.join(ALLOCATION)}, "
                              f"got {self.allocation!r}")
         if self.continuity == "smooth" and pts.shape[0] > MAX_SMOOTH_WAYPOINTS:
-            raise ValueError(
+            raise InputError(
                 f"{pts.shape[0]} waypoints: the smooth solve takes at most "
                 f"{MAX_SMOOTH_WAYPOINTS} (one dense system over every segment, its memory "
                 "growing with the square of their number); split the path, or use "
@@ -303,7 +303,7 @@ class Waypoints(Trajectory):
         for name in ("max_speed", "max_acceleration"):
             lim = getattr(self, name)
             if lim is not None and not (math.isfinite(lim) and lim > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {lim!r}")
+                raise InputError(f"{name} must be a finite number > 0, got {lim!r}")
         T = np.diff(t)
         c = np.moveaxis(minimum_derivative(T, q, k, self.continuity)[0], 2, 0)
         object.__setattr__(self, "_t", t)
@@ -317,7 +317,7 @@ class Waypoints(Trajectory):
             if self.max_acceleration is not None:
                 factor = max(factor, math.sqrt(a_peak / self.max_acceleration))
             if factor == 0.0:
-                raise ValueError("the waypoints do not move: no time scale meets a limit")
+                raise InputError("the waypoints do not move: no time scale meets a limit")
             object.__setattr__(self, "_t", t[0] + factor * (t - t[0]))
 
     def peaks(self, samples: int = 400) -> tuple[float, float]:
@@ -419,9 +419,9 @@ class Circle(Trajectory):
     def __post_init__(self) -> None:
         for name in ("radius", "period"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ValueError(f"{name} must be > 0")
+                raise InputError(f"{name} must be > 0")
         if not (math.isfinite(self.ramp) and self.ramp >= 0):
-            raise ValueError("ramp must be >= 0 s")
+            raise InputError("ramp must be >= 0 s")
 
     def _phase(self, t: float) -> tuple[float, float, float]:
         """Angle, angular rate and angular acceleration (a smooth ramp-up if ramp > 0)."""
@@ -653,13 +653,13 @@ def check_feasibility(traj: Trajectory, vehicle: Vehicle, frame: str = "ENU", *,
         t1 = traj.times[-1] if duration is None else t0 + duration
     else:
         if duration is None:
-            raise ValueError("give the duration (s) to check this trajectory over")
+            raise InputError("give the duration (s) to check this trajectory over")
         t0 = 0.0 if start is None else start
         t1 = t0 + duration
     if not (h > 0 and t1 > t0):
-        raise ValueError("need h > 0 and a positive duration")
+        raise InputError("need h > 0 and a positive duration")
     if not 0 < max_tilt <= math.pi:
-        raise ValueError("max_tilt must be in (0, pi] rad")
+        raise InputError("max_tilt must be in (0, pi] rad")
     n = int(math.ceil((t1 - t0) / h - 1e-9))
     t = np.append(t0 + np.arange(n) * h, t1)
     _, _, a, _ = traj.sample(t)

@@ -28,6 +28,7 @@ from ..config.scenarios import Scenario
 from ..controllers import BUILTIN, REGISTRY
 from ..controllers.base import LOOP_TABLE, Controller
 from ..controllers.cascade import CascadeGains, thesis_gains
+from ..errors import InputError
 from ..metrics import step_metrics, total_variation
 from ..simulation import Disturbances, ReferenceSchedule, SimConfig, SimResult, simulate_loop
 from ..simulation.trajectory import Circle, Trajectory, tracking_metrics
@@ -154,7 +155,7 @@ def run_comparison(cases: list[Case], controllers: tuple[str, ...]
     """Every controller on every case: rows of metrics and the results behind them."""
     unknown = [c for c in controllers if c not in BUILTIN]
     if unknown:
-        raise ValueError(f"unknown controller(s) {', '.join(unknown)}; available: "
+        raise InputError(f"unknown controller(s) {', '.join(unknown)}; available: "
                          f"{', '.join(CONTROLLERS)}")
     rows = []
     results = {}
@@ -163,7 +164,7 @@ def run_comparison(cases: list[Case], controllers: tuple[str, ...]
             try:
                 ctrl = _controller(name, case)
             except ImportError as exc:
-                raise ValueError(f"{name}: {exc}") from None
+                raise InputError(f"{name}: {exc}") from None
             # warm up (JIT loading, first-call costs) on one control period, then time
             simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
                           config=replace(case.config, duration=1.0 / case.config.control_hz),

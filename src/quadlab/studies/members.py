@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..config.scenarios import Scenario
-from ..errors import StudyError
+from ..errors import InputError, StudyError
 from ..simulation import BatchMember
 from ..vehicle import VehicleError
 from .schema import VEHICLE_FIELDS, Study, member_seeds, stream_of
@@ -53,9 +53,9 @@ def apply_member(base: Scenario, values: dict[str, float], seed: int) -> BatchMe
                 force["xyz".index(f[-1])] = float(v)
             elif f == "control_delay":
                 if not np.isfinite(v) or abs(v - round(v)) > 1e-9 or v < 0:
-                    raise ValueError(f"control_delay must be a whole number >= 0, got {v}")
+                    raise InputError(f"control_delay must be a whole number >= 0, got {v}")
                 if v > base.config.n_ctrl:
-                    raise ValueError(f"control_delay {v:g} is longer than the run "
+                    raise InputError(f"control_delay {v:g} is longer than the run "
                                      f"({base.config.n_ctrl} control steps)")
                 dchanges[f] = int(round(v))
             else:
@@ -69,7 +69,7 @@ def apply_member(base: Scenario, values: dict[str, float], seed: int) -> BatchMe
     dchanges["seed"] = seed
     dist = replace(dist, **dchanges)
     if dist.payload_mass and not vehicle.m + dist.payload_mass > 0:
-        raise ValueError(f"payload_mass {dist.payload_mass:g} kg leaves the plant a mass of "
+        raise InputError(f"payload_mass {dist.payload_mass:g} kg leaves the plant a mass of "
                          f"{vehicle.m + dist.payload_mass:g} kg (it must stay > 0)")
     return BatchMember(vehicle, gains, base.references, base.x0, dist,
                        controller_vehicle=base.vehicle, trajectory=base.trajectory)

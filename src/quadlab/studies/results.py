@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers.cascade import LOOPS as LOOP_NAMES
+from ..errors import InputError
 from ..metrics import METRIC_NAMES
 from ..simulation import simulate_batch
 from .members import apply_member
@@ -141,7 +142,7 @@ class StudyResult:
             if len(members) >= k:
                 break
         if not members:
-            raise ValueError("no completed member to draw")
+            raise InputError("no completed member to draw")
         cfg = self.study.base.config
         from ..limits import max_memory
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..config.scenarios import Scenario
 from ..controllers.cascade import LOOPS as LOOP_NAMES
-from ..errors import SchedulerError, StudyError
+from ..errors import InputError, SchedulerError, StudyError
 from ..metrics import METRIC_NAMES
 from ..simulation import BatchMember, outcome_message, simulate_batch, status_of
 from ..vehicle import VehicleError
@@ -76,7 +76,7 @@ def run_study(
         ``resume`` with a checkpoint of another study.
     """
     if kind not in ("montecarlo", "sweep"):
-        raise ValueError(f"kind must be 'montecarlo' or 'sweep', got {kind!r}")
+        raise InputError(f"kind must be 'montecarlo' or 'sweep', got {kind!r}")
     t0 = time.perf_counter()
     check_study_size(study, kind)
     names, values = member_values(study, kind)
