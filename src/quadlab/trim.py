@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._args import MAX_ANGLE, MAX_SPEED, instance, number, vector
-from .errors import InputError
+from .errors import ArgumentError, InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .linear import output_matrix
 from .mixer import mixing_matrix
@@ -414,7 +414,7 @@ def plant_nlsys(vehicle: Vehicle, frame: str = "ENU", *,
             return flight_dynamics(x, u, vehicle, frame, env)
     else:
         if not (math.isfinite(dt) and dt > 0) or n_sub < 1:
-            raise ValueError(f"need dt > 0 and n_sub >= 1, got {dt!r}, {n_sub!r}")
+            raise ArgumentError(f"need dt > 0 and n_sub >= 1, got {dt!r}, {n_sub!r}")
 
         def updfcn(t: float, x: _F64Array, u: _F64Array, params: Any) -> _F64Array:
             return _rk4(np.asarray(x, dtype=float), np.asarray(u, dtype=float), dt / n_sub,
@@ -440,10 +440,10 @@ def closed_loop_nlsys(scenario: Scenario) -> Any:
     from .controllers.pid import PIDState
 
     if scenario.controller_type != "pid" or not isinstance(scenario.controller, CascadeGains):
-        raise ValueError("closed_loop_nlsys connects the PID cascade only; scenario "
+        raise InputError("closed_loop_nlsys connects the PID cascade only; scenario "
                          f"'{scenario.name}' uses '{scenario.controller_type}'")
     if scenario.config.actuators != "ideal" or scenario.disturbances.active:
-        raise ValueError("closed_loop_nlsys models ideal actuators without disturbances")
+        raise InputError("closed_loop_nlsys models ideal actuators without disturbances")
     h = 1.0 / scenario.config.control_hz
     vehicle, frame = scenario.vehicle, scenario.frame
     plant = plant_nlsys(vehicle, frame, dt=h, n_sub=scenario.config.n_sub, name="plant")

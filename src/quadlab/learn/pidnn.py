@@ -45,6 +45,7 @@ from quadlab.vehicle import Vehicle
 from .._engine.layout import C_R, C_UC, C_X, ST_X, ST_Y, ST_Z
 from ..controllers.cascade import LOOPS, thesis_gains
 from ..controllers.pidnn import PIDNN, PIDNNParams
+from ..errors import ArgumentError
 from ..limits import RECORD_COLUMNS, check_memory
 
 __all__ = ["TrainSettings", "TrainResult", "Flight", "training_flights", "evaluate",
@@ -120,30 +121,33 @@ class TrainSettings:
         for name, lo in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+                raise ArgumentError(f"{name} must be an integer >= {lo}, got {v!r}")
         if self.population % 2:
-            raise ValueError(f"population must be even (antithetic pairs), got {self.population}")
+            raise ArgumentError(f"population must be even (antithetic pairs), got "
+                                f"{self.population}", "population")
         if self.hidden > 32:
-            raise ValueError(f"hidden must be at most 32 (the compiled row), got {self.hidden}")
+            raise ArgumentError(f"hidden must be at most 32 (the compiled row), got "
+                                f"{self.hidden}", "hidden")
         unit = {"duration": " of seconds", "budget_s": " of seconds"}
         for name in ("duration", "sigma", "learning_rate", "budget_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite positive number{unit.get(name, '')}, "
+                raise ArgumentError(f"{name} must be a finite positive number{unit.get(name, '')}, "
                                  f"got {getattr(self, name)!r}")
         if self.duration < MIN_DURATION:
-            raise ValueError(f"duration must be at least {MIN_DURATION:g} s (each flight has two "
-                             f"waypoint changes per axis and a gust), got {self.duration!r}")
+            raise ArgumentError(f"duration must be at least {MIN_DURATION:g} s (each flight has "
+                                f"two waypoint changes per axis and a gust), got "
+                                f"{self.duration!r}", "duration")
         for name in ("effort_weight", "motor_tau_max", "gust_max"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a number >= 0, got {getattr(self, name)!r}")
+                raise ArgumentError(f"{name} must be a number >= 0, got {getattr(self, name)!r}")
         if not 0.0 <= float(self.rotor_fraction) <= 1.0:
-            raise ValueError(f"rotor_fraction must be in [0, 1], got {self.rotor_fraction!r}")
+            raise ArgumentError(f"rotor_fraction must be in [0, 1], got {self.rotor_fraction!r}")
         for name in ("mass_rel", "inertia_rel"):
             v = float(getattr(self, name))
             if not (0 <= v < 0.9):
-                raise ValueError(f"{name} must be in [0, 0.9), got {v!r}")
+                raise ArgumentError(f"{name} must be in [0, 0.9), got {v!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The settings as plain values."""

@@ -267,8 +267,13 @@ def simulate_batch(
             "members; "
             "use record='summary' (metrics per member) or fewer members"
         )
+    least, how = batch_bytes(n, 1, 1, n_samples if full else 0)
+    check_memory(least, "simulate_batch", how)  # a lower bound, before a pass over the members
+    checked: set[int] = set()
     for i, mb in enumerate(members):  # the members' types, before anything is packed
-        _check_member(mb, i)
+        if id(mb) not in checked:  # [member] * N: one check
+            _check_member(mb, i)
+            checked.add(id(mb))
     kmax_ref = max(max([len(s) for s in mb.references.steps.values()] + [1]) for mb in members)
     kmax_steps = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
     estimate, how = batch_bytes(n, kmax_ref, kmax_steps, n_samples if full else 0)

@@ -237,7 +237,7 @@ def _as_inputs(raw: Any, controller: Any, t: float) -> NDArray[np.float64]:
     try:
         return np.asarray(raw, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TypeError(
+        raise ArgumentTypeError(
             f"controller {type(controller).__name__}.step returned {raw!r} (a "
             f"{type(raw).__name__}) at t = {t:g} s, which is not a command: return U1..U4 "
             "(4 numbers), quadlab.controllers.ThrustRates or quadlab.controllers.RotorSpeeds"
