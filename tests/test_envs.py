@@ -4,6 +4,7 @@ docs' example and the benchmark.
 """
 
 import importlib
+import math
 import os
 import re
 import subprocess
@@ -361,3 +362,39 @@ def test_an_explicit_omp_wait_policy_is_kept_and_the_benchmark_prints_it():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          check=True).stdout
     assert out.split() == ["PASSIVE", "quadlab.envs"]
+
+
+@pytest.mark.parametrize("action, what", [
+    (np.zeros(3), "got shape (3,)"), (np.zeros((4, 4)), "got shape (4, 4)"),
+    ("abc", "got str 'abc'"), (None, "got NoneType"), ({"a": 1}, "got dict"),
+    ([0, 0, "x", 0], "got list"), (np.zeros((2, 4)), "got shape (2, 4)"),
+    ([0.0, math.nan, 0.0, 0.0], "finite"), ([0.0, 0.0, math.inf, 0.0], "finite"),
+    (np.array([1j, 0, 0, 0]), "got ndarray"), (True, "got bool"),
+])
+def test_a_bad_action_is_an_env_error_naming_the_action(action, what):
+    env = QuadEnv("hover")
+    env.reset(seed=0)
+    with pytest.raises(EnvError, match=r"^action must be") as exc:
+        env.step(action)
+    assert what in str(exc.value)
+    obs, *_ = env.step(np.zeros(4))  # the episode goes on after the refused action
+    assert np.all(np.isfinite(obs))
+    assert env.step(np.zeros((1, 4)))[0].shape == obs.shape
+
+
+def test_a_bad_vector_action_is_refused_before_any_member_changes():
+    venv = QuadVectorEnv(3)
+    venv.reset(seed=1)
+    before = venv._core.obs.copy()
+    for bad in (np.zeros(4), np.zeros((3, 3)), "abc", None, np.full((3, 4), np.nan)):
+        with pytest.raises(EnvError, match=r"^action must be .*\(3, 4\)|finite"):
+            venv.step(bad)
+    assert np.array_equal(venv._core.obs, before)
+    venv.step(np.zeros((3, 4)))
+
+
+@pytest.mark.parametrize("target", [(0, 0, 1e9), (1e5, 0, 1.5), (0, 0, 1.5, 1e6),
+                                    (0, 0, math.inf), (0, 0, "up")])
+def test_an_absurd_target_is_refused(target):
+    with pytest.raises(EnvError, match="target"):
+        QuadEnv("hover", target=target)

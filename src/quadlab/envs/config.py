@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from .._args import MAX_ANGLE
 from ..controllers.commands import RateLoopGains
 from ..errors import InputError
 from ..frames import check_frame, frame_signs
@@ -34,6 +35,8 @@ __all__ = ["EnvError", "EnvConfig", "RewardWeights", "RANDOMIZE_KEYS", "ACTION_L
 ACTION_LEVELS = ("U", "rates", "rotors")
 #: The tasks.
 TASKS = ("hover", "track")
+#: |target position| at most, m (a hover target farther out is refused).
+MAX_TARGET = 1e4
 
 #: Randomisable parameters: name -> (unit, relative, lower limit). A relative parameter's
 #: distribution is of the factor on its nominal value (``("uniform", 0.8, 1.2)``: 80 % to
@@ -514,6 +517,10 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
                       "rad)")
     if len(target) == 3:
         target = target + (0.0,)
+    if max(abs(v) for v in target[:3]) > MAX_TARGET or abs(target[3]) > MAX_ANGLE:
+        raise EnvError(f"target = {target!r}: the position must be within {MAX_TARGET:g} m of "
+                       f"the origin and psi within {MAX_ANGLE:g} rad (the observations are "
+                       "float32: farther out they lose their millimetres)")
     spread = _init_spread(init_spread)
     traj = None
     if task == "track":

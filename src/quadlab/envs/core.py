@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from .._args import describe
 from .._engine import layout
 from .._engine import step as engine
 from ..errors import VehicleError
@@ -22,7 +23,7 @@ from ..frames import frame_signs
 from ..simulation import INTEGRATORS, MODELS, OUTCOMES, Disturbances
 from .config import EnvConfig, EnvError
 
-__all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES"]
+__all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES", "check_actions"]
 
 #: ``info["status"]`` of a member whose episode goes on.
 STATUS_FLYING = "flying"
@@ -188,10 +189,7 @@ class EnvCore:
         """``(a, cmd)``: the actions clipped to [-1, 1] (n x 4) and their physical commands
         ``center + span * a``.
         """
-        a = np.asarray(actions, dtype=float).reshape(self.n, 4)
-        if not np.all(np.isfinite(a)):
-            raise ValueError("the action must be finite numbers in [-1, 1]")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.clip(check_actions(actions, self.n), -1.0, 1.0)
         return a, self.cfg.center + self.cfg.span * a
 
     def step(self, actions: Any) -> None:
@@ -228,6 +226,30 @@ class EnvCore:
 #: absolute parameters that cannot be negative (a draw below zero is clipped to 0)
 RANDOM_NONNEG = {"gust_duration": True, "drag_linear": True, "drag_quadratic": True,
                  "turbulence_std": True}
+
+
+def check_actions(actions: Any, n: int) -> np.ndarray:
+    """``actions`` as an ``n x 4`` float array, or an :class:`EnvError` naming the action
+    and what it must be: 4 finite numbers (``n x 4`` for a vector of ``n``; one environment
+    also takes shape ``(4,)``). Values beyond [-1, 1] are clipped later, not refused.
+    """
+    shape = "4 numbers, shape (4,)" if n == 1 else f"{n} x 4 numbers, shape ({n}, 4)"
+    if isinstance(actions, (str, bytes, dict)) or actions is None:
+        raise EnvError(f"action must be {shape} in [-1, 1], got {describe(actions)}")
+    try:
+        raw = np.asarray(actions)
+        if raw.dtype.kind not in "iuf":  # strings, objects, complex numbers, booleans
+            raise TypeError
+        a = raw.astype(float)
+    except (TypeError, ValueError, OverflowError):
+        raise EnvError(f"action must be {shape} in [-1, 1], got "
+                       f"{describe(actions)}") from None
+    if a.shape not in ((n, 4), (4,) if n == 1 else (n, 4)):
+        raise EnvError(f"action must be {shape} in [-1, 1], got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise EnvError(f"action must be finite numbers in [-1, 1], got "
+                       f"{np.asarray(a).tolist()}")
+    return a.reshape(n, 4)
 
 
 def physical_action(cfg: EnvConfig, a: Any) -> np.ndarray:

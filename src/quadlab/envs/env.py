@@ -98,7 +98,7 @@ class QuadEnv(gym.Env):
         """One control period with the normalised ``action`` (4 in [-1, 1], clipped)."""
         if self._ended:
             raise RuntimeError("the episode has ended (or not started): call reset() first")
-        self._core.step(np.asarray(action, dtype=float).reshape(1, 4))
+        self._core.step(action)
         terminated, truncated, status = self._core.outcome()
         self._ended = bool(terminated[0] or truncated[0])
         return (self._core.obs[0].astype(np.float32), float(self._core.reward[0]),

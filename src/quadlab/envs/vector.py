@@ -20,7 +20,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..errors import InputError
 from .config import env_config
-from .core import STATUS_FLYING, EnvCore, physical_action
+from .core import STATUS_FLYING, EnvCore, check_actions, physical_action
 from .env import spaces_of
 
 __all__ = ["QuadVectorEnv"]
@@ -92,6 +92,7 @@ class QuadVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("call reset() before step()")
         core = self._core
+        actions = check_actions(actions, self.num_envs)  # before any member changes
         mask = self._autoreset.copy()
         core.members.alive[mask] = False  # waiting for their reset: not stepped
         core.step(actions)
