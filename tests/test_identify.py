@@ -286,3 +286,121 @@ def test_misread_commands_and_bad_columns_are_not_silent(tmp_path):
     fit = identify_motor(read_motor_log(empty))
     assert fit.d is None and any("holds no number" in n for n in fit.notes)
     assert json.dumps(fit.to_dict(), allow_nan=False)  # strict JSON: no NaN tokens
+
+
+# ------------------------------------------------------- hostile logs (issue 27, family c)
+GOOD = ["t", "w_cmd", "w", "thrust", "torque"]
+
+
+def _good_columns(seed=1):
+    log = synthetic_motor_log(**TRUE, noise=NOISE, seed=seed)
+    return [log.t, log.command, log.w, log.thrust, log.torque]
+
+
+@pytest.mark.parametrize("value", [1e300, -1e300, 1e30, 1e200])
+@pytest.mark.parametrize("column", range(5))
+def test_absurd_values_are_an_error_naming_the_column(tmp_path, capsys, value, column):
+    cols = _good_columns()
+    cols[column] = cols[column].copy()
+    cols[column][7] = value
+    path = write_csv(tmp_path / "huge.csv", GOOD, cols)
+    with pytest.raises(IdentificationError, match=f"column '{GOOD[column]}'.*beyond any "
+                                                  "measurement"):
+        read_motor_log(path)
+    assert main(["identify", "motor", str(path), "--out", str(tmp_path / "m.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "internal error" not in err and GOOD[column] in err
+
+
+def test_a_log_of_only_huge_values_is_refused(tmp_path, capsys):
+    n = 50
+    path = write_csv(tmp_path / "all.csv", GOOD, [np.arange(n) * 1e298 + 1e298] * 5)
+    assert main(["identify", "motor", str(path), "--out", str(tmp_path / "m.toml")]) == 2
+    assert "internal error" not in capsys.readouterr().err
+
+
+def test_a_fit_whose_arithmetic_fails_is_an_identification_error(monkeypatch):
+    import quadlab.identify as ident
+
+    def broken(*a, **k):
+        raise np.linalg.LinAlgError("SVD did not converge")
+
+    monkeypatch.setattr(ident.np.linalg, "lstsq", broken)
+    with pytest.raises(IdentificationError, match="the fit failed"):
+        identify_motor(synthetic_motor_log(**TRUE, noise=NOISE, seed=1))
+
+
+def test_a_huge_cell_is_refused_naming_row_and_column(tmp_path, capsys):
+    cols = _good_columns()
+    text = write_csv(tmp_path / "a.csv", GOOD, cols).read_text().splitlines()
+    text[3] = "1" * 5_000_000 + "," + text[3].split(",", 1)[1]
+    path = tmp_path / "cell.csv"
+    path.write_text("\n".join(text) + "\n")
+    assert main(["identify", "motor", str(path), "--out", str(tmp_path / "m.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "row 4" in err and "at most 1000 characters" in err and "field limit" not in err
+    text[3] = "1" * 5000 + "," + text[3].split(",", 1)[1]  # below csv's own limit
+    path.write_text("\n".join(text) + "\n")
+    assert main(["identify", "motor", str(path), "--out", str(tmp_path / "m.toml")]) == 2
+    assert "row 4, column 1 holds 5000 characters" in capsys.readouterr().err
+    quoted = tmp_path / "quoted.csv"  # an unclosed quote that swallows the rest
+    quoted.write_text("t,w_cmd,w,thrust,torque\n\"" + "x" * 200_000 + "\n1,2,3,4,5\n")
+    assert main(["identify", "motor", str(quoted), "--out", str(tmp_path / "m.toml")]) == 2
+    assert "internal error" not in capsys.readouterr().err
+
+
+def test_a_log_beyond_the_size_limit_is_refused_before_it_is_read(tmp_path, capsys,
+                                                                  monkeypatch):
+    import time
+
+    import quadlab.identify as ident
+
+    path = write_csv(tmp_path / "big.csv", GOOD, _good_columns())
+    monkeypatch.setattr(ident, "MAX_LOG_BYTES", path.stat().st_size - 1)
+    t0 = time.perf_counter()
+    with pytest.raises(IdentificationError, match="MB a log may have"):
+        read_motor_log(path)
+    assert time.perf_counter() - t0 < 1.0
+    big = tmp_path / "sparse.csv"  # a real 100 MB file, without writing 100 MB
+    with big.open("wb") as f:
+        f.truncate(100_000_000)
+    monkeypatch.undo()
+    assert main(["identify", "motor", str(big), "--out", str(tmp_path / "m.toml")]) == 2
+    assert "100 MB is beyond the 64 MB" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("drop, option", [("t", "--time-column"), ("w_cmd", "--command-column"),
+                                          ("w", "--speed-column"),
+                                          ("thrust", "--thrust-column")])
+def test_a_missing_column_suggests_the_real_option(tmp_path, capsys, drop, option):
+    from quadlab.cli import cli
+
+    cols = _good_columns()
+    keep = [i for i, h in enumerate(GOOD) if h != drop]
+    path = write_csv(tmp_path / "m.csv", [GOOD[i] + "x" for i in keep], [cols[i] for i in keep])
+    assert main(["identify", "motor", str(path), "--out", str(tmp_path / "m.toml")]) == 2
+    err = capsys.readouterr().err
+    named = set(re.findall(r"--[a-z-]+-column", err))
+    assert named, err
+    options = {o for p in cli.commands["identify"].commands["motor"].params for o in p.opts}
+    assert named <= options, (named, options)
+
+
+@pytest.mark.parametrize("poles", ["0", "-2", "1"])
+def test_a_bad_pole_count_is_named_not_asked_for(tmp_path, capsys, poles):
+    path, _ = tyto_log(tmp_path)
+    text = path.read_text().splitlines()  # the electrical speed only: the poles are needed
+    path.write_text("\n".join(line.rsplit(",", 1)[0] for line in text) + "\n")
+    assert main(["identify", "motor", str(path), "--motor-poles", poles,
+                 "--out", str(tmp_path / "m.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "--motor-poles" in err and "give --motor-poles N" not in err
+
+
+@pytest.mark.parametrize("poles", [0, 3, -4, True, 2.5])
+def test_a_bad_pole_count_in_the_api(tmp_path, poles):
+    path, _ = tyto_log(tmp_path)
+    text = path.read_text().splitlines()
+    path.write_text("\n".join(line.rsplit(",", 1)[0] for line in text) + "\n")
+    with pytest.raises(IdentificationError, match=r"--motor-poles must be an even number"):
+        read_motor_log(path, motor_poles=poles)

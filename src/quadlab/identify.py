@@ -180,7 +180,30 @@ _TYTO = {"time": "t", "esc signal": "command", "thrust": "thrust", "torque": "to
          "motor optical speed": "w", "motor electrical speed": "w_electrical"}
 
 
+#: The largest log read, bytes (a thrust-stand run at 1 kHz for an hour is about 20 MB).
+MAX_LOG_BYTES = 64_000_000
+#: The largest cell of a log, characters (a number is a few dozen).
+MAX_CELL = 1000
+#: |value| at most per role, SI units after the unit conversion: beyond, the column holds
+#: no measurement (a wrong unit, a corrupt export) and the fit's arithmetic would overflow.
+PLAUSIBLE = {"t": 1e7, "command": 1e6, "w": 1e5, "thrust": 1e5, "torque": 1e4}
+#: The identify motor option that maps each role to a column.
+COLUMN_OPTIONS = {"t": "--time-column", "command": "--command-column", "w": "--speed-column",
+                  "w_electrical": "--speed-column", "thrust": "--thrust-column",
+                  "torque": "--torque-column"}
+
+
 def _read_table(path: Path) -> tuple[list[str], NDArray[np.float64]]:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise IdentificationError(f"log file not found: {path}") from None
+    except OSError as exc:
+        raise IdentificationError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if size > MAX_LOG_BYTES:
+        raise IdentificationError(
+            f"{path}: {size / 1e6:.0f} MB is beyond the {MAX_LOG_BYTES / 1e6:.0f} MB a log may "
+            "have; cut it to the steps of the identification (or decimate it)")
     try:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
@@ -189,13 +212,26 @@ def _read_table(path: Path) -> tuple[list[str], NDArray[np.float64]]:
         raise IdentificationError(f"{path}: not a text (UTF-8) CSV file") from None
     except OSError as exc:
         raise IdentificationError(f"cannot read {path}: {exc}") from None
-    rows = list(csv.reader(line for line in text.splitlines() if line.strip()))
+    reader = csv.reader(line for line in text.splitlines() if line.strip())
+    rows = []
+    try:
+        for row in reader:
+            rows.append(row)
+    except csv.Error as exc:  # a NUL byte, a huge cell, an unclosed quote, ...
+        why = (f"a cell of a log has at most {MAX_CELL} characters" if "field limit" in str(exc)
+               else str(exc))
+        raise IdentificationError(f"{path}: row {reader.line_num}: not a CSV row ({why})"
+                                  ) from None
     if len(rows) < 2:
         raise IdentificationError(f"{path}: needs a header line and data rows")
     header = [h.strip() for h in rows[0]]
     data = np.full((len(rows) - 1, len(header)), np.nan)
     for i, row in enumerate(rows[1:]):
         for j, cell in enumerate(row[: len(header)]):
+            if len(cell) > MAX_CELL:
+                raise IdentificationError(
+                    f"{path}: row {i + 2}, column {j + 1} holds {len(cell)} characters; a cell "
+                    f"of a log has at most {MAX_CELL}")
             try:
                 data[i, j] = float(cell)
             except ValueError:
@@ -235,6 +271,10 @@ def read_motor_log(
     if command is not None and command not in COMMAND_KINDS:
         raise IdentificationError(f"command kind must be one of {', '.join(COMMAND_KINDS)}, "
                                   f"got {command!r}")
+    if motor_poles is not None and (isinstance(motor_poles, bool) or not isinstance(
+            motor_poles, (int, np.integer)) or motor_poles < 2 or motor_poles % 2):
+        raise IdentificationError(f"--motor-poles must be an even number >= 2 (the magnet "
+                                  f"poles), got {motor_poles!r}")
     header, data = _read_table(path)
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
@@ -270,7 +310,7 @@ def read_motor_log(
             if required:
                 raise IdentificationError(
                     f"{path}: no column {name!r} for {role!r}; columns found: "
-                    f"{', '.join(header)} (map it with --{role.replace('_', '-')}-column)")
+                    f"{', '.join(header)} (map it with {COLUMN_OPTIONS[role]} NAME)")
             return None
         col = data[:, names.get(name, names.get(name.lower()))].copy()
         if not np.any(np.isfinite(col)):
@@ -306,7 +346,7 @@ def read_motor_log(
                 raise IdentificationError(f"{path}: the speed column {roles.get('w')!r} is "
                                           "zero throughout: the motor never turned")
             needed("w")  # raises with the columns found
-        if motor_poles is None or motor_poles < 2 or motor_poles % 2:
+        if motor_poles is None:
             raise IdentificationError(
                 f"{path}: the log has only the electrical speed "
                 f"({roles.get('w_electrical')!r}); give --motor-poles N (an even number of "
@@ -343,6 +383,13 @@ def read_motor_log(
         torque = torque[keep] if torque is not None else None
     if t.size < 10:
         raise IdentificationError(f"{path}: only {t.size} usable rows; a fit needs at least 10")
+    for role, arr in (("t", t), ("command", cmd), ("w", w), ("thrust", thrust),
+                      ("torque", torque)):
+        if arr is not None and np.max(np.abs(arr)) > PLAUSIBLE[role]:
+            k = int(np.argmax(np.abs(arr)))
+            raise IdentificationError(
+                f"{path}: column {roles.get(role)!r} ({role}) holds {arr[k]:g} (SI units), "
+                f"beyond any measurement ({PLAUSIBLE[role]:g}): a wrong unit or a corrupt log")
     if np.any(np.diff(t) <= 0):
         k = int(np.nonzero(np.diff(t) <= 0)[0][0])
         raise IdentificationError(f"{path}: time must increase strictly; row {k + 2} "
@@ -435,7 +482,24 @@ def _response(params: NDArray, t: NDArray, change_t: NDArray, levels: NDArray,
 
 
 def identify_motor(log: MotorLog, *, dead_time: bool = False) -> MotorFit:
-    """Fit the rotor model to a log (see the module docstring)."""
+    """Fit the rotor model to a log (see the module docstring).
+
+    Raises
+    ------
+    IdentificationError
+        A log that does not identify the model, also where the fit's arithmetic fails
+        (a singular or non-finite least-squares problem).
+    """
+    try:
+        return _identify_motor(log, dead_time)
+    except IdentificationError:
+        raise
+    except (np.linalg.LinAlgError, FloatingPointError, OverflowError, ValueError) as exc:
+        raise IdentificationError(f"{log.source}: the fit failed on these numbers ({exc}); "
+                                  "check the columns' units and values") from None
+
+
+def _identify_motor(log: MotorLog, dead_time: bool) -> MotorFit:
     notes = list(log.notes)
     warnings: list[str] = []
     # thrust and drag factors
