@@ -132,8 +132,8 @@ def test_no_mutable_globals_no_dynamic_memory(tmp_path):
     assert not writable, writable  # only code and read-only data
     header = (tmp_path / "quadlab_controller.h").read_text()
     for proto in ("void quadlab_controller_init(quadlab_controller_t *c);",
-                  "void quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],",
-                  "void quadlab_mixer(const quadlab_real u[4], quadlab_real w[4]);"):
+                  "int quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],",
+                  "int quadlab_mixer(const quadlab_real u[4], quadlab_real w[4]);"):
         assert proto in header
 
 
@@ -189,3 +189,116 @@ def test_documented_export_commands_run_chained(tmp_path, monkeypatch, capsys):
     assert "typedef float" in (tmp_path / "controller-float" / "quadlab_controller.h").read_text()
     assert json.loads((tmp_path / "sil" / "run.json").read_text())["position"]["status"] == \
         "completed"
+
+
+# ------------------------------------------------ hostile inputs (issue 27, family d)
+def _state_of(c):
+    return np.ctypeslib.as_array(c._state).copy()
+
+
+@pytest.mark.parametrize("precision", ["double", "float"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_input_gives_the_safe_command_and_keeps_the_state(tmp_path, precision,
+                                                                        bad):
+    """One NaN altitude (or reference) must not latch: the step returns QUADLAB_BAD_INPUT,
+    the hover command, leaves the integrators as they were, and the next finite step is the
+    one the controller would have taken without the bad sample."""
+    sc = structured("ENU")
+    export_c(sc, tmp_path, precision=precision)
+    c, clean = CController(tmp_path), CController(tmp_path)
+    rng = np.random.default_rng(7)
+    ref = np.array([0.5, -0.3, 1.0, 0.0, 0.0, 0.2])
+    hover = [sc.vehicle.m * sc.vehicle.g, 0.0, 0.0, 0.0]
+    for k in range(30):
+        x = 0.1 * rng.standard_normal(12)
+        if k in (10, 11, 20):
+            xb, rb = x.copy(), ref.copy()
+            if k == 20:
+                rb[2] = bad
+            else:
+                xb[4 if k == 10 else 6] = bad
+            before = _state_of(c)
+            u = c.step(0.0, xb, rb)
+            assert c.status == 1  # QUADLAB_BAD_INPUT
+            np.testing.assert_allclose(u, hover, rtol=1e-6)
+            assert np.array_equal(_state_of(c), before)
+            w = c.mixer([bad, 0.0, 0.0, 0.0])
+            assert c.mixer_status == 1 and np.all(np.isfinite(w))
+            np.testing.assert_allclose(w, c.mixer(hover), rtol=1e-6)
+            continue
+        u = c.step(0.0, x, ref)
+        assert c.status == 0 and np.all(np.isfinite(u))
+        assert np.array_equal(u, clean.step(0.0, x, ref))
+    assert np.all(np.isfinite(_state_of(c)))
+
+
+def test_an_ignored_entry_may_be_anything(tmp_path):
+    """The references of inactive loops are ignored (the docs): a NaN there is no error."""
+    export_c(structured("ENU"), tmp_path)  # position loop on: ref[3], ref[4] are not read
+    c = CController(tmp_path)
+    u = c.step(0.0, np.zeros(12), [0.0, 0.0, 1.0, np.nan, np.nan, 0.0])
+    assert c.status == 0 and np.all(np.isfinite(u))
+
+
+def test_a_non_finite_command_is_refused_with_its_own_status(tmp_path):
+    """A finite input whose command overflows (a state of 1e308) gives QUADLAB_BAD_OUTPUT."""
+    export_c(structured("ENU"), tmp_path)
+    c = CController(tmp_path)
+    before = _state_of(c)
+    x = np.zeros(12)
+    x[4] = -1.7e308
+    u = c.step(0.0, x, [0.0, 0.0, 1.7e308, 0.0, 0.0, 0.0])
+    assert c.status == 2 and np.all(np.isfinite(u))
+    assert np.array_equal(_state_of(c), before)
+
+
+def _scenario_with(tmp_path, body):
+    path = tmp_path / "s.toml"
+    path.write_text('vehicle = "benigno2015"\nduration = 1.0\n' + body)
+    return load_scenarios(path)[0]
+
+
+def _tiny_b_vehicle(tmp_path):
+    preset = (Path(__file__).resolve().parents[1] / "src" / "quadlab" / "presets"
+              / "benigno2015.toml").read_text()
+    lines = [ln for ln in preset.splitlines() if not ln.startswith(("b ", "w_max"))]
+    (tmp_path / "v.toml").write_text("\n".join(lines + ["b = 1e-160", "w_max = inf"]) + "\n")
+    return 'vehicle = { file = "v.toml" }\n'
+
+
+@pytest.mark.parametrize("body, what", [
+    ("[controller.gains.z]\nkp = 1e-320\n", "the z loop's kp"),
+    ("[controller.gains.roll]\nki = 1e-40\n", "the roll loop's ki"),
+    ("[controller.gains.z]\nkd = -1e-39\n", "the z loop's kd"),
+    ("vehicle", "the inverse mixing matrix.s entry"),
+])
+def test_float_export_refuses_constants_beyond_a_float(tmp_path, capsys, body, what):
+    if body == "vehicle":
+        path = tmp_path / "s.toml"
+        path.write_text(_tiny_b_vehicle(tmp_path) + "duration = 1.0\n")
+        sc = load_scenarios(path)[0]
+    else:
+        sc = _scenario_with(tmp_path, body)
+    with pytest.raises(ExportError, match=f"{what}.* outside the range of a float"):
+        export_c(sc, tmp_path / "c", precision="float")
+    export_c(sc, tmp_path / "d")  # double precision takes it
+    subprocess.run([CC, *C_FLAGS, "-c", str(tmp_path / "d" / "quadlab_controller.c"), "-o",
+                    str(tmp_path / "d.o")], check=True)
+    assert main(["export", "c", str(tmp_path / "s.toml"), "--float", "--out",
+                 str(tmp_path / "e")]) == 2
+    err = capsys.readouterr().err
+    assert "outside the range of a float" in err and not (tmp_path / "e").exists()
+
+
+def test_float_export_within_range_compiles_with_werror(tmp_path):
+    sc = _scenario_with(tmp_path, "[controller.gains.z]\nkp = 1.2e-37\nki = 3e11\n")
+    export_c(sc, tmp_path / "c", precision="float")
+    subprocess.run([CC, *C_FLAGS, "-c", str(tmp_path / "c" / "quadlab_controller.c"), "-o",
+                    str(tmp_path / "c.o")], check=True)
+
+
+def test_an_out_name_too_long_is_an_input_error(tmp_path, capsys):
+    out = tmp_path / ("x" * 300)
+    assert main(["export", "c", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "internal error" not in err and "--out" in err and "too long" in err

@@ -76,7 +76,7 @@ from ..frames import frame_signs
 from ..mixer import mixing_matrix
 
 __all__ = ["export_c", "CController", "ExportError", "C_FLAGS", "compile_shared",
-           "controller_digest"]
+           "controller_digest", "STATUS"]
 
 #: Flags the generated code compiles with, warnings as errors (the tests use them).
 C_FLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror")
@@ -85,16 +85,31 @@ _FIELDS = (("kp", PID_KP), ("ki", PID_KI), ("kd", PID_KD), ("n", PID_N), ("b", P
            ("ci", PID_CI), ("cd", PID_CD), ("aw", PID_AW), ("h", PID_H))
 
 
+#: The statuses the exported step and mixer return.
+STATUS = {0: "QUADLAB_OK", 1: "QUADLAB_BAD_INPUT", 2: "QUADLAB_BAD_OUTPUT"}
+
+
 class ExportError(InputError):
     """A scenario whose controller cannot be exported, or a compiler that is missing."""
 
 
-def _lit(v: float, single: bool) -> str:
+#: The range of a normal single-precision number: a literal beyond it is refused for
+#: ``--float`` (an overflow is an error of the compiler's -Werror, a subnormal loses digits).
+FLT_MAX = 3.4028234663852886e38
+FLT_MIN = 1.1754943508222875e-38
+
+
+def _lit(v: float, single: bool, what: str = "a controller parameter") -> str:
     v = float(v)
     if math.isinf(v):
         return "-QL_INF" if v < 0 else "QL_INF"
     if math.isnan(v):
-        raise ExportError("a controller parameter is NaN")
+        raise ExportError(f"{what} is NaN")
+    if single and (abs(v) > FLT_MAX or 0.0 < abs(v) < FLT_MIN):
+        raise ExportError(
+            f"{what} = {v!r} is outside the range of a float ({FLT_MIN:.4g} to {FLT_MAX:.4g} in "
+            "magnitude): export in double precision (without --float), or rescale the gains "
+            "or the vehicle")
     text = repr(v)
     if "e" not in text and "." not in text:
         text += ".0"
@@ -148,14 +163,26 @@ typedef struct {{
 /* Zero every integrator, filter and previous error (the simulation's start). */
 void quadlab_controller_init(quadlab_controller_t *c);
 
+/* What a step or the mixer returns. QUADLAB_BAD_INPUT: an entry of x or ref that the
+ * controller reads (or of u, for the mixer) is a NaN or an infinity; QUADLAB_BAD_OUTPUT: the
+ * command or the new state came out non-finite (an overflow). In both cases the output is
+ * the safe command below and the controller's state is left as it was (no integrator takes
+ * the bad value in); the caller decides what follows (a failsafe, a landing). Compile
+ * without -ffast-math (-ffinite-math-only), under which the compiler may drop the checks. */
+#define QUADLAB_OK 0
+#define QUADLAB_BAD_INPUT 1
+#define QUADLAB_BAD_OUTPUT 2
+
 /* One control period: state x (thesis order: x, x', y, y', z, z', phi, phi', theta, theta',
  * psi, psi'; SI, the scenario's frame), references ref = [x, y, z, phi, theta, psi];
- * writes the command u = [U1 (N), U2 (N), U3 (N), U4 (N m)]. */
-void quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],
-                             const quadlab_real ref[6], quadlab_real u[4]);
+ * writes the command u = [U1 (N), U2 (N), U3 (N), U4 (N m)]. On a status other than
+ * QUADLAB_OK, u is the hover command [m g, 0, 0, 0]. */
+int quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],
+                            const quadlab_real ref[6], quadlab_real u[4]);
 
-/* Rotor speeds (rad/s) for a command u, each clipped to [w_min, w_max]. */
-void quadlab_mixer(const quadlab_real u[4], quadlab_real w[4]);
+/* Rotor speeds (rad/s) for a command u, each clipped to [w_min, w_max]; for a non-finite u
+ * (QUADLAB_BAD_INPUT) the speeds of the hover command [m g, 0, 0, 0]. */
+int quadlab_mixer(const quadlab_real u[4], quadlab_real w[4]);
 
 #ifdef __cplusplus
 }}
@@ -171,12 +198,17 @@ def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> s
     sigma, _ = frame_signs(scenario.frame)
     minv = np.linalg.inv(mixing_matrix(vehicle, scenario.frame))
     f = "f" if single else ""
-    L = lambda v: _lit(v, single)  # noqa: E731
+    def L(v: float, what: str = "a constant of the controller") -> str:  # noqa: N802
+        return _lit(v, single, what)
+
     params = []
     for i, name in enumerate(LOOPS):
-        vals = ", ".join(L(packed[CAS_PID + i * N_PID + k]) for _, k in _FIELDS)
+        vals = ", ".join(L(packed[CAS_PID + i * N_PID + k], f"the {name} loop's {field}")
+                         for field, k in _FIELDS)
         params.append(f"    {{{vals}}}, /* {name} */")
-    minv_rows = ",\n".join("    {" + ", ".join(L(v) for v in row) + "}" for row in minv)
+    minv_rows = ",\n".join("    {" + ", ".join(
+        L(v, f"the inverse mixing matrix's entry ({r + 1}, {k + 1}) (from b, d, l)")
+        for k, v in enumerate(row)) + "}" for r, row in enumerate(minv))
     on = {name: packed[CAS_ACTIVE + i] == 1.0 for i, name in enumerate(LOOPS)}
     body = []
     body.append(f"    quadlab_real phi_d = ref[3], theta_d = ref[4], uz = {L(0.0)}, u1, raw;")
@@ -209,9 +241,26 @@ def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> s
         body.append("    (void)phi_d;\n    (void)theta_d;")
     body.append("    (void)raw;")
     step_body = "\n".join(body)
+    # the entries of x and ref the step reads: a non-finite one is refused before any state
+    used_x, used_ref = set(), set()
+    for loop, xs, refs in (("x", (0, 2, 10), (0, 1)), ("z", (4,), (2,)), ("yaw", (10,), (5,)),
+                           ("roll", (6,), () if on["x"] else (3,)),
+                           ("pitch", (8,), () if on["x"] else (4,))):
+        if on[loop]:
+            used_x.update(xs)
+            used_ref.update(refs)
+    if packed[CAS_TILT_COMP] != 0.0:
+        used_x.update((6, 8))
+    checks = ([f"isfinite(x[{i}])" for i in sorted(used_x)]
+              + [f"isfinite(ref[{i}])" for i in sorted(used_ref)])
+    input_check = "\n          && ".join(
+        " && ".join(checks[i:i + 4]) for i in range(0, len(checks), 4)) or "1"
+    tilt_max = L(packed[CAS_TILT_MAX], "tilt_max")
+    mass, g = L(packed[CAS_M], "the mass m"), L(packed[CAS_G], "g")
+    w2_min, w2_max = L(vehicle.w_min ** 2, "w_min^2"), L(vehicle.w_max ** 2, "w_max^2")
     position_constants = (
         f"static const quadlab_real QL_SIGMA = {L(sigma)};  /* +1 ENU (z up), -1 NED */\n"
-        f"static const quadlab_real QL_TILT_MAX = {L(packed[CAS_TILT_MAX])};  /* rad, the position "
+        f"static const quadlab_real QL_TILT_MAX = {tilt_max};  /* rad, the position "
         "loop's set-points */") if on["x"] else "/* no position loop */"
     position_helpers = """static quadlab_real ql_clip(quadlab_real v, quadlab_real lo,
                             quadlab_real hi)
@@ -258,11 +307,11 @@ static const ql_pid_params QL_PID[6] = {{
 {chr(10).join(params)}
 }};
 
-static const quadlab_real QL_M = {L(packed[CAS_M])};        /* controller's mass, kg */
-static const quadlab_real QL_G = {L(packed[CAS_G])};        /* controller's g, m/s^2 */
+static const quadlab_real QL_M = {mass};        /* controller's mass, kg */
+static const quadlab_real QL_G = {g};        /* controller's g, m/s^2 */
 {position_constants}
-static const quadlab_real QL_W2_MIN = {L(vehicle.w_min ** 2)};
-static const quadlab_real QL_W2_MAX = {L(vehicle.w_max ** 2)};
+static const quadlab_real QL_W2_MIN = {w2_min};
+static const quadlab_real QL_W2_MAX = {w2_max};
 /* w^2 = QL_MINV U (the inverse of the mixing matrix U = M w^2) */
 static const quadlab_real QL_MINV[4][4] = {{
 {minv_rows}
@@ -316,15 +365,65 @@ static quadlab_real ql_pid(const ql_pid_params *p, quadlab_real s[3], quadlab_re
     }}
 }}
 
-void quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],
-                             const quadlab_real ref[6], quadlab_real u[4])
+static void ql_step(quadlab_controller_t *c, const quadlab_real x[12],
+                    const quadlab_real ref[6], quadlab_real u[4])
 {{
 {step_body}
 }}
 
-void quadlab_mixer(const quadlab_real u[4], quadlab_real w[4])
+/* The safe command of a refused step: the hover thrust, no moments. */
+static void ql_safe(quadlab_real u[4])
 {{
-    int k;
+    u[0] = QL_M * QL_G;
+    u[1] = {L(0.0)};
+    u[2] = {L(0.0)};
+    u[3] = {L(0.0)};
+}}
+
+static int ql_finite4(const quadlab_real v[4])
+{{
+    return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]) && isfinite(v[3]);
+}}
+
+static int ql_finite_state(const quadlab_controller_t *c)
+{{
+    int i;
+    for (i = 0; i < 6; ++i) {{
+        if (!(isfinite(c->s[i][0]) && isfinite(c->s[i][1]) && isfinite(c->s[i][2]))) {{
+            return 0;
+        }}
+    }}
+    return 1;
+}}
+
+int quadlab_controller_step(quadlab_controller_t *c, const quadlab_real x[12],
+                            const quadlab_real ref[6], quadlab_real u[4])
+{{
+    quadlab_controller_t next = *c;
+    if (!({input_check})) {{
+        ql_safe(u);
+        return QUADLAB_BAD_INPUT;
+    }}
+    ql_step(&next, x, ref, u);
+    if (!ql_finite4(u) || !ql_finite_state(&next)) {{
+        ql_safe(u);
+        return QUADLAB_BAD_OUTPUT;
+    }}
+    *c = next;
+    return QUADLAB_OK;
+}}
+
+int quadlab_mixer(const quadlab_real u_in[4], quadlab_real w[4])
+{{
+    int k, status = QUADLAB_OK;
+    quadlab_real u[4];
+    for (k = 0; k < 4; ++k) {{
+        u[k] = u_in[k];
+    }}
+    if (!ql_finite4(u)) {{
+        ql_safe(u);
+        status = QUADLAB_BAD_INPUT;
+    }}
     for (k = 0; k < 4; ++k) {{
         quadlab_real w2 = QL_MINV[k][0] * u[0] + QL_MINV[k][1] * u[1] + QL_MINV[k][2] * u[2]
                           + QL_MINV[k][3] * u[3];
@@ -338,6 +437,7 @@ void quadlab_mixer(const quadlab_real u[4], quadlab_real w[4])
         }}
         w[k] = QL_SQRT(w2);
     }}
+    return status;
 }}
 """
 
@@ -368,7 +468,10 @@ def export_c(scenario: Any, out_dir: str | Path, *, precision: str = "double"
     Raises
     ------
     ExportError
-        If the scenario's controller is not the PID cascade, or a file cannot be written.
+        If the scenario's controller is not the PID cascade, a constant does not fit the
+        precision, or a file cannot be written.
+    OutputError
+        A write that failed for the machine's reason (a full disk): exit status 4.
     """
     if precision not in ("double", "float"):
         raise ExportError(f"precision must be 'double' or 'float', got {precision!r}")
@@ -386,6 +489,11 @@ def export_c(scenario: Any, out_dir: str | Path, *, precision: str = "double"
         h.write_text(_header(scenario, single, summary), encoding="utf-8")
         c.write_text(_source(scenario, gains, single, summary), encoding="utf-8")
     except OSError as exc:
+        from ..outputs import write_error
+
+        machine = write_error(exc, f"export c: {out}")  # a full disk: exit status 4
+        if machine is not None:
+            raise machine from None
         raise ExportError(f"cannot write the C files into {out}: {exc}") from None
     return h, c
 
@@ -444,7 +552,12 @@ class CController:
         ptr = ctypes.POINTER(real)
         self._lib.quadlab_controller_init.argtypes = [ctypes.c_void_p]
         self._lib.quadlab_controller_step.argtypes = [ctypes.c_void_p, ptr, ptr, ptr]
+        self._lib.quadlab_controller_step.restype = ctypes.c_int
         self._lib.quadlab_mixer.argtypes = [ptr, ptr]
+        self._lib.quadlab_mixer.restype = ctypes.c_int
+        #: The status of the last step and of the last mixer call (``QUADLAB_OK`` = 0, 1 a
+        #: non-finite input, 2 a non-finite command: see :data:`STATUS`).
+        self.status = self.mixer_status = 0
         self.reset()
 
     def _ptr(self, a: NDArray) -> Any:
@@ -459,13 +572,14 @@ class CController:
         xa = np.ascontiguousarray(x, dtype=self._dtype)
         ra = np.ascontiguousarray(reference, dtype=self._dtype)
         u = np.zeros(4, dtype=self._dtype)
-        self._lib.quadlab_controller_step(ctypes.byref(self._state), self._ptr(xa),
-                                          self._ptr(ra), self._ptr(u))
+        self.status = self._lib.quadlab_controller_step(ctypes.byref(self._state),
+                                                        self._ptr(xa), self._ptr(ra),
+                                                        self._ptr(u))
         return u.astype(np.float64)
 
     def mixer(self, u: ArrayLike) -> NDArray[np.float64]:
         """Rotor speeds from the exported mixer, rad/s."""
         ua = np.ascontiguousarray(u, dtype=self._dtype)
         w = np.zeros(4, dtype=self._dtype)
-        self._lib.quadlab_mixer(self._ptr(ua), self._ptr(w))
+        self.mixer_status = self._lib.quadlab_mixer(self._ptr(ua), self._ptr(w))
         return w.astype(np.float64)
