@@ -304,7 +304,8 @@ def _autopilot_server(port, mode):
                 u = pid.step(t, autopilot.state_from(msg, "ENU"), sc.references.at(t))
                 w, _ = mixer.rotor_speeds(u)
                 c = list(rotor_speeds_to_outputs(w, sc.vehicle)) + [0.0] * 12
-                frame = mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, c, 0, 0)
+                stamp = 2**63 if mode == "future" else msg.time_usec
+                frame = mavlink.MAVLink_hil_actuator_controls_message(stamp, c, 0, 0)
                 packed = frame.pack(mav)
                 if mode == "reset":
                     import struct
@@ -325,7 +326,9 @@ def _autopilot_server(port, mode):
 
 
 @pytest.mark.parametrize("mode, message", [("reset", "link broke|closed"),
-                                           ("corrupt", "corrupt MAVLink frame")])
+                                           ("corrupt", "corrupt MAVLink frame"),
+                                           ("future", "time_usec 9223372036854775808, .* "
+                                                      "ahead: not an answer")])
 def test_a_broken_or_corrupt_link_is_a_clear_error(mode, message):
     sc = experiment("z-step", 1.0)
     bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=10, reply_timeout=10)
@@ -351,3 +354,47 @@ def test_an_autopilot_that_answers_twice_does_not_fall_behind():
     once, _, _ = through_bridge(sc)
     assert bridge.stale > 90  # every second answer dropped
     np.testing.assert_array_equal(twice.x, once.x)
+
+
+# ------------------------------------------------ hostile settings (issue 27, family g)
+@pytest.mark.parametrize("option", ["--connect-timeout", "--reply-timeout"])
+@pytest.mark.parametrize("value", ["1e300", "1e6", "inf", "nan", "0", "-1"])
+def test_timeouts_out_of_bounds_exit_2(tmp_path, capsys, option, value):
+    code = main(["sitl", "--experiment", "z-step", "--port", "0", option, value,
+                 "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert option in err and "internal error" not in err and "(0, 86400]" in err
+
+
+@pytest.mark.parametrize("name", ["connect_timeout", "reply_timeout"])
+@pytest.mark.parametrize("value", [1e300, float("inf"), 0.0, "10", None, True])
+def test_bridge_timeouts_are_checked_in_the_api(name, value):
+    from quadlab.errors import ArgumentError
+
+    sc = experiment("z-step", 1.0)
+    with pytest.raises(ArgumentError, match=name) as info:
+        MavlinkBridge(sc.vehicle, sc.frame, port=0, **{name: value})
+    assert info.value.argument == name
+
+
+def test_an_unbounded_rotor_speed_is_refused_not_nan(tmp_path, capsys):
+    from quadlab.errors import ArgumentError
+
+    sc = experiment("z-step", 1.0)
+    v = sc.vehicle.replace(w_max=float("inf"))
+    with pytest.raises(ArgumentError, match="w_max must be finite") as info:
+        MavlinkBridge(v, sc.frame, port=0)
+    assert info.value.argument == "w_max"
+    w = outputs_to_rotor_speeds(np.zeros(4), v)  # the map itself: no 0 * inf
+    np.testing.assert_array_equal(w, np.full(4, v.w_min))
+    preset = (ROOT / "src" / "quadlab" / "presets" / "benigno2015.toml").read_text()
+    lines = [ln for ln in preset.splitlines() if not ln.startswith("w_max")]
+    (tmp_path / "v.toml").write_text("\n".join(lines + ["w_max = inf"]) + "\n")
+    path = tmp_path / "inf.toml"
+    path.write_text('vehicle = { file = "v.toml" }\nduration = 1.0\n'
+                    '[references]\nz = [[0.0, 1.0]]\n')
+    code = main(["sitl", str(path), "--port", "0", "--connect-timeout", "0.3",
+                 "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert code == 2 and "w_max" in err and "nan" not in err, err

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import InfrastructureError
+from ..errors import ArgumentError, InfrastructureError
 from ..frames import (
     IX,
     enu_to_ned_state,
@@ -59,6 +59,12 @@ __all__ = ["MavlinkBridge", "BridgeTimeout", "SensorNoise", "ned_to_geodetic",
 
 #: Home point: latitude, longitude (deg) and altitude (m AMSL), PX4's default SITL site.
 HOME = (47.397742, 8.545594, 488.0)
+#: The longest connect or reply timeout, s (a day: longer means "never", and the socket
+#: layer overflows on 1e300).
+MAX_TIMEOUT = 86400.0
+#: How far ahead of the step it answers an answer's ``time_usec`` may be, µs: lockstep
+#: autopilots echo the sensors' time; a stamp beyond (2**63) answers no step of this flight.
+MAX_AHEAD_USEC = 1_000_000
 _R_EARTH = 6371000.0
 
 
@@ -100,7 +106,8 @@ def outputs_to_rotor_speeds(c: ArrayLike, vehicle: Vehicle) -> NDArray[np.float6
     """Rotor speeds (rad/s) for normalised outputs ``c`` in 0..1 (thrust-linear)."""
     s: NDArray[np.float64] = np.clip(np.asarray(c, dtype=float)[:4], 0.0, 1.0)
     lo, hi = vehicle.w_min**2, vehicle.w_max**2
-    return np.sqrt(lo + s * (hi - lo))
+    with np.errstate(invalid="ignore"):  # 0 * inf at s = 0 of an unbounded w_max: w_min
+        return np.sqrt(np.where(s > 0.0, lo + s * (hi - lo), lo))
 
 
 def rotor_speeds_to_outputs(w: ArrayLike, vehicle: Vehicle) -> NDArray[np.float64]:
@@ -149,6 +156,17 @@ class MavlinkBridge:
     log: Any = None  # callable(str) for progress messages
 
     def __post_init__(self) -> None:
+        for name in ("connect_timeout", "reply_timeout"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    0 < v <= MAX_TIMEOUT):
+                raise ArgumentError(f"{name} must be a number of seconds in (0, "
+                                    f"{MAX_TIMEOUT:g}], got {v!r}", name)
+        if not (math.isfinite(self.vehicle.w_max) and self.vehicle.w_max > self.vehicle.w_min):
+            raise ArgumentError(
+                f"vehicle '{self.vehicle.name}': the bridge maps the autopilot's outputs 0..1 "
+                f"to w_min..w_max, so w_max must be finite and above w_min, got w_max = "
+                f"{self.vehicle.w_max:g} rad/s (w_min = {self.vehicle.w_min:g})", "w_max")
         from pymavlink.dialects.v20 import common as mavlink
 
         self._mav_mod = mavlink
@@ -225,6 +243,12 @@ class MavlinkBridge:
                     if msg.time_usec < usec:
                         self.stale += 1
                         continue
+                    if msg.time_usec > usec + MAX_AHEAD_USEC:
+                        raise BridgeTimeout(
+                            f"the autopilot answered the step of time_usec {usec} with "
+                            f"time_usec {msg.time_usec}, {(msg.time_usec - usec) / 1e6:.3g} s "
+                            "ahead: not an answer to this flight (lockstep echoes the "
+                            "sensors' time)")
                     return msg
             if time.monotonic() > deadline:
                 raise BridgeTimeout(f"the autopilot sent no HIL_ACTUATOR_CONTROLS within "
