@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> None:
     app = create_app(args.scenario, args.experiment)
     client = app.server.test_client()
     body = update_request(spec, changed, loop=spec.tunable[0],
-                          changed=compute.field_ids(spec)[0])
+                          changed=f"{compute.field_ids(spec)[0]}.value")
 
     def dash_endpoint() -> None:
         resp = client.post("/_dash-update-component", json=body)

@@ -613,3 +613,68 @@ def test_the_benchmarks_browser_round_trip_runs(browser, served_app):
     (row,) = bench.browser_round_trips(browser, served_app, 1)
     sent, answered, metrics, drawn = row
     assert 0 < sent < answered <= drawn and answered <= metrics
+
+
+# ------------------------------------------------ malformed requests (issue 27, family h)
+def _malformed_bodies(spec, values):
+    good = update_request(spec, values)
+    deep = "[" * 100_000 + "]" * 100_000
+    job = {"output": "..lab-job.data...lab-poll.disabled...lab-progress.children..."
+                     "lab-progress-bar.value...lab-tuned.data...lab-optimise.disabled..",
+           "inputs": [{"id": "lab-optimise", "property": "n_clicks", "value": None},
+                      {"id": "lab-poll", "property": "n_intervals", "value": 3}]}
+    return {
+        "an array": json.dumps([good]),
+        "missing inputs": json.dumps({k: v for k, v in good.items() if k != "inputs"}),
+        "1000 extra inputs": json.dumps({**good, "inputs": good["inputs"] + [
+            {"id": f"x{k}", "property": "value", "value": k} for k in range(1000)]}),
+        "a 100k-deep list": deep,
+        "a 100k-deep value": json.dumps(good)[:-1] + ', "extra": ' + deep + "}",
+        "a deep value": json.dumps({**good, "inputs": [{**good["inputs"][0], "value":
+                                                        [[[[1]]]]}] + good["inputs"][1:]}),
+        "an unknown output": json.dumps({**good, "output": "lab-nosuch.figure"}),
+        "garbage changedPropIds": json.dumps({**good, "changedPropIds": [{"a": 1}, 5]}),
+        "unknown changedPropIds": json.dumps({**good, "changedPropIds": ["nosuch.value"]}),
+        "a dict as job id": json.dumps({**job, "state": [
+            {"id": "lab-job", "property": "data", "value": {"a": 1}}]}),
+        "not JSON": "{output: 1",
+        "a number": "42",
+        "inputs of the wrong ids": json.dumps({**good, "inputs": [
+            {**d, "id": d["id"] + "x"} for d in good["inputs"]]}),
+        "an input without an id": json.dumps({**good, "inputs": [{"property": "value"}]
+                                              + good["inputs"][1:]}),
+    }
+
+
+def test_malformed_dash_bodies_get_a_400_with_a_message_never_a_500(spec, values, caplog):
+    from quadlab.lab import create_app
+
+    client = create_app("thesis", "z-step").server.test_client()
+    for name, raw in _malformed_bodies(spec, values).items():
+        resp = client.post("/_dash-update-component", data=raw,
+                           content_type="application/json")
+        assert 400 <= resp.status_code < 500, (name, resp.status_code, resp.data[:300])
+        assert "malformed request" in resp.get_json()["error"], name
+    big = client.post("/_dash-update-component", data=b"[" + b" " * 2_000_000 + b"]",
+                      content_type="application/json")
+    assert big.status_code == 413
+    assert not [r for r in caplog.records if r.levelname in ("ERROR", "CRITICAL")]
+    # the page's own requests still go through
+    resp = client.post("/_dash-update-component", json=update_request(spec, values))
+    assert resp.status_code == 200
+
+
+def test_an_unknown_loop_is_refused_in_the_page(spec, values):
+    from quadlab.lab import create_app
+
+    client = create_app("thesis", "z-step").server.test_client()
+    for loop in ("nosuch", 5, ""):
+        resp = client.post("/_dash-update-component",
+                           json=update_request(spec, values, loop=loop))
+        assert resp.status_code == 200
+        message = resp.get_json()["response"]["lab-message"]["children"]
+        assert message.startswith("lab-loop: must be one of"), message
+    ev = compute.evaluate(spec, values, "ENU", "ideal", "nosuch")
+    assert ev.response is None and "lab-loop" in ev.messages[0]
+    assert compute.poll_optimisation({"a": 1})["state"] == "unknown"
+    assert compute.poll_optimisation(["x"])["state"] == "unknown"

@@ -17,7 +17,7 @@ from dash import Input, Output, State, ctx, dcc, html, no_update
 from . import compute
 from .compute import FIELDS, LabSpec, field_id, slider_id
 
-__all__ = ["create_app", "layout", "register_callbacks"]
+__all__ = ["create_app", "layout", "register_callbacks", "check_update_body"]
 
 _LABELS = {"kp": "Kp", "ki": "Ki", "kd": "Kd", "N": "N", "b": "b", "c": "c"}
 _METRIC_LABELS = {"rise_time": "rise s", "overshoot_pct": "OS %", "settling_time_2pct":
@@ -291,6 +291,91 @@ def _register_sync(app: dash.Dash, loop: str) -> None:
     app.clientside_callback(code, *outputs, *inputs, prevent_initial_call=True)
 
 
+#: The largest request body the lab answers, bytes (the page's own are a few kB).
+MAX_REQUEST_BYTES = 1_000_000
+_UPDATE_PATH = "/_dash-update-component"
+
+
+def _pairs(items: Any, where: str) -> list[tuple[str, str]]:
+    """The (id, property) pairs of a request's ``inputs``/``state``/``outputs`` list."""
+    if isinstance(items, dict):
+        items = [items]
+    if not isinstance(items, list):
+        raise ValueError(f"{where} must be a list of {{id, property}} objects")
+    pairs = []
+    for k, item in enumerate(items):
+        if not (isinstance(item, dict) and isinstance(item.get("id"), str)
+                and isinstance(item.get("property"), str)):
+            raise ValueError(f"{where}[{k}] must be an object with a string id and property")
+        value = item.get("value")
+        if value is not None and not isinstance(value, (bool, int, float, str)) \
+                or isinstance(value, str) and len(value) > 1000:
+            raise ValueError(f"{where}[{k}] ({item['id']}): the value must be a number, a "
+                             "short string or null")
+        pairs.append((item["id"], item["property"]))
+    return pairs
+
+
+def check_update_body(app: dash.Dash, raw: bytes) -> str | None:
+    """Why a body posted to Dash's update endpoint is malformed, or None if it is a request
+    of one of the page's callbacks: a JSON object naming a registered output, with exactly
+    that callback's inputs and state (scalar values), and changed properties among them.
+    """
+    try:
+        body = json.loads(raw)
+    except (ValueError, RecursionError):
+        return "the body is not JSON (or nested too deep)"
+    if not isinstance(body, dict):
+        return f"the body must be a JSON object, got {type(body).__name__}"
+    output = body.get("output")
+    if not isinstance(output, str) or output not in app.callback_map:
+        return f"unknown output {str(output)[:80]!r}: not a callback of this page"
+    cb = app.callback_map[output]
+    try:
+        for key in ("inputs", "state"):
+            want = [(d["id"], d["property"]) for d in cb.get(key, [])]
+            got = _pairs(body.get(key, []), key)
+            if got != want:
+                return (f"{key} must be the callback's {len(want)} "
+                        f"{'input' if key == 'inputs' else 'state'} value(s) in order, got "
+                        f"{len(got)}")
+        _pairs(body.get("outputs", []), "outputs")
+    except ValueError as exc:
+        return str(exc)
+    changed = body.get("changedPropIds", [])
+    names = {f"{i}.{p}" for i, p in _pairs(body.get("inputs", []), "inputs")}
+    if not (isinstance(changed, list) and all(isinstance(c, str) and c in names
+                                              for c in changed)):
+        return "changedPropIds must list properties of the callback's inputs"
+    return None
+
+
+def _guard(app: dash.Dash) -> None:
+    """Malformed requests get HTTP 400 with a message (never a 500 and a traceback)."""
+    import flask
+    from werkzeug.exceptions import HTTPException
+
+    server = app.server
+    server.config["MAX_CONTENT_LENGTH"] = MAX_REQUEST_BYTES  # beyond: 413
+
+    @server.before_request
+    def _check() -> Any:
+        if flask.request.method == "POST" and flask.request.path.endswith(_UPDATE_PATH):
+            why = check_update_body(app, flask.request.get_data(cache=True))
+            if why is not None:
+                return flask.jsonify({"error": f"malformed request: {why}"}), 400
+        return None
+
+    @server.errorhandler(Exception)
+    def _failed(exc: Exception) -> Any:
+        if isinstance(exc, HTTPException):
+            return exc
+        server.logger.warning("quadlab lab: a request failed: %s: %s", type(exc).__name__,
+                              str(exc)[:200])
+        return flask.jsonify({"error": f"the request could not be answered "
+                                       f"({type(exc).__name__})"}), 400
+
+
 def create_app(scenario: str | None = None, experiment: str | None = None) -> dash.Dash:
     """The lab for one experiment (default: the first of the 'thesis' scenario, z-step).
 
@@ -317,5 +402,6 @@ def create_app(scenario: str | None = None, experiment: str | None = None) -> da
                     serve_locally=True)
     app.layout = layout(spec)
     register_callbacks(app, spec)
+    _guard(app)
     app.quadlab_spec = spec  # type: ignore[attr-defined]
     return app

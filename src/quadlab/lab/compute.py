@@ -480,6 +480,9 @@ def evaluate(spec: LabSpec, values: Mapping[str, Any], frame: str = "ENU",
     (the page keeps its Bode plot when another loop's field changed).
     """
     errors = check_toggles(frame, actuators)
+    if bode_loop is not None and not (isinstance(bode_loop, str) and bode_loop in spec.tunable):
+        errors.append(f"lab-loop: must be one of {', '.join(spec.tunable) or '(none)'}, got "
+                      f"{repr(bode_loop)[:40]}; choose one of the list")
     if errors:
         return Evaluation(messages=errors)
     gains, errors = parse_gains(spec, values, frame)
@@ -785,7 +788,7 @@ def poll_optimisation(job_id: str | None) -> dict[str, Any]:
     ``text``, ``loop`` and (when done) the tuned field ``values``.
     """
     with _JOBS_LOCK:
-        job = _JOBS.get(job_id or "")
+        job = _JOBS.get(job_id) if isinstance(job_id, str) else None
     if job is None:
         return {"state": "unknown", "fraction": 0.0, "text": "no such optimisation",
                 "loop": None, "values": {}}
