@@ -463,3 +463,21 @@ def test_a_tune_data_file_without_loops_and_a_scenario_toml(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "not an output folder of quadlab nor a gains file written by quadlab tune " \
            "--report" in err and "quadlab tune --out" not in err
+
+
+@pytest.mark.parametrize("manifest", ["", "garbage{", "{}", "[]", '{"quadlab": "1"}',
+                                      '{"quadlab": "1", "files": 3}',
+                                      '{"quadlab": "1", "files": []}',
+                                      '{"quadlab": "1", "files": [{"name": "z-step.csv"}]}'])
+def test_a_garbage_or_empty_manifest_does_not_skip_the_tamper_check(flown, tmp_path, capsys,
+                                                                     manifest):
+    """An edited CSV beside a manifest that cannot vouch for it is refused (issue 27 f):
+    replacing manifest.json by garbage or {} must not turn the check off."""
+    copy = _copy(flown, tmp_path, keep_manifest=True)
+    lines = (copy / "z-step.csv").read_text().splitlines(keepends=True)
+    (copy / "z-step.csv").write_text("".join(lines[:-100]))
+    (copy / "manifest.json").write_text(manifest)
+    assert main(["report", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert "manifest.json" in err and "internal error" not in err
+    assert not (copy / "report.html").exists() or (flown / "report.html").exists()

@@ -354,16 +354,22 @@ def _verify(path: Path) -> None:
     """
     import hashlib
 
-    from ..outputs import read_manifest
+    from ..outputs import MANIFEST, read_manifest
 
+    where = path.parent / MANIFEST
+    if not where.exists():
+        return  # no manifest at all: files quadlab did not stage (nothing to compare with)
     manifest = read_manifest(path.parent)
-    if not manifest:
-        return
-    files = manifest.get("files")
+    files = manifest.get("files") if manifest else None
+    if not isinstance(files, list):
+        raise ReportError(f"{where}: not a manifest quadlab wrote (unreadable, or without its "
+                          "list of files), so the folder's files cannot be checked; run the "
+                          "command again to rebuild the folder")
     entry = next((f for f in files if isinstance(f, dict) and f.get("name") == path.name),
-                 None) if isinstance(files, list) else None
+                 None)
     if entry is None or not isinstance(entry.get("sha256"), str):
-        return
+        raise ReportError(f"{path}: not listed (with its sha256) in {where}: it was not written "
+                          "by the run; run the command again to rebuild the folder")
     h = hashlib.sha256()
     with path.open("rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
