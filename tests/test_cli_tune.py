@@ -136,3 +136,23 @@ def test_documented_tune_commands_run_as_chained(doc, heading, tmp_path, monkeyp
         assert code == 0, (args, cap.err[-2000:])
         assert "Traceback" not in cap.err
     assert any(p.suffix == ".toml" for p in tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--controller", ""], "--controller: unknown controller ''"),
+    (["--controller", "  "], "--controller: unknown controller ''"),
+    (["--controller", "nosuch"], "--controller: unknown controller 'nosuch'"),
+    (["--maxiter", "1000000000"], "--maxiter must be within 1..10000"),
+    (["--maxiter", "0"], "--maxiter must be within 1..10000"),
+    (["--maxiter", "-5"], "--maxiter must be within 1..10000"),
+    (["--maxiter", "5000", "--population", "1000"], "candidates per search"),
+])
+def test_bad_search_settings_exit_2_before_any_work(tmp_path, capsys, args, message):
+    import time
+
+    t0 = time.perf_counter()
+    assert main(["tune", *args, "--out", str(tmp_path / "g.toml")]) == 2
+    assert time.perf_counter() - t0 < 30
+    err = capsys.readouterr().err
+    assert message in err and "internal error" not in err
+    assert not (tmp_path / "g.toml").exists()
