@@ -663,3 +663,200 @@ def test_figures_are_drawn_here_when_other_threads_run(tmp_path, monkeypatch):
         stop.set()
         other.join()
     assert paths and all(p.exists() for p in paths)
+
+
+# ------------------------------------------- the machine's failures (issue 27, family i)
+def _full_disk(monkeypatch, module, attr):
+    """Make ``module.attr`` (a writer) fail as on a full disk."""
+    import errno
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(module, attr, full)
+
+
+def test_a_full_disk_during_simulate_is_exit_4_and_leaves_nothing(tmp_path, capsys,
+                                                                  monkeypatch):
+    from quadlab.simulation.results import SimResult
+
+    _full_disk(monkeypatch, SimResult, "to_csv")
+    out = tmp_path / "o"
+    code, _, err = run(["simulate", "--no-figures", "--experiment", "z-step", "--out", str(out)],
+                       capsys)
+    assert code == 4, err
+    assert "No space left on device" in err and "internal error" not in err
+    assert not out.exists() and not list(tmp_path.glob(".o.tmp-*"))
+
+
+def test_a_full_disk_during_export_c_is_exit_4(tmp_path, capsys, monkeypatch):
+    import pathlib
+
+    real = pathlib.Path.write_text
+
+    def write_text(self, *a, **k):
+        if self.suffix in (".c", ".h"):
+            import errno
+
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(pathlib.Path, "write_text", write_text)
+    code, _, err = run(["export", "c", "--out", str(tmp_path / "c")], capsys)
+    assert code == 4 and "No space left on device" in err and "internal error" not in err
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_real_full_file_system_is_exit_4(tmp_path, capsys):
+    """On a 64 kB tmpfs (where this machine lets the tests mount one)."""
+    import subprocess
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        code, _, err = run(["simulate", "--no-figures", "--experiment", "z-step", "--out",
+                            str(mnt / "run")], capsys)
+        assert code == 4 and "No space left on device" in err, err
+        assert not (mnt / "run").exists()
+        (mnt / "fill").write_bytes(b"\0" * 60_000)
+        code, _, err = run(["export", "c", "--out", str(mnt / "c")], capsys)
+        assert code == 4 and "internal error" not in err, err
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_an_existing_folder_that_cannot_be_replaced_fails_before_the_run(tmp_path, capsys):
+    """An earlier result made immutable (chattr +i; a read-only folder for a user other than
+    root) is refused before anything is flown, not after the whole run."""
+    import subprocess
+
+    out = tmp_path / "o"
+    assert run(["simulate", "--no-figures", "--experiment", "z-step", "--out", str(out)],
+               capsys)[0] == 0
+    if subprocess.run(["chattr", "+i", str(out)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not available here")
+    try:
+        t0 = time.perf_counter()
+        code, stdout, err = run(["simulate", "--no-figures", "--experiment", "z-step", "--out",
+                                 str(out)], capsys)
+        assert code == 4 and "cannot be replaced" in err, err
+        assert "== z-step" not in stdout and "--resume" not in err  # nothing was flown
+        assert time.perf_counter() - t0 < 20
+    finally:
+        subprocess.run(["chattr", "-i", str(out)], check=False)
+    assert read_manifest(out)  # the earlier result is whole
+
+
+def test_an_out_name_longer_than_a_file_name_is_exit_2(tmp_path, capsys):
+    for cmd in (["simulate", "--no-figures"], ["export", "c"]):
+        code, _, err = run([*cmd, "--out", str(tmp_path / ("n" * 300))], capsys)
+        assert code == 2 and "too long" in err and "internal error" not in err, err
+
+
+@pytest.mark.parametrize("where", ["staging", "final", "after"])
+def test_a_signal_during_the_commit_agrees_with_the_folder(tmp_path, capsys, monkeypatch, where):
+    """SIGINT while the results are being committed: the commit finishes and the exit status
+    is the run's (0), or the signal came before it and nothing is left (130); never 130
+    beside a committed folder."""
+    import signal
+
+    from quadlab import outputs
+
+    real_rename, real_fsync = os.rename, outputs._fsync_dir
+    sent = []
+
+    def rename(src, dst):
+        if not sent and (where == "final" or ".tmp-" in str(src)) and where != "after":
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_rename(src, dst)
+
+    def fsync_dir(path):
+        if not sent and where == "after" and Path(path) == tmp_path:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_fsync(path)
+
+    out = tmp_path / "o"
+    if where == "final":  # an earlier result: the first rename moves it aside
+        assert run(["simulate", "--no-figures", "--experiment", "z-step", "--out", str(out)],
+                   capsys)[0] == 0
+    monkeypatch.setattr(outputs.os, "rename", rename)
+    monkeypatch.setattr(outputs, "_fsync_dir", fsync_dir)
+    code, _, err = run(["simulate", "--no-figures", "--experiment", "z-step", "--out", str(out)],
+                       capsys)
+    assert sent
+    committed = read_manifest(out) is not None
+    assert (code == 0 and committed) or (code == 130 and not out.exists()), (code, committed)
+    assert code == 0 and "complete" in err  # the signal came once the commit had begun
+
+
+def test_a_signal_before_the_commit_still_leaves_nothing(tmp_path, capsys, monkeypatch):
+    import signal
+
+    from quadlab.simulation.results import SimResult
+
+    real = SimResult.to_csv
+
+    def to_csv(self, *a, **k):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(SimResult, "to_csv", to_csv)
+    out = tmp_path / "o"
+    code, _, _ = run(["simulate", "--no-figures", "--experiment", "z-step", "--out", str(out)],
+                     capsys)
+    assert code == 130 and not out.exists()
+
+
+def test_a_killed_scheduler_is_exit_4_without_dask_s_traceback(tmp_path):
+    """A real scheduler process killed (SIGKILL) mid-study: exit 4 with quadlab's message,
+    no 20-line distributed.client traceback before it, no internal CommClosedError."""
+    pytest.importorskip("dask.distributed")
+    import signal
+    import socket
+    import subprocess
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host",
+                              "127.0.0.1", "--port", str(port), "--no-dashboard"], **quiet)
+    procs = [sched]
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.2)
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker",
+                                       f"tcp://127.0.0.1:{port}", "--nthreads", "1",
+                                       "--no-dashboard"], **quiet))
+        f = tmp_path / "s.toml"
+        f.write_text('[study]\nexperiment = "z-step"\nsamples = 400\nchunk = 2\n'
+                     '[parameters]\nm = { dist = "uniform", rel = 0.1 }\n')
+        env = {**os.environ, "QUADLAB_DASK_TIMEOUT": "5"}
+        cli = _cli_process(["montecarlo", str(f), "--scheduler", f"tcp://127.0.0.1:{port}",
+                            "--no-figures", "--out", str(tmp_path / "mc")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+        procs.append(cli)
+        partial = tmp_path / ".mc.partial"
+        while not list(partial.glob("chunk-*")) and time.time() < deadline + 60:
+            time.sleep(0.1)  # until the study runs on the cluster
+        sched.send_signal(signal.SIGKILL)
+        _, err = cli.communicate(timeout=120)
+        err = err.decode()
+        assert cli.returncode == 4, err[-2000:]
+        assert "scheduler" in err and "Traceback" not in err and "internal error" not in err
+        assert "distributed.client" not in err, err[:2000]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=30)

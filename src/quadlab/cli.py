@@ -23,6 +23,7 @@ import click
 from .errors import (
     EXIT_INFRASTRUCTURE,
     EXIT_INTERNAL,
+    ArgumentError,
     InfrastructureError,
     QuadlabError,
     RunError,
@@ -105,6 +106,14 @@ class _Group(click.Group):
                        "--max-memory SIZE)", err=True)
             ctx.exit(EXIT_INFRASTRUCTURE)
         except Exception as exc:  # noqa: BLE001 - a bug: one line, not a traceback
+            from .outputs import write_error
+
+            err = write_error(exc, "quadlab") if isinstance(exc, OSError) else None
+            if err is not None:  # a full disk, a read-only file system: the machine's
+                if debug:
+                    traceback.print_exc()
+                click.echo(f"error: {err}", err=True)
+                ctx.exit(EXIT_INFRASTRUCTURE)
             if debug:
                 raise
             click.echo(f"internal error: {type(exc).__name__}: {exc} (a bug in quadlab; "
@@ -461,6 +470,11 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
                        "are written)")
 
 
+#: Bounds of ``quadlab tune``'s search: generations, and generations x population.
+MAX_TUNE_GENERATIONS = 10_000
+MAX_TUNE_CANDIDATES = 1_000_000
+
+
 @cli.command()
 @click.argument("scenario", required=False, default="thesis")
 @click.option(
@@ -575,10 +589,21 @@ def tune(
     if bad:
         raise _Fail(f"--structure: unknown part(s) {', '.join(bad)}; choose from "
                     f"{', '.join(tuning.STRUCTURE)}, or 'none'")
-    if maxiter is not None and maxiter < 1:
-        raise _Fail(f"--maxiter must be >= 1, got {maxiter}")
+    if maxiter is not None and not 1 <= maxiter <= MAX_TUNE_GENERATIONS:
+        raise _Fail(f"--maxiter must be within 1..{MAX_TUNE_GENERATIONS}, got {maxiter}")
     if population is not None and population < 5:
         raise _Fail(f"--population must be >= 5, got {population}")
+    if (maxiter or 30) * (population or 32) > MAX_TUNE_CANDIDATES:
+        raise _Fail(f"--maxiter {maxiter or 30} x --population {population or 32} = "
+                    f"{(maxiter or 30) * (population or 32)} candidates per search, beyond "
+                    f"{MAX_TUNE_CANDIDATES} (hours of work): lower either")
+    if controller_kind is not None:
+        from .tuning.controllers import TUNABLE_CONTROLLERS
+
+        controller_kind = controller_kind.strip().lower()
+        if controller_kind not in ("pid", *TUNABLE_CONTROLLERS):
+            raise _Fail(f"--controller: unknown controller {controller_kind!r}; controllers: "
+                        f"pid, {', '.join(TUNABLE_CONTROLLERS)}")
     if not (rate_bandwidth > 0 and math.isfinite(rate_bandwidth)):
         raise _Fail(f"--rate-bandwidth must be > 0 rad/s, got {rate_bandwidth}")
     if robust_members < 1:
@@ -793,9 +818,11 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
     except ImportError as exc:
         raise _Fail(f"quadlab sitl needs pymavlink: pip install 'quadlab[sitl]' ({exc})"
                     ) from None
+    from .deploy.sitl import MAX_TIMEOUT
+
     for name, v in (("--connect-timeout", connect_timeout), ("--reply-timeout", reply_timeout)):
-        if not (math.isfinite(v) and v > 0):
-            raise _Fail(f"{name} must be a number of seconds > 0, got {v}")
+        if not (math.isfinite(v) and 0 < v <= MAX_TIMEOUT):
+            raise _Fail(f"{name} must be a number of seconds in (0, {MAX_TIMEOUT:g}], got {v}")
     if not 0 <= port <= 65535:
         raise _Fail(f"--port must be within 0..65535, got {port}")
     try:
@@ -807,10 +834,13 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
         raise _Fail(f"no experiment named {experiment}; experiments: "
                     f"{', '.join(s.name for s in scenarios)}")
     sc = named[0]
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, host=host, port=port,
-                           connect_timeout=connect_timeout, reply_timeout=reply_timeout,
-                           noise=SensorNoise(seed=seed),
-                           log=lambda m: click.echo(m, err=True))
+    try:
+        bridge = MavlinkBridge(sc.vehicle, sc.frame, host=host, port=port,
+                               connect_timeout=connect_timeout, reply_timeout=reply_timeout,
+                               noise=SensorNoise(seed=seed),
+                               log=lambda m: click.echo(m, err=True))
+    except ArgumentError as exc:
+        raise _Fail(f"experiment '{sc.name}': {exc}") from None
     with OutputDir(out_dir, "sitl") as out:  # checked and locked before the flight
         try:
             bridge.listen()
@@ -1261,7 +1291,7 @@ def identify() -> None:
 @click.option("--thrust-unit", default=None, help="N, kgf, gf, lbf [N, or the header's].")
 @click.option("--torque-unit", default=None, help="N m, N mm, kgf cm, gf cm [N m, or the "
               "header's].")
-@click.option("--motor-poles", type=int, default=None,
+@click.option("--motor-poles", type=click.IntRange(min=2), default=None,
               help="Magnet poles, to turn an electrical speed (eRPM) into the rotor speed.")
 @click.option("--pwm-range", default="1000,2000", show_default=True,
               help="The ESC's pulse range, µs (its ends give w_min and w_max when the log "
@@ -1467,8 +1497,10 @@ class _PipeSafe:
 
 def _terminated(signum: int, frame: object) -> None:
     """SIGINT and SIGTERM (``kill``, ``timeout``) end a run alike: nothing half-written."""
-    from .outputs import request_stop
+    from .outputs import request_stop, signals_held
 
+    if signals_held():  # an output folder is committing or committed: let the run end
+        return
     request_stop()  # holds even where the KeyboardInterrupt below gets swallowed
     raise KeyboardInterrupt
 
@@ -1502,7 +1534,12 @@ def main(argv: list[str] | None = None) -> int:
         code = exc.code
         if code == 1 and "signal" in got:  # interrupted: 128 + the signal's number
             return 128 + int(got["signal"])
-        return int(code) if isinstance(code, int) else (0 if code is None else 1)
+        code = int(code) if isinstance(code, int) else (0 if code is None else 1)
+        if "signal" in got:
+            sys.stderr.write(f"note: signal {got['signal']} arrived while the results were "
+                             "being committed: they are complete, and the exit status is "
+                             "the run's\n")
+        return code
     finally:
         sys.stdout = stdout
         for sig, handler in previous.items():

@@ -29,6 +29,7 @@ then renamed.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import os
@@ -41,7 +42,8 @@ from typing import Any
 
 from .errors import InputError, OutputError, RunError
 
-__all__ = ["OutputDir", "atomic_path", "MANIFEST", "read_manifest"]
+__all__ = ["OutputDir", "atomic_path", "MANIFEST", "read_manifest", "request_stop",
+           "signals_held", "write_error", "MAX_NAME_BYTES"]
 
 #: The file a complete output folder holds last.
 MANIFEST = "manifest.json"
@@ -52,12 +54,46 @@ MANIFEST = "manifest.json"
 _STOP_REQUESTED = False
 
 
+#: Set once an :class:`OutputDir` has begun to commit: a signal from then on is held (see
+#: :func:`signals_held`) so that the exit status agrees with the folder.
+_COMMITTING = False
+
+#: The longest --out name, bytes: the staging folder beside it adds ``.NAME.tmp-PID-HEX``
+#: within the file system's 255.
+MAX_NAME_BYTES = 200
+
+#: errno values of a write that failed for the machine's reason, not the input's: a full
+#: disk or quota, a read-only or lost device, a file too large for the file system.
+_MACHINE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG,
+                   errno.EACCES, errno.EPERM}
+
+
 def request_stop(stop: bool = True) -> None:
     """Make every :class:`OutputDir` still open discard its work instead of committing
-    (``stop=False``: clear it, as the CLI does when a command starts).
+    (``stop=False``: clear it, and the held signals, as the CLI does when a command starts).
     """
-    global _STOP_REQUESTED
+    global _STOP_REQUESTED, _COMMITTING
     _STOP_REQUESTED = stop
+    if not stop:
+        _COMMITTING = False
+
+
+def signals_held() -> bool:
+    """Whether a SIGINT or SIGTERM now is to be held rather than raised: an output folder
+    has begun to commit (its rename is on its way or done), so the run ends with its own
+    status and the folder whole, instead of exit 130 beside a committed folder.
+    """
+    return _COMMITTING
+
+
+def write_error(exc: OSError, where: str) -> OutputError | None:
+    """An :class:`OutputError` for an ``OSError`` of writing ``where`` that is the
+    machine's fault (a full disk, a read-only file system), or None for another error.
+    """
+    if exc.errno in _MACHINE_ERRNOS:
+        name = f" {exc.filename}" if exc.filename else ""
+        return OutputError(f"{where}: cannot write{name}: {_why(exc)}")
+    return None
 
 
 def _why(exc: OSError) -> str:
@@ -108,11 +144,20 @@ class OutputDir:
     def open(self) -> None:
         """Check, lock and stage (raises OutputError/InputError before any work)."""
         target = self.target
-        resolved = target.resolve()
+        too_long = [p for p in target.parts if len(os.fsencode(p)) > MAX_NAME_BYTES]
+        if too_long:
+            raise InputError(f"--out {str(target)[:80]}...: a name in the path is "
+                             f"{len(os.fsencode(too_long[0]))} bytes, too long (at most "
+                             f"{MAX_NAME_BYTES})")
+        try:
+            resolved = target.resolve()
+            exists, is_dir = target.exists(), target.is_dir()
+        except OSError as exc:
+            raise InputError(f"--out {target}: {_why(exc)}") from None
         if resolved.parent == resolved:
             raise InputError(f"--out {target}: the root folder cannot be an output folder")
         self._parent, self._name = resolved.parent, resolved.name
-        if target.exists() and not target.is_dir():
+        if exists and not is_dir:
             raise InputError(f"--out {target}: exists and is not a folder")
         try:
             self._parent.mkdir(parents=True, exist_ok=True)
@@ -139,9 +184,29 @@ class OutputDir:
             except OSError as exc:
                 raise OutputError(f"--out {target}: cannot write in {self._parent}: "
                                   f"{_why(exc)}") from None
+            if target.is_dir():
+                self._check_replaceable(target)
         except BaseException:
             self._discard()
             raise
+
+    def _check_replaceable(self, target: Path) -> None:
+        """An OutputError now, not after the run, unless the existing folder ``target`` can
+        be replaced: on the file system of its parent (not a mount point: the commit is a
+        rename) and writable itself (not read-only or immutable).
+        """
+        try:
+            if target.stat().st_dev != self._parent.stat().st_dev:
+                raise OutputError(f"--out {target}: is a mount point (another file system "
+                                  "than its parent); quadlab replaces an output folder by a "
+                                  "rename: give a folder inside it")
+            probe = target / f".quadlab-probe-{os.getpid()}-{secrets.token_hex(4)}"
+            probe.mkdir()
+            probe.rmdir()
+        except OSError as exc:
+            raise OutputError(f"--out {target}: the existing folder cannot be replaced "
+                              f"({_why(exc)}); make it writable or give another --out"
+                              ) from None
 
     def _lock(self) -> None:
         import fcntl
@@ -169,17 +234,25 @@ class OutputDir:
 
     # ------------------------------------------------------------------ exit
     def __exit__(self, exc_type: Any, exc: BaseException | None, tb: Any) -> None:
-        if _STOP_REQUESTED and (exc is None or isinstance(exc, RunError)):
-            self._discard()  # interrupted, though the interrupt itself got lost on its way
-            raise KeyboardInterrupt
+        global _COMMITTING
         if exc is None or isinstance(exc, RunError):
+            _COMMITTING = True  # a signal from here on is held: it cannot split the commit
+            if _STOP_REQUESTED:
+                _COMMITTING = False
+                self._discard()  # interrupted, though the interrupt itself got lost on its way
+                raise KeyboardInterrupt
             try:
                 self.commit()
             except BaseException:
+                _COMMITTING = False
                 self._discard()
                 raise
         else:
             self._discard()
+            if isinstance(exc, OSError):  # the work's own write failed: a full disk, ...
+                err = write_error(exc, f"--out {self.target}")
+                if err is not None:
+                    raise err from None
 
     def commit(self) -> None:
         """Write the manifest and move the staged folder into place."""

@@ -291,13 +291,41 @@ def _dask_timeout(default: float) -> float:
     return value
 
 
+#: The loggers whose reports of a lost scheduler (a reconnect's traceback) would print
+#: before quadlab's own message: quiet while a study runs on Dask.
+_DASK_LOGGERS = ("distributed", "tornado", "asyncio")
+
+
 def _run_dask(scheduler: Any, chunks: list[list[int]], members: list[BatchMember], frame: str,
               config: Any, store: Callable[[list[int], dict[str, Any]], None],
               progress: Callable[[int, int], None] | None, done: int = 0) -> str:
     """Run the chunks on Dask; a lost worker's chunks are recomputed by Dask, a cluster
     with no worker for :data:`DASK_NO_WORKER_TIMEOUT` s, or a scheduler that does not answer
-    within :data:`DASK_CONNECT_TIMEOUT` s, is a :class:`~quadlab.errors.SchedulerError`.
+    within :data:`DASK_CONNECT_TIMEOUT` s, is a :class:`~quadlab.errors.SchedulerError`
+    (with Dask's own logging quiet meanwhile: the error says what happened).
     """
+    import contextlib
+    import logging
+
+    with contextlib.suppress(ImportError):  # its loggers exist (and have their levels) now
+        import distributed  # noqa: F401
+    names = [n for n in logging.root.manager.loggerDict
+             if n.split(".")[0] in _DASK_LOGGERS] + list(_DASK_LOGGERS)
+    saved = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL + 1)
+    try:
+        return _run_dask_quiet(scheduler, chunks, members, frame, config, store, progress,
+                               done)
+    finally:
+        for n, level in saved.items():
+            logging.getLogger(n).setLevel(level)
+
+
+def _run_dask_quiet(scheduler: Any, chunks: list[list[int]], members: list[BatchMember],
+                    frame: str, config: Any,
+                    store: Callable[[list[int], dict[str, Any]], None],
+                    progress: Callable[[int, int], None] | None, done: int = 0) -> str:
     check_scheduler(scheduler)
     try:
         from dask.distributed import Client, LocalCluster, wait
@@ -349,6 +377,10 @@ def _run_dask(scheduler: Any, chunks: list[list[int]], members: list[BatchMember
                         raise SchedulerError(f"{label}: the scheduler cancelled the study's "
                                              "work (it lost its connection or restarted)"
                                              ) from None
+                    if isinstance(exc, OSError):  # CommClosedError: the scheduler is gone
+                        raise SchedulerError(f"{label}: lost the connection to the scheduler "
+                                             f"({done} of {len(members)} members done; "
+                                             f"{type(exc).__name__})") from None
                     raise
                 store(chunk, out)
                 done += len(chunk)
