@@ -725,7 +725,11 @@ def test_a_real_full_file_system_is_exit_4(tmp_path, capsys):
         code, _, err = run(["export", "c", "--out", str(mnt / "c")], capsys)
         assert code == 4 and "internal error" not in err, err
     finally:
-        subprocess.run(["umount", str(mnt)], check=False)
+        import gc
+
+        gc.collect()  # a file object of the failed write, held by its traceback
+        if subprocess.run(["umount", str(mnt)], capture_output=True).returncode:
+            subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def test_an_existing_folder_that_cannot_be_replaced_fails_before_the_run(tmp_path, capsys):

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..errors import InputError
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .cascade import (
@@ -337,22 +338,22 @@ def load_weights(path: str | Path | None = None, frame: str = "ENU",
 
     Raises
     ------
-    ValueError
+    InputError (a ValueError)
         For a missing file or one that is not a pid-nn weights file (the message names the
         file and, for an ``.npz`` of other arrays, the missing or bad entry).
     """
     if path is not None and not isinstance(path, (str, Path)):
-        raise ValueError(f"weights: a file name is needed, got {path!r}")
+        raise InputError(f"weights: a file name is needed, got {path!r}")
     path = shipped_weights_path() if path is None else Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: no such weights file" + (" (a folder)" if path.is_dir()
+        raise InputError(f"{path}: no such weights file" + (" (a folder)" if path.is_dir()
                                                              else ""))
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except Exception:  # noqa: BLE001 - numpy raises many kinds; none is worth showing
         # (for a pickle or a text file numpy's own message suggests unsafe loading)
-        raise ValueError(f"{path}: not {_WEIGHTS_FILE}") from None
+        raise InputError(f"{path}: not {_WEIGHTS_FILE}") from None
     try:
         nets = {n: MLP(data[f"{n}_w1"], data[f"{n}_b1"], data[f"{n}_w2"]) for n in ("xy", "z")}
         params = PIDNNParams(base or _all_loops(check_frame(frame)), nets["xy"], nets["z"],
@@ -361,9 +362,9 @@ def load_weights(path: str | Path | None = None, frame: str = "ENU",
                              float(data["integral_max"]))
         provenance = json.loads(str(data["provenance"])) if "provenance" in data else {}
     except KeyError as exc:
-        raise ValueError(f"{path}: not {_WEIGHTS_FILE}: no entry {exc}") from None
+        raise InputError(f"{path}: not {_WEIGHTS_FILE}: no entry {exc}") from None
     except (ValueError, TypeError) as exc:
-        raise ValueError(f"{path}: not {_WEIGHTS_FILE}: {exc}") from None
+        raise InputError(f"{path}: not {_WEIGHTS_FILE}: {exc}") from None
     return params, provenance
 
 

@@ -339,7 +339,10 @@ def check_update_body(app: dash.Dash, raw: bytes) -> str | None:
                 return (f"{key} must be the callback's {len(want)} "
                         f"{'input' if key == 'inputs' else 'state'} value(s) in order, got "
                         f"{len(got)}")
-        _pairs(body.get("outputs", []), "outputs")
+        spec = output[2:-2].split("...") if output.startswith("..") else [output]
+        want = [tuple(o.rsplit(".", 1)) for o in spec]
+        if _pairs(body.get("outputs", []), "outputs") != want:
+            return f"outputs must be the callback's {len(want)} output(s) named by output"
     except ValueError as exc:
         return str(exc)
     changed = body.get("changedPropIds", [])
