@@ -9,10 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from quadlab import SimConfig, Vehicle, linearize, simulate_loop, trim
+from quadlab import SimConfig, Vehicle, linearize, load_scenarios, simulate, simulate_loop, trim
 from quadlab.controllers.cascade import thesis_gains
 from quadlab.errors import ArgumentError, ArgumentTypeError, InputError, LimitError, QuadlabError
-from quadlab.simulation import ReferenceSchedule
+from quadlab.mixer import Mixer
+from quadlab.simulation import Disturbances, ReferenceSchedule
 from quadlab.simulation.batch import BatchMember, simulate_batch
 from quadlab.trim import TrimError
 
@@ -166,3 +167,48 @@ def test_disturbances_and_config_are_checked_too():
     with pytest.raises(ArgumentTypeError) as info:
         simulate_batch([BatchMember(V, thesis_gains())], record_every="2")
     _names(info, "record_every")
+
+
+@pytest.mark.parametrize("call, cls, name", [
+    (lambda: simulate_loop(V, thesis_gains(), x0="abc"), InputError, "initial state"),
+    (lambda: simulate_loop(V, thesis_gains(), trajectory="abc"), ArgumentTypeError,
+     "trajectory"),
+    (lambda: simulate_batch([BatchMember(V, thesis_gains(), trajectory=5)]),
+     ArgumentTypeError, "members[0].trajectory"),
+    (lambda: simulate_batch([BatchMember(V, thesis_gains(), x0="abc")]), InputError,
+     "initial state"),
+    (lambda: ReferenceSchedule(steps="abc"), InputError, "reference steps"),
+    (lambda: ReferenceSchedule(steps={"z": "abc"}), InputError, "reference 'z'"),
+    (lambda: ReferenceSchedule(steps={"z": [(1.0,)]}), InputError, "reference 'z'"),
+    (lambda: ReferenceSchedule(initial=5), InputError, "initial"),
+    (lambda: ReferenceSchedule(initial=["a"] * 6), InputError, "initial"),
+    (lambda: Disturbances(wind_velocity="abc"), InputError, "wind_velocity"),
+    (lambda: Disturbances(gust_velocity=None), InputError, "gust_velocity"),
+    (lambda: V.replace(nosuch=1.0), QuadlabError, "'nosuch'"),
+    (lambda: simulate("abc"), ArgumentTypeError, "scenario"),
+    (lambda: load_scenarios(5), QuadlabError, "source"),
+    (lambda: Mixer("abc"), ArgumentTypeError, "vehicle"),
+    (lambda: Mixer(V, "XYZ"), InputError, "frame"),
+    (lambda: linearize(V).transfer_function("q", "U1"), KeyError, "no such output/input"),
+])
+def test_more_of_the_family_name_their_argument(call, cls, name):
+    with pytest.raises(cls) as info:
+        call()
+    assert isinstance(info.value, QuadlabError), type(info.value)
+    assert name in str(info.value), str(info.value)
+
+
+def test_a_batch_member_index_out_of_range_is_named():
+    res = simulate_batch([BatchMember(V, thesis_gains())], config=SimConfig(duration=0.1),
+                         record="full")
+    for k in (5, -2, "0", 1.0):
+        with pytest.raises(ArgumentError, match="k must be a member's index, 0 to 0"):
+            res.member(k)
+    assert res.member(0).t.size > 1 and res.member(-1).t.size > 1
+
+
+def test_a_long_batch_is_estimated_before_its_reference_buffer():
+    t0 = time.perf_counter()
+    with pytest.raises(LimitError, match="control steps"):
+        simulate_batch([BatchMember(V, thesis_gains())], config=SimConfig(duration=1e9))
+    assert time.perf_counter() - t0 < 5.0

@@ -10,7 +10,8 @@
     │   ├── GainsError                a gains file (also a ScenarioError)
     │   ├── LimitError                a run larger than the limits (memory, size)
     │   └── ArgumentError             an argument of a Python API function (``.argument``)
-    │       └── ArgumentTypeError     ... of the wrong type (also a TypeError)
+    │       ├── ArgumentTypeError     ... of the wrong type (also a TypeError)
+    │       └── ArgumentKeyError      ... an unknown name (also a KeyError)
     ├── RunError                      a run or study that did not succeed: exit status 3
     └── InfrastructureError           the machine, not the input: exit status 4
         ├── OutputError               an --out that cannot be written, or is locked
@@ -24,7 +25,8 @@ traceback (``quadlab --debug ...`` shows one). See ``docs/reliability.md``.
 from __future__ import annotations
 
 __all__ = ["QuadlabError", "InputError", "ScenarioError", "VehicleError", "StudyError",
-           "GainsError", "LimitError", "ArgumentError", "ArgumentTypeError", "RunError",
+           "GainsError", "LimitError", "ArgumentError", "ArgumentTypeError", "ArgumentKeyError",
+           "RunError",
            "InfrastructureError", "OutputError", "SchedulerError", "EXIT_OK", "EXIT_INPUT",
            "EXIT_RUN", "EXIT_INFRASTRUCTURE",
            "EXIT_INTERNAL", "exit_code_of"]
@@ -90,6 +92,13 @@ class ArgumentTypeError(ArgumentError, TypeError):
     ``TypeError`` (or the ``AttributeError`` of a duck-typed call) of earlier versions by
     ``TypeError`` keeps working.
     """
+
+
+class ArgumentKeyError(ArgumentError, KeyError):
+    """An unknown name (a loop, an output/input pair); also a ``KeyError``, as before."""
+
+    def __str__(self) -> str:  # the message, not KeyError's quoted repr of it
+        return str(self.args[0]) if self.args else ""
 
 
 class RunError(QuadlabError):

@@ -193,6 +193,12 @@ COLUMN_OPTIONS = {"t": "--time-column", "command": "--command-column", "w": "--s
                   "torque": "--torque-column"}
 
 
+def _names(header: list[str], most: int = 20) -> str:
+    """The header's names for a message: the first ``most``, each clipped, and the count."""
+    shown = ", ".join(h[:40] if h.isprintable() else repr(h[:40]) for h in header[:most])
+    return shown + (f", ... ({len(header)} columns)" if len(header) > most else "")
+
+
 def _read_table(path: Path) -> tuple[list[str], NDArray[np.float64]]:
     try:
         size = path.stat().st_size
@@ -310,7 +316,7 @@ def read_motor_log(
             if required:
                 raise IdentificationError(
                     f"{path}: no column {name!r} for {role!r}; columns found: "
-                    f"{', '.join(header)} (map it with {COLUMN_OPTIONS[role]} NAME)")
+                    f"{_names(header)} (map it with {COLUMN_OPTIONS[role]} NAME)")
             return None
         col = data[:, names.get(name, names.get(name.lower()))].copy()
         if not np.any(np.isfinite(col)):

@@ -128,14 +128,17 @@ BATCH_BYTES_PER_MEMBER = 6400
 
 
 def batch_bytes(members: float, reference_steps: float, force_steps: float,
-                samples: float = 0.0) -> tuple[float, str]:
+                samples: float = 0.0, control_steps: float = 0.0) -> tuple[float, str]:
     """Estimated bytes of :func:`quadlab.simulate_batch` of ``members`` members with at
     most ``reference_steps`` steps per reference and ``force_steps`` force steps, keeping
-    ``samples`` recorded rows per member (``record="full"``; 0 for summaries).
+    ``samples`` recorded rows per member (``record="full"``; 0 for summaries), over
+    ``control_steps`` control periods (a shared buffer of 6 references per period).
     """
     per = BATCH_BYTES_PER_MEMBER + 96 * reference_steps + 32 * force_steps
-    total = members * (per + samples * RECORD_COLUMNS * 8)
+    total = members * (per + samples * RECORD_COLUMNS * 8) + 48 * control_steps
     text = f"{members:g} members x {per:g} bytes"
+    if control_steps:
+        text += f", plus {control_steps:g} control steps x 48 bytes"
     if samples:
         text += f", plus {samples:g} recorded rows x {RECORD_COLUMNS} columns x 8 bytes each"
     return total, text

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from . import _generated as gen
 from ._args import MAX_ANGLE, instance, number
-from .errors import ArgumentError, InputError
+from .errors import ArgumentError, ArgumentKeyError, InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .vehicle import Vehicle
 
@@ -127,7 +127,9 @@ class HoverLinearization:
             if e.output == output and e.input == input:
                 den = [1.0] + [0.0] * e.order
                 return control.tf([e.gain], den, inputs=input, outputs=output)
-        raise KeyError(f"no such output/input pair: {output!r}/{input!r}")
+        raise ArgumentKeyError(f"no such output/input pair: {output!r}/{input!r}; outputs: "
+                               f"{', '.join(OUTPUT_NAMES)}; inputs: {', '.join(INPUT_NAMES)}",
+                               "output")
 
     # ---------------------------------------------------------------- analysis
     def markov(self, k: int) -> NDArray[np.float64]:

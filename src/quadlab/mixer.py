@@ -96,6 +96,13 @@ class Mixer:
     vehicle: Vehicle
     frame: str = "ENU"
 
+    def __post_init__(self) -> None:
+        from ._args import instance
+        from .frames import check_frame
+
+        instance(self.vehicle, Vehicle, "vehicle", "a quadlab.Vehicle")
+        object.__setattr__(self, "frame", check_frame(self.frame))
+
     @property
     def matrix(self) -> NDArray[np.float64]:
         """``M`` with ``U = M @ w**2``."""

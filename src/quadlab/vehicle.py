@@ -295,6 +295,11 @@ class Vehicle:
 
     def replace(self, **changes: Any) -> Vehicle:
         """Return a copy with some fields changed (validated, like ``dataclasses.replace``)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise VehicleError(f"unknown vehicle field(s) {', '.join(map(repr, unknown))}; "
+                               f"fields: {', '.join(sorted(names))}", unknown[0])
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:

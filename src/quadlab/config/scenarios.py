@@ -308,6 +308,9 @@ def load_scenarios(
     ScenarioError
         For a missing file, invalid TOML or any invalid field.
     """
+    if not isinstance(source, (str, Path)):
+        raise ScenarioError(f"source must be a scenario file or a built-in scenario's name, "
+                            f"got {type(source).__name__} {str(source)[:40]!r}")
     path = Path(source)
     base_dir: Path | None
     if path.exists() or str(source).endswith(".toml"):

@@ -39,7 +39,7 @@ from .._engine.control import pack_controller
 from .._engine.lanes import NL
 from ..controllers.base import Controller
 from ..controllers.cascade import LOOPS, CascadeGains
-from ..errors import ArgumentTypeError, InputError, LimitError
+from ..errors import ArgumentError, ArgumentTypeError, InputError, LimitError
 from ..frames import check_frame, frame_signs
 from ..limits import batch_bytes, check_memory
 from ..metrics import METRIC_NAMES
@@ -150,6 +150,11 @@ class BatchResult:
         """Member ``k`` as a :class:`~quadlab.SimResult` (needs ``record="full"``)."""
         if self.records is None:
             raise InputError("member time series were not kept: run with record='full'")
+        n_members = len(self.status)
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) \
+                or not -n_members <= k < n_members:
+            raise ArgumentError(f"k must be a member's index, 0 to {n_members - 1}, got {k!r}",
+                                "k")
         status = int(self.status[k])
         n = int(self.t_end[k] / (self.config.dt * self.record_every) + 1e-9)
         m = self.members[k] if self.members else None
@@ -201,6 +206,9 @@ def _check_member(mb: Any, i: int) -> None:
     if mb.controller_vehicle is not None:
         instance(mb.controller_vehicle, Vehicle, f"{where}.controller_vehicle",
                  "a quadlab.Vehicle or None")
+    if mb.trajectory is not None and not callable(mb.trajectory):
+        raise ArgumentTypeError(f"{where}.trajectory must be a quadlab trajectory or None, got "
+                                f"{describe(mb.trajectory)}", f"{where}.trajectory")
     if not isinstance(mb.gains, CascadeGains) and not isinstance(mb.gains, Controller):
         raise ArgumentTypeError(f"{where}.gains must be quadlab.CascadeGains or a built-in "
                                 f"controller, got {describe(mb.gains)}", f"{where}.gains")
@@ -267,7 +275,7 @@ def simulate_batch(
             "members; "
             "use record='summary' (metrics per member) or fewer members"
         )
-    least, how = batch_bytes(n, 1, 1, n_samples if full else 0)
+    least, how = batch_bytes(n, 1, 1, n_samples if full else 0, n_ctrl)
     check_memory(least, "simulate_batch", how)  # a lower bound, before a pass over the members
     checked: set[int] = set()
     for i, mb in enumerate(members):  # the members' types, before anything is packed
@@ -276,7 +284,7 @@ def simulate_batch(
             checked.add(id(mb))
     kmax_ref = max(max([len(s) for s in mb.references.steps.values()] + [1]) for mb in members)
     kmax_steps = max(max(len(mb.disturbances.force_steps), 1) for mb in members)
-    estimate, how = batch_bytes(n, kmax_ref, kmax_steps, n_samples if full else 0)
+    estimate, how = batch_bytes(n, kmax_ref, kmax_steps, n_samples if full else 0, n_ctrl)
     check_memory(estimate, "simulate_batch", how)  # before any array of the batch exists
     h = 1.0 / config.control_hz
     sigma, _ = frame_signs(frame)

@@ -42,17 +42,29 @@ class ReferenceSchedule:
     steps: Mapping[str, Sequence[tuple[float, float]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if len(self.initial) != 6 or not all(math.isfinite(v) for v in self.initial):
+        try:
+            initial = tuple(float(v) for v in self.initial)
+        except (TypeError, ValueError, OverflowError):
+            initial = ()  # not numbers: the message below
+        if len(initial) != 6 or not all(math.isfinite(v) for v in initial):
             raise InputError(
                 "reference 'initial' must be 6 finite numbers [x, y, z, phi, theta, psi]"
             )
+        object.__setattr__(self, "initial", initial)
+        if not isinstance(self.steps, Mapping):
+            raise InputError(f"reference steps must be a mapping of channel -> [(t, value), "
+                             f"...], got {type(self.steps).__name__}")
         clean = {}
         for name, seq in self.steps.items():
             if name not in REFERENCE_NAMES:
                 raise InputError(
                     f"unknown reference channel {name!r}; channels: {', '.join(REFERENCE_NAMES)}"
                 )
-            pairs = tuple((float(t), float(v)) for t, v in seq)
+            try:
+                pairs = tuple((float(t), float(v)) for t, v in seq)
+            except (TypeError, ValueError, OverflowError):
+                raise InputError(f"reference '{name}' must be a list of (time, value) pairs "
+                                 f"of numbers, got {str(seq)[:60]!r}") from None
             times = [t for t, _ in pairs]
             if any(not (math.isfinite(t) and math.isfinite(v)) for t, v in pairs):
                 raise InputError(f"reference '{name}': times and values must be finite")
@@ -147,7 +159,10 @@ class Disturbances:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
         for name in ("wind_velocity", "gust_velocity"):
-            v = tuple(float(c) for c in getattr(self, name))
+            try:
+                v = tuple(float(c) for c in getattr(self, name))
+            except (TypeError, ValueError, OverflowError):
+                v = ()  # not numbers: the message below
             if len(v) != 3 or not all(math.isfinite(c) for c in v):
                 raise InputError(f"disturbance {name} must be 3 finite numbers (m/s, world)")
             object.__setattr__(self, name, v)
@@ -303,7 +318,11 @@ class SimConfig:
 
 def initial_state(x0: Any) -> NDArray[np.float64]:
     """A checked copy of an initial state (zeros for None)."""
-    x: NDArray[np.float64] = np.zeros(12) if x0 is None else np.asarray(x0, dtype=float).copy()
+    try:
+        x: NDArray[np.float64] = (np.zeros(12) if x0 is None
+                                  else np.asarray(x0, dtype=float).copy())
+    except (TypeError, ValueError, OverflowError):
+        x = np.zeros(0)  # not numbers: the message below
     if x.shape != (12,) or not np.all(np.isfinite(x)):
         raise InputError("initial state must be 12 finite numbers in the thesis order")
     return x

@@ -160,6 +160,10 @@ def simulate_loop(
                  "a quadlab.ReferenceSchedule or None")
     if controller_vehicle is not None:
         instance(controller_vehicle, Vehicle, "controller_vehicle", "a quadlab.Vehicle or None")
+    if trajectory is not None and not callable(trajectory):
+        raise ArgumentTypeError("trajectory must be a quadlab trajectory (Waypoints, Circle, "
+                                f"FigureEight, ...: t -> p, v, a, psi) or None, got "
+                                f"{describe(trajectory)}", "trajectory")
     if not isinstance(controller, (CascadeGains, Controller)):
         raise ArgumentTypeError(
             "controller must be CascadeGains or an object with reset() and "
@@ -379,6 +383,10 @@ def simulate(scenario: Scenario, controller: Any = None) -> SimResult:
     ``step(t, x, reference)``, for example an exported C controller,
     :class:`quadlab.deploy.export_c.CController`).
     """
+    from ..config.scenarios import Scenario
+
+    instance(scenario, Scenario, "scenario", "a quadlab.Scenario (quadlab.load_scenarios(...)"
+             "[0]), not a file name")
     result = simulate_loop(
         scenario.vehicle, controller if controller is not None else scenario.make_controller(),
         scenario.references, frame=scenario.frame,
