@@ -398,3 +398,41 @@ def test_a_bad_vector_action_is_refused_before_any_member_changes():
 def test_an_absurd_target_is_refused(target):
     with pytest.raises(EnvError, match="target"):
         QuadEnv("hover", target=target)
+
+
+@pytest.mark.parametrize("seed", ["abc", -1, 1.5, True])
+def test_a_bad_seed_is_an_env_error_naming_it(seed):
+    with pytest.raises(EnvError, match=r"^seed must be None or a whole number"):
+        QuadEnv("hover").reset(seed=seed)
+    with pytest.raises(EnvError, match=r"^seed\[1\] must be"):
+        QuadVectorEnv(2).reset(seed=[0, seed])
+
+
+def test_a_step_out_of_order_is_an_env_error_and_still_a_runtime_error():
+    from quadlab.envs import EnvStateError
+
+    for env, action in ((QuadEnv("hover"), np.zeros(4)), (QuadVectorEnv(2), np.zeros((2, 4)))):
+        with pytest.raises(EnvStateError, match="reset") as info:
+            env.step(action)
+        assert isinstance(info.value, RuntimeError) and isinstance(info.value, EnvError)
+
+
+def test_a_vector_env_beyond_the_memory_limit_is_refused_before_allocating(monkeypatch):
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(EnvError, match=r"^num_envs = 1000000000: .* memory"):
+        QuadVectorEnv(10**9)
+    assert time.perf_counter() - t0 < 5
+    monkeypatch.setenv("QUADLAB_MAX_MEMORY", "1M")
+    with pytest.raises(EnvError, match="num_envs = 1000"):
+        QuadVectorEnv(1000)
+
+
+def test_absurd_body_rates_and_physical_actions_are_refused():
+    with pytest.raises(EnvError, match="rate_max"):
+        QuadEnv("hover", action="rates", rate_max=(1e300, 1.0, 1.0))
+    env = QuadEnv("hover")
+    with pytest.raises(EnvError, match="^action must be"):
+        env.physical_action("abc")
+    assert env.physical_action(np.zeros(4)).shape == (4,)

@@ -41,6 +41,7 @@ from .config import (
     TASKS,
     EnvConfig,
     EnvError,
+    EnvStateError,
     RewardWeights,
     env_config,
 )
@@ -53,6 +54,7 @@ from .vector import QuadVectorEnv
 OMP_WAIT_POLICY_SOURCE = _omp.SOURCE
 
 __all__ = ["ACTION_LEVELS", "RANDOMIZE_KEYS", "TASKS", "OBS_NAMES", "EnvConfig", "EnvError",
+           "EnvStateError",
            "RewardWeights", "env_config", "EnvCore", "QuadEnv", "HoverEnv", "TrackEnv",
            "QuadVectorEnv", "ENV_IDS", "OMP_WAIT_POLICY_SOURCE", "register"]
 

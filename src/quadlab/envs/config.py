@@ -28,7 +28,8 @@ from ..simulation.trajectory import Circle, FigureEight, Trajectory, Waypoints
 from ..studies.schema import Distribution
 from ..vehicle import Vehicle
 
-__all__ = ["EnvError", "EnvConfig", "RewardWeights", "RANDOMIZE_KEYS", "ACTION_LEVELS",
+__all__ = ["EnvError", "EnvStateError", "EnvConfig", "RewardWeights", "RANDOMIZE_KEYS",
+           "ACTION_LEVELS",
            "TASKS", "env_config"]
 
 #: The action levels (``action=``): U1..U4, collective thrust + body rates, rotor speeds.
@@ -73,6 +74,12 @@ _VEHICLE_KEYS = ("m", "Ixx", "Iyy", "Izz", "l", "b", "d")
 
 class EnvError(InputError):
     """An invalid environment configuration; the message names the field and the fix."""
+
+
+class EnvStateError(EnvError, RuntimeError):
+    """A call out of order (``step()`` before ``reset()``, or after the episode ended); also
+    a ``RuntimeError``, as before.
+    """
 
 
 @dataclass(frozen=True)
@@ -506,8 +513,9 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
         rate_max = (rate_max,) * 3
     rate_max = _numbers("rate_max", rate_max, (3,), "3 body rates > 0 rad/s (p, q, r) or one "
                         "number for all three")
-    if not all(v > 0 for v in rate_max):
-        raise EnvError(f"rate_max must be 3 body rates > 0 rad/s, got {rate_max!r}")
+    if not all(0 < v <= MAX_ANGLE for v in rate_max):
+        raise EnvError(f"rate_max must be 3 body rates in (0, {MAX_ANGLE:g}] rad/s, got "
+                       f"{rate_max!r}")
     if target is not None and task != "hover":
         raise EnvError("target is for the hover task (quadlab/Hover-v0); the tracking task "
                        "follows trajectory")

@@ -18,12 +18,14 @@ import numpy as np
 from .._args import describe
 from .._engine import layout
 from .._engine import step as engine
-from ..errors import VehicleError
+from ..errors import LimitError, VehicleError
 from ..frames import frame_signs
+from ..limits import check_memory
 from ..simulation import INTEGRATORS, MODELS, OUTCOMES, Disturbances
 from .config import EnvConfig, EnvError
 
-__all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES", "check_actions"]
+__all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES", "check_actions", "check_seed",
+           "ENV_BYTES_PER_MEMBER"]
 
 #: ``info["status"]`` of a member whose episode goes on.
 STATUS_FLYING = "flying"
@@ -34,6 +36,10 @@ _STATUS_NAMES = np.array([OUTCOMES[c][0].value for c in range(len(OUTCOMES))], d
 OBS_NAMES = (("ex", "ey", "ez", "evx", "evy", "evz")
              + tuple(f"R{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3))
              + ("p", "q", "r", "a1", "a2", "a3", "a4"))
+
+#: Bytes of one member of an environment (its arrays, generator and vehicle; measured
+#: 4.6 kB at 200,000 members, with a margin).
+ENV_BYTES_PER_MEMBER = 6000
 
 _DIST_VECTORS = {"wind_x": ("wind_velocity", 0), "wind_y": ("wind_velocity", 1),
                  "wind_z": ("wind_velocity", 2), "gust_x": ("gust_velocity", 0),
@@ -53,6 +59,11 @@ class EnvCore:
     def __init__(self, cfg: EnvConfig, n: int) -> None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise EnvError(f"num_envs must be a whole number >= 1, got {n!r}")
+        try:  # before the members' arrays exist
+            check_memory(n * ENV_BYTES_PER_MEMBER, "the environment",
+                         f"{n} members x {ENV_BYTES_PER_MEMBER} bytes")
+        except LimitError as exc:
+            raise EnvError(f"num_envs = {n}: {exc}") from None
         self.cfg, self.n = cfg, int(n)
         c = cfg.config
         self.dt, self.n_sub = c.dt, c.n_sub
@@ -228,6 +239,15 @@ RANDOM_NONNEG = {"gust_duration": True, "drag_linear": True, "drag_quadratic": T
                  "turbulence_std": True}
 
 
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """``seed`` (None or a whole number >= 0), or an EnvError naming it."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise EnvError(f"{name} must be None or a whole number >= 0, got {describe(seed)}")
+    return int(seed)
+
+
 def check_actions(actions: Any, n: int) -> np.ndarray:
     """``actions`` as an ``n x 4`` float array, or an :class:`EnvError` naming the action
     and what it must be: 4 finite numbers (``n x 4`` for a vector of ``n``; one environment
@@ -256,5 +276,9 @@ def physical_action(cfg: EnvConfig, a: Any) -> np.ndarray:
     """The physical command of a normalised action (clipped to [-1, 1]): U1..U4 (N, N, N,
     N m), thrust (N) and body rates (rad/s), or rotor speeds (rad/s).
     """
-    a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
-    return cfg.center + cfg.span * a
+    arr = np.asarray(a) if not isinstance(a, (str, bytes, dict)) and a is not None else None
+    n = arr.shape[0] if arr is not None and arr.ndim == 2 else 1
+    a = check_actions(a, n)
+    if arr is not None and arr.ndim == 1:
+        a = a[0]
+    return cfg.center + cfg.span * np.clip(a, -1.0, 1.0)

@@ -14,8 +14,8 @@ import numpy as np
 from gymnasium import spaces
 
 from .._engine import step as engine
-from .config import EnvConfig, env_config
-from .core import OBS_NAMES, STATUS_FLYING, EnvCore, physical_action
+from .config import EnvConfig, EnvStateError, env_config
+from .core import OBS_NAMES, STATUS_FLYING, EnvCore, check_seed, physical_action
 
 __all__ = ["QuadEnv", "HoverEnv", "TrackEnv", "spaces_of"]
 
@@ -88,7 +88,7 @@ class QuadEnv(gym.Env):
         """Start an episode: randomised parameters, phase and initial state from the
         environment's generator (``seed`` reseeds it).
         """
-        super().reset(seed=seed)
+        super().reset(seed=check_seed(seed))
         self._core.rngs[0] = self.np_random
         self._core.reset(np.ones(1, dtype=np.bool_))
         self._ended = False
@@ -97,7 +97,7 @@ class QuadEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One control period with the normalised ``action`` (4 in [-1, 1], clipped)."""
         if self._ended:
-            raise RuntimeError("the episode has ended (or not started): call reset() first")
+            raise EnvStateError("the episode has ended (or not started): call reset() first")
         self._core.step(action)
         terminated, truncated, status = self._core.outcome()
         self._ended = bool(terminated[0] or truncated[0])

@@ -19,8 +19,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from ..errors import InputError
-from .config import env_config
-from .core import STATUS_FLYING, EnvCore, check_actions, physical_action
+from .config import EnvStateError, env_config
+from .core import STATUS_FLYING, EnvCore, check_actions, check_seed, physical_action
 from .env import spaces_of
 
 __all__ = ["QuadVectorEnv"]
@@ -71,6 +71,11 @@ class QuadVectorEnv(VectorEnv):
         """Reset every member (``seed``: an int seeds member ``k`` with ``seed + k``; a list
         gives each its own; None keeps the generators, fresh ones on the first reset).
         """
+        if isinstance(seed, (list, tuple)):
+            for k, s in enumerate(seed):
+                check_seed(s, f"seed[{k}]")
+        else:
+            seed = check_seed(seed)
         super().reset(seed=seed if isinstance(seed, int) else None)
         core = self._core
         if isinstance(seed, (list, tuple)):
@@ -90,7 +95,7 @@ class QuadVectorEnv(VectorEnv):
                                           dict[str, Any]]:
         """One control period of every member (next-step autoreset, see the module)."""
         if not self._started:
-            raise RuntimeError("call reset() before step()")
+            raise EnvStateError("call reset() before step()")
         core = self._core
         actions = check_actions(actions, self.num_envs)  # before any member changes
         mask = self._autoreset.copy()
