@@ -302,3 +302,10 @@ def test_an_out_name_too_long_is_an_input_error(tmp_path, capsys):
     assert main(["export", "c", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "internal error" not in err and "--out" in err and "too long" in err
+
+
+def test_export_c_names_a_bad_argument(tmp_path):
+    with pytest.raises(ExportError, match="scenario must be a quadlab.Scenario"):
+        export_c("thesis", tmp_path)
+    with pytest.raises(ExportError, match="out_dir must be a folder name"):
+        export_c(load_scenarios("thesis")[0], 5)

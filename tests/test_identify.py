@@ -404,3 +404,20 @@ def test_a_bad_pole_count_in_the_api(tmp_path, poles):
     path.write_text("\n".join(line.rsplit(",", 1)[0] for line in text) + "\n")
     with pytest.raises(IdentificationError, match=r"--motor-poles must be an even number"):
         read_motor_log(path, motor_poles=poles)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"columns": "abc"}, "columns must map a role"), ({"columns": {"t": 5}}, "columns must map"),
+    ({"columns": {"nosuch": "t"}}, "unknown role"), ({"units": "abc"}, "units must map"),
+    ({"units": {"t": 5}}, "units must map"), ({"pwm_range": "abc"}, "pwm_range must be"),
+    ({"pwm_range": (2000, 1000)}, "pwm_range must be"),
+    ({"pwm_range": (math.nan, 1000)}, "pwm_range must be"),
+])
+def test_bad_api_arguments_name_themselves(tmp_path, kwargs, message):
+    path = write_csv(tmp_path / "m.csv", GOOD, _good_columns())
+    with pytest.raises(IdentificationError, match=message):
+        read_motor_log(path, **kwargs)
+    with pytest.raises(IdentificationError, match="path must be a file name"):
+        read_motor_log(5)
+    with pytest.raises(IdentificationError, match="log must be a MotorLog"):
+        identify_motor("abc")

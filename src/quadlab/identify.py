@@ -273,7 +273,28 @@ def read_motor_log(
     pwm_range : (float, float)
         The ESC's pulse range, µs (its ends are ``w_min``/``w_max`` when the log holds them).
     """
+    if not isinstance(path, (str, Path)):
+        raise IdentificationError(f"path must be a file name, got {type(path).__name__}")
     path = Path(path)
+    for name, mapping in (("columns", columns), ("units", units)):
+        if mapping is not None and not (
+                isinstance(mapping, dict) and all(isinstance(k, str) and isinstance(v, str)
+                                                  for k, v in mapping.items())):
+            raise IdentificationError(f"{name} must map a role ({', '.join(COLUMN_OPTIONS)}) "
+                                      f"to a {'column name' if name == 'columns' else 'unit'}"
+                                      f", got {str(mapping)[:60]!r}")
+        unknown = sorted(set(mapping or {}) - set(COLUMN_OPTIONS))
+        if unknown:
+            raise IdentificationError(f"{name}: unknown role(s) {', '.join(map(repr, unknown))}"
+                                      f"; roles: {', '.join(COLUMN_OPTIONS)}")
+    try:
+        lo, hi = (float(v) for v in pwm_range)
+    except (TypeError, ValueError):
+        lo = hi = math.nan
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
+        raise IdentificationError(f"pwm_range must be (low, high) µs with 0 <= low < high, got "
+                                  f"{str(pwm_range)[:40]!r}")
+    pwm_range = (lo, hi)
     if command is not None and command not in COMMAND_KINDS:
         raise IdentificationError(f"command kind must be one of {', '.join(COMMAND_KINDS)}, "
                                   f"got {command!r}")
@@ -496,6 +517,9 @@ def identify_motor(log: MotorLog, *, dead_time: bool = False) -> MotorFit:
         A log that does not identify the model, also where the fit's arithmetic fails
         (a singular or non-finite least-squares problem).
     """
+    if not isinstance(log, MotorLog):
+        raise IdentificationError(f"log must be a MotorLog (read_motor_log(...)), got "
+                                  f"{type(log).__name__}")
     try:
         return _identify_motor(log, dead_time)
     except IdentificationError:

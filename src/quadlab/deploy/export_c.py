@@ -475,6 +475,13 @@ def export_c(scenario: Any, out_dir: str | Path, *, precision: str = "double"
     """
     if precision not in ("double", "float"):
         raise ExportError(f"precision must be 'double' or 'float', got {precision!r}")
+    from ..config.scenarios import Scenario
+
+    if not isinstance(scenario, Scenario):
+        raise ExportError(f"scenario must be a quadlab.Scenario (quadlab.load_scenarios(...)"
+                          f"[0]), got {type(scenario).__name__}")
+    if not isinstance(out_dir, (str, Path)):
+        raise ExportError(f"out_dir must be a folder name, got {type(out_dir).__name__}")
     gains = scenario.controller
     if scenario.controller_type != "pid" or not isinstance(gains, CascadeGains):
         raise ExportError(f"only the PID cascade is exported to C; scenario '{scenario.name}' "
