@@ -182,19 +182,44 @@ json_values = st.recursive(json_leaf, lambda c: st.one_of(
 
 @pytest.fixture(scope="module")
 def lab():
+    """A client of the lab and a well-formed body of each of its server callbacks."""
     pytest.importorskip("dash")
     from quadlab.lab import compute, create_app
-    from quadlab.lab.app import update_request
 
     spec = compute.load_spec("thesis", "z-step")
-    good = update_request(spec, compute.initial_values(spec))
-    return create_app("thesis", "z-step").server.test_client(), good
+    values = {**compute.initial_values(spec), "lab-frame": "ENU", "lab-actuators": "ideal",
+              "lab-loop": "z", "lab-optimise": 1, "lab-poll": 1, "lab-download-button": 1,
+              "lab-job": None}
+    app = create_app("thesis", "z-step")
+    bodies = []
+    for output, cb in app.callback_map.items():
+        if "callback" not in cb:
+            continue  # computed in the browser
+        spec_ = output[2:-2].split("...") if output.startswith("..") else [output]
+        outs = [dict(zip(("id", "property"), o.rsplit(".", 1))) for o in spec_]
+        bodies.append({
+            "output": output, "outputs": outs if len(outs) > 1 else outs[0],
+            "inputs": [{**d, "value": values.get(d["id"])} for d in cb["inputs"]],
+            "state": [{**d, "value": values.get(d["id"])} for d in cb["state"]],
+            # the optimise callback is fuzzed through its poll (a click starts a tuning job)
+            "changedPropIds": [next(f"{d['id']}.{d['property']}" for d in cb["inputs"][::-1]
+                                    if d["id"] != "lab-optimise")]})
+    return app.server.test_client(), bodies
+
+
+def test_the_fuzzers_bodies_are_answered(lab):
+    client, bodies = lab
+    assert len(bodies) == 3
+    for body in bodies:
+        resp = client.post("/_dash-update-component", json=body)
+        assert resp.status_code in (200, 204), (body["output"][:60], resp.data[:300])
 
 
 @SETTINGS
 @given(data=st.data())
 def test_hostile_dash_bodies(lab, data):
-    client, good = lab
+    client, bodies = lab
+    good = data.draw(st.sampled_from(bodies))
     body = json.loads(json.dumps(good))
     for _ in range(data.draw(st.integers(1, 4))):
         how = data.draw(st.sampled_from(["key", "drop", "value", "input", "whole"]))

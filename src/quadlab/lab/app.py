@@ -331,6 +331,8 @@ def check_update_body(app: dash.Dash, raw: bytes) -> str | None:
     if not isinstance(output, str) or output not in app.callback_map:
         return f"unknown output {str(output)[:80]!r}: not a callback of this page"
     cb = app.callback_map[output]
+    if "callback" not in cb:
+        return f"output {output[:80]!r} is computed in the browser, not by the server"
     try:
         for key in ("inputs", "state"):
             want = [(d["id"], d["property"]) for d in cb.get(key, [])]
