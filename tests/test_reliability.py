@@ -864,3 +864,30 @@ def test_a_killed_scheduler_is_exit_4_without_dask_s_traceback(tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait(timeout=30)
+
+
+def test_a_signal_after_the_commit_does_not_kill_a_complete_run(tmp_path):
+    """The program's own run (argv from the command line): a SIGINT during the commit and
+    another while the interpreter winds down leave exit status 0 beside the committed
+    folder, not a death by SIGINT (the issue's 4 of 14 tries)."""
+    import subprocess
+
+    code = (
+        "import os, signal, sys, time\n"
+        "from quadlab import outputs\n"
+        "from quadlab.cli import main\n"
+        "real = outputs.OutputDir.commit\n"
+        "def commit(self):\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    real(self)\n"
+        "outputs.OutputDir.commit = commit\n"
+        "status = main()\n"
+        "os.kill(os.getpid(), signal.SIGINT)\n"
+        "time.sleep(0.2)\n"
+        "sys.exit(status)\n")
+    out = tmp_path / "o"
+    proc = subprocess.run([sys.executable, "-c", code, "simulate", "--no-figures",
+                           "--experiment", "z-step", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-1000:])
+    assert read_manifest(out) and "complete" in proc.stderr

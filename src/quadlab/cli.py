@@ -1542,8 +1542,15 @@ def main(argv: list[str] | None = None) -> int:
         return code
     finally:
         sys.stdout = stdout
+        from .outputs import signals_held
+
+        # the program's own run (the console script: no argv) that committed its output
+        # ignores a late signal until the process ends, so that the interpreter's shutdown
+        # cannot turn a complete run into a death by SIGINT; an embedding caller gets its
+        # handlers back
+        keep = argv is None and signals_held()
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_IGN if keep else handler)
     return 0
 
 

@@ -45,11 +45,11 @@ from quadlab.vehicle import Vehicle
 from .._engine.layout import C_R, C_UC, C_X, ST_X, ST_Y, ST_Z
 from ..controllers.cascade import LOOPS, thesis_gains
 from ..controllers.pidnn import PIDNN, PIDNNParams
-from ..errors import ArgumentError
+from ..errors import ArgumentError, InputError
 from ..limits import RECORD_COLUMNS, check_memory
 
 __all__ = ["TrainSettings", "TrainResult", "Flight", "training_flights", "evaluate",
-           "objective", "train_pidnn", "training_bytes", "check_training_memory"]
+           "objective", "train_pidnn", "training_bytes", "check_training_memory", "TrainingError"]
 
 #: a failed flight (crashed, diverged, out of bounds) adds this to the objective
 FAIL_PENALTY = 10.0
@@ -59,6 +59,10 @@ _CHUNK = 512
 MIN_DURATION = 1.0
 #: the training flights' control rate, Hz (``SimConfig``'s default)
 _CONTROL_HZ = 100.0
+
+
+class TrainingError(InputError, RuntimeError):
+    """Settings the training cannot start from (also a ``RuntimeError``, as before)."""
 
 
 @dataclass(frozen=True)
@@ -362,7 +366,8 @@ def train_pidnn(settings: TrainSettings | None = None, nominal: Vehicle | None =
     template = PIDNNParams.zeros(thesis_gains("ENU").replace(loops=LOOPS), settings.hidden)
     baseline = evaluate([template], flights, nominal, config)
     if not np.all(baseline["ok"]):
-        raise RuntimeError("the plain PID fails a training flight: lower the randomisation")
+        raise TrainingError("the plain PID fails a training flight: lower the randomisation "
+                            "(mass_rel, inertia_rel, motor_tau_max, gust_max)")
     j_base = float(objective(baseline, baseline, settings.effort_weight)[0])
     rng = np.random.default_rng([settings.seed, 2])
     theta = _initial_vector(template, rng)
