@@ -17,8 +17,9 @@ SRC = Path(quadlab.__file__).resolve().parent
 
 #: Layers from the bottom up: a module may import from its own layer and the ones below.
 LAYERS = [
-    ("model", ["quadlab.errors", "quadlab.units", "quadlab.limits", "quadlab.frames",
-               "quadlab._version", "quadlab.config", "quadlab.config.toml", "quadlab.vehicle",
+    ("model", ["quadlab.errors", "quadlab._args", "quadlab.units", "quadlab.limits",
+               "quadlab.frames", "quadlab._version", "quadlab.config", "quadlab.config.toml",
+               "quadlab.vehicle",
                "quadlab._generated", "quadlab.model", "quadlab.derivation", "quadlab.mixer",
                "quadlab.linear", "quadlab.metrics", "quadlab.identify", "quadlab.outputs",
                "quadlab._jitcache", "quadlab._engine"]),

@@ -180,7 +180,8 @@ _TYTO = {"time": "t", "esc signal": "command", "thrust": "thrust", "torque": "to
          "motor optical speed": "w", "motor electrical speed": "w_electrical"}
 
 
-#: The largest log read, bytes (a thrust-stand run at 1 kHz for an hour is about 20 MB).
+#: The largest log read, bytes: about 1.3 million rows of five columns (read and fitted
+#: in 7 s, under 0.6 GB; a thrust-stand export of a few minutes at 100 Hz is under 1 MB).
 MAX_LOG_BYTES = 64_000_000
 #: The largest cell of a log, characters (a number is a few dozen).
 MAX_CELL = 1000
@@ -218,30 +219,37 @@ def _read_table(path: Path) -> tuple[list[str], NDArray[np.float64]]:
         raise IdentificationError(f"{path}: not a text (UTF-8) CSV file") from None
     except OSError as exc:
         raise IdentificationError(f"cannot read {path}: {exc}") from None
-    reader = csv.reader(line for line in text.splitlines() if line.strip())
-    rows = []
-    try:
+    lines = [line for line in text.splitlines() if line.strip()]
+    del text
+    reader = csv.reader(lines)
+    header: list[str] = []
+    data = np.empty((0, 0))
+    i = -1
+    try:  # row by row into the array: no list of every cell's string
         for row in reader:
-            rows.append(row)
+            if not header and i < 0:
+                header = [h.strip() for h in row]
+                data = np.full((len(lines) - 1, len(header)), np.nan)
+                i = 0
+                continue
+            for j, cell in enumerate(row[: len(header)]):
+                if len(cell) > MAX_CELL:
+                    raise IdentificationError(
+                        f"{path}: row {i + 2}, column {j + 1} holds {len(cell)} characters; a "
+                        f"cell of a log has at most {MAX_CELL}")
+                try:
+                    data[i, j] = float(cell)
+                except ValueError:
+                    pass  # empty or text: NaN, dropped below with a note
+            i += 1
     except csv.Error as exc:  # a NUL byte, a huge cell, an unclosed quote, ...
         why = (f"a cell of a log has at most {MAX_CELL} characters" if "field limit" in str(exc)
                else str(exc))
         raise IdentificationError(f"{path}: row {reader.line_num}: not a CSV row ({why})"
                                   ) from None
-    if len(rows) < 2:
+    if i < 1:
         raise IdentificationError(f"{path}: needs a header line and data rows")
-    header = [h.strip() for h in rows[0]]
-    data = np.full((len(rows) - 1, len(header)), np.nan)
-    for i, row in enumerate(rows[1:]):
-        for j, cell in enumerate(row[: len(header)]):
-            if len(cell) > MAX_CELL:
-                raise IdentificationError(
-                    f"{path}: row {i + 2}, column {j + 1} holds {len(cell)} characters; a cell "
-                    f"of a log has at most {MAX_CELL}")
-            try:
-                data[i, j] = float(cell)
-            except ValueError:
-                pass  # empty or text: NaN, dropped below with a note
+    data = data[:i]  # a quoted cell over several lines leaves fewer rows than lines
     return header, data
 
 

@@ -242,7 +242,8 @@ def _source(scenario: Any, gains: CascadeGains, single: bool, summary: str) -> s
     body.append("    (void)raw;")
     step_body = "\n".join(body)
     # the entries of x and ref the step reads: a non-finite one is refused before any state
-    used_x, used_ref = set(), set()
+    used_x: set[int] = set()
+    used_ref: set[int] = set()
     for loop, xs, refs in (("x", (0, 2, 10), (0, 1)), ("z", (4,), (2,)), ("yaw", (10,), (5,)),
                            ("roll", (6,), () if on["x"] else (3,)),
                            ("pitch", (8,), () if on["x"] else (4,))):

@@ -383,10 +383,10 @@ def simulate(scenario: Scenario, controller: Any = None) -> SimResult:
     ``step(t, x, reference)``, for example an exported C controller,
     :class:`quadlab.deploy.export_c.CController`).
     """
-    from ..config.scenarios import Scenario
-
-    instance(scenario, Scenario, "scenario", "a quadlab.Scenario (quadlab.load_scenarios(...)"
-             "[0]), not a file name")
+    if not all(hasattr(scenario, a) for a in ("vehicle", "make_controller", "references")):
+        raise ArgumentTypeError(f"scenario must be a quadlab.Scenario (quadlab.load_scenarios"
+                                f"(...)[0]), not a file name; got {describe(scenario)}",
+                                "scenario")
     result = simulate_loop(
         scenario.vehicle, controller if controller is not None else scenario.make_controller(),
         scenario.references, frame=scenario.frame,
