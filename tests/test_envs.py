@@ -436,3 +436,12 @@ def test_absurd_body_rates_and_physical_actions_are_refused():
     with pytest.raises(EnvError, match="^action must be"):
         env.physical_action("abc")
     assert env.physical_action(np.zeros(4)).shape == (4,)
+
+
+def test_a_tracking_episode_too_long_for_its_table_is_refused():
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(EnvError, match="episode_seconds = 1e.09 s: the tracking task's"):
+        QuadEnv("track", episode_seconds=1e9)
+    assert time.perf_counter() - t0 < 5

@@ -37,6 +37,9 @@ OBS_NAMES = (("ex", "ey", "ez", "evx", "evy", "evz")
              + tuple(f"R{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3))
              + ("p", "q", "r", "a1", "a2", "a3", "a4"))
 
+#: The most control steps of a tracking episode's reference table (about 1 GB).
+MAX_TABLE_STEPS = 10_000_000
+
 #: Bytes of one member of an environment (its arrays, generator and vehicle; measured
 #: 4.6 kB at 200,000 members, with a margin).
 ENV_BYTES_PER_MEMBER = 6000
@@ -113,6 +116,10 @@ class EnvCore:
         period = getattr(cfg.trajectory, "period", None)
         n_phase = max(1, int(round(period / h))) if period else 1
         n = n_phase + cfg.episode_steps + 1
+        if n > MAX_TABLE_STEPS:  # before the table (12 numbers a step) is built
+            raise EnvError(f"episode_seconds = {cfg.episode_steps * h:g} s: the tracking task's "
+                           f"reference table would have {n:g} steps, beyond {MAX_TABLE_STEPS:g} "
+                           f"({MAX_TABLE_STEPS * h:g} s at {1 / h:g} Hz); shorten the episode")
         return layout.reference_table(cfg.trajectory, n, lambda i: i * h), n_phase
 
     # ------------------------------------------------------------------ episodes
