@@ -398,3 +398,18 @@ def test_an_unbounded_rotor_speed_is_refused_not_nan(tmp_path, capsys):
                  "--out", str(tmp_path / "s")])
     err = capsys.readouterr().err
     assert code == 2 and "w_max" in err and "nan" not in err, err
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"vehicle": "abc"}, "vehicle"), ({"host": 5}, "host"), ({"port": "abc"}, "port"),
+    ({"port": 70000}, "port"), ({"gps_hz": 0}, "gps_hz"), ({"gps_hz": float("nan")}, "gps_hz"),
+    ({"noise": "x"}, "noise"), ({"noise": SensorNoise(accel=-1.0)}, "noise.accel"),
+    ({"home": (1e300, 0.0, 0.0)}, "home"), ({"home": (95.0, 0.0, 0.0)}, "home"),
+])
+def test_bridge_settings_are_checked_naming_them(kwargs, name):
+    from quadlab.errors import QuadlabError
+
+    sc = experiment("z-step", 1.0)
+    args = {"vehicle": sc.vehicle, **kwargs}
+    with pytest.raises(QuadlabError, match=name):
+        MavlinkBridge(frame=sc.frame, **args)

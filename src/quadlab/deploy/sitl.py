@@ -156,6 +156,23 @@ class MavlinkBridge:
     log: Any = None  # callable(str) for progress messages
 
     def __post_init__(self) -> None:
+        from .._args import instance, number, vector
+
+        instance(self.vehicle, Vehicle, "vehicle", "a quadlab.Vehicle")
+        instance(self.noise, SensorNoise, "noise", "a quadlab.deploy.sitl.SensorNoise")
+        instance(self.host, str, "host", "an address (a string)")
+        if isinstance(self.port, bool) or not isinstance(self.port, int) \
+                or not 0 <= self.port <= 65535:
+            raise ArgumentError(f"port must be a whole number 0..65535, got {self.port!r}",
+                                "port")
+        self.gps_hz = number(self.gps_hz, "gps_hz", lo=0.0, hi=1e4, lo_open=True, unit="Hz")
+        for f in ("accel", "gyro", "mag", "baro", "gps_position", "gps_velocity"):
+            number(getattr(self.noise, f), f"noise.{f}", lo=0.0, hi=1e6)
+        vector(self.home, "home", 3, bound=1e7)
+        if abs(self.home[0]) > 90 or abs(self.home[1]) > 180:
+            raise ArgumentError(f"home must be (latitude within 90 deg, longitude within 180 "
+                                f"deg, altitude m), got {tuple(self.home)!r}", "home")
+        vector(self.mag_field, "mag_field", 3, bound=10.0, unit="gauss")
         for name in ("connect_timeout", "reply_timeout"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
