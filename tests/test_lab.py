@@ -678,3 +678,10 @@ def test_an_unknown_loop_is_refused_in_the_page(spec, values):
     assert ev.response is None and "lab-loop" in ev.messages[0]
     assert compute.poll_optimisation({"a": 1})["state"] == "unknown"
     assert compute.poll_optimisation(["x"])["state"] == "unknown"
+
+
+def test_the_compute_api_names_values_that_are_not_a_mapping(spec):
+    assert compute.evaluate(spec, "abc").messages == [
+        "values must map each field id to its value, got str"]
+    with pytest.raises(compute.LabError, match="values must map"):
+        compute.download_file(spec, ["x"], "ENU", "ideal")

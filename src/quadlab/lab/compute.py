@@ -218,6 +218,9 @@ def parse_gains(spec: LabSpec, values: Mapping[str, Any], frame: str
     (checked before the scenario is read in it).
     """
     errors: list[str] = check_toggles(frame)
+    if not isinstance(values, Mapping):
+        errors.append(f"values must map each field id to its value, got "
+                      f"{type(values).__name__}")
     if errors:
         return None, errors
     base = _scenario(spec.source, spec.experiment, frame).controller
