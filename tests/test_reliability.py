@@ -891,3 +891,14 @@ def test_a_signal_after_the_commit_does_not_kill_a_complete_run(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-1000:])
     assert read_manifest(out) and "complete" in proc.stderr
+
+
+def test_exit_code_of_agrees_with_the_cli():
+    import errno
+
+    assert errors.exit_code_of(OSError(errno.ENOSPC, "full")) == 4
+    assert errors.exit_code_of(OSError(errno.EROFS, "read-only")) == 4
+    assert errors.exit_code_of(FileNotFoundError(errno.ENOENT, "gone")) == 1
+    assert errors.exit_code_of(MemoryError()) == 4
+    assert errors.exit_code_of(errors.ArgumentError("x", "x")) == 2
+    assert errors.exit_code_of(ValueError("x")) == 1

@@ -123,11 +123,15 @@ class SchedulerError(InfrastructureError):
 
 def exit_code_of(exc: BaseException) -> int:
     """The CLI exit status for an exception (1 for anything that is not a QuadlabError;
-    4 for an out-of-memory and for an operating-system I/O error: a full disk, a lost
-    device).
+    4 for an out-of-memory and for a write that failed for the machine's reason: a full
+    disk or quota, a read-only or lost device, as :func:`quadlab.outputs.write_error`).
     """
     if isinstance(exc, QuadlabError):
         return exc.exit_code
-    if isinstance(exc, (MemoryError, OSError)):
+    if isinstance(exc, MemoryError):
         return EXIT_INFRASTRUCTURE
+    if isinstance(exc, OSError):
+        from .outputs import write_error
+
+        return EXIT_INFRASTRUCTURE if write_error(exc, "") is not None else EXIT_INTERNAL
     return EXIT_INTERNAL
