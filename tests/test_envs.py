@@ -4,6 +4,7 @@ docs' example and the benchmark.
 """
 
 import importlib
+import math
 import os
 import re
 import subprocess
@@ -362,3 +363,86 @@ def test_an_explicit_omp_wait_policy_is_kept_and_the_benchmark_prints_it():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          check=True).stdout
     assert out.split() == ["PASSIVE", "quadlab.envs"]
+
+
+@pytest.mark.parametrize("action, what", [
+    (np.zeros(3), "got shape (3,)"), (np.zeros((4, 4)), "got shape (4, 4)"),
+    ("abc", "got str 'abc'"), (None, "got NoneType"), ({"a": 1}, "got dict"),
+    ([0, 0, "x", 0], "got list"), (np.zeros((2, 4)), "got shape (2, 4)"),
+    ([0.0, math.nan, 0.0, 0.0], "finite"), ([0.0, 0.0, math.inf, 0.0], "finite"),
+    (np.array([1j, 0, 0, 0]), "got ndarray"), (True, "got bool"),
+])
+def test_a_bad_action_is_an_env_error_naming_the_action(action, what):
+    env = QuadEnv("hover")
+    env.reset(seed=0)
+    with pytest.raises(EnvError, match=r"^action must be") as exc:
+        env.step(action)
+    assert what in str(exc.value)
+    obs, *_ = env.step(np.zeros(4))  # the episode goes on after the refused action
+    assert np.all(np.isfinite(obs))
+    assert env.step(np.zeros((1, 4)))[0].shape == obs.shape
+
+
+def test_a_bad_vector_action_is_refused_before_any_member_changes():
+    venv = QuadVectorEnv(3)
+    venv.reset(seed=1)
+    before = venv._core.obs.copy()
+    for bad in (np.zeros(4), np.zeros((3, 3)), "abc", None, np.full((3, 4), np.nan)):
+        with pytest.raises(EnvError, match=r"^action must be .*\(3, 4\)|finite"):
+            venv.step(bad)
+    assert np.array_equal(venv._core.obs, before)
+    venv.step(np.zeros((3, 4)))
+
+
+@pytest.mark.parametrize("target", [(0, 0, 1e9), (1e5, 0, 1.5), (0, 0, 1.5, 1e6),
+                                    (0, 0, math.inf), (0, 0, "up")])
+def test_an_absurd_target_is_refused(target):
+    with pytest.raises(EnvError, match="target"):
+        QuadEnv("hover", target=target)
+
+
+@pytest.mark.parametrize("seed", ["abc", -1, 1.5, True])
+def test_a_bad_seed_is_an_env_error_naming_it(seed):
+    with pytest.raises(EnvError, match=r"^seed must be None or a whole number"):
+        QuadEnv("hover").reset(seed=seed)
+    with pytest.raises(EnvError, match=r"^seed\[1\] must be"):
+        QuadVectorEnv(2).reset(seed=[0, seed])
+
+
+def test_a_step_out_of_order_is_an_env_error_and_still_a_runtime_error():
+    from quadlab.envs import EnvStateError
+
+    for env, action in ((QuadEnv("hover"), np.zeros(4)), (QuadVectorEnv(2), np.zeros((2, 4)))):
+        with pytest.raises(EnvStateError, match="reset") as info:
+            env.step(action)
+        assert isinstance(info.value, RuntimeError) and isinstance(info.value, EnvError)
+
+
+def test_a_vector_env_beyond_the_memory_limit_is_refused_before_allocating(monkeypatch):
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(EnvError, match=r"^num_envs = 1000000000: .* memory"):
+        QuadVectorEnv(10**9)
+    assert time.perf_counter() - t0 < 5
+    monkeypatch.setenv("QUADLAB_MAX_MEMORY", "1M")
+    with pytest.raises(EnvError, match="num_envs = 1000"):
+        QuadVectorEnv(1000)
+
+
+def test_absurd_body_rates_and_physical_actions_are_refused():
+    with pytest.raises(EnvError, match="rate_max"):
+        QuadEnv("hover", action="rates", rate_max=(1e300, 1.0, 1.0))
+    env = QuadEnv("hover")
+    with pytest.raises(EnvError, match="^action must be"):
+        env.physical_action("abc")
+    assert env.physical_action(np.zeros(4)).shape == (4,)
+
+
+def test_a_tracking_episode_too_long_for_its_table_is_refused():
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(EnvError, match="episode_seconds = 1e.09 s: the tracking task's"):
+        QuadEnv("track", episode_seconds=1e9)
+    assert time.perf_counter() - t0 < 5

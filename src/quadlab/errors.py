@@ -8,7 +8,10 @@
     │   ├── VehicleError              vehicle parameters (``.field`` names the field)
     │   ├── StudyError                a Monte Carlo or sweep study file
     │   ├── GainsError                a gains file (also a ScenarioError)
-    │   └── LimitError                a run larger than the limits (memory, size)
+    │   ├── LimitError                a run larger than the limits (memory, size)
+    │   └── ArgumentError             an argument of a Python API function (``.argument``)
+    │       ├── ArgumentTypeError     ... of the wrong type (also a TypeError)
+    │       └── ArgumentKeyError      ... an unknown name (also a KeyError)
     ├── RunError                      a run or study that did not succeed: exit status 3
     └── InfrastructureError           the machine, not the input: exit status 4
         ├── OutputError               an --out that cannot be written, or is locked
@@ -22,8 +25,10 @@ traceback (``quadlab --debug ...`` shows one). See ``docs/reliability.md``.
 from __future__ import annotations
 
 __all__ = ["QuadlabError", "InputError", "ScenarioError", "VehicleError", "StudyError",
-           "GainsError", "LimitError", "RunError", "InfrastructureError", "OutputError",
-           "SchedulerError", "EXIT_OK", "EXIT_INPUT", "EXIT_RUN", "EXIT_INFRASTRUCTURE",
+           "GainsError", "LimitError", "ArgumentError", "ArgumentTypeError", "ArgumentKeyError",
+           "RunError",
+           "InfrastructureError", "OutputError", "SchedulerError", "EXIT_OK", "EXIT_INPUT",
+           "EXIT_RUN", "EXIT_INFRASTRUCTURE",
            "EXIT_INTERNAL", "exit_code_of"]
 
 #: Exit statuses of the ``quadlab`` command.
@@ -72,6 +77,30 @@ class LimitError(InputError):
     """
 
 
+class ArgumentError(InputError):
+    """An invalid argument of a Python API function (``simulate_loop``, ``trim``, an
+    environment's ``step``, ...): the message names it, and so does ``.argument``.
+    """
+
+    def __init__(self, message: str, argument: str | None = None) -> None:
+        super().__init__(message)
+        self.argument = argument
+
+
+class ArgumentTypeError(ArgumentError, TypeError):
+    """An argument of the wrong type; also a ``TypeError``, so that code which caught the
+    ``TypeError`` (or the ``AttributeError`` of a duck-typed call) of earlier versions by
+    ``TypeError`` keeps working.
+    """
+
+
+class ArgumentKeyError(ArgumentError, KeyError):
+    """An unknown name (a loop, an output/input pair); also a ``KeyError``, as before."""
+
+    def __str__(self) -> str:  # the message, not KeyError's quoted repr of it
+        return str(self.args[0]) if self.args else ""
+
+
 class RunError(QuadlabError):
     """A run or study that did not succeed (its results may still have been written)."""
 
@@ -93,9 +122,16 @@ class SchedulerError(InfrastructureError):
 
 
 def exit_code_of(exc: BaseException) -> int:
-    """The CLI exit status for an exception (1 for anything that is not a QuadlabError)."""
+    """The CLI exit status for an exception (1 for anything that is not a QuadlabError;
+    4 for an out-of-memory and for a write that failed for the machine's reason: a full
+    disk or quota, a read-only or lost device, as :func:`quadlab.outputs.write_error`).
+    """
     if isinstance(exc, QuadlabError):
         return exc.exit_code
     if isinstance(exc, MemoryError):
         return EXIT_INFRASTRUCTURE
+    if isinstance(exc, OSError):
+        from .outputs import write_error
+
+        return EXIT_INFRASTRUCTURE if write_error(exc, "") is not None else EXIT_INTERNAL
     return EXIT_INTERNAL

@@ -47,7 +47,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError
+from ._args import MAX_ANGLE, MAX_SPEED, instance, number, vector
+from .errors import ArgumentError, InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .linear import output_matrix
 from .mixer import mixing_matrix
@@ -73,7 +74,10 @@ class TrimError(InputError):
 
 
 def _steady_environment(env: Disturbances | None) -> Disturbances:
-    env = env or Disturbances()
+    if env is None:
+        env = Disturbances()
+    instance(env, Disturbances, "environment", "a quadlab.Disturbances (wind and drag) or None",
+             type_error=TrimError)
     unsteady = []
     if env.force_steps:
         unsteady.append("force_steps")
@@ -169,14 +173,16 @@ def trim(vehicle: Vehicle, frame: str = "ENU", velocity: ArrayLike = (0.0, 0.0, 
     TrimError
         For a non-finite input, or a condition beyond the rotors or the tilt limit.
     """
+    instance(vehicle, Vehicle, "vehicle", "a quadlab.Vehicle (Vehicle.preset(NAME))",
+             type_error=TrimError)
     frame = check_frame(frame)
     env = _steady_environment(environment)
-    v = np.asarray(velocity, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise TrimError(f"velocity must be 3 finite numbers (m/s), got {velocity!r}")
-    for name, val in (("yaw", yaw), ("yaw_rate", yaw_rate), ("tilt_max", tilt_max)):
-        if not math.isfinite(val):
-            raise TrimError(f"{name} must be finite, got {val!r}")
+    v = vector(velocity, "velocity", 3, bound=MAX_SPEED, unit="m/s", error=TrimError,
+               type_error=TrimError)
+    yaw = number(yaw, "yaw", lo=-MAX_ANGLE, hi=MAX_ANGLE, unit="rad", error=TrimError,
+                 type_error=TrimError)
+    yaw_rate = number(yaw_rate, "yaw_rate", unit="rad/s", error=TrimError, type_error=TrimError)
+    tilt_max = number(tilt_max, "tilt_max", unit="rad", error=TrimError, type_error=TrimError)
     if not 0 < tilt_max < math.pi / 2:
         raise TrimError(f"tilt_max must lie in (0, pi/2) rad, got {tilt_max!r}")
     sigma, _ = frame_signs(frame)
@@ -408,7 +414,7 @@ def plant_nlsys(vehicle: Vehicle, frame: str = "ENU", *,
             return flight_dynamics(x, u, vehicle, frame, env)
     else:
         if not (math.isfinite(dt) and dt > 0) or n_sub < 1:
-            raise ValueError(f"need dt > 0 and n_sub >= 1, got {dt!r}, {n_sub!r}")
+            raise ArgumentError(f"need dt > 0 and n_sub >= 1, got {dt!r}, {n_sub!r}")
 
         def updfcn(t: float, x: _F64Array, u: _F64Array, params: Any) -> _F64Array:
             return _rk4(np.asarray(x, dtype=float), np.asarray(u, dtype=float), dt / n_sub,
@@ -437,10 +443,10 @@ def closed_loop_nlsys(scenario: Scenario) -> Any:
     from .controllers.pid import PIDState
 
     if scenario.controller_type != "pid" or not isinstance(scenario.controller, CascadeGains):
-        raise ValueError("closed_loop_nlsys connects the PID cascade only; scenario "
+        raise InputError("closed_loop_nlsys connects the PID cascade only; scenario "
                          f"'{scenario.name}' uses '{scenario.controller_type}'")
     if scenario.config.actuators != "ideal" or scenario.disturbances.active:
-        raise ValueError("closed_loop_nlsys models ideal actuators without disturbances")
+        raise InputError("closed_loop_nlsys models ideal actuators without disturbances")
     h = 1.0 / scenario.config.control_hz
     vehicle, frame = scenario.vehicle, scenario.frame
     plant = plant_nlsys(vehicle, frame, dt=h, n_sub=scenario.config.n_sub, name="plant")

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from .._args import MAX_ANGLE
 from ..controllers.commands import RateLoopGains
 from ..errors import InputError
 from ..frames import check_frame, frame_signs
@@ -27,13 +28,16 @@ from ..simulation.trajectory import Circle, FigureEight, Trajectory, Waypoints
 from ..studies.schema import Distribution
 from ..vehicle import Vehicle
 
-__all__ = ["EnvError", "EnvConfig", "RewardWeights", "RANDOMIZE_KEYS", "ACTION_LEVELS",
+__all__ = ["EnvError", "EnvStateError", "EnvConfig", "RewardWeights", "RANDOMIZE_KEYS",
+           "ACTION_LEVELS",
            "TASKS", "env_config"]
 
 #: The action levels (``action=``): U1..U4, collective thrust + body rates, rotor speeds.
 ACTION_LEVELS = ("U", "rates", "rotors")
 #: The tasks.
 TASKS = ("hover", "track")
+#: |target position| at most, m (a hover target farther out is refused).
+MAX_TARGET = 1e4
 
 #: Randomisable parameters: name -> (unit, relative, lower limit). A relative parameter's
 #: distribution is of the factor on its nominal value (``("uniform", 0.8, 1.2)``: 80 % to
@@ -70,6 +74,12 @@ _VEHICLE_KEYS = ("m", "Ixx", "Iyy", "Izz", "l", "b", "d")
 
 class EnvError(InputError):
     """An invalid environment configuration; the message names the field and the fix."""
+
+
+class EnvStateError(EnvError, RuntimeError):
+    """A call out of order (``step()`` before ``reset()``, or after the episode ended); also
+    a ``RuntimeError``, as before.
+    """
 
 
 @dataclass(frozen=True)
@@ -503,8 +513,9 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
         rate_max = (rate_max,) * 3
     rate_max = _numbers("rate_max", rate_max, (3,), "3 body rates > 0 rad/s (p, q, r) or one "
                         "number for all three")
-    if not all(v > 0 for v in rate_max):
-        raise EnvError(f"rate_max must be 3 body rates > 0 rad/s, got {rate_max!r}")
+    if not all(0 < v <= MAX_ANGLE for v in rate_max):
+        raise EnvError(f"rate_max must be 3 body rates in (0, {MAX_ANGLE:g}] rad/s, got "
+                       f"{rate_max!r}")
     if target is not None and task != "hover":
         raise EnvError("target is for the hover task (quadlab/Hover-v0); the tracking task "
                        "follows trajectory")
@@ -514,6 +525,10 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
                       "rad)")
     if len(target) == 3:
         target = target + (0.0,)
+    if max(abs(v) for v in target[:3]) > MAX_TARGET or abs(target[3]) > MAX_ANGLE:
+        raise EnvError(f"target = {target!r}: the position must be within {MAX_TARGET:g} m of "
+                       f"the origin and psi within {MAX_ANGLE:g} rad (the observations are "
+                       "float32: farther out they lose their millimetres)")
     spread = _init_spread(init_spread)
     traj = None
     if task == "track":

@@ -15,14 +15,17 @@ from typing import Any
 
 import numpy as np
 
+from .._args import describe
 from .._engine import layout
 from .._engine import step as engine
-from ..errors import VehicleError
+from ..errors import LimitError, VehicleError
 from ..frames import frame_signs
+from ..limits import check_memory
 from ..simulation import INTEGRATORS, MODELS, OUTCOMES, Disturbances
 from .config import EnvConfig, EnvError
 
-__all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES"]
+__all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES", "check_actions", "check_seed",
+           "ENV_BYTES_PER_MEMBER"]
 
 #: ``info["status"]`` of a member whose episode goes on.
 STATUS_FLYING = "flying"
@@ -33,6 +36,13 @@ _STATUS_NAMES = np.array([OUTCOMES[c][0].value for c in range(len(OUTCOMES))], d
 OBS_NAMES = (("ex", "ey", "ez", "evx", "evy", "evz")
              + tuple(f"R{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3))
              + ("p", "q", "r", "a1", "a2", "a3", "a4"))
+
+#: The most control steps of a tracking episode's reference table (about 1 GB).
+MAX_TABLE_STEPS = 10_000_000
+
+#: Bytes of one member of an environment (its arrays, generator and vehicle; measured
+#: 4.6 kB at 200,000 members, with a margin).
+ENV_BYTES_PER_MEMBER = 6000
 
 _DIST_VECTORS = {"wind_x": ("wind_velocity", 0), "wind_y": ("wind_velocity", 1),
                  "wind_z": ("wind_velocity", 2), "gust_x": ("gust_velocity", 0),
@@ -52,6 +62,11 @@ class EnvCore:
     def __init__(self, cfg: EnvConfig, n: int) -> None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise EnvError(f"num_envs must be a whole number >= 1, got {n!r}")
+        try:  # before the members' arrays exist
+            check_memory(n * ENV_BYTES_PER_MEMBER, "the environment",
+                         f"{n} members x {ENV_BYTES_PER_MEMBER} bytes")
+        except LimitError as exc:
+            raise EnvError(f"num_envs = {n}: {exc}") from None
         self.cfg, self.n = cfg, int(n)
         c = cfg.config
         self.dt, self.n_sub = c.dt, c.n_sub
@@ -101,6 +116,10 @@ class EnvCore:
         period = getattr(cfg.trajectory, "period", None)
         n_phase = max(1, int(round(period / h))) if period else 1
         n = n_phase + cfg.episode_steps + 1
+        if n > MAX_TABLE_STEPS:  # before the table (12 numbers a step) is built
+            raise EnvError(f"episode_seconds = {cfg.episode_steps * h:g} s: the tracking task's "
+                           f"reference table would have {n:g} steps, beyond {MAX_TABLE_STEPS:g} "
+                           f"({MAX_TABLE_STEPS * h:g} s at {1 / h:g} Hz); shorten the episode")
         return layout.reference_table(cfg.trajectory, n, lambda i: i * h), n_phase
 
     # ------------------------------------------------------------------ episodes
@@ -188,10 +207,7 @@ class EnvCore:
         """``(a, cmd)``: the actions clipped to [-1, 1] (n x 4) and their physical commands
         ``center + span * a``.
         """
-        a = np.asarray(actions, dtype=float).reshape(self.n, 4)
-        if not np.all(np.isfinite(a)):
-            raise ValueError("the action must be finite numbers in [-1, 1]")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.clip(check_actions(actions, self.n), -1.0, 1.0)
         return a, self.cfg.center + self.cfg.span * a
 
     def step(self, actions: Any) -> None:
@@ -230,9 +246,46 @@ RANDOM_NONNEG = {"gust_duration": True, "drag_linear": True, "drag_quadratic": T
                  "turbulence_std": True}
 
 
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """``seed`` (None or a whole number >= 0), or an EnvError naming it."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise EnvError(f"{name} must be None or a whole number >= 0, got {describe(seed)}")
+    return int(seed)
+
+
+def check_actions(actions: Any, n: int) -> np.ndarray:
+    """``actions`` as an ``n x 4`` float array, or an :class:`EnvError` naming the action
+    and what it must be: 4 finite numbers (``n x 4`` for a vector of ``n``; one environment
+    also takes shape ``(4,)``). Values beyond [-1, 1] are clipped later, not refused.
+    """
+    shape = "4 numbers, shape (4,)" if n == 1 else f"{n} x 4 numbers, shape ({n}, 4)"
+    if isinstance(actions, (str, bytes, dict)) or actions is None:
+        raise EnvError(f"action must be {shape} in [-1, 1], got {describe(actions)}")
+    try:
+        raw = np.asarray(actions)
+        if raw.dtype.kind not in "iuf":  # strings, objects, complex numbers, booleans
+            raise TypeError
+        a = raw.astype(float)
+    except (TypeError, ValueError, OverflowError):
+        raise EnvError(f"action must be {shape} in [-1, 1], got "
+                       f"{describe(actions)}") from None
+    if a.shape not in ((n, 4), (4,) if n == 1 else (n, 4)):
+        raise EnvError(f"action must be {shape} in [-1, 1], got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise EnvError(f"action must be finite numbers in [-1, 1], got "
+                       f"{np.asarray(a).tolist()}")
+    return a.reshape(n, 4)
+
+
 def physical_action(cfg: EnvConfig, a: Any) -> np.ndarray:
     """The physical command of a normalised action (clipped to [-1, 1]): U1..U4 (N, N, N,
     N m), thrust (N) and body rates (rad/s), or rotor speeds (rad/s).
     """
-    a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
-    return cfg.center + cfg.span * a
+    arr = np.asarray(a) if not isinstance(a, (str, bytes, dict)) and a is not None else None
+    n = arr.shape[0] if arr is not None and arr.ndim == 2 else 1
+    a = check_actions(a, n)
+    if arr is not None and arr.ndim == 1:
+        a = a[0]
+    return cfg.center + cfg.span * np.clip(a, -1.0, 1.0)

@@ -18,8 +18,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .config import env_config
-from .core import STATUS_FLYING, EnvCore, physical_action
+from ..errors import InputError
+from .config import EnvStateError, env_config
+from .core import STATUS_FLYING, EnvCore, check_actions, check_seed, physical_action
 from .env import spaces_of
 
 __all__ = ["QuadVectorEnv"]
@@ -70,11 +71,16 @@ class QuadVectorEnv(VectorEnv):
         """Reset every member (``seed``: an int seeds member ``k`` with ``seed + k``; a list
         gives each its own; None keeps the generators, fresh ones on the first reset).
         """
+        if isinstance(seed, (list, tuple)):
+            for k, s in enumerate(seed):
+                check_seed(s, f"seed[{k}]")
+        else:
+            seed = check_seed(seed)
         super().reset(seed=seed if isinstance(seed, int) else None)
         core = self._core
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
-                raise ValueError(f"reset(seed=...) needs {self.num_envs} seeds, got {len(seed)}")
+                raise InputError(f"reset(seed=...) needs {self.num_envs} seeds, got {len(seed)}")
             for b, s in enumerate(seed):
                 core.rngs[b] = np.random.default_rng(s)
         elif seed is not None or not self._started:
@@ -89,8 +95,9 @@ class QuadVectorEnv(VectorEnv):
                                           dict[str, Any]]:
         """One control period of every member (next-step autoreset, see the module)."""
         if not self._started:
-            raise RuntimeError("call reset() before step()")
+            raise EnvStateError("call reset() before step()")
         core = self._core
+        actions = check_actions(actions, self.num_envs)  # before any member changes
         mask = self._autoreset.copy()
         core.members.alive[mask] = False  # waiting for their reset: not stepped
         core.step(actions)

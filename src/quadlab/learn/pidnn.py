@@ -45,10 +45,11 @@ from quadlab.vehicle import Vehicle
 from .._engine.layout import C_R, C_UC, C_X, ST_X, ST_Y, ST_Z
 from ..controllers.cascade import LOOPS, thesis_gains
 from ..controllers.pidnn import PIDNN, PIDNNParams
+from ..errors import ArgumentError, InputError
 from ..limits import RECORD_COLUMNS, check_memory
 
 __all__ = ["TrainSettings", "TrainResult", "Flight", "training_flights", "evaluate",
-           "objective", "train_pidnn", "training_bytes", "check_training_memory"]
+           "objective", "train_pidnn", "training_bytes", "check_training_memory", "TrainingError"]
 
 #: a failed flight (crashed, diverged, out of bounds) adds this to the objective
 FAIL_PENALTY = 10.0
@@ -58,6 +59,10 @@ _CHUNK = 512
 MIN_DURATION = 1.0
 #: the training flights' control rate, Hz (``SimConfig``'s default)
 _CONTROL_HZ = 100.0
+
+
+class TrainingError(InputError, RuntimeError):
+    """Settings the training cannot start from (also a ``RuntimeError``, as before)."""
 
 
 @dataclass(frozen=True)
@@ -120,30 +125,33 @@ class TrainSettings:
         for name, lo in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+                raise ArgumentError(f"{name} must be an integer >= {lo}, got {v!r}")
         if self.population % 2:
-            raise ValueError(f"population must be even (antithetic pairs), got {self.population}")
+            raise ArgumentError(f"population must be even (antithetic pairs), got "
+                                f"{self.population}", "population")
         if self.hidden > 32:
-            raise ValueError(f"hidden must be at most 32 (the compiled row), got {self.hidden}")
+            raise ArgumentError(f"hidden must be at most 32 (the compiled row), got "
+                                f"{self.hidden}", "hidden")
         unit = {"duration": " of seconds", "budget_s": " of seconds"}
         for name in ("duration", "sigma", "learning_rate", "budget_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite positive number{unit.get(name, '')}, "
+                raise ArgumentError(f"{name} must be a finite positive number{unit.get(name, '')}, "
                                  f"got {getattr(self, name)!r}")
         if self.duration < MIN_DURATION:
-            raise ValueError(f"duration must be at least {MIN_DURATION:g} s (each flight has two "
-                             f"waypoint changes per axis and a gust), got {self.duration!r}")
+            raise ArgumentError(f"duration must be at least {MIN_DURATION:g} s (each flight has "
+                                f"two waypoint changes per axis and a gust), got "
+                                f"{self.duration!r}", "duration")
         for name in ("effort_weight", "motor_tau_max", "gust_max"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be a number >= 0, got {getattr(self, name)!r}")
+                raise ArgumentError(f"{name} must be a number >= 0, got {getattr(self, name)!r}")
         if not 0.0 <= float(self.rotor_fraction) <= 1.0:
-            raise ValueError(f"rotor_fraction must be in [0, 1], got {self.rotor_fraction!r}")
+            raise ArgumentError(f"rotor_fraction must be in [0, 1], got {self.rotor_fraction!r}")
         for name in ("mass_rel", "inertia_rel"):
             v = float(getattr(self, name))
             if not (0 <= v < 0.9):
-                raise ValueError(f"{name} must be in [0, 0.9), got {v!r}")
+                raise ArgumentError(f"{name} must be in [0, 0.9), got {v!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The settings as plain values."""
@@ -358,7 +366,8 @@ def train_pidnn(settings: TrainSettings | None = None, nominal: Vehicle | None =
     template = PIDNNParams.zeros(thesis_gains("ENU").replace(loops=LOOPS), settings.hidden)
     baseline = evaluate([template], flights, nominal, config)
     if not np.all(baseline["ok"]):
-        raise RuntimeError("the plain PID fails a training flight: lower the randomisation")
+        raise TrainingError("the plain PID fails a training flight: lower the randomisation "
+                            "(mass_rel, inertia_rel, motor_tau_max, gust_max)")
     j_base = float(objective(baseline, baseline, settings.effort_weight)[0])
     rng = np.random.default_rng([settings.seed, 2])
     theta = _initial_vector(template, rng)

@@ -208,11 +208,11 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
     t = np.asarray(times, dtype=float)
     x = np.asarray(states, dtype=float)
     if x.ndim != 2 or x.shape[1] != 12 or x.shape[0] != t.size or t.size == 0:
-        raise ValueError(f"flight_animation: states must have shape (n, 12) with n = "
+        raise InputError(f"flight_animation: states must have shape (n, 12) with n = "
                          f"len(times) = {t.size}, got {x.shape}")
     frame = frame.upper()
     if frame not in DISPLAY:
-        raise ValueError(f"flight_animation: frame must be 'ENU' or 'NED', got {frame!r}")
+        raise InputError(f"flight_animation: frame must be 'ENU' or 'NED', got {frame!r}")
     D = DISPLAY[frame]
     world = x[:, [0, 2, 4]]
     pos = world @ D.T  # display coordinates
@@ -355,16 +355,22 @@ def _verify(path: Path) -> None:
     """
     import hashlib
 
-    from ..outputs import read_manifest
+    from ..outputs import MANIFEST, read_manifest
 
+    where = path.parent / MANIFEST
+    if not where.exists():
+        return  # no manifest at all: files quadlab did not stage (nothing to compare with)
     manifest = read_manifest(path.parent)
-    if not manifest:
-        return
-    files = manifest.get("files")
+    files = manifest.get("files") if manifest else None
+    if not isinstance(files, list):
+        raise ReportError(f"{where}: not a manifest quadlab wrote (unreadable, or without its "
+                          "list of files), so the folder's files cannot be checked; run the "
+                          "command again to rebuild the folder")
     entry = next((f for f in files if isinstance(f, dict) and f.get("name") == path.name),
-                 None) if isinstance(files, list) else None
+                 None)
     if entry is None or not isinstance(entry.get("sha256"), str):
-        return
+        raise ReportError(f"{path}: not listed (with its sha256) in {where}: it was not written "
+                          "by the run; run the command again to rebuild the folder")
     h = hashlib.sha256()
     with path.open("rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
