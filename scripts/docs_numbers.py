@@ -178,33 +178,57 @@ def _feedforward_table() -> str:
 ROBUST_MEMBERS, JUDGED = 16, 2000
 
 
+@functools.cache
+def _cli_tune(*args: str) -> tuple[object, float, str]:
+    """``quadlab tune ARGS --out FILE`` as a user runs it: the thesis scenario with the
+    file's gains, the seconds it took and the robustness file it wrote beside the gains.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    from quadlab import load_scenarios
+    from quadlab.cli import main
+    from quadlab.config.gains import load_gains_file
+
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        out = Path(tmp) / "gains.toml"
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            code = main(["tune", *args, "--out", str(out)])
+        seconds = time.perf_counter() - t0
+        if code != 0:
+            raise RuntimeError(f"quadlab tune {' '.join(args)} exited {code}")
+        robustness = out.with_name("gains-robustness.toml")
+        table = robustness.read_text(encoding="utf-8") if robustness.exists() else ""
+        scenario = load_scenarios("thesis", load_gains_file(out))[0]
+    return scenario, seconds, table
+
+
 def _robust_tuning() -> str:
     import numpy as np
 
-    from quadlab import load_scenarios
     from quadlab.simulation.batch import simulate_batch
     from quadlab.studies.members import study_members
     from quadlab.studies.schema import load_study
-    from quadlab.tuning import cases_from_study, tune
 
     path = ROOT / "examples" / "studies" / "mass_inertia_mc.toml"
-    scenarios = load_scenarios("thesis")
     study = load_study(path)
-    nominal = tune(scenarios, "optimize", ("z",))
-    t0 = time.perf_counter()
-    robust = tune(scenarios, "optimize", ("z",), cases=cases_from_study(path)[:ROBUST_MEMBERS],
-                  percentile=95.0)
-    seconds = time.perf_counter() - t0
     members = study_members(study)[:JUDGED]
+    tunes = (("nominal (`quadlab tune --nominal`)", ("--nominal",)),
+             ("default `quadlab tune` (the standard uncertainty set)", ()),
+             (f"`--robust`: p95 over {ROBUST_MEMBERS} members",
+              ("--robust", str(path), "--robust-members", str(ROBUST_MEMBERS))))
     rows = []
-    for label, res in (("nominal (default `quadlab tune`)", nominal),
-                       (f"robust (p95 over {ROBUST_MEMBERS} members)", robust)):
-        flown = simulate_batch([replace(m, gains=res.gains) for m in members],
+    for label, args in tunes:
+        scenario, seconds, _ = _cli_tune("--loops", "z", *args)
+        gains = scenario.controller
+        flown = simulate_batch([replace(m, gains=gains) for m in members],
                                frame=study.base.frame, config=study.base.config)
         z = flown.metrics["z"]
         os_, itae = z["overshoot_pct"], z["itae"]
         ts = np.where(np.isnan(z["settling_time_2pct"]), np.inf, z["settling_time_2pct"])
-        g = res.gains.z
+        g = gains.z
         rows.append(
             f"| {label} | {g.kp:.4g} | {g.ki:.4g} | {g.kd:.4g} | "
             f"{np.nanpercentile(os_, 50):.2f} / {np.nanpercentile(os_, 95):.2f} / "
@@ -212,19 +236,67 @@ def _robust_tuning() -> str:
             f"{np.percentile(ts, 95):.2f} s | {np.nanpercentile(itae, 50):.3f} / "
             f"{np.nanpercentile(itae, 95):.3f} | {int(np.sum(~(os_ <= 10.0)))} | "
             f"{int(np.sum(flown.saturation_fraction > 0))} |")
-    return (textwrap.fill(f"Robust against nominal tuning of the z loop, both judged on the first "
-            f"{len(members):,} members of `examples/studies/mass_inertia_mc.toml` (mass and "
-            f"inertia +-20 %, the controller keeps the nominal `m g` feed-forward), of which "
-            f"the robust tuner saw {ROBUST_MEMBERS} (the robust tune: "
-            f"{robust.n_simulations:,} simulations in {seconds:.0f} s here; each member's "
-            "margins on its own plant):", width=95) + "\n\n"
+    return (textwrap.fill(f"Three tunes of the z loop, judged on the first {len(members):,} "
+            f"members of `examples/studies/mass_inertia_mc.toml` (mass and inertia +-20 %, "
+            f"the controller keeps the nominal `m g` feed-forward), of which the `--robust` "
+            f"tuner saw {ROBUST_MEMBERS} (the `--robust` tune took {seconds:.0f} s here):",
+            width=95) + "\n\n"
             "| z gains | kp | ki | kd | overshoot p50 / p95 / max | settling 2 % p50 / p95 "
             "| ITAE p50 / p95 | beyond 10 % | rotors exceeded |\n"
             "|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
+def _default_tune() -> str:
+    """The robustness table that the default ``quadlab tune`` prints and writes, and its
+    gains; the nominal ITAE beside the ``--nominal`` tune's.
+    """
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    from quadlab import load_scenarios
+    from quadlab.simulation.single import simulate
+
+    scenario, _, table = _cli_tune()
+    nominal, _, _ = _cli_tune("--nominal")
+    rows = tomllib.loads(table)["case"]
+    loops = list(dict.fromkeys(r["loop"] for r in rows))
+    cases = list(dict.fromkeys(r["name"] for r in rows))
+    cell = {}
+    for r in rows:
+        over, settle = r["overshoot_pct"], r["settling_time_2pct"]
+        text = (f"{over:.1f} %, {settle:.2f} s" if r["status"] == "completed"
+                and isinstance(settle, float) else f"{r['status']}")
+        cell[r["name"], r["loop"]] = text + ("" if r["within_rotor_limits"] else
+                                             " (rotors beyond)") + ("" if r["ok"] else " FAIL")
+    same = "roll" in loops and "pitch" in loops and all(
+        cell[c, "roll"] == cell[c, "pitch"] for c in cases)
+    shown = [lp for lp in loops if not (same and lp == "pitch")]
+    head = [("roll / pitch" if same and lp == "roll" else lp) for lp in shown]
+    lines = [f"| default tune's gains | {' | '.join(head)} |", "|---" * (len(shown) + 1) + "|"]
+    lines += [f"| {c} | {' | '.join(cell[c, lp] for lp in shown)} |" for c in cases]
+
+    thesis = {s.name: s for s in load_scenarios("thesis")}
+
+    def itae(sc: object, loop: str) -> float:
+        flown = simulate(replace(thesis[f"{loop}-step"], controller=sc.controller))
+        return float(flown.metrics()[loop].itae)
+
+    def pid(loop: str) -> str:
+        g = getattr(scenario.controller, loop)
+        return f"kp {g.kp:.3g}, ki {g.ki:.3g}, kd {g.kd:.3g}, N {g.n:.3g}, b {g.b:.2g}, c {g.c:.2g}"
+
+    gains = "; ".join(f"{lp} `{pid(lp)}`" for lp in shown)
+    itaes = ", ".join(f"{lp} {itae(scenario, lp):.3g} (`--nominal`: {itae(nominal, lp):.3g})"
+                      for lp in shown)
+    return ("\n".join(lines) + "\n\n" + textwrap.fill(
+        f"Gains (seed 0): {gains}. Nominal ITAE of each loop's thesis step: {itaes}.",
+        width=95) + "\n")
+
+
 def _mask_seconds(text: str) -> str:
-    return re.sub(r"simulations in \d+ s here", "simulations in T s here", text)
+    return re.sub(r"tune took \d+ s here", "tune took T s here", text)
 
 
 # --- the thesis reproduction: docs/reproduction.md ------------------------------------------
@@ -301,6 +373,7 @@ GENERATORS: dict[str, Generator] = {
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
     "feedforward": Generator("docs/controllers.md", _feedforward_table),
     "robust-tuning": Generator("docs/tuning.md", _robust_tuning, _mask_seconds),
+    "default-tune": Generator("docs/tuning.md", _default_tune),
     "reproduction": Generator("docs/reproduction.md", _reproduction),
     # timings only (masked whole), and minutes to run: not run by the tests
     "install": Generator("README.md", _install, _mask_all, in_tests=False),
