@@ -49,14 +49,26 @@ def _top_level(body):
                                   + [s for h in node.handlers for s in h.body])
 
 
-def import_graph() -> dict[str, set[str]]:
-    """Module -> the package modules it imports when it is imported."""
+def _every_import(tree):
+    """Every statement of a module, at any depth, except those under ``if TYPE_CHECKING:``."""
+    skip = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+            and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
+            for s in node.body for n in ast.walk(s)}
+    return (node for node in ast.walk(tree) if id(node) not in skip)
+
+
+def import_graph(inside_functions: bool = False) -> dict[str, set[str]]:
+    """Module -> the package modules it imports when it is imported (``inside_functions``:
+    and those its functions import when they run, ``TYPE_CHECKING`` blocks left out).
+    """
     paths = {_module_name(p): p for p in SRC.rglob("*.py")}
     graph = {}
     for name, path in paths.items():
         package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
         deps = set()
-        for node in _top_level(ast.parse(path.read_text(encoding="utf-8")).body):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        nodes = _every_import(tree) if inside_functions else _top_level(tree.body)
+        for node in nodes:
             if isinstance(node, ast.ImportFrom):
                 if node.level:
                     base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
@@ -103,8 +115,8 @@ def test_no_module_inside_the_package_imports_the_public_namespace():
     assert sorted(m for m, deps in graph.items() if "quadlab" in deps) == []
 
 
-def test_the_import_graph_has_no_cycle():
-    graph = import_graph()
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The import circles of ``graph`` (one per back edge of a depth-first search)."""
     state: dict[str, int] = {}
     cycles = []
 
@@ -122,7 +134,28 @@ def test_the_import_graph_has_no_cycle():
     for node in sorted(graph):
         if node not in state:
             visit(node, [])
-    assert cycles == []
+    return cycles
+
+
+def test_the_import_graph_has_no_cycle():
+    assert [" -> ".join(c) for c in _cycles(import_graph())] == []
+
+
+def test_no_cycle_counting_the_imports_inside_functions():
+    """A function-level import hides a circle from Python but not from a reader: the
+    engine that imports the controllers it runs, a schema that imports the members built
+    from it. Counting every import, the package is still a tree of layers."""
+    assert [" -> ".join(c) for c in _cycles(import_graph(inside_functions=True))] == []
+
+
+def test_the_engine_imports_nothing_above_the_model_layer():
+    """The engine knows no controller: controllers register their kernel and their pack
+    function with ``quadlab._engine.registry``; ``_engine`` imports (even inside functions)
+    nothing from controllers, config, simulation or above."""
+    graph = import_graph(inside_functions=True)
+    up = sorted(f"{m} imports {d}" for m in graph if m.startswith("quadlab._engine")
+                for d in graph[m] if layer_of(d) != 0 or d.startswith("quadlab.config"))
+    assert up == []
 
 
 def test_one_toml_reader():
