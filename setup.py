@@ -1,7 +1,7 @@
 """Build hook: compile the simulation engine ahead of time into the wheel.
 
 Everything else about the package is in ``pyproject.toml``. After setuptools copies the
-sources into the build tree, ``build_py`` runs ``quadlab/_engine/warm.py`` on that tree in
+sources into the build tree, ``build_py`` runs ``quadlab/_warm.py`` on that tree in
 a subprocess, so that the wheel (and the installation) carries numba's cache of the
 engine for this machine and the first run loads it instead of compiling for half a
 minute. Best effort: if the warm-up fails, the build goes on with a warning and the
@@ -30,7 +30,7 @@ class build_py_warm(build_py):  # noqa: N801 - setuptools' command naming
             print("quadlab: QUADLAB_NO_WARMUP=1: the engine will compile on first use")
             return
         package = Path(self.build_lib).resolve() / "quadlab"
-        script = package / "_engine" / "warm.py"
+        script = package / "_warm.py"
         if not script.exists():
             return
         env = {k: v for k, v in os.environ.items()

@@ -134,7 +134,7 @@ def test_the_build_warm_up_leaves_nothing_to_compile_for_simulate(tmp_path):
     """
     copy = tmp_path / "site" / "quadlab"
     shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    warm = subprocess.run([sys.executable, str(copy / "_engine" / "warm.py"), str(copy),
+    warm = subprocess.run([sys.executable, str(copy / "_warm.py"), str(copy),
                            "single"], env=_env(), capture_output=True, text=True)
     assert warm.returncode == 0, warm.stderr
     assert list((copy / "_engine" / "__pycache__").glob("loop.run_group-*.nbi"))
@@ -170,7 +170,7 @@ def test_the_build_warm_up_covers_the_environments_without_gymnasium(tmp_path):
     (block / "gymnasium.py").write_text("raise ImportError('no gymnasium in a build')\n")
     env = _env()
     env["PYTHONPATH"] = str(block)
-    warm = subprocess.run([sys.executable, str(copy / "_engine" / "warm.py"), str(copy),
+    warm = subprocess.run([sys.executable, str(copy / "_warm.py"), str(copy),
                            "envs"], env=env, capture_output=True, text=True)
     assert warm.returncode == 0 and "compiled 'envs'" in warm.stderr, warm.stderr
     assert list((copy / "_engine" / "__pycache__").glob("step.step_members-*.nbi"))

@@ -28,7 +28,7 @@ LAYERS = [
     ("workflows", ["quadlab.tuning", "quadlab.studies", "quadlab.deploy", "quadlab.learn",
                    "quadlab.envs"]),
     ("presentation", ["quadlab.report", "quadlab.lab"]),
-    ("entry", ["quadlab.cli"]),
+    ("entry", ["quadlab.cli", "quadlab._warm"]),
 ]
 
 
@@ -149,9 +149,9 @@ def test_no_cycle_counting_the_imports_inside_functions():
 
 
 def test_the_engine_imports_nothing_above_the_model_layer():
-    """The engine knows no controller: controllers register their kernel and their pack
-    function with ``quadlab._engine.registry``; ``_engine`` imports (even inside functions)
-    nothing from controllers, config, simulation or above."""
+    """The engine knows no controller: each controller module registers its pack function
+    (and a kernel of its own, if any) with ``quadlab._engine.control.register``; ``_engine``
+    imports (even inside functions) nothing from controllers, config, simulation or above."""
     graph = import_graph(inside_functions=True)
     up = sorted(f"{m} imports {d}" for m in graph if m.startswith("quadlab._engine")
                 for d in graph[m] if layer_of(d) != 0 or d.startswith("quadlab.config"))

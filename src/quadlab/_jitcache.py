@@ -5,7 +5,7 @@ time and size in older numba, its content hash in newer). The compiled core inli
 links functions from other modules (``lanes``, ``model``, ``_generated``, the
 controllers), so editing one of those would leave a stale machine code copy of the
 callers in the cache: silently old physics. And a stamp made of file times would throw
-away the caches that the wheel ships (compiled at build time, see ``_engine/warm.py``),
+away the caches that the wheel ships (compiled at build time, see ``_warm.py``),
 because installed files get new times.
 
 So on import, quadlab puts its own cache locators in front of numba's: the same places

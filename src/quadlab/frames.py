@@ -32,6 +32,7 @@ __all__ = [
     "STATE_LABELS",
     "INPUT_NAMES",
     "OUTPUT_NAMES",
+    "REFERENCE_NAMES",
     "IX",
     "frame_signs",
     "check_frame",
@@ -69,6 +70,8 @@ STATE_LABELS = (
 INPUT_NAMES = ("U1", "U2", "U3", "U4")
 #: Names of the 6 outputs selected by C (eq. 4.6).
 OUTPUT_NAMES = ("x", "y", "z", "phi", "theta", "psi")
+#: Order of the reference vector passed to a controller's ``step``: the outputs it sets.
+REFERENCE_NAMES = OUTPUT_NAMES
 
 
 class _Index:

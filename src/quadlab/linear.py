@@ -353,11 +353,9 @@ def linearize(vehicle: Vehicle, frame: str = "ENU", psi0: float = 0.0, *,
     -9.81
     """
     if at is not None:
-        from .trim import linearize_at
-
         if at.vehicle != vehicle or at.frame != check_frame(frame):
             raise ValueError("the trim point was computed for another vehicle or frame")
-        return linearize_at(at, rotors=rotors)
+        return at.linearize(rotors=rotors)
     if rotors:
         raise ValueError("rotors=True needs a trim point (at=quadlab.trim(...))")
     frame = check_frame(frame)

@@ -139,6 +139,10 @@ class TrimPoint:
     yaw_rate: float
     environment: Disturbances = field(default_factory=Disturbances)
 
+    def linearize(self, *, rotors: bool = False) -> Linearization:
+        """:func:`linearize_at` this point (what ``quadlab.linearize(at=point)`` calls)."""
+        return linearize_at(self, rotors=rotors)
+
     def describe(self) -> str:
         """One line: the condition and its attitude and thrust."""
         v = self.velocity

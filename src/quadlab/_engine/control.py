@@ -1,12 +1,26 @@
-"""One entry point for every compiled controller: :func:`control_step` dispatches on the
-kind in a packed controller row (``P[CP_KIND]``, see :mod:`.layout`), and
-:func:`pack_controller` packs a built-in controller object into such a row.
+"""One entry point for every compiled controller, and the registry that knows which
+controller runs on which kernel.
+
+:func:`control_step` dispatches on the kernel id in a packed controller row
+(``P[CP_KIND]``, see :mod:`.layout`) to the engine's own kernels (the ``ctrl_*`` modules).
+The engine knows no controller class: each controller module calls :func:`register` with
+its class and its pack function (``pack(controller) -> row or None``), and
+:func:`pack_controller` packs an object by its exact type (a subclass may change ``step``:
+it runs in Python). A kernel written outside the engine registers too
+(``register(cls, pack, kernel)``, the kernel compiled with :data:`KERNEL_SIGNATURE`): it gets
+a kernel id from :data:`K_EXTENSION` up, and the loop calls it through a first-class
+function (one such kernel per run or batch; docs/controllers.md "Adding a controller").
 """
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable, Iterable
+from typing import Any
+
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core.errors import NumbaExperimentalFeatureWarning
 
 from .ctrl_cascade import cascade_kernel
 from .ctrl_linear import lqg_step, lqr_step
@@ -24,14 +38,15 @@ from .layout import (
     K_SE3,
     K_SMC,
     N_CP,
-    pack_backstepping,
-    pack_fl,
-    pack_lqg,
-    pack_lqr,
-    pack_pidnn,
-    pack_se3,
-    pack_smc,
 )
+
+# the loop calls a registered kernel through numba's first-class functions
+warnings.filterwarnings("ignore", "First-class function type", NumbaExperimentalFeatureWarning)
+
+#: the signature every kernel compiled outside the engine is compiled with (see :mod:`.layout`)
+KERNEL_SIGNATURE = types.void(types.float64, types.float64, *[types.float64[::1]] * 7)
+#: the first kernel id of the kernels registered from outside the engine
+K_EXTENSION = 64
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -59,36 +74,53 @@ def control_step(t, h, xm, om, ref, P, Z, u, att):
             u[j] = np.nan
 
 
-def _packers():
-    from ..controllers.geometric import GeometricController
-    from ..controllers.lqg import LQGController
-    from ..controllers.lqr import LQRController
-    from ..controllers.nonlinear import Backstepping, FeedbackLinearization, SlidingMode
-
-    return ((LQGController, pack_lqg), (LQRController, pack_lqr),
-            (FeedbackLinearization, pack_fl), (Backstepping, pack_backstepping),
-            (SlidingMode, pack_smc), (GeometricController, pack_se3))
+@njit(KERNEL_SIGNATURE, cache=True, error_model="numpy", _nrt=False)
+def no_kernel(t, h, xm, om, ref, P, Z, u, att):
+    """The registered kernel of a run that has none (never called: a NaN command)."""
+    for j in range(4):
+        u[j] = np.nan
 
 
-def pack_controller(controller) -> np.ndarray | None:
-    """The packed row of a built-in controller object, or None when it has no compiled
+_PACKERS: dict[type, Callable[[Any], np.ndarray | None]] = {}
+_KERNELS: list[Any] = []
+
+
+def register(cls: type, pack: Callable[[Any], np.ndarray | None], kernel: Any = None) -> int:
+    """Register ``pack(controller) -> row (N_CP) or None`` for the objects of type ``cls``.
+
+    ``kernel``: a kernel compiled outside the engine (``numba.njit(KERNEL_SIGNATURE)``); its
+    kernel id is returned, for ``pack`` to write at ``P[CP_KIND]``. Without one, the row's
+    kernel is one of the engine's (``layout.K_*``) and the id returned is -1.
+    """
+    _PACKERS[cls] = pack
+    if kernel is None:
+        return -1
+    if kernel not in _KERNELS:
+        _KERNELS.append(kernel)
+    return K_EXTENSION + _KERNELS.index(kernel)
+
+
+def pack_controller(controller: Any) -> np.ndarray | None:
+    """The packed row of a registered controller object, or None when it has no compiled
     kernel (a user's controller, MPC, or a command level other than U1..U4).
     """
-    from ..controllers.cascade import CascadePID
-    from ..controllers.pidnn import PIDNN
-    from .layout import pack_cascade
+    pack = _PACKERS.get(type(controller))  # a subclass may change step(): it runs in Python
+    P = None if pack is None else pack(controller)
+    assert P is None or P.shape == (N_CP,)
+    return P
 
-    if type(controller) is CascadePID:  # a subclass may change step(): it runs in Python
-        return pack_cascade(controller.gains, controller.vehicle.m, controller.vehicle.g,
-                            controller.frame)
-    if type(controller) is PIDNN:  # a subclass may change step(): it runs in Python
-        return pack_pidnn(controller.params, controller.vehicle.m, controller.vehicle.g,
-                          controller.frame)
-    for cls, pack in _packers():
-        if type(controller) is cls:  # a subclass may change step(): it runs in Python
-            if getattr(controller, "output", "inputs") != "inputs":
-                return None
-            P = pack(controller)
-            assert P.shape == (N_CP,)
-            return P
-    return None
+
+def kernel_of(rows: Iterable[np.ndarray]) -> Any:
+    """The registered kernel the packed ``rows`` of one run or batch need (:func:`no_kernel`
+    when they run the engine's own kernels only).
+
+    Raises
+    ------
+    ValueError
+        If they need more than one registered kernel.
+    """
+    kinds = {int(P[CP_KIND]) for P in rows if P[CP_KIND] >= K_EXTENSION}
+    if len(kinds) > 1:
+        raise ValueError("a run or batch flies one kernel registered outside the engine at "
+                         f"most; these rows need {len(kinds)}")
+    return _KERNELS[kinds.pop() - K_EXTENSION] if kinds else no_kernel

@@ -230,8 +230,10 @@ Plant = namedtuple("Plant", "x0 p act mixer mixer_inv w0")
 #: (n x N_REF, one per control instant, with its feed-forward; n = 0 for none; its member
 #: axis may have one row for every member)
 References = namedtuple("References", "ref0 ref_t ref_v ref_n table")
-#: packed controller rows (N_CP) and the command held before the first delayed one (4)
-Control = namedtuple("Control", "params hover")
+#: packed controller rows (N_CP), the command held before the first delayed one (4), and the
+#: kernel registered outside the engine that the rows may need (no member axis; see
+#: :func:`quadlab._engine.control.kernel_of`)
+Control = namedtuple("Control", "params hover kernel")
 #: env (N_ENV), force steps (k x 4), sensor (2 x N_STATE), seeds (int64)
 Environment = namedtuple("Environment", "env steps sensor seeds")
 #: streaming-metric start indices and final references (N_LOOPS each), records (n x
@@ -267,7 +269,7 @@ def pack_references(schedule, table=None) -> References:
     """A :class:`~quadlab.ReferenceSchedule` (and an optional reference table, n x
     N_REF) as :class:`References` (no member axis).
     """
-    from ..controllers.base import REFERENCE_NAMES
+    from ..frames import REFERENCE_NAMES
 
     kmax = max([len(s) for s in schedule.steps.values()] + [1])
     ref_t = np.zeros((6, kmax))
@@ -318,6 +320,8 @@ N_CP = 512
 N_Z = 64
 
 # ---- section: cascade (owned by the engine) ----
+#: the cascade's loops, in the order of its packed rows (``quadlab.controllers.cascade.LOOPS``)
+CAS_LOOPS = ("x", "y", "z", "roll", "pitch", "yaw")
 # the built-in PID cascade (quadlab.controllers.cascade): tilt compensation (1/0), the
 # position loop's tilt limit (rad), the controller's model m and g, the frame's sigma, the
 # six loops' active flags (x, y, z, roll, pitch, yaw), then their PID rows (6 x N_PID),
@@ -335,7 +339,6 @@ def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
     are the controller's model of the vehicle (hover feed-forward ``m g``, the position
     loop's ``g``), which may differ from the plant's.
     """
-    from ..controllers.cascade import LOOPS
     from ..frames import frame_signs
 
     P = np.zeros(N_CP)
@@ -344,7 +347,7 @@ def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
     P[CAS_TILT_MAX] = gains.tilt_max
     P[CAS_M], P[CAS_G] = m, g
     P[CAS_SIGMA], _ = frame_signs(frame)
-    for c, name in enumerate(LOOPS):
+    for c, name in enumerate(CAS_LOOPS):
         P[CAS_ACTIVE + c] = 1.0 if name in gains.loops else 0.0
         P[CAS_PID + c * N_PID:CAS_PID + (c + 1) * N_PID] = pack_pid(gains.loop(name))
     P[CAS_FF] = 1.0 if gains.feedforward else 0.0

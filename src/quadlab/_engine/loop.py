@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from .actuators import rotor_command_at, rotor_command_core
-from .control import control_step
+from .control import K_EXTENSION, control_step
 from .lanes import (
     N_Q,
     N_ROWS,
@@ -143,6 +143,7 @@ from .layout import (
     X_WX,
     X_WY,
     X_WZ,
+    Control,
     Outputs,
 )
 
@@ -986,7 +987,7 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
                   REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S, cz,
                   w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng, alive,
                   status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1, K2, K3, K4,
-                  YB, LW, was_alive, EW):
+                  YB, LW, was_alive, EW, kernel):
     """The control instants of a group (:func:`run_group` allocates its arrays): the
     reference, the environment, the controller kernel, the delay and the rotor layer of
     each live lane, then the physics of the interval. Compiled without reference counting
@@ -1002,7 +1003,10 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
             reference_at(i, t, b, REFS, ref)
             env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
                       cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
-            control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
+            if cp_l[ln, CP_KIND] >= K_EXTENSION:  # a kernel registered outside the engine
+                kernel(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
+            else:
+                control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
             delayed_command(i, int(env_l[ln, E_DELAY]), u_new, hist, ln, hover, u_cmd)
             for c in range(6):
                 ref6[ln, c] = ref[c]
@@ -1096,7 +1100,7 @@ def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, me
                   bounds, REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S, cz,
                   w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng, alive,
                   status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1, K2, K3, K4,
-                  YB, LW, was_alive, EW)
+                  YB, LW, was_alive, EW, CTRL.kernel)
     kf = n_ctrl * n_sub
     for ln in range(L):
         b = b0 + ln
@@ -1137,11 +1141,12 @@ def run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method, model, b
     last valid step index and the final state.
     """
     # a member axis on every array (np.asarray: a scalar seed becomes shape (1,))
-    one = [type(a)(*(np.asarray(v)[None] for v in a)) for a in (plant, ctrl, envs)]
+    one = [type(a)(*(np.asarray(v)[None] for v in a)) for a in (plant, envs)]
     r = type(refs)(*(np.asarray(v)[None] for v in refs))
+    c = Control(ctrl.params[None], ctrl.hover[None], ctrl.kernel)
     out = Outputs(np.full((1, N_LOOPS), -1.0), np.zeros((1, N_LOOPS)), rec[None],
                   np.zeros((1, 0)))
-    return run_group(0, 1, 1, one[0], r, one[1], one[2], out, dt, n_sub, n_ctrl, method, model,
+    return run_group(0, 1, 1, one[0], r, c, one[1], out, dt, n_sub, n_ctrl, method, model,
                      bounds, True, 1)
 
 

@@ -9,6 +9,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from ..frames import REFERENCE_NAMES
+
 __all__ = ["Controller", "REFERENCE_NAMES", "Loop", "LOOP_TABLE", "loop_of_channel",
            "TrajectoryFunction"]
 
@@ -19,8 +21,6 @@ TrajectoryFunction = Callable[
     [float], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]
 ]
 
-#: Order of the reference vector passed to :meth:`Controller.step`.
-REFERENCE_NAMES = ("x", "y", "z", "phi", "theta", "psi")
 
 
 @dataclass(frozen=True)

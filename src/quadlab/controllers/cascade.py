@@ -52,8 +52,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._engine.control import control_step
-from .._engine.layout import N_REF, N_Z, pack_cascade
+from .._engine.control import control_step, register
+from .._engine.layout import CAS_LOOPS, N_REF, N_Z, pack_cascade
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
@@ -64,7 +64,7 @@ __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step"
            "THESIS_TABLE_5_1", "Z_SIGN_NOTE"]
 
 #: Loop names, in the order of the compiled parameter arrays.
-LOOPS = ("x", "y", "z", "roll", "pitch", "yaw")
+LOOPS = CAS_LOOPS
 
 #: Table 5.1 as printed: (kp, ki, kd).
 THESIS_TABLE_5_1 = {
@@ -307,3 +307,6 @@ class CascadePID:
         control_step(float(t), self._gains.h, x, self._om, ref, self._P, self._Z, u,
                      self.attitude_reference)
         return u
+
+
+register(CascadePID, lambda c: c._P.copy())

@@ -42,6 +42,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine import layout
+from .._engine.control import register
 from ..frames import check_frame, euler_rates_matrix, frame_signs, rotation_matrix
 from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
@@ -139,3 +141,7 @@ class GeometricController:
         if self.output == "rotors":
             return RotorSpeeds.of(np.sqrt(np.maximum(self._Minv @ U, 0.0)))
         return U
+
+
+register(GeometricController,  # the kernel computes U1..U4: other outputs run in Python
+         lambda c: layout.pack_se3(c) if c.output == "inputs" else None)

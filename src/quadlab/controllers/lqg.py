@@ -26,6 +26,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine import layout
+from .._engine.control import register
 from ..frames import check_frame
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
@@ -150,3 +152,6 @@ class LQGController:
         u = self.lqr.step(t, self.x_hat.copy(), reference)
         self.estimate(y, u)
         return u
+
+
+register(LQGController, layout.pack_lqg)

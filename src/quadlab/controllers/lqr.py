@@ -44,6 +44,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine import layout
+from .._engine.control import register
 from ..frames import check_frame, frame_signs
 from ..linear import linearize
 from ..vehicle import Vehicle
@@ -222,3 +224,6 @@ class LQRController:
         if a_ref is not None:
             u[0] += self.sigma * self.vehicle.m * a_ref[2]
         return u
+
+
+register(LQRController, layout.pack_lqr)

@@ -44,6 +44,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine import layout
+from .._engine.control import register
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
@@ -207,3 +209,8 @@ class SlidingMode(_ModelBased):
     def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
         s = self.surface(e, e_dot)
         return -self.lam * e_dot - self.k * np.clip(s / self.phi, -1.0, 1.0) - self.eta * s
+
+
+register(FeedbackLinearization, layout.pack_fl)
+register(Backstepping, layout.pack_backstepping)
+register(SlidingMode, layout.pack_smc)

@@ -53,6 +53,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine.control import register
+from .._engine.layout import pack_pidnn
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .cascade import (
@@ -462,3 +464,5 @@ class PIDNN:
         self.attitude_reference = np.array(att)
         return u
 
+
+register(PIDNN, lambda c: pack_pidnn(c.params, c.vehicle.m, c.vehicle.g, c.frame))

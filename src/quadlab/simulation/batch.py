@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from .._engine import layout
 from .._engine import loop as core
-from .._engine.control import pack_controller
+from .._engine.control import kernel_of, pack_controller
 from .._engine.lanes import NL
 from ..controllers.cascade import LOOPS, CascadeGains
 from ..frames import check_frame, frame_signs
@@ -307,8 +307,9 @@ def simulate_batch(
                 if row is None:
                     raise ValueError(
                         f"member {i}: {type(mb.gains).__name__} has no compiled kernel (batches "
-                        "run the PID cascade, LQR/LQI, LQG, FL, backstepping, sliding mode and "
-                        "SE(3) with output 'inputs'); simulate it alone with simulate_loop")
+                        "run the PID cascade, LQR/LQI, LQG, FL, backstepping, sliding mode, "
+                        "SE(3) with output 'inputs', PID-NN and the controllers registered with "
+                        "a kernel); simulate it alone with simulate_loop")
                 gains_memo[key] = row
         CP[i] = gains_memo[key]
         HOVER[i, 0] = ctrl.m * ctrl.g
@@ -348,7 +349,8 @@ def simulate_batch(
     SUMMARY = np.zeros((n, layout.N_SUMMARY))
     core.run_batch(layout.Plant(X0, P, ACT, MM, MMinv, W0),
                    layout.References(REF0, REF_T, REF_V, REF_N, table),
-                   layout.Control(CP, HOVER), layout.Environment(ENV, STEPS, SENSOR, SEEDS),
+                   layout.Control(CP, HOVER, kernel_of(CP)),
+                   layout.Environment(ENV, STEPS, SENSOR, SEEDS),
                    layout.Outputs(K0M, REFM, RECS, SUMMARY), dt, n_sub, n_ctrl,
                    INTEGRATORS.index(config.integrator), MODELS.index(config.model), bounds, full,
                    record_every, lanes)

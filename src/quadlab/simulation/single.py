@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from .._engine import layout
 from .._engine import loop as core
-from .._engine.control import pack_controller
+from .._engine.control import kernel_of, pack_controller
 from .._engine.layout import C_R, C_S, C_T, C_UA, C_UC, C_W, C_X, N_COLS
 from ..controllers.base import Controller
 from ..controllers.cascade import CascadeGains
@@ -179,7 +179,8 @@ def simulate_loop(
         table = layout.reference_table(trajectory, n_ctrl, lambda i: i * n_sub * dt)
     refs = layout.pack_references(references, table)
     env, steps, sensor, seed = layout.pack_environment(dist, config.rotor_gyroscopic)
-    ctrl = layout.Control(params, np.array([model_v.m * model_v.g, 0.0, 0.0, 0.0]))
+    ctrl = layout.Control(params, np.array([model_v.m * model_v.g, 0.0, 0.0, 0.0]),
+                          kernel_of([params]))
     envs = layout.Environment(env, steps, sensor, seed)
     status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
                                     model, bounds)

@@ -14,20 +14,7 @@ from ..config.scenarios import Scenario
 from ..errors import StudyError
 from ..simulation import BatchMember
 from ..vehicle import VehicleError
-from .schema import VEHICLE_FIELDS, Study, member_seeds, stream_of
-
-_DESIGNS: dict[int, tuple[Scenario, Any]] = {}
-
-
-def controller_of(base: Scenario) -> Any:
-    """The built-in controller of a scenario, designed once on its nominal vehicle and shared
-    by every member (the engine packs it once).
-    """
-    entry = _DESIGNS.get(id(base))
-    if entry is None or entry[0] is not base:
-        entry = (base, base.make_controller())
-        _DESIGNS[id(base)] = entry
-    return entry[1]
+from .schema import VEHICLE_FIELDS, Study, controller_of, member_seeds, stream_of
 
 
 def apply_member(base: Scenario, values: dict[str, float], seed: int) -> BatchMember:

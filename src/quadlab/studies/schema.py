@@ -41,7 +41,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, ValidationError, model_validator
@@ -250,6 +250,20 @@ def _check_parameter(name: str, where: str, base: Scenario) -> None:
     raise StudyError(f"{where}: unknown parameter '{name}'; parameters are {PARAMETER_HELP}")
 
 
+_DESIGNS: dict[int, tuple[Scenario, Any]] = {}
+
+
+def controller_of(base: Scenario) -> Any:
+    """The built-in controller of a scenario, designed once on its nominal vehicle and shared
+    by every member (the engine packs it once).
+    """
+    entry = _DESIGNS.get(id(base))
+    if entry is None or entry[0] is not base:
+        entry = (base, base.make_controller())
+        _DESIGNS[id(base)] = entry
+    return entry[1]
+
+
 def load_study(path: str | Path) -> Study:
     """Read and validate a study file.
 
@@ -284,7 +298,6 @@ def load_study(path: str | Path) -> Study:
     if base.controller_type != "pid":
         from .._engine.control import pack_controller
         from ..controllers import REGISTRY
-        from .members import controller_of  # (members builds on this module)
 
         if pack_controller(controller_of(base)) is None:
             compiled = ", ".join(n for n, info in REGISTRY.items() if info.compiled)

@@ -63,7 +63,7 @@ def _python() -> None:
         def reset(self) -> None:
             pass
 
-        def step(self, t, x, reference):
+        def step(self, t: float, x: object, reference: object) -> np.ndarray:
             return np.array([hover, 0.0, 0.0, 0.0])
 
     simulate_loop(v, _Hover(), config=SimConfig(duration=0.05))
