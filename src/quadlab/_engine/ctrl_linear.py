@@ -32,10 +32,16 @@ from .layout import (
     LQG_BD,
     LQG_L,
     LQG_MEAS,
+    LQG_MIX,
+    LQG_MIXINV,
     LQG_NX,
     LQG_NY,
+    LQG_SAT,
+    LQG_W2MAX,
+    LQG_W2MIN,
     LQG_Z_NEXT,
     LQG_Z_STARTED,
+    LQG_Z_U,
     LQG_Z_XHAT,
     LQR_FF,
     LQR_G,
@@ -168,11 +174,34 @@ def _l_row(P, i, Z, xm, g0, g1):
 
 
 @njit(cache=True, error_model="numpy", inline="always", _nrt=False)
-def _bd_row(P, i, u):
-    """Row ``i`` of ``Bd (u - u0)``."""
+def _bd_row(P, i, u, o):
+    """Row ``i`` of ``Bd (u - u0)``, ``u`` at ``u[o:o + 4]``."""
     a = LQG_BD + i * 4
-    return (P[a] * (u[0] - P[LQR_U0]) + P[a + 1] * (u[1] - P[LQR_U0 + 1])
-            + P[a + 2] * (u[2] - P[LQR_U0 + 2]) + P[a + 3] * (u[3] - P[LQR_U0 + 3]))
+    return (P[a] * (u[o] - P[LQR_U0]) + P[a + 1] * (u[o + 1] - P[LQR_U0 + 1])
+            + P[a + 2] * (u[o + 2] - P[LQR_U0 + 2]) + P[a + 3] * (u[o + 3] - P[LQR_U0 + 3]))
+
+
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
+def _rotor_limited(P, u, out, o):
+    """``out[o:o + 4]`` = the command ``u`` as the rotors of the row's model can give it:
+    ``u`` itself unless a squared speed ``(M^-1 u)_k`` leaves ``[w_min^2, w_max^2]``, then
+    ``u + M d`` with ``d`` the clipping of the squared speeds.
+    """
+    for i in range(4):
+        out[o + i] = u[i]
+    if P[LQG_SAT] == 0.0:
+        return
+    for k in range(4):
+        a = LQG_MIXINV + 4 * k
+        w2 = P[a] * u[0] + P[a + 1] * u[1] + P[a + 2] * u[2] + P[a + 3] * u[3]
+        d = 0.0
+        if w2 < P[LQG_W2MIN]:
+            d = P[LQG_W2MIN] - w2
+        elif w2 > P[LQG_W2MAX]:
+            d = P[LQG_W2MAX] - w2
+        if d != 0.0:
+            for i in range(4):
+                out[o + i] += P[LQG_MIX + 4 * i + k] * d
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -181,7 +210,8 @@ def lqg_step(t, h, xm, om, ref, P, Z, u, att):
 
     The command is the LQR/LQI law on the estimate ``x_hat`` (initialised from the first
     measurement, the unmeasured velocities zero); then the predictor steps ``x_hat`` to the
-    next sample with the measurement ``Cm xm`` and that command.
+    next sample with the measurement ``Cm xm`` and that command as the rotors can give it
+    (with ``P[LQG_SAT]``: :func:`_rotor_limited`).
 
     Parameters
     ----------
@@ -231,16 +261,17 @@ def lqg_step(t, h, xm, om, ref, P, Z, u, att):
     g0 = c * q0 + s * q1
     g1 = -s * q0 + c * q1
     nx = LQG_Z_NEXT
+    _rotor_limited(P, u, Z, LQG_Z_U)
     for i in range(4, LQG_NX):
-        Z[nx + i] = (_ad_row(P, i, Z, w0, w1, w2, w3) + _bd_row(P, i, u)) \
+        Z[nx + i] = (_ad_row(P, i, Z, w0, w1, w2, w3) + _bd_row(P, i, Z, LQG_Z_U)) \
             + _l_row(P, i, Z, xm, g0, g1)
     for i, j in ((_X, _Y), (_XD, _YD)):  # T rotates the pairs back by +psi
         ai = _ad_row(P, i, Z, w0, w1, w2, w3)
         aj = _ad_row(P, j, Z, w0, w1, w2, w3)
         li = _l_row(P, i, Z, xm, g0, g1)
         lj = _l_row(P, j, Z, xm, g0, g1)
-        Z[nx + i] = (c * ai - s * aj + _bd_row(P, i, u)) + (c * li - s * lj)
-        Z[nx + j] = (s * ai + c * aj + _bd_row(P, j, u)) + (s * li + c * lj)
+        Z[nx + i] = (c * ai - s * aj + _bd_row(P, i, Z, LQG_Z_U)) + (c * li - s * lj)
+        Z[nx + j] = (s * ai + c * aj + _bd_row(P, j, Z, LQG_Z_U)) + (s * li + c * lj)
     for j in range(LQG_NX):
         Z[xh + j] = Z[nx + j]
     att[0] = ref[REF_ATT]

@@ -98,9 +98,12 @@ def se3_step(t, h, xm, om, ref, P, Z, u, att):
 
     # desired frame [b1d b2d b3d]
     nF = math.sqrt(F0 * F0 + F1 * F1 + F2 * F2)
-    b30 = sigma * F0 / nF
-    b31 = sigma * F1 / nF
-    b32 = sigma * F2 / nF
+    if nF != 0.0:
+        b30 = sigma * F0 / nF
+        b31 = sigma * F1 / nF
+        b32 = sigma * F2 / nF
+    else:  # no force asked for (f = 0): keep the body's z axis, no tilt error from it
+        b30, b31, b32 = r02, r12, r22
     psi_d = ref[REF_ATT + 2]
     c0 = math.cos(psi_d)
     c1 = math.sin(psi_d)
@@ -109,6 +112,8 @@ def se3_step(t, h, xm, om, ref, P, Z, u, att):
     b21 = b32 * c0 - b30 * 0.0
     b22 = b30 * c1 - b31 * c0
     n2 = math.sqrt(b20 * b20 + b21 * b21 + b22 * b22)
+    if n2 == 0.0:  # b3d along b1c: b2d = b2c, the heading's horizontal normal
+        b20, b21, b22, n2 = -c1, c0, 0.0, 1.0
     b20 /= n2
     b21 /= n2
     b22 /= n2

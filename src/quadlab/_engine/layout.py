@@ -377,12 +377,21 @@ LQG_AD = N_LQR_P  # Ad (12 x 12, row-major), the ZOH hover model at heading 0
 LQG_BD = LQG_AD + LQG_NX * LQG_NX  # Bd (12 x 4, row-major)
 LQG_L = LQG_BD + LQG_NX * 4  # predictor gain L (12 x 9, row-major), at heading 0
 LQG_MEAS = LQG_L + LQG_NX * LQG_NY  # the state index of each measurement (9, as floats)
-N_LQG_P = LQG_MEAS + LQG_NY  # entries used
+#: 1.0: the predictor's command is the one the controller's model of the rotors can give
+#: (squared speeds clipped to LQG_W2MIN..LQG_W2MAX through the mixer LQG_MIX and its
+#: inverse LQG_MIXINV, 4 x 4 row-major, U = M w^2); 0.0: the command as computed
+LQG_SAT = LQG_MEAS + LQG_NY
+LQG_W2MIN = LQG_SAT + 1
+LQG_W2MAX = LQG_SAT + 2
+LQG_MIX = LQG_SAT + 3
+LQG_MIXINV = LQG_MIX + 16
+N_LQG_P = LQG_MIXINV + 16  # entries used
 # LQG state: the LQR state (LQR_Z_XI) of its LQR, then
 LQG_Z_STARTED = N_LQR_Z  # 0.0 until the first measurement has initialised x_hat, then 1.0
 LQG_Z_XHAT = LQG_Z_STARTED + 1  # the estimate x_hat (12) for the coming sample
 LQG_Z_NEXT = LQG_Z_XHAT + LQG_NX  # scratch (12): the next x_hat while it is computed
-N_LQG_Z = LQG_Z_NEXT + LQG_NX  # entries used
+LQG_Z_U = LQG_Z_NEXT + LQG_NX  # scratch (4): the predictor's command
+N_LQG_Z = LQG_Z_U + 4  # entries used
 
 
 def _pack_lqr_into(P: np.ndarray, controller) -> None:
@@ -442,6 +451,14 @@ def pack_lqg(controller) -> np.ndarray:
     P[LQG_BD:LQG_BD + LQG_NX * 4] = mats["Bd"].ravel()
     P[LQG_L:LQG_L + LQG_NX * LQG_NY] = mats["L"].ravel()
     P[LQG_MEAS:LQG_MEAS + LQG_NY] = meas
+    if controller.rotor_limits:
+        M, Minv, _, _ = _mixer_rows(controller.lqr.vehicle, controller.frame)
+        v = controller.lqr.vehicle
+        P[LQG_SAT] = 1.0
+        P[LQG_W2MIN] = v.w_min**2
+        P[LQG_W2MAX] = v.w_max**2 if math.isfinite(v.w_max) else np.inf
+        P[LQG_MIX:LQG_MIX + 16] = M.ravel()
+        P[LQG_MIXINV:LQG_MIXINV + 16] = Minv.ravel()
     return P
 # ---- end section: lqr, lqg ----
 

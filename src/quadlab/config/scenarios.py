@@ -80,6 +80,8 @@ class Scenario:
             options.setdefault("feedforward", self.controller.feedforward)  # [controller]
             if self.trajectory is not None:
                 options.setdefault("trajectory", self.trajectory)
+        if self.controller_type == "lqg" and self.config.actuators == "rotors":
+            options.setdefault("rotor_limits", True)  # its predictor: the applied command
         return make_controller(self.controller_type, options, self.vehicle, self.frame,
                                 self.controller)
 
@@ -380,7 +382,8 @@ def make_controller(kind: str, options: dict[str, Any], vehicle: Vehicle, frame:
     if kind == "lqg":
         allowed += ["Q", "R", "integral", "h"]
     if kind in _POSITION_DEFAULT:
-        allowed += ["position", "position_bandwidth", "tilt_max", "trajectory", "feedforward"]
+        allowed += ["position", "position_bandwidth", "position_damping", "tilt_max",
+                    "trajectory", "feedforward"]
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ValueError(f"unknown option(s) {', '.join(map(repr, unknown))} for controller "

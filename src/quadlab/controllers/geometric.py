@@ -10,6 +10,10 @@ up, ``-1`` for z down) sets the thrust direction and magnitude::
     e_R = 1/2 vee(R_d^T R - R^T R_d),   e_W = W - R^T R_d W_d   (W_d = 0 here)
     M = -k_R e_R - k_W e_W + W x J W                         (U2, U3 = M_x/l, M_y/l, U4 = M_z)
 
+Where the construction of ``R_d`` has no answer it keeps what it can: a zero desired force
+(free fall asked for, ``f = 0``) keeps the body's z axis as ``b3d``, and ``b3d`` along
+``b1c`` takes ``b2d = (-sin psi_d, cos psi_d, 0)`` (Lee et al. leave both undefined).
+
 ``R`` is built from the Euler angles of the state (``quadlab.frames.rotation_matrix``; they
 are derived from the quaternion plant's attitude, which passes theta = +-90 deg) and the
 body rates ``W`` (given by the simulator with the quaternion plant; otherwise
@@ -125,9 +129,12 @@ class GeometricController:
         F = -self.kx * (p - p_d) - self.kv * (vel - v_d) + self.sigma * v.m * v.g * e3 \
             + v.m * np.asarray(a_d)
         f = self.sigma * float(F @ R[:, 2])
-        b3d = self.sigma * F / np.linalg.norm(F)
+        nF = np.linalg.norm(F)
+        b3d = self.sigma * F / nF if nF != 0 else R[:, 2]
         b1c = np.array([math.cos(psi_d), math.sin(psi_d), 0.0])
         b2d = np.cross(b3d, b1c)
+        if np.linalg.norm(b2d) == 0:  # b3d along b1c: the heading's horizontal normal
+            b2d = np.array([-b1c[1], b1c[0], 0.0])
         b2d /= np.linalg.norm(b2d)
         b1d = np.cross(b2d, b3d)
         Rd = np.column_stack([b1d, b2d, b3d])

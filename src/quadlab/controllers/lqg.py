@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._engine import layout
 from .._engine.control import register
 from ..frames import check_frame
+from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
 from .lqr import LQRController
@@ -68,6 +69,12 @@ class LQGController:
         The LQR's feed-forward of the trajectory's velocity and acceleration
         (:mod:`quadlab.controllers.lqr`); the law runs on ``x_hat``, so the attitude
         references of ``a_ref`` are at the estimated heading.
+    rotor_limits : bool
+        The predictor's command is the one the rotors of ``vehicle`` (the controller's model)
+        can give: squared speeds clipped to ``[w_min^2, w_max^2]`` through the mixer, as the
+        rotor model (``actuators = "rotors"``) applies it; a scenario with the rotor model
+        sets it. False (default): the command as computed, what ideal actuators apply
+        however large.
     **lqr_options
         ``Q``, ``R``, ``integral``, ``h`` of the LQR design.
     """
@@ -77,10 +84,11 @@ class LQGController:
                                                0.01),
                  process_std: ArrayLike = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05),
                  trajectory: TrajectoryFunction | None = None, feedforward: bool = True,
-                 **lqr_options: object) -> None:
+                 rotor_limits: bool = False, **lqr_options: object) -> None:
         import control
 
         self.frame = check_frame(frame)
+        self.rotor_limits = bool(rotor_limits)
         lqr_options.update(trajectory=trajectory, feedforward=feedforward)
         self.lqr = LQRController(vehicle, self.frame, **lqr_options)  # type: ignore[arg-type]
         d = self.lqr.design
@@ -150,7 +158,13 @@ class LQGController:
             self.x_hat[list(MEASURED_STATES)] = y
             self._started = True
         u = self.lqr.step(t, self.x_hat.copy(), reference)
-        self.estimate(y, u)
+        ue = u
+        if self.rotor_limits:
+            M = mixing_matrix(self.lqr.vehicle, self.frame)
+            v = self.lqr.vehicle
+            w2 = np.linalg.solve(M, u)
+            ue = u + M @ (np.clip(w2, v.w_min**2, v.w_max**2) - w2)
+        self.estimate(y, ue)
         return u
 
 

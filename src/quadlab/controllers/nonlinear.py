@@ -24,7 +24,9 @@ designed one. They differ in how ``v`` is chosen (per axis, error ``e = y - y_d`
   small tracking error for smooth commands.
 
 An optional outer position loop (``position=True``) turns x/y errors into roll/pitch
-set-points as the PID cascade does (PD on the position, heading rotation, tilt limit).
+set-points as the PID cascade does (PD on the position, heading rotation, tilt limit):
+``k_p = w_p^2``, ``k_d = 2 zeta_p w_p`` with ``w_p = position_bandwidth`` and ``zeta_p =
+position_damping`` (0.9; feedback linearisation's ``damping`` unless given).
 
 Feed-forward (``feedforward=True``, the default; it acts when a ``trajectory`` gives the
 velocity ``v_ref`` and acceleration ``a_ref``, world frame): the outer law is the tracking
@@ -40,12 +42,14 @@ and heading only (a moving set-point, as before).
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._engine import layout
 from .._engine.control import register
+from ..errors import InputError
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
@@ -74,11 +78,19 @@ def invert_model(x: NDArray, v_eta: NDArray, v_z: float, vehicle: Vehicle, sigma
     return np.array([u1, tau[0] / vehicle.l, tau[1] / vehicle.l, tau[2]])
 
 
+def _check_positive(who: str, **values: float) -> None:
+    """Raise InputError naming the first value that is not a finite number > 0."""
+    for name, v in values.items():
+        if not (isinstance(v, numbers.Real) and math.isfinite(v) and v > 0):
+            raise InputError(f"{who}: {name} must be a finite number > 0, got {v!r}")
+
+
 class _ModelBased:
     """Shared structure: references, the optional position loop, the model inversion."""
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, position: bool = False,
-                 position_bandwidth: float = 1.0, tilt_max: float = 0.35,
+                 position_bandwidth: float = 1.0, position_damping: float = 0.9,
+                 tilt_max: float = 0.35,
                  trajectory: TrajectoryFunction | None = None, feedforward: bool = True) -> None:
         self.vehicle = vehicle
         #: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
@@ -88,8 +100,10 @@ class _ModelBased:
         self.frame = check_frame(frame)
         self.sigma, _ = frame_signs(self.frame)
         self.position = position
+        _check_positive(type(self).__name__, position_bandwidth=position_bandwidth,
+                        position_damping=position_damping)
         self.kp_pos = position_bandwidth**2
-        self.kd_pos = 2 * 0.9 * position_bandwidth
+        self.kd_pos = 2 * position_damping * position_bandwidth
         if not (0 < tilt_max < math.pi / 2):
             raise ValueError(f"tilt_max must be in (0, pi/2), got {tilt_max!r}")
         self.tilt_max = tilt_max
@@ -140,11 +154,15 @@ class FeedbackLinearization(_ModelBased):
     """Exact feedback linearisation with linear error dynamics ``e_dd + k_d e_dot + k_p e = 0``.
 
     ``attitude_bandwidth`` / ``altitude_bandwidth`` (rad/s) and ``damping`` set
-    ``k_p = w^2``, ``k_d = 2 zeta w``.
+    ``k_p = w^2``, ``k_d = 2 zeta w``; ``damping`` is the position loop's too (its
+    ``position_bandwidth``), unless ``position_damping`` is given.
     """
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, attitude_bandwidth: float = 12.0,
                  altitude_bandwidth: float = 3.0, damping: float = 0.9, **kw: object) -> None:
+        _check_positive("FeedbackLinearization", attitude_bandwidth=attitude_bandwidth,
+                        altitude_bandwidth=altitude_bandwidth, damping=damping)
+        kw.setdefault("position_damping", damping)
         super().__init__(vehicle, frame, **kw)  # type: ignore[arg-type]
         w = np.array([attitude_bandwidth] * 3 + [altitude_bandwidth])
         self.kp = w**2
