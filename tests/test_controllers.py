@@ -31,8 +31,11 @@ def test_every_controller_class_is_registered():
                     and not obj.__name__.startswith("_")):
                 classes.add(obj)
     made = {type(factory(V, "ENU")) for factory in BUILTIN.values()}
-    # PID (the one-loop helper) is not a vehicle controller
-    assert classes - {ctrl_pkg.PID, ctrl_pkg.Controller} <= made, classes - made
+    # PID (the one-loop helper) is not a vehicle controller, CompiledController is a base
+    from quadlab.controllers.compiled import CompiledController
+
+    assert classes - {ctrl_pkg.PID, ctrl_pkg.Controller, CompiledController} <= made, \
+        classes - made
 
 
 @pytest.mark.parametrize("name", sorted(BUILTIN))
@@ -134,15 +137,16 @@ def test_kalman_error_covariance_is_the_riccati_solution():
     f = LQGController(V, measurement_std=mstd, process_std=pstd, integral=False)
     rng = np.random.default_rng(11)
     x = np.zeros(12)
-    f.x_hat[:] = 0.0
+    x_hat = np.zeros(12)
     errors = []
     for k in range(60000):
         y = f.Cm @ x + mstd * rng.standard_normal(9)
         # a stabilising feedback on the true state keeps the run bounded (no effect on P)
         u = f.u0 - f.lqr.design.K @ x
-        x_hat = f.estimate(y, u)
         if k > 2000:
             errors.append(x - x_hat)
+        A, Lk = f.models(x_hat[10])  # the predictor the kernel runs
+        x_hat = A @ x_hat + f.Bd @ (u - f.u0) + Lk @ (y - f.Cm @ x_hat)
         x = f.Ad @ x + f.Bd @ (u - f.u0) + f.G @ (pstd * rng.standard_normal(6))
     emp = np.cov(np.array(errors).T)
     np.testing.assert_allclose(np.diag(emp), np.diag(f.P), rtol=0.1)

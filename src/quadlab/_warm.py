@@ -32,6 +32,7 @@ def _import_engine(package_dir: Path) -> None:
     package_dir = package_dir.resolve()
     spec = importlib.util.spec_from_file_location(
         "quadlab", package_dir / "__init__.py", submodule_search_locations=[str(package_dir)])
+    assert spec is not None
     sys.modules["quadlab"] = importlib.util.module_from_spec(spec)  # not executed
     from quadlab import _jitcache
 
@@ -97,6 +98,7 @@ def _envs() -> None:
     folder = Path(package.__path__[0]) / "envs"
     spec = importlib.util.spec_from_file_location(
         "quadlab.envs", folder / "__init__.py", submodule_search_locations=[str(folder)])
+    assert spec is not None
     sys.modules.setdefault("quadlab.envs", importlib.util.module_from_spec(spec))
     from quadlab.envs.config import env_config
     from quadlab.envs.core import EnvCore

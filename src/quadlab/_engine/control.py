@@ -110,6 +110,13 @@ def pack_controller(controller: Any) -> np.ndarray | None:
     return P
 
 
+def kernel_for(P: np.ndarray) -> Any:
+    """The kernel that runs the row ``P`` from Python: :func:`control_step`, or the kernel
+    registered for its id.
+    """
+    return control_step if P[CP_KIND] < K_EXTENSION else kernel_of((P,))
+
+
 def kernel_of(rows: Iterable[np.ndarray]) -> Any:
     """The registered kernel the packed ``rows`` of one run or batch need (:func:`no_kernel`
     when they run the engine's own kernels only).

@@ -1,20 +1,21 @@
 """Compiled kernels of the linear controllers: LQR/LQI and LQG.
 
-:func:`lqr_step` is :meth:`LQRController.step <quadlab.controllers.lqr.LQRController.step>`
-and :func:`lqg_step` is :meth:`LQGController.step
-<quadlab.controllers.lqg.LQGController.step>`, written out in scalars with the engine's
-one kernel signature (:mod:`.layout`). Their parameters are packed by
-:func:`.layout.pack_lqr` and :func:`.layout.pack_lqg`; their state (the LQI integrators,
+:func:`lqr_step` and :func:`lqg_step` are the laws of
+:class:`~quadlab.controllers.lqr.LQRController` and
+:class:`~quadlab.controllers.lqg.LQGController` (whose ``step`` calls them: the one place
+they are written), in scalars with the engine's one kernel signature (:mod:`.layout`).
+Their parameters are packed by :func:`.layout.pack_lqr` and :func:`.layout.pack_lqg`; their
+state (the LQI integrators,
 and for the LQG the estimate ``x_hat`` and whether it has been initialised) lives in
-``Z``, which is zero after a reset, as the classes' ``reset()`` leaves them.
+``Z``, which the classes' ``reset()`` zeroes.
 
 Both use ``ref[REF_POS:REF_POS + 3]``, the heading ``ref[REF_ATT + 2]`` and, with
 ``P[LQR_FF]`` set, the feed-forward ``ref[REF_VEL:]``, ``ref[REF_ACC:]`` (zero for a
-set-point), as the classes do (:func:`quadlab.controllers.lqr.heading_frame_error`: the
+set-point) (the error of :func:`quadlab.controllers.lqr.heading_frame_error`: the
 state reference holds ``v_ref`` and the roll and pitch of ``a_ref``, the command adds
 ``sigma m a_ref_z`` to U1); the roll and pitch references of ``ref`` are ignored and
 recorded as given in ``att``. The integrators step by the controller's own sample time
-``P[LQR_H]``, as the classes do, not by the ``h`` argument.
+``P[LQR_H]``, not by the ``h`` argument.
 
 The LQG's heading-rotated model ``T Ad T^T`` and gain ``T L Tm^T`` are applied as
 rotations of the vectors around the heading-0 matrices, so no matrix is formed per call.
@@ -73,8 +74,8 @@ _MX, _MY = 0, 1
 def _lqr_law(x, i0, ref, P, Z, u):
     """``u = u0 - K e`` for the state ``x[i0:i0 + 12]`` and step the integrators in ``Z``.
 
-    ``e`` is :func:`quadlab.controllers.lqr.heading_frame_error` augmented with the
-    integrators (before their update), as in ``LQRController.step``.
+    ``e`` is the error of :func:`quadlab.controllers.lqr.heading_frame_error` augmented with
+    the integrators (before their update).
     """
     psi = x[i0 + _PSI]
     e0 = x[i0 + _X] - ref[REF_POS]
@@ -118,7 +119,7 @@ def _lqr_law(x, i0, ref, P, Z, u):
             acc = acc + P[k + 12] * xi0 + P[k + 13] * xi1
         u[r] = P[LQR_U0 + r] - acc
     u[0] = u[0] + u1_ff
-    if P[LQR_INTEGRAL] != 0.0:  # forward Euler, after the command (as the class)
+    if P[LQR_INTEGRAL] != 0.0:  # forward Euler, after the command
         h = P[LQR_H]
         Z[LQR_Z_XI] = xi0 + h * e4
         Z[LQR_Z_XI + 1] = xi1 + h * e10

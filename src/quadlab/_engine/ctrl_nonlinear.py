@@ -1,12 +1,13 @@
 """Compiled kernels of the model-based nonlinear controllers (:mod:`quadlab.controllers.nonlinear`).
 
-:func:`fl_step`, :func:`backstepping_step` and :func:`smc_step` are the ``step`` of
+:func:`fl_step`, :func:`backstepping_step` and :func:`smc_step` are the laws of
 :class:`~quadlab.controllers.FeedbackLinearization`, :class:`~quadlab.controllers.Backstepping`
-and :class:`~quadlab.controllers.SlidingMode`, written out in scalars with the engine's one
-kernel signature (:mod:`.layout`); their rows are packed by :func:`.layout.pack_fl`,
-:func:`.layout.pack_backstepping` and :func:`.layout.pack_smc`.
+and :class:`~quadlab.controllers.SlidingMode` (whose ``step`` calls them: the one place they
+are written), in scalars with the engine's one kernel signature (:mod:`.layout`); their rows
+are packed by :func:`.layout.pack_fl`, :func:`.layout.pack_backstepping` and
+:func:`.layout.pack_smc`.
 
-As the Python classes do, the kernels read ``ref[REF_POS:REF_POS + 3]``,
+The kernels read ``ref[REF_POS:REF_POS + 3]``,
 ``ref[REF_ATT:REF_ATT + 3]`` and, with ``P[NL_FF]`` set, the feed-forward ``REF_VEL`` /
 ``REF_ACC`` (zero for a set-point): the position loop's ``a = a_ref + k_p (p_ref - p) + k_d
 (v_ref - v)`` and the z axis's ``y_dot_d = v_ref_z``, ``y_dd_d = a_ref_z`` (the attitude

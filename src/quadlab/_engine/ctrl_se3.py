@@ -1,15 +1,14 @@
-"""Compiled kernel of the geometric SE(3) controller (:mod:`quadlab.controllers.geometric`).
+"""Compiled kernel of the geometric SE(3) controller (:mod:`quadlab.controllers.geometric`,
+whose ``step`` calls it): the one place its law is written.
 
-:func:`se3_step` is :meth:`GeometricController.step
-<quadlab.controllers.geometric.GeometricController.step>` with ``output = "inputs"``,
-written out in scalars with the engine's one kernel signature (:mod:`.layout`). Its
-parameters are packed by :func:`.layout.pack_se3`. The reference carries what the Python
-class takes from a trajectory: the desired position ``ref[REF_POS:REF_POS + 3]``, velocity
-``ref[REF_VEL:REF_VEL + 3]`` and acceleration ``ref[REF_ACC:REF_ACC + 3]`` (world frame)
-and the heading ``ref[REF_ATT + 2]``; a set-point has zero feed-forward, and
-``P[SE3_FF] = 0`` ignores it (the class's ``feedforward=False``). The body rates
-``om`` are the ``W`` of the class (the engine always passes them). The controller has no
-state: ``Z`` is not used.
+:func:`se3_step` gives U1..U4 (``output = "inputs"``) with the engine's one kernel
+signature (:mod:`.layout`); :func:`se3_thrust_and_error` is its thrust and attitude error,
+which ``output = "rates"`` turns into a thrust and body-rate command. The parameters are
+packed by :func:`.layout.pack_se3`. The reference carries the desired position
+``ref[REF_POS:REF_POS + 3]``, velocity ``ref[REF_VEL:REF_VEL + 3]`` and acceleration
+``ref[REF_ACC:REF_ACC + 3]`` (world frame) and the heading ``ref[REF_ATT + 2]``; a set-point
+has zero feed-forward, and ``P[SE3_FF] = 0`` ignores it (``feedforward=False``). The body
+rates ``om`` are the ``W`` of the law. The controller has no state: ``Z`` is not used.
 """
 
 from __future__ import annotations
@@ -35,33 +34,14 @@ from .layout import (
     SE3_SIGMA,
 )
 
-__all__ = ["se3_step"]
+__all__ = ["se3_step", "se3_thrust_and_error"]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def se3_step(t, h, xm, om, ref, P, Z, u, att):
-    """U1..U4 of the SE(3) controller into ``u``; the reference roll and pitch into ``att``.
-
-    Parameters
-    ----------
-    t, h : float
-        Control instant and period (s); unused (the controller is static).
-    xm : ndarray (12,)
-        Measured state, thesis order.
-    om : ndarray (3,)
-        Measured body rates (rad/s, body frame).
-    ref : ndarray (N_REF,)
-        Reference: position, attitude (only psi is used), feed-forward velocity and
-        acceleration.
-    P : ndarray (N_CP,)
-        Parameters packed by :func:`quadlab._engine.layout.pack_se3`.
-    Z : ndarray (N_Z,)
-        Controller state; unused.
-    u : ndarray (4,)
-        Receives U1 (N), U2, U3 (N), U4 (N m).
-    att : ndarray (2,)
-        Receives ``ref[REF_ATT]``, ``ref[REF_ATT + 1]`` (the class has no attitude
-        reference of its own).
+def se3_thrust_and_error(xm, ref, P):
+    """``(f, e_R)`` of the SE(3) law: the thrust ``f = sigma F . (R e3)`` (N) and the
+    attitude error ``e_R = 1/2 vee(R_d^T R - R^T R_d)`` (3, rad) for the state ``xm``, the
+    reference ``ref`` and the row ``P`` (see :func:`se3_step`).
     """
     m = P[SE3_M]
     g = P[SE3_G]
@@ -127,6 +107,35 @@ def se3_step(t, h, xm, om, ref, P, Z, u, att):
     eR1 = 0.5 * ((b10 * r02 + b11 * r12 + b12 * r22) - (r00 * b30 + r10 * b31 + r20 * b32))
     eR2 = 0.5 * ((b20 * r00 + b21 * r10 + b22 * r20) - (r01 * b10 + r11 * b11 + r21 * b12))
 
+    return f, eR0, eR1, eR2
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def se3_step(t, h, xm, om, ref, P, Z, u, att):
+    """U1..U4 of the SE(3) controller into ``u``; the reference roll and pitch into ``att``.
+
+    Parameters
+    ----------
+    t, h : float
+        Control instant and period (s); unused (the controller is static).
+    xm : ndarray (12,)
+        Measured state, thesis order.
+    om : ndarray (3,)
+        Measured body rates (rad/s, body frame).
+    ref : ndarray (N_REF,)
+        Reference: position, attitude (only psi is used), feed-forward velocity and
+        acceleration.
+    P : ndarray (N_CP,)
+        Parameters packed by :func:`quadlab._engine.layout.pack_se3`.
+    Z : ndarray (N_Z,)
+        Controller state; unused.
+    u : ndarray (4,)
+        Receives U1 (N), U2, U3 (N), U4 (N m).
+    att : ndarray (2,)
+        Receives ``ref[REF_ATT]``, ``ref[REF_ATT + 1]`` (the class has no attitude
+        reference of its own).
+    """
+    f, eR0, eR1, eR2 = se3_thrust_and_error(xm, ref, P)
     # M = -kR e_R - kW W + W x J W   (desired angular velocity zero)
     w0 = om[0]
     w1 = om[1]

@@ -560,16 +560,7 @@ def pack_se3(controller) -> np.ndarray:
     Reads the controller's vehicle (``m``, ``g``, ``l``), ``sigma``, ``J`` and its gains
     ``kx``, ``kv``, ``kR``, ``kW``. The trajectory, if any, is not packed: the engine
     passes its position, velocity, acceleration and heading in the reference vector.
-
-    Raises
-    ------
-    ValueError
-        If the controller's ``output`` is not ``"inputs"`` (``"rates"`` and ``"rotors"``
-        stay on the Python path).
     """
-    output = getattr(controller, "output", "inputs")
-    if output != "inputs":
-        raise ValueError(f"the compiled SE(3) kernel needs output = 'inputs', got {output!r}")
     veh = controller.vehicle
     P = np.zeros(N_CP)
     P[CP_KIND] = K_SE3

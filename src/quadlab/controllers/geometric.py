@@ -48,22 +48,22 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._engine import layout
 from .._engine.control import register
-from ..frames import check_frame, euler_rates_matrix, frame_signs, rotation_matrix
+from .._engine.ctrl_se3 import se3_thrust_and_error
+from ..frames import check_frame, frame_signs
 from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
+from .cascade import step_inputs
 from .commands import COMMAND_LEVELS, RateLoopGains, RotorSpeeds, ThrustRates
+from .compiled import CompiledController
 
-__all__ = ["GeometricController", "vee"]
-
-
-def vee(S: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The vector of a 3x3 skew-symmetric matrix (inverse of the hat map)."""
-    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+__all__ = ["GeometricController"]
 
 
-class GeometricController:
-    """SE(3) tracking control as a :class:`~quadlab.controllers.base.Controller`."""
+class GeometricController(CompiledController):
+    """SE(3) tracking control as a :class:`~quadlab.controllers.base.Controller`; its law is
+    the engine's kernel :func:`quadlab._engine.ctrl_se3.se3_step`.
+    """
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *,
                  trajectory: TrajectoryFunction | None = None,
@@ -75,6 +75,7 @@ class GeometricController:
             raise ValueError(f"output must be one of {', '.join(COMMAND_LEVELS)}, got {output!r}")
         if rate_loop is not None and output != "rates":
             raise ValueError("rate_loop needs output = 'rates'")
+        super().__init__()
         self.output = output
         #: the onboard rate loop's gains (read by the simulator for output = "rates")
         self.rate_loop = RateLoopGains.from_options(rate_loop) if output == "rates" else None
@@ -98,10 +99,11 @@ class GeometricController:
         #: use the trajectory's velocity and acceleration (``v_d``, ``a_d``)
         self.feedforward = bool(feedforward)
 
-    def reset(self) -> None:
-        """No internal state."""
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_se3` (any ``output``)."""
+        return layout.pack_se3(self)
 
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike,
+    def step(self, t: float, x: ArrayLike, reference: ArrayLike,  # type: ignore[override]
              omega: ArrayLike | None = None) -> NDArray[np.float64] | ThrustRates | RotorSpeeds:
         """``U`` (or the command of ``output``) from the state and the reference (or the
         trajectory's feed-forward).
@@ -109,46 +111,16 @@ class GeometricController:
         ``omega``: the body rates (rad/s), which the quaternion plant gives (its Euler rates
         are singular at pitch +-90 deg); default ``W(eta) eta_dot`` from the state.
         """
-        x = np.asarray(x, dtype=float)
-        ref = np.asarray(reference, dtype=float)
-        v = self.vehicle
-        if self.trajectory is not None:
-            p_d, v_d, a_d, psi_d = self.trajectory(t)
-            if not self.feedforward:
-                v_d, a_d = np.zeros(3), np.zeros(3)
-        else:
-            p_d, v_d, a_d, psi_d = ref[:3], np.zeros(3), np.zeros(3), ref[5]
-        p = x[[0, 2, 4]]
-        vel = x[[1, 3, 5]]
-        R = rotation_matrix(x[6], x[8], x[10])
-        if omega is None:
-            W = euler_rates_matrix(x[6], x[8]) @ x[[7, 9, 11]]
-        else:
-            W = np.asarray(omega, dtype=float)
-        e3 = np.array([0.0, 0.0, 1.0])
-        F = -self.kx * (p - p_d) - self.kv * (vel - v_d) + self.sigma * v.m * v.g * e3 \
-            + v.m * np.asarray(a_d)
-        f = self.sigma * float(F @ R[:, 2])
-        nF = np.linalg.norm(F)
-        b3d = self.sigma * F / nF if nF != 0 else R[:, 2]
-        b1c = np.array([math.cos(psi_d), math.sin(psi_d), 0.0])
-        b2d = np.cross(b3d, b1c)
-        if np.linalg.norm(b2d) == 0:  # b3d along b1c: the heading's horizontal normal
-            b2d = np.array([-b1c[1], b1c[0], 0.0])
-        b2d /= np.linalg.norm(b2d)
-        b1d = np.cross(b2d, b3d)
-        Rd = np.column_stack([b1d, b2d, b3d])
-        eR = 0.5 * vee(Rd.T @ R - R.T @ Rd)
         if self.output == "rates":
-            wd = -self.k_att * eR
-            return ThrustRates(f, wd[0], wd[1], wd[2])
-        eW = W  # desired angular velocity taken as zero
-        M = -self.kR * eR - self.kW * eW + np.cross(W, self.J * W)
-        U = np.array([f, M[0] / v.l, M[1] / v.l, M[2]])
+            xs, ref = step_inputs("GeometricController", t, x, reference, self.trajectory)
+            f, *eR = se3_thrust_and_error(xs, ref, self.pack())
+            return ThrustRates(f, *(-self.k_att * e for e in eR))
+        U = super().step(t, x, reference, omega)
         if self.output == "rotors":
+            assert self._Minv is not None
             return RotorSpeeds.of(np.sqrt(np.maximum(self._Minv @ U, 0.0)))
         return U
 
 
-register(GeometricController,  # the kernel computes U1..U4: other outputs run in Python
-         lambda c: layout.pack_se3(c) if c.output == "inputs" else None)
+register(GeometricController,  # the engine flies U1..U4: the other outputs run in Python
+         lambda c: c.pack() if c.output == "inputs" else None)

@@ -29,9 +29,9 @@ from numpy.typing import ArrayLike, NDArray
 from .._engine import layout
 from .._engine.control import register
 from ..frames import check_frame
-from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
+from .compiled import CompiledController
 from .lqr import LQRController
 
 __all__ = ["LQGController", "MEASURED_STATES"]
@@ -48,8 +48,9 @@ def _rotation(psi: float, n: int, pairs: tuple[tuple[int, int], ...]) -> NDArray
     return T
 
 
-class LQGController:
-    """LQR/LQI on a steady-state Kalman estimate, a :class:`~quadlab.controllers.base.Controller`.
+class LQGController(CompiledController):
+    """LQR/LQI on a steady-state Kalman estimate, a :class:`~quadlab.controllers.base.Controller`;
+    its law is the engine's kernel :func:`quadlab._engine.ctrl_linear.lqg_step`.
 
     Parameters
     ----------
@@ -87,6 +88,7 @@ class LQGController:
                  rotor_limits: bool = False, **lqr_options: object) -> None:
         import control
 
+        super().__init__()
         self.frame = check_frame(frame)
         self.rotor_limits = bool(rotor_limits)
         lqr_options.update(trajectory=trajectory, feedforward=feedforward)
@@ -113,12 +115,9 @@ class LQGController:
         self.L = np.asarray(L)
         self.P = np.asarray(P)
         self.u0 = self.lqr.u0
-        self.x_hat = np.zeros(12)
-        self._u_prev = self.u0.copy()
-        self._started = False
 
     @property
-    def trajectory(self) -> TrajectoryFunction | None:
+    def trajectory(self) -> TrajectoryFunction | None:  # type: ignore[override]
         """The LQR's trajectory (None for set-points)."""
         return self.lqr.trajectory
 
@@ -127,45 +126,24 @@ class LQGController:
         """The LQR's feed-forward switch."""
         return self.lqr.feedforward
 
-    def reset(self) -> None:
-        """Forget the estimate; the first measurement initialises it."""
-        self.lqr.reset()
-        self.x_hat[:] = 0.0
-        self._u_prev = self.u0.copy()
-        self._started = False
+    @property
+    def x_hat(self) -> NDArray[np.float64]:
+        """The estimate for the coming sample, a view of the kernel's state (zero before the
+        first measurement initialises it).
+        """
+        return self._Z[layout.LQG_Z_XHAT:layout.LQG_Z_XHAT + 12]
 
-    def _models(self, psi: float) -> tuple[NDArray, NDArray]:
+    def models(self, psi: float) -> tuple[NDArray, NDArray]:
+        """The predictor's ``T Ad T^T`` and ``T L Tm^T`` at heading ``psi`` (``T`` rotating the
+        x/y positions and velocities, ``Tm`` the x/y position measurements, by ``psi``).
+        """
         T = _rotation(psi, 12, ((0, 2), (1, 3)))
         Tm = _rotation(psi, 9, ((0, 1),))
         return T @ self.Ad @ T.T, T @ self.L @ Tm.T
 
-    def estimate(self, y: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """One predictor step: returns ``x_hat[k]`` for this sample and prepares ``k+1``.
-
-        ``y`` are the 9 measurements at sample k, ``u`` the command applied over it.
-        """
-        y = np.asarray(y, dtype=float)
-        current = self.x_hat.copy()
-        A, L = self._models(current[10])
-        self.x_hat = A @ current + self.Bd @ (np.asarray(u) - self.u0) + L @ (y - self.Cm @ current)
-        return current
-
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """Command from the measured state (only its 9 measured components are used)."""
-        y = np.asarray(x, dtype=float)[list(MEASURED_STATES)]
-        if not self._started:  # start the estimate at the first measurement, at rest
-            self.x_hat[:] = 0.0
-            self.x_hat[list(MEASURED_STATES)] = y
-            self._started = True
-        u = self.lqr.step(t, self.x_hat.copy(), reference)
-        ue = u
-        if self.rotor_limits:
-            M = mixing_matrix(self.lqr.vehicle, self.frame)
-            v = self.lqr.vehicle
-            w2 = np.linalg.solve(M, u)
-            ue = u + M @ (np.clip(w2, v.w_min**2, v.w_max**2) - w2)
-        self.estimate(y, ue)
-        return u
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_lqg`."""
+        return layout.pack_lqg(self)
 
 
-register(LQGController, layout.pack_lqg)
+register(LQGController, LQGController.pack)

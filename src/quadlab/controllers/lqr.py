@@ -50,6 +50,7 @@ from ..frames import check_frame, frame_signs
 from ..linear import linearize
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
+from .compiled import CompiledController
 
 __all__ = ["LQRDesign", "LQRController", "bryson", "design_lqr", "heading_frame_error"]
 
@@ -143,7 +144,8 @@ def heading_frame_error(x: NDArray, ref: NDArray, v_ref: ArrayLike | None = None
                         a_ref: ArrayLike | None = None, sigma: float = 1.0,
                         g: float = 9.81) -> NDArray[np.float64]:
     """The state error ``x - x_ref`` with the position and velocity errors rotated into the
-    heading frame (``Rz(-psi)``) and the heading error wrapped to (-pi, pi].
+    heading frame (``Rz(-psi)``) and the heading error wrapped to (-pi, pi]: the error the
+    MPC (:mod:`quadlab.controllers.mpc`, a Python law) regulates, as the LQR kernel does.
 
     With ``v_ref`` and ``a_ref`` (m/s, m/s^2, world frame) the state reference holds the
     velocity ``v_ref`` and the roll and pitch of ``a_ref`` at the heading ``psi = x[10]``
@@ -171,8 +173,9 @@ def heading_frame_error(x: NDArray, ref: NDArray, v_ref: ArrayLike | None = None
     return e
 
 
-class LQRController:
-    """LQR/LQI state feedback as a :class:`~quadlab.controllers.base.Controller`.
+class LQRController(CompiledController):
+    """LQR/LQI state feedback as a :class:`~quadlab.controllers.base.Controller`; its law is
+    the engine's kernel :func:`quadlab._engine.ctrl_linear.lqr_step`.
 
     Examples
     --------
@@ -185,6 +188,7 @@ class LQRController:
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, Q: ArrayLike | None = None,
                  R: ArrayLike | None = None, integral: bool = True, h: float = 0.01,
                  trajectory: TrajectoryFunction | None = None, feedforward: bool = True) -> None:
+        super().__init__()
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         self.sigma, _ = frame_signs(self.frame)  # thrust along body z: +1 ENU, -1 NED
@@ -195,35 +199,15 @@ class LQRController:
         self.design = design_lqr(vehicle, self.frame, Q=Q, R=R, integral=integral, h=h)
         self.h = h
         self.u0 = np.array([vehicle.m * vehicle.g, 0.0, 0.0, 0.0])
-        self.xi = np.zeros(2)
 
-    def reset(self) -> None:
-        """Zero the integrators."""
-        self.xi[:] = 0.0
+    @property
+    def xi(self) -> NDArray[np.float64]:
+        """The integrators ``xi_z`` (m s), ``xi_psi`` (rad s), a view of the kernel's state."""
+        return self._Z[layout.LQR_Z_XI:layout.LQR_Z_XI + 2]
 
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """``U = u0 + u_ff - K e`` for state ``x`` and reference ``[x, y, z, phi, theta,
-        psi]`` (the position and heading from the trajectory when there is one).
-        """
-        ref = np.asarray(reference, dtype=float)
-        v_ref = a_ref = None
-        if self.trajectory is not None:
-            p, v, a, psi = self.trajectory(t)
-            ref = np.array([p[0], p[1], p[2], ref[3], ref[4], psi], dtype=float)
-            if self.feedforward:
-                v_ref, a_ref = v, a
-        # position and velocity errors in the heading frame (the design is at heading 0)
-        e = heading_frame_error(np.asarray(x, dtype=float), ref, v_ref, a_ref, self.sigma,
-                                self.vehicle.g)
-        if self.design.integral:
-            ea = np.concatenate([e, self.xi])
-            self.xi += self.h * np.array([e[4], e[10]])  # forward Euler, like the PID
-        else:
-            ea = e
-        u = self.u0 - self.design.K @ ea
-        if a_ref is not None:
-            u[0] += self.sigma * self.vehicle.m * a_ref[2]
-        return u
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_lqr`."""
+        return layout.pack_lqr(self)
 
 
-register(LQRController, layout.pack_lqr)
+register(LQRController, LQRController.pack)

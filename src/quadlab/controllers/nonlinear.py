@@ -53,29 +53,9 @@ from ..errors import InputError
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
-from .cascade import tilt_setpoints
+from .compiled import CompiledController
 
-__all__ = ["FeedbackLinearization", "Backstepping", "SlidingMode", "invert_model"]
-
-
-def invert_model(x: NDArray, v_eta: NDArray, v_z: float, vehicle: Vehicle, sigma: float
-                 ) -> NDArray[np.float64]:
-    """``U`` that gives ``eta_dd = v_eta`` and ``z_dd = v_z`` on the model of ``vehicle``."""
-    phi, th = x[6], x[8]
-    dphi, dth, dpsi = x[7], x[9], x[11]
-    cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th)
-    W = np.array([[1.0, 0.0, -st], [0.0, cp, ct * sp], [0.0, -sp, ct * cp]])
-    Wdot_etad = np.array([
-        -ct * dth * dpsi,
-        -sp * dphi * dth + (-st * sp * dth + ct * cp * dphi) * dpsi,
-        -cp * dphi * dth + (-st * cp * dth - ct * sp * dphi) * dpsi,
-    ])
-    omega = W @ np.array([dphi, dth, dpsi])
-    inertia = np.array([vehicle.Ixx, vehicle.Iyy, vehicle.Izz])
-    tau = inertia * (W @ v_eta + Wdot_etad) + np.cross(omega, inertia * omega)
-    tilt = max(cp * ct, 0.2)
-    u1 = vehicle.m * (v_z + sigma * vehicle.g) / (sigma * tilt)
-    return np.array([u1, tau[0] / vehicle.l, tau[1] / vehicle.l, tau[2]])
+__all__ = ["FeedbackLinearization", "Backstepping", "SlidingMode"]
 
 
 def _check_positive(who: str, **values: float) -> None:
@@ -85,13 +65,16 @@ def _check_positive(who: str, **values: float) -> None:
             raise InputError(f"{who}: {name} must be a finite number > 0, got {v!r}")
 
 
-class _ModelBased:
-    """Shared structure: references, the optional position loop, the model inversion."""
+class _ModelBased(CompiledController):
+    """Shared options: the controller's model, the optional position loop, the feed-forward;
+    the law is the engine's kernel (:mod:`quadlab._engine.ctrl_nonlinear`).
+    """
 
     def __init__(self, vehicle: Vehicle, frame: str = "ENU", *, position: bool = False,
                  position_bandwidth: float = 1.0, position_damping: float = 0.9,
                  tilt_max: float = 0.35,
                  trajectory: TrajectoryFunction | None = None, feedforward: bool = True) -> None:
+        super().__init__()
         self.vehicle = vehicle
         #: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a, psi)``) or None
         self.trajectory = trajectory
@@ -107,47 +90,6 @@ class _ModelBased:
         if not (0 < tilt_max < math.pi / 2):
             raise ValueError(f"tilt_max must be in (0, pi/2), got {tilt_max!r}")
         self.tilt_max = tilt_max
-        self.attitude_reference = np.zeros(2)
-
-    def reset(self) -> None:
-        """No internal state."""
-
-    def _set_points(self, x: NDArray, ref: NDArray, v_ref: NDArray | None = None,
-                    a_ref: NDArray | None = None) -> tuple[NDArray, float]:
-        phi_d, th_d = ref[3], ref[4]
-        if self.position:
-            ax = self.kp_pos * (ref[0] - x[0]) - self.kd_pos * x[1]
-            ay = self.kp_pos * (ref[1] - x[2]) - self.kd_pos * x[3]
-            if v_ref is not None and a_ref is not None:  # a_ref + kp e_p + kd (v_ref - v)
-                ax = ax + self.kd_pos * v_ref[0] + a_ref[0]
-                ay = ay + self.kd_pos * v_ref[1] + a_ref[1]
-            phi_d, th_d = tilt_setpoints(ax, ay, x[10], self.sigma, self.vehicle.g,
-                                         self.tilt_max)
-        self.attitude_reference[:] = (phi_d, th_d)
-        dpsi = math.atan2(math.sin(ref[5] - x[10]), math.cos(ref[5] - x[10]))
-        return np.array([phi_d, th_d, x[10] + dpsi]), float(ref[2])
-
-    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:  # pragma: no cover
-        raise NotImplementedError
-
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """``U`` from the state and ``[x, y, z, phi, theta, psi]`` references."""
-        x = np.asarray(x, dtype=float)
-        ref = np.asarray(reference, dtype=float)
-        v_ref = a_ref = None
-        if self.trajectory is not None:
-            p, vt, at, psi = self.trajectory(t)
-            ref = np.array([p[0], p[1], p[2], ref[3], ref[4], psi], dtype=float)
-            if self.feedforward:
-                v_ref, a_ref = np.asarray(vt, dtype=float), np.asarray(at, dtype=float)
-        eta_d, z_d = self._set_points(x, ref, v_ref, a_ref)
-        e = np.array([x[6] - eta_d[0], x[8] - eta_d[1], x[10] - eta_d[2], x[4] - z_d])
-        # attitude set-points held between samples; z tracks v_ref_z with the feed-forward
-        zd = x[5] if v_ref is None else x[5] - v_ref[2]
-        e_dot = np.array([x[7], x[9], x[11], zd])
-        v = self._law(e, e_dot)
-        v_z = float(v[3]) if a_ref is None else float(v[3]) + float(a_ref[2])
-        return invert_model(x, v[:3], v_z, self.vehicle, self.sigma)
 
 
 class FeedbackLinearization(_ModelBased):
@@ -168,8 +110,9 @@ class FeedbackLinearization(_ModelBased):
         self.kp = w**2
         self.kd = 2 * damping * w
 
-    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
-        return -self.kd * e_dot - self.kp * e
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_fl`."""
+        return layout.pack_fl(self)
 
 
 class Backstepping(_ModelBased):
@@ -194,10 +137,9 @@ class Backstepping(_ModelBased):
         e2 = e_dot - self.c1 * e1
         return 0.5 * (e1**2 + e2**2)
 
-    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
-        e1 = -e  # y_d - y
-        e2 = e_dot - self.c1 * e1  # y_dot - alpha, alpha = y_dot_d + c1 e1 (e_dot relative)
-        return self.c1 * (-e_dot) + e1 - self.c2 * e2
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_backstepping`."""
+        return layout.pack_backstepping(self)
 
 
 class SlidingMode(_ModelBased):
@@ -224,11 +166,10 @@ class SlidingMode(_ModelBased):
         """The sliding variable ``s = e_dot + lam e``."""
         return e_dot + self.lam * e
 
-    def _law(self, e: NDArray, e_dot: NDArray) -> NDArray:
-        s = self.surface(e, e_dot)
-        return -self.lam * e_dot - self.k * np.clip(s / self.phi, -1.0, 1.0) - self.eta * s
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_smc`."""
+        return layout.pack_smc(self)
 
 
-register(FeedbackLinearization, layout.pack_fl)
-register(Backstepping, layout.pack_backstepping)
-register(SlidingMode, layout.pack_smc)
+for _cls in (FeedbackLinearization, Backstepping, SlidingMode):
+    register(_cls, _cls.pack)

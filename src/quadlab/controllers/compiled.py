@@ -1,0 +1,64 @@
+"""The built-in controllers whose law is a compiled kernel of the engine.
+
+Such a controller's class holds its options, its design and its packing
+(:meth:`CompiledController.pack`, the row of :mod:`quadlab._engine.layout` its kernel
+reads); its ``step`` calls that kernel, the one the simulator runs inside its loop, so the
+law is written once (in ``quadlab._engine.ctrl_*``) and a controller called from Python
+equals its compiled run. Its state (integrators, estimate) lives in the kernel's state row,
+zeroed by ``reset()``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._engine.control import kernel_for
+from .._engine.layout import N_Z
+from ..frames import euler_rates_matrix
+from .base import TrajectoryFunction
+from .cascade import step_inputs
+
+__all__ = ["CompiledController"]
+
+
+class CompiledController:
+    """Base of the built-in controllers that ``step`` through their compiled kernel.
+
+    A subclass sets its options in ``__init__`` (calling this one's), and defines
+    :meth:`pack`; ``trajectory`` (``trajectory(t) -> (p, v, a, psi)``, or None) gives the
+    position and heading references and the feed-forward, as the simulator's reference
+    table does. ``attitude_reference`` holds the roll and pitch set-points of the last
+    step (the reference's own for a law without them).
+    """
+
+    trajectory: TrajectoryFunction | None = None
+
+    def __init__(self) -> None:
+        self._Z = np.zeros(N_Z)
+        self.attitude_reference = np.zeros(2)
+
+    def pack(self) -> NDArray[np.float64]:
+        """The packed row of the kernel (``N_CP``), from the controller's current options."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Back to rest: the kernel's state row zeroed."""
+        self._Z[:] = 0.0
+
+    def step(self, t: float, x: ArrayLike, reference: ArrayLike,
+             omega: ArrayLike | None = None) -> NDArray[np.float64]:
+        """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]`` (the trajectory's
+        position, heading and feed-forward over them when there is one).
+
+        ``omega``: the body rates (rad/s) the quaternion plant measures; default ``W(eta)
+        eta_dot`` of the state, as the engine gives the Euler-angle plants' kernels.
+        """
+        x, ref = step_inputs(type(self).__name__, t, x, reference, self.trajectory)
+        om = (euler_rates_matrix(x[6], x[8]) @ x[[7, 9, 11]] if omega is None
+              else np.asarray(omega, dtype=float))
+        u = np.zeros(4)
+        P = self.pack()
+        kernel_for(P)(float(t), 0.0, x, np.ascontiguousarray(om), ref, P, self._Z, u,
+                      self.attitude_reference)
+        return u
