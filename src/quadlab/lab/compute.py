@@ -26,6 +26,7 @@ import numpy as np
 from quadlab.config.gains import gains_toml, toml_number  # the one writer of the gains file
 from quadlab.config.scenarios import Scenario, builtin_scenarios, load_scenarios
 from quadlab.config.toml import parse_toml, read_text
+from quadlab.controllers.base import LOOP_TABLE
 from quadlab.controllers.cascade import CascadeGains
 from quadlab.controllers.pid import PIDGains, pid_polynomials
 from quadlab.errors import InputError
@@ -336,7 +337,6 @@ def _axis(i: int) -> tuple[str, str]:
     return f"x{suffix}", f"y{suffix}"
 
 
-_UNITS = {"x": "m", "y": "m", "z": "m", "roll": "rad", "pitch": "rad", "yaw": "rad"}
 _INPUT_UNITS = ("N", "N", "N", "N m")
 
 
@@ -344,7 +344,7 @@ def response_figure(result: Any, loops: list[str]) -> dict:
     """The response of each stepped loop and its reference (the nonlinear closed loop)."""
     step = max(1, result.config.n_sub // _PLOT_PER_CONTROL)
     t = _ls(result.t[::step])
-    layout = _stacked(len(loops), [f"{lp} [{_UNITS[lp]}]" for lp in loops],
+    layout = _stacked(len(loops), [f"{lp} [{LOOP_TABLE[lp].unit}]" for lp in loops],
                       max(300, 150 * len(loops) + 90))
     layout[f"xaxis{len(loops) if len(loops) > 1 else ''}"]["title"] = {"text": "t [s]"}
     data = []

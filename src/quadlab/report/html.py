@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ..controllers.base import LOOP_TABLE
 from ..errors import InputError, RunError
 from ..frames import INPUT_NAMES, STATE_NAMES, rotation_matrix
 
@@ -53,10 +54,9 @@ MAX_FRAMES = 100
 MAX_MEMBERS = 200_000
 
 _INSTALL = "install it with: pip install 'quadlab[lab]'"
-_LOOPS = {"x": (0, 0), "y": (1, 2), "z": (2, 4), "roll": (3, 6), "pitch": (4, 8),
-          "yaw": (5, 10)}
-_LOOP_LABEL = {"x": "x [m]", "y": "y [m]", "z": "z [m]", "roll": "roll phi [rad]",
-               "pitch": "pitch theta [rad]", "yaw": "yaw psi [rad]"}
+#: "x [m]", "roll phi [rad]"...: a loop's name, its channel if another, its unit
+_LOOP_LABEL = {name: f"{name}{'' if lp.channel == name else ' ' + lp.channel} [{lp.unit}]"
+               for name, lp in LOOP_TABLE.items()}
 _U_UNITS = ("N", "N", "N", "N m")
 _REF_NAMES = ("ref_x", "ref_y", "ref_z", "ref_phi", "ref_theta", "ref_psi")
 
@@ -633,7 +633,7 @@ _CSS = ("body{font-family:sans-serif;margin:1.5em auto;max-width:1250px;color:#2
 # ---------------------------------------------------------------------------- simulate
 def _stepped(run: dict[str, Any]) -> list[str]:
     notes = run.get("metric_notes", {})
-    loops = [lp for lp in _LOOPS if not str(notes.get(lp, "")).startswith("no step")]
+    loops = [lp for lp in LOOP_TABLE if not str(notes.get(lp, "")).startswith("no step")]
     if "x" in loops or "y" in loops:  # the position loop commands roll and pitch
         loops = [lp for lp in loops if lp not in ("roll", "pitch")]
     return loops
@@ -667,7 +667,7 @@ def _time_figure(go: Any, d: dict[str, np.ndarray], name: str) -> Any:
     order = [("x", 1, 1), ("y", 2, 1), ("z", 3, 1), ("roll", 1, 2), ("pitch", 2, 2),
              ("yaw", 3, 2)]
     for i, (loop, r, c) in enumerate(order):
-        rc, sc = _LOOPS[loop]
+        rc, sc = LOOP_TABLE[loop].reference, LOOP_TABLE[loop].state
         tt, yy = _decimate(t, d[STATE_NAMES[sc]])
         tr, rr = _decimate(t, d[_REF_NAMES[rc]])
         label = _LOOP_LABEL[loop].split(" [")[0]

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._engine import layout
-from ..controllers.base import REFERENCE_NAMES
+from ..controllers.base import LOOP_TABLE, REFERENCE_NAMES
 from ..frames import INPUT_NAMES, STATE_NAMES
 from ..mixer import input_range
 from ..vehicle import Vehicle
@@ -180,9 +180,8 @@ class SimResult:
         """True if the run completed."""
         return self.status is SimStatus.COMPLETED
 
-    #: loop name -> (reference column, state column)
-    LOOP_CHANNELS = {"x": (0, 0), "y": (1, 2), "z": (2, 4), "roll": (3, 6), "pitch": (4, 8),
-                     "yaw": (5, 10)}
+    #: loop name -> (reference column, state column), from the one loop table
+    LOOP_CHANNELS = {name: (lp.reference, lp.state) for name, lp in LOOP_TABLE.items()}
 
     def metrics(self) -> dict[str, Any]:
         """Step metrics per loop (``x, y, z, roll, pitch, yaw``), from the last reference step.
