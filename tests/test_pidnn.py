@@ -21,7 +21,6 @@ from quadlab import (
 )
 from quadlab._engine import layout as L
 from quadlab._engine.control import control_step, pack_controller
-from quadlab._engine.ctrl_nn import pidnn_kernel
 from quadlab.cli import main
 from quadlab.controllers import REGISTRY
 from quadlab.controllers.cascade import LOOPS
@@ -65,25 +64,33 @@ class _PythonPath:
 
 
 @pytest.mark.parametrize("frame", ["ENU", "NED"])
-@pytest.mark.parametrize("feedforward", [True, False])
-def test_kernel_matches_the_python_class_on_random_states(frame, feedforward):
-    rng = np.random.default_rng(3)
-    n = 300
-    xs = rng.normal(0.0, 0.6, (n, 12))
-    refs = rng.normal(0.0, 0.6, (n, 12))
-    params = _random_params(frame)
-    ctrl = PIDNN(V, frame, params=params, trajectory=_Table(0.01, refs),
-                 feedforward=feedforward)
-    P = pack_controller(ctrl)
-    assert P[L.CP_KIND] == L.K_PIDNN and P.shape == (L.N_CP,)
-    Z, u, att = np.zeros(L.N_Z), np.zeros(4), np.zeros(2)
-    for i in range(n):
-        u_py = ctrl.step(i * 0.01, xs[i], refs[i, :6])
-        pidnn_kernel(i * 0.01, 0.01, xs[i], np.zeros(3), refs[i], P, Z, u, att)
-        np.testing.assert_allclose(u, u_py, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(att, ctrl.attitude_reference, rtol=1e-12, atol=1e-14)
-    assert np.any(Z[L.NNZ_INT:L.NNZ_INT + 3])  # the integrals moved
-    assert not np.any(Z[L.N_NN_Z:])  # and nothing beyond the state's entries
+def test_the_residuals_add_their_scaled_networks_to_the_position_loops(frame):
+    """Level at heading 0, first sample (integrals 0): pid-nn's commands are the cascade's
+    plus ``accel_max MLP_xy`` on a_x and a_y (through the tilt set-points ``theta_d = sigma
+    a_x / g``, ``phi_d = -sigma a_y / g``) and ``m thrust_accel_max MLP_z`` on U1 (z up); the
+    error integrals then hold ``h e``."""
+    sigma = 1.0 if frame == "ENU" else -1.0
+    params = _random_params(frame, scale=0.3)
+    x = np.zeros(12)
+    x[[1, 3, 5]] = (0.05, -0.04, 0.03)
+    ref = np.zeros(6)
+    ref[:3] = (0.08, -0.06, 0.05 * sigma)
+    nn, pid = PIDNN(V, frame, params=params), PIDNN(V, frame, params=PIDNNParams.zeros(
+        params.base, params.xy.hidden))
+    u_nn, u_pid = nn.step(0.0, x, ref), pid.step(0.0, x, ref)
+    k = np.asarray(params.input_scale)
+    rx = params.xy(k * np.array([ref[0], -x[1], 0.0]))
+    ry = params.xy(k * np.array([ref[1], -x[3], 0.0]))
+    rz = params.z(k * np.array([sigma * ref[2], -sigma * x[5], 0.0]))
+    assert min(abs(rx), abs(ry), abs(rz)) > 1e-3  # the networks act
+    np.testing.assert_allclose(u_nn[0] - u_pid[0], V.m * params.thrust_accel_max * rz,
+                               rtol=1e-12, atol=1e-12)
+    d_att = nn.attitude_reference - pid.attitude_reference
+    np.testing.assert_allclose(d_att, [-sigma * params.accel_max * ry / V.g,
+                                       sigma * params.accel_max * rx / V.g], rtol=1e-9, atol=1e-12)
+    h = params.base.h
+    np.testing.assert_allclose(nn._Z[L.NNZ_INT:L.NNZ_INT + 3],
+                               [h * ref[0], h * ref[1], h * sigma * ref[2]], rtol=1e-12)
 
 
 @pytest.mark.parametrize("frame", ["ENU", "NED"])

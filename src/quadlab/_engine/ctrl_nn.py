@@ -1,10 +1,10 @@
 """The compiled kernel of the PID cascade complemented by a neural network (``pid-nn``).
 
-The readable form is :func:`quadlab.controllers.pidnn.pidnn_step`; this kernel does the
-same operations in the same order on the packed row of :func:`.layout.pack_pidnn`,
-updating the state in place. It is the cascade of :mod:`.ctrl_cascade` (the same PID
-kernel on the same ``CAS_*`` offsets) with one addition after each position loop's PID and
-feed-forward, before the tilt set-points and the thrust::
+The one place its law is written (:class:`quadlab.controllers.pidnn.PIDNN` calls it), on
+the packed row of :func:`.layout.pack_pidnn`, updating the state in place. It is the
+cascade of :mod:`.ctrl_cascade` (the same PID kernel on the same ``CAS_*`` offsets) with
+one addition after each position loop's PID and feed-forward, before the tilt set-points
+and the thrust::
 
     a_x = PID_x + ff_x + A   tanh(MLP_xy(k * [e_x, ev_x, s_x]))       (a_y alike)
     u_z = PID_z + ff_z + m T tanh(MLP_z(k * [e_z, ev_z, s_z]))        (z positive up)

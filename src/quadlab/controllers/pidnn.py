@@ -28,9 +28,9 @@ wrong mass), while the attitude loops are fast and well damped. A residual there
 PID's structure, its limits (``tilt_max`` still clips the set-points) and its tuning, and
 with every weight zero the controller is exactly the PID.
 
-:func:`pidnn_step` is the readable, pure form (numpy); the engine runs the same operations
-in its compiled kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`), so ``pid-nn`` flies
-in single runs, batches, Monte Carlo studies and sweeps at compiled speed. No
+The law is written once, in the engine's kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`,
+which :meth:`PIDNN.step` calls), so ``pid-nn`` flies in single runs, batches, Monte Carlo
+studies and sweeps at compiled speed. No
 deep-learning framework is involved at run time: the network's inference is numpy here and
 plain compiled arithmetic in the engine (quadlab itself still loads numba and scipy). The
 shipped weights (``controllers/weights/pid_nn.npz``) come from ``quadlab train pid-nn``
@@ -55,22 +55,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._engine.control import register
 from .._engine.layout import pack_pidnn
-from ..frames import check_frame, frame_signs
+from ..frames import check_frame
 from ..vehicle import Vehicle
-from .cascade import (
-    LOOPS,
-    CascadeGains,
-    CascadeState,
-    cascade_rest,
-    step_inputs,
-    thesis_gains,
-    tilt_setpoints,
-)
-from .pid import pid_step
+from .cascade import LOOPS, CascadeGains, thesis_gains
+from .compiled import CompiledController
 
-__all__ = ["MLP", "PIDNNParams", "PIDNN", "PIDNNState", "pidnn_step", "pidnn_rest",
-           "load_weights", "save_weights", "shipped_weights_path", "scenario_options",
-           "SCENARIO_OPTIONS", "N_INPUTS"]
+__all__ = ["MLP", "PIDNNParams", "PIDNN", "load_weights", "save_weights",
+           "shipped_weights_path", "scenario_options", "SCENARIO_OPTIONS", "N_INPUTS"]
 
 #: inputs of each network: position error, velocity error, error integral
 N_INPUTS = 3
@@ -233,79 +224,6 @@ class PIDNNParams:
         return replace(self, **changes)
 
 
-#: the state of pid-nn: the cascade's state and the three error integrals (m s)
-PIDNNState = tuple[CascadeState, tuple[float, float, float]]
-
-
-def pidnn_rest() -> PIDNNState:
-    """Every PID and integral at rest."""
-    return cascade_rest(), (0.0, 0.0, 0.0)
-
-
-def _clip(a: float, lim: float) -> float:
-    return min(max(a, -lim), lim)
-
-
-def pidnn_step(params: PIDNNParams, state: PIDNNState, x: ArrayLike, ref: ArrayLike,
-               m: float, g: float, frame: str = "ENU"
-               ) -> tuple[NDArray[np.float64], tuple[float, float], PIDNNState]:
-    """One control sample of pid-nn: ``(U, (phi_d, theta_d), new_state)``.
-
-    Arguments as :func:`quadlab.controllers.cascade.cascade_step` (``ref`` with the
-    feed-forward ``v_ref``, ``a_ref`` optionally after its first six entries). A pure
-    function: the compiled kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`) runs the
-    same operations in the same order.
-    """
-    gains = params.base
-    sigma, _ = frame_signs(frame)
-    cas, s = state
-    x = np.asarray(x, dtype=np.float64)
-    ref = np.asarray(ref, dtype=np.float64)
-    new = list(cas)
-    s_new = list(s)
-    h = gains.h
-    scale = np.asarray(params.input_scale)
-
-    def run(name: str, r: float, y: float) -> float:
-        i = LOOPS.index(name)
-        u, _, new[i] = pid_step(gains.loop(name), cas[i], r, y)
-        return u
-
-    def d_ff(name: str, v: float) -> float:  # (1 - c) Kd v_ref: D acts on v_ref - v
-        lg = gains.loop(name)
-        return (1.0 - lg.c) * lg.kd * v
-
-    def residual(net: MLP, j: int, e: float, ev: float) -> float:
-        r = net(scale * np.array([e, ev, s[j]]))
-        s_new[j] = _clip(s[j] + h * e, params.integral_max)
-        return r
-
-    ff = gains.feedforward and len(ref) > 6
-    v_ref, a_ref = (ref[6:9], ref[9:12]) if ff else ((0.0,) * 3, (0.0,) * 3)
-    # every loop is active (PIDNNParams checks it)
-    ax = run("x", ref[0], x[0])
-    ay = run("y", ref[1], x[2])
-    if ff:
-        ax = ax + d_ff("x", v_ref[0]) + a_ref[0]
-        ay = ay + d_ff("y", v_ref[1]) + a_ref[1]
-    rx = residual(params.xy, 0, ref[0] - x[0], v_ref[0] - x[1])
-    ry = residual(params.xy, 1, ref[1] - x[2], v_ref[1] - x[3])
-    ax = ax + params.accel_max * rx
-    ay = ay + params.accel_max * ry
-    phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, gains.tilt_max)
-    uz = run("z", ref[2], x[4])
-    if ff:
-        uz = uz + d_ff("z", v_ref[2]) + sigma * m * a_ref[2]
-    rz = residual(params.z, 2, sigma * (ref[2] - x[4]), sigma * (v_ref[2] - x[5]))
-    uz = uz + m * params.thrust_accel_max * rz
-    u1 = m * g + uz
-    if gains.tilt_compensation:
-        u1 = u1 / max(math.cos(x[6]) * math.cos(x[8]), 0.5)
-    u = np.array([u1, run("roll", phi_d, x[6]), run("pitch", theta_d, x[8]),
-                  run("yaw", ref[5], x[10])])
-    return u, (phi_d, theta_d), (tuple(new), (s_new[0], s_new[1], s_new[2]))
-
-
 # ------------------------------------------------------------------ the weights file
 def shipped_weights_path() -> Path:
     """The weights that ship with quadlab (``controllers/weights/pid_nn.npz``)."""
@@ -405,12 +323,10 @@ def scenario_options(options: dict[str, Any], base_dir: Path | None = None) -> d
     return out
 
 
-class PIDNN:
+class PIDNN(CompiledController):
     """``pid-nn`` as a :class:`~quadlab.controllers.base.Controller`: the thesis's PID
-    cascade (all six loops) plus the networks of :class:`PIDNNParams`.
-
-    Its ``step`` runs :func:`pidnn_step` in Python (numpy); the simulator and the batches
-    run the compiled kernel instead (the tests check that both agree).
+    cascade (all six loops) plus the networks of :class:`PIDNNParams`; its ``step`` calls
+    the engine's kernel (:func:`quadlab._engine.ctrl_nn.pidnn_kernel`).
 
     Parameters
     ----------
@@ -435,6 +351,7 @@ class PIDNN:
                  params: PIDNNParams | None = None, weights: str | Path | None = None,
                  trajectory: Any = None, feedforward: bool = True,
                  base: CascadeGains | None = None) -> None:
+        super().__init__()
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         if params is None:
@@ -444,25 +361,15 @@ class PIDNN:
         self.params = params.replace(base=params.base.replace(feedforward=bool(feedforward)))
         self.trajectory = trajectory
         self.feedforward = bool(feedforward)
-        self._state: PIDNNState = pidnn_rest()
-        self.attitude_reference = np.zeros(2)
 
     @property
     def h(self) -> float:
         """The sample time of the loops, s."""
         return self.params.base.h
 
-    def reset(self) -> None:
-        """Every integrator, filter and error integral back to zero."""
-        self._state = pidnn_rest()
-
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
-        x, ref = step_inputs("PIDNN", t, x, reference, self.trajectory)
-        u, att, self._state = pidnn_step(self.params, self._state, x, ref, self.vehicle.m,
-                                         self.vehicle.g, self.frame)
-        self.attitude_reference = np.array(att)
-        return u
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_pidnn` (the controller's model m, g)."""
+        return pack_pidnn(self.params, self.vehicle.m, self.vehicle.g, self.frame)
 
 
-register(PIDNN, lambda c: pack_pidnn(c.params, c.vehicle.m, c.vehicle.g, c.frame))
+register(PIDNN, PIDNN.pack)
