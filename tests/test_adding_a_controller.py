@@ -49,12 +49,10 @@ def test_the_toy_flies_the_same_in_a_batch_alone_and_from_python(toy, frame):
 
 
 def test_one_registered_kernel_per_batch_and_bad_options(toy):
-    other = quadlab.controllers.compiled.CompiledController
     P = pack_controller(toy["PDHover"](toy["vehicle"]))
-    Q = P.copy()
-    Q[0] = P[0] + 1  # a second registered kernel id
     with pytest.raises(ValueError, match="one kernel registered outside the engine"):
-        kernel_of([P, Q])
-    assert pack_controller(other()) is None
+        kernel_of([P, P + np.eye(1, len(P))[0]])  # a second registered kernel id
+    with pytest.raises(TypeError, match="KERNEL_SIGNATURE"):
+        toy["register"](toy["PDHover"], toy["PDHover"].pack, lambda *a: None)
     with pytest.raises(quadlab.errors.InputError, match="bandwidths"):
         toy["PDHover"](toy["vehicle"], bandwidth=0.0)

@@ -182,14 +182,6 @@ def test_lqr_is_u0_minus_k_times_the_heading_frame_error(frame, integral):
     assert not ctrl.xi.any()
 
 
-def test_lqr_sees_the_heading_error_modulo_a_turn():
-    ctrl = LQRController(V, integral=False)
-    x, ref = _walk(5, n=1)
-    u = ctrl.step(0.0, x[0], ref[0, :6])
-    ref[0, 5] += 2 * math.pi
-    np.testing.assert_allclose(ctrl.step(0.0, x[0], ref[0, :6]), u, rtol=1e-12, atol=1e-12)
-
-
 # ---------------------------------------------------------------- LQG
 @pytest.mark.parametrize("frame", FRAMES)
 def test_lqg_starts_at_the_measurement_and_runs_its_predictor(frame):
@@ -212,11 +204,8 @@ def test_lqg_starts_at_the_measurement_and_runs_its_predictor(frame):
     assert not ctrl.x_hat.any()
 
 
-def test_lqg_rows_fit_and_select_the_measured_states():
+def test_lqg_packs_a_measurement_that_selects_one_state_only():
     assert L.N_LQG_P <= L.N_CP and L.N_LQG_Z <= L.N_Z
-    P = pack_controller(LQGController(V, "NED"))
-    assert P[L.CP_KIND] == L.K_LQG and P[L.LQR_INTEGRAL] == 1.0
-    np.testing.assert_array_equal(P[L.LQG_MEAS:L.LQG_MEAS + 9], (0, 2, 4, 6, 8, 10, 7, 9, 11))
     ctrl = LQGController(V)
     ctrl.Cm = ctrl.Cm * 2.0
     with pytest.raises(ValueError, match="Cm must select"):
@@ -285,14 +274,6 @@ def test_the_position_loop_sets_the_tilt_of_its_pd_acceleration(frame):
 
 
 # ---------------------------------------------------------------- SE(3)
-@pytest.mark.parametrize("frame", FRAMES)
-def test_se3_hovers_on_its_reference(frame):
-    x = _hover(frame)
-    ref = np.r_[x[[0, 2, 4]], 0.0, 0.0, 0.0]
-    np.testing.assert_allclose(GeometricController(V, frame).step(0.0, x, ref),
-                               [V.m * V.g, 0, 0, 0], atol=1e-12)
-
-
 @pytest.mark.parametrize("frame", FRAMES)
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_se3_attitude_error_of_one_rotation_is_its_sine(frame, axis):

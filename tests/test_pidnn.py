@@ -79,9 +79,13 @@ def test_the_residuals_add_their_scaled_networks_to_the_position_loops(frame):
         params.base, params.xy.hidden))
     u_nn, u_pid = nn.step(0.0, x, ref), pid.step(0.0, x, ref)
     k = np.asarray(params.input_scale)
-    rx = params.xy(k * np.array([ref[0], -x[1], 0.0]))
-    ry = params.xy(k * np.array([ref[1], -x[3], 0.0]))
-    rz = params.z(k * np.array([sigma * ref[2], -sigma * x[5], 0.0]))
+
+    def mlp(net, f):  # tanh(w2 . (tanh(W1 f + b1) - tanh(b1))), the networks' definition
+        return np.tanh(net.w2 @ (np.tanh(net.w1 @ (k * f) + net.b1) - np.tanh(net.b1)))
+
+    rx = mlp(params.xy, np.array([ref[0], -x[1], 0.0]))
+    ry = mlp(params.xy, np.array([ref[1], -x[3], 0.0]))
+    rz = mlp(params.z, np.array([sigma * ref[2], -sigma * x[5], 0.0]))
     assert min(abs(rx), abs(ry), abs(rz)) > 1e-3  # the networks act
     np.testing.assert_allclose(u_nn[0] - u_pid[0], V.m * params.thrust_accel_max * rz,
                                rtol=1e-12, atol=1e-12)
@@ -130,8 +134,11 @@ def test_zero_weights_are_the_pid_exactly():
 
 
 def test_the_network_adds_nothing_at_the_reference_at_rest():
-    ctrl = PIDNN(V, params=_random_params("ENU"))
-    assert ctrl.params.xy(np.zeros(3)) == 0.0 and ctrl.params.z(np.zeros(3)) == 0.0
+    x = np.zeros(12)
+    ref = np.zeros(6)
+    nn = PIDNN(V, params=_random_params("ENU"))
+    pid = PIDNN(V, params=PIDNNParams.zeros(nn.params.base, nn.params.xy.hidden))
+    np.testing.assert_array_equal(nn.step(0.0, x, ref), pid.step(0.0, x, ref))
 
 
 def test_training_from_scratch_improves_the_objective():

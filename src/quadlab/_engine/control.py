@@ -8,19 +8,17 @@ its class and its pack function (``pack(controller) -> row or None``), and
 :func:`pack_controller` packs an object by its exact type (a subclass may change ``step``:
 it runs in Python). A kernel written outside the engine registers too
 (``register(cls, pack, kernel)``, the kernel compiled with :data:`KERNEL_SIGNATURE`): it gets
-a kernel id from :data:`K_EXTENSION` up, and the loop calls it through a first-class
-function (one such kernel per run or batch; docs/controllers.md "Adding a controller").
+a kernel id from :data:`K_EXTENSION` up, and the loop calls it, passed as an argument (one
+such kernel per run or batch; docs/controllers.md "Adding a controller").
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
 from numba import njit, types
-from numba.core.errors import NumbaExperimentalFeatureWarning
 
 from .ctrl_cascade import cascade_kernel
 from .ctrl_linear import lqg_step, lqr_step
@@ -39,9 +37,6 @@ from .layout import (
     K_SMC,
     N_CP,
 )
-
-# the loop calls a registered kernel through numba's first-class functions
-warnings.filterwarnings("ignore", "First-class function type", NumbaExperimentalFeatureWarning)
 
 #: the signature every kernel compiled outside the engine is compiled with (see :mod:`.layout`)
 KERNEL_SIGNATURE = types.void(types.float64, types.float64, *[types.float64[::1]] * 7)
@@ -74,13 +69,6 @@ def control_step(t, h, xm, om, ref, P, Z, u, att):
             u[j] = np.nan
 
 
-@njit(KERNEL_SIGNATURE, cache=True, error_model="numpy", _nrt=False)
-def no_kernel(t, h, xm, om, ref, P, Z, u, att):
-    """The registered kernel of a run that has none (never called: a NaN command)."""
-    for j in range(4):
-        u[j] = np.nan
-
-
 _PACKERS: dict[type, Callable[[Any], np.ndarray | None]] = {}
 _KERNELS: list[Any] = []
 
@@ -91,7 +79,16 @@ def register(cls: type, pack: Callable[[Any], np.ndarray | None], kernel: Any = 
     ``kernel``: a kernel compiled outside the engine (``numba.njit(KERNEL_SIGNATURE)``); its
     kernel id is returned, for ``pack`` to write at ``P[CP_KIND]``. Without one, the row's
     kernel is one of the engine's (``layout.K_*``) and the id returned is -1.
+
+    Raises
+    ------
+    TypeError
+        If ``kernel`` is not compiled with :data:`KERNEL_SIGNATURE`.
     """
+    if kernel is not None and tuple(KERNEL_SIGNATURE.args) not in [
+            tuple(s) for s in getattr(kernel, "signatures", ())]:
+        raise TypeError(f"{cls.__name__}'s kernel must be compiled with "
+                        "numba.njit(KERNEL_SIGNATURE)")
     _PACKERS[cls] = pack
     if kernel is None:
         return -1
@@ -118,8 +115,10 @@ def kernel_for(P: np.ndarray) -> Any:
 
 
 def kernel_of(rows: Iterable[np.ndarray]) -> Any:
-    """The registered kernel the packed ``rows`` of one run or batch need (:func:`no_kernel`
-    when they run the engine's own kernels only).
+    """The registered kernel the packed ``rows`` of one run or batch need, or None when they
+    run the engine's own kernels only (the loop compiled with the package's cache). The loop
+    takes a registered kernel as an argument: numba compiles it for that kernel once per
+    process (it cannot cache a function of a function).
 
     Raises
     ------
@@ -130,4 +129,4 @@ def kernel_of(rows: Iterable[np.ndarray]) -> Any:
     if len(kinds) > 1:
         raise ValueError("a run or batch flies one kernel registered outside the engine at "
                          f"most; these rows need {len(kinds)}")
-    return _KERNELS[kinds.pop() - K_EXTENSION] if kinds else no_kernel
+    return _KERNELS[kinds.pop() - K_EXTENSION] if kinds else None

@@ -231,7 +231,7 @@ Plant = namedtuple("Plant", "x0 p act mixer mixer_inv w0")
 #: axis may have one row for every member)
 References = namedtuple("References", "ref0 ref_t ref_v ref_n table")
 #: packed controller rows (N_CP), the command held before the first delayed one (4), and the
-#: kernel registered outside the engine that the rows may need (no member axis; see
+#: kernel registered outside the engine that the rows may need, or None (no member axis;
 #: :func:`quadlab._engine.control.kernel_of`)
 Control = namedtuple("Control", "params hover kernel")
 #: env (N_ENV), force steps (k x 4), sensor (2 x N_STATE), seeds (int64)

@@ -1003,7 +1003,9 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
             reference_at(i, t, b, REFS, ref)
             env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
                       cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
-            if cp_l[ln, CP_KIND] >= K_EXTENSION:  # a kernel registered outside the engine
+            if kernel is None:  # (pruned at compile time: the engine's kernels only)
+                control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
+            elif cp_l[ln, CP_KIND] >= K_EXTENSION:  # a kernel registered outside the engine
                 kernel(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
             else:
                 control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)

@@ -37,18 +37,6 @@ def _pid(vehicle: Vehicle, frame: str = "ENU", feedforward: bool = True,
     return CascadePID(gains, vehicle, frame, **options)
 
 
-def _lqr(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> LQRController:
-    return LQRController(vehicle, frame, **options)
-
-
-def _lqg(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> LQGController:
-    return LQGController(vehicle, frame, **options)
-
-
-def _se3(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> GeometricController:
-    return GeometricController(vehicle, frame, **options)
-
-
 def _fl(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> FeedbackLinearization:
     return FeedbackLinearization(vehicle, frame, position=True, **options)
 
@@ -59,14 +47,6 @@ def _backstepping(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> Backs
 
 def _smc(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> SlidingMode:
     return SlidingMode(vehicle, frame, position=True, **options)
-
-
-def _mpc(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> MPCController:
-    return MPCController(vehicle, frame, **options)
-
-
-def _pidnn(vehicle: Vehicle, frame: str = "ENU", **options: Any) -> PIDNN:
-    return PIDNN(vehicle, frame, **options)
 
 
 @dataclass(frozen=True)
@@ -116,14 +96,14 @@ class ControllerInfo:
 #: the CLI's lists and ``quadlab compare`` read it.
 REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("pid", CascadePID, _pid),
-    ControllerInfo("lqr", LQRController, _lqr),
-    ControllerInfo("lqg", LQGController, _lqg),
-    ControllerInfo("se3", GeometricController, _se3),
+    ControllerInfo("lqr", LQRController, LQRController),
+    ControllerInfo("lqg", LQGController, LQGController),
+    ControllerInfo("se3", GeometricController, GeometricController),
     ControllerInfo("fl", FeedbackLinearization, _fl, position_default=True),
     ControllerInfo("backstepping", Backstepping, _backstepping, position_default=True),
     ControllerInfo("smc", SlidingMode, _smc, position_default=True),
-    ControllerInfo("mpc", MPCController, _mpc, compiled=False, requires="osqp"),
-    ControllerInfo("pid-nn", PIDNN, _pidnn),
+    ControllerInfo("mpc", MPCController, MPCController, compiled=False, requires="osqp"),
+    ControllerInfo("pid-nn", PIDNN, PIDNN),
 )}
 
 def design_period(controller: Any) -> float | None:

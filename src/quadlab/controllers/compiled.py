@@ -1,11 +1,7 @@
-"""The built-in controllers whose law is a compiled kernel of the engine.
-
-Such a controller's class holds its options, its design and its packing
-(:meth:`CompiledController.pack`, the row of :mod:`quadlab._engine.layout` its kernel
-reads); its ``step`` calls that kernel, the one the simulator runs inside its loop, so the
-law is written once (in ``quadlab._engine.ctrl_*``) and a controller called from Python
-equals its compiled run. Its state (integrators, estimate) lives in the kernel's state row,
-zeroed by ``reset()``.
+"""The base of the controllers whose law is a compiled kernel of the engine: the class holds
+the options, the design and the packing (:meth:`CompiledController.pack`); its ``step``
+calls the kernel the simulator runs in its loop, so the law is written once (in
+``quadlab._engine.ctrl_*``); the state (integrators, estimate) is the kernel's state row.
 """
 
 from __future__ import annotations
@@ -23,13 +19,10 @@ __all__ = ["CompiledController"]
 
 
 class CompiledController:
-    """Base of the built-in controllers that ``step`` through their compiled kernel.
-
-    A subclass sets its options in ``__init__`` (calling this one's), and defines
+    """A subclass sets its options in ``__init__`` (calling this one's) and defines
     :meth:`pack`; ``trajectory`` (``trajectory(t) -> (p, v, a, psi)``, or None) gives the
     position and heading references and the feed-forward, as the simulator's reference
-    table does. ``attitude_reference`` holds the roll and pitch set-points of the last
-    step (the reference's own for a law without them).
+    table does; ``attitude_reference`` holds the roll and pitch set-points of the last step.
     """
 
     trajectory: TrajectoryFunction | None = None

@@ -135,11 +135,6 @@ class MLP:
                              f"{hidden * (N_INPUTS + 2)} weights, got shape {v.shape}")
         return cls(v[:n].reshape(hidden, N_INPUTS), v[n:n + hidden], v[n + hidden:])
 
-    def __call__(self, f: ArrayLike) -> float:
-        """``tanh(w2 . (tanh(W1 f + b1) - tanh(b1)))``, in (-1, 1)."""
-        hidden = np.tanh(self.w1 @ np.asarray(f, dtype=float) + self.b1) - np.tanh(self.b1)
-        return float(np.tanh(self.w2 @ hidden))
-
 
 def _all_loops(frame: str) -> CascadeGains:
     return thesis_gains(frame).replace(loops=LOOPS)
