@@ -257,7 +257,7 @@ def test_a_failed_warm_up_part_is_recorded_for_the_first_run(tmp_path):
     (block / "pydantic.py").write_text("raise ImportError('no pydantic in this build')\n")
     env = _env()
     env["PYTHONPATH"] = str(block)
-    warm = subprocess.run([sys.executable, str(copy / "_engine" / "warm.py"), str(copy),
+    warm = subprocess.run([sys.executable, str(copy / "_warm.py"), str(copy),
                            "helpers"], env=env, capture_output=True, text=True)
     assert warm.returncode == 1, warm.stderr
     recorded = _jitcache.warm_failure(copy)
@@ -265,7 +265,7 @@ def test_a_failed_warm_up_part_is_recorded_for_the_first_run(tmp_path):
 
 
 def test_the_parallel_warm_up_runs_every_part_once():
-    from quadlab._engine import warm
+    from quadlab import _warm as warm
 
     parts = [p for group in warm.GROUPS for p in group]
     assert sorted(parts) == sorted(warm.PARTS)

@@ -360,13 +360,13 @@ def linearize(vehicle: Vehicle, frame: str = "ENU", psi0: float = 0.0, *,
              "preset's name)")
     frame = check_frame(frame)
     if at is not None:
-        from .trim import TrimPoint, linearize_at
+        from .trim import TrimPoint
 
         instance(at, TrimPoint, "at", "a quadlab.TrimPoint (quadlab.trim(...)) or None")
         if at.vehicle != vehicle or at.frame != frame:
             raise ArgumentError("at: the trim point was computed for another vehicle or "
                                 "frame", "at")
-        return linearize_at(at, rotors=rotors)
+        return at.linearize(rotors=rotors)
     if rotors:
         raise ArgumentError("rotors=True needs a trim point (at=quadlab.trim(...))", "rotors")
     psi0 = number(psi0, "psi0", lo=-MAX_ANGLE, hi=MAX_ANGLE, unit="rad")

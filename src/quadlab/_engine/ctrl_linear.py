@@ -1,20 +1,21 @@
 """Compiled kernels of the linear controllers: LQR/LQI and LQG.
 
-:func:`lqr_step` is :meth:`LQRController.step <quadlab.controllers.lqr.LQRController.step>`
-and :func:`lqg_step` is :meth:`LQGController.step
-<quadlab.controllers.lqg.LQGController.step>`, written out in scalars with the engine's
-one kernel signature (:mod:`.layout`). Their parameters are packed by
-:func:`.layout.pack_lqr` and :func:`.layout.pack_lqg`; their state (the LQI integrators,
+:func:`lqr_step` and :func:`lqg_step` are the laws of
+:class:`~quadlab.controllers.lqr.LQRController` and
+:class:`~quadlab.controllers.lqg.LQGController` (whose ``step`` calls them: the one place
+they are written), in scalars with the engine's one kernel signature (:mod:`.layout`).
+Their parameters are packed by :func:`.layout.pack_lqr` and :func:`.layout.pack_lqg`; their
+state (the LQI integrators,
 and for the LQG the estimate ``x_hat`` and whether it has been initialised) lives in
-``Z``, which is zero after a reset, as the classes' ``reset()`` leaves them.
+``Z``, which the classes' ``reset()`` zeroes.
 
 Both use ``ref[REF_POS:REF_POS + 3]``, the heading ``ref[REF_ATT + 2]`` and, with
 ``P[LQR_FF]`` set, the feed-forward ``ref[REF_VEL:]``, ``ref[REF_ACC:]`` (zero for a
-set-point), as the classes do (:func:`quadlab.controllers.lqr.heading_frame_error`: the
+set-point) (the error of :func:`quadlab.controllers.lqr.heading_frame_error`: the
 state reference holds ``v_ref`` and the roll and pitch of ``a_ref``, the command adds
 ``sigma m a_ref_z`` to U1); the roll and pitch references of ``ref`` are ignored and
 recorded as given in ``att``. The integrators step by the controller's own sample time
-``P[LQR_H]``, as the classes do, not by the ``h`` argument.
+``P[LQR_H]``, not by the ``h`` argument.
 
 The LQG's heading-rotated model ``T Ad T^T`` and gain ``T L Tm^T`` are applied as
 rotations of the vectors around the heading-0 matrices, so no matrix is formed per call.
@@ -32,10 +33,16 @@ from .layout import (
     LQG_BD,
     LQG_L,
     LQG_MEAS,
+    LQG_MIX,
+    LQG_MIXINV,
     LQG_NX,
     LQG_NY,
+    LQG_SAT,
+    LQG_W2MAX,
+    LQG_W2MIN,
     LQG_Z_NEXT,
     LQG_Z_STARTED,
+    LQG_Z_U,
     LQG_Z_XHAT,
     LQR_FF,
     LQR_G,
@@ -67,8 +74,8 @@ _MX, _MY = 0, 1
 def _lqr_law(x, i0, ref, P, Z, u):
     """``u = u0 - K e`` for the state ``x[i0:i0 + 12]`` and step the integrators in ``Z``.
 
-    ``e`` is :func:`quadlab.controllers.lqr.heading_frame_error` augmented with the
-    integrators (before their update), as in ``LQRController.step``.
+    ``e`` is the error of :func:`quadlab.controllers.lqr.heading_frame_error` augmented with
+    the integrators (before their update).
     """
     psi = x[i0 + _PSI]
     e0 = x[i0 + _X] - ref[REF_POS]
@@ -112,7 +119,7 @@ def _lqr_law(x, i0, ref, P, Z, u):
             acc = acc + P[k + 12] * xi0 + P[k + 13] * xi1
         u[r] = P[LQR_U0 + r] - acc
     u[0] = u[0] + u1_ff
-    if P[LQR_INTEGRAL] != 0.0:  # forward Euler, after the command (as the class)
+    if P[LQR_INTEGRAL] != 0.0:  # forward Euler, after the command
         h = P[LQR_H]
         Z[LQR_Z_XI] = xi0 + h * e4
         Z[LQR_Z_XI + 1] = xi1 + h * e10
@@ -168,11 +175,34 @@ def _l_row(P, i, Z, xm, g0, g1):
 
 
 @njit(cache=True, error_model="numpy", inline="always", _nrt=False)
-def _bd_row(P, i, u):
-    """Row ``i`` of ``Bd (u - u0)``."""
+def _bd_row(P, i, u, o):
+    """Row ``i`` of ``Bd (u - u0)``, ``u`` at ``u[o:o + 4]``."""
     a = LQG_BD + i * 4
-    return (P[a] * (u[0] - P[LQR_U0]) + P[a + 1] * (u[1] - P[LQR_U0 + 1])
-            + P[a + 2] * (u[2] - P[LQR_U0 + 2]) + P[a + 3] * (u[3] - P[LQR_U0 + 3]))
+    return (P[a] * (u[o] - P[LQR_U0]) + P[a + 1] * (u[o + 1] - P[LQR_U0 + 1])
+            + P[a + 2] * (u[o + 2] - P[LQR_U0 + 2]) + P[a + 3] * (u[o + 3] - P[LQR_U0 + 3]))
+
+
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
+def _rotor_limited(P, u, out, o):
+    """``out[o:o + 4]`` = the command ``u`` as the rotors of the row's model can give it:
+    ``u`` itself unless a squared speed ``(M^-1 u)_k`` leaves ``[w_min^2, w_max^2]``, then
+    ``u + M d`` with ``d`` the clipping of the squared speeds.
+    """
+    for i in range(4):
+        out[o + i] = u[i]
+    if P[LQG_SAT] == 0.0:
+        return
+    for k in range(4):
+        a = LQG_MIXINV + 4 * k
+        w2 = P[a] * u[0] + P[a + 1] * u[1] + P[a + 2] * u[2] + P[a + 3] * u[3]
+        d = 0.0
+        if w2 < P[LQG_W2MIN]:
+            d = P[LQG_W2MIN] - w2
+        elif w2 > P[LQG_W2MAX]:
+            d = P[LQG_W2MAX] - w2
+        if d != 0.0:
+            for i in range(4):
+                out[o + i] += P[LQG_MIX + 4 * i + k] * d
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -181,7 +211,8 @@ def lqg_step(t, h, xm, om, ref, P, Z, u, att):
 
     The command is the LQR/LQI law on the estimate ``x_hat`` (initialised from the first
     measurement, the unmeasured velocities zero); then the predictor steps ``x_hat`` to the
-    next sample with the measurement ``Cm xm`` and that command.
+    next sample with the measurement ``Cm xm`` and that command as the rotors can give it
+    (with ``P[LQG_SAT]``: :func:`_rotor_limited`).
 
     Parameters
     ----------
@@ -231,16 +262,17 @@ def lqg_step(t, h, xm, om, ref, P, Z, u, att):
     g0 = c * q0 + s * q1
     g1 = -s * q0 + c * q1
     nx = LQG_Z_NEXT
+    _rotor_limited(P, u, Z, LQG_Z_U)
     for i in range(4, LQG_NX):
-        Z[nx + i] = (_ad_row(P, i, Z, w0, w1, w2, w3) + _bd_row(P, i, u)) \
+        Z[nx + i] = (_ad_row(P, i, Z, w0, w1, w2, w3) + _bd_row(P, i, Z, LQG_Z_U)) \
             + _l_row(P, i, Z, xm, g0, g1)
     for i, j in ((_X, _Y), (_XD, _YD)):  # T rotates the pairs back by +psi
         ai = _ad_row(P, i, Z, w0, w1, w2, w3)
         aj = _ad_row(P, j, Z, w0, w1, w2, w3)
         li = _l_row(P, i, Z, xm, g0, g1)
         lj = _l_row(P, j, Z, xm, g0, g1)
-        Z[nx + i] = (c * ai - s * aj + _bd_row(P, i, u)) + (c * li - s * lj)
-        Z[nx + j] = (s * ai + c * aj + _bd_row(P, j, u)) + (s * li + c * lj)
+        Z[nx + i] = (c * ai - s * aj + _bd_row(P, i, Z, LQG_Z_U)) + (c * li - s * lj)
+        Z[nx + j] = (s * ai + c * aj + _bd_row(P, j, Z, LQG_Z_U)) + (s * li + c * lj)
     for j in range(LQG_NX):
         Z[xh + j] = Z[nx + j]
     att[0] = ref[REF_ATT]

@@ -231,8 +231,10 @@ Plant = namedtuple("Plant", "x0 p act mixer mixer_inv w0")
 #: (n x N_REF, one per control instant, with its feed-forward; n = 0 for none; its member
 #: axis may have one row for every member)
 References = namedtuple("References", "ref0 ref_t ref_v ref_n table")
-#: packed controller rows (N_CP) and the command held before the first delayed one (4)
-Control = namedtuple("Control", "params hover")
+#: packed controller rows (N_CP), the command held before the first delayed one (4), and the
+#: kernel registered outside the engine that the rows may need, or None (no member axis;
+#: :func:`quadlab._engine.control.kernel_of`)
+Control = namedtuple("Control", "params hover kernel")
 #: env (N_ENV), force steps (k x 4), sensor (2 x N_STATE), seeds (int64)
 Environment = namedtuple("Environment", "env steps sensor seeds")
 #: streaming-metric start indices and final references (N_LOOPS each), records (n x
@@ -268,7 +270,7 @@ def pack_references(schedule, table=None) -> References:
     """A :class:`~quadlab.ReferenceSchedule` (and an optional reference table, n x
     N_REF) as :class:`References` (no member axis).
     """
-    from ..controllers.base import REFERENCE_NAMES
+    from ..frames import REFERENCE_NAMES
 
     kmax = max([len(s) for s in schedule.steps.values()] + [1])
     ref_t = np.zeros((6, kmax))
@@ -319,6 +321,8 @@ N_CP = 512
 N_Z = 64
 
 # ---- section: cascade (owned by the engine) ----
+#: the cascade's loops, in the order of its packed rows (``quadlab.controllers.cascade.LOOPS``)
+CAS_LOOPS = ("x", "y", "z", "roll", "pitch", "yaw")
 # the built-in PID cascade (quadlab.controllers.cascade): tilt compensation (1/0), the
 # position loop's tilt limit (rad), the controller's model m and g, the frame's sigma, the
 # six loops' active flags (x, y, z, roll, pitch, yaw), then their PID rows (6 x N_PID),
@@ -341,7 +345,6 @@ def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
     are the controller's model of the vehicle (hover feed-forward ``m g``, the position
     loop's ``g``), which may differ from the plant's.
     """
-    from ..controllers.cascade import LOOPS
     from ..frames import frame_signs
 
     P = np.zeros(N_CP)
@@ -350,7 +353,7 @@ def pack_cascade(gains, m: float, g: float, frame: str = "ENU") -> np.ndarray:
     P[CAS_TILT_MAX] = gains.tilt_max
     P[CAS_M], P[CAS_G] = m, g
     P[CAS_SIGMA], _ = frame_signs(frame)
-    for c, name in enumerate(LOOPS):
+    for c, name in enumerate(CAS_LOOPS):
         P[CAS_ACTIVE + c] = 1.0 if name in gains.loops else 0.0
         P[CAS_PID + c * N_PID:CAS_PID + (c + 1) * N_PID] = pack_pid(gains.loop(name))
     P[CAS_FF] = 1.0 if gains.feedforward else 0.0
@@ -381,12 +384,21 @@ LQG_AD = N_LQR_P  # Ad (12 x 12, row-major), the ZOH hover model at heading 0
 LQG_BD = LQG_AD + LQG_NX * LQG_NX  # Bd (12 x 4, row-major)
 LQG_L = LQG_BD + LQG_NX * 4  # predictor gain L (12 x 9, row-major), at heading 0
 LQG_MEAS = LQG_L + LQG_NX * LQG_NY  # the state index of each measurement (9, as floats)
-N_LQG_P = LQG_MEAS + LQG_NY  # entries used
+#: 1.0: the predictor's command is the one the controller's model of the rotors can give
+#: (squared speeds clipped to LQG_W2MIN..LQG_W2MAX through the mixer LQG_MIX and its
+#: inverse LQG_MIXINV, 4 x 4 row-major, U = M w^2); 0.0: the command as computed
+LQG_SAT = LQG_MEAS + LQG_NY
+LQG_W2MIN = LQG_SAT + 1
+LQG_W2MAX = LQG_SAT + 2
+LQG_MIX = LQG_SAT + 3
+LQG_MIXINV = LQG_MIX + 16
+N_LQG_P = LQG_MIXINV + 16  # entries used
 # LQG state: the LQR state (LQR_Z_XI) of its LQR, then
 LQG_Z_STARTED = N_LQR_Z  # 0.0 until the first measurement has initialised x_hat, then 1.0
 LQG_Z_XHAT = LQG_Z_STARTED + 1  # the estimate x_hat (12) for the coming sample
 LQG_Z_NEXT = LQG_Z_XHAT + LQG_NX  # scratch (12): the next x_hat while it is computed
-N_LQG_Z = LQG_Z_NEXT + LQG_NX  # entries used
+LQG_Z_U = LQG_Z_NEXT + LQG_NX  # scratch (4): the predictor's command
+N_LQG_Z = LQG_Z_U + 4  # entries used
 
 
 def _pack_lqr_into(P: np.ndarray, controller) -> None:
@@ -446,6 +458,14 @@ def pack_lqg(controller) -> np.ndarray:
     P[LQG_BD:LQG_BD + LQG_NX * 4] = mats["Bd"].ravel()
     P[LQG_L:LQG_L + LQG_NX * LQG_NY] = mats["L"].ravel()
     P[LQG_MEAS:LQG_MEAS + LQG_NY] = meas
+    if controller.rotor_limits:
+        M, Minv, _, _ = _mixer_rows(controller.lqr.vehicle, controller.frame)
+        v = controller.lqr.vehicle
+        P[LQG_SAT] = 1.0
+        P[LQG_W2MIN] = v.w_min**2
+        P[LQG_W2MAX] = v.w_max**2 if math.isfinite(v.w_max) else np.inf
+        P[LQG_MIX:LQG_MIX + 16] = M.ravel()
+        P[LQG_MIXINV:LQG_MIXINV + 16] = Minv.ravel()
     return P
 # ---- end section: lqr, lqg ----
 
@@ -547,16 +567,7 @@ def pack_se3(controller) -> np.ndarray:
     Reads the controller's vehicle (``m``, ``g``, ``l``), ``sigma``, ``J`` and its gains
     ``kx``, ``kv``, ``kR``, ``kW``. The trajectory, if any, is not packed: the engine
     passes its position, velocity, acceleration and heading in the reference vector.
-
-    Raises
-    ------
-    ValueError
-        If the controller's ``output`` is not ``"inputs"`` (``"rates"`` and ``"rotors"``
-        stay on the Python path).
     """
-    output = getattr(controller, "output", "inputs")
-    if output != "inputs":
-        raise ValueError(f"the compiled SE(3) kernel needs output = 'inputs', got {output!r}")
     veh = controller.vehicle
     P = np.zeros(N_CP)
     P[CP_KIND] = K_SE3

@@ -26,9 +26,12 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine import layout
+from .._engine.control import register
 from ..frames import check_frame
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
+from .compiled import CompiledController
 from .lqr import LQRController
 
 __all__ = ["LQGController", "MEASURED_STATES"]
@@ -45,8 +48,9 @@ def _rotation(psi: float, n: int, pairs: tuple[tuple[int, int], ...]) -> NDArray
     return T
 
 
-class LQGController:
-    """LQR/LQI on a steady-state Kalman estimate, a :class:`~quadlab.controllers.base.Controller`.
+class LQGController(CompiledController):
+    """LQR/LQI on a steady-state Kalman estimate, a :class:`~quadlab.controllers.base.Controller`;
+    its law is the engine's kernel :func:`quadlab._engine.ctrl_linear.lqg_step`.
 
     Parameters
     ----------
@@ -66,6 +70,12 @@ class LQGController:
         The LQR's feed-forward of the trajectory's velocity and acceleration
         (:mod:`quadlab.controllers.lqr`); the law runs on ``x_hat``, so the attitude
         references of ``a_ref`` are at the estimated heading.
+    rotor_limits : bool
+        The predictor's command is the one the rotors of ``vehicle`` (the controller's model)
+        can give: squared speeds clipped to ``[w_min^2, w_max^2]`` through the mixer, as the
+        rotor model (``actuators = "rotors"``) applies it; a scenario with the rotor model
+        sets it. False (default): the command as computed, what ideal actuators apply
+        however large.
     **lqr_options
         ``Q``, ``R``, ``integral``, ``h`` of the LQR design.
     """
@@ -75,10 +85,12 @@ class LQGController:
                                                0.01),
                  process_std: ArrayLike = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05),
                  trajectory: TrajectoryFunction | None = None, feedforward: bool = True,
-                 **lqr_options: object) -> None:
+                 rotor_limits: bool = False, **lqr_options: object) -> None:
         import control
 
+        super().__init__()
         self.frame = check_frame(frame)
+        self.rotor_limits = bool(rotor_limits)
         lqr_options.update(trajectory=trajectory, feedforward=feedforward)
         self.lqr = LQRController(vehicle, self.frame, **lqr_options)  # type: ignore[arg-type]
         d = self.lqr.design
@@ -103,12 +115,9 @@ class LQGController:
         self.L = np.asarray(L)
         self.P = np.asarray(P)
         self.u0 = self.lqr.u0
-        self.x_hat = np.zeros(12)
-        self._u_prev = self.u0.copy()
-        self._started = False
 
     @property
-    def trajectory(self) -> TrajectoryFunction | None:
+    def trajectory(self) -> TrajectoryFunction | None:  # type: ignore[override]
         """The LQR's trajectory (None for set-points)."""
         return self.lqr.trajectory
 
@@ -117,36 +126,24 @@ class LQGController:
         """The LQR's feed-forward switch."""
         return self.lqr.feedforward
 
-    def reset(self) -> None:
-        """Forget the estimate; the first measurement initialises it."""
-        self.lqr.reset()
-        self.x_hat[:] = 0.0
-        self._u_prev = self.u0.copy()
-        self._started = False
+    @property
+    def x_hat(self) -> NDArray[np.float64]:
+        """The estimate for the coming sample, a view of the kernel's state (zero before the
+        first measurement initialises it).
+        """
+        return self._Z[layout.LQG_Z_XHAT:layout.LQG_Z_XHAT + 12]
 
-    def _models(self, psi: float) -> tuple[NDArray, NDArray]:
+    def models(self, psi: float) -> tuple[NDArray, NDArray]:
+        """The predictor's ``T Ad T^T`` and ``T L Tm^T`` at heading ``psi`` (``T`` rotating the
+        x/y positions and velocities, ``Tm`` the x/y position measurements, by ``psi``).
+        """
         T = _rotation(psi, 12, ((0, 2), (1, 3)))
         Tm = _rotation(psi, 9, ((0, 1),))
         return T @ self.Ad @ T.T, T @ self.L @ Tm.T
 
-    def estimate(self, y: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """One predictor step: returns ``x_hat[k]`` for this sample and prepares ``k+1``.
+    def pack(self) -> NDArray[np.float64]:
+        """The row of :func:`quadlab._engine.layout.pack_lqg`."""
+        return layout.pack_lqg(self)
 
-        ``y`` are the 9 measurements at sample k, ``u`` the command applied over it.
-        """
-        y = np.asarray(y, dtype=float)
-        current = self.x_hat.copy()
-        A, L = self._models(current[10])
-        self.x_hat = A @ current + self.Bd @ (np.asarray(u) - self.u0) + L @ (y - self.Cm @ current)
-        return current
 
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """Command from the measured state (only its 9 measured components are used)."""
-        y = np.asarray(x, dtype=float)[list(MEASURED_STATES)]
-        if not self._started:  # start the estimate at the first measurement, at rest
-            self.x_hat[:] = 0.0
-            self.x_hat[list(MEASURED_STATES)] = y
-            self._started = True
-        u = self.lqr.step(t, self.x_hat.copy(), reference)
-        self.estimate(y, u)
-        return u
+register(LQGController, LQGController.pack)

@@ -41,6 +41,7 @@ def _import_engine(package_dir: Path) -> None:
     package_dir = package_dir.resolve()
     spec = importlib.util.spec_from_file_location(
         "quadlab", package_dir / "__init__.py", submodule_search_locations=[str(package_dir)])
+    assert spec is not None
     sys.modules["quadlab"] = importlib.util.module_from_spec(spec)  # not executed
     from quadlab import _jitcache
 
@@ -73,7 +74,7 @@ def _python() -> None:
         def reset(self) -> None:
             pass
 
-        def step(self, t, x, reference):
+        def step(self, t: float, x: object, reference: object) -> np.ndarray:
             return np.array([hover, 0.0, 0.0, 0.0])
 
     simulate_loop(v, _Hover(), config=SimConfig(duration=0.05))
@@ -107,6 +108,7 @@ def _envs() -> None:
     folder = Path(package.__path__[0]) / "envs"
     spec = importlib.util.spec_from_file_location(
         "quadlab.envs", folder / "__init__.py", submodule_search_locations=[str(folder)])
+    assert spec is not None
     sys.modules.setdefault("quadlab.envs", importlib.util.module_from_spec(spec))
     from quadlab.envs.config import env_config
     from quadlab.envs.core import EnvCore
