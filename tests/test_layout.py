@@ -22,14 +22,14 @@ LAYERS = [
                "quadlab.vehicle",
                "quadlab._generated", "quadlab.model", "quadlab.derivation", "quadlab.mixer",
                "quadlab.linear", "quadlab.metrics", "quadlab.identify", "quadlab.outputs",
-               "quadlab._jitcache", "quadlab._engine"]),
+               "quadlab._jitcache", "quadlab._engine", "quadlab._extras", "quadlab._manual"]),
     ("controllers", ["quadlab.controllers"]),
     ("simulation", ["quadlab.simulation", "quadlab.trim"]),
     ("config", ["quadlab.config.schema", "quadlab.config.scenarios", "quadlab.config.gains"]),
     ("workflows", ["quadlab.tuning", "quadlab.studies", "quadlab.deploy", "quadlab.learn",
                    "quadlab.envs"]),
     ("presentation", ["quadlab.report", "quadlab.lab"]),
-    ("entry", ["quadlab.cli", "quadlab._warm"]),
+    ("entry", ["quadlab.cli", "quadlab.__main__", "quadlab._warm"]),
 ]
 
 

@@ -247,7 +247,7 @@ def install_save_lock() -> bool:
             os.close(fd)  # and with it the lock
 
     save._quadlab_locked = True  # type: ignore[attr-defined]
-    cls.save = save
+    cls.save = save  # type: ignore[method-assign]  # numba's method, wrapped
     return True
 
 

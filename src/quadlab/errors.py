@@ -24,6 +24,8 @@ traceback (``quadlab --debug ...`` shows one). See ``docs/reliability.md``.
 
 from __future__ import annotations
 
+import errno
+
 __all__ = ["QuadlabError", "InputError", "ScenarioError", "VehicleError", "StudyError",
            "GainsError", "LimitError", "ArgumentError", "ArgumentTypeError", "ArgumentKeyError",
            "RunError",
@@ -121,17 +123,26 @@ class SchedulerError(InfrastructureError):
     """A Dask scheduler that cannot be reached, or a cluster that lost every worker."""
 
 
+#: errno values of a write that failed for the machine's reason, not the input's: a full
+#: disk or quota, a read-only or lost device, a file too large for the file system.
+MACHINE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG,
+                            errno.EACCES, errno.EPERM})
+
+
+def machine_error(exc: OSError) -> bool:
+    """True if ``exc`` failed for the machine's reason (:data:`MACHINE_ERRNOS`)."""
+    return exc.errno in MACHINE_ERRNOS
+
+
 def exit_code_of(exc: BaseException) -> int:
     """The CLI exit status for an exception (1 for anything that is not a QuadlabError;
     4 for an out-of-memory and for a write that failed for the machine's reason: a full
-    disk or quota, a read-only or lost device, as :func:`quadlab.outputs.write_error`).
+    disk or quota, a read-only or lost device, as :func:`machine_error`).
     """
     if isinstance(exc, QuadlabError):
         return exc.exit_code
     if isinstance(exc, MemoryError):
         return EXIT_INFRASTRUCTURE
     if isinstance(exc, OSError):
-        from .outputs import write_error
-
-        return EXIT_INFRASTRUCTURE if write_error(exc, "") is not None else EXIT_INTERNAL
+        return EXIT_INFRASTRUCTURE if machine_error(exc) else EXIT_INTERNAL
     return EXIT_INTERNAL

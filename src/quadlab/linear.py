@@ -24,8 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _generated as gen
-from ._args import MAX_ANGLE, instance, number
-from .errors import ArgumentError, ArgumentKeyError, InputError
+from ._args import MAX_ANGLE, describe, instance, number
+from .errors import ArgumentError, ArgumentKeyError, ArgumentTypeError, InputError
 from .frames import INPUT_NAMES, OUTPUT_NAMES, STATE_NAMES, check_frame, frame_signs
 from .vehicle import Vehicle
 
@@ -360,9 +360,10 @@ def linearize(vehicle: Vehicle, frame: str = "ENU", psi0: float = 0.0, *,
              "preset's name)")
     frame = check_frame(frame)
     if at is not None:
-        from .trim import TrimPoint
-
-        instance(at, TrimPoint, "at", "a quadlab.TrimPoint (quadlab.trim(...)) or None")
+        # a TrimPoint (quadlab.trim), known by what it offers: trim imports this module
+        if not all(hasattr(at, a) for a in ("linearize", "vehicle", "frame")):
+            raise ArgumentTypeError(f"at must be a quadlab.TrimPoint (quadlab.trim(...)) or "
+                                    f"None, got {describe(at)}", "at")
         if at.vehicle != vehicle or at.frame != frame:
             raise ArgumentError("at: the trim point was computed for another vehicle or "
                                 "frame", "at")

@@ -29,7 +29,6 @@ then renamed.
 from __future__ import annotations
 
 import contextlib
-import errno
 import hashlib
 import json
 import os
@@ -40,7 +39,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError, OutputError, RunError
+from .errors import InputError, OutputError, RunError, machine_error
 
 __all__ = ["OutputDir", "atomic_path", "MANIFEST", "read_manifest", "request_stop",
            "signals_held", "write_error", "MAX_NAME_BYTES"]
@@ -61,12 +60,6 @@ _COMMITTING = False
 #: The longest --out name, bytes: the staging folder beside it adds ``.NAME.tmp-PID-HEX``
 #: within the file system's 255.
 MAX_NAME_BYTES = 200
-
-#: errno values of a write that failed for the machine's reason, not the input's: a full
-#: disk or quota, a read-only or lost device, a file too large for the file system.
-_MACHINE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG,
-                   errno.EACCES, errno.EPERM}
-
 
 def request_stop(stop: bool = True) -> None:
     """Make every :class:`OutputDir` still open discard its work instead of committing
@@ -90,7 +83,7 @@ def write_error(exc: OSError, where: str) -> OutputError | None:
     """An :class:`OutputError` for an ``OSError`` of writing ``where`` that is the
     machine's fault (a full disk, a read-only file system), or None for another error.
     """
-    if exc.errno in _MACHINE_ERRNOS:
+    if machine_error(exc):
         name = f" {exc.filename}" if exc.filename else ""
         return OutputError(f"{where}: cannot write{name}: {_why(exc)}")
     return None
@@ -262,7 +255,7 @@ class OutputDir:
                 if p.is_file():
                     files.append({"name": p.relative_to(self.path).as_posix(),
                                   "bytes": p.stat().st_size, "sha256": _sha256(p)})
-            from . import __version__
+            from ._version import __version__
 
             manifest = {"quadlab": __version__, "command": self.command, "complete": True,
                         "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "files": files}
