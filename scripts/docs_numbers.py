@@ -346,6 +346,7 @@ def _install() -> str:
         venv = Path(tmp) / "venv"
         subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
         env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "QUADLAB_"))}
+        load = os.getloadavg()[0]
         t0 = time.perf_counter()
         subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(src)], check=True,
                        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -359,7 +360,8 @@ def _install() -> str:
             runs.append(time.perf_counter() - t0)
     return textwrap.fill(
         f"Measured on this project's 2-core machine (`python scripts/docs_numbers.py install`, "
-        f"{time.strftime('%Y-%m-%d')}; other agents were running): `pip install .` took "
+        f"{time.strftime('%Y-%m-%d')}, load average {load:.1f} at the start): `pip install .` "
+        f"into a fresh virtual environment (its dependencies from pip's cache) took "
         f"{install:.0f} s, the first `quadlab simulate --no-figures` then {runs[0]:.1f} s and "
         f"the next {runs[1]:.1f} s.", width=95) + "\n"
 
