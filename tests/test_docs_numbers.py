@@ -45,10 +45,10 @@ def test_the_comparison_catches_a_changed_number_and_ignores_a_timing():
     changed = numbers.differences("compare", page, page.replace("0.00315", "0.00415"))
     assert changed and "0.00315" in changed[0] and "0.00415" in changed[0]
     assert numbers.differences("compare", page, page.replace("completed", "crashed"))
-    tuned = "(the robust tune: 20,880 simulations in 23 s here; x)\n| a | 21.34 |\n"
+    tuned = "of 2,000 members (the `--robust` tune took 23 s here):\n| a | 21.34 |\n"
     assert numbers.differences("robust-tuning", tuned, tuned.replace("23 s", "61 s")) == []
     assert numbers.differences("robust-tuning", tuned, tuned.replace("21.34", "20.75"))
-    assert numbers.differences("robust-tuning", tuned, tuned.replace("20,880", "20,752"))
+    assert numbers.differences("robust-tuning", tuned, tuned.replace("2,000", "2,001"))
 
 
 def test_a_block_not_run_here_holds_what_its_generator_writes():
