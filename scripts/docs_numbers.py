@@ -296,7 +296,7 @@ def _default_tune() -> str:
 
 
 def _mask_seconds(text: str) -> str:
-    return re.sub(r"tune took \d+ s here", "tune took T s here", text)
+    return re.sub(r"tune took \d+\s+s here", "tune took T s here", text)
 
 
 # --- the thesis reproduction: docs/reproduction.md ------------------------------------------

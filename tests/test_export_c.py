@@ -193,7 +193,8 @@ def test_documented_export_commands_run_chained(tmp_path, monkeypatch, capsys):
 
 # ------------------------------------------------ hostile inputs (issue 27, family d)
 def _state_of(c):
-    return np.ctypeslib.as_array(c._state).copy()
+    """The exported controller's state: its PID states and its started flag."""
+    return np.append(np.ctypeslib.as_array(c._state.s), float(c._state.started))
 
 
 @pytest.mark.parametrize("precision", ["double", "float"])

@@ -26,13 +26,17 @@ from quadlab.vehicle import Vehicle
 V = Vehicle.preset("benigno2015")
 
 # the scenario of issue 19: it tumbles and falls (roll -4 rad, z -96 m), and used to be
-# reported as completed
+# reported as completed. Its PIDs start from zero, as then: the bumpless start (the default
+# since) initialises them from the first, noisy measurement, and this flight, on the edge of
+# tumbling, then recovers
 ISSUE_19 = """
 vehicle = "benigno2015"
 duration = 10.0
 [actuators]
 model = "rotors"
 motor_tau = 0.05
+[controller]
+bumpless = false
 [controller.pid]
 c = 0.0
 [references]
