@@ -72,4 +72,4 @@ def test_the_real_engine_closure_holds_the_physics_and_not_the_cli():
     names = {p.relative_to(_jitcache._PACKAGE).as_posix() for p in _jitcache.engine_sources()}
     assert {"_engine/loop.py", "_engine/lanes.py", "_engine/layout.py", "model.py",
             "_generated.py", "frames.py"} <= names
-    assert not names & {"cli.py", "report/figures.py", "tuning/optimize.py"}
+    assert not names & {"cli/__init__.py", "report/figures.py", "tuning/optimize.py"}

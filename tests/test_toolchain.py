@@ -100,7 +100,8 @@ def test_help_texts_name_the_manual_an_installed_quadlab_has(capsys):
     from quadlab import _manual
     from quadlab.cli import main
 
-    source = (ROOT / "src" / "quadlab" / "cli.py").read_text(encoding="utf-8")
+    source = "\n".join(p.read_text(encoding="utf-8")  # the package's docstring first
+                       for p in sorted((ROOT / "src" / "quadlab" / "cli").glob("*.py")))
     named = set(re.findall(r"quadlab docs ([a-z-]+)", source))
     assert named and named <= set(_manual.pages()), named - set(_manual.pages())
     helps = re.findall(r'help="([^"]*)"', source) + re.findall(r'"""(.*?)"""', source, re.S)[1:]
