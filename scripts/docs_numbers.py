@@ -319,7 +319,7 @@ def _reproduction() -> str:
         loops = ([("x, y", "x"), ("z", "z")] if sc.name == "position"
                  else [(sc.name.removesuffix("-step"), sc.name.removesuffix("-step"))])
         for k, (label, loop) in enumerate(loops):
-            s = m[loop]._asdict() if hasattr(m[loop], "_asdict") else vars(m[loop])
+            s = vars(m[loop])
             thesis = _THESIS[sc.name] if k == 0 else ("", "")
             lines.append(
                 f"| {sc.name} | {label} | {s['rise_time']:.3f} s | {s['overshoot_pct']:.1f} % | "

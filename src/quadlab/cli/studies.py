@@ -174,6 +174,17 @@ _scheduler_option = click.option(
 )
 
 
+def _run_options(command: Callable[..., None]) -> Callable[..., None]:
+    """--scheduler, --no-figures and --resume: how montecarlo and sweep run a study."""
+    for option in reversed((
+            _scheduler_option,
+            click.option("--no-figures", is_flag=True, help="Skip the PNG figures."),
+            click.option("--resume", is_flag=True, help="Continue an interrupted run of the "
+                         "same study into the same --out from the chunks it finished."))):
+        command = option(command)  # as if stacked in this order above it
+    return command
+
+
 @cli.command()
 @click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
@@ -181,10 +192,7 @@ _scheduler_option = click.option(
 @click.option("--samples", type=int, default=None, help="Override [study] samples.")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=None,
               help="Override [study] seed.")
-@_scheduler_option
-@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-@click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
-              "into the same --out from the chunks it finished.")
+@_run_options
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html (histograms, envelope, tables; self-contained, "
               "from the folder's files) and envelope.csv; needs " + _LAB + ".")
@@ -207,10 +215,7 @@ def montecarlo(study: Path, out_dir: Path, samples: int | None, seed: int | None
 @click.argument("study", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("quadlab-sweep"), show_default=True, help="Output folder.")
-@_scheduler_option
-@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-@click.option("--resume", is_flag=True, help="Continue an interrupted run of the same study "
-              "into the same --out from the chunks it finished.")
+@_run_options
 @click.option("--report", "with_report", is_flag=True,
               help="Also write report.html (heat maps, histograms, envelope, tables; "
               "self-contained) and envelope.csv; needs " + _LAB + ".")
