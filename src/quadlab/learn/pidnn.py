@@ -49,7 +49,8 @@ from ..errors import ArgumentError, InputError
 from ..limits import RECORD_COLUMNS, check_memory
 
 __all__ = ["TrainSettings", "TrainResult", "Flight", "training_flights", "evaluate",
-           "objective", "train_pidnn", "training_bytes", "check_training_memory", "TrainingError"]
+           "objective", "train_pidnn", "train_command", "training_bytes",
+           "check_training_memory", "TrainingError"]
 
 #: a failed flight (crashed, diverged, out of bounds) adds this to the objective
 FAIL_PENALTY = 10.0
@@ -328,7 +329,12 @@ class TrainResult:
     stopped: str = "generations"
 
     def provenance(self) -> dict[str, Any]:
-        """What to store beside the weights: settings, seed, objectives, how it stopped."""
+        """What to store beside the weights: settings, seed, objectives, how it stopped, the
+        command that reproduces them (:func:`train_command`) and the objective history, one
+        entry per generation (``generation``, ``objective``, ``best``, ``population_best``,
+        exact floats; the timings left out), so that a shorter training with the same
+        settings can be checked against it entry for entry.
+        """
         import quadlab
 
         return {"trainer": "quadlab.learn.pidnn (antithetic ES, centred ranks, Adam)",
@@ -337,8 +343,30 @@ class TrainResult:
                 "seed": self.settings.seed, "objective": self.objective,
                 "baseline_objective": self.baseline_objective, "rms_ratio": self.rms_ratio,
                 "generations_run": len(self.history), "elapsed_s": round(self.elapsed_s, 1),
-                "stopped": self.stopped, "base": "thesis_gains(frame), all six loops",
+                "stopped": self.stopped, "command": train_command(self.settings),
+                "history": [{k: v for k, v in e.items() if k != "elapsed_s"}
+                            for e in self.history],
+                "base": "thesis_gains(frame), all six loops",
                 "training_frame": "ENU", "vehicle": "benigno2015 (nominal model)"}
+
+
+#: the settings ``quadlab train pid-nn`` has an option for, in the order its command gives them
+CLI_SETTINGS = ("generations", "budget_s", "seed", "population", "flights", "hidden", "duration")
+
+
+def train_command(settings: TrainSettings) -> str | None:
+    """The ``quadlab train pid-nn`` command of ``settings`` (the options that differ from
+    the defaults, without ``--out``), or None when a setting it has no option for differs.
+    A training stopped by its budget is not reproduced by it (the generations a budget
+    allows depend on the machine): only one stopped by ``generations`` is.
+    """
+    default = TrainSettings()
+    if any(getattr(settings, f) != getattr(default, f)
+           for f in settings.to_dict() if f not in CLI_SETTINGS):
+        return None
+    args = [f"--{f.replace('_', '-')} {getattr(settings, f):g}" for f in CLI_SETTINGS
+            if getattr(settings, f) != getattr(default, f)]
+    return " ".join(["quadlab train pid-nn", *args])
 
 
 def _initial_vector(template: PIDNNParams, rng: np.random.Generator) -> NDArray[np.float64]:
