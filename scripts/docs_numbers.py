@@ -328,6 +328,359 @@ def _reproduction() -> str:
     return "\n".join(lines) + "\n"
 
 
+# --- pid-nn: docs/pid-nn.md -----------------------------------------------------------------
+
+def _pidnn_training() -> str:
+    """The shipped weights' provenance: the command that wrote them and what it measured."""
+    from quadlab.controllers.pidnn import load_weights
+
+    _, prov = load_weights()
+    if prov.get("stopped") != "generations" or not prov.get("command"):
+        raise RuntimeError("the shipped pid-nn weights were not written by a training that "
+                           "its command reproduces (stopped by its budget): retrain them")
+    return ("```bash\n" + prov["command"] + " --out pid_nn.npz   # the shipped weights\n```\n\n"
+            + textwrap.fill(
+                f"wrote the shipped `src/quadlab/controllers/weights/pid_nn.npz` (its settings, "
+                f"seed, command and the objective of each of its {prov['generations_run']} "
+                f"generations are stored inside, key `provenance`): stopped by its "
+                f"{prov['stopped']}, not by the budget, in {prov['elapsed_s']:.0f} s on this "
+                f"project's 2-core machine; objective {prov['objective']:.4f} against the "
+                f"PID's {prov['baseline_objective']:.3f}, RMS position error "
+                f"{prov['rms_ratio']:.3f} x the PID's on the training flights.", width=95)
+            + "\n")
+
+
+def _mask_training_seconds(text: str) -> str:
+    return re.sub(r"in \d+\s+s on this", "in T s on this", text)
+
+
+@functools.cache
+def _pidnn_run() -> tuple[dict[tuple[str, str], dict[str, object]], dict[tuple[str, str], object]]:
+    """``quadlab compare --controllers pid,pid-nn --retune`` (ENU): rows and results by
+    (case, controller).
+    """
+    from quadlab.studies.compare import default_cases, run_comparison
+    from quadlab.vehicle import Vehicle
+
+    rows, results = run_comparison(default_cases(Vehicle.preset("benigno2015"), "ENU"),
+                                   ("pid", "pid-nn"), retune=True)
+    return {(str(r["case"]), str(r["controller"])): r for r in rows}, dict(results)
+
+
+def _pidnn_zero_start_circle() -> float:
+    """pid-nn's RMS error on the circle from the thesis's zero start (``bumpless = false``)."""
+    from quadlab.controllers.cascade import LOOPS, thesis_gains
+    from quadlab.controllers.pidnn import PIDNN
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.simulation.trajectory import tracking_metrics
+    from quadlab.studies.compare import default_cases
+    from quadlab.vehicle import Vehicle
+
+    (case,) = [c for c in default_cases(Vehicle.preset("benigno2015"), "ENU")
+               if c.name == "circle"]
+    base = thesis_gains(case.frame).replace(loops=LOOPS, bumpless=False)
+    ctrl = PIDNN(case.model, case.frame, trajectory=case.trajectory, base=base)
+    res = simulate_loop(case.vehicle, ctrl, case.references, frame=case.frame,
+                        config=case.config, x0=case.x0, controller_vehicle=case.model,
+                        trajectory=case.trajectory)
+    return float(tracking_metrics(res.t, res.x[:, [0, 2, 4]], res.x[:, 10], case.trajectory,
+                                  skip=5.0)["rms_position_error"])
+
+
+def _pidnn_position_hold(duration: float = 40.0) -> tuple[float, float]:
+    """pid-nn's x at the end of the compare position case, and held to ``duration``."""
+    from quadlab.controllers.pidnn import PIDNN
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.studies.compare import default_cases
+    from quadlab.vehicle import Vehicle
+
+    (case,) = [c for c in default_cases(Vehicle.preset("benigno2015"), "ENU")
+               if c.name == "position"]
+    res = simulate_loop(case.vehicle, PIDNN(case.model, case.frame), case.references,
+                        frame=case.frame, config=replace(case.config, duration=duration),
+                        x0=case.x0, controller_vehicle=case.model)
+    at = int(round(case.config.duration / (res.t[1] - res.t[0])))
+    return float(res.x[at, 0]), float(res.x[-1, 0])
+
+
+def _g(v: object) -> str:
+    """A metric as the pid-nn tables print it: 3 significant digits ("0" for zero, whole
+    numbers from 1,000 on).
+    """
+    x = float(v) if v is not None else math.nan  # type: ignore[arg-type]
+    if not math.isfinite(x):
+        return "-"
+    if x == 0:
+        return "0"
+    return f"{x:#.3g}".rstrip(".") if abs(x) < 1000 else f"{x:,.0f}"
+
+
+def _settle(v: object, duration: float = 10.0) -> str:
+    x = float(v) if v is not None else math.nan  # type: ignore[arg-type]
+    return f"{x:.2f} s" if math.isfinite(x) else f"not in {duration:g} s"
+
+
+def _pct(v: object) -> str:
+    x = float(v) if v is not None else math.nan  # type: ignore[arg-type]
+    return f"{x:.1f}" if math.isfinite(x) else "undef."
+
+
+def _secs(v: object, duration: float = 10.0) -> str:
+    x = float(v) if v is not None else math.nan  # type: ignore[arg-type]
+    return f"{x:.2f}" if math.isfinite(x) else f"> {duration:g}"
+
+
+def _change(a: float, b: float) -> str:
+    """``b`` against ``a`` in per cent, signed."""
+    return f"{100.0 * (b / a - 1.0):+.0f} %" if a else "-"
+
+
+def _better(a: float, b: float) -> bool:
+    """``b`` lower than ``a`` by more than 1 % (the tolerance of the docs' numbers)."""
+    return b < a * (1.0 - RTOL)
+
+
+#: the loop of each case whose step the pid-nn tables describe
+_PIDNN_AXIS = {"z-step": "z", "yaw-step": "yaw", "position": "x", "mismatch": "z"}
+
+
+def _overshoot(case: str, name: str, axis: str | None = None) -> str:
+    """The overshoot of the case's step in ``axis`` (default its :data:`_PIDNN_AXIS`), or
+    where it ends when it has none (not within 5 % of the step at the end: no final value).
+    """
+    from quadlab.studies.compare import COMPARED_LOOPS
+
+    rows, results = _pidnn_run()
+    axis = axis or _PIDNN_AXIS[case]
+    v = float(rows[case, name][f"{axis}.overshoot_pct"])  # type: ignore[arg-type]
+    if math.isfinite(v):
+        return f"{v:.3g} %"
+    res, lp = results[case, name], COMPARED_LOOPS[axis]
+    y = res.x[:, lp.state]  # type: ignore[attr-defined]
+    end = float(res.reference[-1, lp.reference])  # type: ignore[attr-defined]
+    step = abs(end - y[0])
+    return (f"undefined ({axis} ends {100.0 * abs(y[-1] - end) / step:.3g} % of the step off "
+            f"its reference at {res.t[-1]:g} s, after a peak "  # type: ignore[attr-defined]
+            f"{100.0 * (y.max() - end) / step:.3g} % beyond it)")
+
+
+def _pidnn_compare() -> str:
+    """The pid against pid-nn table of docs/pid-nn.md and the sentences its numbers make."""
+    rows, _ = _pidnn_run()
+    cases = list(dict.fromkeys(c for c, _ in rows))
+    pid = {c: rows[c, "pid"] for c in cases}
+    nn = {c: rows[c, "pid-nn"] for c in cases}
+    rms = {c: (float(pid[c]["rms_position_error"]), float(nn[c]["rms_position_error"]))  # type: ignore[arg-type]
+           for c in cases}
+
+    def verdict(c: str) -> str:
+        a, b = rms[c]
+        if a == b == 0:
+            return "identical (the network sees no position error)"
+        if _better(a, b):
+            return _change(a, b)
+        return f"**{'no better' if b <= a * (1 + RTOL) else 'worse'}** ({_change(a, b)})"
+
+    def both(c: str, key: str, unit: str = "") -> str:
+        return f"{_g(pid[c][key])} -> {_g(nn[c][key])}{unit}"
+
+    zero = _pidnn_zero_start_circle()
+    effort = (float(pid["gust"]["effort"]), float(nn["gust"]["effort"]))  # type: ignore[arg-type]
+    more = f"{abs(100 * (effort[1] / effort[0] - 1)):.0f} % " \
+           f"{'more' if effort[1] > effort[0] else 'less'} effort"
+    detail = {
+        "z-step": f"overshoot {_overshoot('z-step', 'pid')} -> {_overshoot('z-step', 'pid-nn')}"
+                  f", settling {_settle(pid['z-step']['z.settling_2pct'])} -> "
+                  f"{_settle(nn['z-step']['z.settling_2pct'])}",
+        "yaw-step": f"yaw overshoot {_overshoot('yaw-step', 'pid')} -> "
+                    f"{_overshoot('yaw-step', 'pid-nn')}",
+        "position": f"x overshoot {_overshoot('position', 'pid')} -> "
+                    f"{_overshoot('position', 'pid-nn')}, x settling "
+                    f"{_settle(pid['position']['x.settling_2pct'])} -> "
+                    f"{_settle(nn['position']['x.settling_2pct'])}, z overshoot "
+                    f"{_overshoot('position', 'pid', 'z')} -> "
+                    f"{_overshoot('position', 'pid-nn', 'z')}"
+                    f", max error {both('position', 'max_position_error', ' m')}, "
+                    f"chattering {both('position', 'chattering')}",
+        "circle": f"from the zero start (`bumpless = false`) pid-nn's is {_g(zero)}, "
+                  f"{zero / rms['circle'][0]:.2g} x the bumpless PID's",
+        "gust": f"max error {both('gust', 'max_position_error', ' m')}, for {more} "
+                f"({_g(effort[0])} -> {_g(effort[1])})",
+        "mismatch": f"z step, plant 20 % heavier: z overshoot {_overshoot('mismatch', 'pid')} "
+                    f"-> {_overshoot('mismatch', 'pid-nn')}",
+    }
+    lines = ["RMS position error (m), `quadlab compare` (the fixed cases of `quadlab compare`, "
+             "ENU, ideal", "actuators, every PID starting bumpless; pid -> pid-nn in the last "
+             "column):", "", "| case     | pid    | pid-nn | |", "|----------|--------|--------|-|"]
+    for c in cases:
+        lines.append(f"| {c:<8} | {_g(rms[c][0]):<6} | {_g(rms[c][1]):<6} | {verdict(c)}; "
+                     f"{detail[c]} |")
+    better = [c for c in cases if _better(*rms[c])]
+    worse = [c for c in cases if _better(rms[c][1], rms[c][0])]
+    same = [c for c in cases if c not in better and c not in worse]
+    parts = [f"beats the PID on {_listed(better)}" if better else "beats the PID on no case",
+             f"is worse on {_listed(worse)}" if worse else "",
+             f"is the same (within 1 %) on {_listed(same)}" if same else ""]
+    parts = [x for x in parts if x]
+    text = (f"On the RMS position error pid-nn {', '.join(parts[:-1])} and {parts[-1]}; in the "
+            f"gust case it uses {more} (`effort` of `quadlab compare`, the integral of the "
+            f"squared rotor-speed deviation from hover).")
+    x10, x40 = _pidnn_position_hold()
+    lasting = abs(x40 - 1.0) > 0.02 and abs(x40 - x10) < 0.1 * abs(x10 - 1.0)
+    text += (f" On the position step held longer, pid-nn's x is {_g(x10)} m at 10 s and "
+             f"{_g(x40)} m at 40 s (the reference: 1 m): "
+             + ("a lasting offset, not a slow settling." if lasting else
+                "it goes on settling." if abs(x40 - 1.0) < abs(x10 - 1.0) else "it drifts."))
+    return "\n".join(lines) + "\n\n" + textwrap.fill(text, width=95) + "\n"
+
+
+def _listed(names: list[str]) -> str:
+    if not names:
+        return "no case"
+    names = [f"the {n}" if n in ("circle", "gust", "mismatch") else n for n in names]
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def _pidnn_fair() -> str:
+    """The pid, pid-retuned and pid-nn table of docs/pid-nn.md and its plain verdict."""
+    rows, _ = _pidnn_run()
+    names = ("pid", "pid-retuned", "pid-nn")
+    cases = list(dict.fromkeys(c for c, _ in rows))
+
+    def three(c: str, key: str, fmt: Callable[[object], str]) -> str:
+        return " / ".join(fmt(rows[c, n].get(key, math.nan)) for n in names)
+
+    lines = ["RMS position error (m), `quadlab compare --retune` (every PID starting bumpless; "
+             "the last", "column gives pid / pid-retuned / pid-nn; \"undef.\": no final value "
+             "within 5 % of the step at 10 s):", "",
+             "| case     | pid    | pid-retuned | pid-nn | |",
+             "|----------|--------|-------------|--------|-|"]
+    for c in cases:
+        r = [float(rows[c, n]["rms_position_error"]) for n in names]  # type: ignore[arg-type]
+        if c in _PIDNN_AXIS:
+            axis = _PIDNN_AXIS[c]
+            what = (f"{axis} overshoot {three(c, f'{axis}.overshoot_pct', _pct)} %, "
+                    f"settling 2 % {three(c, f'{axis}.settling_2pct', _secs)} s")
+        else:
+            what = f"max error {three(c, 'max_position_error', _g)} m"
+        what += f"; effort {three(c, 'effort', _g)}"
+        lines.append(f"| {c:<8} | {_g(r[0]):<6} | {_g(r[1]):<11} | {_g(r[2]):<6} | {what} |")
+    rms = {c: (float(rows[c, "pid-retuned"]["rms_position_error"]),  # type: ignore[arg-type]
+               float(rows[c, "pid-nn"]["rms_position_error"])) for c in cases}  # type: ignore[arg-type]
+    wins = [c for c in cases if _better(*rms[c])]
+    losses = [c for c in cases if _better(rms[c][1], rms[c][0])]
+    ties = [c for c in cases if c not in wins and c not in losses]
+
+    def pairs(cs: list[str]) -> str:
+        return "; ".join(f"{c} {_g(rms[c][1])} against {_g(rms[c][0])}" for c in cs)
+
+    verdict = ("Plainly: on the RMS position error **pid-nn beats the retuned PID on "
+               f"{len(wins)} of the {len(cases)} cases**" + (f" ({pairs(wins)})" if wins else "")
+               + (f", **loses on {_listed(losses)}** ({pairs(losses)})" if losses else "")
+               + (f", and ties on {_listed(ties)} (within 1 %)" if ties else "") + ". On the "
+               "issue's two cases, the gust and the mass mismatch, pid-nn "
+               + _verdict_of(rms["gust"], "gust") + " and " + _verdict_of(rms["mismatch"],
+                                                                         "mismatch") + ".")
+    return "\n".join(lines) + "\n\n" + textwrap.fill(verdict, width=95) + "\n"
+
+
+def _verdict_of(pair: tuple[float, float], case: str) -> str:
+    retuned, nn = pair
+    word = ("beats it" if _better(retuned, nn) else "loses to it" if _better(nn, retuned)
+            else "ties with it")
+    return f"{word} on the {case} ({_g(nn)} against {_g(retuned)})"
+
+
+def _pidnn_montecarlo() -> str:
+    """The Monte Carlo table of docs/pid-nn.md (examples/studies/pidnn_mc_*.toml) and the
+    numbers of the paragraph after it.
+    """
+    import numpy as np
+
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
+
+    cols, n, seconds = {}, 0, []
+    for name in ("pid", "nn"):
+        study = load_study(ROOT / "examples" / "studies" / f"pidnn_mc_{name}.toml")
+        t0 = time.perf_counter()
+        res = run_study(study)
+        seconds.append(time.perf_counter() - t0)
+        cols[name] = res.columns()
+        n = res.n
+    duration = 10.0
+
+    def col(name: str, key: str, where: object = None) -> object:
+        v = np.asarray(cols[name][key], float)
+        return v if where is None else v[where]
+
+    def cell(v: object, over: bool = False) -> str:
+        """Median [p95]; settling never reached as "> duration"; with ``over``, of the
+        defined values only and how many they are.
+        """
+        v = np.asarray(v, float)
+        if over:
+            v = v[np.isfinite(v)]
+            if not v.size:
+                return "none defined"
+        v = np.where(np.isnan(v), np.inf, v)
+        with np.errstate(invalid="ignore"):  # inf - inf between two unsettled members
+            out = [float(np.percentile(v, q)) for q in (50, 95)]
+        text = [f"> {duration:g}" if not math.isfinite(x) else _g(x) for x in out]
+        return f"{text[0]} [{text[1]}]" + (f" over {v.size}" if over else "")
+
+    done = {k: int(np.sum(np.asarray(cols[k]["status"]) == "completed")) for k in cols}
+    defined = {(k, ax): np.isfinite(col(k, f"{ax}.overshoot_pct")) for k in cols
+               for ax in ("x", "z")}
+    table = [("completed", f"{done['pid']} of {n}", f"{done['nn']} of {n}")]
+    for axis in ("x", "z"):
+        key = f"{axis}.overshoot_pct"
+        table.append((f"{axis} overshoot %, where defined", cell(col("pid", key), True),
+                      cell(col("nn", key), True)))
+        same = defined["pid", axis]
+        if 0 < same.sum() < n:
+            table.append((f"{axis} overshoot %, the PID's {int(same.sum())}",
+                          cell(col("pid", key, same), True),
+                          cell(col("nn", key, same), True)))
+        table.append((f"{axis} error at {duration:g} s, abs. (m)",
+                      cell(np.abs(col("pid", f"{axis}.steady_state_error"))),
+                      cell(np.abs(col("nn", f"{axis}.steady_state_error")))))
+        table.append((f"{axis} settling 2 % (s)", cell(col("pid", f"{axis}.settling_time_2pct")),
+                      cell(col("nn", f"{axis}.settling_time_2pct"))))
+        table.append((f"{axis} ITAE", cell(col("pid", f"{axis}.itae")),
+                      cell(col("nn", f"{axis}.itae"))))
+    lines = ["| (median, [p95])       | pid                | pid-nn             |",
+             "|-----------------------|--------------------|--------------------|"]
+    lines += [f"| {a:<21} | {b:<18} | {c:<18} |" for a, b, c in table]
+    pid_z = defined["pid", "z"]
+    mass = col("pid", "m", pid_z)
+    settled = {(k, ax): int(np.sum(np.isfinite(col(k, f"{ax}.settling_time_2pct"))))
+               for k in cols for ax in ("x", "z")}
+    itae = {(k, ax): float(np.median(col(k, f"{ax}.itae"))) for k in cols for ax in ("x", "z")}
+    err = {(k, ax): float(np.median(np.abs(col(k, f"{ax}.steady_state_error")))) for k in cols
+           for ax in ("x", "z")}
+    text = (
+        f"(y as x.) An overshoot needs a final value (the response within 5 % of the step at "
+        f"{duration:g} s). {n - int(pid_z.sum()):,} of the PID's {n:,} flights end outside "
+        f"that band in z (its slow integral leaves the plants far from the nominal mass off "
+        f"the reference), so its z overshoot is defined for {int(pid_z.sum()):,} members only, "
+        f"all with masses within {float(mass.min()):.3f}-{float(mass.max()):.3f} kg; pid-nn's "
+        f"for {int(defined['nn', 'z'].sum()):,}. In z, {settled['nn', 'z']:,} of pid-nn's "
+        f"members settle within 2 % in {duration:g} s (the PID's: {settled['pid', 'z']:,}), "
+        f"its median z error (absolute) at {duration:g} s is {_g(err['nn', 'z'])} m (the PID's "
+        f"{_g(err['pid', 'z'])} m) and its median z ITAE {itae['nn', 'z'] / itae['pid', 'z']:.2f}"
+        f" x the PID's. In x, {settled['nn', 'x']:,} of pid-nn's members settle within 2 % in "
+        f"{duration:g} s (the PID's: {settled['pid', 'x']:,}), its median x error (absolute) at "
+        f"{duration:g} s is {_g(err['nn', 'x'])} m (the PID's {_g(err['pid', 'x'])} m) and its "
+        f"median x ITAE {itae['nn', 'x'] / itae['pid', 'x']:.2f} x the PID's. {n:,} members "
+        f"took {max(seconds):.0f} s per study here.")
+    return "\n".join(lines) + "\n\n" + textwrap.fill(text, width=95) + "\n"
+
+
+def _mask_study_seconds(text: str) -> str:
+    return re.sub(r"took \d+\s+s per study", "took T s per study", text)
+
+
 # --- install and first run: README.md -------------------------------------------------------
 
 def _install() -> str:
@@ -377,6 +730,10 @@ GENERATORS: dict[str, Generator] = {
     "robust-tuning": Generator("docs/tuning.md", _robust_tuning, _mask_seconds),
     "default-tune": Generator("docs/tuning.md", _default_tune),
     "reproduction": Generator("docs/reproduction.md", _reproduction),
+    "pidnn-training": Generator("docs/pid-nn.md", _pidnn_training, _mask_training_seconds),
+    "pidnn-compare": Generator("docs/pid-nn.md", _pidnn_compare),
+    "pidnn-fair": Generator("docs/pid-nn.md", _pidnn_fair),
+    "pidnn-montecarlo": Generator("docs/pid-nn.md", _pidnn_montecarlo, _mask_study_seconds),
     # timings only (masked whole), and minutes to run: not run by the tests
     "install": Generator("README.md", _install, _mask_all, in_tests=False),
 }

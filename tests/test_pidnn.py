@@ -152,6 +152,28 @@ def test_training_from_scratch_improves_the_objective():
     assert r.provenance()["seed"] == 4
     again = train_pidnn(s)  # seeded: the same weights
     np.testing.assert_array_equal(again.params.vector(), r.params.vector())
+    history = r.provenance()["history"]
+    assert [e["generation"] for e in history] == [0, 1, 2] and "elapsed_s" not in history[0]
+    # a shorter run, by its generations or by its budget, is the start of the longer one
+    from dataclasses import replace
+
+    assert train_pidnn(replace(s, generations=2)).provenance()["history"] == history[:2]
+    cut = train_pidnn(replace(s, budget_s=1e-9))  # the first generation always runs
+    assert cut.stopped == "budget" and cut.provenance()["history"] == history[:1]
+
+
+def test_a_short_training_is_the_start_of_the_shipped_one():
+    """The shipped file's settings for 2 generations give, to the last bit, the first 2
+    entries of the objective history stored in it: the shipped weights are what their
+    settings (the documented command) train with this code."""
+    from dataclasses import replace
+
+    _, prov = load_weights()
+    assert len(prov["history"]) == prov["generations_run"] > 2
+    short = train_pidnn(replace(TrainSettings(**prov["settings"]), generations=2))
+    assert short.provenance()["history"] == prov["history"][:2], (
+        "the shipped pid-nn weights are stale (or this CPU/numpy/numba rounds otherwise): "
+        "retrain them with the command of docs/pid-nn.md")
 
 
 def _documented(table_name):
@@ -455,26 +477,62 @@ def test_no_deep_learning_framework_is_loaded_to_fly_pid_nn():
     assert "numpy only" not in doc
 
 
-def test_the_docs_say_which_command_reproduces_the_shipped_weights():
+def test_the_docs_say_which_command_reproduces_the_shipped_weights(monkeypatch, capsys,
+                                                                  tmp_path):
+    """The command docs/pid-nn.md gives for the shipped weights is the one recorded in them,
+    it gives the CLI exactly their settings, and their training stopped by its generations
+    (a budget's stop depends on the machine: that command would not reproduce it)."""
+    import shlex
+
+    import quadlab.learn.pidnn as trainer
+
     _, prov = load_weights()
-    doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
-    n = prov["generations_run"]
-    assert f"quadlab train pid-nn --generations {n} --budget-s 3000" in doc
-    assert "the shipped weights: defaults" not in doc
-    assert prov["stopped"] == "budget" and prov["settings"]["generations"] > n
+    assert prov["stopped"] == "generations"
+    assert prov["generations_run"] == prov["settings"]["generations"]
+    assert prov["command"] == trainer.train_command(TrainSettings(**prov["settings"]))
+    doc = (ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8")
+    (line,) = [ln for ln in doc.splitlines() if ln.endswith("# the shipped weights")]
+    args = shlex.split(line, comments=True)
+    out = args.index("--out")
+    assert " ".join(args[:out] + args[out + 2:]) == prov["command"]
+    seen = []
+
+    def capture(settings, **kwargs):
+        seen.append(settings)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "train_pidnn", capture)
+    never = tmp_path / "never-written.npz"  # the training is interrupted: nothing written
+    assert main(args[1:out] + args[out + 2:] + ["--out", str(never)]) != 0
+    capsys.readouterr()
+    assert not never.exists() and len(seen) == 1
+    assert seen[0].to_dict() == prov["settings"]
 
 
 def test_the_documented_position_and_gust_details_reproduce():
+    """The position and gust details of docs/pid-nn.md against a run: the x overshoot (or,
+    without a final value, where x ends and its peak) and the gust's effort."""
+    import math
+
     from quadlab.studies.compare import default_cases, run_comparison
 
     doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
-    os_pid, os_nn = map(float, re.search(r"x overshoot ([\d.]+) % -> ([\d.]+) %", doc).groups())
-    e_pid, e_nn = map(float, re.search(r"more effort \(([\d.]+) -> ([\d.]+)\)", doc).groups())
+    x = re.search(r"x overshoot ([\d.]+) % -> (?:([\d.]+) %|undefined \(x ends ([\d.]+) % of "
+                  r"the step off its reference at [\d.]+ s, after a peak ([\d.]+) % beyond)", doc)
+    e_pid, e_nn = map(float, re.search(r"(?:more|less) effort \(([\d.]+) -> ([\d.]+)\)",
+                                       doc).groups())
     cases = [c for c in default_cases(V) if c.name in ("position", "gust")]
-    rows, _ = run_comparison(cases, ("pid", "pid-nn"))
+    rows, results = run_comparison(cases, ("pid", "pid-nn"))
     got = {(r["case"], r["controller"]): r for r in rows}
-    assert got[("position", "pid")]["x.overshoot_pct"] == pytest.approx(os_pid, abs=0.006)
-    assert got[("position", "pid-nn")]["x.overshoot_pct"] == pytest.approx(os_nn, abs=0.06)
+    assert got[("position", "pid")]["x.overshoot_pct"] == pytest.approx(float(x[1]), abs=0.006)
+    nn_os = got[("position", "pid-nn")]["x.overshoot_pct"]
+    if x[2] is not None:
+        assert nn_os == pytest.approx(float(x[2]), abs=0.06)
+    else:  # no final value: x ends off its reference
+        xs = results[("position", "pid-nn")].x[:, 0]
+        assert math.isnan(nn_os)
+        assert 100 * abs(xs[-1] - 1.0) == pytest.approx(float(x[3]), rel=6e-3)
+        assert 100 * (xs.max() - 1.0) == pytest.approx(float(x[4]), rel=6e-3)
     assert got[("gust", "pid")]["effort"] == pytest.approx(e_pid, abs=6e-4)
     assert got[("gust", "pid-nn")]["effort"] == pytest.approx(e_nn, abs=6e-3)
 
@@ -504,7 +562,10 @@ def test_the_documented_monte_carlo_populations_reproduce():
     from quadlab import load_study, run_study
 
     doc = " ".join((ROOT / "docs" / "pid-nn.md").read_text(encoding="utf-8").split())
-    assert "over 1237 | 11.2 [17.2] over 2000" in doc
+    rows = re.search(r"z overshoot %, where defined \| ([\d.]+) \[[\d.]+\] over (\d+) \| "
+                     r"([\d.]+) \[[\d.]+\] over (\d+) \| \| z overshoot %, the PID's \2 \| "
+                     r"[\d.]+ \[[\d.]+\] over \2 \| ([\d.]+) \[", doc)
+    pid_med, pid_n, nn_all, nn_n, nn_same = map(float, rows.groups())
     res = {}
     for name in ("pid", "nn"):
         study = load_study(ROOT / "examples" / "studies" / f"pidnn_mc_{name}.toml")
@@ -514,15 +575,11 @@ def test_the_documented_monte_carlo_populations_reproduce():
     pid_z = np.asarray(res["pid"]["z.overshoot_pct"], float)
     nn_z = np.asarray(res["nn"]["z.overshoot_pct"], float)
     defined = np.isfinite(pid_z)
-    assert defined.mean() == pytest.approx(1237 / 2000, abs=0.05)  # 0.594 on these 500
-    assert np.all(np.isfinite(nn_z))
-    rows = re.search(r"where defined \| ([\d.]+) \[[\d.]+\] over 1237 \| ([\d.]+) \[[\d.]+\] "
-                     r"over 2000 \| \| z overshoot %, the same 1237 \| [\d.]+ \[[\d.]+\] +\| "
-                     r"([\d.]+) \[", doc)
-    pid_med, nn_all, nn_same = map(float, rows.groups())
+    assert defined.mean() == pytest.approx(pid_n / 2000, abs=0.05)
+    assert np.isfinite(nn_z).mean() == pytest.approx(nn_n / 2000, abs=0.05)
     assert np.median(pid_z[defined]) == pytest.approx(pid_med, abs=0.6)  # 500 of 2000
-    assert np.median(nn_z) == pytest.approx(nn_all, abs=0.6)
-    assert np.median(nn_z[defined]) == pytest.approx(nn_same, abs=0.6)
+    assert np.nanmedian(nn_z) == pytest.approx(nn_all, abs=0.6)
+    assert np.nanmedian(nn_z[defined]) == pytest.approx(nn_same, abs=0.6)
 
 
 def test_simulate_reports_no_step_metrics_for_unstepped_roll_and_pitch(tmp_path, capsys):
@@ -530,4 +587,6 @@ def test_simulate_reports_no_step_metrics_for_unstepped_roll_and_pitch(tmp_path,
     assert main(["simulate", str(ROOT / "examples" / "pidnn_mismatch.toml"), "--no-figures",
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "not a step response" not in text
+    # (pid-nn's x and y may be no step response either: they end off the reference)
+    assert not re.search(r"^\s*(roll|pitch)\b", text, flags=re.M), text
+    assert re.search(r"^\s*z\s", text, flags=re.M)  # the loops are listed
