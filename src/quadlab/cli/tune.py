@@ -254,8 +254,13 @@ def tune(
     finally:
         if bar is not None:
             bar.__exit__(None, None, None)
-    before = robustness_report(result.vehicle, result.frame, result.start, result.experiments)
-    after = robustness_report(result.vehicle, result.frame, result.gains, result.experiments)
+    # the margins of the loop model the search constrained (with --nominal: the scenario's);
+    # Ziegler-Nichols has no such constraint: the scenario's
+    constrained = constraints if method == "optimize" else None
+    before = robustness_report(result.vehicle, result.frame, result.start, result.experiments,
+                               constrained)
+    after = robustness_report(result.vehicle, result.frame, result.gains, result.experiments,
+                              constrained)
     for note in result.notes:
         click.echo(f"note: {note}")
     if method == "optimize":
@@ -268,6 +273,9 @@ def tune(
     click.echo(format_comparison(before, after, f"quadlab tune: {what}, vehicle "
                                  f"'{result.vehicle.name}', frame {result.frame}",
                                  criterion if method == "optimize" else "itae"))
+    click.echo("margins (GM, PM, DM, Ms) of the loop model"
+               + (" the constraints apply to" if method == "optimize" else "") + ": "
+               + "; ".join(f"{lp} {rep['loop_model']}" for lp, rep in after.items()))
     if method == "optimize":
         click.echo(f"{result.n_simulations} simulations in {result.seconds:.1f} s")
         for loop, outcome in result.outcomes.items():

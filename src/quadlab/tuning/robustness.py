@@ -13,19 +13,23 @@ from ..simulation import simulate_loop
 from ..vehicle import Vehicle
 from .frequency import loop_model, margins
 from .loops import TUNABLE_LOOPS, loop_margins
-from .optimize import LoopExperiment
+from .optimize import Constraints, LoopExperiment
 
 __all__ = ["robustness_report"]
 
 
 def robustness_report(vehicle: Vehicle, frame: str, gains: CascadeGains,
-                      experiments: dict[str, LoopExperiment]) -> dict[str, dict[str, Any]]:
+                      experiments: dict[str, LoopExperiment],
+                      constraints: Constraints | None = None) -> dict[str, dict[str, Any]]:
     """Per loop: margins and crossovers, closed-loop poles, step metrics, and whether the
     commands stayed within what the rotors can deliver.
 
     The margins (gain, phase, delay, peak sensitivity) are those of the sampled loop with
-    the experiment's motor lag and control delay (:mod:`quadlab.tuning.frequency`); the
-    poles those of the PID on the zero-order-hold double integrator
+    the experiment's motor lag and control delay (:mod:`quadlab.tuning.frequency`), or,
+    given ``constraints``, of the loop model they are constrained on
+    (:meth:`Constraints.robust_model`: at least its motor lag, its extra delay), the one
+    the tuner checked the delay-margin and Ms limits on; ``loop_model`` says which. The
+    poles are those of the PID on the zero-order-hold double integrator
     (:func:`~quadlab.tuning.loops.loop_margins`).
     """
     lower, upper = input_range(vehicle, frame)
@@ -34,6 +38,8 @@ def robustness_report(vehicle: Vehicle, frame: str, gains: CascadeGains,
         g = gains.loop(loop)
         rep = loop_margins(vehicle, loop, g, frame)
         model = loop_model(vehicle, loop, frame, g.h, exp.config, exp.disturbances)
+        if constraints is not None:
+            model = constraints.robust_model(model)
         marg = margins(g, model)
         rep.update({"gain_margin": marg.gain_margin, "gain_margin_db": marg.gain_margin_db,
                     "phase_margin_deg": marg.phase_margin_deg,
