@@ -60,3 +60,22 @@ def test_a_block_not_run_here_holds_what_its_generator_writes():
         page = numbers.read_block(name)
         assert page.strip() and "T" in gen.mask(page), name
         assert "python scripts/docs_numbers.py " + name in page.replace("\n", " ")
+
+
+def test_the_pid_nn_verdict_is_written_from_the_numbers(monkeypatch):
+    """The plain sentence of docs/pid-nn.md against the retuned PID follows the RMS errors it
+    is given (a win, a loss, a tie within 1 %), not a typed conclusion."""
+    rms = {"position": (0.66, 0.49, 0.66), "gust": (0.27, 0.20, 0.30),
+           "mismatch": (0.13, 0.16, 0.0955)}
+    rows = {(case, name): {"rms_position_error": v, "effort": 1.0, "max_position_error": 1.0}
+            for case, values in rms.items()
+            for name, v in zip(("pid", "pid-retuned", "pid-nn"), values)}
+    monkeypatch.setattr(numbers, "_pidnn_run", lambda: (rows, {}))
+    text = " ".join(numbers._pidnn_fair().split())
+    assert "pid-nn beats the retuned PID on 1 of the 3 cases** (mismatch 0.0955 against 0.160)" \
+        in text
+    assert "**loses on position and the gust**" in text
+    assert "pid-nn loses to it on the gust (0.300 against 0.200)" in text
+    assert "beats it on the mismatch" in text
+    rows["gust", "pid-nn"] = {**rows["gust", "pid-nn"], "rms_position_error": 0.201}
+    assert "ties with it on the gust" in " ".join(numbers._pidnn_fair().split())
