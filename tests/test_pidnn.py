@@ -495,6 +495,14 @@ def test_the_docs_say_which_command_reproduces_the_shipped_weights(monkeypatch, 
     args = shlex.split(line, comments=True)
     out = args.index("--out")
     assert " ".join(args[:out] + args[out + 2:]) == prov["command"]
+    assert _cli_settings(args[1:out] + args[out + 2:], monkeypatch, capsys,
+                         tmp_path).to_dict() == prov["settings"]
+
+
+def _cli_settings(args, monkeypatch, capsys, tmp_path):
+    """The settings ``quadlab ARGS`` hands the trainer (interrupted before it trains)."""
+    import quadlab.learn.pidnn as trainer
+
     seen = []
 
     def capture(settings, **kwargs):
@@ -503,10 +511,25 @@ def test_the_docs_say_which_command_reproduces_the_shipped_weights(monkeypatch, 
 
     monkeypatch.setattr(trainer, "train_pidnn", capture)
     never = tmp_path / "never-written.npz"  # the training is interrupted: nothing written
-    assert main(args[1:out] + args[out + 2:] + ["--out", str(never)]) != 0
+    assert main([*args, "--out", str(never)]) != 0
     capsys.readouterr()
     assert not never.exists() and len(seen) == 1
-    assert seen[0].to_dict() == prov["settings"]
+    return seen[0]
+
+
+@pytest.mark.parametrize("settings", [TrainSettings(), TrainSettings(generations=92,
+                                                                     budget_s=3000.0),
+                                      TrainSettings(seed=3, duration=8.123456789, population=6)])
+def test_the_recorded_command_gives_the_cli_the_same_settings(settings, monkeypatch, capsys,
+                                                              tmp_path):
+    import shlex
+
+    from quadlab.learn.pidnn import train_command
+
+    command = train_command(settings)
+    assert command.startswith("quadlab train pid-nn")
+    assert _cli_settings(shlex.split(command)[1:], monkeypatch, capsys, tmp_path) == settings
+    assert train_command(TrainSettings(sigma=0.2)) is None  # no option for it: no command
 
 
 def test_the_documented_position_and_gust_details_reproduce():

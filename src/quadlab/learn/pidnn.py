@@ -364,9 +364,15 @@ def train_command(settings: TrainSettings) -> str | None:
     if any(getattr(settings, f) != getattr(default, f)
            for f in settings.to_dict() if f not in CLI_SETTINGS):
         return None
-    args = [f"--{f.replace('_', '-')} {getattr(settings, f):g}" for f in CLI_SETTINGS
+    args = [f"--{f.replace('_', '-')} {_exact(getattr(settings, f))}" for f in CLI_SETTINGS
             if getattr(settings, f) != getattr(default, f)]
     return " ".join(["quadlab train pid-nn", *args])
+
+
+def _exact(v: float) -> str:
+    """``v`` as short as it reads back exactly (3000.0 -> 3000, 8.123456789 unrounded)."""
+    short = f"{v:g}"
+    return short if float(short) == v else repr(float(v))
 
 
 def _initial_vector(template: PIDNNParams, rng: np.random.Generator) -> NDArray[np.float64]:
