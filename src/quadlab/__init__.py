@@ -30,6 +30,7 @@ from ._version import __version__
 from .config.scenarios import Scenario, load_scenarios
 from .controllers import REGISTRY, CascadeGains, PIDGains, thesis_gains
 from .errors import ScenarioError
+from .faults import RotorFault
 from .frames import FRAMES, INPUT_NAMES, IX, OUTPUT_NAMES, STATE_NAMES, rotation_matrix
 from .linear import HoverLinearization, TransferEntry, linearize
 from .metrics import StepMetrics, step_metrics
@@ -86,6 +87,7 @@ __all__ = [
     "plant_nlsys",
     "closed_loop_nlsys",
     "Disturbances",
+    "RotorFault",
     "ReferenceSchedule",
     "simulate_loop",
     "BatchMember",

@@ -81,6 +81,36 @@ def pack_actuators(vehicle, config) -> np.ndarray:
     return act
 
 
+# ---- rotor faults (quadlab.faults), appended to the actuator row ----
+#: the number of rotor faults (0: none, the usual flight), then MAX_FAULTS slots of
+#: FT_N entries each from A_FAULT: the rotor (0..3, as a float), its start time (s), its
+#: effectiveness (0..1), stuck (1/0)
+A_NFAULT = A_TAU + 1
+A_FAULT = A_NFAULT + 1
+FT_ROTOR, FT_TIME, FT_EFF, FT_STUCK = range(4)
+FT_N = 4
+N_FAULT_SLOTS = 4  # quadlab.faults.MAX_FAULTS
+N_ACT = A_FAULT + N_FAULT_SLOTS * FT_N  # the whole row (the four above, then the faults)
+
+
+def pack_faults(act: np.ndarray, faults) -> np.ndarray:
+    """Write rotor faults (:class:`quadlab.faults.RotorFault`, at most N_FAULT_SLOTS) into an
+    actuator row, in place. A faulted run needs per-rotor thrusts: its rotors are switched
+    on (``A_ROTORS``; with "ideal" actuators the motors stay ideal: ``A_TAU`` 0, speeds
+    clipped to their limits).
+    """
+    act[A_NFAULT] = len(faults)
+    for j, f in enumerate(faults):
+        o = A_FAULT + j * FT_N
+        act[o + FT_ROTOR] = f.rotor - 1
+        act[o + FT_TIME] = f.time
+        act[o + FT_EFF] = f.gain
+        act[o + FT_STUCK] = 1.0 if f.stuck else 0.0
+    if faults:
+        act[A_ROTORS] = 1.0
+    return act
+
+
 # ------------------------------------------------------------------ outcome codes
 # (quadlab.simulation.OUTCOMES maps each to its SimStatus and cause): completed, NaN or infinity,
 # speed or Euler rate beyond its limit, |position| beyond its limit, pitch at +-90 deg, a

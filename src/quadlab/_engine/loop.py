@@ -37,6 +37,7 @@ from numba import njit, prange
 
 from .actuators import rotor_command_at, rotor_command_core
 from .control import K_EXTENSION, control_step
+from .faults import fault_state
 from .lanes import (
     N_Q,
     N_ROWS,
@@ -54,6 +55,7 @@ from .lanes import (
     work_arrays,
 )
 from .layout import (
+    A_NFAULT,
     A_ROTORS,
     A_TAU,
     A_W2MAX,
@@ -683,6 +685,25 @@ def _apply(S, ln, rotors, mm, w_state, u_cmd):
 # rows of a group's per-lane flags (group_work's LW): a rotor saturated in the interval, the
 # motor decay over a step, rotors on, motor lag (1.0 / 0.0)
 _W_SAT, _W_DECAY, _W_ROTORS, _W_LAG = range(4)
+# then: rotor faults (1.0 / 0.0), the rotors' effectiveness (4), stuck flags (4) and the
+# start of the fault in force (4, scratch) at the current step (.faults.fault_state)
+_W_FAULT = 4
+_W_EFF = 5
+_W_STUCK = _W_EFF + 4
+_W_START = _W_STUCK + 4
+_N_W = _W_START + 4
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _apply_faulted(S, ln, mm, w_state, LW):
+    """The input of a lane with rotor faults, into lane ``ln``: ``M diag(e) w^2`` with the
+    rotors' effectiveness ``e`` (rows ``_W_EFF`` of ``LW``): thrust and drag torque alike.
+    """
+    for i in range(4):
+        acc = 0.0
+        for r in range(4):
+            acc += mm[ln, i, r] * LW[_W_EFF + r, ln] * w_state[ln, r] * w_state[ln, r]
+        S[(R_U + i) * NL + ln] = acc
 
 
 @njit(cache=True, error_model="numpy")
@@ -693,7 +714,7 @@ def group_work(n_sub, metrics):
     quaternion plant's Euler work rows.
     """
     Y, K1, K2, K3, K4 = work_arrays()
-    return (Y, K1, K2, K3, K4, np.zeros((NL, n_sub if metrics else 0, 6)), np.zeros((4, NL)),
+    return (Y, K1, K2, K3, K4, np.zeros((NL, n_sub if metrics else 0, 6)), np.zeros((_N_W, NL)),
             np.zeros(NL, dtype=np.bool_), np.zeros(16 * NL))
 
 
@@ -741,11 +762,15 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
             continue
         LW[_W_ROTORS, ln] = 1.0 if act[ln, A_ROTORS] == 1.0 else 0.0
         LW[_W_LAG, ln] = 1.0 if (act[ln, A_ROTORS] == 1.0 and act[ln, A_TAU] > 0.0) else 0.0
+        LW[_W_FAULT, ln] = 1.0 if act[ln, A_NFAULT] > 0.0 else 0.0
+        if LW[_W_FAULT, ln] == 1.0:  # rotor faults: the rotors' state at the interval's start
+            fault_state(act, ln, k0 * dt, LW, _W_EFF, _W_STUCK, _W_START)
         if LW[_W_LAG, ln] == 1.0:  # first-order motor lag over one step
             LW[_W_DECAY, ln] = math.exp(-dt / act[ln, A_TAU])
         elif LW[_W_ROTORS, ln] == 1.0:  # ideal motors follow their command at once
             for i in range(4):
-                w_state[ln, i] = w_cmd[ln, i]
+                if LW[_W_FAULT, ln] == 0.0 or LW[_W_STUCK + i, ln] == 0.0:  # stuck: kept
+                    w_state[ln, i] = w_cmd[ln, i]
         for i in range(4):
             if sat[ln, i] != 0:
                 LW[_W_SAT, ln] = 1.0
@@ -756,7 +781,10 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
         for ln in range(L):
             if not alive[ln]:
                 continue
-            if LW[_W_LAG, ln] == 1.0:
+            if LW[_W_FAULT, ln] == 1.0:  # the faults at this step, exactly
+                fault_state(act, ln, k * dt, LW, _W_EFF, _W_STUCK, _W_START)
+                _apply_faulted(S, ln, mm, w_state, LW)
+            elif LW[_W_LAG, ln] == 1.0:
                 _apply(S, ln, True, mm, w_state, u_cmd)
             jr_sigma = S[(R_P + P_JR) * NL + ln] * S[(R_P + P_SIGMA) * NL + ln]
             if jr_sigma != 0.0:
@@ -782,8 +810,14 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 continue
             if LW[_W_LAG, ln] == 1.0:
                 decay = LW[_W_DECAY, ln]
-                for i in range(4):
-                    w_state[ln, i] = w_cmd[ln, i] + (w_state[ln, i] - w_cmd[ln, i]) * decay
+                if LW[_W_FAULT, ln] == 0.0:
+                    for i in range(4):
+                        w_state[ln, i] = w_cmd[ln, i] + (w_state[ln, i] - w_cmd[ln, i]) * decay
+                else:  # a stuck rotor keeps its speed
+                    for i in range(4):
+                        if LW[_W_STUCK + i, ln] == 0.0:
+                            w_state[ln, i] = (w_cmd[ln, i]
+                                              + (w_state[ln, i] - w_cmd[ln, i]) * decay)
             if model == 2:
                 st = _check_q(S, ln, bounds)
             else:

@@ -258,6 +258,17 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         dist = model.disturbances.build()
     except ValueError as exc:
         raise ScenarioError(f"{where}: field 'disturbances': {exc}") from None
+    if model.faults is not None and model.faults.rotor:
+        faults = tuple(f.build() for f in model.faults.rotor)
+        dist = replace(dist, rotor_faults=faults)
+        if config.actuators == "ideal":
+            notes.append("rotor faults fly the rotor layer: per-rotor thrusts with ideal motors "
+                         "(no lag), speeds clipped to [w_min, w_max] ([actuators] model = "
+                         "\"ideal\")")
+        for j, f in enumerate(faults):
+            if f.time > model.duration:
+                notes.append(f"faults.rotor.{j} starts after the end of the run "
+                             f"({f.time:g} s > {model.duration:g} s)")
     kind, options = ctrl.type, dict(ctrl.options)
     if kind != "pid":
         try:  # build it once so that a bad option fails at load time, naming the field

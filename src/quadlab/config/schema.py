@@ -22,6 +22,7 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
     [initial]                      # position, velocity, attitude (or quaternion), rates
     [references]                   # z = [[0.0, 1.0]]: steps [time, value] per channel
                                    # waypoints = [[t, x, y, z, psi], ...]
+    [[faults.rotor]]               # rotor = 1, time = 3.0, effectiveness = 0.5, stuck
 
     [[experiment]]
     name = "z-step"
@@ -443,6 +444,27 @@ class DisturbancesModel(StrictModel):
         )  # fmt: skip
 
 
+class RotorFaultModel(StrictModel):
+    """``[[faults.rotor]]``: one rotor fault (:class:`quadlab.faults.RotorFault`)."""
+
+    rotor: int = Field(ge=1, le=4)
+    time: Time
+    effectiveness: float | None = Field(None, ge=0.0, le=1.0)
+    stuck: bool = False
+
+    def build(self) -> Any:
+        """The :class:`~quadlab.faults.RotorFault` of this table."""
+        from ..faults import RotorFault
+
+        return RotorFault(self.rotor, self.time, self.effectiveness, self.stuck)
+
+
+class FaultsModel(StrictModel):
+    """``[faults]``: ``[[faults.rotor]]`` tables (at most 4)."""
+
+    rotor: list[RotorFaultModel] = Field([], max_length=4)
+
+
 class ExperimentModel(StrictModel):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
@@ -458,6 +480,7 @@ class ExperimentModel(StrictModel):
     references: ReferencesModel = ReferencesModel()
     disturbances: DisturbancesModel = DisturbancesModel()
     ground: GroundModel | None = None
+    faults: FaultsModel | None = None
 
     @field_validator("frame", mode="before")
     @classmethod

@@ -143,7 +143,9 @@ class BatchResult:
     def messages(self) -> list[str]:
         """Each member's outcome: the time and the cause (as :attr:`SimResult.message`)."""
         dt = self.config.dt
-        return [outcome_message(s, self.t_end[k] + dt, self.final_state[k], self.config)
+        return [outcome_message(s, self.t_end[k] + dt, self.final_state[k], self.config,
+                                self.members[k].disturbances.rotor_faults if self.members
+                                else ())
                 for k, s in enumerate(self.status)]
 
     def member(self, k: int) -> SimResult:
@@ -161,7 +163,8 @@ class BatchResult:
         # a BatchResult built without its members has no vehicle to give (None)
         vehicle: Any = m.vehicle if m else None
         res = finish_result(status, n, self.records[k].copy(), vehicle,
-                            self.frame, self.config, f"member-{k}", xf=self.final_state[k])
+                            self.frame, self.config, f"member-{k}", xf=self.final_state[k],
+                            faults=m.disturbances.rotor_faults if m else ())
         res.position_loop = bool(m and isinstance(m.gains, CascadeGains)
                                  and "x" in m.gains.loops)
         return res
@@ -341,6 +344,8 @@ def simulate_batch(
         plant = plant_memo[key]
         P[i], MM[i], MMinv[i], ACT[i], W0[i] = (plant.p, plant.mixer, plant.mixer_inv,
                                                 plant.act, plant.w0)
+        if mb.disturbances.rotor_faults:
+            layout.pack_faults(ACT[i], mb.disturbances.rotor_faults)
         X0[i] = initial_state(mb.x0)
         if config.ground_height is not None and sigma * X0[i, 4] < config.ground_height - 1e-9:
             raise InputError(f"member {i}: the initial position is below the ground")

@@ -16,6 +16,7 @@ from .._engine import layout
 from .._engine.loop import eval_ref
 from ..controllers.base import REFERENCE_NAMES
 from ..errors import InputError
+from ..faults import RotorFault, check_faults
 from ..vehicle import Vehicle
 
 #: Fixed-step integrators.
@@ -112,6 +113,10 @@ class Disturbances:
         the controller keeps its model mass.
     seed : int
         Seed of this run's random numbers (turbulence, sensor noise).
+    rotor_faults : tuple of quadlab.RotorFault
+        Rotors that lose effectiveness or stick from a time on (:mod:`quadlab.faults`,
+        ``docs/faults.md``); at most 4. A run with faults flies the rotor layer (with
+        "ideal" actuators: ideal motors, speeds clipped to their limits).
     """
 
     force_steps: tuple[tuple[float, float, float, float], ...] = ()
@@ -129,8 +134,10 @@ class Disturbances:
     gust_time: float = 0.0
     gust_duration: float = 0.0
     gust_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotor_faults: tuple[RotorFault, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "rotor_faults", check_faults(self.rotor_faults))
         steps = tuple(tuple(float(v) for v in row) for row in self.force_steps)
         for row in steps:
             if len(row) != 4 or not all(math.isfinite(v) for v in row):

@@ -94,14 +94,21 @@ def _body_rate(x: NDArray[np.float64]) -> float:
     return math.sqrt(wx * wx + wy * wy + wz * wz)
 
 
-def outcome_message(code: int, t_stop: float, x: NDArray[np.float64], config: SimConfig) -> str:
+def outcome_message(code: int, t_stop: float, x: NDArray[np.float64], config: SimConfig,
+                    faults: Any = ()) -> str:
     """The message of an outcome: the time and the cause, with the values that tripped it.
 
-    ``t_stop`` is the time of the state ``x`` (thesis order) where the run stopped.
+    ``t_stop`` is the time of the state ``x`` (thesis order) where the run stopped;
+    ``faults`` the run's rotor faults (:class:`quadlab.faults.RotorFault`), named when
+    one had started ("crashed at t = 4.2 s, 1.2 s after rotor 1 fell to 0 %: ...").
     """
+    from ..faults import fault_note
+
     code = int(code)
     if code == _OK:
-        return f"completed {config.duration:g} s"
+        done = [f"{f.describe()} at {f.time:g} s" for f in faults
+                if f.time <= config.duration + 1e-9]
+        return f"completed {config.duration:g} s" + (f" ({', '.join(done)})" if done else "")
     status, cause = OUTCOMES[code]
     if code == layout.CRASH:
         cause = (f"hit the ground at {math.sqrt(x[1]**2 + x[3]**2 + x[5]**2):.3g} m/s "
@@ -115,8 +122,9 @@ def outcome_message(code: int, t_stop: float, x: NDArray[np.float64], config: Si
                  f"{config.max_body_rate:g} rad/s")
     elif code == layout.FAR:
         cause = f"more than max_distance {config.max_distance:g} m from the reference position"
-    msg = f"{status.value} at t = {t_stop:.4g} s: {cause}"
-    if status is SimStatus.DIVERGED:
+    note = fault_note(faults, t_stop)
+    msg = f"{status.value} at t = {t_stop:.4g} s{', ' + note if note else ''}: {cause}"
+    if status is SimStatus.DIVERGED and not note:
         msg += "; the closed loop is probably unstable (check the gains and their signs)"
     return msg
 

@@ -74,9 +74,10 @@ def _prepare(
 
 def finish_result(status: int, k: int, rec: NDArray[np.float64], vehicle: Vehicle,
                   frame: str, config: SimConfig, name: str, extra_msg: str = "",
-                  xf: NDArray[np.float64] | None = None) -> SimResult:
+                  xf: NDArray[np.float64] | None = None, faults: Any = ()) -> SimResult:
     """The result of a run that ended with ``status`` after step ``k`` (``xf``: the state
-    where it stopped; default the last recorded one).
+    where it stopped; default the last recorded one; ``faults``: its rotor faults, named by
+    the message).
     """
     n = k + 1
     T = rec[:, C_T]
@@ -85,7 +86,7 @@ def finish_result(status: int, k: int, rec: NDArray[np.float64], vehicle: Vehicl
     else:
         xs = rec[k, C_X:C_X + 12] if xf is None else xf
         t_stop = config.duration if status == _OK else T[k] + config.dt
-        msg = outcome_message(status, t_stop, xs, config)
+        msg = outcome_message(status, t_stop, xs, config, faults)
     # views, not copies: the record arrays belong to this result alone
     rec = rec[:n]
     return SimResult(rec[:, C_T], rec[:, C_X:C_X + 12], rec[:, C_UA:C_UA + 4],
@@ -174,6 +175,8 @@ def simulate_loop(
                                      dist.control_delay)
     check_memory(estimate, "simulate_loop", how)  # before the record is allocated
     frame, plant, x0, bounds, rec, method, model = _prepare(vehicle, frame, config, x0)
+    if dist.rotor_faults:
+        layout.pack_faults(plant.act, dist.rotor_faults)
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
     model_v = controller_vehicle or vehicle
@@ -205,7 +208,8 @@ def simulate_loop(
     envs = layout.Environment(env, steps, sensor, seed)
     status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
                                     model, bounds)
-    result = finish_result(status, k, rec, vehicle, frame, config, name, xf=xf)
+    result = finish_result(status, k, rec, vehicle, frame, config, name, xf=xf,
+                           faults=dist.rotor_faults)
     result.position_loop = position_loop
     return result
 
@@ -350,7 +354,8 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                                              w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds,
                                              u_cmd, tilted, x)
             if status != _OK:
-                return finish_result(status, k, rec, vehicle, frame, config, name, xf=x)
+                return finish_result(status, k, rec, vehicle, frame, config, name, xf=x,
+                                     faults=dist.rotor_faults)
             continue
         # thrust + body rates: the onboard rate loop, every rate_loop.n_phys physics steps
         if rate_loop is None:
@@ -370,11 +375,12 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                                              M, Minv, w_cmd, w_state, ref6, sat, i * n_sub + j,
                                              rec, bounds, u_cmd, tilted, x)
             if status != _OK:
-                return finish_result(status, k, rec, vehicle, frame, config, name, xf=x)
+                return finish_result(status, k, rec, vehicle, frame, config, name, xf=x,
+                                     faults=dist.rotor_faults)
     kf = n_ctrl * n_sub
     core.record_final(rec, kf, dt, S, u_cmd, w_state if act[layout.A_ROTORS] == 1.0 else w_cmd,
                       sat, ref6)
-    return finish_result(_OK, kf, rec, vehicle, frame, config, name)
+    return finish_result(_OK, kf, rec, vehicle, frame, config, name, faults=dist.rotor_faults)
 
 
 def simulate(scenario: Scenario, controller: Any = None) -> SimResult:

@@ -53,6 +53,13 @@ def apply_member(base: Scenario, values: dict[str, float], seed: int) -> BatchMe
         if not steps or steps[0][0] > 0:
             steps.insert(0, (0.0, force[0], force[1], force[2]))
         dchanges["force_steps"] = tuple(steps)
+    faults = list(dist.rotor_faults)
+    for key, v in values.items():
+        if key.startswith("faults.rotor."):  # faults.rotor.N.FIELD (checked by the schema)
+            _, _, j, f = key.split(".")
+            faults[int(j)] = replace(faults[int(j)], **{f: float(v)})
+    if faults:
+        dchanges["rotor_faults"] = tuple(faults)
     dchanges["seed"] = seed
     dist = replace(dist, **dchanges)
     if dist.payload_mass and not vehicle.m + dist.payload_mass > 0:
@@ -102,6 +109,8 @@ def _nominal(base: Scenario, name: str) -> float:
     if parts[0] == "gains":
         return float(getattr(base.controller.loop(parts[1]), parts[2]))
     d = base.disturbances
+    if parts[0] == "faults":  # faults.rotor.N.FIELD
+        return float(getattr(d.rotor_faults[int(parts[2])], parts[3]))
     f = parts[1]
     if f.startswith("force_"):  # added to the scenario's own force steps: nominal 0 N
         return 0.0

@@ -111,7 +111,7 @@ def run_study(
             code = int(out["status"][j])
             status[i] = status_of(code).value
             messages[i] = outcome_message(code, out["t_end"][j] + config.dt, out["xf"][j],
-                                          config)
+                                          config, members[m].disturbances.rotor_faults)
             t_end[i] = out["t_end"][j]
             sat[i] = out["sat"][j]
             peak[i] = out["peak"][j]

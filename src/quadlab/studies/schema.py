@@ -59,8 +59,11 @@ PARAMETER_HELP = (
     "(LOOP in z, roll, pitch, yaw, x, y), disturbances.force_x|force_y|force_z (a constant "
     "force, N)|turbulence_std|"
     "turbulence_tau|payload_mass|payload_time|control_delay|drag_linear|drag_quadratic|"
-    "gust_time|gust_duration"
+    "gust_time|gust_duration, faults.rotor.N.effectiveness|time (N: the scenario's "
+    "[[faults.rotor]] table, from 0)"
 )
+#: the fields of a rotor fault a study may vary (``faults.rotor.N.FIELD``)
+FAULT_FIELDS = ("effectiveness", "time")
 VEHICLE_FIELDS = ("m", "l", "Ixx", "Iyy", "Izz", "b", "d", "Jr", "w_min", "w_max", "motor_tau",
                    "g")
 _DIST_FIELDS = ("force_x", "force_y", "force_z", "turbulence_std", "turbulence_tau",
@@ -240,6 +243,14 @@ def _check_parameter(name: str, where: str, base: Scenario) -> None:
                              f"the base experiment (active: {', '.join(base.controller.loops)})")
         return
     if len(parts) == 2 and parts[0] == "disturbances" and parts[1] in _DIST_FIELDS:
+        return
+    if len(parts) == 4 and parts[:2] == ["faults", "rotor"] and parts[3] in FAULT_FIELDS:
+        n = len(base.disturbances.rotor_faults)
+        if not parts[2].isdigit() or int(parts[2]) >= n:
+            raise StudyError(f"{where}: parameter '{name}': the base experiment has {n} "
+                             f"[[faults.rotor]] table(s); N is 0 to {n - 1}" if n else
+                             f"{where}: parameter '{name}': the base experiment has no "
+                             "[[faults.rotor]] table to vary")
         return
     if len(parts) == 2 and parts[0] == "disturbances" and parts[1] in ("wind_x", "wind_y",
                                                                         "wind_z"):
