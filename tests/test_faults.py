@@ -232,3 +232,36 @@ def test_study_member_outside_the_range_is_invalid(tmp_path):
     res = run_study(load_study(s), "sweep")
     assert res.status[1] == "invalid" and "effectiveness" in res.messages[1]
     assert replace(RotorFault(1, 1.0), time=2.0).time == 2.0
+
+
+def test_failure_table_counts_and_wilson_interval():
+    from quadlab.studies.failure import failure_grid, failure_table, wilson
+
+    names = ["m", "faults.rotor.0.effectiveness", "faults.rotor.0.time"]
+    eff = np.array([0.0, 0.0, 0.5, 0.5, 1.0, 1.0, 0.5])
+    t = np.array([1.0, 2.0, 1.0, 2.0, 1.0, 2.0, 2.0])
+    values = np.column_stack([np.ones(7), eff, t])
+    status = ["crashed", "lost control", "completed", "lost control", "completed",
+              "completed", "invalid"]
+    rows = failure_table(names, values, status)
+    by = {(r["parameter"], r["low"]): r for r in rows}
+    assert [r["parameter"] for r in rows].count("m") == 0
+    r = by[("faults.rotor.0.effectiveness", 0.5)]
+    assert (r["members"], r["failed"], r["failure_probability"]) == (2, 1, 0.5)  # invalid out
+    assert by[("faults.rotor.0.time", 2.0)]["failed"] == 2
+    # Wilson's interval for 1 of 2 at 95 %: p = 0.5 -> 0.5 -+ 0.4056 (closed form)
+    lo, hi = wilson(1, 2)
+    z = 1.96
+    half = z * np.sqrt(0.25 / 2 + z * z / 16) / (1 + z * z / 2)
+    assert (lo, hi) == pytest.approx((0.5 - half, 0.5 + half))
+    a, b, la, lb, rate = failure_grid(names, values, status)
+    assert (a, b) == (names[1], names[2]) and rate[0].tolist() == [0.0, 0.0]
+    assert rate[1].tolist() == [1.0, 0.0] and rate[2].tolist() == [1.0, 1.0]
+    # a Monte Carlo draw: equal-count bins, every valid member in one bin
+    rng = np.random.default_rng(3)
+    many = np.column_stack([rng.uniform(0, 1, 400), rng.uniform(0, 5, 400)])
+    st = ["completed" if e > 0.3 else "crashed" for e in many[:, 0]]
+    rows = failure_table(["faults.rotor.0.effectiveness", "faults.rotor.0.time"], many, st)
+    eff_rows = [r for r in rows if r["parameter"].endswith("effectiveness")]
+    assert sum(r["members"] for r in eff_rows) == 400 and len(eff_rows) == 8
+    assert eff_rows[0]["failure_probability"] == 1.0 and eff_rows[-1]["failed"] == 0

@@ -122,7 +122,23 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: Study, scheduler:
         for case in summary["failures"]:
             params = ", ".join(f"{k} = {v:.5g}" for k, v in case["parameters"].items())
             click.echo(f"    #{case['member']} {case['status']}: {case['message']}; {params}")
+    for row in summary.get("failure_probability", []):  # rotor-fault parameters
+        span = (f"{row['low']:.4g}" if row["low"] == row["high"]
+                else f"{row['low']:.4g}..{row['high']:.4g}")
+        click.echo(f"  P(failure) {row['parameter']} = {span}: {row['failure_probability']:.3f} "
+                   f"({row['failed']} of {row['members']}; 95 % {row['wilson_low']:.3f}.."
+                   f"{row['wilson_high']:.3f})")
     written = result.write_table(folder)
+    if "failure_probability" in summary:
+        from ..studies.failure import failure_grid, plot_failure, write_failure_csv
+
+        written.append(write_failure_csv(summary["failure_probability"],
+                                         folder / "failure.csv"))
+        if not no_figures:
+            written.append(plot_failure(summary["failure_probability"],
+                                        failure_grid(result.names, result.values,
+                                                     result.status),
+                                        folder / "failure.png", f"{study.name}: rotor faults"))
     (folder / "summary.json").write_text(json.dumps(summary, indent=2, default=float),
                                          encoding="utf-8")
     completed = summary["completed"]

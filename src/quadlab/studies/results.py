@@ -46,6 +46,14 @@ class StudyResult:
         """Fraction of members that completed."""
         return float(np.mean([s == "completed" for s in self.status])) if self.n else 0.0
 
+    def failure_table(self) -> list[dict[str, Any]]:
+        """Failure probability against each rotor-fault parameter
+        (:func:`quadlab.studies.failure.failure_table`; empty without one).
+        """
+        from .failure import failure_table
+
+        return failure_table(self.names, self.values, self.status)
+
     def columns(self) -> dict[str, Any]:
         """Flat columns: member, parameters, status, message, metrics of every loop."""
         cols: dict[str, Any] = {"member": np.arange(self.n)}
@@ -115,6 +123,9 @@ class StudyResult:
                     break
                 out["worst"].append(self._case(int(i), float(score[i])))
         out["failures"] = [self._case(i) for i in range(self.n) if not ok[i]][:worst]
+        failure = self.failure_table()
+        if failure:  # a study of rotor faults: P(failure) against their parameters
+            out["failure_probability"] = failure
         return out
 
     def _case(self, i: int, itae: float | None = None) -> dict[str, Any]:
