@@ -265,3 +265,51 @@ def test_failure_table_counts_and_wilson_interval():
     eff_rows = [r for r in rows if r["parameter"].endswith("effectiveness")]
     assert sum(r["members"] for r in eff_rows) == 400 and len(eff_rows) == 8
     assert eff_rows[0]["failure_probability"] == 1.0 and eff_rows[-1]["failed"] == 0
+
+
+# ----------------------------------------------------------------- ground effect
+def _cheeseman_bennett(z, radius):
+    """T / T_inf = 1 / (1 - (R / 4z)^2), R / 4z clamped at 1/2 (docs/faults.md)."""
+    ratio = min(radius / (4 * z), 0.5) if z > 0 else 0.5
+    return 1.0 / (1.0 - ratio**2)
+
+
+@pytest.mark.parametrize("actuators", ["ideal", "rotors"])
+@pytest.mark.parametrize("z", [0.03, 0.06, 0.1, 0.25, 1.0, 3.0])
+def test_ground_effect_follows_cheeseman_bennett(actuators, z):
+    x0 = np.zeros(12)
+    x0[4] = z
+    cfg = SimConfig(duration=0.01, actuators=actuators, ground_height=0.0,
+                    ground_effect_radius=0.12)
+    r = simulate_loop(V, Hover(V), config=cfg, x0=x0)
+    free = simulate_loop(V, Hover(V), config=replace(cfg, ground_effect_radius=None), x0=x0)
+    gain = _cheeseman_bennett(z, 0.12)
+    assert r.u[0, 0] == pytest.approx(gain * free.u[0, 0], rel=1e-12)
+    assert r.u[0, 3] == free.u[0, 3]  # the drag torque is not scaled
+    assert gain > 1.0
+
+
+def test_a_landing_shows_the_ground_effect():
+    refs = ReferenceSchedule(initial=(0, 0, 1.0, 0, 0, 0), steps={"z": [(0.5, 0.04)]})
+    x0 = np.zeros(12)
+    x0[4] = 1.0
+    cfg = SimConfig(duration=6.0, ground_height=0.0, ground_effect_radius=0.12)
+    r = simulate_loop(V, thesis_gains(), refs, config=cfg, x0=x0)
+    off = simulate_loop(V, thesis_gains(), refs, config=replace(cfg, ground_effect_radius=None),
+                        x0=x0)
+    assert r.status.value == "completed"
+    ratio = r.u[:-1, 0] / r.u_cmd[:-1, 0]
+    expect = np.array([_cheeseman_bennett(z, 0.12) for z in r.x[:-1, 4]])
+    assert np.allclose(ratio, expect, rtol=1e-12)
+    assert ratio[-1] > 1.05  # near the ground the same command lifts more
+    # so the controller commands less thrust to hold the same height near the ground
+    assert r.u_cmd[-1, 0] < off.u_cmd[-1, 0] - 0.5
+
+
+def test_ground_effect_needs_its_radius(tmp_path, capsys):
+    f = tmp_path / "ge.toml"
+    f.write_text("duration = 1.0\n[ground]\neffect = true\n", encoding="utf-8")
+    code = main(["simulate", str(f), "--out", str(tmp_path / "o"), "--no-figures"])
+    assert code == 2 and "rotor_radius" in capsys.readouterr().err
+    with pytest.raises(InputError, match="ground_height"):
+        SimConfig(ground_effect_radius=0.1)

@@ -124,7 +124,9 @@ OK, NAN, DIVERGED, OUT, GIMBAL, CTRL, CRASH, TILT, SPIN, FAR = range(10)
 # on (1/0), ground height along the world up axis (m), crash speed (m/s), the largest tilt (rad)
 (B_POS, B_SPEED, B_RATE, B_COS_TILT, B_DWELL, B_BODY_RATE, B_DIST, B_GROUND, B_GROUND_H,
  B_CRASH, B_TILT) = range(11)
-N_BOUNDS = 11
+#: then the ground effect's rotor radius (m; 0: no ground effect, .aero.ground_effect_gain)
+B_GE_R = 11
+N_BOUNDS = 12
 
 
 def pack_limits(config) -> np.ndarray:
@@ -139,6 +141,8 @@ def pack_limits(config) -> np.ndarray:
     b[B_GROUND] = 0.0 if config.ground_height is None else 1.0
     b[B_GROUND_H] = 0.0 if config.ground_height is None else config.ground_height
     b[B_CRASH] = config.crash_speed
+    radius = getattr(config, "ground_effect_radius", None)
+    b[B_GE_R] = 0.0 if radius is None else radius
     return b
 
 

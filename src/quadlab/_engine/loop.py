@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from .actuators import rotor_command_at, rotor_command_core
+from .aero import ground_effect_gain
 from .control import K_EXTENSION, control_step
 from .faults import fault_state
 from .lanes import (
@@ -65,6 +66,7 @@ from .layout import (
     B_CRASH,
     B_DIST,
     B_DWELL,
+    B_GE_R,
     B_GROUND,
     B_GROUND_H,
     B_POS,
@@ -755,6 +757,7 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     """
     do_metrics = MS.shape[0] > 0
     ground = bounds[B_GROUND] != 0.0
+    ge_radius = bounds[B_GE_R]  # > 0: the ground effect on the thrust at every step
     for ln in range(L):
         was_alive[ln] = alive[ln]
         LW[_W_SAT, ln] = 0.0
@@ -786,6 +789,14 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 _apply_faulted(S, ln, mm, w_state, LW)
             elif LW[_W_LAG, ln] == 1.0:
                 _apply(S, ln, True, mm, w_state, u_cmd)
+            elif ge_radius > 0.0:
+                _apply(S, ln, LW[_W_ROTORS, ln] == 1.0, mm, w_state, u_cmd)
+            if ge_radius > 0.0:  # thrust (U1) and its differences (U2, U3); drag (U4) not
+                sigma = S[(R_P + P_SIGMA) * NL + ln]
+                gain = ground_effect_gain(sigma * S[(R_X + ST_Z) * NL + ln]
+                                          - bounds[B_GROUND_H], ge_radius)
+                for i in range(3):
+                    S[(R_U + i) * NL + ln] *= gain
             jr_sigma = S[(R_P + P_JR) * NL + ln] * S[(R_P + P_SIGMA) * NL + ln]
             if jr_sigma != 0.0:
                 omega_r = 0.0

@@ -143,6 +143,8 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
             tilt_dwell=sim.tilt_dwell, max_body_rate=sim.max_body_rate,
             max_distance=sim.max_distance, crash_speed=sim.crash_speed,
             ground_height=None if model.ground is None else model.ground.height,
+            ground_effect_radius=(model.ground.rotor_radius if model.ground is not None
+                                  and model.ground.effect else None),
         )  # fmt: skip
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None

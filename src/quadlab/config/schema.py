@@ -14,6 +14,7 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
                                    # (max_tilt, tilt_dwell, max_body_rate, max_distance,
                                    # crash_speed, ...)
     [ground]                       # height = 0.0: a ground (m along the world up axis)
+                                   # effect = true, rotor_radius: the ground effect
     [actuators]                    # model = "ideal" | "rotors", motor_tau
     [controller]                   # type = "pid", loops, tilt_compensation, tilt_max,
                                    # feedforward (of [references.trajectory])
@@ -197,9 +198,20 @@ class SimulationModel(StrictModel):
 
 
 class GroundModel(StrictModel):
-    """``[ground]``: a flat ground; its presence enables contact."""
+    """``[ground]``: a flat ground; its presence enables contact. ``effect = true`` adds the
+    ground effect on the rotors' thrust (``rotor_radius``, m: Cheeseman-Bennett).
+    """
 
     height: Length = 0.0
+    effect: bool = False
+    rotor_radius: float | None = Field(None, gt=0, le=MAX_LENGTH)
+
+    @model_validator(mode="after")
+    def _radius(self) -> GroundModel:
+        if self.effect and self.rotor_radius is None:
+            raise ValueError("field 'rotor_radius': the ground effect (effect = true) needs "
+                             "the rotors' radius in m")
+        return self
 
     @field_validator("height")
     @classmethod

@@ -235,6 +235,10 @@ class SimConfig:
         NED); None (default): no ground.
     crash_speed : float
         "crashed": ground contact faster than this (m/s, default 2).
+    ground_effect_radius : float or None
+        The rotors' radius (m) of the ground effect on their thrust (Cheeseman-Bennett, at
+        the body's height above the ground, :mod:`quadlab._engine.aero`); None (default):
+        none. Needs ``ground_height``.
     rotor_gyroscopic : bool
         Add the rotors' gyroscopic torque ``-sigma Jr Omega_r (omega x e3)`` with
         ``Omega_r`` the signed sum of the rotor speeds (off by default: the thesis model
@@ -258,8 +262,18 @@ class SimConfig:
     max_distance: float = 50.0
     ground_height: float | None = None
     crash_speed: float = 2.0
+    ground_effect_radius: float | None = None
 
     def __post_init__(self) -> None:
+        r = self.ground_effect_radius
+        if r is not None:
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not (
+                    math.isfinite(r) and r > 0):
+                raise InputError(f"ground 'rotor_radius' must be a finite number > 0 m, got "
+                                 f"{r!r}")
+            if self.ground_height is None:
+                raise InputError("the ground effect (ground_effect_radius) needs a ground "
+                                 "(ground_height)")
         if not isinstance(self.rotor_gyroscopic, bool):
             raise InputError("rotor_gyroscopic must be true or false")
         if not (isinstance(self.max_tilt, (int, float)) and 0 < self.max_tilt <= math.pi):
