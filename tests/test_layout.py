@@ -21,7 +21,7 @@ LAYERS = [
                "quadlab.frames", "quadlab._version", "quadlab.config", "quadlab.config.toml",
                "quadlab.vehicle",
                "quadlab._generated", "quadlab.model", "quadlab.derivation", "quadlab.mixer",
-               "quadlab.faults",
+               "quadlab.faults", "quadlab.battery",
                "quadlab.linear", "quadlab.metrics", "quadlab.identify", "quadlab.outputs",
                "quadlab._jitcache", "quadlab._engine", "quadlab._extras", "quadlab._manual"]),
     ("controllers", ["quadlab.controllers"]),

@@ -78,6 +78,8 @@ def pack_actuators(vehicle, config) -> np.ndarray:
     act[A_W2MIN] = vehicle.w_min**2
     act[A_W2MAX] = vehicle.w_max**2 if math.isfinite(vehicle.w_max) else np.inf
     act[A_TAU] = tau if rotors else 0.0
+    if getattr(config, "battery", None) is not None:
+        pack_battery(act, config.battery, vehicle)
     return act
 
 
@@ -90,7 +92,39 @@ A_FAULT = A_NFAULT + 1
 FT_ROTOR, FT_TIME, FT_EFF, FT_STUCK = range(4)
 FT_N = 4
 N_FAULT_SLOTS = 4  # quadlab.faults.MAX_FAULTS
-N_ACT = A_FAULT + N_FAULT_SLOTS * FT_N  # the whole row (the four above, then the faults)
+# ---- the battery (quadlab.battery, .power.battery_step), appended after the faults ----
+#: on (1/0); capacity (C); charge drawn (C, the run's state, updated in place); the pack's
+#: open-circuit voltage empty and full (V); internal resistance (ohm); cutoff (V, pack);
+#: efficiency; avionics power (W); the rotors' drag coefficient d; the nominal w_max^2;
+#: the initial state of charge; the last terminal voltage (V, state)
+(A_BAT, A_BAT_C, A_BAT_Q, A_BAT_E0, A_BAT_E1, A_BAT_R, A_BAT_VCUT, A_BAT_ETA, A_BAT_AUX,
+ A_BAT_D, A_BAT_W2MAX, A_BAT_S0, A_BAT_V) = range(A_FAULT + N_FAULT_SLOTS * FT_N,
+                                                  A_FAULT + N_FAULT_SLOTS * FT_N + 13)
+N_ACT = A_BAT_V + 1  # the whole row (the four above, the faults, the battery)
+
+
+def pack_battery(act: np.ndarray, battery, vehicle) -> np.ndarray:
+    """Write a :class:`quadlab.battery.Battery` into an actuator row, in place (it switches
+    the rotors on, as :func:`pack_faults`). The first limit ``A_W2MAX`` is the unloaded
+    pack's (``w_max * E / V_full``).
+    """
+    act[A_BAT] = 1.0
+    act[A_BAT_C] = battery.coulombs
+    act[A_BAT_Q] = 0.0
+    act[A_BAT_E0] = battery.open_circuit(0.0)
+    act[A_BAT_E1] = battery.v_full_pack
+    act[A_BAT_R] = battery.internal_resistance
+    act[A_BAT_VCUT] = battery.cells * battery.v_cutoff
+    act[A_BAT_ETA] = battery.efficiency
+    act[A_BAT_AUX] = battery.avionics_w
+    act[A_BAT_D] = vehicle.d
+    act[A_BAT_W2MAX] = act[A_W2MAX]
+    act[A_BAT_S0] = battery.initial_charge
+    v = battery.open_circuit(battery.initial_charge)
+    act[A_BAT_V] = v
+    act[A_W2MAX] = act[A_BAT_W2MAX] * (v / battery.v_full_pack) ** 2
+    act[A_ROTORS] = 1.0
+    return act
 
 
 def pack_faults(act: np.ndarray, faults) -> np.ndarray:
@@ -117,6 +151,8 @@ def pack_faults(act: np.ndarray, faults) -> np.ndarray:
 # Python controller's bad command, ground impact too fast, tilted too long, body rate too
 # high, too far from the reference
 OK, NAN, DIVERGED, OUT, GIMBAL, CTRL, CRASH, TILT, SPIN, FAR = range(10)
+#: the battery ran out (charge, cutoff voltage or power)
+BATTERY = 10
 
 # ------------------------------------------------------------------ limits
 # |position| (m), |velocity| (m/s), |Euler rate| (rad/s), cos of the largest tilt, tilt dwell

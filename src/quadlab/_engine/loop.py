@@ -39,6 +39,7 @@ from .actuators import rotor_command_at, rotor_command_core
 from .aero import ground_effect_gain
 from .control import K_EXTENSION, control_step
 from .faults import fault_state
+from .power import battery_step, rotor_current
 from .lanes import (
     N_Q,
     N_ROWS,
@@ -56,6 +57,7 @@ from .lanes import (
     work_arrays,
 )
 from .layout import (
+    A_BAT,
     A_NFAULT,
     A_ROTORS,
     A_TAU,
@@ -819,6 +821,9 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
         for ln in range(L):
             if not alive[ln]:
                 continue
+            bat = OK
+            if act[ln, A_BAT] == 1.0:  # the battery over the step, at the speeds it flew
+                bat = battery_step(act, ln, rotor_current(act, ln, w_state), dt)
             if LW[_W_LAG, ln] == 1.0:
                 decay = LW[_W_DECAY, ln]
                 if LW[_W_FAULT, ln] == 0.0:
@@ -835,6 +840,8 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 st = GIMBAL if S[R_CTH * NL + ln] < 1e-3 else _check(S, ln, NL, bounds)
             if st == OK and ground:
                 st = ground_contact(S, ln, bounds)
+            if st == OK:
+                st = bat
             if st != OK:
                 _stop(S, ln, st, k, alive, status, kend, XF)
             else:

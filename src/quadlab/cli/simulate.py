@@ -159,6 +159,8 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
             result.notes.append(f"controller: the C code in {controller_c} "
                                 f"({exported.lib_path})")  # type: ignore[attr-defined]
         click.echo(format_simulation(result))  # type: ignore[operator]
+        if sc.config.battery is not None:
+            click.echo(f"  {sc.config.battery.hover_summary(sc.vehicle)}")
         metrics = result.metrics()
         all_metrics[sc.name] = {k: m.to_dict() for k, m in metrics.items()}
         run_info[sc.name] = {

@@ -145,6 +145,7 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
             ground_height=None if model.ground is None else model.ground.height,
             ground_effect_radius=(model.ground.rotor_radius if model.ground is not None
                                   and model.ground.effect else None),
+            battery=None if model.battery is None else model.battery.build(),
         )  # fmt: skip
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None

@@ -24,6 +24,7 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
     [references]                   # z = [[0.0, 1.0]]: steps [time, value] per channel
                                    # waypoints = [[t, x, y, z, psi], ...]
     [[faults.rotor]]               # rotor = 1, time = 3.0, effectiveness = 0.5, stuck
+    [battery]                      # cells, capacity_mAh, internal_resistance, ...
 
     [[experiment]]
     name = "z-step"
@@ -477,6 +478,33 @@ class FaultsModel(StrictModel):
     rotor: list[RotorFaultModel] = Field([], max_length=4)
 
 
+class BatteryModel(StrictModel):
+    """``[battery]``: the pack (:class:`quadlab.battery.Battery`, its defaults)."""
+
+    cells: int = Field(3, ge=1, le=100)
+    capacity_mAh: float = Field(2200.0, gt=0, le=1e9)
+    internal_resistance: float = Field(0.03, ge=0, le=1e6)
+    v_full: float = Field(4.2, gt=0, le=1e3)
+    v_empty: float = Field(3.3, gt=0, le=1e3)
+    v_cutoff: float = Field(3.0, ge=0, le=1e3)
+    efficiency: float = Field(0.7, gt=0, le=1.0)
+    avionics_w: float = Field(0.0, ge=0, le=1e9)
+    initial_charge: float = Field(1.0, gt=0, le=1.0)
+
+    @model_validator(mode="after")
+    def _order(self) -> BatteryModel:
+        if not self.v_empty < self.v_full:
+            raise ValueError(f"field 'v_empty': {self.v_empty:g} V must be below v_full "
+                             f"{self.v_full:g} V")
+        return self
+
+    def build(self) -> Any:
+        """The :class:`~quadlab.battery.Battery` of this table."""
+        from ..battery import Battery
+
+        return Battery(**self.model_dump())
+
+
 class ExperimentModel(StrictModel):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
@@ -493,6 +521,7 @@ class ExperimentModel(StrictModel):
     disturbances: DisturbancesModel = DisturbancesModel()
     ground: GroundModel | None = None
     faults: FaultsModel | None = None
+    battery: BatteryModel | None = None
 
     @field_validator("frame", mode="before")
     @classmethod

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from .._engine import layout
 from .._engine.loop import eval_ref
 from ..controllers.base import REFERENCE_NAMES
+from ..battery import Battery
 from ..errors import InputError
 from ..faults import RotorFault, check_faults
 from ..vehicle import Vehicle
@@ -239,6 +240,10 @@ class SimConfig:
         The rotors' radius (m) of the ground effect on their thrust (Cheeseman-Bennett, at
         the body's height above the ground, :mod:`quadlab._engine.aero`); None (default):
         none. Needs ``ground_height``.
+    battery : quadlab.battery.Battery or None
+        A battery whose voltage sags with current and charge, limiting the rotors' speed,
+        and which ends the flight ("battery empty") when it runs out; None (default): none.
+        A run with one flies the rotor layer (with "ideal" actuators: ideal motors).
     rotor_gyroscopic : bool
         Add the rotors' gyroscopic torque ``-sigma Jr Omega_r (omega x e3)`` with
         ``Omega_r`` the signed sum of the rotor speeds (off by default: the thesis model
@@ -263,8 +268,12 @@ class SimConfig:
     ground_height: float | None = None
     crash_speed: float = 2.0
     ground_effect_radius: float | None = None
+    battery: Battery | None = None
 
     def __post_init__(self) -> None:
+        if self.battery is not None and not isinstance(self.battery, Battery):
+            raise InputError(f"battery must be a quadlab.battery.Battery or None, got "
+                             f"{type(self.battery).__name__}")
         r = self.ground_effect_radius
         if r is not None:
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not (

@@ -58,6 +58,7 @@ class SimStatus(enum.Enum):
     LOST_CONTROL = "lost control"
     OUT_OF_BOUNDS = "out of bounds"
     DIVERGED = "diverged"
+    BATTERY_EMPTY = "battery empty"
 
 
 #: Status code of the compiled core -> (status, cause). The one table behind single runs,
@@ -74,6 +75,8 @@ OUTCOMES: dict[int, tuple[SimStatus, str]] = {
     layout.TILT: (SimStatus.LOST_CONTROL, "tilted beyond the limit for too long"),
     layout.SPIN: (SimStatus.LOST_CONTROL, "the body rate exceeded its limit"),
     layout.FAR: (SimStatus.OUT_OF_BOUNDS, "too far from the reference position"),
+    layout.BATTERY: (SimStatus.BATTERY_EMPTY, "the battery ran out (its charge, its cutoff "
+                     "voltage or a power it cannot give)"),
 }
 
 
