@@ -39,7 +39,6 @@ from .actuators import rotor_command_at, rotor_command_core
 from .aero import ground_effect_gain
 from .control import K_EXTENSION, control_step
 from .faults import fault_state
-from .power import battery_step, rotor_current
 from .lanes import (
     N_Q,
     N_ROWS,
@@ -152,6 +151,7 @@ from .layout import (
     Control,
     Outputs,
 )
+from .power import battery_step, rotor_current
 
 #: spin of motors 1..4 seen from above (+1 counter-clockwise), as quadlab.mixer.SPIN
 _SPIN = (-1.0, 1.0, -1.0, 1.0)

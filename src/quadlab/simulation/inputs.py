@@ -14,8 +14,8 @@ from numpy.typing import NDArray
 
 from .._engine import layout
 from .._engine.loop import eval_ref
-from ..controllers.base import REFERENCE_NAMES
 from ..battery import Battery
+from ..controllers.base import REFERENCE_NAMES
 from ..errors import InputError
 from ..faults import RotorFault, check_faults
 from ..vehicle import Vehicle
