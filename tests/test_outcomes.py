@@ -79,7 +79,7 @@ def stop_time(message):
 def test_one_status_table_for_single_and_batch():
     assert {st for st, _ in OUTCOMES.values()} == set(SimStatus)
     assert [s.value for s in SimStatus] == ["completed", "crashed", "lost control",
-                                            "out of bounds", "diverged"]
+                                            "out of bounds", "diverged", "battery empty"]
     assert STATUS_NAMES == {code: st.value for code, (st, _) in OUTCOMES.items()}
 
 

@@ -57,7 +57,9 @@ def apply_member(base: Scenario, values: dict[str, float], seed: int) -> BatchMe
     for key, v in values.items():
         if key.startswith("faults.rotor."):  # faults.rotor.N.FIELD (checked by the schema)
             _, _, j, f = key.split(".")
-            faults[int(j)] = replace(faults[int(j)], **{f: float(v)})
+            fault = faults[int(j)]
+            faults[int(j)] = (replace(fault, time=float(v)) if f == "time"
+                              else replace(fault, effectiveness=float(v)))
     if faults:
         dchanges["rotor_faults"] = tuple(faults)
     dchanges["seed"] = seed
