@@ -49,6 +49,10 @@ RUN: dict[str, list[str]] = {
                                   "--samples", "4", "--no-figures", "--out", "{out}"],
     "studies/roll_gain_sweep.toml": ["sweep", "examples/studies/roll_gain_sweep.toml",
                                      "--no-figures", "--out", "{out}"],
+    "rotor_failure.toml": ["simulate", "examples/rotor_failure.toml", "--no-figures", "--out",
+                           "{out}"],
+    "studies/rotor_failure_study.toml": ["sweep", "examples/studies/rotor_failure_study.toml",
+                                         "--no-figures", "--out", "{out}"],
 }
 
 #: scripts run as their docstring says (``python examples/NAME``), from the repository root

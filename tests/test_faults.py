@@ -313,3 +313,15 @@ def test_ground_effect_needs_its_radius(tmp_path, capsys):
     assert code == 2 and "rotor_radius" in capsys.readouterr().err
     with pytest.raises(InputError, match="ground_height"):
         SimConfig(ground_effect_radius=0.1)
+
+
+def test_docs_faults_python_example_runs(capsys):
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "faults.md").read_text("utf-8")
+    (block,) = text.split("```python\n")[1:]
+    exec(compile(block.split("```")[0], "docs/faults.md", "exec"), {})
+    assert capsys.readouterr().out.strip() == "completed 8 s (rotor 1 fell to 50 % at 3 s)"
+    for cmd in ("quadlab simulate examples/rotor_failure.toml",
+                "quadlab sweep examples/studies/rotor_failure_study.toml"):
+        assert cmd in text
