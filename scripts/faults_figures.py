@@ -22,6 +22,7 @@ OUT = ROOT / "docs" / "img" / "faults.png"
 
 
 def main() -> Path:
+    """Draw the four panels into docs/img/faults.png; returns its path."""
     from quadlab import SimConfig, Vehicle, load_scenarios, simulate, simulate_loop
     from quadlab._engine import layout
     from quadlab._engine.aero import ground_effect_gain
@@ -81,10 +82,10 @@ def main() -> Path:
     x0[4] = 1.0
 
     class Hover:
-        def reset(self):
+        def reset(self) -> None:
             pass
 
-        def step(self, t, x, reference):
+        def step(self, t: float, x: object, reference: object) -> list[float]:
             return [v.m * v.g, 0.0, 0.0, 0.0]
 
     h = simulate_loop(v, Hover(), config=SimConfig(duration=10.0, battery=bat), x0=x0)
