@@ -12,6 +12,8 @@ checked in single runs and in every batch member alike:
   ``|omega|`` beyond ``max_body_rate`` (checked at the end of every control period);
 * **out of bounds**: the position further than ``max_distance`` from the reference
   position (checked every control period), or ``|x|, |y|, |z|`` beyond ``max_position``;
+* **battery empty**: with a battery (``SimConfig.battery``), its charge ran out, its terminal
+  voltage fell under the cutoff or it cannot give the rotors' power (every physics step);
 * **diverged**: a NaN or an infinity in the state, a speed beyond ``max_speed`` or a body
   rate (Euler-angle plants: an Euler rate) beyond ``max_rate`` (checked every physics
   step), with the Euler-angle plants the pitch at +-90 deg where they are singular, or a
