@@ -325,3 +325,26 @@ def test_docs_faults_python_example_runs(capsys):
     for cmd in ("quadlab simulate examples/rotor_failure.toml",
                 "quadlab sweep examples/studies/rotor_failure_study.toml"):
         assert cmd in text
+
+
+def test_montecarlo_of_a_fault_writes_the_failure_table(tmp_path, capsys):
+    import json
+
+    (tmp_path / "base.toml").write_text(
+        "duration = 2.0\n[actuators]\nmodel = \"rotors\"\n[references]\nz = [[0.0, 1.0]]\n"
+        "[[faults.rotor]]\nrotor = 1\ntime = 0.5\neffectiveness = 0.5\n", encoding="utf-8")
+    s = tmp_path / "mc.toml"
+    s.write_text("[study]\nscenario = \"base.toml\"\nsamples = 40\nseed = 2\n[parameters]\n"
+                 "\"faults.rotor.0.effectiveness\" = { dist = \"uniform\", low = 0.0, high = 1.0 }\n"
+                 "\"faults.rotor.0.time\" = { dist = \"uniform\", low = 0.2, high = 1.5 }\n",
+                 encoding="utf-8")
+    out = tmp_path / "o"
+    code = main(["montecarlo", str(s), "--out", str(out), "--no-figures"])
+    text = capsys.readouterr().out
+    assert code == 0 and "P(failure) faults.rotor.0.effectiveness = " in text
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    rows = [r for r in summary["failure_probability"]
+            if r["parameter"] == "faults.rotor.0.effectiveness"]
+    assert len(rows) == 8 and sum(r["members"] for r in rows) == 40
+    assert rows[0]["failure_probability"] > rows[-1]["failure_probability"]
+    assert (out / "failure.csv").read_text(encoding="utf-8").startswith("parameter,low,high")
