@@ -67,12 +67,19 @@ def test_half_rotor_1_accelerations_are_the_mixer_of_the_reduced_thrusts():
     assert abs(pd) < 1e-3 * abs(qd)  # U2 = 0: only the second-order gyroscopic coupling
 
 
-def test_x_layout_uses_its_own_mixer():
+@pytest.mark.parametrize("frame", ["ENU", "NED"])
+def test_x_layout_and_ned_use_their_own_mixer(frame):
     vx = V.replace(layout="x")
-    r = _open_loop([RotorFault(3, 0.0, 0.25)], vehicle=vx)
+    faults = Disturbances(rotor_faults=(RotorFault(3, 0.0, 0.25),))
+    u = [vx.m * vx.g, 0.0, 0.0, 0.0]
+    x0 = np.zeros(12)
+    x0[4] = -1.0 if frame == "NED" else 1.0
+    r = simulate_loop(vx, Hover(vx), frame=frame, config=SimConfig(duration=0.02), x0=x0,
+                      disturbances=faults)
     w2 = r.w[0] ** 2
-    assert np.allclose(r.u[0], mixing_matrix(vx) @ (np.array([1, 1, 0.25, 1]) * w2),
-                       rtol=1e-12, atol=1e-12)
+    expect = mixing_matrix(vx, frame) @ (np.array([1, 1, 0.25, 1]) * w2)
+    assert np.allclose(r.u[0], expect, rtol=1e-12, atol=1e-12)
+    assert r.u[0, 0] == pytest.approx(0.8125 * u[0], rel=1e-12)  # 3.25 of 4 rotors' thrust
 
 
 def test_fault_starts_at_its_physics_step_not_at_a_control_instant():
@@ -348,3 +355,22 @@ def test_montecarlo_of_a_fault_writes_the_failure_table(tmp_path, capsys):
     assert len(rows) == 8 and sum(r["members"] for r in rows) == 40
     assert rows[0]["failure_probability"] > rows[-1]["failure_probability"]
     assert (out / "failure.csv").read_text(encoding="utf-8").startswith("parameter,low,high")
+
+
+def test_the_numbers_docs_faults_states():
+    """docs/faults.md: the thesis vehicle's hover endurance on the default pack, and the
+    example study's edge (survives at 40 % and above, fails at 35 % and below)."""
+    from pathlib import Path
+
+    from quadlab.battery import Battery
+    from quadlab.studies import load_study, run_study
+
+    root = Path(__file__).resolve().parents[1]
+    text = " ".join((root / "docs" / "faults.md").read_text("utf-8").split())
+    assert Battery().hover_summary(V) in text
+    res = run_study(load_study(root / "examples" / "studies" / "rotor_failure_study.toml"),
+                    "sweep")
+    eff = res.values[:, res.names.index("faults.rotor.0.effectiveness")]
+    ok = np.array([s == "completed" for s in res.status])
+    assert ok[eff >= 0.4 - 1e-9].all() and not ok[eff <= 0.35 + 1e-9].any()
+    assert "survives rotor 1 at 40 % and above" in text and "at 35 % and below" in text
