@@ -342,7 +342,8 @@ def test_montecarlo_of_a_fault_writes_the_failure_table(tmp_path, capsys):
         "[[faults.rotor]]\nrotor = 1\ntime = 0.5\neffectiveness = 0.5\n", encoding="utf-8")
     s = tmp_path / "mc.toml"
     s.write_text("[study]\nscenario = \"base.toml\"\nsamples = 40\nseed = 2\n[parameters]\n"
-                 "\"faults.rotor.0.effectiveness\" = { dist = \"uniform\", low = 0.0, high = 1.0 }\n"
+                 "\"faults.rotor.0.effectiveness\" = { dist = \"uniform\", low = 0.0, "
+                 "high = 1.0 }\n"
                  "\"faults.rotor.0.time\" = { dist = \"uniform\", low = 0.2, high = 1.5 }\n",
                  encoding="utf-8")
     out = tmp_path / "o"
