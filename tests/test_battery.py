@@ -42,10 +42,11 @@ def test_constant_current_discharge_matches_its_closed_form():
     t_empty = bat.time_to_empty_at_current(current)
     assert t_empty == pytest.approx(50.0 * 3.6 / 12.0)  # the charge runs out first: C / I
     k, volts = 0, []
-    while battery_step(act, 0, current, dt) == layout.OK:
+    while (code := battery_step(act, 0, current, dt)) == layout.OK:
         k += 1
         volts.append(act[0, layout.A_BAT_V])
         assert k < 10**6
+    assert code == layout.BATTERY  # its charge
     t = np.arange(1, k + 1) * dt
     closed = np.array([bat.constant_current(current, ti)[1] for ti in t])
     assert np.allclose(volts, closed, rtol=0, atol=1e-9)  # V(t) = E(s0 - I t / C) - I R
@@ -56,9 +57,10 @@ def test_constant_current_discharge_matches_its_closed_form():
     assert high.time_to_empty_at_current(12.0) == pytest.approx((1 - s_cut) * 180 / 12)
     act = _row(high)
     k = 0
-    while battery_step(act, 0, current, dt) == layout.OK:
+    while (code := battery_step(act, 0, current, dt)) == layout.OK:
         k += 1
     assert abs((k + 1) * dt - high.time_to_empty_at_current(12.0)) <= dt
+    assert code == layout.BATTERY_CUTOFF
 
 
 def test_pack_current_solves_the_power_balance():
@@ -68,6 +70,9 @@ def test_pack_current_solves_the_power_balance():
     assert i < E / (2 * R)  # the smaller root
     assert math.isnan(pack_current(E, R, E * E / (4 * R) * 1.01))  # beyond what it can give
     assert pack_current(E, 0.0, P) == P / E
+    bat = Battery(cells=3, internal_resistance=1.0)  # 12.6^2 / 4 = 39.7 W at most
+    r = simulate_loop(V, Thrust(V.m * V.g), config=SimConfig(duration=1.0, battery=bat))
+    assert r.status is SimStatus.BATTERY_EMPTY and "cannot give the power" in r.message
 
 
 @pytest.mark.parametrize("resistance", [0.0, 0.05, 0.2])
@@ -80,6 +85,7 @@ def test_hover_ends_battery_empty_at_the_closed_form_endurance(resistance):
     t_end = bat.endurance(bat.hover_power(V))
     assert r.status is SimStatus.BATTERY_EMPTY
     assert r.message.startswith("battery empty at t = ")
+    assert "charge ran out" in r.message or "below its cutoff" in r.message
     assert abs(r.t[-1] - t_end) <= 2 * r.config.dt
     # the speeds of a hover are the rotors', so the power is 4 d w^3 / efficiency
     w = r.w[5, 0]

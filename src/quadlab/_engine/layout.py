@@ -151,8 +151,9 @@ def pack_faults(act: np.ndarray, faults) -> np.ndarray:
 # Python controller's bad command, ground impact too fast, tilted too long, body rate too
 # high, too far from the reference
 OK, NAN, DIVERGED, OUT, GIMBAL, CTRL, CRASH, TILT, SPIN, FAR = range(10)
-#: the battery ran out (charge, cutoff voltage or power)
-BATTERY = 10
+#: the battery ran out: its charge, its terminal voltage under the cutoff, a power it
+#: cannot give
+BATTERY, BATTERY_CUTOFF, BATTERY_POWER = 10, 11, 12
 
 # ------------------------------------------------------------------ limits
 # |position| (m), |velocity| (m/s), |Euler rate| (rad/s), cos of the largest tilt, tilt dwell

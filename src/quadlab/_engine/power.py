@@ -25,6 +25,8 @@ from .layout import (
     A_BAT_W2MAX,
     A_W2MAX,
     BATTERY,
+    BATTERY_CUTOFF,
+    BATTERY_POWER,
     OK,
 )
 
@@ -46,19 +48,22 @@ def pack_current(E, R, P):
 def battery_step(act, ln, current, dt):
     """One step ``dt`` of lane ``ln``'s battery at ``current`` (A): the charge drawn grows by
     ``current dt``, the terminal voltage is ``E(s) - I R``, the rotors' squared limit becomes
-    ``w_max^2 (V / V_full)^2``. Returns BATTERY when the pack is empty (charge, cutoff or a
-    current it cannot give: NaN), else OK.
+    ``w_max^2 (V / V_full)^2``. Returns BATTERY when its charge is out, BATTERY_CUTOFF
+    when the voltage is under the cutoff, BATTERY_POWER when it cannot give the power (a
+    NaN current), else OK.
     """
     if not math.isfinite(current):
-        return BATTERY
+        return BATTERY_POWER
     q = act[ln, A_BAT_Q] + current * dt
     act[ln, A_BAT_Q] = q
     s = act[ln, A_BAT_S0] - q / act[ln, A_BAT_C]
     e0, e1 = act[ln, A_BAT_E0], act[ln, A_BAT_E1]
     v = e0 + (e1 - e0) * s - current * act[ln, A_BAT_R]
     act[ln, A_BAT_V] = v
-    if s <= 0.0 or v < act[ln, A_BAT_VCUT]:
+    if s <= 0.0:
         return BATTERY
+    if v < act[ln, A_BAT_VCUT]:
+        return BATTERY_CUTOFF
     ratio = v / e1
     act[ln, A_W2MAX] = act[ln, A_BAT_W2MAX] * ratio * ratio
     return OK

@@ -77,8 +77,11 @@ OUTCOMES: dict[int, tuple[SimStatus, str]] = {
     layout.TILT: (SimStatus.LOST_CONTROL, "tilted beyond the limit for too long"),
     layout.SPIN: (SimStatus.LOST_CONTROL, "the body rate exceeded its limit"),
     layout.FAR: (SimStatus.OUT_OF_BOUNDS, "too far from the reference position"),
-    layout.BATTERY: (SimStatus.BATTERY_EMPTY, "the battery ran out (its charge, its cutoff "
-                     "voltage or a power it cannot give)"),
+    layout.BATTERY: (SimStatus.BATTERY_EMPTY, "the battery's charge ran out"),
+    layout.BATTERY_CUTOFF: (SimStatus.BATTERY_EMPTY,
+                            "the battery's voltage under load fell below its cutoff"),
+    layout.BATTERY_POWER: (SimStatus.BATTERY_EMPTY,
+                           "the battery cannot give the power the rotors draw"),
 }
 
 
