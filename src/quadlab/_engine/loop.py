@@ -751,7 +751,11 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     rows); ``stats[ln]`` counts steps with a saturated rotor. After each step the ground
     (:func:`ground_contact`, if ``bounds`` has one) and the limits (:func:`_check`) are
     applied; after the interval, loss of control and the distance from the reference
-    (:func:`flight_check`, ``tilted[ln]`` the time spent beyond the tilt limit). A lane
+    (:func:`flight_check`, ``tilted[ln]`` the time spent beyond the tilt limit). The rotor
+    layer's effects act at every physics step: rotor faults (``act``'s fault slots,
+    :mod:`.faults`: ``U = M diag(e) w^2``, stuck rotors keep their speed), the ground effect
+    (``bounds[B_GE_R]``, :mod:`.aero`) and the battery (``act``'s battery slots, updated in
+    place, :mod:`.power`: it ends the lane as BATTERY*). A lane
     that fails stops: ``alive[ln]`` false, ``status[ln]``, its last step index
     ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes. The last
     nine arguments are the :func:`group_work` arrays. Compiled without reference counting
