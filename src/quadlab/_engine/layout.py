@@ -78,6 +78,70 @@ def pack_actuators(vehicle, config) -> np.ndarray:
     act[A_W2MIN] = vehicle.w_min**2
     act[A_W2MAX] = vehicle.w_max**2 if math.isfinite(vehicle.w_max) else np.inf
     act[A_TAU] = tau if rotors else 0.0
+    if getattr(config, "battery", None) is not None:
+        pack_battery(act, config.battery, vehicle)
+    return act
+
+
+# ---- rotor faults (quadlab.faults), appended to the actuator row ----
+#: the number of rotor faults (0: none, the usual flight), then MAX_FAULTS slots of
+#: FT_N entries each from A_FAULT: the rotor (0..3, as a float), its start time (s), its
+#: effectiveness (0..1), stuck (1/0)
+A_NFAULT = A_TAU + 1
+A_FAULT = A_NFAULT + 1
+FT_ROTOR, FT_TIME, FT_EFF, FT_STUCK = range(4)
+FT_N = 4
+N_FAULT_SLOTS = 4  # quadlab.faults.MAX_FAULTS
+# ---- the battery (quadlab.battery, .power.battery_step), appended after the faults ----
+#: on (1/0); capacity (C); charge drawn (C, the run's state, updated in place); the pack's
+#: open-circuit voltage empty and full (V); internal resistance (ohm); cutoff (V, pack);
+#: efficiency; avionics power (W); the rotors' drag coefficient d; the nominal w_max^2;
+#: the initial state of charge; the last terminal voltage (V, state)
+(A_BAT, A_BAT_C, A_BAT_Q, A_BAT_E0, A_BAT_E1, A_BAT_R, A_BAT_VCUT, A_BAT_ETA, A_BAT_AUX,
+ A_BAT_D, A_BAT_W2MAX, A_BAT_S0, A_BAT_V) = range(A_FAULT + N_FAULT_SLOTS * FT_N,
+                                                  A_FAULT + N_FAULT_SLOTS * FT_N + 13)
+N_ACT = A_BAT_V + 1  # the whole row (the four above, the faults, the battery)
+
+
+def pack_battery(act: np.ndarray, battery, vehicle) -> np.ndarray:
+    """Write a :class:`quadlab.battery.Battery` into an actuator row, in place (it switches
+    the rotors on, as :func:`pack_faults`). The first limit ``A_W2MAX`` is the unloaded
+    pack's (``w_max * E / V_full``).
+    """
+    act[A_BAT] = 1.0
+    act[A_BAT_C] = battery.coulombs
+    act[A_BAT_Q] = 0.0
+    act[A_BAT_E0] = battery.open_circuit(0.0)
+    act[A_BAT_E1] = battery.v_full_pack
+    act[A_BAT_R] = battery.internal_resistance
+    act[A_BAT_VCUT] = battery.cells * battery.v_cutoff
+    act[A_BAT_ETA] = battery.efficiency
+    act[A_BAT_AUX] = battery.avionics_w
+    act[A_BAT_D] = vehicle.d
+    act[A_BAT_W2MAX] = act[A_W2MAX]
+    act[A_BAT_S0] = battery.initial_charge
+    v = battery.open_circuit(battery.initial_charge)
+    act[A_BAT_V] = v
+    act[A_W2MAX] = act[A_BAT_W2MAX] * (v / battery.v_full_pack) ** 2
+    act[A_ROTORS] = 1.0
+    return act
+
+
+def pack_faults(act: np.ndarray, faults) -> np.ndarray:
+    """Write rotor faults (:class:`quadlab.faults.RotorFault`, at most N_FAULT_SLOTS) into an
+    actuator row, in place. A faulted run needs per-rotor thrusts: its rotors are switched
+    on (``A_ROTORS``; with "ideal" actuators the motors stay ideal: ``A_TAU`` 0, speeds
+    clipped to their limits).
+    """
+    act[A_NFAULT] = len(faults)
+    for j, f in enumerate(faults):
+        o = A_FAULT + j * FT_N
+        act[o + FT_ROTOR] = f.rotor - 1
+        act[o + FT_TIME] = f.time
+        act[o + FT_EFF] = f.gain
+        act[o + FT_STUCK] = 1.0 if f.stuck else 0.0
+    if faults:
+        act[A_ROTORS] = 1.0
     return act
 
 
@@ -87,6 +151,9 @@ def pack_actuators(vehicle, config) -> np.ndarray:
 # Python controller's bad command, ground impact too fast, tilted too long, body rate too
 # high, too far from the reference
 OK, NAN, DIVERGED, OUT, GIMBAL, CTRL, CRASH, TILT, SPIN, FAR = range(10)
+#: the battery ran out: its charge, its terminal voltage under the cutoff, a power it
+#: cannot give
+BATTERY, BATTERY_CUTOFF, BATTERY_POWER = 10, 11, 12
 
 # ------------------------------------------------------------------ limits
 # |position| (m), |velocity| (m/s), |Euler rate| (rad/s), cos of the largest tilt, tilt dwell
@@ -94,7 +161,9 @@ OK, NAN, DIVERGED, OUT, GIMBAL, CTRL, CRASH, TILT, SPIN, FAR = range(10)
 # on (1/0), ground height along the world up axis (m), crash speed (m/s), the largest tilt (rad)
 (B_POS, B_SPEED, B_RATE, B_COS_TILT, B_DWELL, B_BODY_RATE, B_DIST, B_GROUND, B_GROUND_H,
  B_CRASH, B_TILT) = range(11)
-N_BOUNDS = 11
+#: then the ground effect's rotor radius (m; 0: no ground effect, .aero.ground_effect_gain)
+B_GE_R = 11
+N_BOUNDS = 12
 
 
 def pack_limits(config) -> np.ndarray:
@@ -109,6 +178,8 @@ def pack_limits(config) -> np.ndarray:
     b[B_GROUND] = 0.0 if config.ground_height is None else 1.0
     b[B_GROUND_H] = 0.0 if config.ground_height is None else config.ground_height
     b[B_CRASH] = config.crash_speed
+    radius = getattr(config, "ground_effect_radius", None)
+    b[B_GE_R] = 0.0 if radius is None else radius
     return b
 
 

@@ -143,6 +143,9 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
             tilt_dwell=sim.tilt_dwell, max_body_rate=sim.max_body_rate,
             max_distance=sim.max_distance, crash_speed=sim.crash_speed,
             ground_height=None if model.ground is None else model.ground.height,
+            ground_effect_radius=(model.ground.rotor_radius if model.ground is not None
+                                  and model.ground.effect else None),
+            battery=None if model.battery is None else model.battery.build(),
         )  # fmt: skip
     except ValueError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
@@ -258,6 +261,17 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         dist = model.disturbances.build()
     except ValueError as exc:
         raise ScenarioError(f"{where}: field 'disturbances': {exc}") from None
+    if model.faults is not None and model.faults.rotor:
+        faults = tuple(f.build() for f in model.faults.rotor)
+        dist = replace(dist, rotor_faults=faults)
+        if config.actuators == "ideal":
+            notes.append("rotor faults fly the rotor layer: per-rotor thrusts with ideal motors "
+                         "(no lag), speeds clipped to [w_min, w_max] ([actuators] model = "
+                         "\"ideal\")")
+        for j, f in enumerate(faults):
+            if f.time > model.duration:
+                notes.append(f"faults.rotor.{j} starts after the end of the run "
+                             f"({f.time:g} s > {model.duration:g} s)")
     kind, options = ctrl.type, dict(ctrl.options)
     if kind != "pid":
         try:  # build it once so that a bad option fails at load time, naming the field

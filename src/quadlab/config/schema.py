@@ -14,6 +14,7 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
                                    # (max_tilt, tilt_dwell, max_body_rate, max_distance,
                                    # crash_speed, ...)
     [ground]                       # height = 0.0: a ground (m along the world up axis)
+                                   # effect = true, rotor_radius: the ground effect
     [actuators]                    # model = "ideal" | "rotors", motor_tau
     [controller]                   # type = "pid", loops, tilt_compensation, tilt_max,
                                    # feedforward (of [references.trajectory])
@@ -22,6 +23,8 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
     [initial]                      # position, velocity, attitude (or quaternion), rates
     [references]                   # z = [[0.0, 1.0]]: steps [time, value] per channel
                                    # waypoints = [[t, x, y, z, psi], ...]
+    [[faults.rotor]]               # rotor = 1, time = 3.0, effectiveness = 0.5, stuck
+    [battery]                      # cells, capacity_mAh, internal_resistance, ...
 
     [[experiment]]
     name = "z-step"
@@ -196,9 +199,20 @@ class SimulationModel(StrictModel):
 
 
 class GroundModel(StrictModel):
-    """``[ground]``: a flat ground; its presence enables contact."""
+    """``[ground]``: a flat ground; its presence enables contact. ``effect = true`` adds the
+    ground effect on the rotors' thrust (``rotor_radius``, m: Cheeseman-Bennett).
+    """
 
     height: Length = 0.0
+    effect: bool = False
+    rotor_radius: float | None = Field(None, gt=0, le=MAX_LENGTH)
+
+    @model_validator(mode="after")
+    def _radius(self) -> GroundModel:
+        if self.effect and self.rotor_radius is None:
+            raise ValueError("field 'rotor_radius': the ground effect (effect = true) needs "
+                             "the rotors' radius in m")
+        return self
 
     @field_validator("height")
     @classmethod
@@ -443,6 +457,54 @@ class DisturbancesModel(StrictModel):
         )  # fmt: skip
 
 
+class RotorFaultModel(StrictModel):
+    """``[[faults.rotor]]``: one rotor fault (:class:`quadlab.faults.RotorFault`)."""
+
+    rotor: int = Field(ge=1, le=4)
+    time: Time
+    effectiveness: float | None = Field(None, ge=0.0, le=1.0)
+    stuck: bool = False
+
+    def build(self) -> Any:
+        """The :class:`~quadlab.faults.RotorFault` of this table."""
+        from ..faults import RotorFault
+
+        return RotorFault(self.rotor, self.time, self.effectiveness, self.stuck)
+
+
+class FaultsModel(StrictModel):
+    """``[faults]``: ``[[faults.rotor]]`` tables (at most 4)."""
+
+    rotor: list[RotorFaultModel] = Field([], max_length=4)
+
+
+class BatteryModel(StrictModel):
+    """``[battery]``: the pack (:class:`quadlab.battery.Battery`, its defaults)."""
+
+    cells: int = Field(3, ge=1, le=100)
+    capacity_mAh: float = Field(2200.0, gt=0, le=1e9)
+    internal_resistance: float = Field(0.03, ge=0, le=1e6)
+    v_full: float = Field(4.2, gt=0, le=1e3)
+    v_empty: float = Field(3.3, gt=0, le=1e3)
+    v_cutoff: float = Field(3.0, ge=0, le=1e3)
+    efficiency: float = Field(0.7, gt=0, le=1.0)
+    avionics_w: float = Field(0.0, ge=0, le=1e9)
+    initial_charge: float = Field(1.0, gt=0, le=1.0)
+
+    @model_validator(mode="after")
+    def _order(self) -> BatteryModel:
+        if not self.v_empty < self.v_full:
+            raise ValueError(f"field 'v_empty': {self.v_empty:g} V must be below v_full "
+                             f"{self.v_full:g} V")
+        return self
+
+    def build(self) -> Any:
+        """The :class:`~quadlab.battery.Battery` of this table."""
+        from ..battery import Battery
+
+        return Battery(**self.model_dump())
+
+
 class ExperimentModel(StrictModel):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
@@ -458,6 +520,8 @@ class ExperimentModel(StrictModel):
     references: ReferencesModel = ReferencesModel()
     disturbances: DisturbancesModel = DisturbancesModel()
     ground: GroundModel | None = None
+    faults: FaultsModel | None = None
+    battery: BatteryModel | None = None
 
     @field_validator("frame", mode="before")
     @classmethod

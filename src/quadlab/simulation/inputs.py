@@ -14,8 +14,10 @@ from numpy.typing import NDArray
 
 from .._engine import layout
 from .._engine.loop import eval_ref
+from ..battery import Battery
 from ..controllers.base import REFERENCE_NAMES
 from ..errors import InputError
+from ..faults import RotorFault, check_faults
 from ..vehicle import Vehicle
 
 #: Fixed-step integrators.
@@ -112,6 +114,10 @@ class Disturbances:
         the controller keeps its model mass.
     seed : int
         Seed of this run's random numbers (turbulence, sensor noise).
+    rotor_faults : tuple of quadlab.RotorFault
+        Rotors that lose effectiveness or stick from a time on (:mod:`quadlab.faults`,
+        ``docs/faults.md``); at most 4. A run with faults flies the rotor layer (with
+        "ideal" actuators: ideal motors, speeds clipped to their limits).
     """
 
     force_steps: tuple[tuple[float, float, float, float], ...] = ()
@@ -129,8 +135,10 @@ class Disturbances:
     gust_time: float = 0.0
     gust_duration: float = 0.0
     gust_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotor_faults: tuple[RotorFault, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "rotor_faults", check_faults(self.rotor_faults))
         steps = tuple(tuple(float(v) for v in row) for row in self.force_steps)
         for row in steps:
             if len(row) != 4 or not all(math.isfinite(v) for v in row):
@@ -228,6 +236,14 @@ class SimConfig:
         NED); None (default): no ground.
     crash_speed : float
         "crashed": ground contact faster than this (m/s, default 2).
+    ground_effect_radius : float or None
+        The rotors' radius (m) of the ground effect on their thrust (Cheeseman-Bennett, at
+        the body's height above the ground, :mod:`quadlab._engine.aero`); None (default):
+        none. Needs ``ground_height``.
+    battery : quadlab.battery.Battery or None
+        A battery whose voltage sags with current and charge, limiting the rotors' speed,
+        and which ends the flight ("battery empty") when it runs out; None (default): none.
+        A run with one flies the rotor layer (with "ideal" actuators: ideal motors).
     rotor_gyroscopic : bool
         Add the rotors' gyroscopic torque ``-sigma Jr Omega_r (omega x e3)`` with
         ``Omega_r`` the signed sum of the rotor speeds (off by default: the thesis model
@@ -251,8 +267,22 @@ class SimConfig:
     max_distance: float = 50.0
     ground_height: float | None = None
     crash_speed: float = 2.0
+    ground_effect_radius: float | None = None
+    battery: Battery | None = None
 
     def __post_init__(self) -> None:
+        if self.battery is not None and not isinstance(self.battery, Battery):
+            raise InputError(f"battery must be a quadlab.battery.Battery or None, got "
+                             f"{type(self.battery).__name__}")
+        r = self.ground_effect_radius
+        if r is not None:
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not (
+                    math.isfinite(r) and r > 0):
+                raise InputError(f"ground 'rotor_radius' must be a finite number > 0 m, got "
+                                 f"{r!r}")
+            if self.ground_height is None:
+                raise InputError("the ground effect (ground_effect_radius) needs a ground "
+                                 "(ground_height)")
         if not isinstance(self.rotor_gyroscopic, bool):
             raise InputError("rotor_gyroscopic must be true or false")
         if not (isinstance(self.max_tilt, (int, float)) and 0 < self.max_tilt <= math.pi):

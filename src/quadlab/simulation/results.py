@@ -12,6 +12,8 @@ checked in single runs and in every batch member alike:
   ``|omega|`` beyond ``max_body_rate`` (checked at the end of every control period);
 * **out of bounds**: the position further than ``max_distance`` from the reference
   position (checked every control period), or ``|x|, |y|, |z|`` beyond ``max_position``;
+* **battery empty**: with a battery (``SimConfig.battery``), its charge ran out, its terminal
+  voltage fell under the cutoff or it cannot give the rotors' power (every physics step);
 * **diverged**: a NaN or an infinity in the state, a speed beyond ``max_speed`` or a body
   rate (Euler-angle plants: an Euler rate) beyond ``max_rate`` (checked every physics
   step), with the Euler-angle plants the pitch at +-90 deg where they are singular, or a
@@ -58,6 +60,7 @@ class SimStatus(enum.Enum):
     LOST_CONTROL = "lost control"
     OUT_OF_BOUNDS = "out of bounds"
     DIVERGED = "diverged"
+    BATTERY_EMPTY = "battery empty"
 
 
 #: Status code of the compiled core -> (status, cause). The one table behind single runs,
@@ -74,6 +77,11 @@ OUTCOMES: dict[int, tuple[SimStatus, str]] = {
     layout.TILT: (SimStatus.LOST_CONTROL, "tilted beyond the limit for too long"),
     layout.SPIN: (SimStatus.LOST_CONTROL, "the body rate exceeded its limit"),
     layout.FAR: (SimStatus.OUT_OF_BOUNDS, "too far from the reference position"),
+    layout.BATTERY: (SimStatus.BATTERY_EMPTY, "the battery's charge ran out"),
+    layout.BATTERY_CUTOFF: (SimStatus.BATTERY_EMPTY,
+                            "the battery's voltage under load fell below its cutoff"),
+    layout.BATTERY_POWER: (SimStatus.BATTERY_EMPTY,
+                           "the battery cannot give the power the rotors draw"),
 }
 
 
@@ -94,14 +102,21 @@ def _body_rate(x: NDArray[np.float64]) -> float:
     return math.sqrt(wx * wx + wy * wy + wz * wz)
 
 
-def outcome_message(code: int, t_stop: float, x: NDArray[np.float64], config: SimConfig) -> str:
+def outcome_message(code: int, t_stop: float, x: NDArray[np.float64], config: SimConfig,
+                    faults: Any = ()) -> str:
     """The message of an outcome: the time and the cause, with the values that tripped it.
 
-    ``t_stop`` is the time of the state ``x`` (thesis order) where the run stopped.
+    ``t_stop`` is the time of the state ``x`` (thesis order) where the run stopped;
+    ``faults`` the run's rotor faults (:class:`quadlab.faults.RotorFault`), named when
+    one had started ("crashed at t = 4.2 s, 1.2 s after rotor 1 fell to 0 %: ...").
     """
+    from ..faults import fault_note
+
     code = int(code)
     if code == _OK:
-        return f"completed {config.duration:g} s"
+        done = [f"{f.describe()} at {f.time:g} s" for f in faults
+                if f.time <= config.duration + 1e-9]
+        return f"completed {config.duration:g} s" + (f" ({', '.join(done)})" if done else "")
     status, cause = OUTCOMES[code]
     if code == layout.CRASH:
         cause = (f"hit the ground at {math.sqrt(x[1]**2 + x[3]**2 + x[5]**2):.3g} m/s "
@@ -115,8 +130,9 @@ def outcome_message(code: int, t_stop: float, x: NDArray[np.float64], config: Si
                  f"{config.max_body_rate:g} rad/s")
     elif code == layout.FAR:
         cause = f"more than max_distance {config.max_distance:g} m from the reference position"
-    msg = f"{status.value} at t = {t_stop:.4g} s: {cause}"
-    if status is SimStatus.DIVERGED:
+    note = fault_note(faults, t_stop)
+    msg = f"{status.value} at t = {t_stop:.4g} s{', ' + note if note else ''}: {cause}"
+    if status is SimStatus.DIVERGED and not note:
         msg += "; the closed loop is probably unstable (check the gains and their signs)"
     return msg
 
