@@ -17,7 +17,11 @@ from quadlab.controllers import (
     LQGController,
     LQRController,
     SlidingMode,
+    thesis_gains,
 )
+from quadlab.controllers.cascade import LOOPS as CAS_LOOPS
+from quadlab.controllers.cascade import cascade_rest, cascade_step
+from quadlab.controllers.pid import PIDGains
 from quadlab.errors import InputError
 from quadlab.frames import rotation_matrix
 from quadlab.mixer import mixing_matrix
@@ -340,3 +344,76 @@ def test_every_packed_parameter_reaches_the_command(make):
                 control_step(0.0, 0.01, x, om, ref, P1, Z1, u1, att)
                 changed = changed or not np.array_equal(u0, u1)
         assert changed, (type(ctrl).__name__, off)
+
+
+# ---------------------------------------------------------------- the PID cascade
+def _p_only(frame, **changes):
+    """The thesis cascade with every loop a plain P (Ki = Kd = 0) of gain 2 + loop index."""
+    g = thesis_gains(frame).replace(loops=CAS_LOOPS, **changes)
+    return g.replace(**{name: PIDGains(kp=2.0 + i) for i, name in enumerate(CAS_LOOPS)})
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+@pytest.mark.parametrize("tilt", [False, True])
+def test_cascade_of_p_loops_is_its_closed_form(frame, tilt):
+    """U1 = m g + Kp_z e_z (over max(cos phi cos theta, 0.5) with tilt compensation), the
+    attitude set-points the hover inversion of the position loops' Kp e (clipped), and
+    U2..U4 = Kp e of the attitude loops on those set-points."""
+    sigma = 1.0 if frame == "ENU" else -1.0
+    g = _p_only(frame, tilt_compensation=tilt)
+    rng = np.random.default_rng(8)
+    clipped = 0
+    for _ in range(40):
+        x = rng.normal(0.0, 0.6, 12)
+        ref = rng.normal(0.0, 0.4, 6)
+        u, (phi_d, theta_d), _ = cascade_step(g, cascade_rest(), x, ref, V.m, V.g, frame)
+        ax, ay = 2.0 * (ref[0] - x[0]), 3.0 * (ref[1] - x[2])
+        c, s = math.cos(x[10]), math.sin(x[10])
+        th = float(np.clip(sigma * (c * ax + s * ay) / V.g, -g.tilt_max, g.tilt_max))
+        ph = float(np.clip(sigma * (s * ax - c * ay) / V.g, -g.tilt_max, g.tilt_max))
+        clipped += abs(th) == g.tilt_max or abs(ph) == g.tilt_max
+        assert (phi_d, theta_d) == pytest.approx((ph, th), abs=1e-15)
+        u1 = V.m * V.g + 4.0 * (ref[2] - x[4])
+        if tilt:
+            u1 /= max(math.cos(x[6]) * math.cos(x[8]), 0.5)
+        np.testing.assert_allclose(u, [u1, 5.0 * (ph - x[6]), 6.0 * (th - x[8]),
+                                       7.0 * (ref[5] - x[10])], rtol=1e-14, atol=1e-14)
+    assert 0 < clipped < 40  # both sides of the tilt limit
+
+
+@pytest.mark.parametrize("frame", FRAMES)
+def test_cascade_feedforward_adds_its_closed_form(frame):
+    """With the feed-forward the x, y accelerations gain (1 - c) Kd v_ref + a_ref and u_z
+    gains (1 - c_z) Kd_z v_ref_z + sigma m a_ref_z (heading 0, no clip)."""
+    sigma = 1.0 if frame == "ENU" else -1.0
+    g = thesis_gains(frame).replace(loops=CAS_LOOPS)
+    x = np.zeros(12)
+    ref = np.zeros(12)
+    ref[6:9], ref[9:12] = (0.3, -0.2, 0.4), (0.5, 0.1, -0.6)
+    on = cascade_step(g, cascade_rest(), x, ref, V.m, V.g, frame)
+    off = cascade_step(g.replace(feedforward=False), cascade_rest(), x, ref, V.m, V.g, frame)
+    ax = (1.0 - g.x.c) * g.x.kd * ref[6] + ref[9]
+    ay = (1.0 - g.y.c) * g.y.kd * ref[7] + ref[10]
+    assert on[1][1] - off[1][1] == pytest.approx(sigma * ax / V.g, abs=1e-15)
+    assert on[1][0] - off[1][0] == pytest.approx(-sigma * ay / V.g, abs=1e-15)
+    uz = (1.0 - g.z.c) * g.z.kd * ref[8] + sigma * V.m * ref[11]
+    assert on[0][0] - off[0][0] == pytest.approx(uz, abs=1e-13)
+
+
+def test_an_inactive_loop_contributes_nothing():
+    """Roll alone: U1 = m g, U3 = U4 = 0 whatever the other errors; the scenario's roll
+    reference is the set-point."""
+    g = _p_only("ENU").replace(loops=("roll",))
+    x = np.random.default_rng(9).normal(0.0, 0.5, 12)
+    ref = np.array([1.0, 2.0, 3.0, 0.2, 0.3, 0.4])
+    u, att, state = cascade_step(g, cascade_rest(), x, ref, V.m, V.g, "ENU")
+    np.testing.assert_array_equal(u, [V.m * V.g, 5.0 * (0.2 - x[6]), 0.0, 0.0])
+    assert att == (0.2, 0.3)
+
+
+def test_cascade_step_names_a_bad_row():
+    g = thesis_gains("ENU")
+    with pytest.raises(InputError, match="'x' needs 12"):
+        cascade_step(g, cascade_rest(), np.zeros(11), np.zeros(6), V.m, V.g)
+    with pytest.raises(InputError, match="'ref' needs 12"):
+        cascade_step(g, cascade_rest(), np.zeros(12), np.zeros(8), V.m, V.g)

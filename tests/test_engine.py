@@ -1,5 +1,5 @@
 """The compiled engine: one environment stage for both paths, every built-in controller
-compiled, the readable public functions against their kernels, and the layout as the one
+compiled, the pure public functions on their kernels, and the layout as the one
 place that knows an offset."""
 
 import dataclasses
@@ -13,12 +13,10 @@ from quadlab import Vehicle
 from quadlab._engine import layout
 from quadlab._engine.actuators import rotor_command_core
 from quadlab._engine.control import control_step, pack_controller
-from quadlab._engine.ctrl_cascade import pid_kernel
 from quadlab.controllers import BUILTIN, CascadePID, thesis_gains
 from quadlab.controllers.cascade import cascade_start, cascade_step
 from quadlab.controllers.geometric import GeometricController
 from quadlab.controllers.lqr import LQRController
-from quadlab.controllers.pid import PIDGains, PIDState, pid_step
 from quadlab.mixer import Mixer
 from quadlab.simulation.batch import BatchMember, simulate_batch
 from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
@@ -144,58 +142,30 @@ def test_a_batch_refuses_a_controller_without_a_kernel():
                        config=SimConfig(duration=0.1))
 
 
-# ------------------------------------------------------------ readable forms and kernels
-PID_CASES = [
-    PIDGains(kp=2.0, ki=1.0, kd=0.3),
-    PIDGains(kp=2.0, ki=1.0, kd=0.3, n=None, b=0.5, c=0.0, integrator="tustin"),
-    PIDGains(kp=5.0, ki=4.0, kd=0.5, u_min=-1.0, u_max=1.0, anti_windup="clamping",
-             filter_method="backward-euler"),
-    PIDGains(kp=5.0, ki=4.0, kd=0.5, u_min=-1.0, u_max=1.0, anti_windup="back-calculation",
-             integrator="backward-euler"),
-    PIDGains(kp=5.0, ki=4.0, kd=0.0, u_min=-0.5, u_max=0.5, anti_windup="none"),
-]
-
-
-@pytest.mark.parametrize("g", PID_CASES)
-def test_readable_pid_step_equals_the_kernel(g):
-    rng = np.random.default_rng(1)
-    P = layout.pack_pid(g)
-    Z = np.zeros(layout.N_PIDS)
-    state = PIDState()
-    saturated = 0
-    for _ in range(500):
-        r, y = rng.normal(0.0, 1.0, 2)
-        u, raw, state = pid_step(g, state, r, y)
-        uk, rawk = pid_kernel(P, 0, Z, 0, r, y)
-        assert (u, raw) == (uk, rawk)
-        assert tuple(state) == tuple(Z)
-        saturated += u != raw
-    if np.isfinite(g.u_max):
-        assert saturated > 10  # the limits and the anti-windup were exercised
-
-
+# ------------------------------------------------------------ the pure functions
 @pytest.mark.parametrize("frame", ["ENU", "NED"])
-@pytest.mark.parametrize("tilt", [False, True])
 @pytest.mark.parametrize("ff", [False, True])
-def test_readable_cascade_step_equals_the_kernel(frame, tilt, ff):
-    """Also with the feed-forward (ref[REF_VEL:], ref[REF_ACC:] nonzero), on and off, and a
+def test_cascade_step_threads_the_kernel_state_as_the_engine_does(frame, ff):
+    """cascade_step (a pure function on the cascade's kernel) chained from cascade_start
+    gives the commands of the engine's row and state (control_step, which starts itself),
+    bit for bit: the state goes out and back in whole. Also with the feed-forward and a
     position loop whose derivative is partly on the error (c = 0.4)."""
-    g = thesis_gains(frame).replace(loops=ALL, tilt_compensation=tilt, feedforward=ff)
+    g = thesis_gains(frame).replace(loops=ALL, tilt_compensation=True, feedforward=ff)
     g = g.replace(x=dataclasses.replace(g.x, c=0.4))
     P = layout.pack_cascade(g, V.m, V.g, frame)
     Z = np.zeros(layout.N_Z)
-    state = None
     rng = np.random.default_rng(2)
     u, att, ref = np.zeros(4), np.zeros(2), np.zeros(layout.N_REF)
-    for i in range(300):
+    state = None
+    for i in range(100):
         x = rng.normal(0.0, 0.3, 12)
         ref[:] = rng.normal(0.0, 0.5, layout.N_REF)
-        if state is None:  # the kernel starts itself (bumpless) at its first sample
-            state = cascade_start(g, x)
+        state = cascade_start(g, x) if state is None else state
         u_r, att_r, state = cascade_step(g, state, x, ref, V.m, V.g, frame)
         control_step(i * 0.01, 0.01, x, np.zeros(3), ref, P, Z, u, att)
         np.testing.assert_array_equal(u_r, u)
         assert att_r == tuple(att)
+        np.testing.assert_array_equal(np.ravel(state), Z[:layout.CASZ_STARTED])
 
 
 def test_mixer_rotor_speeds_equal_the_engine_rotor_layer():

@@ -169,3 +169,44 @@ def test_tustin_allows_a_fast_filter_that_forward_euler_refuses():
     assert outs[0] == pytest.approx(300.0 / 2.5)  # N kd / (1 + N h / 2)
     ratios = [b / a for a, b in zip(outs, outs[1:])]
     assert ratios == pytest.approx([-0.2] * len(ratios))
+
+
+@pytest.mark.parametrize("method, c_d", [("forward-euler", 0.0), ("backward-euler", 1.0),
+                                         ("tustin", 0.5)])
+def test_derivative_filter_kick_decays_by_its_discrete_pole(method, c_d):
+    """A unit step of the reference into a D-only loop: the first output is
+    ``N Kd / (1 + N h c_d)`` and each next one the filter's pole times the last,
+    ``1 - N h / (1 + N h c_d)`` (forward Euler 1 - N h, backward 1 / (1 + N h), Tustin
+    (1 - N h / 2) / (1 + N h / 2))."""
+    kd, n = 0.7, 50.0
+    out = run(PIDGains(kd=kd, n=n, filter_method=method), [1.0] * 10, [0.0] * 10)
+    pole = 1.0 - n * H / (1.0 + n * H * c_d)
+    assert out[0] == pytest.approx(n * kd / (1.0 + n * H * c_d), rel=1e-12)
+    np.testing.assert_allclose(out[1:] / out[:-1], pole, rtol=1e-9)
+    assert pole == pytest.approx({"forward-euler": 1 - n * H, "backward-euler": 1 / (1 + n * H),
+                                  "tustin": (1 - n * H / 2) / (1 + n * H / 2)}[method])
+
+
+@pytest.mark.parametrize("anti_windup", ["none", "clamping", "back-calculation"])
+def test_one_saturated_sample_of_each_anti_windup(anti_windup):
+    """From s_i = 0.2 with e = 3 and Kp = 1: u = 3.2 + 0 (forward Euler) is clipped to 1;
+    the integrator then gains Ki h e (none), nothing (clamping: it would push further out)
+    or Ki h e + h kb (u_sat - u) (back-calculation)."""
+    g = PIDGains(kp=1.0, ki=2.0, u_min=-1.0, u_max=1.0, anti_windup=anti_windup, kb=4.0)
+    u_sat, u, state = pid_step(g, PIDState(0.2, 0.0, 0.0), 3.0, 0.0)
+    assert (u_sat, u) == (1.0, pytest.approx(3.2))
+    expected = {"none": 2.0 * H * 3.0, "clamping": 0.0,
+                "back-calculation": 2.0 * H * 3.0 + H * 4.0 * (1.0 - 3.2)}[anti_windup]
+    assert state.s_i == pytest.approx(0.2 + expected, rel=1e-12)
+
+
+def test_pid_step_is_pure_and_the_stateful_pid_is_its_chain():
+    g = PIDGains(kp=2.0, ki=1.0, kd=0.3, b=0.5, c=0.2)
+    rng = np.random.default_rng(3)
+    pid, state = PID(g), PIDState()
+    for r, y in rng.normal(size=(50, 2)):
+        before = state
+        u, _, state = pid_step(g, before, r, y)
+        assert pid_step(g, before, r, y)[2] == state  # the same input, the same answer
+        assert pid.step(r, y) == u
+    assert pid.state == state

@@ -1,13 +1,14 @@
 """The compiled kernels of the discrete PID and of the thesis's PID cascade.
 
-The readable forms are :func:`quadlab.controllers.pid.pid_step` and
-:func:`quadlab.controllers.cascade.cascade_step`; these kernels do the same operations in
-the same order on packed rows (:mod:`.layout`), updating the state in place. The cascade
-kernel has the signature of every controller kernel (see :mod:`.layout`).
+The law of the PID and of the cascade is written here once; they run on packed rows
+(:mod:`.layout`), updating the state in place, in the simulator's loop and from Python
+(:func:`quadlab.controllers.pid.pid_step`, :func:`quadlab.controllers.cascade.cascade_step`
+and :class:`~quadlab.controllers.cascade.CascadePID` call them). The cascade kernel has the
+signature of every controller kernel (see :mod:`.layout`).
 
 With ``P[CAS_FF]`` set, the cascade adds the trajectory's feed-forward (``ref[REF_VEL:]``,
-``ref[REF_ACC:]``, zero for a set-point) after each position loop's PID, as
-:func:`quadlab.controllers.cascade.cascade_step` documents::
+``ref[REF_ACC:]``, zero for a set-point) after each position loop's PID, as the module
+docstring of :mod:`quadlab.controllers.cascade` documents::
 
     a_x = PID_x + (1 - c_x) Kd_x v_ref_x + a_ref_x        (a_y alike)
     u_z = PID_z + (1 - c_z) Kd_z v_ref_z + sigma m a_ref_z

@@ -49,23 +49,31 @@ The default gains are thesis Table 5.1 with the z signs corrected for the frame:
 the printed ``(-20, 0.75, -8)`` is unstable in both frames (errata 12); quadlab
 uses ``(20, 0.75, 8)`` in ENU (z up) and ``(-20, -0.75, -8)`` in NED (z down).
 The position gains are quadlab's own (the thesis never simulates x, y).
+
+The law is written once, in the engine's kernel (``quadlab._engine.ctrl_cascade``); this
+module holds the gains, their packing, and the Python entry points on that kernel:
+:class:`CascadePID` (a controller) and the pure :func:`cascade_step` / :func:`cascade_start`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._engine.control import control_step, register
-from .._engine.layout import CAS_LOOPS, N_REF, N_Z, pack_cascade
+from .._engine.ctrl_cascade import cascade_kernel, start_loops
+from .._engine.ctrl_cascade import tilt_setpoints as _tilt_kernel
+from .._engine.layout import CAS_LOOPS, CASZ_STARTED, N_REF, N_Z, pack_cascade
+from ..errors import InputError
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
-from .pid import PIDGains, PIDState, pid_start, pid_step
+from .pid import PIDGains, PIDState
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
            "cascade_rest", "cascade_start", "CascadeState", "tilt_setpoints",
@@ -185,11 +193,11 @@ def tilt_setpoints(ax: float, ay: float, psi: float, sigma: float, g: float,
     """Roll and pitch set-points ``(phi_d, theta_d)`` for desired world accelerations
     ``(ax, ay)``: the hover linearisation at heading ``psi`` inverted,
     ``theta_d = sigma (cos psi ax + sin psi ay) / g``,
-    ``phi_d = sigma (sin psi ax - cos psi ay) / g``, each clipped to ``+-tilt_max``.
+    ``phi_d = sigma (sin psi ax - cos psi ay) / g``, each clipped to ``+-tilt_max`` (the
+    engine's kernel ``quadlab._engine.ctrl_cascade.tilt_setpoints``).
     """
-    c, s = math.cos(psi), math.sin(psi)
-    theta_d = min(max(sigma * (c * ax + s * ay) / g, -tilt_max), tilt_max)
-    phi_d = min(max(sigma * (s * ax - c * ay) / g, -tilt_max), tilt_max)
+    phi_d, theta_d = _tilt_kernel(float(ax), float(ay), float(psi), float(sigma), float(g),
+                                  float(tilt_max))
     return phi_d, theta_d
 
 
@@ -202,18 +210,34 @@ def cascade_rest() -> CascadeState:
     return tuple(PIDState() for _ in LOOPS)
 
 
+#: the packed rows of the pure functions (the frozen gains as the key; the kernels only read
+#: them)
+_packed = lru_cache(maxsize=64)(pack_cascade)
+
+
+def _states(Z: NDArray[np.float64]) -> CascadeState:
+    """The loops' states in the kernel's state row ``Z``."""
+    return tuple(PIDState(*row) for row in Z[:CASZ_STARTED].reshape(len(LOOPS), -1).tolist())
+
+
 def cascade_start(gains: CascadeGains, x: ArrayLike) -> CascadeState:
     """The state of the first sample at the measured state ``x`` (thesis order): with
     ``gains.bumpless`` every loop at its equilibrium at its measurement
     (:func:`~quadlab.controllers.pid.pid_start`: x, y, z, phi, theta, psi), else every loop at
-    rest (:func:`cascade_rest`). The compiled kernel does this at its first sample
+    rest (:func:`cascade_rest`); the kernel's own start at its first sample
     (``quadlab._engine.ctrl_cascade.start_loops``).
     """
-    if not gains.bumpless:
-        return cascade_rest()
-    x = np.asarray(x, dtype=np.float64)
-    return tuple(pid_start(gains.loop(name), float(x[col]))
-                 for name, col in zip(LOOPS, (0, 2, 4, 6, 8, 10)))
+    Z = np.zeros(N_Z)
+    start_loops(_packed(gains, 1.0, 1.0, "ENU"), Z, _row(x, 12, "x"))  # m, g, frame: unused
+    return _states(Z)
+
+
+def _row(values: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+    """``values`` as a contiguous row of ``n`` floats (the kernels do not check bounds)."""
+    row = np.ascontiguousarray(values, dtype=np.float64)
+    if row.shape != (n,):
+        raise InputError(f"'{name}' needs {n} values, got shape {row.shape}")
+    return row
 
 
 def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: ArrayLike,
@@ -226,47 +250,20 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
     used when ``gains.feedforward``), ``m`` and ``g`` the controller's model of the vehicle;
     ``(phi_d, theta_d)`` are the roll and pitch set-points used (the scenario's, or the
     position loop's). The first sample's ``state`` is :func:`cascade_start` at the first
-    measurement (the compiled kernel starts itself). A pure function: the
-    compiled engine runs the same operations in the same order
-    (``quadlab._engine.ctrl_cascade.cascade_kernel``).
+    measurement. A pure function on the engine's kernel
+    (``quadlab._engine.ctrl_cascade.cascade_kernel``, the law the simulator runs), started
+    with ``state`` (it does not start itself again).
     """
-    x = np.asarray(x, dtype=np.float64)
     ref = np.asarray(ref, dtype=np.float64)
-    sigma, _ = frame_signs(frame)
-    new = list(state)
-    on = set(gains.loops)
-
-    def run(name: str, r: float, y: float) -> float:
-        i = LOOPS.index(name)
-        u, _, new[i] = pid_step(gains.loop(name), state[i], r, y)
-        return u
-
-    ff = gains.feedforward and len(ref) > 6
-    v_ref, a_ref = (ref[6:9], ref[9:12]) if ff else ((0.0,) * 3, (0.0,) * 3)
-
-    def d_ff(name: str, v: float) -> float:  # (1 - c) Kd v_ref: D acts on v_ref - v
-        lg = gains.loop(name)
-        return (1.0 - lg.c) * lg.kd * v
-
-    phi_d, theta_d = float(ref[3]), float(ref[4])
-    if "x" in on:
-        ax = run("x", ref[0], x[0])
-        ay = run("y", ref[1], x[2])
-        if ff:
-            ax = ax + d_ff("x", v_ref[0]) + a_ref[0]
-            ay = ay + d_ff("y", v_ref[1]) + a_ref[1]
-        phi_d, theta_d = tilt_setpoints(ax, ay, x[10], sigma, g, gains.tilt_max)
-    uz = run("z", ref[2], x[4]) if "z" in on else 0.0
-    if ff and "z" in on:
-        uz = uz + d_ff("z", v_ref[2]) + sigma * m * a_ref[2]
-    u1 = m * g + uz
-    if gains.tilt_compensation:
-        u1 = u1 / max(math.cos(x[6]) * math.cos(x[8]), 0.5)
-    u = np.array([u1,
-                  run("roll", phi_d, x[6]) if "roll" in on else 0.0,
-                  run("pitch", theta_d, x[8]) if "pitch" in on else 0.0,
-                  run("yaw", ref[5], x[10]) if "yaw" in on else 0.0])
-    return u, (phi_d, theta_d), tuple(new)
+    row = np.zeros(N_REF)
+    row[:ref.size] = _row(ref, 6 if ref.size <= 6 else N_REF, "ref")
+    Z = np.zeros(N_Z)
+    Z[:CASZ_STARTED] = np.ravel(np.asarray(state, dtype=np.float64))
+    Z[CASZ_STARTED] = 1.0
+    u, att = np.zeros(4), np.zeros(2)
+    cascade_kernel(0.0, gains.h, _row(x, 12, "x"), np.zeros(3), row,
+                   _packed(gains, float(m), float(g), frame), Z, u, att)
+    return u, (float(att[0]), float(att[1])), _states(Z)
 
 
 def step_inputs(who: str, t: float, x: ArrayLike, reference: ArrayLike,
@@ -294,8 +291,8 @@ def step_inputs(who: str, t: float, x: ArrayLike, reference: ArrayLike,
 class CascadePID:
     """The built-in cascaded PID as a :class:`~quadlab.controllers.base.Controller`.
 
-    Its ``step`` runs the engine's compiled kernel of :func:`cascade_step` (the one the
-    simulator runs inside its loop), so that a run through the Python-controller path
+    Its ``step`` runs the engine's compiled kernel (``quadlab._engine.ctrl_cascade``, the
+    one the simulator runs inside its loop), so that a run through the Python-controller path
     equals the compiled run bit for bit.
 
     ``trajectory``: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a,

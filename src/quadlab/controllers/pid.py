@@ -50,19 +50,24 @@ integrator holds the trim minus what the set-point-weighted P term gives at ``r 
 ``s_d = Kd (c - 1) y0`` and ``e_prev = (c - 1) y0`` (the derivative has already seen
 ``c r - y`` at ``r = y0``), so that a loop that starts at its reference commands exactly
 ``u_trim`` (zero for every loop of the cascade: its hover thrust ``m g`` is a feed-forward).
-:func:`pid_step` is a pure function: it returns the command and the new state. The compiled
-engine's kernel (``quadlab._engine.ctrl_cascade.pid_kernel``) does the same operations in
-the same order on packed rows.
+:func:`pid_step` is a pure function: it returns the command and the new state. The law is
+written once, in the compiled engine's kernel (``quadlab._engine.ctrl_cascade.pid_kernel``,
+on the row :func:`quadlab._engine.layout.pack_pid` packs); :func:`pid_step`,
+:func:`pid_start` and :class:`PID` call it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .._engine.ctrl_cascade import pid_kernel, pid_start_kernel
+from .._engine.layout import N_PIDS, PID_CD, PID_CI, pack_pid
 
 __all__ = [
     "PIDGains",
@@ -80,9 +85,6 @@ __all__ = [
 METHODS = ("forward-euler", "backward-euler", "tustin")
 #: Anti-windup schemes.
 ANTI_WINDUP = ("none", "clamping", "back-calculation")
-
-#: the weight ``c_i`` of the current sample in each discrete integrator (``I(z)`` above)
-_METHOD_C = {"forward-euler": 0.0, "backward-euler": 1.0, "tustin": 0.5}
 
 
 @dataclass(frozen=True)
@@ -214,10 +216,15 @@ class PIDState(NamedTuple):
     e_prev: float = 0.0
 
 
+#: the packed rows of :func:`pid_step` and :func:`pid_start` (the frozen gains as the key;
+#: the kernels only read them)
+_packed = lru_cache(maxsize=64)(pack_pid)
+
+
 def pid_start(g: PIDGains, y: float) -> PIDState:
     """The bumpless start at the measurement ``y``: the state in which the PID, given
-    ``r = y``, commands zero, whatever its set-point weights (the module docstring; the
-    compiled engine's kernel is ``quadlab._engine.ctrl_cascade.pid_start_kernel``).
+    ``r = y``, commands zero, whatever its set-point weights (the module docstring), from the
+    engine's kernel ``quadlab._engine.ctrl_cascade.pid_start_kernel``.
 
     Examples
     --------
@@ -227,36 +234,19 @@ def pid_start(g: PIDGains, y: float) -> PIDState:
     >>> pid_step(g, PIDState(), 3.0, 3.0)[0]  # the zero start kicks
     -153.0
     """
-    ed = g.c * y - y
-    return PIDState(-(g.kp * (g.b * y - y)), g.kd * ed, ed)
+    Z = np.zeros(N_PIDS)
+    pid_start_kernel(_packed(g), 0, Z, 0, float(y))
+    return PIDState(*Z.tolist())
 
 
 def pid_step(g: PIDGains, state: PIDState, r: float, y: float) -> tuple[float, float, PIDState]:
     """One PID sample: ``(u_sat, u_unsat, new_state)`` for reference ``r`` and measurement
-    ``y`` (the compiled engine runs the same operations in the same order).
+    ``y``, by the engine's kernel (``quadlab._engine.ctrl_cascade.pid_kernel``, the law the
+    simulator runs).
     """
-    h = g.h
-    e = r - y
-    ed = g.c * r - y
-    up = g.kp * (g.b * r - y)
-    # integral: output s_i + c_i Ki h e, next state s_i + Ki h e
-    ui = state.s_i + _METHOD_C[g.integrator] * g.ki * h * e
-    if g.n is not None and g.n > 0.0:
-        ud = g.n * (g.kd * ed - state.s_d) / (1.0 + g.n * h * _METHOD_C[g.filter_method])
-        s_d = state.s_d + h * ud
-    else:
-        ud = g.kd * (ed - state.e_prev) / h
-        s_d = state.s_d
-    u = up + ui + ud
-    u_sat = min(max(u, g.u_min), g.u_max)
-    di = g.ki * h * e
-    if g.anti_windup == "clamping":
-        # no integration while saturated if it would push further out
-        if u_sat != u and di * (u - u_sat) > 0.0:
-            di = 0.0
-    elif g.anti_windup == "back-calculation":
-        di += h * g.back_gain() * (u_sat - u)
-    return u_sat, u, PIDState(state.s_i + di, s_d, ed)
+    Z = np.array(state, dtype=np.float64)
+    u_sat, u = pid_kernel(_packed(g), 0, Z, 0, float(r), float(y))
+    return u_sat, u, PIDState(*Z.tolist())
 
 
 def _poly_sum(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -278,9 +268,9 @@ def pid_polynomials(g: PIDGains) -> tuple[NDArray[np.float64], NDArray[np.float6
     1 (backward Euler) or 1/2 (Tustin).
     """
     h = g.h
+    row = pack_pid(g)  # the weight a of each integrator: row[PID_CI], row[PID_CD]
 
-    def integ(method: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        a = _METHOD_C[method]
+    def integ(a: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         return np.array([h * a, h * (1.0 - a)]), np.array([1.0, -1.0])
 
     num, den = np.array([g.kp]), np.array([1.0])
@@ -291,13 +281,13 @@ def pid_polynomials(g: PIDGains) -> tuple[NDArray[np.float64], NDArray[np.float6
         return (_poly_sum(np.convolve(n1, d2), np.convolve(n2, d1)), np.convolve(d1, d2))
 
     if g.ki != 0:
-        ni, di = integ(g.integrator)
+        ni, di = integ(row[PID_CI])
         num, den = add(num, den, g.ki * ni, di)
     if g.kd != 0:
         if g.n is None:
             nd, dd = g.kd * np.array([1.0, -1.0]) / h, np.array([1.0, 0.0])
         else:
-            nf, df = integ(g.filter_method)
+            nf, df = integ(row[PID_CD])
             nd, dd = g.kd * g.n * df, np.polyadd(df, g.n * nf)
         num, den = add(num, den, nd, dd)
     return num, den

@@ -3,8 +3,10 @@ r"""The PID cascade as C99 code for a flight controller (thesis section 6.1, fut
 :func:`export_c` writes ``quadlab_controller.h`` and ``quadlab_controller.c`` for a
 scenario's controller exactly as quadlab simulates it: the same parameters (packed by
 :func:`quadlab._engine.layout.pack_cascade`, read through the layout's named offsets), the
-same operations in the same order as :func:`quadlab.controllers.pid.pid_step` and
-:func:`quadlab.controllers.cascade.cascade_step` (discretisation, derivative filter,
+same operations in the same order as the engine's kernels of the law
+(:mod:`quadlab._engine.ctrl_cascade`: ``pid_kernel``, ``cascade_kernel``, which
+:func:`quadlab.controllers.pid.pid_step` and :func:`quadlab.controllers.cascade.cascade_step`
+call) (discretisation, derivative filter,
 set-point weights, anti-windup, output limits, the position loop with its heading rotation
 and tilt limit, the hover feed-forward and tilt compensation), and the mixer with the rotor
 limits. No dynamic memory, no mutable globals: the parameters are ``static const``, the
@@ -312,7 +314,8 @@ static const int QL_LOOP_COL[6] = {0, 2, 4, 6, 8, 10};
  *
 {summary}
  *
- * Every operation follows quadlab's pid_step and cascade_step in the same order, so that a
+ * Every operation follows quadlab's kernels (quadlab/_engine/ctrl_cascade.py: pid_kernel,
+ * cascade_kernel) in the same order, so that a
  * compiler that does not contract a*b+c into fused multiply-adds (-ffp-contract=off, or no
  * FMA unit) reproduces quadlab's commands to the last bits in double precision.
  */
