@@ -11,8 +11,16 @@ import scipy.linalg
 
 import quadlab.controllers as ctrl_pkg
 from quadlab import Vehicle
-from quadlab.controllers import BUILTIN, Controller, LQRController, bryson, design_lqr
+from quadlab.controllers import (
+    BUILTIN,
+    Controller,
+    LQRController,
+    bryson,
+    design_lqr,
+    thesis_gains,
+)
 from quadlab.controllers.lqr import heading_frame_error
+from quadlab.errors import ArgumentError, ArgumentKeyError, ArgumentTypeError
 from quadlab.frames import IX
 from quadlab.simulation.inputs import ReferenceSchedule, SimConfig
 from quadlab.simulation.single import simulate_loop
@@ -290,3 +298,31 @@ def test_mpc_respects_the_rotor_range_and_the_tilt_limit():
     tilt = np.max(np.abs(res.x[:, [IX.phi, IX.theta]]))
     assert 0.29 < tilt < 0.3 + 1e-3
     assert len(mpc.solve_times) == 800 and mpc.fallbacks == 0
+
+
+@pytest.mark.parametrize("changes, error, field, words", [
+    ({"loops": ("z", "thrust")}, ArgumentError, "loops", ["'thrust'", "x, y, z, roll"]),
+    ({"loops": "yaw"}, ArgumentTypeError, "loops", ["'yaw'", "tuple of loop names"]),
+    ({"loops": 5}, ArgumentTypeError, "loops", ["got 5"]),
+    ({"loops": ("x", "z")}, ArgumentError, "loops", ["'x' and 'y'"]),
+    ({"loops": ("x", "y", "z")}, ArgumentError, "loops", ["'roll'"]),
+    ({"lops": ("z",)}, ArgumentTypeError, "lops", ["'lops'", "loops, tilt_compensation"]),
+    ({"z": 3.0}, ArgumentTypeError, "z", ["'z'", "PIDGains", "float 3.0"]),
+    ({"tilt_max": "a"}, ArgumentError, "tilt_max", ["'tilt_max'"]),
+    ({"tilt_max": 2.0}, ArgumentError, "tilt_max", ["pi/2"]),
+])
+def test_cascade_gains_replace_names_the_field_and_the_known_names(changes, error, field,
+                                                                    words):
+    with pytest.raises(error) as info:
+        thesis_gains().replace(**changes)
+    assert info.value.argument == field
+    for word in words:
+        assert word in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["thrust", 3, None])
+def test_cascade_gains_loop_names_the_known_loops(name):
+    with pytest.raises(ArgumentKeyError, match=r"unknown loop .*; loops are x, y, z, roll, "
+                                               r"pitch, yaw"):
+        thesis_gains().loop(name)
+    assert thesis_gains().loop("roll").kp == 8.0

@@ -58,18 +58,19 @@ module holds the gains, their packing, and the Python entry points on that kerne
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._args import describe
 from .._engine.control import control_step, register
 from .._engine.ctrl_cascade import cascade_kernel, start_loops
 from .._engine.ctrl_cascade import tilt_setpoints as _tilt_kernel
 from .._engine.layout import CAS_LOOPS, CASZ_STARTED, N_REF, N_Z, pack_cascade
-from ..errors import InputError
+from ..errors import ArgumentError, ArgumentKeyError, ArgumentTypeError, InputError
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
@@ -137,21 +138,34 @@ class CascadeGains:
     bumpless: bool = True
 
     def __post_init__(self) -> None:
+        for name in LOOPS:
+            if not isinstance(getattr(self, name), PIDGains):
+                raise ArgumentTypeError(f"CascadeGains field '{name}' must be a PIDGains, got "
+                                        f"{describe(getattr(self, name))}", name)
+        if isinstance(self.loops, str) or not all(isinstance(n, str) for n in _iter(self.loops)):
+            raise ArgumentTypeError("CascadeGains field 'loops' must be a tuple of loop names "
+                                    f"({', '.join(LOOPS)}), got {self.loops!r}", "loops")
         loops = tuple(self.loops)
         unknown = [name for name in loops if name not in LOOPS]
         if unknown:
-            raise ValueError(
-                f"unknown loop(s) {', '.join(map(repr, unknown))}; loops are {', '.join(LOOPS)}"
-            )
+            raise ArgumentError(f"CascadeGains field 'loops': unknown loop(s) "
+                                f"{', '.join(map(repr, unknown))}; loops are {', '.join(LOOPS)}",
+                                "loops")
         if ("x" in loops) != ("y" in loops):
-            raise ValueError("the position loops 'x' and 'y' must be active together")
+            raise ArgumentError("CascadeGains field 'loops': the position loops 'x' and 'y' go "
+                                "together", "loops")
         if "x" in loops and not {"roll", "pitch"} <= set(loops):
-            raise ValueError("the position loop needs the 'roll' and 'pitch' loops active")
-        if not (0.0 < self.tilt_max < math.pi / 2):
-            raise ValueError(f"tilt_max must be in (0, pi/2) rad, got {self.tilt_max!r}")
+            raise ArgumentError("CascadeGains field 'loops': the position loop needs the 'roll' "
+                                "and 'pitch' loops", "loops")
+        tilt = self.tilt_max
+        if isinstance(tilt, bool) or not isinstance(tilt, (int, float)) or not (
+                0.0 < tilt < math.pi / 2):
+            raise ArgumentError(f"CascadeGains field 'tilt_max' must be in (0, pi/2) rad, got "
+                                f"{tilt!r}", "tilt_max")
         hs = {self.loop(name).h for name in LOOPS}
         if len(hs) != 1:
-            raise ValueError(f"all loops must share one sample time h, got {sorted(hs)}")
+            raise ArgumentError(f"all loops must share one sample time h, got {sorted(hs)}",
+                                "h")
         object.__setattr__(self, "loops", loops)
 
     @property
@@ -161,14 +175,36 @@ class CascadeGains:
 
     def loop(self, name: str) -> PIDGains:
         """The gains of one loop by name."""
-        if name not in LOOPS:
-            raise KeyError(f"unknown loop {name!r}; loops are {', '.join(LOOPS)}")
+        if not isinstance(name, str) or name not in LOOPS:
+            raise ArgumentKeyError(f"unknown loop {name!r}; loops are {', '.join(LOOPS)}", "name")
         gains: PIDGains = getattr(self, name)
         return gains
 
     def replace(self, **changes: Any) -> CascadeGains:
-        """A validated copy with some fields changed."""
+        """A validated copy with some fields changed.
+
+        Raises
+        ------
+        quadlab.errors.ArgumentTypeError
+            For a field CascadeGains does not have (naming it and the fields it has).
+        """
+        unknown = sorted(set(changes) - set(_FIELDS))
+        if unknown:
+            raise ArgumentTypeError(f"CascadeGains has no field(s) {', '.join(map(repr, unknown))}"
+                                    f"; its fields are {', '.join(_FIELDS)}", unknown[0])
         return replace(self, **changes)
+
+
+#: the fields of :class:`CascadeGains`, in their order
+_FIELDS = tuple(f.name for f in fields(CascadeGains))
+
+
+def _iter(value: Any) -> tuple[Any, ...]:
+    """``value``'s items, or ``(value,)`` when it is not iterable (to be refused)."""
+    try:
+        return tuple(value)
+    except TypeError:
+        return (value,)
 
 
 def thesis_gains(frame: str = "ENU", h: float = 0.01, **pid_options: object) -> CascadeGains:
