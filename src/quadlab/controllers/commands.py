@@ -44,8 +44,22 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._engine.step import (
+    N_RL,
+    N_RLS,
+    RL_ILIM,
+    RL_J,
+    RL_KD,
+    RL_KI,
+    RL_KP,
+    RLS_I,
+    RLS_ON,
+    RLS_W,
+    rate_loop,
+)
+
 __all__ = ["ThrustRates", "RotorSpeeds", "RateLoopGains", "RateLoopState", "rate_loop_step",
-           "COMMAND_LEVELS"]
+           "rate_loop_row", "COMMAND_LEVELS"]
 
 #: The names of the command levels, as the built-in controllers' ``output`` option spells them.
 COMMAND_LEVELS = ("inputs", "rates", "rotors")
@@ -217,25 +231,38 @@ class RateLoopState:
     last_omega: tuple[float, float, float] | None = None
 
 
+def rate_loop_row(gains: RateLoopGains, J: ArrayLike) -> NDArray[np.float64]:
+    """The rate loop's packed row (``quadlab._engine.step.RL_*``) for the gains and the
+    diagonal ``J`` of the controller's model of the inertia (kg m^2); the arm and the physics
+    steps per sample are the caller's (zero here).
+    """
+    row = np.zeros(N_RL)
+    row[RL_KP:RL_KP + 3] = gains.kp
+    row[RL_KI:RL_KI + 3] = gains.ki
+    row[RL_KD:RL_KD + 3] = gains.kd
+    row[RL_ILIM] = gains.integral_limit
+    row[RL_J:RL_J + 3] = np.asarray(J, dtype=float)
+    return row
+
+
 def rate_loop_step(gains: RateLoopGains, state: RateLoopState, omega_d: ArrayLike,
                    omega: ArrayLike, J: ArrayLike, h: float
                    ) -> tuple[NDArray[np.float64], RateLoopState]:
     """One sample of the rate loop: the body torque (N m, 3) and the new state.
 
     ``omega_d`` and ``omega`` are the desired and measured body rates (rad/s), ``J`` the
-    diagonal of the inertia (kg m^2), ``h`` the sample time (s).
+    diagonal of the inertia (kg m^2), ``h`` the sample time (s). The law is written once, in
+    the engine's kernel (``quadlab._engine.step.rate_loop``, which the environments run).
     """
+    rls = np.zeros((1, N_RLS))
+    rls[0, RLS_I:RLS_I + 3] = state.integral
+    if state.last_omega is not None:
+        rls[0, RLS_W:RLS_W + 3] = state.last_omega
+        rls[0, RLS_ON] = 1.0
+    wd = np.asarray(omega_d, dtype=float)
     w = np.asarray(omega, dtype=float)
-    J = np.asarray(J, dtype=float)
-    e = np.asarray(omega_d, dtype=float) - w
-    integral = np.asarray(state.integral)
-    alpha = np.asarray(gains.kp) * e + np.asarray(gains.ki) * integral
-    if state.last_omega is not None and any(gains.kd):
-        alpha = alpha - np.asarray(gains.kd) * (w - np.asarray(state.last_omega)) / h
-    Jw = J * w
-    tau = J * alpha + np.array([w[1] * Jw[2] - w[2] * Jw[1], w[2] * Jw[0] - w[0] * Jw[2],
-                                w[0] * Jw[1] - w[1] * Jw[0]])
-    lim = gains.integral_limit
-    new_i = np.clip(integral + h * e, -lim, lim)
-    return tau, RateLoopState((float(new_i[0]), float(new_i[1]), float(new_i[2])),
-                              (float(w[0]), float(w[1]), float(w[2])))
+    tau = np.zeros(3)
+    rate_loop(rate_loop_row(gains, J), rls, 0, wd[0], wd[1], wd[2], w[0], w[1], w[2], float(h),
+              tau)
+    i, last = rls[0, RLS_I:RLS_I + 3].tolist(), rls[0, RLS_W:RLS_W + 3].tolist()
+    return tau, RateLoopState((i[0], i[1], i[2]), (last[0], last[1], last[2]))

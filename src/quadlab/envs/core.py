@@ -18,6 +18,7 @@ import numpy as np
 from .._args import describe
 from .._engine import layout
 from .._engine import step as engine
+from ..controllers.commands import rate_loop_row
 from ..errors import LimitError, VehicleError
 from ..frames import frame_signs
 from ..limits import check_memory
@@ -95,12 +96,7 @@ class EnvCore:
     def _rate_loop_row(self) -> np.ndarray:
         cfg, v = self.cfg, self.cfg.vehicle
         g = cfg.rate_loop
-        rl = np.zeros(engine.N_RL)
-        rl[engine.RL_KP:engine.RL_KP + 3] = g.kp
-        rl[engine.RL_KI:engine.RL_KI + 3] = g.ki
-        rl[engine.RL_KD:engine.RL_KD + 3] = g.kd
-        rl[engine.RL_ILIM] = g.integral_limit
-        rl[engine.RL_J:engine.RL_J + 3] = (v.Ixx, v.Iyy, v.Izz)
+        rl = rate_loop_row(g, (v.Ixx, v.Iyy, v.Izz))
         rl[engine.RL_ARM] = v.l
         rl[engine.RL_NSUB] = g.sub_steps(cfg.config.physics_hz, cfg.config.control_hz)
         return rl
