@@ -11,13 +11,11 @@ import pytest
 
 from quadlab import Vehicle
 from quadlab._engine import layout
-from quadlab._engine.actuators import rotor_command_core
 from quadlab._engine.control import control_step, pack_controller
 from quadlab.controllers import BUILTIN, CascadePID, thesis_gains
 from quadlab.controllers.cascade import cascade_start, cascade_step
 from quadlab.controllers.geometric import GeometricController
 from quadlab.controllers.lqr import LQRController
-from quadlab.mixer import Mixer
 from quadlab.simulation.batch import BatchMember, simulate_batch
 from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
 from quadlab.simulation.results import SimStatus
@@ -166,24 +164,6 @@ def test_cascade_step_threads_the_kernel_state_as_the_engine_does(frame, ff):
         np.testing.assert_array_equal(u_r, u)
         assert att_r == tuple(att)
         np.testing.assert_array_equal(np.ravel(state), Z[:layout.CASZ_STARTED])
-
-
-def test_mixer_rotor_speeds_equal_the_engine_rotor_layer():
-    mix = Mixer(V)
-    rng = np.random.default_rng(3)
-    hover = V.m * V.g
-    saturated = 0
-    for _ in range(200):
-        u = np.array([hover, 0.0, 0.0, 0.0]) + rng.normal(0.0, [hover, 0.5, 0.5, 0.05])
-        w, sat = mix.rotor_speeds(u)
-        wk, satk = np.zeros(4), np.zeros(4, dtype=np.int64)
-        rotor_command_core(u, np.ascontiguousarray(mix.inverse), V.w_min**2, V.w_max**2, wk,
-                           satk)
-        # numpy's product sums in another order: equal to rounding
-        np.testing.assert_allclose(w, wk, rtol=1e-14, atol=0)
-        np.testing.assert_array_equal(sat, satk.astype(bool))
-        saturated += bool(sat.any())
-    assert 10 < saturated < 190  # both sides of the limits were exercised
 
 
 def test_a_lqr_designed_for_another_period_is_refused():

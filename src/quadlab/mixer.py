@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._engine.actuators import rotor_command_core
 from .errors import InputError
 from .frames import frame_signs
 from .vehicle import Vehicle
@@ -135,7 +136,8 @@ class Mixer:
         u = np.ascontiguousarray(u, dtype=float)
         if u.shape != (4,) or not np.all(np.isfinite(u)):
             raise InputError(f"U must be 4 finite numbers [U1, U2, U3, U4], got {u!r}")
-        w2 = self.inverse @ u
-        lo, hi = self.vehicle.w_min**2, self.vehicle.w_max**2
-        saturated = (w2 < lo) | (w2 > hi)
-        return np.sqrt(np.maximum(np.clip(w2, lo, hi), 0.0)), saturated
+        w, saturated = np.zeros(4), np.zeros(4, dtype=np.int64)
+        # the engine's rotor layer (the law written once)
+        rotor_command_core(u, np.ascontiguousarray(self.inverse), self.vehicle.w_min**2,
+                           self.vehicle.w_max**2, w, saturated)
+        return w, saturated.astype(bool)
