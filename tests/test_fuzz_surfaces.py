@@ -111,7 +111,7 @@ def flight_csv(tmp_path_factory):
 @SETTINGS
 @given(data=st.data())
 def test_hostile_flight_csvs(tmp_path, flight_csv, data):
-    from quadlab.report.html import _read_flight
+    from quadlab.report.model import _read_flight
 
     lines = list(flight_csv)
     for _ in range(data.draw(st.integers(1, 6))):

@@ -175,9 +175,11 @@ def test_histogram_of_the_report_counts_the_unsettled_members():
     import numpy as np
 
     from quadlab.report.html import _histogram, require_plotly
+    from quadlab.report.model import Histogram
 
-    fig = _histogram(require_plotly(), np.array([0.5, 0.7, np.nan, 0.6, np.nan]),
-                     "z: settling time 2 % [s]", "settling time 2 % [s]", "not settled")
+    fig = _histogram(require_plotly(), Histogram(
+        "z.settling_time_2pct", "z: settling time 2 % [s]", "settling time 2 % [s]",
+        "not settled", np.array([0.5, 0.7, np.nan, 0.6, np.nan])))
     bars = {tr.name: tr for tr in fig.data}
     assert list(bars["not settled"].y) == [2] and sum(bars["members"].y) == 3
     assert "5 completed members, 2 not settled" in fig.layout.title.text
@@ -327,25 +329,23 @@ def test_figure_legends_and_slider_are_readable():
 
     from quadlab import INPUT_NAMES, STATE_NAMES, Vehicle
     from quadlab.report.html import _input_figure, _time_figure, flight_animation, require_plotly
+    from quadlab.report.model import Flight, command_panels, loop_panels
 
     go = require_plotly()
     n = 400
     t = np.linspace(0.0, 4.0, n)
-    d = {"t": t}
-    for name in STATE_NAMES:
-        d[name] = np.sin(t)
-    for name in ("ref_x", "ref_y", "ref_z", "ref_phi", "ref_theta", "ref_psi"):
-        d[name] = np.ones(n)
-    for u in INPUT_NAMES:
-        d[f"{u}_cmd"] = 2 * np.sin(t)
-        d[u] = np.clip(d[f"{u}_cmd"], -1, 1)  # applied differs in all four panels
-    fig = _time_figure(go, d, "e")
+    v = Vehicle.preset("benigno2015")
+    states = np.tile(np.sin(t)[:, None], (1, len(STATE_NAMES)))
+    cmd = np.tile(2 * np.sin(t)[:, None], (1, len(INPUT_NAMES)))
+    flight = Flight("e", "completed", None, "ENU", v, t, states,
+                    loop_panels(t, states, np.ones((n, 6))),
+                    command_panels(t, cmd, np.clip(cmd, -1, 1),  # applied differs in all four
+                                   [(-1.0, 1.0)] * 4), (), "", ())
+    fig = _time_figure(go, flight)
     lines = [tr.name for tr in fig.data if tr.name != "reference"]
     assert lines == ["x", "y", "z", "roll phi", "pitch theta", "yaw psi"]
     assert all(tr.showlegend is not False for tr in fig.data if tr.name != "reference")
-    v = Vehicle.preset("benigno2015")
-    peaks = {u: {"rotor_min": -1.0, "rotor_max": 1.0} for u in INPUT_NAMES}
-    fig = _input_figure(go, d, "e", peaks, v)
+    fig = _input_figure(go, flight)
     applied = [tr for tr in fig.data if tr.name == "applied"]
     assert len(applied) == 4 and [tr.showlegend for tr in applied].count(True) == 1
     states = np.zeros((n, 12))

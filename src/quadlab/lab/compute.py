@@ -26,14 +26,13 @@ import numpy as np
 from quadlab.config.gains import gains_toml, toml_number  # the one writer of the gains file
 from quadlab.config.scenarios import Scenario, builtin_scenarios, load_scenarios
 from quadlab.config.toml import parse_toml, read_text
-from quadlab.controllers.base import LOOP_TABLE
 from quadlab.controllers.cascade import CascadeGains
 from quadlab.controllers.pid import PIDGains, pid_polynomials
 from quadlab.errors import InputError
-from quadlab.frames import INPUT_NAMES
 from quadlab.metrics import METRIC_NAMES
 from quadlab.mixer import input_range
 from quadlab.report.figures import stepped_loops
+from quadlab.report.model import command_panels, loop_panels
 from quadlab.report.tables import THESIS_REPORTED
 from quadlab.simulation.single import simulate as simulate_scenario
 from quadlab.tuning.frequency import bode_phase_deg, frequency_response, loop_model, margins
@@ -340,48 +339,51 @@ def _axis(i: int) -> tuple[str, str]:
     return f"x{suffix}", f"y{suffix}"
 
 
-_INPUT_UNITS = ("N", "N", "N", "N m")
-
-
 def response_figure(result: Any, loops: list[str]) -> dict:
-    """The response of each stepped loop and its reference (the nonlinear closed loop)."""
+    """The response of each stepped loop and its reference (the nonlinear closed loop): the
+    report's loop panels (:func:`quadlab.report.model.loop_panels`) at the control rate.
+    """
     step = max(1, result.config.n_sub // _PLOT_PER_CONTROL)
+    panels = loop_panels(result.t[::step], result.x[::step], result.reference[::step], loops)
     t = _ls(result.t[::step])
-    layout = _stacked(len(loops), [f"{lp} [{LOOP_TABLE[lp].unit}]" for lp in loops],
-                      max(300, 150 * len(loops) + 90))
-    layout[f"xaxis{len(loops) if len(loops) > 1 else ''}"]["title"] = {"text": "t [s]"}
+    layout = _stacked(len(panels), [f"{p.loop} [{p.unit}]" for p in panels],
+                      max(300, 150 * len(panels) + 90))
+    layout[f"xaxis{len(panels) if len(panels) > 1 else ''}"]["title"] = {"text": "t [s]"}
     data = []
-    for i, lp in enumerate(loops):
-        rc, sc = result.LOOP_CHANNELS[lp]
+    for i, p in enumerate(panels):
         xa, ya = _axis(i)
-        x, y = _runs(t, _ls(result.x[::step, sc]))
-        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y, "name": lp,
+        x, y = _runs(t, _ls(p.response.y))
+        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y, "name": p.loop,
                      "xaxis": xa, "yaxis": ya, "line": {"width": 2}})
-        x, y = _runs(t, _ls(result.reference[::step, rc]))
+        x, y = _runs(t, _ls(p.reference.y))
         data.append({"type": "scatter", "mode": "lines", "x": x, "y": y,
-                     "name": f"{lp} reference", "xaxis": xa, "yaxis": ya,
+                     "name": f"{p.loop} reference", "xaxis": xa, "yaxis": ya,
                      "line": {"dash": "dash", "color": "black", "width": 1}})
     layout["title"] = _title(f"{result.name}: {result.status.value}")
     return {"data": data, "layout": layout}
 
 
 def commands_figure(result: Any) -> dict:
-    """U1..U4 as commanded, with the band the rotors can deliver shaded."""
+    """U1..U4 as commanded, with the band the rotors can deliver shaded: the report's command
+    panels (:func:`quadlab.report.model.command_panels`) at the control rate.
+    """
     step = max(1, result.config.n_sub // _PLOT_PER_CONTROL)
-    t = _ls(result.t[::step])
     lower, upper = input_range(result.vehicle, result.frame)
-    layout = _stacked(4, [f"{n} [{u}]" for n, u in zip(INPUT_NAMES, _INPUT_UNITS)], 420)
+    panels = command_panels(result.t[::step], result.u_cmd[::step],
+                            bands=list(zip(lower, upper)))
+    t = _ls(result.t[::step])
+    layout = _stacked(4, [f"{p.input} [{p.unit}]" for p in panels], 420)
     layout["xaxis4"]["title"] = {"text": "t [s]"}
     t_end = float(result.t[-1]) if len(result.t) else 1.0
     shapes, data = [], []
-    for i, name in enumerate(INPUT_NAMES):
+    for i, p in enumerate(panels):
         xa, ya = _axis(i)
-        x, y = _runs(t, _ls(result.u_cmd[::step, i]))
-        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y, "name": name,
+        x, y = _runs(t, _ls(p.commanded.y))
+        data.append({"type": "scatter", "mode": "lines", "x": x, "y": y, "name": p.input,
                      "xaxis": xa, "yaxis": ya, "line": {"shape": "hv", "width": 1.5}})
         # one shape per panel (the band, its edges dotted): fewer shapes, a faster redraw
         shapes.append({"type": "rect", "xref": xa, "yref": ya, "x0": 0.0, "x1": t_end,
-                       "y0": float(lower[i]), "y1": float(upper[i]), "layer": "below",
+                       "y0": float(p.band[0]), "y1": float(p.band[1]), "layer": "below",
                        "fillcolor": "rgba(40, 160, 70, 0.12)",
                        "line": {"color": "rgba(40, 120, 60, 0.7)", "dash": "dot",
                                 "width": 1}})
