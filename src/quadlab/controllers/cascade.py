@@ -66,7 +66,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._args import describe
-from .._engine.control import control_step, register
+from .._engine.control import register
 from .._engine.ctrl_cascade import cascade_kernel, start_loops
 from .._engine.ctrl_cascade import tilt_setpoints as _tilt_kernel
 from .._engine.layout import CAS_LOOPS, CASZ_STARTED, N_REF, N_Z, pack_cascade
@@ -74,6 +74,7 @@ from ..errors import ArgumentError, ArgumentKeyError, ArgumentTypeError, InputEr
 from ..frames import check_frame, frame_signs
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
+from .compiled import CompiledController
 from .pid import PIDGains, PIDState
 
 __all__ = ["LOOPS", "CascadeGains", "CascadePID", "thesis_gains", "cascade_step",
@@ -302,34 +303,14 @@ def cascade_step(gains: CascadeGains, state: CascadeState, x: ArrayLike, ref: Ar
     return u, (float(att[0]), float(att[1])), _states(Z)
 
 
-def step_inputs(who: str, t: float, x: ArrayLike, reference: ArrayLike,
-                trajectory: TrajectoryFunction | None
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The state (checked, contiguous) and the engine's reference row of one ``step`` of the
-    cascade's controllers: ``[x, y, z, phi, theta, psi]``, then the trajectory's position,
-    heading, velocity and acceleration at ``t`` over them when there is one.
-    """
-    x = np.ascontiguousarray(x, dtype=float)
-    reference = np.asarray(reference, dtype=float)
-    if x.shape != (12,) or reference.shape != (6,):  # the kernels do not check bounds
-        raise ValueError(f"{who}.step needs a state of 12 and a reference of 6 values, got "
-                         f"shapes {x.shape} and {reference.shape}")
-    ref = np.zeros(N_REF)
-    ref[:6] = reference
-    if trajectory is not None:
-        p, v, a, psi = trajectory(t)
-        ref[0:3] = p
-        ref[5] = psi
-        ref[6:9] = v
-        ref[9:12] = a
-    return x, ref
-
-class CascadePID:
+class CascadePID(CompiledController):
     """The built-in cascaded PID as a :class:`~quadlab.controllers.base.Controller`.
 
-    Its ``step`` runs the engine's compiled kernel (``quadlab._engine.ctrl_cascade``, the
-    one the simulator runs inside its loop), so that a run through the Python-controller path
-    equals the compiled run bit for bit.
+    Its ``step`` (:class:`~quadlab.controllers.compiled.CompiledController`'s) runs the
+    engine's compiled kernel (``quadlab._engine.ctrl_cascade``, the one the simulator runs
+    inside its loop), so that a run through the Python-controller path equals the compiled
+    run bit for bit; ``reset`` zeroes every integrator, filter and previous error (with
+    ``gains.bumpless`` the next ``step`` starts them at its measurement).
 
     ``trajectory``: a :class:`~quadlab.simulation.Trajectory` (``trajectory(t) -> (p, v, a,
     psi)``); when given, ``step`` takes the position and heading references and the
@@ -338,13 +319,11 @@ class CascadePID:
 
     def __init__(self, gains: CascadeGains, vehicle: Vehicle, frame: str = "ENU", *,
                  trajectory: TrajectoryFunction | None = None) -> None:
+        super().__init__()
         self.trajectory = trajectory
         self.vehicle = vehicle
         self.frame = check_frame(frame)
         self.gains = gains  # packed for the kernel (the setter)
-        self._Z = np.zeros(N_Z)
-        self._om = np.zeros(3)
-        self.attitude_reference = np.zeros(2)
 
     @property
     def gains(self) -> CascadeGains:
@@ -356,19 +335,9 @@ class CascadePID:
         self._gains = gains
         self._P = pack_cascade(gains, self.vehicle.m, self.vehicle.g, self.frame)
 
-    def reset(self) -> None:
-        """Zero every integrator, filter and previous error (with ``gains.bumpless`` the next
-        ``step`` starts them at its measurement).
-        """
-        self._Z[:] = 0.0
-
-    def step(self, t: float, x: ArrayLike, reference: ArrayLike) -> NDArray[np.float64]:
-        """``U`` for state ``x`` and reference ``[x, y, z, phi, theta, psi]``."""
-        x, ref = step_inputs("CascadePID", t, x, reference, self.trajectory)
-        u = np.zeros(4)
-        control_step(float(t), self._gains.h, x, self._om, ref, self._P, self._Z, u,
-                     self.attitude_reference)
-        return u
+    def pack(self) -> NDArray[np.float64]:
+        """The packed row of the current gains."""
+        return self._P
 
 
 register(CascadePID, lambda c: c._P.copy())

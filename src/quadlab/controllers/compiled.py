@@ -10,12 +10,34 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._engine.control import kernel_for
-from .._engine.layout import N_Z
+from .._engine.layout import N_REF, N_Z
 from ..frames import euler_rates_matrix
 from .base import TrajectoryFunction
-from .cascade import step_inputs
 
-__all__ = ["CompiledController"]
+__all__ = ["CompiledController", "step_inputs"]
+
+
+def step_inputs(who: str, t: float, x: ArrayLike, reference: ArrayLike,
+                trajectory: TrajectoryFunction | None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The state (checked, contiguous) and the engine's reference row of one ``step`` of the
+    compiled controllers: ``[x, y, z, phi, theta, psi]``, then the trajectory's position,
+    heading, velocity and acceleration at ``t`` over them when there is one.
+    """
+    x = np.ascontiguousarray(x, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    if x.shape != (12,) or reference.shape != (6,):  # the kernels do not check bounds
+        raise ValueError(f"{who}.step needs a state of 12 and a reference of 6 values, got "
+                         f"shapes {x.shape} and {reference.shape}")
+    ref = np.zeros(N_REF)
+    ref[:6] = reference
+    if trajectory is not None:
+        p, v, a, psi = trajectory(t)
+        ref[0:3] = p
+        ref[5] = psi
+        ref[6:9] = v
+        ref[9:12] = a
+    return x, ref
 
 
 class CompiledController:

@@ -53,9 +53,8 @@ from ..frames import check_frame, frame_signs
 from ..mixer import mixing_matrix
 from ..vehicle import Vehicle
 from .base import TrajectoryFunction
-from .cascade import step_inputs
 from .commands import COMMAND_LEVELS, RateLoopGains, RotorSpeeds, ThrustRates
-from .compiled import CompiledController
+from .compiled import CompiledController, step_inputs
 
 __all__ = ["GeometricController"]
 
