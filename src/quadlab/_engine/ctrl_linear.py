@@ -11,7 +11,7 @@ and for the LQG the estimate ``x_hat`` and whether it has been initialised) live
 
 Both use ``ref[REF_POS:REF_POS + 3]``, the heading ``ref[REF_ATT + 2]`` and, with
 ``P[LQR_FF]`` set, the feed-forward ``ref[REF_VEL:]``, ``ref[REF_ACC:]`` (zero for a
-set-point) (the error of :func:`quadlab.controllers.lqr.heading_frame_error`: the
+set-point) (the error of :func:`heading_error`, which the MPC uses too: the
 state reference holds ``v_ref`` and the roll and pitch of ``a_ref``, the command adds
 ``sigma m a_ref_z`` to U1); the roll and pitch references of ``ref`` are ignored and
 recorded as given in ``att``. The integrators step by the controller's own sample time
@@ -60,7 +60,7 @@ from .layout import (
     REF_VEL,
 )
 
-__all__ = ["lqr_step", "lqg_step"]
+__all__ = ["lqr_step", "lqg_step", "heading_error"]
 
 # state indices (thesis order) as compile-time constants
 _X, _XD, _Y, _YD, _Z = IX.x, IX.xd, IX.y, IX.yd, IX.z
@@ -71,11 +71,13 @@ _MX, _MY = 0, 1
 
 
 @njit(cache=True, error_model="numpy", inline="always", _nrt=False)
-def _lqr_law(x, i0, ref, P, Z, u):
-    """``u = u0 - K e`` for the state ``x[i0:i0 + 12]`` and step the integrators in ``Z``.
-
-    ``e`` is the error of :func:`quadlab.controllers.lqr.heading_frame_error` augmented with
-    the integrators (before their update).
+def heading_error(x, i0, ref, ff, sigma, g):
+    """The state error ``x[i0:i0 + 12] - x_ref`` with the position and velocity errors
+    rotated into the heading frame (``Rz(-psi)``) and the heading error wrapped to (-pi, pi],
+    as 12 scalars (thesis order): the error the LQR regulates (and the MPC,
+    :func:`quadlab.controllers.lqr.heading_frame_error`). With ``ff`` nonzero the state
+    reference holds ``v_ref`` and the roll and pitch of ``a_ref`` at the heading ``psi``
+    (``sigma`` the frame's thrust sign, ``g`` in m/s^2); else zero velocities and attitudes.
     """
     psi = x[i0 + _PSI]
     e0 = x[i0 + _X] - ref[REF_POS]
@@ -92,22 +94,32 @@ def _lqr_law(x, i0, ref, P, Z, u):
     e5 = x[i0 + _ZD]
     e6 = x[i0 + _PHI]
     e8 = x[i0 + _THETA]
-    u1_ff = 0.0
-    if P[LQR_FF] != 0.0:  # the state reference of the trajectory: v_ref, tilt of a_ref
+    if ff != 0.0:  # the state reference of the trajectory: v_ref, tilt of a_ref
         v1 = v1 - ref[REF_VEL]
         v3 = v3 - ref[REF_VEL + 1]
         e5 = e5 - ref[REF_VEL + 2]
         ax = ref[REF_ACC]
         ay = ref[REF_ACC + 1]
-        sg = P[LQR_SIGMA] / P[LQR_G]
+        sg = sigma / g
         e8 = e8 - sg * (c * ax + s * ay)
         e6 = e6 - sg * (s * ax - c * ay)
-        u1_ff = P[LQR_SIGMA] * P[LQR_M] * ref[REF_ACC + 2]
     r1 = c * v1 + s * v3
     r3 = -s * v1 + c * v3
-    e7 = x[i0 + _PHID]
-    e9 = x[i0 + _THETAD]
-    e11 = x[i0 + _PSID]
+    return (r0, r1, r2, r3, e4, e5, e6, x[i0 + _PHID], e8, x[i0 + _THETAD], e10,
+            x[i0 + _PSID])
+
+
+@njit(cache=True, error_model="numpy", inline="always", _nrt=False)
+def _lqr_law(x, i0, ref, P, Z, u):
+    """``u = u0 - K e`` for the state ``x[i0:i0 + 12]`` and step the integrators in ``Z``.
+
+    ``e`` is :func:`heading_error` augmented with the integrators (before their update).
+    """
+    r0, r1, r2, r3, e4, e5, e6, e7, e8, e9, e10, e11 = heading_error(
+        x, i0, ref, P[LQR_FF], P[LQR_SIGMA], P[LQR_G])
+    u1_ff = 0.0
+    if P[LQR_FF] != 0.0:  # the thrust of the trajectory's vertical acceleration
+        u1_ff = P[LQR_SIGMA] * P[LQR_M] * ref[REF_ACC + 2]
     xi0 = Z[LQR_Z_XI]
     xi1 = Z[LQR_Z_XI + 1]
     for r in range(4):

@@ -46,6 +46,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._engine import layout
 from .._engine.control import register
+from .._engine.ctrl_linear import heading_error
+from .._engine.layout import N_REF, REF_ACC, REF_ATT, REF_POS, REF_VEL
 from ..frames import check_frame, frame_signs
 from ..linear import linearize
 from ..vehicle import Vehicle
@@ -145,32 +147,25 @@ def heading_frame_error(x: NDArray, ref: NDArray, v_ref: ArrayLike | None = None
                         g: float = 9.81) -> NDArray[np.float64]:
     """The state error ``x - x_ref`` with the position and velocity errors rotated into the
     heading frame (``Rz(-psi)``) and the heading error wrapped to (-pi, pi]: the error the
-    MPC (:mod:`quadlab.controllers.mpc`, a Python law) regulates, as the LQR kernel does.
+    MPC (:mod:`quadlab.controllers.mpc`, a Python law) regulates, from the LQR kernel's
+    (``quadlab._engine.ctrl_linear.heading_error``, the law written once).
 
     With ``v_ref`` and ``a_ref`` (m/s, m/s^2, world frame) the state reference holds the
     velocity ``v_ref`` and the roll and pitch of ``a_ref`` at the heading ``psi = x[10]``
     (``sigma`` the frame's thrust sign, ``g`` in m/s^2; module docstring); without them,
     zero velocities and attitudes.
     """
-    x = np.asarray(x, dtype=float)
     ref = np.asarray(ref, dtype=float)
-    e = x.copy()
-    e[0] -= ref[0]
-    e[2] -= ref[1]
-    e[4] -= ref[2]
-    e[10] = math.atan2(math.sin(x[10] - ref[5]), math.cos(x[10] - ref[5]))
-    c, s = math.cos(x[10]), math.sin(x[10])
-    if v_ref is not None and a_ref is not None:
-        v_ref, a_ref = np.asarray(v_ref, dtype=float), np.asarray(a_ref, dtype=float)
-        e[1] -= v_ref[0]
-        e[3] -= v_ref[1]
-        e[5] -= v_ref[2]
-        sg = sigma / g
-        e[8] -= sg * (c * a_ref[0] + s * a_ref[1])
-        e[6] -= sg * (s * a_ref[0] - c * a_ref[1])
-    e[0], e[2] = c * e[0] + s * e[2], -s * e[0] + c * e[2]
-    e[1], e[3] = c * e[1] + s * e[3], -s * e[1] + c * e[3]
-    return e
+    row = np.zeros(N_REF)
+    row[REF_POS:REF_POS + 3] = ref[0:3]
+    row[REF_ATT + 2] = ref[5]
+    ff = v_ref is not None and a_ref is not None
+    if ff:
+        row[REF_VEL:REF_VEL + 3] = np.asarray(v_ref, dtype=float)
+        row[REF_ACC:REF_ACC + 3] = np.asarray(a_ref, dtype=float)
+    e = heading_error(np.ascontiguousarray(x, dtype=float), 0, row, 1.0 if ff else 0.0,
+                      float(sigma), float(g))
+    return np.array(e)
 
 
 class LQRController(CompiledController):
