@@ -45,7 +45,8 @@ def test_pid_start_commands_zero_at_its_reference(n, method):
 
 
 def test_kernel_starts_like_cascade_start():
-    """The compiled kernel's own start (first sample) equals the readable cascade_start."""
+    """The kernel's own start at its first sample commands the trim, and equals the pure
+    cascade_start then cascade_step (which hand the kernel a started state)."""
     g = thesis_gains("ENU").replace(loops=LOOPS, z=Z_TUNED)
     g = g.replace(x=dataclasses.replace(g.x, b=0.5, c=0.3))
     P = layout.pack_cascade(g, V.m, V.g, "ENU")
