@@ -15,6 +15,7 @@ from quadlab.controllers import (
     BUILTIN,
     Controller,
     LQRController,
+    PIDGains,
     bryson,
     design_lqr,
     thesis_gains,
@@ -326,3 +327,11 @@ def test_cascade_gains_loop_names_the_known_loops(name):
                                                r"pitch, yaw"):
         thesis_gains().loop(name)
     assert thesis_gains().loop("roll").kp == 8.0
+
+
+def test_cascade_gains_with_two_sample_times_names_h():
+    g = thesis_gains()
+    with pytest.raises(ArgumentError, match=r"'h' must be the same sample time, got \[0.01, "
+                                            r"0.02\]") as info:
+        g.replace(z=PIDGains(kp=1.0, n=50.0, h=0.02))
+    assert info.value.argument == "h"

@@ -165,8 +165,8 @@ class CascadeGains:
                                 f"{tilt!r}", "tilt_max")
         hs = {self.loop(name).h for name in LOOPS}
         if len(hs) != 1:
-            raise ArgumentError(f"all loops must share one sample time h, got {sorted(hs)}",
-                                "h")
+            raise ArgumentError(f"CascadeGains: every loop's field 'h' must be the same sample "
+                                f"time, got {sorted(hs)}", "h")
         object.__setattr__(self, "loops", loops)
 
     @property
