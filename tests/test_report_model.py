@@ -2,6 +2,7 @@
 files, without HTML or Plotly (html.py renders it; the lab draws the same panels)."""
 
 import ast
+import re
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,16 @@ def test_the_model_imports_no_html_plotly_or_dash():
     names |= {node.module or "" for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
     assert not {n for n in names if n.split(".")[0] in ("plotly", "dash", "html")
                 or n.endswith("html")}
+
+
+def test_html_reads_no_file_format_itself():
+    """html.py renders the model: it parses no CSV or JSON and checks no manifest."""
+    text = (ROOT / "src" / "quadlab" / "report" / "html.py").read_text()
+    tree = ast.parse(text)
+    names = {a.name for node in ast.walk(tree) if isinstance(node, ast.Import)
+             for a in node.names}
+    assert not names & {"csv", "json", "hashlib"}
+    assert not re.search(r"loadtxt|read_text|_verify|_check\(", text)
 
 
 def test_the_model_of_a_thesis_run_has_the_four_loops_and_whole_series(thesis_folder):
