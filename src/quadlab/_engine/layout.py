@@ -648,3 +648,10 @@ def pack_pidnn(params, m: float, g: float, frame: str = "ENU") -> np.ndarray:
     assert N_NN_P <= N_CP
     return P
 # ---- end section: pid-nn ----
+
+
+# ------------------------------------------------------------------ sensors and estimators
+#: the members' packed sensor and estimator parameters (N x ``sensors.N_EP``), their traces
+#: (N x n_ctrl x ``estimator.N_TR``, or N x 0 x N_TR: none) and statistics (N x
+#: ``estimator.N_ES``); :mod:`quadlab._engine.sensors`, :mod:`quadlab._engine.estimator`
+Estimation = namedtuple("Estimation", "ep trace summary")

@@ -37,6 +37,7 @@ from numba import njit, prange
 
 from .actuators import rotor_command_at, rotor_command_core
 from .control import K_EXTENSION, control_step
+from .estimator import N_ERR, N_EX, NB, est_control, est_start, imu_lanes
 from .lanes import (
     N_Q,
     N_ROWS,
@@ -146,6 +147,7 @@ from .layout import (
     Control,
     Outputs,
 )
+from .sensors import EP_TYPE, N_SX
 
 #: spin of motors 1..4 seen from above (+1 counter-clockwise), as quadlab.mixer.SPIN
 _SPIN = (-1.0, 1.0, -1.0, 1.0)
@@ -715,7 +717,7 @@ def _stop(S, ln, st, k, alive, status, kend, XF):
 @njit(cache=True, error_model="numpy", _nrt=False)
 def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act, mm,
                    w_cmd, w_state, u_cmd, ref6, sat, k0, RECS, b0, record, rec_every, MS,
-                   stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive, EW):
+                   stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive, EW, EG=None):
     """Integrate ``n_sub`` physics steps from step index ``k0`` for the live lanes of a group.
 
     Lanes ``0..L-1`` are members ``b0..b0+L-1`` (``RECS`` is indexed by member, the
@@ -731,6 +733,8 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
     ``kend[ln]`` and its state ``XF[ln]``. Returns the number of live lanes. The last
     nine arguments are the :func:`group_work` arrays. Compiled without reference counting
     (``_nrt=False``: it allocates nothing): a one-lane run took 1.5x as long with it.
+    ``EG``: the estimator work arrays of the group (:mod:`.estimator`), whose IMUs sample
+    after the physics steps (None: no sensors, pruned at compile time).
     """
     do_metrics = MS.shape[0] > 0
     ground = bounds[B_GROUND] != 0.0
@@ -794,6 +798,8 @@ def group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, mod
                 _stop(S, ln, st, k, alive, status, kend, XF)
             else:
                 n_alive += 1
+        if EG is not None:
+            imu_lanes(S, L, alive, k + 1, EG)
         if n_alive == 0:
             break
     if n_alive > 0:
@@ -987,12 +993,14 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
                   REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S, cz,
                   w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng, alive,
                   status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1, K2, K3, K4,
-                  YB, LW, was_alive, EW, kernel):
+                  YB, LW, was_alive, EW, kernel, EG=None, TRACE=None, ESUM=None):
     """The control instants of a group (:func:`run_group` allocates its arrays): the
     reference, the environment, the controller kernel, the delay and the rotor layer of
     each live lane, then the physics of the interval. Compiled without reference counting
     (``_nrt=False``: it allocates nothing), whose atomic updates on every array passed to a
-    callee or viewed took a third of a single run.
+    callee or viewed took a third of a single run. With the estimator work ``EG``
+    (:mod:`.estimator`), the controller of an estimating lane reads the estimate
+    (:func:`.estimator.est_control`) in place of the measurement.
     """
     for i in range(n_ctrl):
         t = i * h
@@ -1003,6 +1011,9 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
             reference_at(i, t, b, REFS, ref)
             env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
                       cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
+            if EG is not None:
+                if EG[0][ln, EP_TYPE] != 0.0:
+                    est_control(S, ln, b, i, t, EG, TRACE, ESUM, xm, om)
             if kernel is None:  # (pruned at compile time: the engine's kernels only)
                 control_step(t, h, xm, om, ref, cp_l[ln], cz[ln], u_new, att)
             elif cp_l[ln, CP_KIND] >= K_EXTENSION:  # a kernel registered outside the engine
@@ -1022,13 +1033,13 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
         if group_interval(S, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model, act,
                           mm, w_cmd, w_state, u_cmd, ref6, sat, i * n_sub, RECS, b0, record,
                           rec_every, MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW,
-                          was_alive, EW) == 0:
+                          was_alive, EW, EG) == 0:
             break
 
 
 @njit(cache=True, error_model="numpy")
 def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method, model,
-              bounds, record, rec_every):
+              bounds, record, rec_every, EST=None):
     """Members ``b0..b0+L-1`` in lock-step, each with its compiled controller (one group).
 
     ``PLANT``, ``REFS``, ``CTRL``, ``ENVS`` and ``OUT`` are the named tuples of
@@ -1040,7 +1051,8 @@ def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, me
     saturation fraction, the peak |commands|, the final state and the streaming step
     metrics of the 6 loops (start indices ``OUT.k0m[b]``, -1 for none; final references
     ``OUT.refm[b]``). Returns the status, the last step index and the final state of the
-    first member.
+    first member. ``EST`` (:class:`~.layout.Estimation`, or None) the members' sensors and
+    estimators, their traces and statistics.
     """
     e = b0 + L
     # the group's own copies of its members' inputs (see the note above _record)
@@ -1098,11 +1110,22 @@ def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, me
         for r in range(dmax + 1):
             for i in range(4):
                 hist[ln, r, i] = hover[ln, i]
-    _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, rec_every,
-                  bounds, REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S, cz,
-                  w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng, alive,
-                  status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1, K2, K3, K4,
-                  YB, LW, was_alive, EW, CTRL.kernel)
+    if EST is not None:
+        EG = est_group(EST, b0, L)
+        for ln in range(L):
+            if EG[0][ln, EP_TYPE] != 0.0:
+                est_start(S, ln, EG, ENVS.seeds[b0 + ln])
+        _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, rec_every,
+                      bounds, REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S,
+                      cz, w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng,
+                      alive, status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1,
+                      K2, K3, K4, YB, LW, was_alive, EW, CTRL.kernel, EG, EST.trace, EST.summary)
+    else:
+        _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, rec_every,
+                      bounds, REFS, RECS, p_l, act, mm, mminv, cp_l, env_l, steps_l, sensor_l, S,
+                      cz, w_state, w_cmd, sat, u_cmd, ref6, turb, stats, tilted, peak, hover, rng,
+                      alive, status, kend, XF, MS, u_new, ref, att, fsteps, xm, om, hist, Y, K1,
+                      K2, K3, K4, YB, LW, was_alive, EW, CTRL.kernel)
     kf = n_ctrl * n_sub
     for ln in range(L):
         b = b0 + ln
@@ -1136,11 +1159,13 @@ def run_group(b0, L, n_phys, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, me
     return status[0], kend[0], XF[0].copy()
 
 
-def run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method, model, bounds):
+def run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method, model, bounds,
+               est=None):
     """A single recorded run (a group of one lane, no streaming metrics): ``plant``, ``refs``,
     ``ctrl`` and ``envs`` are the named tuples of :mod:`.layout` for one member (no member
     axis; ``refs.table`` (n, N_REF) or empty). Returns ``(status, k, x)``: the status, the
-    last valid step index and the final state.
+    last valid step index and the final state. ``est``: the member's
+    :class:`~.layout.Estimation` (with a member axis), or None.
     """
     # a member axis on every array (np.asarray: a scalar seed becomes shape (1,))
     one = [type(a)(*(np.asarray(v)[None] for v in a)) for a in (plant, envs)]
@@ -1148,13 +1173,16 @@ def run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method, model, b
     c = Control(ctrl.params[None], ctrl.hover[None], ctrl.kernel)
     out = Outputs(np.full((1, N_LOOPS), -1.0), np.zeros((1, N_LOOPS)), rec[None],
                   np.zeros((1, 0)))
+    if est is not None:
+        return run_group(0, 1, 1, one[0], r, c, one[1], out, dt, n_sub, n_ctrl, method, model,
+                         bounds, True, 1, est)
     return run_group(0, 1, 1, one[0], r, c, one[1], out, dt, n_sub, n_ctrl, method, model,
                      bounds, True, 1)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def run_batch(PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method, model, bounds, record,
-              rec_every, group):
+              rec_every, group, EST=None):
     """Members ``0..N-1`` in groups of ``group`` (1..NL) lanes, the groups in parallel over
     the cores. ``group = 1`` runs every member alone on the scalar path (the baseline
     the benchmark compares against); the results are the same bits either way.
@@ -1169,8 +1197,12 @@ def run_batch(PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method, model, bo
         b0 = g * group
         L = min(group, n - b0)
         lanes_run = 1 if L == 1 else n_phys  # one member: the scalar path
-        run_group(b0, L, lanes_run, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method,
-                  model, bounds, record, rec_every)
+        if EST is not None:
+            run_group(b0, L, lanes_run, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method,
+                      model, bounds, record, rec_every, EST)
+        else:
+            run_group(b0, L, lanes_run, PLANT, REFS, CTRL, ENVS, OUT, dt, n_sub, n_ctrl, method,
+                      model, bounds, record, rec_every)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1222,3 +1254,18 @@ def record_final(REC, k, dt, S, u_cmd, w, sat, ref6):
     zero = runtime_int(0)
     _record(REC.reshape((1, REC.shape[0], REC.shape[1])), zero, k, dt, S, zero,
             u_cmd.reshape((1, 4)), w1, w1, zero == 0, sat.reshape((1, 4)), ref6.reshape((1, 6)))
+
+
+@njit(cache=True, error_model="numpy")
+def est_group(EST, b0, L):
+    """The estimator work arrays of a group (:mod:`.estimator`): its members' packed
+    parameters (a copy, by lane), nominal states, sensor states, covariances, scratch, GPS
+    history and sensor generators.
+    """
+    EP = np.zeros((NL, EST.ep.shape[1]))
+    for ln in range(L):
+        for j in range(EST.ep.shape[1]):
+            EP[ln, j] = EST.ep[b0 + ln, j]
+    return (EP, np.zeros((NL, N_EX)), np.zeros((NL, N_SX)), np.zeros((NL, N_ERR, N_ERR)),
+            np.zeros((NL, 2, N_ERR, N_ERR)), np.zeros((NL, 4, N_ERR)), np.zeros((NL, 12)),
+            np.zeros((NL, NB, 6)), np.zeros(NL, dtype=np.uint64))

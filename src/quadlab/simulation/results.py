@@ -163,6 +163,27 @@ class SimResult:
     position_loop: bool = False
     notes: list[str] = field(default_factory=list)
     trajectory: Any = None
+    #: the estimate the controller flew on (n x 12, thesis order; held over each control
+    #: period) and its one-sigma (NaN without a covariance); None when it flew on the truth
+    estimate: NDArray[np.float64] | None = None
+    estimate_std: NDArray[np.float64] | None = None
+    estimator: str = "truth"
+    #: the estimate at the control instants: t, x, estimate, std, nees, converge_time
+    estimation_trace: dict[str, Any] | None = None
+
+    def estimation_metrics(self) -> dict[str, Any] | None:
+        """RMS error per state after convergence, mean NEES, chi-square band and two-sigma
+        coverage (:func:`quadlab.estimation.estimation_metrics`); None on the truth.
+        """
+        tr = self.estimation_trace
+        if tr is None:
+            return None
+        from ..estimation import estimation_metrics
+
+        out = estimation_metrics(tr["t"], tr["x"], tr["estimate"], tr["std"], tr["nees"],
+                                 tr["converge_time"])
+        out["estimator"] = self.estimator
+        return out
 
     def tracking(self, skip: float = 0.0) -> dict[str, float] | None:
         """RMS/maximum position error and RMS heading error against the trajectory (None

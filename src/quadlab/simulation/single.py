@@ -42,6 +42,7 @@ from ..controllers.commands import (
     rate_loop_step,
 )
 from ..errors import ArgumentTypeError, InputError
+from ..estimation import Estimation
 from ..frames import check_frame, euler_rates_matrix, frame_signs
 from ..limits import check_memory, single_run_bytes
 from ..vehicle import Vehicle
@@ -115,6 +116,7 @@ def simulate_loop(
     disturbances: Disturbances | None = None,
     controller_vehicle: Vehicle | None = None,
     trajectory: Any = None,
+    estimation: Estimation | None = None,
 ) -> SimResult:
     """Simulate the closed loop of ``vehicle`` with a controller.
 
@@ -144,6 +146,10 @@ def simulate_loop(
         A compiled controller's reference (position, heading) and feed-forward (velocity,
         acceleration) at every control instant; default the controller's ``trajectory``
         attribute (the way to give one to the PID cascade's gains).
+    estimation : Estimation, optional
+        Sensors and an estimator (``docs/estimation.md``): the compiled controller flies
+        on the estimate; ``SimResult.estimate`` and ``estimate_std`` record it. Default (or
+        ``type = "truth"``): the true state, as without it.
 
     Returns
     -------
@@ -174,6 +180,11 @@ def simulate_loop(
                                      dist.control_delay)
     check_memory(estimate, "simulate_loop", how)  # before the record is allocated
     frame, plant, x0, bounds, rec, method, model = _prepare(vehicle, frame, config, x0)
+    if estimation is not None:
+        instance(estimation, Estimation, "estimation", "a quadlab.estimation.Estimation or None")
+        estimation.check(config.model)
+        if not estimation.active:
+            estimation = None
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
     model_v = controller_vehicle or vehicle
@@ -188,6 +199,10 @@ def simulate_loop(
     elif isinstance(controller, Controller):
         params = pack_controller(controller)
         if params is None:  # a user's controller (or MPC): called from Python
+            if estimation is not None:
+                raise InputError(f"estimator.type = {estimation.estimator.type!r} runs with the "
+                                 "compiled controllers; "
+                                 f"{type(controller).__name__} is called from Python")
             return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
                                     rec, method, model, references, dist,
                                     model_v.m * model_v.g, model_v, trajectory)
@@ -203,11 +218,58 @@ def simulate_loop(
     ctrl = layout.Control(params, np.array([model_v.m * model_v.g, 0.0, 0.0, 0.0]),
                           kernel_of([params]))
     envs = layout.Environment(env, steps, sensor, seed)
-    status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
-                                    model, bounds)
+    if estimation is None:
+        status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
+                                        model, bounds)
+    else:
+        est = pack_estimation_members([estimation], frame, config, model_v.g, trace=True)
+        status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
+                                        model, bounds, est)
     result = finish_result(status, k, rec, vehicle, frame, config, name, xf=xf)
     result.position_loop = position_loop
+    if estimation is not None:
+        attach_estimate(result, est.trace[0], estimation)
     return result
+
+
+def pack_estimation_members(estimations: list[Estimation], frame: str, config: SimConfig,
+                            g: float, trace: bool) -> layout.Estimation:
+    """The packed sensors and estimators of the members (one row each), with room for their
+    traces (``trace``: one row per control instant, NaN where not reached) and statistics.
+    """
+    from .._engine.estimator import N_ES, N_TR
+    from .._engine.sensors import pack_estimation
+
+    memo: dict[int, NDArray[np.float64]] = {}
+    rows = []
+    for e in estimations:
+        if id(e) not in memo:
+            memo[id(e)] = pack_estimation(e.sensors, e.estimator, frame, config.physics_hz,
+                                          config.control_hz, g)
+        rows.append(memo[id(e)])
+    n = len(rows)
+    tr = np.full((n, config.n_ctrl if trace else 0, N_TR), np.nan)
+    return layout.Estimation(np.array(rows), tr, np.zeros((n, N_ES)))
+
+
+def attach_estimate(result: SimResult, trace: NDArray[np.float64],
+                    estimation: Estimation) -> None:
+    """``result.estimate`` and ``estimate_std`` (the estimate the controller held over each
+    control period, on the sample grid) and the trace at the control instants.
+    """
+    from .._engine.estimator import TR_EST, TR_NEES, TR_STD
+
+    n_sub = result.config.n_sub
+    rows = np.minimum(np.arange(len(result.t)) // n_sub, trace.shape[0] - 1)
+    result.estimate = trace[rows, TR_EST:TR_EST + 12]
+    result.estimate_std = trace[rows, TR_STD:TR_STD + 12]
+    result.estimator = estimation.estimator.type
+    n_c = min(trace.shape[0], (len(result.t) - 1) // n_sub + 1)
+    idx = np.arange(n_c) * n_sub
+    result.estimation_trace = {
+        "t": result.t[idx], "x": result.x[idx], "estimate": trace[:n_c, TR_EST:TR_EST + 12],
+        "std": trace[:n_c, TR_STD:TR_STD + 12], "nees": trace[:n_c, TR_NEES],
+        "converge_time": estimation.estimator.converge_time}
 
 
 def flown_trajectory(controller: Any, trajectory: Any = None) -> Any:

@@ -1,0 +1,136 @@
+"""State estimation in the loop: the estimator's settings and the statistics of its estimate.
+
+``[estimator] type = "truth" | "complementary" | "ekf"`` (``docs/estimation.md``): the
+controllers fly on the true state (the default, the thesis's set-up), on a complementary
+(Mahony) attitude filter with fixed-gain GPS/barometer corrections of position and
+velocity, or on an error-state (multiplicative quaternion) EKF of position, velocity,
+attitude and the gyro and accelerometer biases (15 error states). The filters are the
+numba kernels of :mod:`quadlab._engine.estimator`, run inside the compiled loop for single
+runs and batches; the sensors are :mod:`quadlab.sensors`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InputError
+from .frames import STATE_NAMES
+from .sensors import Sensors
+
+ESTIMATORS = ("truth", "complementary", "ekf")
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """The estimator and its start.
+
+    Attributes
+    ----------
+    type : {"truth", "complementary", "ekf"}
+    initial_attitude_error : tuple of 3 floats
+        The estimate's initial attitude error (rad, a rotation vector in the body frame).
+    attitude_std, position_std, velocity_std, gyro_bias_std, accel_bias_std : float
+        The EKF's initial one-sigma: rad, m, m/s, rad/s, m/s^2.
+    converge_time : float
+        s; the statistics (RMS error, NEES, coverage) count from this time on.
+    kp, ki : float
+        The complementary filter's attitude gains (1/s and 1/s^2).
+    position_gain : float
+        The complementary filter's fraction of a GPS/barometer residual applied per fix.
+    """
+
+    type: str = "truth"
+    initial_attitude_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_std: float = 0.1
+    position_std: float = 1.0
+    velocity_std: float = 0.5
+    gyro_bias_std: float = 0.01
+    accel_bias_std: float = 0.2
+    converge_time: float = 2.0
+    kp: float = 1.0
+    ki: float = 0.05
+    position_gain: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.type not in ESTIMATORS:
+            raise InputError(f"estimator.type must be one of {', '.join(ESTIMATORS)}, got "
+                             f"{self.type!r}")
+        for name in ("attitude_std", "position_std", "velocity_std", "gyro_bias_std",
+                     "accel_bias_std"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"estimator.{name} must be > 0, got {v!r}")
+        for name in ("converge_time", "kp", "ki", "position_gain"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"estimator.{name} must be >= 0, got {v!r}")
+        if not all(math.isfinite(v) for v in self.initial_attitude_error):
+            raise InputError("estimator.initial_attitude_error must be finite")
+
+
+@dataclass(frozen=True)
+class Estimation:
+    """The sensors and the estimator of a run (``simulate_loop(..., estimation=...)``)."""
+
+    sensors: Sensors = field(default_factory=Sensors)
+    estimator: Estimator = field(default_factory=Estimator)
+
+    @property
+    def active(self) -> bool:
+        """True when the controller flies on an estimate (not the truth)."""
+        return self.estimator.type != "truth"
+
+    def check(self, model: str) -> None:
+        """An InputError naming the key when the estimator lacks a sensor it needs, or the
+        plant is not the quaternion plant (whose specific force the IMU reads).
+        """
+        if not self.active:
+            return
+        kind = self.estimator.type
+        for need in ("imu", "gps"):
+            if getattr(self.sensors, need) is None:
+                raise InputError(f"estimator.type = {kind!r} needs [sensors] {need} (the "
+                                 f"{'attitude' if need == 'imu' else 'position'} it fuses)")
+        if model != "quaternion":
+            raise InputError(f"estimator.type = {kind!r} runs with simulation.model = "
+                             f"'quaternion' (the IMU reads its specific force), got {model!r}")
+
+
+def estimation_metrics(t: NDArray[np.float64], x: NDArray[np.float64],
+                       estimate: NDArray[np.float64], std: NDArray[np.float64],
+                       nees: NDArray[np.float64], converge_time: float) -> dict[str, Any]:
+    """RMS error per state from ``converge_time`` on, the mean NEES (9 degrees of freedom:
+    position, velocity, attitude), the fraction of NEES samples inside the two-sided 95 %
+    chi-square band, and the two-sigma coverage per state (the EKF's; NaN without a
+    covariance). The arrays are those of the control instants (``SimResult.estimation``).
+    """
+    from scipy.stats import chi2
+
+    keep = t >= converge_time - 1e-9
+    err = estimate[keep] - x[keep]
+    for c in (6, 10):
+        err[:, c] = (err[:, c] + math.pi) % (2 * math.pi) - math.pi
+    rms = {name: float(np.sqrt(np.mean(err[:, i] ** 2))) if keep.any() else math.nan
+           for i, name in enumerate(STATE_NAMES)}
+    cover = {name: (float(np.mean(np.abs(err[:, i]) <= 2 * std[keep, i]))
+                    if keep.any() and np.all(np.isfinite(std[keep, i])) else math.nan)
+             for i, name in enumerate(STATE_NAMES)}
+    n = nees[keep]
+    lo, hi = chi2.ppf(0.025, 9), chi2.ppf(0.975, 9)
+    ok = n.size > 0 and np.all(np.isfinite(n))
+    return {
+        "converge_time": converge_time,
+        "samples": int(keep.sum()),
+        "rms": rms,
+        "rms_horizontal": float(math.hypot(rms["x"], rms["y"])),
+        "nees_mean": float(n.mean()) if ok else math.nan,
+        "nees_dof": 9,
+        "nees_in_band": float(np.mean((n >= lo) & (n <= hi))) if ok else math.nan,
+        "nees_band": [float(lo), float(hi)],
+        "coverage_2sigma": cover,
+    }
