@@ -294,9 +294,10 @@ def ekf_predict(EP, EX, PP, WK, ln, h):
             P[i, j] = acc
             P[j, i] = acc
     qa, qg = EP[ln, EP_A_ND] ** 2 * h, EP[ln, EP_G_ND] ** 2 * h
-    # clipped samples: the velocity (attitude) may be off by up to the range times their time
-    dta = EX[ln, X_CLA] * EP[ln, EP_IMU_DT] * EP[ln, EP_A_RANGE]
-    dtg = EX[ln, X_CLG] * EP[ln, EP_IMU_DT] * EP[ln, EP_G_RANGE]
+    # clipped samples: the velocity (attitude) may be off by a few times the range times
+    # their duration (the excess beyond the range is unknown)
+    dta = 4.0 * EX[ln, X_CLA] * EP[ln, EP_IMU_DT] * EP[ln, EP_A_RANGE]
+    dtg = 4.0 * EX[ln, X_CLG] * EP[ln, EP_IMU_DT] * EP[ln, EP_G_RANGE]
     qa += dta * dta
     qg += dtg * dtg
     EX[ln, X_CLA] = 0.0

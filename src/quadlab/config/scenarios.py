@@ -70,6 +70,8 @@ class Scenario:
     controller_options: dict[str, Any] = field(default_factory=dict)
     trajectory: Any = None
     extra: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    #: ``[sensors]`` and ``[estimator]`` (None: the controller flies on the true state)
+    estimation: Any = None
 
     def make_controller(self) -> Any:
         """The controller this scenario runs: the PID cascade's gains (compiled) or a new
@@ -273,8 +275,35 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
     elif options:
         raise ScenarioError(f"{where}: field 'controller.options': the pid controller takes "
                             "its settings from [controller.gains] and [controller.pid]")
+    estimation = _estimation(model, config, frame, vehicle, where)
     return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
-                    source, model.description, dist, kind, options, traj)
+                    source, model.description, dist, kind, options, traj,
+                    estimation=estimation)
+
+
+def _estimation(model: ExperimentModel, config: SimConfig, frame: str, vehicle: Vehicle,
+                where: str) -> Any:
+    """The scenario's sensors and estimator, checked (rates, needs); None on the truth."""
+    from .._engine.sensors import pack_estimation
+    from ..estimation import Estimation
+
+    try:
+        est = Estimation(model.sensors.build(), model.estimator.build())
+        est.check(config.model)
+        pack_estimation(est.sensors, est.estimator, frame, config.physics_hz,
+                        config.control_hz, vehicle.g)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: field '{_key_of(str(exc))}': {exc}") from None
+    return est if est.active else None
+
+
+def _key_of(msg: str) -> str:
+    """The dotted key an estimation error names first (``sensors.imu.rate_hz``)."""
+    import re
+
+    m = re.search(r"(sensors\.[a-z]+\.[a-z_]+|estimator\.[a-z_]+|simulation\.model)", msg)
+    return m.group(1) if m else "sensors"
+
 
 
 def builtin_scenarios() -> list[str]:

@@ -443,6 +443,98 @@ class DisturbancesModel(StrictModel):
         )  # fmt: skip
 
 
+NonNeg = Annotated[float, Field(ge=0, le=MAX_LENGTH)]
+Rate = Annotated[float, Field(gt=0, le=MAX_RATE_HZ)]
+Small3 = tuple[Angular, Angular, Angular]
+
+
+class ImuTableModel(StrictModel):
+    """``[sensors] imu = {...}`` (:class:`quadlab.sensors.ImuModel`: units and defaults)."""
+
+    rate_hz: Rate = 1000.0
+    gyro_noise: NonNeg = 3.39e-4
+    accel_noise: NonNeg = 4.0e-3
+    gyro_bias_walk: NonNeg = 3.88e-5
+    accel_bias_walk: NonNeg = 6.0e-3
+    gyro_bias: Small3 = (0.0, 0.0, 0.0)
+    accel_bias: Small3 = (0.0, 0.0, 0.0)
+    gyro_scale: Small3 = (0.0, 0.0, 0.0)
+    accel_scale: Small3 = (0.0, 0.0, 0.0)
+    gyro_range: float = Field(math.radians(1000.0), gt=0, le=MAX_ANGULAR)
+    accel_range: float = Field(18.0 * 9.80665, gt=0, le=1e6)
+
+
+class GpsTableModel(StrictModel):
+    """``[sensors] gps = {...}`` (:class:`quadlab.sensors.GpsModel`)."""
+
+    rate_hz: Rate = 10.0
+    position_std: NonNeg = 0.5
+    velocity_std: NonNeg = 0.1
+    latency: float = Field(0.0, ge=0, le=10.0)
+
+
+class BaroTableModel(StrictModel):
+    """``[sensors] baro = {...}`` (:class:`quadlab.sensors.BaroModel`)."""
+
+    rate_hz: Rate = 50.0
+    altitude_std: NonNeg = 0.2
+    drift: NonNeg = 1e-3
+    ground_altitude: float = Field(0.0, ge=-500.0, le=11000.0)
+
+
+class MagTableModel(StrictModel):
+    """``[sensors] mag = {...}`` (:class:`quadlab.sensors.MagModel`)."""
+
+    rate_hz: Rate = 50.0
+    heading_std: NonNeg = 0.02
+    field_strength: float = Field(50.0, gt=0, le=1e6)
+    inclination: float = Field(math.radians(60.0), ge=-1.55, le=1.55)
+    declination: float = Field(0.0, ge=-math.pi, le=math.pi)
+    hard_iron: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class SensorsModel(StrictModel):
+    """``[sensors]``: the IMU, GPS, barometer and magnetometer (absent: none), and an offset
+    of the sensor generator's seed.
+    """
+
+    imu: ImuTableModel | None = None
+    gps: GpsTableModel | None = None
+    baro: BaroTableModel | None = None
+    mag: MagTableModel | None = None
+    seed: int = Field(0, ge=0, le=2**31)
+
+    def build(self) -> Any:
+        from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors
+
+        def one(cls: Any, m: Any) -> Any:
+            return None if m is None else cls(**m.model_dump())
+
+        return Sensors(one(ImuModel, self.imu), one(GpsModel, self.gps),
+                       one(BaroModel, self.baro), one(MagModel, self.mag), self.seed)
+
+
+class EstimatorModel(StrictModel):
+    """``[estimator]`` (:class:`quadlab.estimation.Estimator`)."""
+
+    type: Literal["truth", "complementary", "ekf"] = "truth"
+    initial_attitude_error: Small3 = (0.0, 0.0, 0.0)
+    attitude_std: float = Field(0.1, gt=0, le=10.0)
+    position_std: float = Field(1.0, gt=0, le=MAX_LENGTH)
+    velocity_std: float = Field(0.5, gt=0, le=MAX_SPEED)
+    gyro_bias_std: float = Field(0.01, gt=0, le=MAX_ANGULAR)
+    accel_bias_std: float = Field(0.2, gt=0, le=1e6)
+    converge_time: Time = 2.0
+    kp: float = Field(1.0, ge=0, le=MAX_GAIN)
+    ki: float = Field(0.05, ge=0, le=MAX_GAIN)
+    position_gain: float = Field(0.1, ge=0, le=1.0)
+
+    def build(self) -> Any:
+        from ..estimation import Estimator
+
+        return Estimator(**self.model_dump())
+
+
 class ExperimentModel(StrictModel):
     """One experiment (the top level of a file, merged with an ``[[experiment]]``)."""
 
@@ -458,6 +550,8 @@ class ExperimentModel(StrictModel):
     references: ReferencesModel = ReferencesModel()
     disturbances: DisturbancesModel = DisturbancesModel()
     ground: GroundModel | None = None
+    sensors: SensorsModel = SensorsModel()
+    estimator: EstimatorModel = EstimatorModel()
 
     @field_validator("frame", mode="before")
     @classmethod

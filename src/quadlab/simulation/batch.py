@@ -40,7 +40,7 @@ from .._engine.lanes import NL
 from ..controllers.base import Controller
 from ..controllers.cascade import LOOPS, CascadeGains
 from ..errors import ArgumentError, ArgumentTypeError, InputError, LimitError
-from ..frames import check_frame, frame_signs
+from ..frames import STATE_NAMES, check_frame, frame_signs
 from ..limits import batch_bytes, check_memory
 from ..metrics import METRIC_NAMES
 from ..vehicle import Vehicle
@@ -80,6 +80,9 @@ class BatchMember:
     trajectory : Trajectory, optional
         Set-points and feed-forward at every control instant (default: the controller's
         own ``trajectory``, if it has one); every member of a batch flies the same one.
+    estimation : quadlab.estimation.Estimation, optional
+        Sensors and estimator (``docs/estimation.md``); the sensor noise is seeded from the
+        member's ``disturbances.seed`` (plus ``sensors.seed``).
     """
 
     vehicle: Vehicle
@@ -89,6 +92,7 @@ class BatchMember:
     disturbances: Disturbances = field(default_factory=Disturbances)
     controller_vehicle: Vehicle | None = None
     trajectory: Any = None
+    estimation: Any = None
 
 
 @dataclass
@@ -122,6 +126,9 @@ class BatchResult:
     records: _F64Array | None = None
     members: Sequence[BatchMember] = ()
     record_every: int = 1
+    #: with estimators: per member (N,) the samples after convergence, the mean NEES and,
+    #: per state, the RMS error (``rms``) and two-sigma coverage (``coverage_2sigma``)
+    estimation: dict[str, Any] | None = None
 
     def __len__(self) -> int:
         return int(self.status.shape[0])
@@ -393,13 +400,18 @@ def simulate_batch(
     RECS = (np.zeros((n, n_samples, layout.N_COLS)) if full
             else np.zeros((1, 1, layout.N_COLS)))
     SUMMARY = np.zeros((n, layout.N_SUMMARY))
-    core.run_batch(layout.Plant(X0, P, ACT, MM, MMinv, W0),
-                   layout.References(REF0, REF_T, REF_V, REF_N, table),
-                   layout.Control(CP, HOVER, kernel_of(CP)),
-                   layout.Environment(ENV, STEPS, SENSOR, SEEDS),
-                   layout.Outputs(K0M, REFM, RECS, SUMMARY), dt, n_sub, n_ctrl,
-                   INTEGRATORS.index(config.integrator), MODELS.index(config.model), bounds, full,
-                   record_every, lanes)
+    est = _batch_estimation(members, frame, config)
+    args = (layout.Plant(X0, P, ACT, MM, MMinv, W0),
+            layout.References(REF0, REF_T, REF_V, REF_N, table),
+            layout.Control(CP, HOVER, kernel_of(CP)),
+            layout.Environment(ENV, STEPS, SENSOR, SEEDS),
+            layout.Outputs(K0M, REFM, RECS, SUMMARY), dt, n_sub, n_ctrl,
+            INTEGRATORS.index(config.integrator), MODELS.index(config.model), bounds, full,
+            record_every, lanes)
+    if est is None:
+        core.run_batch(*args)
+    else:
+        core.run_batch(*args, est)
     metrics = {}
     for c, loop in enumerate(LOOP_NAMES):
         base = layout.S_MET + c * layout.N_MET
@@ -412,5 +424,46 @@ def simulate_batch(
         final_state=SUMMARY[:, layout.S_XF:layout.S_XF + 12].copy(),
         metrics=metrics, config=config, frame=frame, records=RECS if full else None,
         members=members, record_every=record_every,
+        estimation=None if est is None else _estimation_summary(est.summary),
     )
+
+
+def _batch_estimation(members: list[BatchMember], frame: str, config: SimConfig) -> Any:
+    """The members' packed sensors and estimators (None when every member flies on the
+    truth); an estimator's missing sensor is an InputError naming the member.
+    """
+    from ..estimation import Estimation
+    from .single import pack_estimation_members
+
+    ests = [mb.estimation for mb in members]
+    if not any(e is not None and e.active for e in ests):
+        return None
+    truth = Estimation()
+    for i, e in enumerate(ests):
+        if e is not None:
+            instance(e, Estimation, f"members[{i}].estimation",
+                     "a quadlab.estimation.Estimation or None")
+            try:
+                e.check(config.model)
+            except ValueError as exc:
+                raise InputError(f"member {i}: {exc}") from None
+    g = [mb.vehicle.g for mb in members]
+    return pack_estimation_members([e if e is not None else truth for e in ests], frame,
+                                   config, g[0], trace=False)
+
+
+def _estimation_summary(summary: _F64Array) -> dict[str, Any]:
+    """Per-member estimation statistics from the compiled loop's sums."""
+    from .._engine.estimator import ES_IN2, ES_N, ES_NEES, ES_SQ
+
+    n = summary[:, ES_N]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {
+            "samples": n.copy(),
+            "nees_mean": summary[:, ES_NEES] / n,
+            "rms": {name: np.sqrt(summary[:, ES_SQ + i] / n)
+                    for i, name in enumerate(STATE_NAMES)},
+            "coverage_2sigma": {name: summary[:, ES_IN2 + i] / n
+                                for i, name in enumerate(STATE_NAMES)},
+        }
 

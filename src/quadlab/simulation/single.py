@@ -456,6 +456,7 @@ def simulate(scenario: Scenario, controller: Any = None) -> SimResult:
         config=scenario.config, x0=scenario.x0, name=scenario.name,
         disturbances=scenario.disturbances,
         trajectory=scenario.trajectory if controller is None else None,  # the PID's
+        estimation=getattr(scenario, "estimation", None),
     )  # fmt: skip
     result.notes.extend(scenario.notes)
     result.trajectory = scenario.trajectory

@@ -59,7 +59,8 @@ def apply_member(base: Scenario, values: dict[str, float], seed: int) -> BatchMe
         raise InputError(f"payload_mass {dist.payload_mass:g} kg leaves the plant a mass of "
                          f"{vehicle.m + dist.payload_mass:g} kg (it must stay > 0)")
     return BatchMember(vehicle, gains, base.references, base.x0, dist,
-                       controller_vehicle=base.vehicle, trajectory=base.trajectory)
+                       controller_vehicle=base.vehicle, trajectory=base.trajectory,
+                       estimation=getattr(base, "estimation", None))
 
 
 def member_values(study: Study, kind: str) -> tuple[list[str], np.ndarray]:

@@ -1,0 +1,147 @@
+"""Sensors and estimators in the loop (issue 28): the sensor laws, the EKF's consistency and
+convergence, the thesis position flight on the EKF, batches, and the bad input."""
+
+import math
+
+import numpy as np
+import pytest
+
+import quadlab
+from quadlab.config.scenarios import load_scenarios
+from quadlab.errors import InputError, ScenarioError
+from quadlab.estimation import Estimation, Estimator
+from quadlab.sensors import BaroModel, GpsModel, ImuModel, MagModel, SensorSim, Sensors
+from quadlab.simulation.batch import BatchMember, simulate_batch
+from quadlab.simulation.single import simulate_loop
+
+SENSORS = Sensors(imu=ImuModel(), gps=GpsModel(), baro=BaroModel(), mag=MagModel())
+
+
+@pytest.fixture(scope="module")
+def position():
+    return [s for s in load_scenarios("thesis") if s.name == "position"][0]
+
+
+def _fly(sc, est, **kw):
+    return simulate_loop(sc.vehicle, sc.make_controller(), sc.references, frame=sc.frame,
+                         config=sc.config, x0=sc.x0, estimation=est, **kw)
+
+
+@pytest.mark.parametrize("frame, up", [("ENU", 1.0), ("NED", -1.0)])
+def test_imu_at_rest_reads_g_up(frame, up):
+    sim = SensorSim(Sensors(imu=ImuModel(gyro_noise=0, accel_noise=0, gyro_bias_walk=0,
+                                         accel_bias_walk=0)), frame)
+    g = 9.80665
+    # at rest the specific force is -gravity: +g along the world up axis
+    _, acc = sim.imu([1, 0, 0, 0], [0, 0, 0], [0, 0, up * g])
+    assert acc == pytest.approx([0, 0, up * g])
+    # rolled 90 deg about x (FLU): the world up axis is the body's -y... read in the body
+    c = math.cos(math.pi / 4)
+    _, acc = sim.imu([c, c, 0, 0], [0, 0, 0], [0, 0, g])
+    assert acc == pytest.approx([0, g, 0], abs=1e-12)
+
+
+def test_gyro_allan_deviation_matches_noise_density():
+    from quadlab._engine.sensors import EP_IMU_DT, imu_series, pack_estimation
+
+    imu = ImuModel(gyro_noise=2e-3, gyro_bias_walk=0.0)
+    ep = pack_estimation(Sensors(imu=imu), None, "ENU", 1000.0, 100.0, 9.81)[None]
+    assert ep[0, EP_IMU_DT] == pytest.approx(1e-3)
+    n = 400_000
+    out = np.zeros((n, 6))
+    imu_series(ep, 0, 7, n, np.zeros(3), np.zeros(3), out)
+    m = 1000  # tau = 1 s
+    for a in range(3):
+        y = out[: n // m * m, a].reshape(-1, m).mean(axis=1)
+        adev = math.sqrt(0.5 * np.mean(np.diff(y) ** 2))
+        assert adev == pytest.approx(imu.gyro_noise, rel=0.1)
+
+
+def test_baro_isa_round_trip_and_mag_field():
+    sim = SensorSim(Sensors(baro=BaroModel(altitude_std=0.0, drift=0.0, ground_altitude=500.0),
+                            mag=MagModel(heading_std=0.0)))
+    assert sim.baro(12.5) == pytest.approx(12.5, abs=1e-6)
+    m = sim.mag([1, 0, 0, 0])  # level, nose east (ENU): the field north and down
+    assert m[0] == pytest.approx(0.0, abs=1e-12)
+    assert m[1] > 0 and m[2] < 0
+
+
+def test_ekf_consistent_on_the_thesis_position_flight(position):
+    r = _fly(position, Estimation(SENSORS, Estimator(type="ekf")))
+    assert r.ok, r.message
+    m = r.estimation_metrics()
+    assert m["nees_in_band"] > 0.85  # per-sample NEES inside the 95 % chi-square(9) band
+    assert 9 * 0.7 < m["nees_mean"] < 9 * 1.4
+    cov = [m["coverage_2sigma"][s] for s in ("x", "y", "z", "xd", "yd", "zd", "phi", "theta")]
+    assert 0.8 < np.mean(cov) <= 1.0
+    assert m["rms_horizontal"] < 0.5 * SENSORS.gps.position_std
+    assert math.degrees(m["rms"]["phi"]) < 1.0 and math.degrees(m["rms"]["theta"]) < 1.0
+    assert r.estimate.shape == r.x.shape and r.estimate_std.shape == r.x.shape
+    # the estimate is not the truth (noise), but close to it
+    assert 0 < np.abs(r.estimate[-1] - r.x[-1])[0] < 1.0
+
+
+def test_truth_is_unchanged(position):
+    a = quadlab.simulate(position)
+    b = _fly(position, Estimation(SENSORS, Estimator(type="truth")))
+    assert np.array_equal(a.x, b.x) and b.estimate is None
+
+
+def test_converges_from_a_wrong_attitude_and_bias(position):
+    imu = ImuModel(gyro_bias=(0.02, -0.015, 0.01), accel_bias=(0.15, -0.1, 0.2))
+    est = Estimator(type="ekf", initial_attitude_error=(math.radians(20), 0.0, 0.0),
+                    attitude_std=0.5, gyro_bias_std=0.05, accel_bias_std=0.4)
+    sensors = Sensors(imu=imu, gps=GpsModel(), baro=BaroModel(), mag=MagModel())
+    sc = position
+    r = simulate_loop(sc.vehicle, sc.make_controller(), sc.references, frame=sc.frame,
+                      config=sc.config, x0=sc.x0, estimation=Estimation(sensors, est))
+    tr = r.estimation_trace
+    # the 20 deg start is corrected from the first magnetometer and GPS updates on
+    assert abs(tr["estimate"][0, 6] - tr["x"][0, 6]) < math.radians(20)
+    late = tr["t"] > 5.0
+    assert np.sqrt(np.mean((tr["estimate"][late, 6] - tr["x"][late, 6]) ** 2)) < math.radians(1)
+    assert r.ok
+
+
+def test_complementary_flies(position):
+    r = _fly(position, Estimation(SENSORS, Estimator(type="complementary")))
+    assert r.ok, r.message
+    m = r.estimation_metrics()
+    assert math.degrees(m["rms"]["phi"]) < 3.0 and np.isnan(m["nees_mean"])
+
+
+def test_batch_equals_single_and_seeds_differ(position):
+    sc = position
+    est = Estimation(SENSORS, Estimator(type="ekf"))
+    d0, d1 = sc.disturbances, quadlab.Disturbances(seed=5)
+    mem = [BatchMember(sc.vehicle, sc.controller, sc.references, sc.x0, d, estimation=est)
+           for d in (d0, d1)]
+    b = simulate_batch(mem, config=sc.config, frame=sc.frame)
+    r = _fly(sc, est)
+    assert np.array_equal(b.final_state[0], r.x[-1])
+    assert not np.array_equal(b.final_state[0], b.final_state[1])
+    assert b.estimation["nees_mean"][0] == pytest.approx(r.estimation_metrics()["nees_mean"],
+                                                         rel=1e-9)
+
+
+def test_bad_input(tmp_path, position):
+    with pytest.raises(InputError, match="sensors.imu.rate_hz"):
+        _fly(position, Estimation(Sensors(imu=ImuModel(rate_hz=300.0), gps=GpsModel()),
+                                  Estimator(type="ekf")))
+    with pytest.raises(InputError, match="gps"):
+        _fly(position, Estimation(Sensors(imu=ImuModel()), Estimator(type="ekf")))
+    with pytest.raises(InputError, match="sensors.imu.gyro_noise"):
+        ImuModel(gyro_noise=-1.0)
+    base = 'vehicle = "benigno2015"\n[estimator]\ntype = "ekf"\n[sensors]\n'
+    cases = {
+        "imu = { rate_hz = 300.0 }\ngps = {}\n": "sensors.imu.rate_hz",
+        "imu = { gyro_noise = -0.1 }\ngps = {}\n": "gyro_noise",
+        "imu = { accel_noise = nan }\ngps = {}\n": "accel_noise",
+        "imu = {}\n": "gps",
+        "imu = {}\ngps = { rate_hz = 7.0 }\n": "sensors.gps.rate_hz",
+    }
+    for text, key in cases.items():
+        p = tmp_path / "s.toml"
+        p.write_text(base + text)
+        with pytest.raises(ScenarioError, match=key):
+            load_scenarios(str(p))
