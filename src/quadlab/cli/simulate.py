@@ -161,6 +161,8 @@ def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c
         click.echo(format_simulation(result))  # type: ignore[operator]
         metrics = result.metrics()
         all_metrics[sc.name] = {k: m.to_dict() for k, m in metrics.items()}
+        if result.estimation_trace is not None:  # docs/estimation.md
+            all_metrics[sc.name]["estimation"] = result.estimation_metrics()
         run_info[sc.name] = {
             "status": result.status.value,
             "message": result.message,

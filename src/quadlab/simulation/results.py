@@ -260,6 +260,9 @@ class SimResult:
             [self.t, self.x, self.u, self.u_cmd, self.w, self.saturated.astype(float),
              self.reference]
         )
+        if self.estimate is not None and self.estimate_std is not None:  # an estimator on
+            names += [f"est_{n}" for n in STATE_NAMES] + [f"std_{n}" for n in STATE_NAMES]
+            data = np.column_stack([data, self.estimate, self.estimate_std])
         return names, data
 
     def to_csv(self, path: str | Path) -> Path:
