@@ -10,7 +10,7 @@ import quadlab
 from quadlab.config.scenarios import load_scenarios
 from quadlab.errors import InputError, ScenarioError
 from quadlab.estimation import Estimation, Estimator
-from quadlab.sensors import BaroModel, GpsModel, ImuModel, MagModel, SensorSim, Sensors
+from quadlab.sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors, SensorSim
 from quadlab.simulation.batch import BatchMember, simulate_batch
 from quadlab.simulation.single import simulate_loop
 

@@ -505,6 +505,7 @@ class SensorsModel(StrictModel):
     seed: int = Field(0, ge=0, le=2**31)
 
     def build(self) -> Any:
+        """The :class:`quadlab.sensors.Sensors` of this table."""
         from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors
 
         def one(cls: Any, m: Any) -> Any:
@@ -530,6 +531,7 @@ class EstimatorModel(StrictModel):
     position_gain: float = Field(0.1, ge=0, le=1.0)
 
     def build(self) -> Any:
+        """The :class:`quadlab.estimation.Estimator` of this table."""
         from ..estimation import Estimator
 
         return Estimator(**self.model_dump())
