@@ -20,7 +20,11 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import NDArray
 
+from ._engine.sensors import sample_periods
 from .errors import InputError
+
+__all__ = ["BaroModel", "GpsModel", "ImuModel", "MagModel", "SensorSim", "Sensors",
+           "sample_periods"]
 
 
 def _finite_ge0(obj: object, prefix: str) -> None:
@@ -158,44 +162,6 @@ class Sensors:
     baro: BaroModel | None = None
     mag: MagModel | None = None
     seed: int = 0
-
-
-def _every(rate: float, base: float, key: str, what: str) -> int:
-    """``base / rate`` as an integer, or an InputError naming ``key``."""
-    n = base / rate
-    if n < 1.0 - 1e-9 or abs(n - round(n)) > 1e-6 * n:
-        raise InputError(f"{key} = {rate:g} Hz must divide the {what} ({base:g} Hz)")
-    return int(round(n))
-
-
-def sample_periods(sensors: Sensors, physics_hz: float, control_hz: float) -> dict[str, int]:
-    """The IMU's period in physics steps and the aiding sensors' in control periods; a rate
-    that does not divide the physics rate (or, for the IMU, whose period does not divide the
-    control period; for GPS, barometer and magnetometer, the control rate) is an
-    InputError naming the key.
-    """
-    out = {}
-    n_sub = int(round(physics_hz / control_hz))
-    if sensors.imu is not None:
-        e = _every(sensors.imu.rate_hz, physics_hz, "sensors.imu.rate_hz", "physics rate")
-        if n_sub % e:
-            raise InputError(f"sensors.imu.rate_hz = {sensors.imu.rate_hz:g} Hz: its period "
-                             f"must divide the control period ({control_hz:g} Hz)")
-        out["imu"] = e
-    for name in ("gps", "baro", "mag"):
-        s = getattr(sensors, name)
-        if s is not None:
-            key = f"sensors.{name}.rate_hz"
-            _every(s.rate_hz, physics_hz, key, "physics rate")
-            out[name] = _every(s.rate_hz, control_hz, key, "control rate (the aiding sensors "
-                               "sample at the control instants)")
-    if sensors.gps is not None:
-        lag = sensors.gps.latency * control_hz
-        if abs(lag - round(lag)) > 1e-6 or round(lag) > 63:
-            raise InputError(f"sensors.gps.latency = {sensors.gps.latency:g} s must be a whole "
-                             f"number of control periods (1/{control_hz:g} s), at most 63")
-        out["gps_lag"] = int(round(lag))
-    return out
 
 
 class SensorSim:

@@ -15,9 +15,15 @@ per square root of hertz: a sample at rate ``f`` has the standard deviation ``N 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
+
+from ..errors import InputError
+
+if TYPE_CHECKING:  # annotations only
+    from ..sensors import Sensors
 
 # ------------------------------------------------------------------ packed parameters
 (EP_TYPE, EP_IMU_EVERY, EP_IMU_DT, EP_G_ND, EP_A_ND, EP_G_RW, EP_A_RW) = range(7)
@@ -219,13 +225,49 @@ def imu_series(EP, b, seed, n, w, f, out):
         imu_sample(EP, b, SX, 0, rng, w[0], w[1], w[2], f[0], f[1], f[2], flat, 6 * k)
 
 
+def _every(rate: float, base: float, key: str, what: str) -> int:
+    """``base / rate`` as an integer, or an InputError naming ``key``."""
+    n = base / rate
+    if n < 1.0 - 1e-9 or abs(n - round(n)) > 1e-6 * n:
+        raise InputError(f"{key} = {rate:g} Hz must divide the {what} ({base:g} Hz)")
+    return int(round(n))
+
+
+def sample_periods(sensors: Sensors, physics_hz: float, control_hz: float) -> dict[str, int]:
+    """The IMU's period in physics steps and the aiding sensors' in control periods; a rate
+    that does not divide the physics rate (or, for the IMU, whose period does not divide the
+    control period; for GPS, barometer and magnetometer, the control rate) is an
+    InputError naming the key.
+    """
+    out = {}
+    n_sub = int(round(physics_hz / control_hz))
+    if sensors.imu is not None:
+        e = _every(sensors.imu.rate_hz, physics_hz, "sensors.imu.rate_hz", "physics rate")
+        if n_sub % e:
+            raise InputError(f"sensors.imu.rate_hz = {sensors.imu.rate_hz:g} Hz: its period "
+                             f"must divide the control period ({control_hz:g} Hz)")
+        out["imu"] = e
+    for name in ("gps", "baro", "mag"):
+        s = getattr(sensors, name)
+        if s is not None:
+            key = f"sensors.{name}.rate_hz"
+            _every(s.rate_hz, physics_hz, key, "physics rate")
+            out[name] = _every(s.rate_hz, control_hz, key, "control rate (the aiding sensors "
+                               "sample at the control instants)")
+    if sensors.gps is not None:
+        lag = sensors.gps.latency * control_hz
+        if abs(lag - round(lag)) > 1e-6 or round(lag) > 63:
+            raise InputError(f"sensors.gps.latency = {sensors.gps.latency:g} s must be a whole "
+                             f"number of control periods (1/{control_hz:g} s), at most 63")
+        out["gps_lag"] = int(round(lag))
+    return out
+
+
 def pack_estimation(sensors, estimator, frame, physics_hz, control_hz, g):
     """The packed row (``N_EP``) of a :class:`quadlab.sensors.Sensors` and a
     :class:`quadlab.estimation.Estimator` (or None: the truth), for ``frame`` and the rates;
     the sample periods are checked (:func:`quadlab.sensors.sample_periods`).
     """
-    from ..sensors import sample_periods
-
     ep = np.zeros(N_EP)
     per = sample_periods(sensors, physics_hz, control_hz)
     sigma = -1.0 if frame == "NED" else 1.0
