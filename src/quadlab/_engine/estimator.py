@@ -36,37 +36,16 @@ import math
 
 from numba import njit
 
-from .lanes import NL, qaccel
+from .lanes import NL, qaccel_lane
 from .layout import (
     P_G,
-    P_IIXX,
-    P_IIYY,
-    P_IIZZ,
-    P_IXX,
-    P_IYY,
-    P_IZZ,
-    P_JR,
-    P_L,
-    P_M,
-    P_MINV,
     P_SIGMA,
     Q_QUAT,
     Q_RATES,
     Q_VEL,
-    R_F,
     R_P,
     R_Q,
-    R_U,
     R_X,
-    X_CLIN,
-    X_CQUAD,
-    X_FX,
-    X_FY,
-    X_FZ,
-    X_GYRO,
-    X_WX,
-    X_WY,
-    X_WZ,
 )
 from .sensors import (
     EP_A_ND,
@@ -135,22 +114,10 @@ N_ES = 26
 @njit(cache=True, error_model="numpy", _nrt=False)
 def specific_force(S, ln):
     """The true specific force of lane ``ln`` (world frame, m/s^2): the quaternion plant's
-    acceleration (:func:`.lanes.qaccel`, the input held) minus gravity ``-sigma g e3``.
+    acceleration (:func:`.lanes.qaccel_lane`, the input held) minus gravity ``-sigma g e3``.
     """
-    p = (S[(R_P + P_M) * NL + ln], S[(R_P + P_G) * NL + ln], S[(R_P + P_L) * NL + ln],
-         S[(R_P + P_IXX) * NL + ln], S[(R_P + P_IYY) * NL + ln], S[(R_P + P_IZZ) * NL + ln],
-         S[(R_P + P_SIGMA) * NL + ln], S[(R_P + P_MINV) * NL + ln], S[(R_P + P_IIXX) * NL + ln],
-         S[(R_P + P_IIYY) * NL + ln], S[(R_P + P_IIZZ) * NL + ln], S[(R_P + P_JR) * NL + ln])
-    f = (S[(R_F + X_FX) * NL + ln], S[(R_F + X_FY) * NL + ln], S[(R_F + X_FZ) * NL + ln],
-         S[(R_F + X_WX) * NL + ln], S[(R_F + X_WY) * NL + ln], S[(R_F + X_WZ) * NL + ln],
-         S[(R_F + X_CLIN) * NL + ln], S[(R_F + X_CQUAD) * NL + ln], S[(R_F + X_GYRO) * NL + ln])
-    o = R_Q * NL + ln
-    a = qaccel(S[o + Q_VEL * NL], S[o + (Q_VEL + 1) * NL], S[o + (Q_VEL + 2) * NL],
-               S[o + Q_QUAT * NL], S[o + (Q_QUAT + 1) * NL], S[o + (Q_QUAT + 2) * NL],
-               S[o + (Q_QUAT + 3) * NL], S[o + Q_RATES * NL], S[o + (Q_RATES + 1) * NL],
-               S[o + (Q_RATES + 2) * NL], S[(R_U + 0) * NL + ln], S[(R_U + 1) * NL + ln],
-               S[(R_U + 2) * NL + ln], S[(R_U + 3) * NL + ln], p, f)
-    sg = p[6] * p[1]
+    a = qaccel_lane(S[R_Q * NL:], S, ln)
+    sg = S[(R_P + P_SIGMA) * NL + ln] * S[(R_P + P_G) * NL + ln]
     return a[0], a[1], a[2] + sg
 
 
@@ -158,6 +125,22 @@ def specific_force(S, ln):
 def _lane_q(S, ln):
     o = (R_Q + Q_QUAT) * NL + ln
     return S[o], S[o + NL], S[o + 2 * NL], S[o + 3 * NL]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def q_turn(EX, ln, r0, r1, r2):
+    """Turn lane ``ln``'s attitude by the small body rotation ``r``: ``q <- q (x) [1, r/2]``,
+    renormalised (the propagation over an IMU period and the EKF's error injection).
+    """
+    q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
+    h0, h1, h2 = 0.5 * r0, 0.5 * r1, 0.5 * r2
+    n0 = q0 - q1 * h0 - q2 * h1 - q3 * h2
+    n1 = q1 + q0 * h0 + q2 * h2 - q3 * h1
+    n2 = q2 + q0 * h1 - q1 * h2 + q3 * h0
+    n3 = q3 + q0 * h2 + q1 * h1 - q2 * h0
+    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3] = (
+        n0 * inv, n1 * inv, n2 * inv, n3 * inv)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -213,14 +196,7 @@ def nav_propagate(EP, EX, ln, y, dt):
     for i, ai in ((0, a[0]), (1, a[1]), (2, a2w)):
         EX[ln, X_P + i] += EX[ln, X_V + i] * dt + hd * ai
         EX[ln, X_V + i] += ai * dt
-    h0, h1, h2 = 0.5 * dt * (w0 + c0), 0.5 * dt * (w1 + c1), 0.5 * dt * (w2 + c2)
-    n0 = q0 - q1 * h0 - q2 * h1 - q3 * h2
-    n1 = q1 + q0 * h0 + q2 * h2 - q3 * h1
-    n2 = q2 + q0 * h1 - q1 * h2 + q3 * h0
-    n3 = q3 + q0 * h2 + q1 * h1 - q2 * h0
-    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3] = (
-        n0 * inv, n1 * inv, n2 * inv, n3 * inv)
+    q_turn(EX, ln, dt * (w0 + c0), dt * (w1 + c1), dt * (w2 + c2))
     EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2] = w0, w1, w2
     EX[ln, X_F], EX[ln, X_F + 1], EX[ln, X_F + 2] = f0, f1, f2
     EX[ln, X_WS] += w0
@@ -358,15 +334,7 @@ def ekf_inject(EX, WV, ln):
         EX[ln, X_V + i] += dx[3 + i]
         EX[ln, X_BG + i] += dx[9 + i]
         EX[ln, X_BA + i] += dx[12 + i]
-    q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
-    h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
-    n0 = q0 - q1 * h0 - q2 * h1 - q3 * h2
-    n1 = q1 + q0 * h0 + q2 * h2 - q3 * h1
-    n2 = q2 + q0 * h1 - q1 * h2 + q3 * h0
-    n3 = q3 + q0 * h2 + q1 * h1 - q2 * h0
-    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3] = (
-        n0 * inv, n1 * inv, n2 * inv, n3 * inv)
+    q_turn(EX, ln, dx[6], dx[7], dx[8])
     for i in range(N_ERR):
         dx[i] = 0.0
 

@@ -222,21 +222,38 @@ def _stage_q(Y, C, D, L):
     parameters and effects from ``C`` (a group array). As :func:`_stage`: constant offsets.
     """
     for ln in range(L):
-        p = (C[(R_P + P_M) * NL + ln], C[(R_P + P_G) * NL + ln], C[(R_P + P_L) * NL + ln],
-             C[(R_P + P_IXX) * NL + ln], C[(R_P + P_IYY) * NL + ln], C[(R_P + P_IZZ) * NL + ln],
-             C[(R_P + P_SIGMA) * NL + ln], C[(R_P + P_MINV) * NL + ln], C[(R_P + P_IIXX) * NL + ln],
-             C[(R_P + P_IIYY) * NL + ln], C[(R_P + P_IIZZ) * NL + ln], C[(R_P + P_JR) * NL + ln])
-        f = (C[(R_F + X_FX) * NL + ln], C[(R_F + X_FY) * NL + ln], C[(R_F + X_FZ) * NL + ln],
-             C[(R_F + X_WX) * NL + ln], C[(R_F + X_WY) * NL + ln], C[(R_F + X_WZ) * NL + ln],
-             C[(R_F + X_CLIN) * NL + ln], C[(R_F + X_CQUAD) * NL + ln], C[(R_F + X_GYRO) * NL + ln])
-        v0, v1, v2 = Y[3 * NL + ln], Y[4 * NL + ln], Y[5 * NL + ln]
-        a = qaccel(v0, v1, v2, Y[6 * NL + ln], Y[7 * NL + ln], Y[8 * NL + ln], Y[9 * NL + ln],
-                   Y[10 * NL + ln], Y[11 * NL + ln], Y[12 * NL + ln],
-                   C[(R_U + 0) * NL + ln], C[(R_U + 1) * NL + ln], C[(R_U + 2) * NL + ln],
-                   C[(R_U + 3) * NL + ln], p, f)
-        D[0 * NL + ln], D[1 * NL + ln], D[2 * NL + ln] = v0, v1, v2
+        a = qaccel_lane(Y, C, ln)
+        D[0 * NL + ln], D[1 * NL + ln], D[2 * NL + ln] = (Y[3 * NL + ln], Y[4 * NL + ln],
+                                                          Y[5 * NL + ln])
         for i in range(10):
             D[(3 + i) * NL + ln] = a[i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def lane_pf(C, ln):
+    """The parameter (12) and effect (9) tuples of lane ``ln`` of the group array ``C``, in
+    the order :func:`accel` and :func:`qaccel` read them.
+    """
+    p = (C[(R_P + P_M) * NL + ln], C[(R_P + P_G) * NL + ln], C[(R_P + P_L) * NL + ln],
+         C[(R_P + P_IXX) * NL + ln], C[(R_P + P_IYY) * NL + ln], C[(R_P + P_IZZ) * NL + ln],
+         C[(R_P + P_SIGMA) * NL + ln], C[(R_P + P_MINV) * NL + ln], C[(R_P + P_IIXX) * NL + ln],
+         C[(R_P + P_IIYY) * NL + ln], C[(R_P + P_IIZZ) * NL + ln], C[(R_P + P_JR) * NL + ln])
+    f = (C[(R_F + X_FX) * NL + ln], C[(R_F + X_FY) * NL + ln], C[(R_F + X_FZ) * NL + ln],
+         C[(R_F + X_WX) * NL + ln], C[(R_F + X_WY) * NL + ln], C[(R_F + X_WZ) * NL + ln],
+         C[(R_F + X_CLIN) * NL + ln], C[(R_F + X_CQUAD) * NL + ln], C[(R_F + X_GYRO) * NL + ln])
+    return p, f
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def qaccel_lane(Y, C, ln):
+    """:func:`qaccel` of lane ``ln`` at the point ``Y`` (13 rows of the quaternion plant), its
+    input, parameters and effects from the group array ``C``.
+    """
+    p, f = lane_pf(C, ln)
+    return qaccel(Y[3 * NL + ln], Y[4 * NL + ln], Y[5 * NL + ln], Y[6 * NL + ln],
+                  Y[7 * NL + ln], Y[8 * NL + ln], Y[9 * NL + ln], Y[10 * NL + ln],
+                  Y[11 * NL + ln], Y[12 * NL + ln], C[(R_U + 0) * NL + ln],
+                  C[(R_U + 1) * NL + ln], C[(R_U + 2) * NL + ln], C[(R_U + 3) * NL + ln], p, f)
 
 
 @njit(cache=True, error_model="numpy")
@@ -352,13 +369,7 @@ def _stage(Y, C, D, L, model):
     check per row pair, which it refuses).
     """
     for ln in range(L):
-        p = (C[(R_P + P_M) * NL + ln], C[(R_P + P_G) * NL + ln], C[(R_P + P_L) * NL + ln],
-             C[(R_P + P_IXX) * NL + ln], C[(R_P + P_IYY) * NL + ln], C[(R_P + P_IZZ) * NL + ln],
-             C[(R_P + P_SIGMA) * NL + ln], C[(R_P + P_MINV) * NL + ln], C[(R_P + P_IIXX) * NL + ln],
-             C[(R_P + P_IIYY) * NL + ln], C[(R_P + P_IIZZ) * NL + ln], C[(R_P + P_JR) * NL + ln])
-        f = (C[(R_F + X_FX) * NL + ln], C[(R_F + X_FY) * NL + ln], C[(R_F + X_FZ) * NL + ln],
-             C[(R_F + X_WX) * NL + ln], C[(R_F + X_WY) * NL + ln], C[(R_F + X_WZ) * NL + ln],
-             C[(R_F + X_CLIN) * NL + ln], C[(R_F + X_CQUAD) * NL + ln], C[(R_F + X_GYRO) * NL + ln])
+        p, f = lane_pf(C, ln)
         v0, v1, v2 = Y[1 * NL + ln], Y[3 * NL + ln], Y[5 * NL + ln]
         v3, v4, v5 = Y[7 * NL + ln], Y[9 * NL + ln], Y[11 * NL + ln]
         a = accel(model, Y[6 * NL + ln], Y[8 * NL + ln], Y[10 * NL + ln], v0, v1, v2, v3, v4, v5,
