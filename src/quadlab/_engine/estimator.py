@@ -223,50 +223,49 @@ def ekf_predict(EP, EX, PP, WK, ln, h):
         EX[ln, X_FS + i] = 0.0
     EX[ln, X_NS] = 0.0
     q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
+    # the 3 x 3 blocks of Phi: A = -h R [f]x (dv/dtheta), B = -h R (dv/dba), Th = I - h [w]x
+    # (dtheta/dtheta); dp gets h dv, A h/2 and B h/2; dtheta gets -h dbg
     F = WK[ln, 0]
-    for i in range(N_ERR):
-        for j in range(N_ERR):
-            F[i, j] = 0.0
-        F[i, i] = 1.0
-    h2 = 0.5 * h * h
-    # columns of R and of R [f]x
     for j in range(3):
         e0, e1, e2 = (1.0 if j == 0 else 0.0), (1.0 if j == 1 else 0.0), (1.0 if j == 2 else 0.0)
         r = rot(q0, q1, q2, q3, e0, e1, e2)  # R e_j
-        # [f]x e_j = f x e_j
-        c0, c1, c2 = f1 * e2 - f2 * e1, f2 * e0 - f0 * e2, f0 * e1 - f1 * e0
-        rf = rot(q0, q1, q2, q3, c0, c1, c2)  # R [f]x e_j
+        rf = rot(q0, q1, q2, q3, f1 * e2 - f2 * e1, f2 * e0 - f0 * e2, f0 * e1 - f1 * e0)
         for i in range(3):
-            F[i, 3 + i] = h
-            F[3 + i, 6 + j] = -rf[i] * h
-            F[3 + i, 12 + j] = -r[i] * h
-            F[i, 6 + j] = -rf[i] * h2
-            F[i, 12 + j] = -r[i] * h2
-    # dtheta' = -[w]x dtheta - dbg
-    F[6, 7], F[6, 8] = w2 * h, -w1 * h
-    F[7, 6], F[7, 8] = -w2 * h, w0 * h
-    F[8, 6], F[8, 7] = w1 * h, -w0 * h
-    for i in range(3):
-        F[6 + i, 9 + i] = -h
+            F[i, j] = -h * rf[i]
+            F[3 + i, j] = -h * r[i]
+    F[6, 0], F[6, 1], F[6, 2] = 1.0, w2 * h, -w1 * h
+    F[7, 0], F[7, 1], F[7, 2] = -w2 * h, 1.0, w0 * h
+    F[8, 0], F[8, 1], F[8, 2] = w1 * h, -w0 * h, 1.0
     P = PP[ln]
     T = WK[ln, 1]
-    for i in range(N_ERR):
-        for j in range(N_ERR):
-            T[i, j] = 0.0
-        for k in range(N_ERR):
-            fik = F[i, k]
-            if fik != 0.0:
-                for j in range(N_ERR):
-                    T[i, j] += fik * P[k, j]
-    for i in range(N_ERR):
-        for j in range(i, N_ERR):
-            acc = 0.0
-            for k in range(N_ERR):
-                fjk = F[j, k]
-                if fjk != 0.0:
-                    acc += T[i, k] * fjk
-            P[i, j] = acc
-            P[j, i] = acc
+    hh = 0.5 * h
+    for c in range(N_ERR):  # T = Phi P, by blocks (no products with zeros)
+        t0, t1, t2 = P[6, c], P[7, c], P[8, c]
+        a0, a1, a2 = P[12, c], P[13, c], P[14, c]
+        for i in range(3):
+            ad = F[i, 0] * t0 + F[i, 1] * t1 + F[i, 2] * t2
+            bd = F[3 + i, 0] * a0 + F[3 + i, 1] * a1 + F[3 + i, 2] * a2
+            T[i, c] = P[i, c] + h * P[3 + i, c] + hh * (ad + bd)
+            T[3 + i, c] = P[3 + i, c] + ad + bd
+            T[6 + i, c] = F[6 + i, 0] * t0 + F[6 + i, 1] * t1 + F[6 + i, 2] * t2 - h * P[9 + i, c]
+            T[9 + i, c] = P[9 + i, c]
+            T[12 + i, c] = P[12 + i, c]
+    for r in range(N_ERR):  # P = T Phi^T, the same blocks on the columns
+        t0, t1, t2 = T[r, 6], T[r, 7], T[r, 8]
+        a0, a1, a2 = T[r, 12], T[r, 13], T[r, 14]
+        for i in range(3):
+            ad = F[i, 0] * t0 + F[i, 1] * t1 + F[i, 2] * t2
+            bd = F[3 + i, 0] * a0 + F[3 + i, 1] * a1 + F[3 + i, 2] * a2
+            P[r, i] = T[r, i] + h * T[r, 3 + i] + hh * (ad + bd)
+            P[r, 3 + i] = T[r, 3 + i] + ad + bd
+            P[r, 6 + i] = F[6 + i, 0] * t0 + F[6 + i, 1] * t1 + F[6 + i, 2] * t2 - h * T[r, 9 + i]
+            P[r, 9 + i] = T[r, 9 + i]
+            P[r, 12 + i] = T[r, 12 + i]
+    for r in range(N_ERR):  # exactly symmetric
+        for c in range(r + 1, N_ERR):
+            v = 0.5 * (P[r, c] + P[c, r])
+            P[r, c] = v
+            P[c, r] = v
     qa, qg = EP[ln, EP_A_ND] ** 2 * h, EP[ln, EP_G_ND] ** 2 * h
     # clipped samples: the velocity (attitude) may be off by a few times the range times
     # their duration (the excess beyond the range is unknown)
