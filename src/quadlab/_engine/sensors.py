@@ -68,10 +68,16 @@ def sn_uniform(rng, ln):
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def sn_normal2(rng, ln):
-    """Two independent standard normal numbers (Box-Muller, both branches)."""
-    r = math.sqrt(-2.0 * math.log(sn_uniform(rng, ln)))
-    a = 2.0 * math.pi * sn_uniform(rng, ln)
-    return r * math.cos(a), r * math.sin(a)
+    """Two independent standard normal numbers (Marsaglia's polar method: one logarithm and
+    one square root per pair, no trigonometry; 1.27 pairs of uniforms on average).
+    """
+    while True:
+        u = 2.0 * sn_uniform(rng, ln) - 1.0
+        v = 2.0 * sn_uniform(rng, ln) - 1.0
+        s = u * u + v * v
+        if 0.0 < s < 1.0:
+            f = math.sqrt(-2.0 * math.log(s) / s)
+            return u * f, v * f
 
 
 @njit(cache=True, error_model="numpy")
