@@ -1,7 +1,8 @@
 """Benchmark of the estimators in the loop (issue 28): python scripts/bench_estimation.py
 
-A 10 s thesis position flight on the EKF against the truth path (median of repeats, in the
-same run), and a Monte Carlo batch of EKF members against the same batch on the truth, in
+A 10 s thesis position flight on the EKF against the truth path (the best and the median
+of interleaved repeats, in the same run: on a shared machine the best is the cleaner
+figure), and a Monte Carlo batch of EKF members against the same batch on the truth, in
 vehicle-steps per second over the cores. Prints the ratios; the CPU is named because only a
 ratio measured in the same run carries from one machine to the next.
 """
@@ -50,10 +51,11 @@ def main(repeats: int = 15, members: int = 256) -> None:
             t0 = time.perf_counter()
             fly(e)
             times[name].append(time.perf_counter() - t0)
-    t_truth, t_ekf = statistics.median(times["truth"]), statistics.median(times["ekf"])
     print(f"CPU: {_cpu()}")
-    print(f"single 10 s flight: truth {t_truth * 1e3:.2f} ms, ekf {t_ekf * 1e3:.2f} ms, "
-          f"ratio {t_ekf / t_truth:.2f} (target <= 3)")
+    for how, stat in (("best", min), ("median", statistics.median)):
+        t_truth, t_ekf = stat(times["truth"]), stat(times["ekf"])
+        print(f"single 10 s flight ({how} of {repeats}): truth {t_truth * 1e3:.2f} ms, ekf "
+              f"{t_ekf * 1e3:.2f} ms, ratio {t_ekf / t_truth:.2f} (target <= 3)")
     steps = sc.config.n_ctrl * sc.config.n_sub
     rates = {}
     for name, e in (("truth", None), ("ekf", est)):

@@ -79,6 +79,9 @@ def test_ekf_consistent_on_the_thesis_position_flight(position):
     assert r.estimate.shape == r.x.shape and r.estimate_std.shape == r.x.shape
     # the estimate is not the truth (noise), but close to it
     assert 0 < np.abs(r.estimate[-1] - r.x[-1])[0] < 1.0
+    names, data = r.columns()
+    assert "est_theta" in names and "std_psid" in names and data.shape[1] == len(names)
+    assert np.array_equal(data[:, names.index("est_x")], r.estimate[:, 0])
 
 
 def test_truth_is_unchanged(position):
@@ -122,6 +125,16 @@ def test_batch_equals_single_and_seeds_differ(position):
     assert not np.array_equal(b.final_state[0], b.final_state[1])
     assert b.estimation["nees_mean"][0] == pytest.approx(r.estimation_metrics()["nees_mean"],
                                                          rel=1e-9)
+
+
+def test_bad_scenario_exits_2(tmp_path, capsys):
+    from quadlab.cli import main
+
+    p = tmp_path / "bad.toml"
+    p.write_text('vehicle = "benigno2015"\n[estimator]\ntype = "ekf"\n[sensors]\n'
+                 'imu = { rate_hz = 300.0 }\ngps = {}\n')
+    assert main(["simulate", str(p), "--no-figures", "--out", str(tmp_path / "o")]) == 2
+    assert "sensors.imu.rate_hz" in capsys.readouterr().err
 
 
 def test_bad_input(tmp_path, position):
