@@ -2,6 +2,7 @@
 convergence, the thesis position flight on the EKF, batches, and the bad input."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from quadlab.sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors, Se
 from quadlab.simulation.batch import BatchMember, simulate_batch
 from quadlab.simulation.single import simulate_loop
 
+ROOT = Path(__file__).resolve().parents[1]
 SENSORS = Sensors(imu=ImuModel(), gps=GpsModel(), baro=BaroModel(), mag=MagModel())
 
 
@@ -158,3 +160,14 @@ def test_bad_input(tmp_path, position):
         p.write_text(base + text)
         with pytest.raises(ScenarioError, match=key):
             load_scenarios(str(p))
+
+
+def test_ekf_in_ned():
+    """NED/FRD: gravity, the barometer's up axis and the magnetic field in the other axes."""
+    scs = load_scenarios(str(ROOT / "examples" / "thesis_ned.toml"))
+    (sc,) = [s for s in scs if s.name == "z-step-ned"]
+    r = _fly(sc, Estimation(SENSORS, Estimator(type="ekf")))
+    assert r.ok, r.message
+    m = r.estimation_metrics()
+    assert m["nees_in_band"] > 0.85 and 9 * 0.6 < m["nees_mean"] < 9 * 1.4
+    assert abs(r.x[-1, 4] - r.reference[-1, 2]) < 0.3
