@@ -171,3 +171,27 @@ def test_ekf_in_ned():
     m = r.estimation_metrics()
     assert m["nees_in_band"] > 0.85 and 9 * 0.6 < m["nees_mean"] < 9 * 1.4
     assert abs(r.x[-1, 4] - r.reference[-1, 2]) < 0.3
+
+
+def test_python_controller_flies_the_same_estimate(position):
+    """A controller called from Python gets the estimate of the same kernels and numbers."""
+    from quadlab.controllers import LQRController
+
+    sc = position
+
+    class Wrapped:
+        def __init__(self):
+            self.inner = LQRController(sc.vehicle)
+
+        def reset(self):
+            self.inner.reset()
+
+        def step(self, t, x, reference):
+            return self.inner.step(t, x, reference)
+
+    est = Estimation(SENSORS, Estimator(type="ekf"))
+    kw = dict(frame=sc.frame, config=sc.config, x0=sc.x0, estimation=est)
+    a = simulate_loop(sc.vehicle, LQRController(sc.vehicle), sc.references, **kw)
+    b = simulate_loop(sc.vehicle, Wrapped(), sc.references, **kw)
+    assert a.ok and b.ok
+    assert np.allclose(a.x, b.x, atol=1e-9) and np.allclose(a.estimate, b.estimate, atol=1e-9)

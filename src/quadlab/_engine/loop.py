@@ -1214,13 +1214,14 @@ def python_start(S, x0, p, ENV, h, seed, rng, turb):
 
 @njit(cache=True, error_model="numpy")
 def python_interval(S, u_new, dt, n_sub, method, model, act, M, Minv, w_cmd, w_state, ref6,
-                    sat, k0, REC, bounds, u_cmd, tilted, x):
+                    sat, k0, REC, bounds, u_cmd, tilted, x, EG=None):
     """One control interval of a Python controller's run: rotor commands, then the physics of
     the one-lane group ``S`` (from :func:`python_start`, carried from interval to interval,
     the environment written by :func:`env_stage`).
 
     ``w_state``, ``u_cmd``, ``tilted`` (array of 1: time beyond the tilt limit) are updated
-    in place, and ``x`` receives the state. Returns ``(status, k)``.
+    in place, and ``x`` receives the state. Returns ``(status, k)``. ``EG``: the run's
+    estimator work arrays (:func:`est_group`; its IMU samples in the interval), or None.
     """
     for i in range(4):
         u_cmd[i] = u_new[i]
@@ -1237,7 +1238,7 @@ def python_interval(S, u_new, dt, n_sub, method, model, act, M, Minv, w_cmd, w_s
                    w_state.reshape((1, 4)), u_cmd.reshape((1, 4)), ref6.reshape((1, 6)),
                    sat.reshape((1, 4)), k0, REC.reshape((1, REC.shape[0], REC.shape[1])), zero,
                    one == 1, one, np.zeros((0, N_MS)), np.zeros(1), tilted, bounds, Y, K1, K2, K3,
-                   K4, YB, LW, was_alive, EW)
+                   K4, YB, LW, was_alive, EW, EG)
     if not alive[0]:
         for i in range(N_STATE):
             x[i] = XF[0, i]

@@ -199,13 +199,14 @@ def simulate_loop(
     elif isinstance(controller, Controller):
         params = pack_controller(controller)
         if params is None:  # a user's controller (or MPC): called from Python
-            if estimation is not None:
-                raise InputError(f"estimator.type = {estimation.estimator.type!r} runs with the "
-                                 "compiled controllers; "
-                                 f"{type(controller).__name__} is called from Python")
-            return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
-                                    rec, method, model, references, dist,
-                                    model_v.m * model_v.g, model_v, trajectory)
+            est = (None if estimation is None else
+                   pack_estimation_members([estimation], frame, config, model_v.g, trace=True))
+            result = _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
+                                      rec, method, model, references, dist,
+                                      model_v.m * model_v.g, model_v, trajectory, est)
+            if estimation is not None and est is not None:
+                attach_estimate(result, est.trace[0], estimation)
+            return result
         position_loop = _flies_position(controller)
     else:  # pragma: no cover - checked above
         raise ArgumentTypeError(f"controller: got {describe(controller)}", "controller")
@@ -333,10 +334,12 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                      name: str, plant: layout.Plant, bounds: NDArray[np.float64],
                      rec: NDArray[np.float64], method: int, model: int,
                      references: ReferenceSchedule, dist: Disturbances, hover_thrust: float,
-                     model_vehicle: Vehicle, trajectory: Any = None) -> SimResult:
+                     model_vehicle: Vehicle, trajectory: Any = None,
+                     est: layout.Estimation | None = None) -> SimResult:
     """A Python controller's run: the engine's environment stage and physics between its
     control instants, in a one-lane group carried from interval to interval (the same
-    operations and the same random numbers as the compiled loop).
+    operations and the same random numbers as the compiled loop). With ``est`` (packed
+    sensors and estimator) the controller reads the estimate, as in the compiled loop.
     """
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     h = n_sub * dt
@@ -358,6 +361,10 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
     rng = np.zeros(1, dtype=np.uint64)
     turb = np.zeros((1, 5))
     core.python_start(S, plant.x0, p, ENV, h, seed, rng, turb)
+    EG = None
+    if est is not None:
+        EG = core.est_group(est, 0, 1)
+        core.est_start(S, 0, EG, seed)
     x = plant.x0.copy()
     xm, om, fsteps = np.zeros(12), np.zeros(3), np.zeros(3)
     ref = np.zeros(layout.N_REF)
@@ -372,6 +379,8 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
         core.reference_at(i, t, 0, REFS, ref)
         core.env_stage(S, 0, t, P, ENV, STEPS, SENSOR, rng, turb, model, wants_omega, fsteps,
                        xm, om)
+        if EG is not None and est is not None:
+            core.est_control(S, 0, 0, i, t, EG, est.trace, est.summary, xm, om)
         try:
             if wants_omega:  # body rates, with the noise and bias of the rate channels
                 raw = controller.step(t, xm.copy(), ref[:6].copy(), omega=om.copy())
@@ -410,7 +419,7 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
         if kind == _LEVEL_U:
             status, k = core.python_interval(S, out, dt, n_sub, method, model, act, M, Minv,
                                              w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds,
-                                             u_cmd, tilted, x)
+                                             u_cmd, tilted, x, EG)
             if status != _OK:
                 return finish_result(status, k, rec, vehicle, frame, config, name, xf=x)
             continue
@@ -430,7 +439,7 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
             u_rl[1], u_rl[2], u_rl[3] = tau[0] / rate_loop.arm, tau[1] / rate_loop.arm, tau[2]
             status, k = core.python_interval(S, u_rl, dt, rate_loop.n_phys, method, model, act,
                                              M, Minv, w_cmd, w_state, ref6, sat, i * n_sub + j,
-                                             rec, bounds, u_cmd, tilted, x)
+                                             rec, bounds, u_cmd, tilted, x, EG)
             if status != _OK:
                 return finish_result(status, k, rec, vehicle, frame, config, name, xf=x)
     kf = n_ctrl * n_sub
