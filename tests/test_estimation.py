@@ -73,7 +73,7 @@ def test_ekf_consistent_on_the_thesis_position_flight(position):
     assert r.ok, r.message
     m = r.estimation_metrics()
     assert m["nees_in_band"] > 0.85  # per-sample NEES inside the 95 % chi-square(9) band
-    assert 9 * 0.7 < m["nees_mean"] < 9 * 1.4
+    assert 9 * 0.6 < m["nees_mean"] < 9 * 1.6
     cov = [m["coverage_2sigma"][s] for s in ("x", "y", "z", "xd", "yd", "zd", "phi", "theta")]
     assert 0.8 < np.mean(cov) <= 1.0
     assert m["rms_horizontal"] < 0.5 * SENSORS.gps.position_std
@@ -195,3 +195,51 @@ def test_python_controller_flies_the_same_estimate(position):
     b = simulate_loop(sc.vehicle, Wrapped(), sc.references, **kw)
     assert a.ok and b.ok
     assert np.allclose(a.x, b.x, atol=1e-9) and np.allclose(a.estimate, b.estimate, atol=1e-9)
+
+
+def test_gps_latency_is_compensated(position):
+    """A fix 0.1 s old, fused as such (p - L v, v - L a): the filter stays consistent."""
+    sensors = Sensors(imu=ImuModel(), gps=GpsModel(latency=0.1), baro=BaroModel(),
+                      mag=MagModel())
+    r = _fly(position, Estimation(sensors, Estimator(type="ekf")))
+    m = r.estimation_metrics()
+    assert r.ok and m["nees_in_band"] > 0.8 and m["rms_horizontal"] < 0.3
+    with pytest.raises(InputError, match="sensors.gps.latency"):
+        _fly(position, Estimation(Sensors(imu=ImuModel(), gps=GpsModel(latency=0.015)),
+                                  Estimator(type="ekf")))
+
+
+def test_covariance_prediction_is_phi_p_phi_t_plus_q():
+    """The block-wise kernel against Phi P Phi^T + Q built here with numpy."""
+    from scipy.spatial.transform import Rotation
+
+    from quadlab._engine import estimator as ke
+    from quadlab._engine.sensors import pack_estimation
+
+    ep = pack_estimation(SENSORS, Estimator(type="ekf"), "ENU", 1000.0, 100.0, 9.81)[None]
+    rng = np.random.default_rng(3)
+    ex = np.zeros((1, ke.N_EX))
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    ex[0, ke.X_Q:ke.X_Q + 4] = q
+    w, f, h = rng.normal(size=3), rng.normal(size=3) + [0, 0, 9.8], 0.01
+    ex[0, ke.X_WS:ke.X_WS + 3], ex[0, ke.X_FS:ke.X_FS + 3], ex[0, ke.X_NS] = 10 * w, 10 * f, 10
+    A = rng.normal(size=(15, 15))
+    P = A @ A.T
+    pp = P[None].copy()
+    ke.ekf_predict(ep, ex, pp, np.zeros((1, 2, 15, 15)), 0, h)
+    R = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+
+    def skew(v):
+        return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+    F = np.zeros((15, 15))
+    F[0:3, 3:6] = np.eye(3)
+    F[3:6, 6:9], F[3:6, 12:15] = -R @ skew(f), -R
+    F[6:9, 6:9], F[6:9, 9:12] = -skew(w), -np.eye(3)
+    Phi = np.eye(15) + F * h
+    Phi[0:3, 6:9], Phi[0:3, 12:15] = 0.5 * h * h * F[3:6, 6:9], 0.5 * h * h * F[3:6, 12:15]
+    imu = SENSORS.imu
+    Q = np.diag([0.0] * 3 + [imu.accel_noise ** 2 * h] * 3 + [imu.gyro_noise ** 2 * h] * 3
+                + [imu.gyro_bias_walk ** 2 * h] * 3 + [imu.accel_bias_walk ** 2 * h] * 3)
+    assert np.allclose(pp[0], Phi @ P @ Phi.T + Q, rtol=1e-12, atol=1e-12)

@@ -14,8 +14,8 @@ work arrays ``EG = (EP, EX, SX, PP, WK, WV, MV, GB, RNG)``:
 * ``SX`` the sensor states (:mod:`.sensors`); ``PP`` (lanes x 15 x 15) the covariance of the
   error state ``[dp, dv, dtheta, dbg, dba]`` (``dtheta`` the attitude error in the body
   frame: ``R = R_est (I + [dtheta]x)``); ``WK``, ``WV``, ``MV`` scratch; ``GB`` the true
-  position and velocity of the last ``NB`` control instants (GPS latency); ``RNG`` the
-  sensor generators.
+  position and velocity of the last ``NB`` control instants and the propagated motion
+  (``X_DP``, ``X_DV``) at them (GPS latency); ``RNG`` the sensor generators.
 
 The EKF (Sola 2017, "Quaternion kinematics for the error-state Kalman filter", local
 angular error): the nominal state is integrated at the IMU rate with the bias-corrected
@@ -24,8 +24,9 @@ w dt/2]`` (renormalised); the covariance is propagated at the control instants o
 interval ``h`` with ``Phi = I + F h`` (``dp' = dv``, ``dv' = -R [f]x dtheta - R dba``,
 ``dtheta' = -[w]x dtheta - dbg``, biases random walks; the mean ``w`` and ``f`` of the
 interval; ``dp`` also gets the second-order terms ``h^2/2``) and ``Q = diag(0, N_a^2 h,
-N_g^2 h, K_g^2 h, K_a^2 h)``; GPS (position ``p - L v`` and velocity ``v - L a`` of a fix
-``L`` seconds old), barometer (``sigma z``) and magnetometer (``R^T m``, ``H = [R^T m]x``)
+N_g^2 h, K_g^2 h, K_a^2 h)``; GPS (a fix ``L`` seconds old against the estimate of its
+time: the present one less the motion propagated since; ``H = [I, -L I, 0...]`` and ``[0, I,
+0...]``), barometer (``sigma z``) and magnetometer (``R^T m``, ``H = [R^T m]x``)
 are fused as sequential scalar updates when they arrive, the error injected into the
 nominal state and reset.
 """
@@ -99,7 +100,12 @@ from .sensors import (
 N_ERR = 15
 X_P, X_V, X_Q, X_BG, X_BA, X_W, X_F, X_WS, X_FS, X_NS, X_PHI, X_PSI, X_EM, X_CLA, X_CLG = (
     0, 3, 6, 10, 13, 16, 19, 22, 25, 28, 29, 30, 31, 34, 35)
-N_EX = 36
+#: the displacement and velocity change of the propagation alone (updates not counted),
+#: summed from the start: the estimated motion over a GPS fix's latency
+X_DP, X_DV = 36, 39
+#: the last control instant whose interval had a clipped accelerometer sample
+X_CLIP_I = 42
+N_EX = 43
 #: GPS truth history (control instants)
 NB = 64
 #: trace columns (per control instant): estimate (12), one-sigma (12), NEES
@@ -194,8 +200,11 @@ def nav_propagate(EP, EX, ln, y, dt):
     a2w = a[2] - sigma * EP[ln, EP_G]
     hd = 0.5 * dt * dt
     for i, ai in ((0, a[0]), (1, a[1]), (2, a2w)):
-        EX[ln, X_P + i] += EX[ln, X_V + i] * dt + hd * ai
+        dp = EX[ln, X_V + i] * dt + hd * ai
+        EX[ln, X_P + i] += dp
         EX[ln, X_V + i] += ai * dt
+        EX[ln, X_DP + i] += dp
+        EX[ln, X_DV + i] += ai * dt
     q_turn(EX, ln, dt * (w0 + c0), dt * (w1 + c1), dt * (w2 + c2))
     EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2] = w0, w1, w2
     EX[ln, X_F], EX[ln, X_F + 1], EX[ln, X_F + 2] = f0, f1, f2
@@ -339,33 +348,58 @@ def ekf_inject(EX, WV, ln):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def fuse_gps(EP, EX, PP, WV, ln, z):
-    """A GPS fix ``z`` (position, velocity) of lane ``ln``: EKF updates, or the complementary
-    filter's fixed-gain corrections.
+def fuse_gps(EP, EX, PP, WV, ln, z, old):
+    """A GPS fix ``z`` (position, velocity) of lane ``ln``, ``latency`` old: EKF updates, or
+    the complementary filter's fixed-gain corrections. The fix is compared with the estimate
+    of its time, the present one less the propagated motion since (``old``: the sums
+    ``X_DP``, ``X_DV`` at the fix's time); the error of that estimate is ``dp - L dv`` and
+    ``dv`` (``H = [I, -L I, 0...]``, ``[0, I, 0...]``).
     """
     lag = EP[ln, EP_GPS_LAG_S]
-    q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
-    a = rot(q0, q1, q2, q3, EX[ln, X_F], EX[ln, X_F + 1], EX[ln, X_F + 2])
-    acc = (a[0], a[1], a[2] - EP[ln, EP_SIGMA] * EP[ln, EP_G])
     if EP[ln, EP_TYPE] != EST_EKF:
         k = EP[ln, EP_KPOS]
         for i in range(3):
-            ep = z[i] - (EX[ln, X_P + i] - lag * EX[ln, X_V + i])
-            ev = z[3 + i] - (EX[ln, X_V + i] - lag * acc[i])
+            ep = z[i] - (EX[ln, X_P + i] - (EX[ln, X_DP + i] - old[i]))
+            ev = z[3 + i] - (EX[ln, X_V + i] - (EX[ln, X_DV + i] - old[3 + i]))
             EX[ln, X_P + i] += k * ep
             EX[ln, X_V + i] += k * ev
         return
-    rp, rv = EP[ln, EP_GPS_POS] ** 2, EP[ln, EP_GPS_VEL] ** 2
+    # the process noise over the latency adds to the fix's (velocity N_a^2 L, position
+    # N_a^2 L^3 / 3); the error at the fix's time, Phi(-L) of the present one:
+    # dp - L dv - L^2/2 (R [f]x dtheta + R dba), dv + L (R [f]x dtheta + R dba)
+    na2 = EP[ln, EP_A_ND] ** 2
+    rp = EP[ln, EP_GPS_POS] ** 2 + na2 * lag ** 3 / 3.0
+    rv = EP[ln, EP_GPS_VEL] ** 2 + na2 * lag
+    q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
+    f0, f1, f2 = EX[ln, X_F], EX[ln, X_F + 1], EX[ln, X_F + 2]
     for i in range(3):
         _h_clear(WV, ln)
         WV[ln, 0, i] = 1.0
         WV[ln, 0, 3 + i] = -lag
-        ekf_scalar(PP, WV, ln, z[i] - (EX[ln, X_P + i] - lag * EX[ln, X_V + i]), rp)
+        _lag_rows(WV, ln, i, -0.5 * lag * lag, q0, q1, q2, q3, f0, f1, f2)
+        ekf_scalar(PP, WV, ln, z[i] - (EX[ln, X_P + i] - (EX[ln, X_DP + i] - old[i])), rp)
     for i in range(3):
         _h_clear(WV, ln)
         WV[ln, 0, 3 + i] = 1.0
-        ekf_scalar(PP, WV, ln, z[3 + i] - (EX[ln, X_V + i] - lag * acc[i]), rv)
+        _lag_rows(WV, ln, i, lag, q0, q1, q2, q3, f0, f1, f2)
+        ekf_scalar(PP, WV, ln, z[3 + i] - (EX[ln, X_V + i] - (EX[ln, X_DV + i] - old[3 + i])),
+                   rv)
     ekf_inject(EX, WV, ln)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _lag_rows(WV, ln, i, c, q0, q1, q2, q3, f0, f1, f2):
+    """Add ``c`` times row ``i`` of ``R [f]x`` (attitude) and of ``R`` (accelerometer bias)
+    to the measurement row ``WV[ln, 0]``.
+    """
+    if c == 0.0:
+        return
+    for j in range(3):
+        e0, e1, e2 = (1.0 if j == 0 else 0.0), (1.0 if j == 1 else 0.0), (1.0 if j == 2 else 0.0)
+        r = rot(q0, q1, q2, q3, e0, e1, e2)
+        rf = rot(q0, q1, q2, q3, f1 * e2 - f2 * e1, f2 * e0 - f0 * e2, f0 * e1 - f1 * e0)
+        WV[ln, 0, 6 + j] += c * rf[i]
+        WV[ln, 0, 12 + j] += c * r[i]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -560,11 +594,16 @@ def est_start(S, ln, EG, seed):
     for i in range(3):
         EX[ln, X_WS + i] = 0.0
         EX[ln, X_FS + i] = 0.0
+        EX[ln, X_DP + i] = 0.0
+        EX[ln, X_DV + i] = 0.0
     EX[ln, X_NS] = 0.0
+    EX[ln, X_CLIP_I] = -1e9
     for r in range(EG[7].shape[1]):
         for i in range(3):
             EG[7][ln, r, i] = S[(R_Q + i) * NL + ln]
             EG[7][ln, r, 3 + i] = S[(R_Q + Q_VEL + i) * NL + ln]
+            EG[7][ln, r, 6 + i] = 0.0
+            EG[7][ln, r, 9 + i] = 0.0
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -588,6 +627,10 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
     EP, EX, SX, PP, WK, WV, MV, GB, RNG = EG
     h = EP[ln, EP_H]
     ekf = EP[ln, EP_TYPE] == EST_EKF
+    if EX[ln, X_CLA] > 0.0:
+        EX[ln, X_CLIP_I] = i
+        if not ekf:  # (the EKF's prediction reads and clears the count)
+            EX[ln, X_CLA] = 0.0
     if i > 0:
         sensor_walk(EP, ln, SX, ln, RNG, h)
         if ekf:
@@ -597,12 +640,18 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
     for a in range(3):
         GB[ln, slot, a] = S[(R_Q + a) * NL + ln]
         GB[ln, slot, 3 + a] = S[(R_Q + Q_VEL + a) * NL + ln]
+        GB[ln, slot, 6 + a] = EX[ln, X_DP + a]
+        GB[ln, slot, 9 + a] = EX[ln, X_DV + a]
     z = MV[ln]
-    if EP[ln, EP_HAS_GPS] != 0.0 and i % int(EP[ln, EP_GPS_EVERY]) == 0:
-        j = i - int(EP[ln, EP_GPS_LAG])
+    lag_i = int(EP[ln, EP_GPS_LAG])
+    # a fix older than a clipped accelerometer sample is not fused: the motion propagated since
+    # is unknown (with latency only)
+    clipped = lag_i > 0 and i - EX[ln, X_CLIP_I] <= lag_i
+    if EP[ln, EP_HAS_GPS] != 0.0 and i % int(EP[ln, EP_GPS_EVERY]) == 0 and not clipped:
+        j = i - lag_i
         old = (j if j > 0 else 0) % nb
         gps_sample(EP, ln, ln, RNG, GB[ln, old, 0:3], GB[ln, old, 3:6], z, 6)
-        fuse_gps(EP, EX, PP, WV, ln, z[6:12])
+        fuse_gps(EP, EX, PP, WV, ln, z[6:12], GB[ln, old, 6:12])
     if EP[ln, EP_HAS_BARO] != 0.0 and i % int(EP[ln, EP_BARO_EVERY]) == 0:
         up = EP[ln, EP_SIGMA] * S[(R_Q + 2) * NL + ln]
         fuse_baro(EP, EX, PP, WV, ln, baro_sample(EP, ln, SX, ln, RNG, up))

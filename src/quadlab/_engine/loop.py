@@ -1269,4 +1269,4 @@ def est_group(EST, b0, L):
             EP[ln, j] = EST.ep[b0 + ln, j]
     return (EP, np.zeros((NL, N_EX)), np.zeros((NL, N_SX)), np.zeros((NL, N_ERR, N_ERR)),
             np.zeros((NL, 2, N_ERR, N_ERR)), np.zeros((NL, 4, N_ERR)), np.zeros((NL, 12)),
-            np.zeros((NL, NB, 6)), np.zeros(NL, dtype=np.uint64))
+            np.zeros((NL, NB, 12)), np.zeros(NL, dtype=np.uint64))
