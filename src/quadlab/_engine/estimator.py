@@ -205,7 +205,10 @@ def nav_propagate(EP, EX, ln, y, dt):
         EX[ln, X_V + i] += ai * dt
         EX[ln, X_DP + i] += dp
         EX[ln, X_DV + i] += ai * dt
-    q_turn(EX, ln, dt * (w0 + c0), dt * (w1 + c1), dt * (w2 + c2))
+    # the trapezoid of the previous and this sample (an interval ending at this one): the
+    # rectangle would leave the attitude half a sample late (omega dt / 2)
+    q_turn(EX, ln, dt * (0.5 * (w0 + EX[ln, X_W]) + c0), dt * (0.5 * (w1 + EX[ln, X_W + 1]) + c1),
+           dt * (0.5 * (w2 + EX[ln, X_W + 2]) + c2))
     EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2] = w0, w1, w2
     EX[ln, X_F], EX[ln, X_F + 1], EX[ln, X_F + 2] = f0, f1, f2
     EX[ln, X_WS] += w0
