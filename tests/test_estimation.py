@@ -243,3 +243,20 @@ def test_covariance_prediction_is_phi_p_phi_t_plus_q():
     Q = np.diag([0.0] * 3 + [imu.accel_noise ** 2 * h] * 3 + [imu.gyro_noise ** 2 * h] * 3
                 + [imu.gyro_bias_walk ** 2 * h] * 3 + [imu.accel_bias_walk ** 2 * h] * 3)
     assert np.allclose(pp[0], Phi @ P @ Phi.T + Q, rtol=1e-12, atol=1e-12)
+
+
+def test_monte_carlo_consistency(position):
+    """Over seeded members (the compiled batch, a sensor seed each): the mean NEES near its 9
+    degrees of freedom and two-sigma coverage near 95 % (at least 90 %) per estimated state.
+    """
+    sc = position
+    est = Estimation(SENSORS, Estimator(type="ekf"))
+    mem = [BatchMember(sc.vehicle, sc.controller, sc.references, sc.x0,
+                       quadlab.Disturbances(seed=i), estimation=est) for i in range(32)]
+    b = simulate_batch(mem, config=sc.config, frame=sc.frame)
+    assert b.completed.all()
+    e = b.estimation
+    assert 9 * 0.7 < np.mean(e["nees_mean"]) < 9 * 1.3
+    for s in ("x", "y", "z", "xd", "yd", "zd", "phi", "theta", "psi"):
+        assert 0.9 <= np.mean(e["coverage_2sigma"][s]) <= 1.0, s
+    assert len({round(float(v), 12) for v in e["nees_mean"]}) == len(mem)  # seeds differ
