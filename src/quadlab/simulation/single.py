@@ -223,13 +223,14 @@ def simulate_loop(
         status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
                                         model, bounds)
     else:
-        est = pack_estimation_members([estimation], frame, config, model_v.g, trace=True)
+        packed = pack_estimation_members([estimation], frame, config, model_v.g, trace=True)
         status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
-                                        model, bounds, est)
+                                        model, bounds, packed)
+        trace = packed.trace[0]
     result = finish_result(status, k, rec, vehicle, frame, config, name, xf=xf)
     result.position_loop = position_loop
     if estimation is not None:
-        attach_estimate(result, est.trace[0], estimation)
+        attach_estimate(result, trace, estimation)
     return result
 
 
