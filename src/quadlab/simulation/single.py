@@ -42,6 +42,7 @@ from ..controllers.commands import (
     rate_loop_step,
 )
 from ..errors import ArgumentTypeError, InputError
+from ..estimation import Estimation
 from ..frames import check_frame, euler_rates_matrix, frame_signs
 from ..limits import check_memory, single_run_bytes
 from ..vehicle import Vehicle
@@ -116,6 +117,7 @@ def simulate_loop(
     disturbances: Disturbances | None = None,
     controller_vehicle: Vehicle | None = None,
     trajectory: Any = None,
+    estimation: Estimation | None = None,
 ) -> SimResult:
     """Simulate the closed loop of ``vehicle`` with a controller.
 
@@ -145,6 +147,10 @@ def simulate_loop(
         A compiled controller's reference (position, heading) and feed-forward (velocity,
         acceleration) at every control instant; default the controller's ``trajectory``
         attribute (the way to give one to the PID cascade's gains).
+    estimation : Estimation, optional
+        Sensors and an estimator (``docs/estimation.md``): the compiled controller flies
+        on the estimate; ``SimResult.estimate`` and ``estimate_std`` record it. Default (or
+        ``type = "truth"``): the true state, as without it.
 
     Returns
     -------
@@ -177,6 +183,11 @@ def simulate_loop(
     frame, plant, x0, bounds, rec, method, model = _prepare(vehicle, frame, config, x0)
     if dist.rotor_faults:
         layout.pack_faults(plant.act, dist.rotor_faults)
+    if estimation is not None:
+        instance(estimation, Estimation, "estimation", "a quadlab.estimation.Estimation or None")
+        estimation.check(config.model)
+        if not estimation.active:
+            estimation = None
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
     model_v = controller_vehicle or vehicle
@@ -191,9 +202,14 @@ def simulate_loop(
     elif isinstance(controller, Controller):
         params = pack_controller(controller)
         if params is None:  # a user's controller (or MPC): called from Python
-            return _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
-                                    rec, method, model, references, dist,
-                                    model_v.m * model_v.g, model_v, trajectory)
+            est = (None if estimation is None else
+                   pack_estimation_members([estimation], frame, config, model_v.g, trace=True))
+            result = _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
+                                      rec, method, model, references, dist,
+                                      model_v.m * model_v.g, model_v, trajectory, est)
+            if estimation is not None and est is not None:
+                attach_estimate(result, est.trace[0], estimation)
+            return result
         position_loop = _flies_position(controller)
     else:  # pragma: no cover - checked above
         raise ArgumentTypeError(f"controller: got {describe(controller)}", "controller")
@@ -206,12 +222,60 @@ def simulate_loop(
     ctrl = layout.Control(params, np.array([model_v.m * model_v.g, 0.0, 0.0, 0.0]),
                           kernel_of([params]))
     envs = layout.Environment(env, steps, sensor, seed)
-    status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
-                                    model, bounds)
+    if estimation is None:
+        status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
+                                        model, bounds)
+    else:
+        packed = pack_estimation_members([estimation], frame, config, model_v.g, trace=True)
+        status, k, xf = core.run_single(plant, refs, ctrl, envs, rec, dt, n_sub, n_ctrl, method,
+                                        model, bounds, packed)
+        trace = packed.trace[0]
     result = finish_result(status, k, rec, vehicle, frame, config, name, xf=xf,
                            faults=dist.rotor_faults)
     result.position_loop = position_loop
+    if estimation is not None:
+        attach_estimate(result, trace, estimation)
     return result
+
+
+def pack_estimation_members(estimations: list[Estimation], frame: str, config: SimConfig,
+                            g: float, trace: bool) -> layout.Estimation:
+    """The packed sensors and estimators of the members (one row each), with room for their
+    traces (``trace``: one row per control instant, NaN where not reached) and statistics.
+    """
+    from .._engine.estimator import N_ES, N_TR
+    from .._engine.sensors import pack_estimation
+
+    memo: dict[int, NDArray[np.float64]] = {}
+    rows = []
+    for e in estimations:
+        if id(e) not in memo:
+            memo[id(e)] = pack_estimation(e.sensors, e.estimator, frame, config.physics_hz,
+                                          config.control_hz, g)
+        rows.append(memo[id(e)])
+    n = len(rows)
+    tr = np.full((n, config.n_ctrl if trace else 0, N_TR), np.nan)
+    return layout.Estimation(np.array(rows), tr, np.zeros((n, N_ES)))
+
+
+def attach_estimate(result: SimResult, trace: NDArray[np.float64],
+                    estimation: Estimation) -> None:
+    """``result.estimate`` and ``estimate_std`` (the estimate the controller held over each
+    control period, on the sample grid) and the trace at the control instants.
+    """
+    from .._engine.estimator import TR_EST, TR_NEES, TR_STD
+
+    n_sub = result.config.n_sub
+    rows = np.minimum(np.arange(len(result.t)) // n_sub, trace.shape[0] - 1)
+    result.estimate = trace[rows, TR_EST:TR_EST + 12]
+    result.estimate_std = trace[rows, TR_STD:TR_STD + 12]
+    result.estimator = estimation.estimator.type
+    n_c = min(trace.shape[0], (len(result.t) - 1) // n_sub + 1)
+    idx = np.arange(n_c) * n_sub
+    result.estimation_trace = {
+        "t": result.t[idx], "x": result.x[idx], "estimate": trace[:n_c, TR_EST:TR_EST + 12],
+        "std": trace[:n_c, TR_STD:TR_STD + 12], "nees": trace[:n_c, TR_NEES],
+        "converge_time": estimation.estimator.converge_time}
 
 
 def flown_trajectory(controller: Any, trajectory: Any = None) -> Any:
@@ -275,10 +339,12 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                      name: str, plant: layout.Plant, bounds: NDArray[np.float64],
                      rec: NDArray[np.float64], method: int, model: int,
                      references: ReferenceSchedule, dist: Disturbances, hover_thrust: float,
-                     model_vehicle: Vehicle, trajectory: Any = None) -> SimResult:
+                     model_vehicle: Vehicle, trajectory: Any = None,
+                     est: layout.Estimation | None = None) -> SimResult:
     """A Python controller's run: the engine's environment stage and physics between its
     control instants, in a one-lane group carried from interval to interval (the same
-    operations and the same random numbers as the compiled loop).
+    operations and the same random numbers as the compiled loop). With ``est`` (packed
+    sensors and estimator) the controller reads the estimate, as in the compiled loop.
     """
     dt, n_sub, n_ctrl = config.dt, config.n_sub, config.n_ctrl
     h = n_sub * dt
@@ -300,6 +366,10 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
     rng = np.zeros(1, dtype=np.uint64)
     turb = np.zeros((1, 5))
     core.python_start(S, plant.x0, p, ENV, h, seed, rng, turb)
+    EG = None
+    if est is not None:
+        EG = core.est_group(est, 0, 1)
+        core.est_start(S, 0, EG, seed)
     x = plant.x0.copy()
     xm, om, fsteps = np.zeros(12), np.zeros(3), np.zeros(3)
     ref = np.zeros(layout.N_REF)
@@ -314,6 +384,8 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
         core.reference_at(i, t, 0, REFS, ref)
         core.env_stage(S, 0, t, P, ENV, STEPS, SENSOR, rng, turb, model, wants_omega, fsteps,
                        xm, om)
+        if EG is not None and est is not None:
+            core.est_control(S, 0, 0, i, t, EG, est.trace, est.summary, xm, om)
         try:
             if wants_omega:  # body rates, with the noise and bias of the rate channels
                 raw = controller.step(t, xm.copy(), ref[:6].copy(), omega=om.copy())
@@ -352,7 +424,7 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
         if kind == _LEVEL_U:
             status, k = core.python_interval(S, out, dt, n_sub, method, model, act, M, Minv,
                                              w_cmd, w_state, ref6, sat, i * n_sub, rec, bounds,
-                                             u_cmd, tilted, x)
+                                             u_cmd, tilted, x, EG)
             if status != _OK:
                 return finish_result(status, k, rec, vehicle, frame, config, name, xf=x,
                                      faults=dist.rotor_faults)
@@ -373,7 +445,7 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
             u_rl[1], u_rl[2], u_rl[3] = tau[0] / rate_loop.arm, tau[1] / rate_loop.arm, tau[2]
             status, k = core.python_interval(S, u_rl, dt, rate_loop.n_phys, method, model, act,
                                              M, Minv, w_cmd, w_state, ref6, sat, i * n_sub + j,
-                                             rec, bounds, u_cmd, tilted, x)
+                                             rec, bounds, u_cmd, tilted, x, EG)
             if status != _OK:
                 return finish_result(status, k, rec, vehicle, frame, config, name, xf=x,
                                      faults=dist.rotor_faults)
@@ -400,6 +472,7 @@ def simulate(scenario: Scenario, controller: Any = None) -> SimResult:
         config=scenario.config, x0=scenario.x0, name=scenario.name,
         disturbances=scenario.disturbances,
         trajectory=scenario.trajectory if controller is None else None,  # the PID's
+        estimation=getattr(scenario, "estimation", None),
     )  # fmt: skip
     result.notes.extend(scenario.notes)
     result.trajectory = scenario.trajectory
