@@ -53,8 +53,8 @@ from numpy.typing import NDArray
 from scipy import stats
 from scipy.optimize import least_squares
 
-from .errors import InputError
-from .units import UnitError, unit_factor
+from ..errors import InputError
+from ..units import UnitError, unit_factor
 
 __all__ = ["IdentificationError", "MotorLog", "Estimate", "MotorFit", "read_motor_log",
            "identify_motor", "synthetic_motor_log", "COMMAND_KINDS", "plot_motor_fit"]
@@ -743,7 +743,7 @@ def plot_motor_fit(log: MotorLog, fit: MotorFit, path: str | Path) -> Path:
     """Thrust and torque against w^2 with the fitted lines, and the speed against the
     first-order model.
     """
-    from .report.figures import pyplot
+    from ..report.figures import pyplot
 
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
