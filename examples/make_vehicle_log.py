@@ -8,7 +8,7 @@ compiled quaternion plant through the rotors, with the rotors' gyroscopic torque
     flown by a PD position and attitude controller whose roll, pitch and yaw set-points and
     throttle step at random every 0.4-1.2 s (seeded);
     noise of a typical MEMS part: gyro 0.005 rad/s, accelerometer 0.05 m/s^2 (white), rotor
-    speeds as the ESC reports them (exact), logged at 100 Hz for 30 s.
+    speeds as the ESC reports them (exact), logged at 100 Hz for 24 s.
 
     python examples/make_vehicle_log.py
 """
@@ -74,7 +74,7 @@ class ExcitingController:
         return np.array([u1, u2, u3, u4])
 
 
-def plant_log(seed: int = 2015, duration: float = 30.0, rate: float = 100.0,
+def plant_log(seed: int = 2015, duration: float = 24.0, rate: float = 100.0,
               vehicle: Vehicle | None = None) -> VehicleLog:
     """A flight log of ``vehicle`` (default :func:`truth_vehicle`) from quadlab's plant,
     at ``rate`` Hz (a divisor of the 1 kHz physics), with seeded MEMS noise."""

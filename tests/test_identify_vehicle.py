@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -27,73 +28,93 @@ ROOT = Path(__file__).resolve().parents[1]
 GYRO, ACCEL = 0.005, 0.05
 
 
-def independent_log(seed: int, duration: float = 60.0, *, rate: float = 200.0,
-                    truth: dict | None = None, yaw: bool = True, frd: bool = False):
-    """A flight of a "+" quadrotor by an RK4 of Euler's equations written here: body rates
-    follow random-step rate set-points through a proportional rate loop at 100 Hz, the
-    collective thrust random steps around hover, the rotors a first-order lag; the specific
-    force is the thrust over the mass. Returns (VehicleLog, truth)."""
+def independent_logs(seeds, duration: float = 60.0, *, rate: float = 200.0,
+                     truth: dict | None = None, yaw: bool = True, frd: bool = False):
+    """Flights of a "+" quadrotor by an RK4 of Euler's equations written here, one per seed
+    (all at once, vectorised): the body rates follow random-step rate set-points through a
+    proportional rate loop at 100 Hz, the collective thrust steps at random around hover, the
+    rotors follow their commands through a first-order lag (exact over each 1 ms step); the
+    specific force is the thrust over the mass. Returns ([VehicleLog], truth)."""
     tr = dict(m=1.2, l=0.31, Ixx=9.8e-3, Iyy=1.1e-2, Izz=16.3e-3, b=8.638e-4, d=9.418e-5,
               tau=0.03)
     tr.update(truth or {})
-    rng = np.random.default_rng(seed)
+    rngs = [np.random.default_rng(s) for s in seeds]
+    S = len(rngs)
     inertia = np.array([tr["Ixx"], tr["Iyy"], tr["Izz"]])
-    # rotor k at azimuth (k-1)*90 deg ("+"), spins CW, CCW, CW, CCW seen from above (z up)
+    # rotor k at azimuth (k-1)*90 deg ("+"), spinning CW, CCW, CW, CCW seen from above (z up)
     ang = np.arange(4) * np.pi / 2
     pos = tr["l"] * np.column_stack([np.cos(ang), np.sin(ang)])
     spin = np.array([-1.0, 1.0, -1.0, 1.0])
-    # wrench = A @ w^2 (thrust, tau_x, tau_y, tau_z), body FLU
+    # (thrust, tau_x, tau_y, tau_z) = A @ w^2, body FLU
     A = np.vstack([tr["b"] * np.ones(4), tr["b"] * pos[:, 1], -tr["b"] * pos[:, 0],
                    -tr["d"] * spin])
     Ainv = np.linalg.inv(A)
     hover = tr["m"] * 9.81
-    dt_phys = 1e-3
-    n_phys = int(round(duration / dt_phys))
-    every = int(round(1.0 / (rate * dt_phys)))
-    ctrl_every = 10
-    om = np.zeros(3)
-    w = np.full(4, math.sqrt(hover / (4 * tr["b"])))
-    ref = np.zeros(3)
-    thrust = hover
+    dt = 1e-3
+    n_phys = int(round(duration / dt))
+    every = int(round(1.0 / (rate * dt)))
+    decay = math.exp(-dt / tr["tau"])
+    om = np.zeros((S, 3))
+    w = np.full((S, 4), math.sqrt(hover / (4 * tr["b"])))
     w_cmd = w.copy()
+    ref = np.zeros((S, 3))
+    thrust = np.full(S, hover)
+    next_step = np.zeros(S)
     rec = []
-    next_step = 0.0
+    yaw_on = np.array([1.0, 1.0, 1.0 if yaw else 0.0])
 
-    def deriv(o, wr):
-        tq = (A @ (wr * wr))[1:]
-        return (tq - np.cross(o, inertia * o)) / inertia
+    def deriv(o, tq):
+        Io = o * inertia
+        cross = np.column_stack([o[:, 1] * Io[:, 2] - o[:, 2] * Io[:, 1],
+                                 o[:, 2] * Io[:, 0] - o[:, 0] * Io[:, 2],
+                                 o[:, 0] * Io[:, 1] - o[:, 1] * Io[:, 0]])
+        return (tq - cross) / inertia
 
     for k in range(n_phys):
-        t = k * dt_phys
-        if t >= next_step:
-            ref = rng.uniform(-1.5, 1.5, 3) * np.array([1.0, 1.0, 1.0 if yaw else 0.0])
-            thrust = hover * rng.uniform(0.8, 1.25)
-            next_step = t + rng.uniform(0.3, 0.9)
-        if k % ctrl_every == 0:
-            tq = inertia * 12.0 * (ref - om) + np.cross(om, inertia * om)
-            w2 = Ainv @ np.concatenate([[thrust], tq])
+        t = k * dt
+        for i, rng in enumerate(rngs):
+            if t >= next_step[i]:
+                ref[i] = rng.uniform(-1.5, 1.5, 3) * yaw_on
+                thrust[i] = hover * rng.uniform(0.8, 1.25)
+                next_step[i] = t + rng.uniform(0.3, 0.9)
+        if k % 10 == 0:  # the rate loop at 100 Hz, commands held in between
+            Io = om * inertia
+            gyro = np.column_stack([om[:, 1] * Io[:, 2] - om[:, 2] * Io[:, 1],
+                                    om[:, 2] * Io[:, 0] - om[:, 0] * Io[:, 2],
+                                    om[:, 0] * Io[:, 1] - om[:, 1] * Io[:, 0]])
+            tq = inertia * 12.0 * (ref - om) + gyro
+            w2 = np.column_stack([thrust, tq]) @ Ainv.T
             w_cmd = np.sqrt(np.clip(w2, 20.0**2, 95.0**2))
+        wrench = (w * w) @ A.T
         if k % every == 0:
-            rec.append(np.concatenate([[t], om, [0.0, 0.0, (A[0] @ (w * w)) / tr["m"]], w,
-                                       w_cmd]))
-        # motors: exact first-order lag over the step, speeds held over the step
-        w_next = w_cmd + (w - w_cmd) * math.exp(-dt_phys / tr["tau"])
-        k1 = deriv(om, w)
-        k2 = deriv(om + 0.5 * dt_phys * k1, w)
-        k3 = deriv(om + 0.5 * dt_phys * k2, w)
-        k4 = deriv(om + dt_phys * k3, w)
-        om = om + dt_phys / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        w = w_next
-    rec = np.array(rec)
-    n = rec.shape[0]
-    omega = rec[:, 1:4] + GYRO * rng.standard_normal((n, 3))
-    f = rec[:, 4:7] + ACCEL * rng.standard_normal((n, 3))
-    wl, wc = rec[:, 7:11], rec[:, 11:15]
-    if frd:  # FRD body: y and z reversed; the motors are the same physical rotors
-        omega = omega * np.array([1.0, -1.0, -1.0])
-        f = f * np.array([1.0, -1.0, -1.0])
-    log = VehicleLog(rec[:, 0], omega, f, wl, wc, "FRD" if frd else "FLU", "independent")
-    return log, tr
+            rec.append(np.concatenate([np.full((S, 1), t), om, np.zeros((S, 2)),
+                                       wrench[:, :1] / tr["m"], w, w_cmd], axis=1))
+        tq = wrench[:, 1:]
+        k1 = deriv(om, tq)
+        k2 = deriv(om + 0.5 * dt * k1, tq)
+        k3 = deriv(om + 0.5 * dt * k2, tq)
+        k4 = deriv(om + dt * k3, tq)
+        om = om + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        w = w_cmd + (w - w_cmd) * decay
+    rec = np.stack(rec, axis=1)  # (S, n, 15)
+    logs = []
+    for i, rng in enumerate(rngs):
+        r = rec[i]
+        n = r.shape[0]
+        omega = r[:, 1:4] + GYRO * rng.standard_normal((n, 3))
+        f = r[:, 4:7] + ACCEL * rng.standard_normal((n, 3))
+        if frd:  # FRD body: y and z reversed; the motors are the same physical rotors
+            omega = omega * np.array([1.0, -1.0, -1.0])
+            f = f * np.array([1.0, -1.0, -1.0])
+        logs.append(VehicleLog(r[:, 0], omega, f, r[:, 7:11], r[:, 11:15],
+                               "FRD" if frd else "FLU", "independent"))
+    return logs, tr
+
+
+def independent_log(seed: int, duration: float = 60.0, **kw):
+    """One flight of :func:`independent_logs`."""
+    logs, tr = independent_logs([seed], duration, **kw)
+    return logs[0], tr
 
 
 def base_for(tr, **kw):
@@ -101,17 +122,229 @@ def base_for(tr, **kw):
         m=tr["m"], l=tr["l"], Izz=tr["Izz"], Jr=0.0, w_max=200.0, **kw)
 
 
+def _load_example_script():
+    spec = importlib.util.spec_from_file_location("make_vehicle_log",
+                                                  ROOT / "examples" / "make_vehicle_log.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _close(fit, name, truth, tol):
+    value = fit.estimates[name].value
+    assert abs(value / truth - 1) < tol, f"{name} = {value:.6g}, truth {truth:.6g}"
+
+
 def test_independent_model_60s_within_tolerances():
+    """60 s with MEMS noise, an independent model: b within 2 %, Ixx, Iyy within 3 % (and d,
+    motor_tau, d/Izz); the held-out rates predicted far better than the signal's spread."""
     log, tr = independent_log(1)
     fit = identify_vehicle(log, base_for(tr))
-    e = fit.estimates
-    assert abs(e["b"].value / tr["b"] - 1) < 0.02
-    assert abs(e["Ixx"].value / tr["Ixx"] - 1) < 0.03
-    assert abs(e["Iyy"].value / tr["Iyy"] - 1) < 0.03
-    assert abs(e["d"].value / tr["d"] - 1) < 0.03
-    assert abs(e["motor_tau"].value / tr["tau"] - 1) < 0.03
-    assert abs(e["d_over_Izz"].value / (tr["d"] / tr["Izz"]) - 1) < 0.03
-    assert "Izz" in fit.held and "d/Izz" in fit.held["Izz"]
+    _close(fit, "b", tr["b"], 0.02)
+    _close(fit, "Ixx", tr["Ixx"], 0.03)
+    _close(fit, "Iyy", tr["Iyy"], 0.03)
+    _close(fit, "d", tr["d"], 0.03)
+    _close(fit, "d_over_Izz", tr["d"] / tr["Izz"], 0.03)
+    _close(fit, "motor_tau", tr["tau"], 0.03)
+    assert set(fit.held) == {"Izz"} and "d/Izz" in fit.held["Izz"]
     assert fit.warnings == []
-    v = fit.validation["rms"]
-    assert all(v[a] < 0.2 * fit.validation["signal_rms"][a] for a in "pqr")
+    v = fit.validation
+    assert all(v["rms"][a] < 0.1 * v["signal_rms"][a] for a in "pqr"), v
+
+
+def test_quadlab_plant_60s_within_tolerances():
+    """The same on quadlab's own plant (the compiled quaternion plant, the rotors with lag
+    and their gyroscopic torque), flown by examples/make_vehicle_log.py's controller."""
+    mk = _load_example_script()
+    truth = mk.truth_vehicle()
+    log = mk.plant_log(seed=7, duration=60.0, rate=200.0)
+    fit = identify_vehicle(log, Vehicle.preset("benigno2015"))
+    for name, tol in (("b", 0.02), ("Ixx", 0.03), ("Iyy", 0.03), ("d", 0.03),
+                      ("motor_tau", 0.03)):
+        _close(fit, name, getattr(truth, name), tol)
+    assert fit.vehicle.Izz == truth.Izz and fit.vehicle.m == truth.m
+    v = fit.validation
+    assert all(v["rms"][a] < v["rms_base"][a] for a in "pqr"), v
+
+
+def test_intervals_cover_the_truth_at_their_rate_over_seeds():
+    """40 short (12 s) logs with different seeds: the 95 % intervals of b, Ixx, Iyy and d
+    hold the truth at a rate inside the binomial band of 95 %, and the errors are about one
+    standard error (neither optimistic nor padded)."""
+    logs, tr = independent_logs(range(100, 140), 12.0)
+    truth = {"b": tr["b"], "Ixx": tr["Ixx"], "Iyy": tr["Iyy"], "d": tr["d"]}
+    hits, z = 0, []
+    for log in logs:
+        fit = identify_vehicle(log, base_for(tr))
+        for name, value in truth.items():
+            e = fit.estimates[name]
+            hits += e.ci95[0] <= value <= e.ci95[1]
+            z.append((e.value - value) / e.stderr)
+    n = len(z)
+    lo = stats.binom.ppf(0.001, n, 0.95)
+    assert lo <= hits <= n, f"{hits} of {n} intervals hold the truth"
+    assert 0.6 < float(np.std(z)) < 1.4, np.std(z)
+
+
+def test_frd_log_gives_the_same_vehicle():
+    """The same flight written in FRD (y and z reversed) identifies the same vehicle."""
+    log, tr = independent_log(3, 20.0)
+    frd, _ = independent_log(3, 20.0, frd=True)
+    a = identify_vehicle(log, base_for(tr)).estimates
+    b = identify_vehicle(frd, base_for(tr)).estimates
+    for name in ("b", "Ixx", "Iyy", "d"):
+        assert b[name].value == pytest.approx(a[name].value, rel=1e-9)
+    with pytest.raises(IdentificationError, match="frame"):
+        identify_vehicle(VehicleLog(frd.t, frd.omega, frd.f, frd.w, None, "FLU", "x"),
+                         base_for(tr))
+
+
+def test_hold_d_fits_izz_and_says_which_was_held():
+    log, tr = independent_log(4, 20.0)
+    fit = identify_vehicle(log, base_for(tr, d=tr["d"]), hold="d")
+    _close(fit, "Izz", tr["Izz"], 0.03)
+    assert "d" not in fit.estimates and "d/Izz" in fit.held["d"]
+
+
+def test_no_yaw_excitation_warns_naming_what_to_fly():
+    log, tr = independent_log(5, 15.0, yaw=False)
+    fit = identify_vehicle(log, base_for(tr))
+    assert any("d/Izz" in w and "yaw" in w for w in fit.warnings), fit.warnings
+
+
+# ------------------------------------------------------------------ the command line
+def _run(args, tmp_path):
+    from click.testing import CliRunner
+
+    from quadlab.cli import cli
+
+    return CliRunner().invoke(cli, args, catch_exceptions=False)
+
+
+def test_cli_log_to_vehicle_to_simulate(tmp_path):
+    """identify vehicle on the shipped example, then simulate flies the vehicle written."""
+    out = tmp_path / "v.toml"
+    res = _run(["identify", "vehicle", str(ROOT / "examples" / "vehicle_log.csv"),
+                "--vehicle", "benigno2015", "--out", str(out)], tmp_path)
+    assert res.exit_code == 0, res.output
+    assert "validation on" in res.output and "held:" in res.output
+    side = json.loads(out.with_suffix(".json").read_text())
+    for name in ("b", "Ixx", "Iyy", "d", "motor_tau"):
+        e = side["estimates"][name]
+        assert e["ci95"][0] < e["value"] < e["ci95"][1]
+    assert out.with_suffix(".png").stat().st_size > 1000
+    v = Vehicle.from_toml(out)
+    mk = _load_example_script()
+    truth = mk.truth_vehicle()
+    assert abs(v.b / truth.b - 1) < 0.02 and abs(v.Ixx / truth.Ixx - 1) < 0.03
+    res = _run(["simulate", "--vehicle", str(out), "--no-figures", "--experiment", "z-step",
+                "--out", str(tmp_path / "sim")], tmp_path)
+    assert res.exit_code == 0, res.output
+
+
+def test_shipped_example_log_is_what_its_script_writes(tmp_path):
+    mk = _load_example_script()
+    path = mk.main(tmp_path / "log.csv")
+    assert path.read_text() == (ROOT / "examples" / "vehicle_log.csv").read_text()
+
+
+def _write(tmp_path, log, name="log.csv"):
+    return write_vehicle_log(log, tmp_path / name)
+
+
+def _bad(tmp_path, edit):
+    log, _ = independent_log(6, 8.0, rate=100.0)
+    path = _write(tmp_path, log)
+    lines = path.read_text().splitlines()
+    lines = edit(lines)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda ls: [ls[0].replace(",w3,", ",w3x,")] + ls[1:], r"no column 'w3'.*--speed-columns"),
+    (lambda ls: ls[:50] + [ls[52]] + ls[51:], r"row 52, column 't': time must increase"),
+    (lambda ls: ls[:30] + [ls[30].replace(ls[30].split(",")[2], "nan", 1)] + ls[31:],
+     r"row 31, column 'q': not a number"),
+    (lambda ls: ls[:300], r"too short"),
+])
+def test_bad_logs_exit_2_naming_row_and_column(tmp_path, edit, message):
+    path = _bad(tmp_path, edit)
+    res = _run(["identify", "vehicle", str(path), "--vehicle", "benigno2015", "--out",
+                str(tmp_path / "v.toml")], tmp_path)
+    assert res.exit_code == 2, res.output
+    assert re.search(message, res.output), res.output
+    assert not (tmp_path / "v.toml").exists()
+
+
+def test_constant_and_saturated_motors_are_refused(tmp_path):
+    log, _ = independent_log(6, 8.0, rate=100.0)
+    w = log.w.copy()
+    w[:, 1] = 60.0
+    path = _write(tmp_path, VehicleLog(log.t, log.omega, log.f, w, None))
+    with pytest.raises(IdentificationError, match=r"column 'w2' \(motor 2\) is constant"):
+        read_vehicle_log(path)
+    w = log.w.copy()
+    w[:, 3] = np.minimum(w[:, 3], np.quantile(w[:, 3], 0.6))  # 40 % of the rows at the top
+    path = _write(tmp_path, VehicleLog(log.t, log.omega, log.f, w, None))
+    with pytest.raises(IdentificationError, match=r"column 'w4' \(motor 4\) sits at its "
+                       r"highest speed .* \(from row \d+\): saturated"):
+        read_vehicle_log(path)
+
+
+def test_column_mapping_and_units(tmp_path):
+    """Other names and units (deg/s, g, rpm) read as the defaults do."""
+    log, tr = independent_log(8, 10.0, rate=100.0)
+    rpm = 60 / (2 * math.pi)
+    names = ["time", "gx", "gy", "gz", "fx", "fy", "fz", "m1", "m2", "m3", "m4"]
+    block = np.column_stack([log.t, np.degrees(log.omega), log.f / 9.80665, log.w * rpm])
+    path = tmp_path / "mapped.csv"
+    path.write_text(",".join(names) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in row)
+                                                       for row in block) + "\n")
+    out = tmp_path / "v.toml"
+    res = _run(["identify", "vehicle", str(path), "--vehicle", "benigno2015", "--out",
+                str(out), "--time-column", "time", "--rate-columns", "gx,gy,gz",
+                "--accel-columns", "fx,fy,fz", "--speed-columns", "m1,m2,m3,m4",
+                "--rate-unit", "deg/s", "--accel-unit", "g", "--speed-unit", "rpm"], tmp_path)
+    assert res.exit_code == 0, res.output
+    ref = identify_vehicle(read_vehicle_log(_write(tmp_path, log)),
+                           Vehicle.preset("benigno2015"))
+    assert Vehicle.from_toml(out).Ixx == pytest.approx(ref.vehicle.Ixx, rel=1e-5)
+    res = _run(["identify", "vehicle", str(path), "--vehicle", "benigno2015",
+                "--rate-columns", "gx,gy"], tmp_path)
+    assert res.exit_code == 2 and "3 comma-separated" in res.output
+
+
+# ------------------------------------------------------------------ PX4 ULog
+PX4_LOG = Path("/work/shared/data/px4/sample_px4_events.ulg")
+
+
+@pytest.mark.skipif(not PX4_LOG.exists(), reason="the real PX4 log (pyulog's test data) is "
+                    "not on this machine")
+def test_real_px4_log_is_read_and_refused_naming_what_it_lacks():
+    pytest.importorskip("pyulog")
+    from quadlab.identify.ulog import read_ulog
+
+    with pytest.raises(IdentificationError, match=r"esc_status .* at 4.\d* Hz.*50 Hz"):
+        read_ulog(PX4_LOG, Vehicle.preset("crazyflie2"))
+    with pytest.raises(IdentificationError, match=r"do not match the base vehicle's '\+'"):
+        read_ulog(PX4_LOG, Vehicle.preset("benigno2015"))
+
+
+def test_px4_motor_order_from_the_allocation_parameters():
+    """PX4 quad-x (1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW) onto
+    quadlab's "x" numbering (1 front-left CW, 2 rear-left CCW, 3 rear-right CW, 4 front-right
+    CCW), from CA_ROTORi_PX/PY/KM (FRD positions; KM > 0 counter-clockwise)."""
+    from quadlab.identify.ulog import PX4_QUAD_X, motor_order
+
+    params = {"CA_ROTOR_COUNT": 4}
+    for i, (px, py, km) in enumerate(((0.15, 0.245, 0.05), (-0.15, -0.1875, 0.05),
+                                      (0.15, -0.245, -0.05), (-0.15, 0.1875, -0.05))):
+        params.update({f"CA_ROTOR{i}_PX": px, f"CA_ROTOR{i}_PY": py, f"CA_ROTOR{i}_KM": km})
+    order, _ = motor_order(params, Vehicle.preset("crazyflie2"), "log")
+    assert [i + 1 for i in order] == list(PX4_QUAD_X) == [3, 2, 4, 1]
+    order, how = motor_order({}, Vehicle.preset("crazyflie2"), "log")
+    assert [i + 1 for i in order] == [3, 2, 4, 1] and "quad-x" in how
+    params["CA_ROTOR0_KM"] = -0.05
+    with pytest.raises(IdentificationError, match="spin"):
+        motor_order(params, Vehicle.preset("crazyflie2"), "log")

@@ -285,7 +285,7 @@ def write_vehicle_log(log: VehicleLog, path: str | Path) -> Path:
         cols.append(log.w_cmd)
         names += list(GROUPS["w_cmd"])
     block = np.hstack(cols)
-    lines = [",".join(names)] + [",".join(f"{v:.7g}" for v in row) for row in block]
+    lines = [",".join(names)] + [",".join(f"{v:.6g}" for v in row) for row in block]
     path = Path(path)
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
