@@ -39,6 +39,8 @@ RUN: dict[str, list[str]] = {
     "waypoints.toml": ["simulate", "examples/waypoints.toml", "--no-figures", "--out", "{out}"],
     "motor_log.csv": ["identify", "motor", "examples/motor_log.csv", "--vehicle", "benigno2015",
                       "--out", "{out}/identified.toml"],
+    "vehicle_log.csv": ["identify", "vehicle", "examples/vehicle_log.csv", "--vehicle",
+                        "benigno2015", "--out", "{out}/identified-vehicle.toml"],
     "studies/mass_inertia_mc.toml": ["montecarlo", "examples/studies/mass_inertia_mc.toml",
                                      "--samples", "4", "--no-figures", "--out", "{out}"],
     "studies/gusty_position.toml": ["montecarlo", "examples/studies/gusty_position.toml",
@@ -61,6 +63,9 @@ ELSEWHERE: dict[str, tuple[str, str]] = {
     # writes examples/motor_log.csv itself: the test runs its main() into a temporary file
     # and compares it with the shipped log byte for byte
     "make_motor_log.py": ("test_identify.py", "test_shipped_example_log_is_what_its_script_writes"),
+    # writes examples/vehicle_log.csv itself (quadlab's plant): compared byte for byte
+    "make_vehicle_log.py": ("test_identify_vehicle.py",
+                            "test_shipped_example_log_is_what_its_script_writes"),
     # needs the bridge on the other end: docs/export.md's pair of commands, run as
     # processes over loopback
     "mavlink_autopilot.py": ("test_sitl.py", "test_documented_sitl_commands_run_together"),

@@ -13,6 +13,7 @@ import importlib.util
 import json
 import math
 import re
+import shlex
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +22,12 @@ from scipy import stats
 
 from quadlab import Vehicle
 from quadlab.identify import IdentificationError
-from quadlab.identify.vehicle import (VehicleLog, identify_vehicle, read_vehicle_log,
-                                      write_vehicle_log)
+from quadlab.identify.vehicle import (
+    VehicleLog,
+    identify_vehicle,
+    read_vehicle_log,
+    write_vehicle_log,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 GYRO, ACCEL = 0.005, 0.05
@@ -243,9 +248,38 @@ def test_cli_log_to_vehicle_to_simulate(tmp_path):
 
 
 def test_shipped_example_log_is_what_its_script_writes(tmp_path):
+    """examples/make_vehicle_log.py writes examples/vehicle_log.csv, byte for byte."""
     mk = _load_example_script()
     path = mk.main(tmp_path / "log.csv")
     assert path.read_text() == (ROOT / "examples" / "vehicle_log.csv").read_text()
+
+
+DOC = ROOT / "docs" / "identification.md"
+
+
+def test_documented_vehicle_commands_run_chained(tmp_path, monkeypatch, capsys):
+    """docs/identification.md's flight-log block, run as a user chains it (the tune search
+    cut to a few generations for the test); the estimates the page quotes are printed."""
+    from quadlab.cli import main
+
+    (tmp_path / "examples").symlink_to(ROOT / "examples")
+    monkeypatch.chdir(tmp_path)
+    text = DOC.read_text(encoding="utf-8")
+    section = text[text.index("## The whole vehicle from a flight log"):]
+    block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    commands = [shlex.split(line) for line in block.splitlines() if line.startswith("quadlab ")]
+    assert [c[1] for c in commands] == ["identify", "simulate", "tune", "simulate"]
+    for args in commands:
+        if args[1] == "tune":
+            args += ["--maxiter", "3", "--population", "8", "--uncertainty", "none"]
+        assert main(args[1:]) in ((0, 3) if args[1] == "tune" else (0,)), args
+    out = capsys.readouterr().out
+    for name in ("b ", "Ixx ", "Iyy ", "d_over_Izz ", "d ", "motor_tau ", "p: RMS", "q: RMS",
+                 "r: RMS"):
+        line = next(ln for ln in out.splitlines() if ln.strip().startswith(name))
+        assert line.strip() in section, line
+    assert (tmp_path / "identified-gains.toml").exists()
+    assert json.loads((tmp_path / "identified-tuned" / "run.json").read_text())
 
 
 def _write(tmp_path, log, name="log.csv"):

@@ -174,6 +174,10 @@ def _split(option: str, value: str | None, roles: tuple[str, ...]) -> dict[str, 
               "measured rate at their start, s.")
 @click.option("--figure", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The validation figure [OUT with .png].")
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Also write a scenario file that flies the identified "
+              "vehicle through its rotors (the thesis's four steps), for 'quadlab tune' and "
+              "'quadlab simulate'.")
 @click.option("--time-column", default=None, help="Column of the time [t].")
 @click.option("--rate-columns", default=None, help="Columns of the body rates [p,q,r].")
 @click.option("--accel-columns", default=None,
@@ -190,8 +194,9 @@ def _split(option: str, value: str | None, roles: tuple[str, ...]) -> dict[str, 
 def identify_vehicle_command(
     log_file: Path, base_vehicle: str, out_file: Path, frame: str, hold: str,
     window_s: float, holdout: float, horizon_s: float, figure: Path | None,
-    time_column: str | None, rate_columns: str | None, accel_columns: str | None,
-    speed_columns: str | None, command_columns: str | None, time_unit: str | None,
+    scenario_file: Path | None, time_column: str | None, rate_columns: str | None,
+    accel_columns: str | None, speed_columns: str | None, command_columns: str | None,
+    time_unit: str | None,
     rate_unit: str | None, accel_unit: str | None, speed_unit: str | None,
 ) -> None:
     """Fit b, Ixx, Iyy, d (or Izz) and motor_tau to a flight log LOG (CSV, or a PX4 ULog
@@ -242,7 +247,7 @@ def identify_vehicle_command(
                f"{1 / dt:.4g} Hz, body {log.frame}; fitted on the first "
                f"{fit.settings['fit_rows']})")
     units_of = {"b": "N s^2", "d": "N m s^2", "Ixx": "kg m^2", "Iyy": "kg m^2",
-                "Izz": "kg m^2", "d_over_Izz": "1/s^2", "motor_tau": "s"}
+                "Izz": "kg m^2", "d_over_Izz": "(no unit)", "motor_tau": "s"}
     est_lines = []
     for name, est in fit.estimates.items():
         line = (f"{name:<10} {est.value:.6g} {units_of[name]}  (SE {est.stderr:.3g}, 95 % "
@@ -267,9 +272,34 @@ def identify_vehicle_command(
     with atomic_path(out_file) as f_toml, atomic_path(side) as f_json:
         f_toml.write_text("\n".join(lines) + "\n", encoding="utf-8")
         f_json.write_text(json.dumps(fit.to_dict(), indent=2), encoding="utf-8")
-    wrote = [str(out_file), side.name]
+    wrote = [str(out_file), str(side)]
+    if scenario_file is not None:
+        with atomic_path(scenario_file) as f_sc:
+            f_sc.write_text(_scenario_text(out_file, scenario_file, log_file), encoding="utf-8")
+        wrote.append(str(scenario_file))
     if fit.series:
         with atomic_path(fig) as f_png:
             plot_vehicle_fit(fit, f_png)
         wrote.append(str(fig))
     click.echo(f"wrote {', '.join(wrote)}")
+
+
+_STEPS = (("z-step", "z", 1.0), ("roll-step", "phi", 0.1), ("pitch-step", "theta", 0.1),
+          ("yaw-step", "psi", 0.1))
+
+
+def _scenario_text(vehicle_file: Path, scenario_file: Path, log_file: Path) -> str:
+    """A scenario that flies ``vehicle_file`` through its rotors: the thesis's four steps."""
+    import os
+
+    rel = Path(os.path.relpath(vehicle_file.resolve(), scenario_file.resolve().parent))
+    lines = [f"# written by quadlab identify vehicle {log_file.name}: the identified vehicle "
+             "through its rotors (its motor_tau)",
+             f'description = "The vehicle identified from {log_file.name}, through its rotors"',
+             f"vehicle = {{ file = {json.dumps(rel.as_posix())} }}", "duration = 5.0", "",
+             "[actuators]", 'model = "rotors"', "", "[controller]",
+             'loops = ["z", "roll", "pitch", "yaw"]']
+    for name, key, value in _STEPS:
+        lines += ["", "[[experiment]]", f'name = "{name}"',
+                  f"references = {{ {key} = [[0.0, {value}]] }}"]
+    return "\n".join(lines) + "\n"

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +41,7 @@ MIN_SPEED_RATE = 50.0
 PX4_QUAD_X = (3, 2, 4, 1)
 
 
-def _topic(ulog, name: str):
+def _topic(ulog: Any, name: str) -> Any:
     for d in ulog.data_list:
         if d.name == name and d.multi_id == 0:
             return d
@@ -104,7 +105,7 @@ def read_ulog(path: str | Path, base: Vehicle) -> VehicleLog:
         (the message names it).
     """
     try:
-        from pyulog import ULog
+        from pyulog import ULog  # type: ignore[import-untyped,import-not-found,unused-ignore]
     except ImportError:
         from .._extras import install_hint
 

@@ -51,8 +51,7 @@ from ..errors import InputError
 from ..mixer import SPIN, mixing_matrix
 from ..units import UnitError, unit_factor
 from ..vehicle import Vehicle
-from . import Estimate, IdentificationError, _estimate, _finite_or_none, _lag1, _names, \
-    _read_table
+from . import Estimate, IdentificationError, _estimate, _finite_or_none, _lag1, _names, _read_table
 
 __all__ = ["VehicleLog", "VehicleFit", "read_vehicle_log", "identify_vehicle", "predict_rates",
            "plot_vehicle_fit", "ROLES", "GROUPS", "BODY_FRAMES"]
@@ -65,6 +64,8 @@ ROLES = tuple(r for g in GROUPS.values() for r in g)
 #: The identify vehicle option of each group.
 GROUP_OPTIONS = {"t": "--time-column", "rates": "--rate-columns", "accel": "--accel-columns",
                  "w": "--speed-columns", "w_cmd": "--command-columns"}
+_UNIT_OPTIONS = {"t": "--time-unit", "rates": "--rate-unit", "accel": "--accel-unit",
+                 "w": "--speed-unit", "w_cmd": "--speed-unit"}
 _DIMENSION = {"t": "time", "rates": "angular_speed", "accel": "acceleration",
               "w": "angular_speed", "w_cmd": "angular_speed"}
 _DEFAULT_UNIT = {"t": "s", "rates": "rad/s", "accel": "m/s^2", "w": "rad/s", "w_cmd": "rad/s"}
@@ -230,7 +231,7 @@ def read_vehicle_log(
             i = int(np.argmax(big))
             raise IdentificationError(
                 f"{path}: row {i + 2}, column {roles[r]!r}: {cols[r][i]:g} (SI) is beyond any "
-                f"measurement ({PLAUSIBLE[g]:g}): a wrong unit ({GROUP_OPTIONS[g].replace('columns', 'unit').replace('column', 'unit')})?")
+                f"measurement ({PLAUSIBLE[g]:g}): a wrong unit ({_UNIT_OPTIONS[g]})?")
     t = cols["t"]
     dt = np.diff(t)
     if np.any(dt <= 0):
