@@ -9,12 +9,14 @@ own rotor geometry, not quadlab's model or mixer). Noise of a typical MEMS part:
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import re
+import runpy
 import shlex
+import struct
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -34,7 +36,8 @@ GYRO, ACCEL = 0.005, 0.05
 
 
 def independent_logs(seeds, duration: float = 60.0, *, rate: float = 200.0,
-                     truth: dict | None = None, yaw: bool = True, frd: bool = False):
+                     truth: dict | None = None, yaw: bool = True, frd: bool = False,
+                     layout: str = "+"):
     """Flights of a "+" quadrotor by an RK4 of Euler's equations written here, one per seed
     (all at once, vectorised): the body rates follow random-step rate set-points through a
     proportional rate loop at 100 Hz, the collective thrust steps at random around hover, the
@@ -46,8 +49,9 @@ def independent_logs(seeds, duration: float = 60.0, *, rate: float = 200.0,
     rngs = [np.random.default_rng(s) for s in seeds]
     S = len(rngs)
     inertia = np.array([tr["Ixx"], tr["Iyy"], tr["Izz"]])
-    # rotor k at azimuth (k-1)*90 deg ("+"), spinning CW, CCW, CW, CCW seen from above (z up)
-    ang = np.arange(4) * np.pi / 2
+    # rotor k at azimuth (k-1)*90 deg (+45 deg for "x"), spinning CW, CCW, CW, CCW seen from
+    # above (z up)
+    ang = np.arange(4) * np.pi / 2 + (np.pi / 4 if layout == "x" else 0.0)
     pos = tr["l"] * np.column_stack([np.cos(ang), np.sin(ang)])
     spin = np.array([-1.0, 1.0, -1.0, 1.0])
     # (thrust, tau_x, tau_y, tau_z) = A @ w^2, body FLU
@@ -128,11 +132,8 @@ def base_for(tr, **kw):
 
 
 def _load_example_script():
-    spec = importlib.util.spec_from_file_location("make_vehicle_log",
-                                                  ROOT / "examples" / "make_vehicle_log.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    """examples/make_vehicle_log.py's functions (run as a module, not as __main__)."""
+    return SimpleNamespace(**runpy.run_path(str(ROOT / "examples" / "make_vehicle_log.py")))
 
 
 def _close(fit, name, truth, tol):
@@ -382,3 +383,63 @@ def test_px4_motor_order_from_the_allocation_parameters():
     params["CA_ROTOR0_KM"] = -0.05
     with pytest.raises(IdentificationError, match="spin"):
         motor_order(params, Vehicle.preset("crazyflie2"), "log")
+
+
+def _ulog_message(kind: str, payload: bytes) -> bytes:
+    return struct.pack("<HB", len(payload), ord(kind)) + payload
+
+
+def write_ulog(path: Path, log: VehicleLog, px4_index: list[int]) -> Path:
+    """A minimal ULog (the file format of PX4's logger: header, flag bits, formats,
+    subscriptions, data) with sensor_combined and esc_status; quadlab motor k's speed goes
+    to ESC px4_index[k] (0-based), in rpm."""
+    us = np.round(log.t * 1e6).astype(np.uint64) + np.uint64(1_000_000)
+    rpm = np.zeros((log.t.size, 4))
+    for k, i in enumerate(px4_index):
+        rpm[:, i] = log.w[:, k] * 60 / (2 * math.pi)
+    out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
+    out += _ulog_message("B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
+    out += _ulog_message("F", b"sensor_combined:uint64_t timestamp;float[3] gyro_rad;"
+                         b"uint32_t gyro_integral_dt;int32_t accelerometer_timestamp_relative;"
+                         b"float[3] accelerometer_m_s2;")
+    out += _ulog_message("F", b"esc_report:uint64_t timestamp;int32_t esc_rpm;")
+    out += _ulog_message("F", b"esc_status:uint64_t timestamp;uint8_t esc_count;"
+                         b"esc_report[4] esc;")
+    out += _ulog_message("A", struct.pack("<BH", 0, 1) + b"sensor_combined")
+    out += _ulog_message("A", struct.pack("<BH", 0, 2) + b"esc_status")
+    for j in range(log.t.size):
+        sc = struct.pack("<Q3fIi3f", int(us[j]), *log.omega[j], 5000, 0, *log.f[j])
+        out += _ulog_message("D", struct.pack("<H", 1) + sc)
+        esc = struct.pack("<QB", int(us[j]), 4) + b"".join(
+            struct.pack("<Qi", int(us[j]), int(round(rpm[j, i]))) for i in range(4))
+        out += _ulog_message("D", struct.pack("<H", 2) + esc)
+    path.write_bytes(bytes(out))
+    return path
+
+
+def test_synthetic_px4_ulog_identifies_the_vehicle(tmp_path):
+    """A ULog written here (FRD, PX4's quad-x motor order, no allocation parameters: the
+    default order) from the independent model's "x" quadrotor: read through pyulog and
+    identified as the CSV is, within the same tolerances."""
+    pytest.importorskip("pyulog")
+    from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
+
+    (log,), tr = independent_logs([11], 60.0, frd=True, layout="x")
+    path = write_ulog(tmp_path / "flight.ulg", log, [i - 1 for i in PX4_QUAD_X])
+    base = base_for(tr, layout="x")
+    read = read_ulog(path, base)
+    assert read.frame == "FRD" and read.w_cmd is None
+    assert any("quad-x" in n for n in read.notes)
+    fit = identify_vehicle(read, base)
+    for name, tol in (("b", 0.02), ("Ixx", 0.03), ("Iyy", 0.03), ("d", 0.03)):
+        _close(fit, name, tr[name], tol)
+    base_file = tmp_path / "base.toml"
+    base_file.write_text("\n".join(f"{k} = {json.dumps(v)}" for k, v in base.to_dict().items()))
+    out = tmp_path / "v.toml"
+    res = _run(["identify", "vehicle", str(path), "--vehicle", str(base_file), "--out",
+                str(out)], tmp_path)
+    assert res.exit_code == 0, res.output
+    assert Vehicle.from_toml(out).Ixx == pytest.approx(fit.vehicle.Ixx, rel=1e-9)
+    path.write_bytes(b"not a ulog")
+    with pytest.raises(IdentificationError, match="not a readable ULog"):
+        read_ulog(path, base)

@@ -603,8 +603,7 @@ def plot_vehicle_fit(fit: VehicleFit, path: str | Path) -> Path | None:
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(f"held-out rates, predicted over {fit.validation['horizon_s']:g} s windows "
                  "from the measured rate", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=100)
+    out = Path(path)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
     plt.close(fig)
-    return path
+    return out
