@@ -287,6 +287,11 @@ def _write(tmp_path, log, name="log.csv"):
     return write_vehicle_log(log, tmp_path / name)
 
 
+def _shift_time(line, by):
+    t, rest = line.split(",", 1)
+    return f"{float(t) + by:.6g},{rest}"
+
+
 def _bad(tmp_path, edit):
     log, _ = independent_log(6, 8.0, rate=100.0)
     path = _write(tmp_path, log)
@@ -302,6 +307,8 @@ def _bad(tmp_path, edit):
     (lambda ls: ls[:30] + [ls[30].replace(ls[30].split(",")[2], "nan", 1)] + ls[31:],
      r"row 31, column 'q': not a number"),
     (lambda ls: ls[:300], r"too short"),
+    (lambda ls: ls[:80] + [_shift_time(ls[80], 0.003)] + ls[81:],
+     r"row 81, column 't': the sample interval"),
 ])
 def test_bad_logs_exit_2_naming_row_and_column(tmp_path, edit, message):
     path = _bad(tmp_path, edit)
@@ -312,7 +319,7 @@ def test_bad_logs_exit_2_naming_row_and_column(tmp_path, edit, message):
     assert not (tmp_path / "v.toml").exists()
 
 
-def test_constant_and_saturated_motors_are_refused(tmp_path):
+def test_constant_and_saturated_motors_exit_2(tmp_path):
     log, _ = independent_log(6, 8.0, rate=100.0)
     w = log.w.copy()
     w[:, 1] = 60.0
@@ -322,9 +329,11 @@ def test_constant_and_saturated_motors_are_refused(tmp_path):
     w = log.w.copy()
     w[:, 3] = np.minimum(w[:, 3], np.quantile(w[:, 3], 0.6))  # 40 % of the rows at the top
     path = _write(tmp_path, VehicleLog(log.t, log.omega, log.f, w, None))
-    with pytest.raises(IdentificationError, match=r"column 'w4' \(motor 4\) sits at its "
-                       r"highest speed .* \(from row \d+\): saturated"):
-        read_vehicle_log(path)
+    res = _run(["identify", "vehicle", str(path), "--vehicle", "benigno2015", "--out",
+                str(tmp_path / "v.toml")], tmp_path)
+    assert res.exit_code == 2
+    assert re.search(r"column 'w4' \(motor 4\) sits at its highest speed .* \(from row \d+\): "
+                     "saturated", res.output), res.output
 
 
 def test_column_mapping_and_units(tmp_path):
