@@ -307,8 +307,8 @@ def _bad(tmp_path, edit):
     (lambda ls: ls[:30] + [ls[30].replace(ls[30].split(",")[2], "nan", 1)] + ls[31:],
      r"row 31, column 'q': not a number"),
     (lambda ls: ls[:300], r"too short"),
-    (lambda ls: ls[:80] + [_shift_time(ls[80], 0.003)] + ls[81:],
-     r"row 81, column 't': the sample interval"),
+    (lambda ls: ls[:80] + [_shift_time(line, 0.01) for line in ls[80:]],
+     r"row 81, column 't': the sample interval .* a gap"),
 ])
 def test_bad_logs_exit_2_naming_row_and_column(tmp_path, edit, message):
     path = _bad(tmp_path, edit)
@@ -357,6 +357,43 @@ def test_column_mapping_and_units(tmp_path):
     res = _run(["identify", "vehicle", str(path), "--vehicle", "benigno2015",
                 "--rate-columns", "gx,gy"], tmp_path)
     assert res.exit_code == 2 and "3 comma-separated" in res.output
+
+
+def test_header_units_signed_speeds_and_jitter(tmp_path):
+    """Headers "p (deg/s)" give their unit; a speed column negative throughout (a signed
+    spin) is its magnitude; a jittered clock is resampled (each with a note), and a gap in
+    time is an error naming the row."""
+    fine, _ = independent_log(9, 10.0, rate=1000.0)
+    base = Vehicle.preset("benigno2015")
+
+    def rows(k):
+        return VehicleLog(fine.t[k], fine.omega[k], fine.f[k], fine.w[k], None)
+
+    regular = np.arange(10, fine.t.size - 10, 10)
+    ref = identify_vehicle(read_vehicle_log(_write(tmp_path, rows(regular))), base)
+    rng = np.random.default_rng(0)
+    log = rows(regular + rng.integers(-2, 3, regular.size))  # 100 Hz, 20 % jitter
+    t = log.t.copy()
+    names = ["t", "p (deg/s)", "q (deg/s)", "r (deg/s)", "ax", "ay", "az", "w1", "w2 (rpm)",
+             "w3", "w4"]
+    w = log.w.copy()
+    w[:, 1] *= -60 / (2 * math.pi)
+    block = np.column_stack([t, np.degrees(log.omega), log.f, w])
+    path = tmp_path / "headers.csv"
+    path.write_text(",".join(names) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in row)
+                                                       for row in block) + "\n")
+    read = read_vehicle_log(path)
+    assert any("resampled" in n for n in read.notes)
+    assert any("'w2'" in n and "magnitude" in n for n in read.notes)
+    fit = identify_vehicle(read, base)
+    for name in ("b", "Ixx", "Iyy", "d"):
+        assert fit.estimates[name].value == pytest.approx(ref.estimates[name].value, rel=0.02)
+    t[100:] += 0.05  # a gap of 5 samples after row 101
+    block[:, 0] = t
+    path.write_text(",".join(names) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in row)
+                                                       for row in block) + "\n")
+    with pytest.raises(IdentificationError, match=r"row 102, column 't'.*gap"):
+        read_vehicle_log(path)
 
 
 # ------------------------------------------------------------------ PX4 ULog

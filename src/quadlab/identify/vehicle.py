@@ -51,7 +51,16 @@ from ..errors import InputError
 from ..mixer import SPIN, mixing_matrix
 from ..units import UnitError, unit_factor
 from ..vehicle import Vehicle
-from . import Estimate, IdentificationError, _estimate, _finite_or_none, _lag1, _names, _read_table
+from . import (
+    _HEADER_UNIT,
+    Estimate,
+    IdentificationError,
+    _estimate,
+    _finite_or_none,
+    _lag1,
+    _names,
+    _read_table,
+)
 
 __all__ = ["VehicleLog", "VehicleFit", "read_vehicle_log", "identify_vehicle", "predict_rates",
            "plot_vehicle_fit", "ROLES", "GROUPS", "BODY_FRAMES"]
@@ -80,6 +89,9 @@ MIN_ROWS = 200
 #: rows is saturated: its thrust is not what the controller asked and the flight is not
 #: the excitation the fit needs.
 SATURATED_SHARE = 0.2
+#: A sample interval beyond this many times the median is a gap (an error); shorter
+#: deviations (jitter, above 5 %) are resampled onto a uniform grid.
+MAX_JITTER = 1.5
 
 
 @dataclass(frozen=True)
@@ -189,7 +201,14 @@ def read_vehicle_log(
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise IdentificationError(f"{path}: duplicate column name(s) {', '.join(dup)}")
-    index = {h: j for j, h in enumerate(header)}
+    index: dict[str, int] = {}
+    header_units: dict[int, str] = {}
+    for j, h in enumerate(header):  # "p (deg/s)": the column p, in deg/s
+        index[h] = j
+        m = _HEADER_UNIT.match(h)
+        if m:
+            index.setdefault(m.group(1), j)
+            header_units[j] = m.group(2)
     roles = {r: r for r in ROLES}
     roles.update(columns or {})
     units = dict(units or {})
@@ -213,8 +232,9 @@ def read_vehicle_log(
     cols = {}
     for r in used:
         g = group_of(r)
-        cols[r] = data[:, index[roles[r]]] * _unit(g, units.get(g), f"{path}: column "
-                                                                      f"{roles[r]!r}")
+        j = index[roles[r]]
+        cols[r] = data[:, j] * _unit(g, units.get(g) or header_units.get(j),
+                                     f"{path}: column {roles[r]!r}")
     block = np.column_stack([cols[r] for r in used])
     bad = ~np.isfinite(block)
     if bad.any():
@@ -244,13 +264,24 @@ def read_vehicle_log(
                                   f"fit needs at least {MIN_ROWS} rows and {MIN_DURATION:g} s "
                                   "of flight (a minute with roll, pitch and yaw steps is good)")
     med = float(np.median(dt))
-    off = np.abs(dt - med) > 0.05 * med
-    if off.any():
-        k = int(np.nonzero(off)[0][0])
+    gap = dt > MAX_JITTER * med
+    notes: list[str] = []
+    if gap.any():
+        k = int(np.nonzero(gap)[0][0])
         raise IdentificationError(
             f"{path}: row {k + 3}, column {roles['t']!r}: the sample interval "
-            f"{dt[k]:.4g} s differs from the log's {med:.4g} s; the derivative needs uniform "
-            "sampling: resample the log (or cut it at the gap)")
+            f"{dt[k]:.4g} s is a gap in a log sampled every {med:.4g} s; the derivative needs "
+            "the samples without gaps: cut the log at the gap")
+    if np.any(np.abs(dt - med) > 0.05 * med):  # jitter: onto a uniform grid
+        grid = t[0] + med * np.arange(int(np.floor((t[-1] - t[0]) / med)) + 1)
+        for r in used:
+            if r != "t":
+                cols[r] = np.interp(grid, t, cols[r])
+        notes.append(f"the sample interval varies by up to "
+                     f"{100 * float(np.max(np.abs(dt - med))) / med:.0f} % of {med:.4g} s: the "
+                     f"log is resampled (linear interpolation) onto {grid.size} uniform samples")
+        cols["t"] = t = grid
+        n = t.size
     w = np.column_stack([cols[r] for r in GROUPS["w"]])
     for k in range(4):
         col = w[:, k]
@@ -260,11 +291,16 @@ def read_vehicle_log(
                                       f"({col[0]:g} rad/s) from row 2 to row {n + 1}: a motor "
                                       "that does not change speed carries no information (a "
                                       "wrong column, or a dead ESC telemetry)")
-        if np.any(col < 0):
+        if np.all(col <= 0):  # a signed speed (its spin's sign): the magnitude
+            w[:, k] = col = -col
+            notes.append(f"column {name!r} holds negative speeds throughout (a signed spin): "
+                         "its magnitude is used (the spin comes from the motor numbering)")
+        elif np.any(col < 0):
             i = int(np.argmax(col < 0))
             raise IdentificationError(f"{path}: row {i + 2}, column {name!r}: a negative rotor "
-                                      f"speed ({col[i]:g} rad/s); quadlab's speeds are "
-                                      "magnitudes (the spin comes from the motor numbering)")
+                                      f"speed ({col[i]:g} rad/s) in a column of positive ones; "
+                                      "quadlab's speeds are magnitudes (the spin comes from the "
+                                      "motor numbering)")
         top = col >= col.max() * (1 - 1e-3)
         if top.mean() > SATURATED_SHARE:
             i = int(np.argmax(top))
@@ -275,7 +311,7 @@ def read_vehicle_log(
     w_cmd = np.column_stack([cols[r] for r in GROUPS["w_cmd"]]) if have_cmd else None
     return VehicleLog(t, np.column_stack([cols["p"], cols["q"], cols["r"]]),
                       np.column_stack([cols["ax"], cols["ay"], cols["az"]]), w, w_cmd, frame,
-                      str(path), ())
+                      str(path), tuple(notes))
 
 
 def write_vehicle_log(log: VehicleLog, path: str | Path) -> Path:
