@@ -489,3 +489,13 @@ def test_synthetic_px4_ulog_identifies_the_vehicle(tmp_path):
     path.write_bytes(b"not a ulog")
     with pytest.raises(IdentificationError, match="not a readable ULog"):
         read_ulog(path, base)
+
+
+def test_ulog_airborne_span_is_the_longest_unlanded_one():
+    from quadlab.identify.ulog import _airborne
+
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    assert _airborne(t, np.array([1, 0, 0, 1, 0]), 0.0, 4.5, "log") == (1.0, 3.0)
+    assert _airborne(t, np.array([1, 0, 1, 1, 0]), 0.5, 9.0, "log") == (4.0, 9.0)
+    with pytest.raises(IdentificationError, match="never left the ground"):
+        _airborne(t, np.ones(5), 0.0, 4.0, "log")

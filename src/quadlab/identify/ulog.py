@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from ..vehicle import Vehicle
 from . import IdentificationError
-from .vehicle import VehicleLog
+from .vehicle import VehicleLog, check_speeds
 
 __all__ = ["read_ulog", "MIN_SPEED_RATE", "PX4_QUAD_X"]
 
@@ -160,9 +160,16 @@ def read_ulog(path: str | Path, base: Vehicle) -> VehicleLog:
             "a logger topics file)")
     w = np.column_stack([esc.data[f"esc[{i}].esc_rpm"] for i in order]) * (2 * math.pi / 60)
     w = np.abs(w)
-    # one uniform grid at the gyro's rate over the span every signal covers
+    # one uniform grid at the gyro's rate over the span every signal covers, airborne
     lo = max(t[0], t_acc[0], t_w[0])
     hi = min(t[-1], t_acc[-1], t_w[-1])
+    land = _topic(ulog, "vehicle_land_detected")
+    if land is not None:
+        lo, hi = _airborne(land.data["timestamp"] * 1e-6, land.data["landed"], lo, hi, source)
+        notes.append(f"airborne span (vehicle_land_detected): {lo - t[0]:.4g}..{hi - t[0]:.4g} s "
+                     "of the log")
+    else:
+        notes.append("no vehicle_land_detected: the whole log is taken as airborne")
     dt = 1.0 / _rate(t)
     grid = np.arange(lo, hi, dt)
     if grid.size < 2:
@@ -173,5 +180,27 @@ def read_ulog(path: str | Path, base: Vehicle) -> VehicleLog:
         return np.column_stack([np.interp(grid, tt, v[:, j]) for j in range(v.shape[1])])
 
     notes.append(f"resampled onto {grid.size} samples at {1 / dt:.4g} Hz")
-    return VehicleLog(grid - grid[0], on_grid(t, omega), on_grid(t_acc, acc), on_grid(t_w, w),
-                      None, "FRD", source, tuple(notes))
+    w_grid = check_speeds(on_grid(t_w, w), [f"esc[{i}].esc_rpm" for i in order], source, notes)
+    return VehicleLog(grid - grid[0], on_grid(t, omega), on_grid(t_acc, acc), w_grid, None,
+                      "FRD", source, tuple(notes))
+
+
+def _airborne(t: NDArray, landed: NDArray, lo: float, hi: float, source: str
+              ) -> tuple[float, float]:
+    """The longest span within ``[lo, hi]`` where ``landed`` is 0 (held between samples)."""
+    best: tuple[float, float] | None = None
+    start = None
+    edges = list(zip(t, landed)) + [(hi, 1)]
+    for ti, li in edges:
+        if not li and start is None:
+            start = max(ti, lo)
+        elif li and start is not None:
+            end = min(ti, hi)
+            if end > start and (best is None or end - start > best[1] - best[0]):
+                best = (start, end)
+            start = None
+    if best is None:
+        raise IdentificationError(f"{source}: vehicle_land_detected says the vehicle never "
+                                  "left the ground while the sensors and esc_status were "
+                                  "logged: nothing to identify")
+    return best

@@ -282,12 +282,28 @@ def read_vehicle_log(
                      f"log is resampled (linear interpolation) onto {grid.size} uniform samples")
         cols["t"] = t = grid
         n = t.size
-    w = np.column_stack([cols[r] for r in GROUPS["w"]])
+    w = check_speeds(np.column_stack([cols[r] for r in GROUPS["w"]]),
+                     [roles[r] for r in GROUPS["w"]], str(path), notes)
+    w_cmd = np.column_stack([cols[r] for r in GROUPS["w_cmd"]]) if have_cmd else None
+    return VehicleLog(t, np.column_stack([cols["p"], cols["q"], cols["r"]]),
+                      np.column_stack([cols["ax"], cols["ay"], cols["az"]]), w, w_cmd, frame,
+                      str(path), tuple(notes))
+
+
+def check_speeds(w: NDArray[np.float64], names: list[str], source: str,
+                 notes: list[str]) -> NDArray[np.float64]:
+    """The rotor speeds (n, 4), rad/s, checked: a column that is constant, saturated (at its
+    top on more than :data:`SATURATED_SHARE` of the rows) or negative among positive values
+    is an error naming it and the row; one negative throughout is its magnitude (a note).
+    ``names``: the columns (or topics' fields) the speeds come from.
+    """
+    w = np.array(w, dtype=float)
+    n = w.shape[0]
     for k in range(4):
         col = w[:, k]
-        name = roles[GROUPS["w"][k]]
+        name = names[k]
         if np.ptp(col) <= 1e-9 * max(float(np.max(np.abs(col))), 1.0):
-            raise IdentificationError(f"{path}: column {name!r} (motor {k + 1}) is constant "
+            raise IdentificationError(f"{source}: column {name!r} (motor {k + 1}) is constant "
                                       f"({col[0]:g} rad/s) from row 2 to row {n + 1}: a motor "
                                       "that does not change speed carries no information (a "
                                       "wrong column, or a dead ESC telemetry)")
@@ -297,21 +313,18 @@ def read_vehicle_log(
                          "its magnitude is used (the spin comes from the motor numbering)")
         elif np.any(col < 0):
             i = int(np.argmax(col < 0))
-            raise IdentificationError(f"{path}: row {i + 2}, column {name!r}: a negative rotor "
-                                      f"speed ({col[i]:g} rad/s) in a column of positive ones; "
-                                      "quadlab's speeds are magnitudes (the spin comes from the "
-                                      "motor numbering)")
+            raise IdentificationError(f"{source}: row {i + 2}, column {name!r}: a negative "
+                                      f"rotor speed ({col[i]:g} rad/s) in a column of positive "
+                                      "ones; quadlab's speeds are magnitudes (the spin comes "
+                                      "from the motor numbering)")
         top = col >= col.max() * (1 - 1e-3)
         if top.mean() > SATURATED_SHARE:
             i = int(np.argmax(top))
             raise IdentificationError(
-                f"{path}: column {name!r} (motor {k + 1}) sits at its highest speed "
+                f"{source}: column {name!r} (motor {k + 1}) sits at its highest speed "
                 f"{col.max():g} rad/s on {100 * top.mean():.0f} % of the rows (from row "
                 f"{i + 2}): saturated; fly with less aggressive inputs (or cut those parts)")
-    w_cmd = np.column_stack([cols[r] for r in GROUPS["w_cmd"]]) if have_cmd else None
-    return VehicleLog(t, np.column_stack([cols["p"], cols["q"], cols["r"]]),
-                      np.column_stack([cols["ax"], cols["ay"], cols["az"]]), w, w_cmd, frame,
-                      str(path), tuple(notes))
+    return w
 
 
 def write_vehicle_log(log: VehicleLog, path: str | Path) -> Path:
