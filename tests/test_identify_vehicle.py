@@ -158,6 +158,21 @@ def test_independent_model_60s_within_tolerances():
     assert all(v["rms"][a] < 0.1 * v["signal_rms"][a] for a in "pqr"), v
 
 
+def test_noisy_rotor_speeds_do_not_bias_the_fit():
+    """Noise on the logged speeds (0.5 rad/s on about 60) is an error in the regressors:
+    the instrumental-variable fits keep b, Ixx, Iyy, d within their tolerances and motor_tau
+    within 5 % (plain least squares biases Ixx high and motor_tau low: docs/identification.md
+    measured 20 % and 70 % at 1 rad/s)."""
+    log, tr = independent_log(1)
+    rng = np.random.default_rng(12)
+    noisy = VehicleLog(log.t, log.omega, log.f, log.w + 0.5 * rng.standard_normal(log.w.shape),
+                       log.w_cmd)
+    fit = identify_vehicle(noisy, base_for(tr))
+    for name, key, tol in (("b", "b", 0.02), ("Ixx", "Ixx", 0.03), ("Iyy", "Iyy", 0.03),
+                           ("d", "d", 0.03), ("motor_tau", "tau", 0.05)):
+        _close(fit, name, tr[key], tol)
+
+
 def test_quadlab_plant_60s_within_tolerances():
     """The same on quadlab's own plant (the compiled quaternion plant, the rotors with lag
     and their gyroscopic torque), flown by examples/make_vehicle_log.py's controller."""

@@ -24,14 +24,17 @@ equations):
 * **motor_tau** (with the commanded speeds): the first-order lag's exact discrete form
   ``w[k+1] - c[k] = a (w[k] - c[k])``, ``a = exp(-dt / motor_tau)``, pooled over the four
   motors (the command held over each sample interval; the alignment ``c[k]`` or ``c[k+1]``
-  with the smaller residual is taken, with a note).
+  with the smaller residual is taken, with a note), instrumented by ``w[k-1] - c[k]``.
 
 Derivatives: the angular acceleration is a Savitzky-Golay derivative of the gyro (cubic,
 ``window_s`` wide, 0.06 s by default), and the regressors are smoothed by the same filter
 (value, not derivative), so that both sides of each equation see the same filter. The noise
 of a Savitzky-Golay derivative is correlated over its window: the regressions use one row
-per window (disjoint windows), whose errors are independent, so that the ordinary least
-squares standard errors hold. Every estimate gets its standard error and a 95 % interval
+per window (disjoint windows), whose errors are independent, so that the standard errors
+hold. The torques come from the logged rotor speeds, whose noise would bias least squares
+(an error in the regressor); the fits are instrumental-variable regressions, the instruments
+being the regressors of the two neighbouring windows (for motor_tau, the speed one sample
+earlier), whose noise is independent of the row's. Every estimate gets its standard error and a 95 % interval
 (Student's t); those of ``Ixx``, ``Iyy``, ``d`` include the uncertainty of ``b`` they
 depend on (relative errors added in quadrature). The first ``1 - holdout`` of the log is
 fitted; the rest validates (:func:`predict_rates`).
@@ -342,18 +345,29 @@ def write_vehicle_log(log: VehicleLog, path: str | Path) -> Path:
 
 
 # ------------------------------------------------------------------ fitting
-def _ols(X: NDArray, y: NDArray) -> tuple[NDArray, NDArray, dict[str, float]]:
+def _ols(X: NDArray, y: NDArray, Z: NDArray | None = None
+         ) -> tuple[NDArray, NDArray, dict[str, float]]:
     """Least squares with standard errors, residual statistics and the condition number
-    of the column-scaled regressor.
+    of the column-scaled regressor; with instruments ``Z`` (same shape as ``X``), the
+    instrumental-variable estimate ``(Z'X)^-1 Z'y`` and its covariance
+    ``s^2 (Z'X)^-1 Z'Z (X'Z)^-1``.
     """
     scale = np.sqrt(np.sum(X * X, axis=0))
     scale[scale == 0] = 1.0
     Xs = X / scale
-    coef_s, *_ = np.linalg.lstsq(Xs, y, rcond=None)
+    if Z is None:
+        coef_s, *_ = np.linalg.lstsq(Xs, y, rcond=None)
+    else:
+        zscale = np.sqrt(np.sum(Z * Z, axis=0))
+        zscale[zscale == 0] = 1.0
+        Zs = Z / zscale
+        ZX_inv = np.linalg.inv(Zs.T @ Xs)
+        coef_s = ZX_inv @ (Zs.T @ y)
     r = y - Xs @ coef_s
     dof = max(y.size - X.shape[1], 1)
     s2 = float(r @ r) / dof
-    cov_s = s2 * np.linalg.pinv(Xs.T @ Xs)
+    cov_s = (s2 * np.linalg.pinv(Xs.T @ Xs) if Z is None
+             else s2 * ZX_inv @ (Zs.T @ Zs) @ ZX_inv.T)
     coef = coef_s / scale
     se = np.sqrt(np.diag(cov_s)) / scale
     ss_tot = float(np.sum((y - y.mean()) ** 2))
@@ -459,18 +473,28 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
 
     wdot = savgol_filter(log.omega, win, 3, deriv=1, delta=dt, axis=0, mode="interp")
     om = smooth(log.omega)
-    rows = np.arange(win, n_fit - win, win)  # disjoint windows: independent errors
-    p, q, r = om[rows, 0], om[rows, 1], om[rows, 2]
-    gyro = smooth(sig["gyro"] * 1.0)[rows] if base.Jr else np.zeros(rows.size)
-    tx = b.value * smooth(sig["tx"])[rows] - gyro * q
-    ty = b.value * smooth(sig["ty"])[rows] + gyro * p
-    tz = smooth(sig["tz"])[rows]
+    P, Q, R = om[:, 0], om[:, 1], om[:, 2]
+    G = smooth(sig["gyro"] * 1.0) if base.Jr else np.zeros(n)
+    TX = b.value * smooth(sig["tx"]) - G * Q
+    TY = b.value * smooth(sig["ty"]) + G * P
+    TZ = smooth(sig["tz"])
+    # one row per window (disjoint windows: independent errors); the instruments are the
+    # regressors of the two neighbouring windows, whose noise (of the rotor speeds, of the
+    # gyro) is independent of the row's: noise on the logged speeds does not bias the fit
+    rows = np.arange(2 * win, n_fit - 2 * win, win)
+
+    def design(cols: tuple[NDArray, ...]) -> tuple[NDArray, NDArray]:
+        X = np.column_stack([c[rows] for c in cols])
+        Z = np.column_stack([c[rows - win] + c[rows + win] for c in cols])
+        return X, Z
+
     inertia_names = {0: "Ixx", 1: "Iyy"}
     what_to_fly = {0: "roll doublets or steps (left-right stick)",
                    1: "pitch doublets or steps (forward-back stick)"}
-    for axis, (tau, cross) in enumerate(((tx, q * r), (ty, r * p))):
+    for axis, cols in enumerate(((TX, Q * R), (TY, R * P))):
         name = inertia_names[axis]
-        coef, se, st = _ols(np.column_stack([tau, cross]), wdot[rows, axis])
+        X, Z = design(cols)
+        coef, se, st = _ols(X, wdot[rows, axis], Z)
         stats_[name] = st
         if not coef[0] > 0:
             raise IdentificationError(
@@ -485,7 +509,8 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
             warnings.append(f"{name} is poorly determined (relative SE {100 * rel:.1f} %, "
                             f"condition number {st['condition']:.3g}): fly "
                             f"{what_to_fly[axis]}")
-    coef, se, st = _ols(np.column_stack([tz, p * q]), wdot[rows, 2])
+    Xz, Zz = design((TZ, P * Q))
+    coef, se, st = _ols(Xz, wdot[rows, 2], Zz)
     stats_["yaw"] = st
     ratio = _estimate(coef[0], se[0], rows.size - 2)
     est["d_over_Izz"] = ratio
@@ -562,10 +587,11 @@ def _motor_tau(log: VehicleLog, n_fit: int, dt: float, notes: list[str],
     w, c = log.w[:n_fit], log.w_cmd[:n_fit]
     best = None
     for shift, label in ((0, "c[k]"), (1, "c[k+1]")):
-        ck = c[shift: n_fit - 1 + shift]
-        x = (w[:-1] - ck).ravel()
-        y = (w[1:] - ck).ravel()
-        coef, se, st = _ols(x[:, None], y)
+        ck = c[1 + shift: n_fit - 1 + shift]
+        x = (w[1:-1] - ck).ravel()
+        y = (w[2:] - ck).ravel()
+        z = (w[:-2] - ck).ravel()  # instrument: noise on w[k-1] is not in x or y
+        coef, se, st = _ols(x[:, None], y, z[:, None])
         rss = st["rms"]
         if best is None or rss < best[0]:
             best = (rss, coef[0], se[0], st, label, x.size)
