@@ -34,10 +34,10 @@ per window (disjoint windows), whose errors are independent, so that the standar
 hold. The torques come from the logged rotor speeds, whose noise would bias least squares
 (an error in the regressor); the fits are instrumental-variable regressions, the instruments
 being the regressors of the two neighbouring windows (for motor_tau, the speed one sample
-earlier), whose noise is independent of the row's. Every estimate gets its standard error and a 95 % interval
-(Student's t); those of ``Ixx``, ``Iyy``, ``d`` include the uncertainty of ``b`` they
-depend on (relative errors added in quadrature). The first ``1 - holdout`` of the log is
-fitted; the rest validates (:func:`predict_rates`).
+earlier), whose noise is independent of the row's. Every estimate gets its standard error
+and a 95 % interval (Student's t); those of ``Ixx``, ``Iyy``, ``d`` include the uncertainty
+of ``b`` they depend on (relative errors added in quadrature). The first ``1 - holdout`` of
+the log is fitted; the rest validates (:func:`predict_rates`).
 """
 
 from __future__ import annotations
