@@ -227,6 +227,15 @@ def test_hold_d_fits_izz_and_says_which_was_held():
     assert "d" not in fit.estimates and "d/Izz" in fit.held["d"]
 
 
+def test_speeds_held_from_a_slower_telemetry_are_a_warning():
+    log, tr = independent_log(5, 15.0)
+    held = log.w[(np.arange(log.t.size) // 4) * 4]  # 50 Hz telemetry in a 200 Hz log
+    fit = identify_vehicle(VehicleLog(log.t, log.omega, log.f, held, None), base_for(tr))
+    assert any("logged slower than the gyro" in w for w in fit.warnings), fit.warnings
+    fit = identify_vehicle(log, base_for(tr))
+    assert not any("slower" in w for w in fit.warnings)
+
+
 def test_no_yaw_excitation_warns_naming_what_to_fly():
     log, tr = independent_log(5, 15.0, yaw=False)
     fit = identify_vehicle(log, base_for(tr))

@@ -448,6 +448,12 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
     held: dict[str, str] = {}
     sig = _signals(log, base)
     sigma = float(sig["sigma"][0])
+    changes = float(np.mean(np.any(np.diff(log.w, axis=0) != 0, axis=1)))
+    if changes < 0.5:  # a slower telemetry held between the gyro's samples
+        warnings.append(
+            f"the rotor speeds change on only {100 * changes:.0f} % of the samples (about "
+            f"{changes / dt:.3g} Hz of {1 / dt:.3g} Hz): they are logged slower than the gyro "
+            "and held, so the torques lag the rates; log the ESC telemetry at the gyro's rate")
     fit = slice(0, n_fit)
     # --- thrust: sigma f_z = (b / m) sum w^2 on every sample
     x = sig["thrust"][fit] / base.m
