@@ -32,12 +32,14 @@ Derivatives: the angular acceleration is a Savitzky-Golay derivative of the gyro
 of a Savitzky-Golay derivative is correlated over its window: the regressions use one row
 per window (disjoint windows), whose errors are independent, so that the standard errors
 hold. The torques come from the logged rotor speeds, whose noise would bias least squares
-(an error in the regressor); the fits are instrumental-variable regressions, the instruments
-being the regressors of the two neighbouring windows (for motor_tau, the speed one sample
-earlier), whose noise is independent of the row's. Every estimate gets its standard error
-and a 95 % interval (Student's t); those of ``Ixx``, ``Iyy``, ``d`` include the uncertainty
-of ``b`` they depend on (relative errors added in quadrature). The first ``1 - holdout`` of
-the log is fitted; the rest validates (:func:`predict_rates`).
+(an error in the regressor); each fit is also an instrumental-variable regression, the
+instruments being the regressors of the two neighbouring windows (for motor_tau, the speed
+one sample earlier), whose noise is independent of the row's, taken when it differs from
+least squares by more than :data:`HAUSMAN` standard errors of the difference. Every
+estimate gets its standard error and a 95 % interval (Student's t); those of ``Ixx``,
+``Iyy``, ``d`` include the uncertainty of ``b`` they depend on (relative errors added in
+quadrature). The first ``1 - holdout`` of the log is fitted; the rest validates
+(:func:`predict_rates`).
 """
 
 from __future__ import annotations
@@ -377,6 +379,33 @@ def _ols(X: NDArray, y: NDArray, Z: NDArray | None = None
     return coef, se, st
 
 
+#: The Durbin-Wu-Hausman statistic beyond which the instrumental-variable fit is taken:
+#: least squares and IV differ by more than this many standard errors of their difference.
+HAUSMAN = 3.0
+
+
+def _fit(X: NDArray, y: NDArray, Z: NDArray, name: str, notes: list[str] | None
+         ) -> tuple[NDArray, NDArray, dict[str, float]]:
+    """Least squares, or the instrumental-variable fit when the two differ significantly
+    in the first coefficient (a Durbin-Wu-Hausman test: noise on the regressor, the logged
+    speeds, shows as that difference). Without such noise least squares is the more
+    precise and is kept; the choice is noted.
+    """
+    ols = _ols(X, y)
+    iv = _ols(X, y, Z)
+    diff = float(iv[0][0] - ols[0][0])
+    spread = math.sqrt(max(float(iv[1][0]) ** 2 - float(ols[1][0]) ** 2, 0.0))
+    stat = abs(diff) / spread if spread > 0 else (math.inf if diff else 0.0)
+    chosen = iv if stat > HAUSMAN else ols
+    chosen[2]["hausman"] = stat
+    chosen[2]["instrumental"] = float(chosen is iv)
+    if notes is not None and chosen is iv:
+        notes.append(f"{name}: least squares and the instrumental-variable fit differ by "
+                     f"{stat:.1f} standard errors (noise on the logged rotor speeds): the "
+                     "instrumental-variable fit is used")
+    return chosen
+
+
 def _signals(log: VehicleLog, base: Vehicle) -> dict[str, NDArray[np.float64]]:
     """The torque signals per unit b (x, y) and per unit d (z), the thrust per unit b and
     the gyroscopic factor G (per unit b: none), from the rotor speeds.
@@ -500,7 +529,7 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
     for axis, cols in enumerate(((TX, Q * R), (TY, R * P))):
         name = inertia_names[axis]
         X, Z = design(cols)
-        coef, se, st = _ols(X, wdot[rows, axis], Z)
+        coef, se, st = _fit(X, wdot[rows, axis], Z, name, notes)
         stats_[name] = st
         if not coef[0] > 0:
             raise IdentificationError(
@@ -516,7 +545,7 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
                             f"condition number {st['condition']:.3g}): fly "
                             f"{what_to_fly[axis]}")
     Xz, Zz = design((TZ, P * Q))
-    coef, se, st = _ols(Xz, wdot[rows, 2], Zz)
+    coef, se, st = _fit(Xz, wdot[rows, 2], Zz, "d/Izz", notes)
     stats_["yaw"] = st
     ratio = _estimate(coef[0], se[0], rows.size - 2)
     est["d_over_Izz"] = ratio
@@ -597,7 +626,7 @@ def _motor_tau(log: VehicleLog, n_fit: int, dt: float, notes: list[str],
         x = (w[1:-1] - ck).ravel()
         y = (w[2:] - ck).ravel()
         z = (w[:-2] - ck).ravel()  # instrument: noise on w[k-1] is not in x or y
-        coef, se, st = _ols(x[:, None], y, z[:, None])
+        coef, se, st = _fit(x[:, None], y, z[:, None], "motor_tau", None)
         rss = st["rms"]
         if best is None or rss < best[0]:
             best = (rss, coef[0], se[0], st, label, x.size)
@@ -611,8 +640,12 @@ def _motor_tau(log: VehicleLog, n_fit: int, dt: float, notes: list[str],
     tau = -dt / math.log(a)
     # floored at 1e-9 of the value: an exact (noise-free) lag leaves only rounding
     se_tau = max(dt / (a * math.log(a) ** 2) * se_a, 1e-9 * tau)
+    how = (f"instrumented by w[k-1] - {label} (least squares and it differ by "
+           f"{st['hausman']:.1f} standard errors: noise on the speeds)"
+           if st["instrumental"] and st["rms"] > 1e-9 * float(np.mean(log.w)) else
+           "least squares")
     notes.append(f"motor_tau: w[k+1] - {label} = a (w[k] - {label}), pooled over the four "
-                 "motors")
+                 f"motors, {how}")
     if tau < 0.5 * dt:
         warnings.append(f"motor_tau = {tau:.3g} s is below half the sample period "
                         f"({dt:.3g} s): log faster to identify it")
