@@ -430,7 +430,9 @@ def test_real_px4_log_is_read_and_refused_naming_what_it_lacks():
     pytest.importorskip("pyulog")
     from quadlab.identify.ulog import read_ulog
 
-    with pytest.raises(IdentificationError, match=r"esc_status .* at 4.\d* Hz.*50 Hz"):
+    # esc_status at 4 Hz (and zero rpm: SITL), actuator_motors and actuator_outputs at 10 Hz
+    with pytest.raises(IdentificationError, match=r"esc_status .* at 4.\d* Hz; actuator_motors "
+                       r".* at 10 Hz; actuator_outputs .* at 10 Hz.*50 Hz"):
         read_ulog(PX4_LOG, Vehicle.preset("crazyflie2"))
     with pytest.raises(IdentificationError, match=r"do not match the base vehicle's '\+'"):
         read_ulog(PX4_LOG, Vehicle.preset("benigno2015"))
@@ -459,30 +461,76 @@ def _ulog_message(kind: str, payload: bytes) -> bytes:
     return struct.pack("<HB", len(payload), ord(kind)) + payload
 
 
-def write_ulog(path: Path, log: VehicleLog, px4_index: list[int]) -> Path:
+def _ulog_param(name: str, value) -> bytes:
+    """A ULog parameter message (in the definitions: the log's initial parameters)."""
+    key = (f"float {name}" if isinstance(value, float) else f"int32_t {name}").encode()
+    raw = struct.pack("<f" if isinstance(value, float) else "<i", value)
+    return _ulog_message("P", bytes([len(key)]) + key + raw)
+
+
+#: The top speed of the rotors for the logs of motor commands (rad/s): above the
+#: independent model's highest command (95 rad/s).
+W_MAX = 100.0
+
+
+def write_ulog(path: Path, log: VehicleLog, px4_index: list[int], rotors: str = "esc",
+               params: dict | None = None, thrust_model: float | None = None) -> Path:
     """A minimal ULog (the file format of PX4's logger: header, flag bits, formats,
-    subscriptions, data) with sensor_combined and esc_status; quadlab motor k's speed goes
-    to ESC px4_index[k] (0-based), in rpm."""
+    parameters, subscriptions, data) with sensor_combined and the rotors as ``rotors``:
+    ``"esc"`` (esc_status: quadlab motor k's speed goes to ESC px4_index[k] (0-based), in
+    rpm), ``"motors"`` (actuator_motors: each rotor's thrust share (w_cmd / W_MAX)^2),
+    ``"outputs"`` (actuator_outputs: that share through PX4's thrust model with
+    THR_MDL_FAC (or ``thrust_model``), onto PWM_MAIN_MIN1..MAX1, rounded to the
+    microsecond) or ``"none"``."""
+    params = dict(params or {})
     us = np.round(log.t * 1e6).astype(np.uint64) + np.uint64(1_000_000)
-    rpm = np.zeros((log.t.size, 4))
+    px4 = np.zeros((log.t.size, 4))
     for k, i in enumerate(px4_index):
-        rpm[:, i] = log.w[:, k] * 60 / (2 * math.pi)
+        px4[:, i] = (log.w[:, k] * 60 / (2 * math.pi) if rotors == "esc"
+                     else (log.w_cmd[:, k] / W_MAX) ** 2)
+    if rotors == "outputs":  # invert rel = (1 - f) x + f x^2 as PX4's output stage does
+        f = params.get("THR_MDL_FAC", 0.0) if thrust_model is None else thrust_model
+        x = (px4 if f == 0 else
+             (-(1 - f) + np.sqrt((1 - f) ** 2 + 4 * f * px4)) / (2 * f))
+        px4 = np.round(params.get("PWM_MAIN_MIN1", 1000)
+                       + (params.get("PWM_MAIN_MAX1", 2000) - params.get("PWM_MAIN_MIN1", 1000))
+                       * x)
     out = bytearray(b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0))
     out += _ulog_message("B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
     out += _ulog_message("F", b"sensor_combined:uint64_t timestamp;float[3] gyro_rad;"
                          b"uint32_t gyro_integral_dt;int32_t accelerometer_timestamp_relative;"
                          b"float[3] accelerometer_m_s2;")
-    out += _ulog_message("F", b"esc_report:uint64_t timestamp;int32_t esc_rpm;")
-    out += _ulog_message("F", b"esc_status:uint64_t timestamp;uint8_t esc_count;"
-                         b"esc_report[4] esc;")
+    topic, fmt = {
+        "esc": (b"esc_status", b"esc_status:uint64_t timestamp;uint8_t esc_count;"
+                b"esc_report[4] esc;"),
+        "motors": (b"actuator_motors", b"actuator_motors:uint64_t timestamp;"
+                   b"float[12] control;"),
+        "outputs": (b"actuator_outputs", b"actuator_outputs:uint64_t timestamp;"
+                    b"uint32_t noutputs;float[16] output;"),
+        "none": (b"", b"")}[rotors]
+    if rotors == "esc":
+        out += _ulog_message("F", b"esc_report:uint64_t timestamp;int32_t esc_rpm;")
+    if fmt:
+        out += _ulog_message("F", fmt)
+    for name, value in params.items():
+        out += _ulog_param(name, value)
     out += _ulog_message("A", struct.pack("<BH", 0, 1) + b"sensor_combined")
-    out += _ulog_message("A", struct.pack("<BH", 0, 2) + b"esc_status")
+    if topic:
+        out += _ulog_message("A", struct.pack("<BH", 0, 2) + topic)
+    nan4 = [math.nan] * 8
     for j in range(log.t.size):
         sc = struct.pack("<Q3fIi3f", int(us[j]), *log.omega[j], 5000, 0, *log.f[j])
         out += _ulog_message("D", struct.pack("<H", 1) + sc)
-        esc = struct.pack("<QB", int(us[j]), 4) + b"".join(
-            struct.pack("<Qi", int(us[j]), int(round(rpm[j, i]))) for i in range(4))
-        out += _ulog_message("D", struct.pack("<H", 2) + esc)
+        if rotors == "esc":
+            rec = struct.pack("<QB", int(us[j]), 4) + b"".join(
+                struct.pack("<Qi", int(us[j]), int(round(px4[j, i]))) for i in range(4))
+        elif rotors == "motors":
+            rec = struct.pack("<Q12f", int(us[j]), *px4[j], *nan4)
+        elif rotors == "outputs":
+            rec = struct.pack("<QI16f", int(us[j]), 16, *px4[j], *([900.0] * 12))
+        else:
+            continue
+        out += _ulog_message("D", struct.pack("<H", 2) + rec)
     path.write_bytes(bytes(out))
     return path
 
@@ -523,3 +571,83 @@ def test_ulog_airborne_span_is_the_longest_unlanded_one():
     assert _airborne(t, np.array([1, 0, 1, 1, 0]), 0.5, 9.0, "log") == (4.0, 9.0)
     with pytest.raises(IdentificationError, match="never left the ground"):
         _airborne(t, np.ones(5), 0.0, 4.0, "log")
+
+
+PX4_OUTPUT_PARAMS = {"THR_MDL_FAC": 0.3, **{f"PWM_MAIN_{e}{n}": v for n in range(1, 5)
+                                            for e, v in (("MIN", 1000), ("MAX", 2000))},
+                     **{f"PWM_MAIN_FUNC{n}": 100 + n for n in range(1, 5)}}
+
+
+@pytest.mark.parametrize("rotors, params", [("outputs", PX4_OUTPUT_PARAMS), ("motors", {})])
+def test_px4_ulog_of_motor_commands_identifies_the_vehicle(tmp_path, rotors, params):
+    """No esc_status: the motor commands (actuator_outputs: PWM 1000-2000 through
+    THR_MDL_FAC = 0.3; or actuator_motors, the normalised thrusts) of the independent model's
+    "x" quadrotor give the full thrust T_max = b w_max^2, and b with the base's w_max, Ixx
+    and Iyy within the tolerances of measured speeds; motor_tau is held (from the base)."""
+    pytest.importorskip("pyulog")
+    from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
+
+    (log,), tr = independent_logs([11], 60.0, frd=True, layout="x")
+    path = write_ulog(tmp_path / "flight.ulg", log, [i - 1 for i in PX4_QUAD_X], rotors,
+                      params)
+    base = base_for(tr, layout="x").replace(w_max=W_MAX, motor_tau=tr["tau"])
+    read = read_ulog(path, base)
+    assert read.speeds_from_commands and read.w_cmd is None
+    topic = {"outputs": "actuator_outputs", "motors": "actuator_motors"}[rotors]
+    assert any(topic in n for n in read.notes)
+    if rotors == "outputs":
+        assert any("THR_MDL_FAC f = 0.3" in n for n in read.notes)
+    fit = identify_vehicle(read, base)
+    _close(fit, "T_max", tr["b"] * W_MAX**2, 0.02)
+    for name, tol in (("b", 0.02), ("Ixx", 0.03), ("Iyy", 0.03), ("d", 0.03)):
+        _close(fit, name, tr[name], tol)
+    assert "motor_tau" not in fit.estimates and "not identifiable" in fit.held["motor_tau"]
+    assert "w_max" in fit.held
+    lo, hi = fit.estimates["T_max"].ci95
+    assert lo < fit.estimates["T_max"].value < hi
+    if rotors == "outputs":  # the thrust model matters: the same PWM read as linear
+        linear = write_ulog(tmp_path / "linear.ulg", log, [i - 1 for i in PX4_QUAD_X],
+                            rotors, {**params, "THR_MDL_FAC": 0.0}, thrust_model=0.3)
+        off = identify_vehicle(read_ulog(linear, base), base).estimates["b"].value
+        assert abs(off / tr["b"] - 1) > 0.05
+        res = _run(["identify", "vehicle", str(path), "--vehicle",
+                    str(_base_file(tmp_path, base)), "--out", str(tmp_path / "v.toml")],
+                   tmp_path)
+        assert res.exit_code == 0, res.output
+        assert "T_max" in res.output and "held: " in res.output
+
+
+def _base_file(tmp_path, base):
+    f = tmp_path / "base.toml"
+    f.write_text("\n".join(f"{k} = {json.dumps(v)}" for k, v in base.to_dict().items()))
+    return f
+
+
+def test_px4_ulog_outputs_need_their_range_and_a_w_max(tmp_path):
+    pytest.importorskip("pyulog")
+    from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
+
+    (log,), tr = independent_logs([12], 4.0, frd=True, layout="x")
+    order = [i - 1 for i in PX4_QUAD_X]
+    base = base_for(tr, layout="x").replace(w_max=W_MAX)
+    no_range = {k: v for k, v in PX4_OUTPUT_PARAMS.items() if "FUNC" in k}
+    path = write_ulog(tmp_path / "a.ulg", log, order, "outputs", no_range)
+    with pytest.raises(IdentificationError, match=r"PWM range of output 3 .*PWM_MAIN_MIN3"):
+        read_ulog(path, base)
+    path = write_ulog(tmp_path / "b.ulg", log, order, "motors")
+    with pytest.raises(IdentificationError, match=r"actuator_motors.*no w_max"):
+        read_ulog(path, base.replace(w_max=math.inf))
+    path = write_ulog(tmp_path / "c.ulg", log, order, "none")
+    with pytest.raises(IdentificationError, match=r"no esc_status .*no actuator_motors or "
+                       r"actuator_outputs"):
+        read_ulog(path, base)
+
+
+def test_pwm_range_from_per_output_global_or_old_parameters():
+    from quadlab.identify.ulog import pwm_range
+
+    assert pwm_range({"PWM_MAIN_MIN2": 1100, "PWM_MAIN_MAX2": 1900}, 2) == (1100, 1900)
+    assert pwm_range({"PWM_MAIN_MIN2": -1, "PWM_MAIN_MAX2": -1, "PWM_MAIN_MIN": 1075,
+                      "PWM_MAIN_MAX": 1950}, 2) == (1075, 1950)
+    assert pwm_range({"PWM_MIN": 1000, "PWM_MAX": 2000}, 1) == (1000, 2000)
+    assert pwm_range({"PWM_MAIN_MIN1": 1000}, 1) is None

@@ -247,7 +247,7 @@ def identify_vehicle_command(
                f"{1 / dt:.4g} Hz, body {log.frame}; fitted on the first "
                f"{fit.settings['fit_rows']})")
     units_of = {"b": "N s^2", "d": "N m s^2", "Ixx": "kg m^2", "Iyy": "kg m^2",
-                "Izz": "kg m^2", "d_over_Izz": "(no unit)", "motor_tau": "s"}
+                "Izz": "kg m^2", "d_over_Izz": "(no unit)", "motor_tau": "s", "T_max": "N"}
     est_lines = []
     for name, est in fit.estimates.items():
         line = (f"{name:<10} {est.value:.6g} {units_of[name]}  (SE {est.stderr:.3g}, 95 % "

@@ -3,8 +3,19 @@ extra: ``pyulog``).
 
 Topics read: the body rates from ``sensor_combined`` (``gyro_rad``, the raw gyro) or else
 ``vehicle_angular_velocity`` (``xyz``); the specific force from ``sensor_combined``
-(``accelerometer_m_s2``) or else ``vehicle_acceleration``; the rotor speeds from
-``esc_status`` (``esc[i].esc_rpm``). PX4's body frame is FRD. The motor order is the
+(``accelerometer_m_s2``) or else ``vehicle_acceleration``; the rotors from, in this order of
+preference, ``esc_status`` (``esc[i].esc_rpm``, measured speeds), ``actuator_motors``
+(``control[i]``, the allocator's normalised thrust of each rotor in [0, 1]; PX4 inverts its
+thrust model ``THR_MDL_FAC`` after it, on the way to the outputs) or ``actuator_outputs``
+(PWM: ``u = (pwm - min) / (max - min)`` over the output's ``PWM_MAIN_MINn`` /
+``PWM_MAIN_MAXn``, or the global ``PWM_MAIN_MIN`` / ``PWM_MAIN_MAX`` or ``PWM_MIN`` /
+``PWM_MAX`` of older firmware, the channel from ``PWM_MAIN_FUNCn``; the thrust share
+``(1 - f) u + f u^2``, ``f = THR_MDL_FAC``, 0 when absent). From commands the thrust is known
+up to each rotor's full thrust ``T_max = b w_max^2``: the speeds are taken as
+``w_max sqrt(share)`` with the base vehicle's ``w_max``, held between the commands' samples
+and passed through the base vehicle's motor lag (``motor_tau``, not identifiable without
+measured speeds); the fit then identifies ``T_max``, and ``b`` for that ``w_max``. PX4's body
+frame is FRD. The motor order is the
 airframe's: from the control-allocation parameters ``CA_ROTORi_PX``, ``CA_ROTORi_PY`` (the
 rotor's position, FRD) and the sign of ``CA_ROTORi_KM`` (positive: counter-clockwise seen
 from above), each PX4 rotor is matched to the quadlab motor at its azimuth with its spin;
@@ -13,11 +24,11 @@ without those parameters, PX4's quad-x order (1 front-right CCW, 2 rear-left CCW
 interpolated onto the gyro's timestamps (uniform after resampling at the gyro's median
 rate).
 
-A log is refused, with a message naming what it lacks, when a topic is missing, when the
-rotor speeds are logged too slowly for the torques (below :data:`MIN_SPEED_RATE`), when only
-``actuator_outputs`` is there (PWM, which needs the ESC's command-to-speed map: identify it
-on a stand with ``quadlab identify motor``), or when the airframe's rotors do not match the
-base vehicle's layout and spins.
+A log is refused, with a message naming what it lacks, when a topic is missing, when none
+of the rotor topics is logged fast enough for the torques (:data:`MIN_SPEED_RATE`), when
+PWM outputs come without their range parameters, when commands come with a base vehicle
+without ``w_max``, or when the airframe's rotors do not match the base vehicle's layout and
+spins.
 """
 
 from __future__ import annotations
@@ -33,7 +44,7 @@ from ..vehicle import Vehicle
 from . import IdentificationError
 from .vehicle import VehicleLog, check_speeds
 
-__all__ = ["read_ulog", "MIN_SPEED_RATE", "PX4_QUAD_X"]
+__all__ = ["read_ulog", "MIN_SPEED_RATE", "PX4_QUAD_X", "pwm_range", "pwm_thrust"]
 
 #: The slowest rotor-speed log usable, Hz: the torques change at the control loop's pace.
 MIN_SPEED_RATE = 50.0
@@ -140,26 +151,15 @@ def read_ulog(path: str | Path, base: Vehicle) -> VehicleLog:
         t_acc = va.data["timestamp_sample"] * 1e-6
         acc = np.column_stack([va.data[f"xyz[{i}]"] for i in range(3)])
         notes.append("rates: vehicle_angular_velocity; specific force: vehicle_acceleration")
-    esc = _topic(ulog, "esc_status")
-    if esc is None:
-        has_out = _topic(ulog, "actuator_outputs") is not None
-        raise IdentificationError(
-            f"{source}: lacks esc_status (the rotor speeds)" + (
-                "; actuator_outputs holds ESC commands (PWM), which need the ESC's command-to-"
-                "speed map and its lag: identify them on a stand (quadlab identify motor) or "
-                "log the ESC telemetry (DShot/UAVCAN esc_status)" if has_out else ""))
-    order, how = motor_order(ulog.initial_parameters, base, source)
+    params = ulog.initial_parameters
+    order, how = motor_order(params, base, source)
     notes.append(f"motor order: {how}")
-    t_w = esc.data["timestamp"] * 1e-6
-    rate_w = _rate(t_w)
-    if rate_w < MIN_SPEED_RATE:
+    t_w, w, kind, names = _rotor_signal(ulog, params, order, base, source, notes)
+    if kind != "speeds" and not math.isfinite(base.w_max):
         raise IdentificationError(
-            f"{source}: esc_status (the rotor speeds) is logged at {rate_w:.3g} Hz: the fit "
-            f"needs the speeds at {MIN_SPEED_RATE:g} Hz or more (the torques change at the "
-            "control loop's pace); log esc_status at full rate (SDLOG_PROFILE: high rate, or "
-            "a logger topics file)")
-    w = np.column_stack([esc.data[f"esc[{i}].esc_rpm"] for i in order]) * (2 * math.pi / 60)
-    w = np.abs(w)
+            f"{source}: the log gives motor commands ({names[0].split('.')[0]}), not rotor "
+            "speeds: their thrust is known up to the full thrust b w_max^2, and the base "
+            "vehicle has no w_max (inf); give the base vehicle the rotors' top speed w_max")
     # one uniform grid at the gyro's rate over the span every signal covers, airborne
     lo = max(t[0], t_acc[0], t_w[0])
     hi = min(t[-1], t_acc[-1], t_w[-1])
@@ -173,16 +173,170 @@ def read_ulog(path: str | Path, base: Vehicle) -> VehicleLog:
     dt = 1.0 / _rate(t)
     grid = np.arange(lo, hi, dt)
     if grid.size < 2:
-        raise IdentificationError(f"{source}: the gyro, accelerometer and esc_status do not "
-                                  "overlap in time")
+        raise IdentificationError(f"{source}: the gyro, accelerometer and the rotor signal "
+                                  "do not overlap in time")
 
     def on_grid(tt: NDArray, v: NDArray) -> NDArray:
         return np.column_stack([np.interp(grid, tt, v[:, j]) for j in range(v.shape[1])])
 
     notes.append(f"resampled onto {grid.size} samples at {1 / dt:.4g} Hz")
-    w_grid = check_speeds(on_grid(t_w, w), [f"esc[{i}].esc_rpm" for i in order], source, notes)
+    if kind == "speeds":
+        w_grid = on_grid(t_w, w)
+    else:
+        w_grid = _lagged_speeds(grid, t_w, w, base, notes)
+    w_grid = check_speeds(w_grid, names, source, notes)
     return VehicleLog(grid - grid[0], on_grid(t, omega), on_grid(t_acc, acc), w_grid, None,
-                      "FRD", source, tuple(notes))
+                      "FRD", source, tuple(notes), speeds_from_commands=kind != "speeds")
+
+
+def _too_slow(name: str, rate: float) -> str | None:
+    if rate < MIN_SPEED_RATE:
+        return f"{name} is logged at {rate:.3g} Hz"
+    return None
+
+
+def _rotor_signal(ulog: Any, params: dict, order: list[int], base: Vehicle, source: str,
+                  notes: list[str]) -> tuple[NDArray, NDArray, str, list[str]]:
+    """The rotor signal of quadlab motors 1..4: ``(t, values, kind, names)``, ``kind``
+    ``"speeds"`` (``esc_status``, rad/s) or ``"thrust"`` (each rotor's share of its full
+    thrust, in [0, 1], from ``actuator_motors`` or else ``actuator_outputs``). The first
+    usable of the three is taken; none usable is an error naming why each is not.
+    """
+    why: list[str] = []
+    esc = _topic(ulog, "esc_status")
+    if esc is not None:
+        t_w = esc.data["timestamp"] * 1e-6
+        w = np.abs(np.column_stack([esc.data[f"esc[{i}].esc_rpm"] for i in order])
+                   * (2 * math.pi / 60))
+        slow = _too_slow("esc_status (the rotor speeds)", _rate(t_w))
+        if slow:
+            why.append(slow)
+        elif not np.any(w > 0):
+            why.append("esc_status's esc_rpm is zero throughout (no ESC speed telemetry)")
+        else:
+            notes.append(f"rotor speeds: esc_status ({_rate(t_w):.4g} Hz)")
+            return t_w, w, "speeds", [f"esc[{i}].esc_rpm" for i in order]
+    else:
+        why.append("there is no esc_status (the rotor speeds)")
+    am = _topic(ulog, "actuator_motors")
+    if am is not None:
+        t_c = am.data["timestamp"] * 1e-6
+        slow = _too_slow("actuator_motors (the allocator's normalised thrusts)", _rate(t_c))
+        if slow:
+            why.append(slow)
+        else:
+            rel = np.column_stack([am.data[f"control[{i}]"] for i in order])
+            rel = np.clip(np.nan_to_num(rel, nan=0.0), 0.0, 1.0)  # NaN: a stopped motor
+            notes.append(
+                f"motor commands: actuator_motors ({_rate(t_c):.4g} Hz), the allocator's "
+                "normalised thrust of each rotor, taken as its share of the full thrust "
+                "(PX4 applies THR_MDL_FAC after it, on the way to the outputs)")
+            return t_c, rel, "thrust", [f"actuator_motors.control[{i}]" for i in order]
+    ao = _topic(ulog, "actuator_outputs")
+    if ao is not None:
+        t_c = ao.data["timestamp"] * 1e-6
+        slow = _too_slow("actuator_outputs (the motor outputs)", _rate(t_c))
+        if slow:
+            why.append(slow)
+        else:
+            rel, names, what = pwm_thrust(ao.data, params, order, source)
+            notes.append(f"motor commands: actuator_outputs ({_rate(t_c):.4g} Hz), {what}")
+            return t_c, rel, "thrust", names
+    if am is None and ao is None:
+        why.append("there is no actuator_motors or actuator_outputs (the motor commands)")
+    raise IdentificationError(
+        f"{source}: no usable rotor speeds or motor commands: {'; '.join(why)}. The fit "
+        f"needs esc_status, actuator_motors or actuator_outputs at {MIN_SPEED_RATE:g} Hz or "
+        "more (the torques change at the control loop's pace): log them at full rate "
+        "(SDLOG_PROFILE: high rate, or a logger topics file)")
+
+
+#: PX4's output function of motor i (0-based) is MOTOR1_FUNCTION + i (PWM_MAIN_FUNCn).
+MOTOR1_FUNCTION = 101
+
+
+def pwm_range(params: dict, channel: int) -> tuple[float, float] | None:
+    """The PWM range (min, max, microseconds) of output ``channel`` (1-based): PX4's
+    per-output ``PWM_MAIN_MINn`` / ``PWM_MAIN_MAXn`` (PX4 1.13 and later; -1 in older
+    firmware: not set), else the global ``PWM_MAIN_MIN`` / ``PWM_MAIN_MAX``, else the older
+    ``PWM_MIN`` / ``PWM_MAX``; None without any.
+    """
+    out = []
+    for end in ("MIN", "MAX"):
+        value = None
+        for key in (f"PWM_MAIN_{end}{channel}", f"PWM_MAIN_{end}", f"PWM_{end}"):
+            v = params.get(key)
+            if v is not None and v >= 0:
+                value = float(v)
+                break
+        if value is None:
+            return None
+        out.append(value)
+    return out[0], out[1]
+
+
+def pwm_thrust(data: dict, params: dict, order: list[int], source: str
+               ) -> tuple[NDArray, list[str], str]:
+    """Each quadlab motor's share of its full thrust from ``actuator_outputs`` (PWM):
+    ``u = (pwm - min) / (max - min)`` on the motor's output channel (``PWM_MAIN_FUNCn`` =
+    101 + PX4 motor index; channel n = motor n without those parameters), then PX4's thrust
+    model ``(1 - f) u + f u^2``, ``f = THR_MDL_FAC`` (0 when not in the log).
+    """
+    funcs = {int(v): int(k[len("PWM_MAIN_FUNC"):]) for k, v in params.items()
+             if k.startswith("PWM_MAIN_FUNC") and k[len("PWM_MAIN_FUNC"):].isdigit()}
+    fac = float(params.get("THR_MDL_FAC", 0.0))
+    if not 0.0 <= fac <= 1.0:
+        raise IdentificationError(f"{source}: THR_MDL_FAC = {fac:g} is outside [0, 1]")
+    cols, names = [], []
+    for i in order:
+        channel = funcs.get(MOTOR1_FUNCTION + i, i + 1) if funcs else i + 1
+        if funcs and MOTOR1_FUNCTION + i not in funcs:
+            raise IdentificationError(
+                f"{source}: no PWM_MAIN_FUNCn = {MOTOR1_FUNCTION + i} (PX4 motor {i + 1}): "
+                "its output channel in actuator_outputs is unknown (a motor on another "
+                "output driver: log actuator_motors)")
+        rng = pwm_range(params, channel)
+        if rng is None:
+            raise IdentificationError(
+                f"{source}: actuator_outputs needs the PWM range of output {channel} (PX4 "
+                f"motor {i + 1}): no PWM_MAIN_MIN{channel}/PWM_MAIN_MAX{channel}, "
+                "PWM_MAIN_MIN/PWM_MAIN_MAX or PWM_MIN/PWM_MAX in the log's parameters")
+        lo, hi = rng
+        if not hi > lo:
+            raise IdentificationError(f"{source}: the PWM range of output {channel} is "
+                                      f"{lo:g}..{hi:g}: empty")
+        name = f"actuator_outputs.output[{channel - 1}]"
+        u = np.clip((data[f"output[{channel - 1}]"] - lo) / (hi - lo), 0.0, 1.0)
+        cols.append((1.0 - fac) * u + fac * u * u)
+        names.append(name)
+    what = (f"PWM over each output's range (PWM_MAIN_MINn/MAXn or the global PWM_MAIN_MIN/MAX)"
+            f", through PX4's thrust model (1 - f) u + f u^2 with THR_MDL_FAC f = {fac:g}"
+            + ("" if "THR_MDL_FAC" in params else " (not in the log: PX4's default)"))
+    return np.column_stack(cols), names, what
+
+
+def _lagged_speeds(grid: NDArray, t_c: NDArray, rel: NDArray, base: Vehicle,
+                   notes: list[str]) -> NDArray:
+    """The rotor speeds the commands give: each rotor's thrust share ``rel`` held between
+    its samples (commands are), the speed ``w_max sqrt(rel)`` of that thrust, through the
+    base vehicle's first-order motor lag (exact for a held command).
+    """
+    idx = np.clip(np.searchsorted(t_c, grid, side="right") - 1, 0, t_c.size - 1)
+    w_cmd = base.w_max * np.sqrt(rel[idx])
+    tau = base.motor_tau
+    if tau > 0:
+        dt = float(np.median(np.diff(grid)))
+        a = math.exp(-dt / tau)
+        w = np.empty_like(w_cmd)
+        w[0] = w_cmd[0]
+        for k in range(1, grid.size):
+            w[k] = w_cmd[k - 1] + a * (w[k - 1] - w_cmd[k - 1])
+    else:
+        w = w_cmd
+    notes.append(
+        f"rotor speeds from the commands: w = w_max sqrt(T / T_max), w_max = {base.w_max:.6g} "
+        f"rad/s from the base vehicle, through its motor lag (motor_tau = {tau:.4g} s)")
+    return w
 
 
 def _airborne(t: NDArray, landed: NDArray, lo: float, hi: float, source: str
@@ -201,6 +355,6 @@ def _airborne(t: NDArray, landed: NDArray, lo: float, hi: float, source: str
             start = None
     if best is None:
         raise IdentificationError(f"{source}: vehicle_land_detected says the vehicle never "
-                                  "left the ground while the sensors and esc_status were "
-                                  "logged: nothing to identify")
+                                  "left the ground while the sensors and the rotor signal "
+                                  "were logged: nothing to identify")
     return best

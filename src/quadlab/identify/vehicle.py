@@ -103,7 +103,11 @@ MAX_JITTER = 1.5
 class VehicleLog:
     """A flight log in SI units: ``t`` (n,), ``omega`` (n, 3) rad/s, ``f`` (n, 3) m/s^2 in
     the body frame ``frame``, ``w`` (n, 4) rad/s in quadlab's motor numbering, ``w_cmd``
-    (n, 4) or None.
+    (n, 4) or None. ``speeds_from_commands``: ``w`` is not measured but derived from the
+    motor commands (a PX4 ULog's ``actuator_motors`` or ``actuator_outputs``): the speed
+    whose thrust ``b w^2`` is the command's share ``T / T_max`` of the rotor's full thrust
+    ``T_max = b w_max^2``, with the base vehicle's ``w_max`` and ``motor_tau``; the fit then
+    identifies ``T_max`` and gives ``b`` for that ``w_max``, and motor_tau is held.
     """
 
     t: NDArray[np.float64]
@@ -114,6 +118,7 @@ class VehicleLog:
     frame: str = "FLU"
     source: str = ""
     notes: tuple[str, ...] = ()
+    speeds_from_commands: bool = False
 
 
 @dataclass
@@ -571,8 +576,21 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
         est["Izz"] = _estimate(izz, rel_ratio * izz, rows.size - 2)
     notes.append(f"angular accelerations: Savitzky-Golay (cubic, {win} samples = "
                  f"{win * dt:.3g} s), one regression row per window ({rows.size} rows)")
+    if log.speeds_from_commands:
+        t_max = b.value * base.w_max**2
+        est["T_max"] = _estimate(t_max, rel_b * t_max, x.size - 1)
+        held["w_max"] = (
+            "the log gives the motor commands, not the rotor speeds: the thrust is known up to "
+            f"each rotor's full thrust T_max = b w_max^2 (fitted: {t_max:.4g} N); w_max = "
+            f"{base.w_max:.6g} rad/s kept from the base vehicle, so b = T_max / w_max^2 (and d "
+            "scales with it)")
     # --- motor lag
-    if log.w_cmd is not None:
+    if log.speeds_from_commands:
+        held["motor_tau"] = (
+            "the speeds come from the commands: the motor lag is not identifiable without "
+            f"measured speeds; motor_tau = {base.motor_tau:.4g} s kept from the base vehicle "
+            "(and applied to the commands)")
+    elif log.w_cmd is not None:
         tau = _motor_tau(log, n_fit, dt, notes, warnings, stats_)
         if tau is not None:
             est["motor_tau"] = tau
