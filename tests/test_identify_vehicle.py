@@ -627,7 +627,7 @@ def test_px4_ulog_outputs_need_their_range_and_a_w_max(tmp_path):
     pytest.importorskip("pyulog")
     from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
 
-    (log,), tr = independent_logs([12], 4.0, frd=True, layout="x")
+    (log,), tr = independent_logs([12], 6.0, frd=True, layout="x")
     order = [i - 1 for i in PX4_QUAD_X]
     base = base_for(tr, layout="x").replace(w_max=W_MAX)
     no_range = {k: v for k, v in PX4_OUTPUT_PARAMS.items() if "FUNC" in k}
@@ -637,6 +637,9 @@ def test_px4_ulog_outputs_need_their_range_and_a_w_max(tmp_path):
     path = write_ulog(tmp_path / "b.ulg", log, order, "motors")
     with pytest.raises(IdentificationError, match=r"actuator_motors.*no w_max"):
         read_ulog(path, base.replace(w_max=math.inf))
+    zero_lag = base.replace(motor_tau=0.0)
+    fit = identify_vehicle(read_ulog(path, zero_lag), zero_lag)
+    assert any("motor_tau is 0" in w for w in fit.warnings)
     path = write_ulog(tmp_path / "c.ulg", log, order, "none")
     with pytest.raises(IdentificationError, match=r"no esc_status .*no actuator_motors or "
                        r"actuator_outputs"):

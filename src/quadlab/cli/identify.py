@@ -156,7 +156,8 @@ def _split(option: str, value: str | None, roles: tuple[str, ...]) -> dict[str, 
 @click.argument("log_file", metavar="LOG", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--vehicle", "base_vehicle", required=True,
               help="Preset or vehicle file: the known fields (m, l, layout, g, Jr, w_min, "
-              "w_max) and the held yaw scale (Izz, or d with --hold d).")
+              "w_max) and the held yaw scale (Izz, or d with --hold d); for a PX4 ULog of "
+              "motor commands only, w_max and motor_tau too.")
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
               default=Path("vehicle.toml"), show_default=True,
               help="The complete identified vehicle (TOML); the estimates, intervals and "
@@ -204,7 +205,9 @@ def identify_vehicle_command(
     log's end, and write a complete vehicle that 'quadlab simulate --vehicle' flies.
 
     CSV columns: t [s], p, q, r [rad/s], ax, ay, az [m/s^2] in the body frame of --frame,
-    w1..w4 [rad/s, quadlab's motor numbering], optionally w_cmd1..w_cmd4.
+    w1..w4 [rad/s, quadlab's motor numbering], optionally w_cmd1..w_cmd4. A ULog without
+    usable esc_status speeds is read from actuator_motors or actuator_outputs (PWM, through
+    THR_MDL_FAC): the full thrust T_max = b w_max^2 is fitted, b with the base's w_max.
     Exit status 0, or 2 for a log that cannot be read or identified.
     """
     from ..identify import IdentificationError

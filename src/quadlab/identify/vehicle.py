@@ -590,6 +590,12 @@ def _identify(log: VehicleLog, base: Vehicle, hold: str, window_s: float, holdou
             "the speeds come from the commands: the motor lag is not identifiable without "
             f"measured speeds; motor_tau = {base.motor_tau:.4g} s kept from the base vehicle "
             "(and applied to the commands)")
+        if base.motor_tau == 0:
+            warnings.append(
+                "the base vehicle's motor_tau is 0: the commands are taken as the rotor speeds, "
+                "but real motors lag their commands (tens of ms), which the torques then lead "
+                "(on a test log with a 30 ms lag: d 6 % off, the held-out RMS four times "
+                "larger); give the base vehicle its motor_tau (quadlab identify motor)")
     elif log.w_cmd is not None:
         tau = _motor_tau(log, n_fit, dt, notes, warnings, stats_)
         if tau is not None:
