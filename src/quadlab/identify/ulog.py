@@ -218,31 +218,30 @@ def _rotor_signal(ulog: Any, params: dict, order: list[int], base: Vehicle, sour
             return t_w, w, "speeds", [f"esc[{i}].esc_rpm" for i in order]
     else:
         why.append("there is no esc_status (the rotor speeds)")
-    am = _topic(ulog, "actuator_motors")
-    if am is not None:
-        t_c = am.data["timestamp"] * 1e-6
-        slow = _too_slow("actuator_motors (the allocator's normalised thrusts)", _rate(t_c))
+    found = False
+    for name, what in (("actuator_motors", "the allocator's normalised thrusts"),
+                       ("actuator_outputs", "the motor outputs")):
+        topic = _topic(ulog, name)
+        if topic is None:
+            continue
+        found = True
+        t_c = topic.data["timestamp"] * 1e-6
+        slow = _too_slow(f"{name} ({what})", _rate(t_c))
         if slow:
             why.append(slow)
-        else:
-            rel = np.column_stack([am.data[f"control[{i}]"] for i in order])
+            continue
+        if name == "actuator_motors":
+            rel = np.column_stack([topic.data[f"control[{i}]"] for i in order])
             rel = np.clip(np.nan_to_num(rel, nan=0.0), 0.0, 1.0)  # NaN: a stopped motor
-            notes.append(
-                f"motor commands: actuator_motors ({_rate(t_c):.4g} Hz), the allocator's "
-                "normalised thrust of each rotor, taken as its share of the full thrust "
-                "(PX4 applies THR_MDL_FAC after it, on the way to the outputs)")
-            return t_c, rel, "thrust", [f"actuator_motors.control[{i}]" for i in order]
-    ao = _topic(ulog, "actuator_outputs")
-    if ao is not None:
-        t_c = ao.data["timestamp"] * 1e-6
-        slow = _too_slow("actuator_outputs (the motor outputs)", _rate(t_c))
-        if slow:
-            why.append(slow)
+            names = [f"actuator_motors.control[{i}]" for i in order]
+            how = ("the allocator's normalised thrust of each rotor, taken as its share of "
+                   "the full thrust (PX4 applies THR_MDL_FAC after it, on the way to the "
+                   "outputs)")
         else:
-            rel, names, what = pwm_thrust(ao.data, params, order, source)
-            notes.append(f"motor commands: actuator_outputs ({_rate(t_c):.4g} Hz), {what}")
-            return t_c, rel, "thrust", names
-    if am is None and ao is None:
+            rel, names, how = pwm_thrust(topic.data, params, order, source)
+        notes.append(f"motor commands: {name} ({_rate(t_c):.4g} Hz), {how}")
+        return t_c, rel, "thrust", names
+    if not found:
         why.append("there is no actuator_motors or actuator_outputs (the motor commands)")
     raise IdentificationError(
         f"{source}: no usable rotor speeds or motor commands: {'; '.join(why)}. The fit "
