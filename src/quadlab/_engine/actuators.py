@@ -1,5 +1,7 @@
 """The compiled rotor layer: squared speeds from U through the inverse mixer, clipped to the
-rotors' limits (the readable form is :meth:`quadlab.mixer.Mixer.rotor_speeds`).
+rotors' limits. The law is written here once: :meth:`quadlab.mixer.Mixer.rotor_speeds` (one
+command from Python) calls :func:`rotor_command_core`, the compiled loops call it or
+:func:`rotor_command_at`.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ stepped alone (a group of one lane on the scalar path) bit for bit.
 
 Command levels (``cmd`` rows, physical units): ``LEVEL_U`` U1..U4 (N, N, N, N m);
 ``LEVEL_RATES`` collective thrust (N) and body rates (rad/s), tracked by the onboard rate
-loop of :mod:`quadlab.controllers.commands` (the same law, compiled: :func:`rate_loop`);
+loop (:func:`rate_loop`, the law that :mod:`quadlab.controllers.commands` calls);
 ``LEVEL_ROTORS`` rotor speeds (rad/s), ``U = M w^2`` through the member's mixer.
 """
 
@@ -111,10 +111,10 @@ def _rate_axis(RL, rls, b, a, wd, w, h, use_kd):
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def rate_loop(RL, rls, b, wd0, wd1, wd2, w0, w1, w2, h, tau):
-    """One sample of the onboard rate loop of member ``b`` (the law of
-    :func:`quadlab.controllers.commands.rate_loop_step`, the same operations): the body
-    torque (N m) into ``tau`` from the desired rates ``wd`` and the measured ``w`` (rad/s),
-    sample time ``h``; ``rls[b]`` updated.
+    """One sample of the onboard rate loop of member ``b`` (the law, written once here:
+    :func:`quadlab.controllers.commands.rate_loop_step` calls this kernel for one sample
+    from Python): the body torque (N m) into ``tau`` from the desired rates ``wd`` and the
+    measured ``w`` (rad/s), sample time ``h``; ``rls[b]`` updated.
     """
     use_kd = RL[RL_KD] != 0.0 or RL[RL_KD + 1] != 0.0 or RL[RL_KD + 2] != 0.0
     al0 = _rate_axis(RL, rls, b, 0, wd0, w0, h, use_kd)
