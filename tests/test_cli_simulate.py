@@ -46,7 +46,7 @@ def test_thesis_run_prints_table_next_to_thesis(capsys, tmp_path):
     assert code == 0
     assert "errata 12" in out  # the z-sign note
     assert "19 %, 2.6 s" in out  # thesis value next to ours
-    assert "peak |command|" in out and "beyond the rotor limits" in out
+    assert "peak |command|" in out and "beyond their limits" in out and "applied anyway" in out
     assert not list(tmp_path.glob("*.png"))
 
 

@@ -375,3 +375,26 @@ def test_the_numbers_docs_faults_states():
     ok = np.array([s == "completed" for s in res.status])
     assert ok[eff >= 0.4 - 1e-9].all() and not ok[eff <= 0.35 + 1e-9].any()
     assert "survives rotor 1 at 40 % and above" in text and "at 35 % and below" in text
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_the_report_says_whether_an_ideal_run_clipped_its_rotors(delay):
+    """An "ideal" run with a fault flies the rotor layer and clips (its text says so); the
+    same run without one applies the thesis's kick beyond the rotors, delayed or not."""
+    from quadlab.report.figures import rotors_clipped
+    from quadlab.report.tables import format_simulation
+
+    refs = ReferenceSchedule(steps={"z": [(0.0, 1.0)]})
+    cfg = SimConfig(duration=1.0)  # ideal actuators; the z step's derivative kick saturates
+    bare = simulate_loop(V, thesis_gains(), refs, config=cfg,
+                         disturbances=Disturbances(control_delay=delay))
+    faulty = simulate_loop(V, thesis_gains(), refs, config=cfg,
+                           disturbances=Disturbances(control_delay=delay, rotor_faults=(
+                               RotorFault(1, 0.0, 1.0),)))  # changes nothing but the layer
+    assert bare.saturation_fraction() > 0 and faulty.saturation_fraction() > 0
+    assert not rotors_clipped(bare) and rotors_clipped(faulty)
+    assert "beyond their limits" in format_simulation(bare)
+    assert "applied anyway" in format_simulation(bare)
+    text = format_simulation(faulty)
+    assert "clipped to their limits" in text and "applied anyway" not in text
+    assert np.all(faulty.w <= V.w_max) and np.any(bare.w > V.w_max)

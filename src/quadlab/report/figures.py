@@ -105,6 +105,31 @@ def stepped_loops(result: SimResult) -> list[str]:
     return out
 
 
+def rotors_clipped(result: SimResult) -> bool:
+    """Whether the run held its rotors to their limits (the rotor layer: "rotors" actuators,
+    or "ideal" ones flown through it for a rotor fault or a battery), rather than applying
+    commands beyond them as the thesis's ideal actuators do.
+
+    A result does not carry its faults, so an "ideal" run is judged from its record: through
+    the rotor layer the recorded speeds are the flown ones, within ``[w_min, w_max]``, and the
+    applied inputs are ``M (e w^2)``, needing no negative square; without it the recorded
+    speeds are the commanded ones, outside the limits where flagged, and a negative square
+    (speed 0 there) is applied as commanded.
+    """
+    if result.config.actuators == "rotors":
+        return True
+    v = result.vehicle
+    if not math.isfinite(v.w_max) or not len(result.t):
+        return False
+    from ..mixer import Mixer
+
+    tol = 1e-9 * v.w_max
+    w = result.w[result.saturated]
+    within = bool(np.all((w >= v.w_min - tol) & (w <= v.w_max + tol)))
+    squares = result.u @ Mixer(v, result.frame).inverse.T
+    return within and bool(np.all(squares >= -1e-9 * v.w_max**2))
+
+
 def plot_response(result: SimResult, path: str | Path, loops: list[str] | None = None) -> Path:
     """Response, reference, 2 % band, overshoot and settling time of the stepped loops
     (in the style of thesis Figs. 5.4-5.6).
@@ -188,7 +213,7 @@ def plot_inputs(result: SimResult, path: str | Path) -> Path:
     if sat.any():
         ax.fill_between(t, 0, 1, where=sat, color="r", alpha=0.15,
                         transform=ax.get_xaxis_transform(),
-                        label="saturated" if result.config.actuators == "rotors"
+                        label="saturated (clipped)" if rotors_clipped(result)
                         else "beyond rotor limits")
     ax.set_ylabel("rotor speed [rad/s]")
     ax.set_xlabel("t [s]")

@@ -95,7 +95,7 @@ def _fmt(v: float, spec: str = ".3g") -> str:
 
 def format_simulation(result: Any) -> str:
     """Status, notes, step metrics (next to the thesis where it reports them) and peaks."""
-    from .figures import stepped_loops
+    from .figures import rotors_clipped, stepped_loops
 
     lines = [f"== {result.name}: {result.status.value} -- {result.message}"]
     metrics = result.metrics()
@@ -129,10 +129,14 @@ def format_simulation(result: Any) -> str:
     lines.append("  peak |command|: " + "; ".join(parts))
     frac = result.saturation_fraction()
     if frac > 0:
-        verb = "saturated" if result.config.actuators == "rotors" else "beyond the rotor limits"
-        lines.append(f"  rotors {verb} during {100 * frac:.1f} % of the run"
-                     + ("" if result.config.actuators == "rotors" else
-                        " (ideal actuators: applied anyway, as in the thesis)"))
+        ideal = result.config.actuators != "rotors"
+        if rotors_clipped(result):
+            lines.append(f"  rotors saturated (clipped to their limits) during {100 * frac:.1f} % "
+                         "of the run" + (" (ideal actuators flown through the rotor layer, for "
+                                         "a rotor fault or a battery)" if ideal else ""))
+        else:
+            lines.append(f"  rotors beyond their limits during {100 * frac:.1f} % of the run "
+                         "(ideal actuators: applied anyway, as in the thesis)")
     return "\n".join(lines)
 
 
