@@ -274,6 +274,26 @@ def test_failure_table_counts_and_wilson_interval():
     assert eff_rows[0]["failure_probability"] == 1.0 and eff_rows[-1]["failed"] == 0
 
 
+def test_failure_figure_draws_the_series_of_the_table(tmp_path):
+    """studies.failure gives the figure its data (each group's midpoint, probability and
+    interval); report.figures draws it, with the grid's map beside."""
+    from quadlab.report.figures import plot_failure
+    from quadlab.studies.failure import failure_grid, failure_series, failure_table
+
+    names = ["faults.rotor.0.effectiveness", "faults.rotor.0.time"]
+    values = np.array([[0.0, 1.0], [0.0, 2.0], [0.5, 1.0], [0.5, 2.0], [1.0, 1.0], [1.0, 2.0]])
+    status = ["crashed", "crashed", "completed", "lost control", "completed", "completed"]
+    rows = failure_table(names, values, status)
+    series = failure_series(rows)
+    assert list(series) == names
+    x, p, lo, hi = series[names[0]]
+    assert x.tolist() == [0.0, 0.5, 1.0] and p.tolist() == [1.0, 0.5, 0.0]
+    assert np.all(lo <= p) and np.all(p <= hi)
+    png = plot_failure(series, failure_grid(names, values, status), tmp_path / "failure.png",
+                       "faults")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+
+
 # ----------------------------------------------------------------- ground effect
 def _cheeseman_bennett(z, radius):
     """T / T_inf = 1 / (1 - (R / 4z)^2), R / 4z clamped at 1/2 (docs/faults.md)."""

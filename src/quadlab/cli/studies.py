@@ -130,12 +130,14 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: Study, scheduler:
                    f"{row['wilson_high']:.3f})")
     written = result.write_table(folder)
     if "failure_probability" in summary:
-        from ..studies.failure import failure_grid, plot_failure, write_failure_csv
+        from ..studies.failure import failure_grid, failure_series, write_failure_csv
 
         written.append(write_failure_csv(summary["failure_probability"],
                                          folder / "failure.csv"))
         if not no_figures:
-            written.append(plot_failure(summary["failure_probability"],
+            from ..report.figures import plot_failure
+
+            written.append(plot_failure(failure_series(summary["failure_probability"]),
                                         failure_grid(result.names, result.values,
                                                      result.status),
                                         folder / "failure.png", f"{study.name}: rotor faults"))

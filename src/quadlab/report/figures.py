@@ -459,6 +459,41 @@ def plot_heatmap(result: Any, loop: str, metric: str, path: str | Path) -> Path:
     return path
 
 
+def plot_failure(series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+                 grid: Any, path: str | Path, title: str = "") -> Path:
+    """Failure probability (with its 95 % interval) against each fault parameter
+    (:func:`quadlab.studies.failure.failure_series`), and the success-rate map of a
+    two-parameter grid (:func:`quadlab.studies.failure.failure_grid`, or None).
+    """
+    plt = pyplot()
+    n = len(series) + (1 if grid is not None else 0)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    for ax, (name, (x, p, lo, hi)) in zip(axes[0], series.items()):
+        ax.fill_between(x, lo, hi, color="tab:red", alpha=0.2, label="95 % interval")
+        ax.plot(x, p, "o-", color="tab:red", label="failure probability")
+        ax.set_xlabel(name)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("P(failure)")
+    axes[0, 0].legend(fontsize=8)
+    if grid is not None:
+        a, b, la, lb, rate = grid
+        ax = axes[0, -1]
+        im = ax.imshow(rate.T, origin="lower", aspect="auto", vmin=0.0, vmax=1.0, cmap="RdYlGn",
+                       extent=(-0.5, la.size - 0.5, -0.5, lb.size - 0.5))
+        ax.set_xticks(range(la.size), [f"{x:g}" for x in la], fontsize=7)
+        ax.set_yticks(range(lb.size), [f"{y:g}" for y in lb], fontsize=7)
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        fig.colorbar(im, ax=ax, label="success rate")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def plot_loop_frequency(rows: list[dict], path: str | Path, title: str = "") -> Path:
     """Per loop (from :func:`quadlab.tuning.frequency.scenario_loops`): Bode magnitude of
     ``L``, ``|S| = |1/(1+L)|`` and ``|T| = |L/(1+L)|``; the phase of ``L``; and the Nyquist

@@ -112,43 +112,16 @@ def write_failure_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
     return path
 
 
-def plot_failure(rows: list[dict[str, Any]], grid: Any, path: str | Path,
-                 title: str = "") -> Path:
-    """Failure probability (with its 95 % interval) against each fault parameter, and the
-    success-rate map of a two-parameter grid.
+def failure_series(rows: list[dict[str, Any]]
+                   ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per fault parameter of :func:`failure_table`'s rows, what its figure draws: each
+    group's midpoint, failure probability and 95 % Wilson interval (low, high).
     """
-    from ..report.figures import pyplot
-
-    plt = pyplot()
-    params = list(dict.fromkeys(r["parameter"] for r in rows))
-    n = len(params) + (1 if grid is not None else 0)
-    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
-    for ax, name in zip(axes[0], params):
+    out = {}
+    for name in dict.fromkeys(r["parameter"] for r in rows):
         rs = [r for r in rows if r["parameter"] == name]
-        x = np.array([0.5 * (r["low"] + r["high"]) for r in rs])
-        p = np.array([r["failure_probability"] for r in rs])
-        lo = np.array([r["wilson_low"] for r in rs])
-        hi = np.array([r["wilson_high"] for r in rs])
-        ax.fill_between(x, lo, hi, color="tab:red", alpha=0.2, label="95 % interval")
-        ax.plot(x, p, "o-", color="tab:red", label="failure probability")
-        ax.set_xlabel(name)
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("P(failure)")
-    axes[0, 0].legend(fontsize=8)
-    if grid is not None:
-        a, b, la, lb, rate = grid
-        ax = axes[0, -1]
-        im = ax.imshow(rate.T, origin="lower", aspect="auto", vmin=0.0, vmax=1.0, cmap="RdYlGn",
-                       extent=(-0.5, la.size - 0.5, -0.5, lb.size - 0.5))
-        ax.set_xticks(range(la.size), [f"{x:g}" for x in la], fontsize=7)
-        ax.set_yticks(range(lb.size), [f"{y:g}" for y in lb], fontsize=7)
-        ax.set_xlabel(a)
-        ax.set_ylabel(b)
-        fig.colorbar(im, ax=ax, label="success rate")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+        out[name] = (np.array([0.5 * (r["low"] + r["high"]) for r in rs]),
+                     np.array([r["failure_probability"] for r in rs]),
+                     np.array([r["wilson_low"] for r in rs]),
+                     np.array([r["wilson_high"] for r in rs]))
+    return out
