@@ -5,6 +5,7 @@ import pytest
 from scipy import signal
 
 from quadlab.controllers.pid import PID, PIDGains, PIDState, pid_step
+from quadlab.errors import ArgumentError, ArgumentTypeError
 
 H = 0.01
 
@@ -139,20 +140,45 @@ def test_clamping_respects_negative_gains():
 
 
 @pytest.mark.parametrize(
-    "kwargs, match",
+    "kwargs, field",
     [
         ({"integrator": "rk4"}, "integrator"),
+        ({"filter_method": "euler"}, "filter_method"),
         ({"anti_windup": "magic"}, "anti_windup"),
-        ({"n": 300.0}, "unstable"),
+        ({"n": 300.0}, "n"),
+        ({"n": -1.0}, "n"),
+        ({"n": math.nan}, "n"),
         ({"u_min": 1.0, "u_max": 0.0}, "u_min"),
+        ({"u_max": math.nan}, "u_max"),
         ({"h": 0.0}, "h"),
         ({"kp": math.nan}, "kp"),
-        ({"n": -1.0}, "filter"),
+        ({"kd": math.inf}, "kd"),
+        ({"kb": -1.0}, "kb"),
     ],
 )
-def test_bad_options(kwargs, match):
-    with pytest.raises(ValueError, match=match):
+def test_bad_options_are_argument_errors_naming_the_field(kwargs, field):
+    """A bad gain or option is quadlab's ArgumentError (still a ValueError) naming the field,
+    in its message and as ``.argument``."""
+    with pytest.raises(ArgumentError, match=f"PIDGains field.* '{field}'") as err:
         PIDGains(**kwargs)
+    assert err.value.argument == field and isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize("kwargs, field", [({"ki": "1"}, "ki"), ({"b": True}, "b"),
+                                           ({"n": "100"}, "n"), ({"u_max": None}, "u_max")])
+def test_a_gain_that_is_no_number_is_an_argument_type_error(kwargs, field):
+    with pytest.raises(ArgumentTypeError, match=f"'{field}' must be a number") as err:
+        PIDGains(**kwargs)
+    assert err.value.argument == field and isinstance(err.value, (TypeError, ValueError))
+
+
+def test_the_standard_form_names_its_argument():
+    with pytest.raises(ArgumentError, match="'kp'") as err:
+        PIDGains(ki=1.0).to_standard()
+    assert err.value.argument == "kp"
+    with pytest.raises(ArgumentError, match="'ti'") as err:
+        PIDGains.from_standard(1.0, 0.0, 0.0)
+    assert err.value.argument == "ti"
 
 
 def test_tustin_allows_a_fast_filter_that_forward_euler_refuses():

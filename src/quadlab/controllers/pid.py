@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 
 from .._engine.ctrl_cascade import pid_kernel, pid_start_kernel
 from .._engine.layout import N_PIDS, PID_CD, PID_CI, pack_pid
+from ..errors import ArgumentError, ArgumentTypeError
 
 __all__ = [
     "PIDGains",
@@ -131,47 +132,62 @@ class PIDGains:
         for name in ("kp", "ki", "kd", "b", "c", "h"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"PID field '{name}' must be a number, got {value!r}")
+                raise ArgumentTypeError(f"PIDGains field '{name}' must be a number, got "
+                                        f"{value!r}", name)
             if not math.isfinite(value):
-                raise ValueError(f"PID field '{name}' must be finite, got {value!r}")
+                raise ArgumentError(f"PIDGains field '{name}' must be finite, got {value!r}",
+                                    name)
         if self.h <= 0:
-            raise ValueError(f"PID sample time 'h' must be > 0 s, got {self.h!r}")
-        if self.n is not None and (not self.n > 0 or math.isnan(self.n)):
-            raise ValueError(f"PID filter 'n' must be > 0 rad/s or None, got {self.n!r}")
+            raise ArgumentError(f"PIDGains field 'h' (the sample time) must be > 0 s, got "
+                                f"{self.h!r}", "h")
+        if self.n is not None:
+            if isinstance(self.n, bool) or not isinstance(self.n, (int, float)):
+                raise ArgumentTypeError(f"PIDGains field 'n' must be a number or None, got "
+                                        f"{self.n!r}", "n")
+            if not self.n > 0 or math.isnan(self.n):
+                raise ArgumentError(f"PIDGains field 'n' (the derivative filter) must be > 0 "
+                                    f"rad/s or None, got {self.n!r}", "n")
         if self.n is not None and math.isinf(self.n):
             object.__setattr__(self, "n", None)
+        for name in ("u_min", "u_max"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ArgumentTypeError(f"PIDGains field '{name}' must be a number, got "
+                                        f"{value!r}", name)
         if math.isnan(self.u_min) or math.isnan(self.u_max) or not self.u_min < self.u_max:
-            raise ValueError(
-                f"PID limits need u_min < u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}"
-            )
+            bad = "u_max" if math.isnan(self.u_max) and not math.isnan(self.u_min) else "u_min"
+            raise ArgumentError(f"PIDGains fields 'u_min', 'u_max': the limits need u_min < "
+                                f"u_max, got u_min={self.u_min!r}, u_max={self.u_max!r}", bad)
         if self.anti_windup not in ANTI_WINDUP:
-            raise ValueError(
-                f"PID 'anti_windup' must be one of {', '.join(ANTI_WINDUP)}, "
-                f"got {self.anti_windup!r}"
-            )
+            raise ArgumentError(f"PIDGains field 'anti_windup' must be one of "
+                                f"{', '.join(ANTI_WINDUP)}, got {self.anti_windup!r}",
+                                "anti_windup")
         for name in ("integrator", "filter_method"):
             if getattr(self, name) not in METHODS:
-                raise ValueError(
-                    f"PID '{name}' must be one of {', '.join(METHODS)}, got {getattr(self, name)!r}"
-                )
-        if self.kb is not None and not (math.isfinite(self.kb) and self.kb >= 0):
-            raise ValueError(f"PID 'kb' must be a finite number >= 0, got {self.kb!r}")
+                raise ArgumentError(f"PIDGains field '{name}' must be one of "
+                                    f"{', '.join(METHODS)}, got {getattr(self, name)!r}", name)
+        if self.kb is not None and (isinstance(self.kb, bool)
+                                    or not isinstance(self.kb, (int, float))
+                                    or not (math.isfinite(self.kb) and self.kb >= 0)):
+            raise ArgumentError(f"PIDGains field 'kb' must be a finite number >= 0 or None, "
+                                f"got {self.kb!r}", "kb")
         if (
             self.n is not None
             and self.filter_method == "forward-euler"
             and self.n * self.h >= 2.0
         ):
-            raise ValueError(
-                f"PID derivative filter is unstable with forward Euler: n*h = "
-                f"{self.n * self.h:g} >= 2 (lower n, shorten h, or use backward-euler/tustin)"
-            )
+            raise ArgumentError(
+                f"PIDGains field 'n': the derivative filter is unstable with forward Euler: "
+                f"n*h = {self.n * self.h:g} >= 2 (lower n, shorten h, or use "
+                f"backward-euler/tustin)", "n")
 
     # ------------------------------------------------------------ conversions
     @classmethod
     def from_standard(cls, kp: float, ti: float, td: float, **options: Any) -> PIDGains:
         """From standard form ``Kp (1 + 1/(Ti s) + Td s)``; ``ti = inf`` means no I."""
         if ti <= 0:
-            raise ValueError(f"Ti must be > 0 s (inf for no integral action), got {ti!r}")
+            raise ArgumentError(f"PIDGains.from_standard: 'ti' must be > 0 s (inf for no "
+                                f"integral action), got {ti!r}", "ti")
         ki = 0.0 if math.isinf(ti) else kp / ti
         return cls(kp=kp, ki=ki, kd=kp * td, **options)
 
@@ -180,11 +196,12 @@ class PIDGains:
 
         Raises
         ------
-        ValueError
-            If ``kp = 0`` (the standard form needs a proportional gain).
+        quadlab.errors.ArgumentError
+            If ``kp = 0`` (the standard form needs a proportional gain); a ``ValueError``.
         """
         if self.kp == 0:
-            raise ValueError("the standard form needs kp != 0")
+            raise ArgumentError("PIDGains.to_standard: the standard form needs field 'kp' != 0",
+                                "kp")
         ti = math.inf if self.ki == 0 else self.kp / self.ki
         return self.kp, ti, self.kd / self.kp
 
