@@ -2,6 +2,7 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from quadlab import Vehicle  # noqa: E402
@@ -64,3 +65,31 @@ def browser():
     yield drv
     drv.quit()
     shutil.rmtree(profile, ignore_errors=True)
+
+
+class PythonPath:
+    """A built-in controller seen as a user's controller: its Python ``step`` runs (the
+    simulator's Python path), where the controller itself would run compiled. Tests compare
+    the two paths bit for bit (``from conftest import PythonPath``).
+    """
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, t, x, reference):
+        return self.inner.step(t, x, reference)
+
+    @property
+    def attitude_reference(self):
+        return getattr(self.inner, "attitude_reference", np.asarray(()))
+
+
+class PythonPathOmega(PythonPath):
+    """:class:`PythonPath` of a controller whose ``step`` takes the measured body rates
+    (``omega``), as the simulator passes them to a step with that keyword."""
+
+    def step(self, t, x, reference, omega=None):
+        return self.inner.step(t, x, reference, omega=omega)

@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import PythonPath
 
 from quadlab import ReferenceSchedule, SimConfig, Vehicle, load_scenarios, simulate
 from quadlab._engine import layout
@@ -103,15 +104,8 @@ def test_pidnn_starts_bumpless_on_both_paths():
     g = thesis_gains("ENU").replace(loops=LOOPS, z=Z_TUNED)
     ctrl = PIDNN(V, "ENU", base=g)
 
-    class PythonPath:  # pid-nn seen as a user's controller: its Python step runs
-        def reset(self):
-            ctrl.reset()
-
-        def step(self, t, x, reference):
-            return ctrl.step(t, x, reference)
-
     a = _hover_start(g, at, PIDNN(V, "ENU", base=g))
-    b = _hover_start(g, at, PythonPath())
+    b = _hover_start(g, at, PythonPath(ctrl))  # pid-nn's Python step
     for res in (a, b):
         assert res.ok and _first_command_in_range(res)
         assert np.max(np.linalg.norm(res.x[:, [0, 2, 4]] - np.array(at), axis=1)) <= 0.02

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PythonPath, PythonPathOmega
 
 from quadlab import Vehicle
 from quadlab._engine import layout
@@ -34,28 +35,6 @@ DIST = Disturbances(turbulence_std=0.05, turbulence_tau=0.5,
                     payload_mass=0.05, wind_velocity=(0.5, -0.2, 0.0),
                     gust_velocity=(0.5, 0.5, 0.0), gust_time=1.0, gust_duration=1.0,
                     drag_linear=0.05, drag_quadratic=0.01, seed=11)
-
-
-class PythonPath:
-    """A built-in controller seen as a user's controller: it runs on the Python path."""
-
-    def __init__(self, inner):
-        self.inner = inner
-
-    def reset(self):
-        self.inner.reset()
-
-    def step(self, t, x, reference):
-        return self.inner.step(t, x, reference)
-
-    @property
-    def attitude_reference(self):
-        return getattr(self.inner, "attitude_reference", np.asarray(()))
-
-
-class PythonPathOmega(PythonPath):
-    def step(self, t, x, reference, omega=None):
-        return self.inner.step(t, x, reference, omega=omega)
 
 
 def _python_path(c):

@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import PythonPath
 
 from quadlab import Vehicle
 from quadlab._engine import layout as L
@@ -237,16 +238,6 @@ def test_cascade_pid_with_a_trajectory_equals_the_compiled_run():
     same trajectory (the reference table), bit for bit."""
     case = _circle_case("NED")
     g = _controller("pid", case)
-
-    class PythonPath:
-        def __init__(self, inner):
-            self.inner = inner
-
-        def reset(self):
-            self.inner.reset()
-
-        def step(self, t, x, reference):
-            return self.inner.step(t, x, reference)
 
     kw = dict(frame="NED", config=replace(case.config, duration=6.0), x0=case.x0)
     compiled = simulate_loop(V, g, case.references, trajectory=case.trajectory, **kw)

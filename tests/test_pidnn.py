@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import PythonPath
 
 from quadlab import (
     BatchMember,
@@ -48,19 +49,6 @@ class _Table:
     def __call__(self, t):
         r = self.ref[int(round(t / self.h))]
         return r[0:3].copy(), r[6:9].copy(), r[9:12].copy(), float(r[5])
-
-
-class _PythonPath:
-    """pid-nn seen as a user's controller: its Python step runs."""
-
-    def __init__(self, inner):
-        self.inner = inner
-
-    def reset(self):
-        self.inner.reset()
-
-    def step(self, t, x, reference):
-        return self.inner.step(t, x, reference)
 
 
 @pytest.mark.parametrize("frame", ["ENU", "NED"])
@@ -106,7 +94,7 @@ def test_a_compiled_flight_matches_the_python_flight(frame):
     dist = Disturbances(force_steps=((1.5, 1.0, -0.5, 0.2), (2.5, 0.0, 0.0, 0.0)))
     a = simulate_loop(V, PIDNN(V, frame, params=params), refs, frame=frame, config=cfg,
                       disturbances=dist)
-    b = simulate_loop(V, _PythonPath(PIDNN(V, frame, params=params)), refs, frame=frame,
+    b = simulate_loop(V, PythonPath(PIDNN(V, frame, params=params)), refs, frame=frame,
                       config=cfg, disturbances=dist)
     assert a.ok
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-10)
