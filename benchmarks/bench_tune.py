@@ -1,8 +1,8 @@
 """Benchmark: optimisation-based tuning of the four attitude/altitude loops.
 
-Tunes z, roll, pitch and yaw of the thesis vehicle with the default settings of
-``quadlab tune`` (ITAE, overshoot <= 10 %, rotor limits respected, Ms <= 2, structure
-b, c, N and integral action searched, seed 0), twice in the same run:
+Tunes z, roll, pitch and yaw of the thesis vehicle as ``quadlab tune --nominal`` does (ITAE,
+overshoot <= 10 %, rotor limits respected, Ms <= 2, structure b, c, N and integral action
+searched, the whole run simulated, seed 0), twice in the same run:
 
 * each population evaluated as one batch (``simulate_batch``, the default), and
 * one simulation at a time (``batch=False``): the same search, the baseline;
@@ -26,20 +26,28 @@ from quadlab.tuning.robustness import robustness_report
 LOOPS = ("z", "roll", "pitch", "yaw")
 
 
+def _f(value, spec):
+    """``value`` formatted, "-" (right-aligned to the spec's width) where it is undefined
+    (None: no derivative filter, no overshoot without a final value, no crossover)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        width = spec.split(".")[0]
+        return f"{'-':>{width}}" if width else "-"
+    return format(value, spec)
+
+
 def table(res, start_rep=None):
     rep = robustness_report(res.vehicle, res.frame, res.gains, res.experiments)
-    nan = math.nan
     for loop, r in rep.items():
         m = r["metrics"]
-        ts = m["settling_time_2pct"] or nan
         extra = ""
         if start_rep is not None:
-            extra = f"  (Table 5.1 ITAE {start_rep[loop]['metrics']['itae']:.3g})"
-        print(f"  {loop:<6} kp {r['kp']:8.4g} ki {r['ki']:8.4g} kd {r['kd']:7.4g} "
-              f"N {r['n']:5.3g} b {r['b']:.2f} c {r['c']:.2f}  OS {m['overshoot_pct']:4.1f} %  "
-              f"ts2 {ts:6.3f} s  ITAE {m['itae']:.3g}  PM {r['phase_margin_deg'] or nan:5.1f}  "
-              f"Ms {r['peak_sensitivity']:.2f}  rotors "
-              f"{'ok' if r['within_rotor_limits'] else 'beyond'}{extra}")
+            extra = f"  (Table 5.1 ITAE {_f(start_rep[loop]['metrics']['itae'], '.3g')})"
+        print(f"  {loop:<6} kp {_f(r['kp'], '8.4g')} ki {_f(r['ki'], '8.4g')} "
+              f"kd {_f(r['kd'], '7.4g')} N {_f(r['n'], '5.3g')} b {_f(r['b'], '.2f')} "
+              f"c {_f(r['c'], '.2f')}  OS {_f(m['overshoot_pct'], '4.1f')} %  "
+              f"ts2 {_f(m['settling_time_2pct'], '6.3f')} s  ITAE {_f(m['itae'], '.3g')}  "
+              f"PM {_f(r['phase_margin_deg'], '5.1f')}  Ms {_f(r['peak_sensitivity'], '.2f')}  "
+              f"rotors {'ok' if r['within_rotor_limits'] else 'beyond'}{extra}")
     return rep
 
 
@@ -48,10 +56,10 @@ def main():
     tune(scenarios, "optimize", ("roll",), maxiter=1)  # compile / load the core first
     c = Constraints.nominal(max_overshoot=10.0, actuator_limits=True, max_sensitivity=2.0)
     t0 = time.perf_counter()
-    fast = tune(scenarios, "optimize", LOOPS, constraints=c)
+    fast = tune(scenarios, "optimize", LOOPS, constraints=c, horizon=None)
     t_fast = time.perf_counter() - t0
     t0 = time.perf_counter()
-    slow = tune(scenarios, "optimize", LOOPS, constraints=c, batch=False)
+    slow = tune(scenarios, "optimize", LOOPS, constraints=c, batch=False, horizon=None)
     t_slow = time.perf_counter() - t0
     same = all(fast.gains.loop(lp) == slow.gains.loop(lp) for lp in LOOPS)
     print(f"four loops, batch per population: {fast.n_simulations} simulations in "
@@ -64,9 +72,9 @@ def main():
         print(f"  note: {note}")
     table(fast)
     print("ideal actuators (--ignore-actuator-limits), Ms <= 2:")
-    ideal = tune(scenarios, "optimize", LOOPS,
+    ideal = tune(scenarios, "optimize", LOOPS, horizon=None,
                  constraints=Constraints.nominal(max_overshoot=10.0, actuator_limits=False,
-                                         max_sensitivity=2.0))
+                                                 max_sensitivity=2.0))
     start = robustness_report(ideal.vehicle, ideal.frame, ideal.start, ideal.experiments)
     rep = table(ideal, start)
     below = all(rep[lp]["metrics"]["itae"] < start[lp]["metrics"]["itae"] for lp in LOOPS)

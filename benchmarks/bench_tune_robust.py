@@ -54,8 +54,8 @@ def main():
           f"(runs: {', '.join(f'{t:.2f}' for t in times['old'])})")
     print(f"robust default:   {new.n_simulations} simulations in {t_new:.2f} s "
           f"(runs: {', '.join(f'{t:.2f}' for t in times['new'])}); feasible {new.feasible}")
-    print(f"ratio robust / previous: {t_new / t_old:.2f} (the previous default took 7.0 s on "
-          f"an idle 2-core machine: about {7.0 * t_new / t_old:.1f} s there)")
+    print(f"ratio robust / previous: {t_new / t_old:.2f} (both in this run: the ratio, not the "
+          f"seconds, carries to another machine or load)")
     for label, res in (("previous default", old), ("robust default", new)):
         rows = robustness_table(res.vehicle, res.frame, res.gains, res.experiments)
         print(format_table(rows, title=label))

@@ -723,6 +723,116 @@ def _mask_all(text: str) -> str:
     return _NUMBER.sub("T", text)
 
 
+# --- the fuzzing run: docs/reliability.md ---------------------------------------------------
+
+#: examples per property of the longer fuzzing run the page reports
+FUZZ_EXAMPLES = 5000
+
+
+def _reliability_fuzz() -> str:
+    """``QUADLAB_FUZZ_EXAMPLES=5000 pytest tests/test_reliability_fuzz.py`` (hypothesis seed
+    0): the examples of each property, what the loaders made of them (hypothesis's events),
+    the time and the test process's peak memory.
+    """
+    import os
+    import subprocess
+
+    env = {**os.environ, "QUADLAB_FUZZ_EXAMPLES": str(FUZZ_EXAMPLES),
+           "PYTHONPATH": os.pathsep.join([str(ROOT / "src"),
+                                          *filter(None, [os.environ.get("PYTHONPATH")])])}
+    # the test process reports its own peak resident memory (kB on Linux) as it ends
+    measured = ("import resource, sys, pytest; code = pytest.main(sys.argv[1:]); "
+                "print(f'maxrss {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}'); "
+                "sys.exit(code)")
+    t0 = time.perf_counter()
+    run = subprocess.run([sys.executable, "-c", measured, "tests/test_reliability_fuzz.py",
+                          "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
+                          "--hypothesis-show-statistics"], cwd=ROOT, env=env,
+                         capture_output=True, text=True)
+    minutes = (time.perf_counter() - t0) / 60.0
+    if run.returncode != 0:
+        raise RuntimeError(f"the fuzzing run failed:\n{run.stdout[-3000:]}")
+    peak_mb = int(re.findall(r"maxrss (\d+)", run.stdout)[-1]) / 1024.0
+    blocks = re.split(r"\ntests/test_reliability_fuzz\.py::(\w+):\n", run.stdout)[1:]
+    stats = {}
+    for name, body in zip(blocks[::2], blocks[1::2]):
+        passing = sum(int(n) for n in re.findall(r"- (\d+) passing", body))
+        events = {what: float(p) for p, what in
+                  re.findall(r"\* ([\d.]+)%, (loaded|refused: \w+)", body)}
+        stats[name] = (passing, events)
+    passed = re.search(r"(\d+) passed", run.stdout)
+    binary = stats.get("test_binary_files", (0, {}))[0]
+    files = sum(n for n, _ in stats.values())
+    refused = [max(p for w, p in ev.items() if w.startswith("refused")) for _, ev in
+               stats.values() if any(w.startswith("refused") for w in ev)]
+    loaded = [ev.get("loaded", 0.0) for _, ev in stats.values()]
+    errors = sorted({w.removeprefix("refused: ") for _, ev in stats.values() for w in ev
+                     if w.startswith("refused")})
+    return textwrap.fill(
+        f"last run (`python scripts/docs_numbers.py reliability-fuzz`, "
+        f"{time.strftime('%Y-%m-%d')}, hypothesis seed 0): {FUZZ_EXAMPLES:,} examples for each "
+        f"of the {len(stats)} properties ({files:,} generated files; {files + 3 * binary:,} "
+        f"loader calls, as each binary blob goes through all four loaders), all "
+        f"{passed.group(1) if passed else '?'} tests passing in {minutes:.0f} minutes: "
+        f"{min(refused):.0f} to {max(refused):.0f} % of the files were refused with the "
+        f"loader's own error ({', '.join(errors)}), {min(loaded):.2g} to {max(loaded):.2g} % "
+        f"loaded, none raised anything else. The test process peaked at {peak_mb:.0f} MB "
+        f"resident: no load allocates more than a small file's worth.", width=95) + "\n"
+
+
+# --- benchmarks: docs/batch.md, docs/tuning.md, docs/envs.md -------------------------------
+
+def _benchmark(name: str, script: str, *args: str, env: dict[str, str] | None = None) -> str:
+    """``python benchmarks/SCRIPT ARGS`` run as a user runs it (this tree's ``src`` first on
+    the path), its output verbatim under a line saying where, when and at what load.
+    """
+    import os
+    import subprocess
+
+    environ = {**os.environ, **(env or {})}
+    environ["PYTHONPATH"] = os.pathsep.join(
+        [str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])
+    load = os.getloadavg()[0]
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args],
+                         cwd=ROOT, env=environ, capture_output=True, text=True)
+    if run.returncode != 0:
+        raise RuntimeError(f"benchmarks/{script} exited {run.returncode}:\n{run.stderr[-2000:]}")
+    command = " ".join(["python", f"benchmarks/{script}", *args])
+    prefix = " ".join(f"{k}={v}" for k, v in (env or {}).items())
+    return (textwrap.fill(
+        f"`{(prefix + ' ' if prefix else '') + command}` on this project's 2-core machine "
+        f"(`python scripts/docs_numbers.py {name}`, {time.strftime('%Y-%m-%d')}, load average "
+        f"{load:.1f} at the start, other jobs sharing it):", width=95)
+        + "\n\n```text\n" + "\n".join(ln.rstrip() for ln in run.stdout.rstrip().splitlines())
+        + "\n```\n")
+
+
+def _masker(*patterns: str) -> Callable[[str], str]:
+    """A mask of the numbers inside each match of ``patterns`` (the timings), and of the
+    heading line's date and load average; the spaces around them (a column's padding, the
+    heading's wrapping) count as one.
+    """
+    timing = re.compile("|".join([r"\d{4}-\d\d-\d\d", r"load average(?: now)? [\d.]+",
+                                  *patterns]), re.M)
+    def masked(m: re.Match[str]) -> str:  # a timing's verdict ("target: NOT met") with it
+        return _NUMBER.sub("T", m.group(0)).replace("NOT ", "")
+
+    return lambda text: re.sub(r"\s+", " ", timing.sub(masked, text))
+
+
+#: timings of bench_engine's table (quadlab, C, their ratio, both rates) and of its start
+_ENGINE_TIMES = (r"^  (?:single flight|batch N).*$", r"cold \(.*$", r"ms each")
+#: bench_controllers: each row's time and its ratio to the PID's (not the members completed)
+_CONTROLLER_TIMES = (r"^  [a-z0-9-]+ +[\d.]+ +[\d.]+(?= +\d+/)",)
+#: bench_tune and bench_tune_robust: the seconds a tune took, ms each, speed-ups and time
+#: ratios (not the responses' settling times)
+_TUNE_TIMES = (r"in [\d.]+ s\b", r"[\d.]+ ms each", r"speed-up [\d.]+x", r"\(runs: [^)]*\)",
+               r"ratio robust / previous: [\d.]+", r"took [\d.]+ s",
+               r"target <= [\d.]+ s: (?:NOT )?met")
+#: bench_envs: every rate and ratio
+_ENVS_TIMES = (r"[\d.]+(?:e[-+]\d+)? (?:env-steps|periods)/s", r"= [\d.]+x")
+
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -736,6 +846,24 @@ GENERATORS: dict[str, Generator] = {
     "pidnn-montecarlo": Generator("docs/pid-nn.md", _pidnn_montecarlo, _mask_study_seconds),
     # timings only (masked whole), and minutes to run: not run by the tests
     "install": Generator("README.md", _install, _mask_all, in_tests=False),
+    # benchmarks: minutes of timings on a shared machine (masked), run by this script only
+    "bench-engine": Generator("docs/batch.md", lambda: _benchmark(
+        "bench-engine", "bench_engine.py"), _masker(*_ENGINE_TIMES), in_tests=False),
+    "bench-controllers": Generator("docs/batch.md", lambda: _benchmark(
+        "bench-controllers", "bench_controllers.py", "--repeat", "2"),
+        _masker(*_CONTROLLER_TIMES), in_tests=False),
+    "bench-tune": Generator("docs/tuning.md", lambda: _benchmark(
+        "bench-tune", "bench_tune.py"), _masker(*_TUNE_TIMES), in_tests=False),
+    "bench-tune-robust": Generator("docs/tuning.md", lambda: _benchmark(
+        "bench-tune-robust", "bench_tune_robust.py", "--repeat", "2"),
+        _masker(*_TUNE_TIMES), in_tests=False),
+    "bench-envs": Generator("docs/envs.md", lambda: _benchmark(
+        "bench-envs", "bench_envs.py"), _masker(*_ENVS_TIMES), in_tests=False),
+    "reliability-fuzz": Generator("docs/reliability.md", _reliability_fuzz,
+                                  _masker(r"in \d+ minutes", r"at \d+ MB"), in_tests=False),
+    "bench-envs-1": Generator("docs/envs.md", lambda: _benchmark(
+        "bench-envs-1", "bench_envs.py", "--threads", "1"), _masker(*_ENVS_TIMES),
+        in_tests=False),
 }
 
 

@@ -3,6 +3,7 @@ writes them; here a fresh run must agree within its stated tolerance, timings ma
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import re
 import sys
@@ -79,3 +80,30 @@ def test_the_pid_nn_verdict_is_written_from_the_numbers(monkeypatch):
     assert "beats it on the mismatch" in text
     rows["gust", "pid-nn"] = {**rows["gust", "pid-nn"], "rms_position_error": 0.201}
     assert "ties with it on the gust" in " ".join(numbers._pidnn_fair().split())
+
+
+def test_a_benchmark_block_masks_its_timings_and_checks_its_counts():
+    """The benchmark blocks (run by scripts/docs_numbers.py only) compare the text and the
+    numbers that are no timings: members completed, simulations, gains; a time, a ratio of
+    times, a rate (whatever its printed width), the date and the load are masked."""
+    head = ("`python benchmarks/bench_controllers.py --repeat 2` on this project's 2-core "
+            "machine (`python\nscripts/docs_numbers.py bench-controllers`, 2026-12-25, load "
+            "average 3.1 at the start):\n\n")
+    rows = ("```text\n  pid               1.430    1.00  2000/2000\n"
+            "  lqr               2.290    1.60  2000/2000\n```\n")
+    page = head + rows
+    diff = functools.partial(numbers.differences, "bench-controllers", page)
+    assert diff(page.replace("1.430", "9.871").replace("2026-12-25", "2027-01-02")
+                .replace("3.1 at", "0.4 at")) == []
+    assert diff(page.replace("2000/2000\n  lqr", "1999/2000\n  lqr"))
+    tune = ("four loops: 5121 simulations in 7.00 s (1.37 ms each); target <= 10 s: met\n"
+            "speed-up 4.6x\n  z kp 13.95 ts2 0.821 s\n")
+    diff = functools.partial(numbers.differences, "bench-tune", tune)
+    assert diff(tune.replace("7.00 s", "12.31 s").replace("1.37", "2.40")
+                .replace("4.6x", "5.1x").replace(": met", ": NOT met")) == []
+    assert diff(tune.replace("5121", "5122")) and diff(tune.replace("13.95", "14.5"))
+    assert diff(tune.replace("0.821 s", "0.912 s"))  # a settling time is no timing
+    envs = "  (a) N single envs       8809 env-steps/s   vector / (a) = 32.1x\n"
+    assert numbers.differences("bench-envs", envs, envs.replace(
+        "      8809", " 1.267e+04").replace("32.1x", "18.6x")) == []
+    assert numbers.differences("bench-envs", envs, envs.replace("(a) N", "(b) N"))
