@@ -814,8 +814,9 @@ def _masker(*patterns: str) -> Callable[[str], str]:
     """
     timing = re.compile("|".join([r"\d{4}-\d\d-\d\d", r"load average(?: now)? [\d.]+",
                                   *patterns]), re.M)
-    def masked(m: re.Match[str]) -> str:  # a timing's verdict ("target: NOT met") with it
-        return _NUMBER.sub("T", m.group(0)).replace("NOT ", "")
+    def masked(m: re.Match[str]) -> str:  # a timing's verdict (NOT met, OVER) with it
+        return _NUMBER.sub("T", m.group(0)).replace("NOT met", "met").replace(": OVER",
+                                                                                ": within")
 
     return lambda text: re.sub(r"\s+", " ", timing.sub(masked, text))
 
@@ -861,6 +862,9 @@ GENERATORS: dict[str, Generator] = {
         "bench-envs", "bench_envs.py"), _masker(*_ENVS_TIMES), in_tests=False),
     "reliability-fuzz": Generator("docs/reliability.md", _reliability_fuzz,
                                   _masker(r"in \d+ minutes", r"at \d+ MB"), in_tests=False),
+    "bench-lab": Generator("docs/lab.md", lambda: _benchmark(
+        "bench-lab", "bench_lab.py", "--repeat", "60", "--browser", "15"),
+        _masker(r"^.*$"), in_tests=False),
     "bench-envs-1": Generator("docs/envs.md", lambda: _benchmark(
         "bench-envs-1", "bench_envs.py", "--threads", "1"), _masker(*_ENVS_TIMES),
         in_tests=False),

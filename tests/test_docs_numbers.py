@@ -107,3 +107,7 @@ def test_a_benchmark_block_masks_its_timings_and_checks_its_counts():
     assert numbers.differences("bench-envs", envs, envs.replace(
         "      8809", " 1.267e+04").replace("32.1x", "18.6x")) == []
     assert numbers.differences("bench-envs", envs, envs.replace("(a) N", "(b) N"))
+    lab = "  all three figures redrawn   139 ms median (118-207)\n  budget 200 ms: within\n"
+    assert numbers.differences("bench-lab", lab, lab.replace("139", "766").replace(
+        "118-207", "460-1233").replace("within", "OVER")) == []
+    assert numbers.differences("bench-lab", lab, lab.replace("figures", "metrics"))
