@@ -274,6 +274,26 @@ def test_failure_table_counts_and_wilson_interval():
     assert eff_rows[0]["failure_probability"] == 1.0 and eff_rows[-1]["failed"] == 0
 
 
+def test_failure_figure_draws_the_series_of_the_table(tmp_path):
+    """studies.failure gives the figure its data (each group's midpoint, probability and
+    interval); report.figures draws it, with the grid's map beside."""
+    from quadlab.report.figures import plot_failure
+    from quadlab.studies.failure import failure_grid, failure_series, failure_table
+
+    names = ["faults.rotor.0.effectiveness", "faults.rotor.0.time"]
+    values = np.array([[0.0, 1.0], [0.0, 2.0], [0.5, 1.0], [0.5, 2.0], [1.0, 1.0], [1.0, 2.0]])
+    status = ["crashed", "crashed", "completed", "lost control", "completed", "completed"]
+    rows = failure_table(names, values, status)
+    series = failure_series(rows)
+    assert list(series) == names
+    x, p, lo, hi = series[names[0]]
+    assert x.tolist() == [0.0, 0.5, 1.0] and p.tolist() == [1.0, 0.5, 0.0]
+    assert np.all(lo <= p) and np.all(p <= hi)
+    png = plot_failure(series, failure_grid(names, values, status), tmp_path / "failure.png",
+                       "faults")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5_000
+
+
 # ----------------------------------------------------------------- ground effect
 def _cheeseman_bennett(z, radius):
     """T / T_inf = 1 / (1 - (R / 4z)^2), R / 4z clamped at 1/2 (docs/faults.md)."""
@@ -375,3 +395,26 @@ def test_the_numbers_docs_faults_states():
     ok = np.array([s == "completed" for s in res.status])
     assert ok[eff >= 0.4 - 1e-9].all() and not ok[eff <= 0.35 + 1e-9].any()
     assert "survives rotor 1 at 40 % and above" in text and "at 35 % and below" in text
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_the_report_says_whether_an_ideal_run_clipped_its_rotors(delay):
+    """An "ideal" run with a fault flies the rotor layer and clips (its text says so); the
+    same run without one applies the thesis's kick beyond the rotors, delayed or not."""
+    from quadlab.report.figures import rotors_clipped
+    from quadlab.report.tables import format_simulation
+
+    refs = ReferenceSchedule(steps={"z": [(0.0, 1.0)]})
+    cfg = SimConfig(duration=1.0)  # ideal actuators; the z step's derivative kick saturates
+    bare = simulate_loop(V, thesis_gains(), refs, config=cfg,
+                         disturbances=Disturbances(control_delay=delay))
+    faulty = simulate_loop(V, thesis_gains(), refs, config=cfg,
+                           disturbances=Disturbances(control_delay=delay, rotor_faults=(
+                               RotorFault(1, 0.0, 1.0),)))  # changes nothing but the layer
+    assert bare.saturation_fraction() > 0 and faulty.saturation_fraction() > 0
+    assert not rotors_clipped(bare) and rotors_clipped(faulty)
+    assert "beyond their limits" in format_simulation(bare)
+    assert "applied anyway" in format_simulation(bare)
+    text = format_simulation(faulty)
+    assert "clipped to their limits" in text and "applied anyway" not in text
+    assert np.all(faulty.w <= V.w_max) and np.any(bare.w > V.w_max)

@@ -105,6 +105,31 @@ def stepped_loops(result: SimResult) -> list[str]:
     return out
 
 
+def rotors_clipped(result: SimResult) -> bool:
+    """Whether the run held its rotors to their limits (the rotor layer: "rotors" actuators,
+    or "ideal" ones flown through it for a rotor fault or a battery), rather than applying
+    commands beyond them as the thesis's ideal actuators do.
+
+    A result does not carry its faults, so an "ideal" run is judged from its record: through
+    the rotor layer the recorded speeds are the flown ones, within ``[w_min, w_max]``, and the
+    applied inputs are ``M (e w^2)``, needing no negative square; without it the recorded
+    speeds are the commanded ones, outside the limits where flagged, and a negative square
+    (speed 0 there) is applied as commanded.
+    """
+    if result.config.actuators == "rotors":
+        return True
+    v = result.vehicle
+    if not math.isfinite(v.w_max) or not len(result.t):
+        return False
+    from ..mixer import Mixer
+
+    tol = 1e-9 * v.w_max
+    w = result.w[result.saturated]
+    within = bool(np.all((w >= v.w_min - tol) & (w <= v.w_max + tol)))
+    squares = result.u @ Mixer(v, result.frame).inverse.T
+    return within and bool(np.all(squares >= -1e-9 * v.w_max**2))
+
+
 def plot_response(result: SimResult, path: str | Path, loops: list[str] | None = None) -> Path:
     """Response, reference, 2 % band, overshoot and settling time of the stepped loops
     (in the style of thesis Figs. 5.4-5.6).
@@ -188,7 +213,7 @@ def plot_inputs(result: SimResult, path: str | Path) -> Path:
     if sat.any():
         ax.fill_between(t, 0, 1, where=sat, color="r", alpha=0.15,
                         transform=ax.get_xaxis_transform(),
-                        label="saturated" if result.config.actuators == "rotors"
+                        label="saturated (clipped)" if rotors_clipped(result)
                         else "beyond rotor limits")
     ax.set_ylabel("rotor speed [rad/s]")
     ax.set_xlabel("t [s]")
@@ -432,6 +457,41 @@ def plot_heatmap(result: Any, loop: str, metric: str, path: str | Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def plot_failure(series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+                 grid: Any, path: str | Path, title: str = "") -> Path:
+    """Failure probability (with its 95 % interval) against each fault parameter
+    (:func:`quadlab.studies.failure.failure_series`), and the success-rate map of a
+    two-parameter grid (:func:`quadlab.studies.failure.failure_grid`, or None).
+    """
+    plt = pyplot()
+    n = len(series) + (1 if grid is not None else 0)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    for ax, (name, (x, p, lo, hi)) in zip(axes[0], series.items()):
+        ax.fill_between(x, lo, hi, color="tab:red", alpha=0.2, label="95 % interval")
+        ax.plot(x, p, "o-", color="tab:red", label="failure probability")
+        ax.set_xlabel(name)
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("P(failure)")
+    axes[0, 0].legend(fontsize=8)
+    if grid is not None:
+        a, b, la, lb, rate = grid
+        ax = axes[0, -1]
+        im = ax.imshow(rate.T, origin="lower", aspect="auto", vmin=0.0, vmax=1.0, cmap="RdYlGn",
+                       extent=(-0.5, la.size - 0.5, -0.5, lb.size - 0.5))
+        ax.set_xticks(range(la.size), [f"{x:g}" for x in la], fontsize=7)
+        ax.set_yticks(range(lb.size), [f"{y:g}" for y in lb], fontsize=7)
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+        fig.colorbar(im, ax=ax, label="success rate")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
 
 
 def plot_loop_frequency(rows: list[dict], path: str | Path, title: str = "") -> Path:
