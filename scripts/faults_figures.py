@@ -4,7 +4,7 @@ Run from the repository root: ``python scripts/faults_figures.py`` (about a minu
 panels, each made by the code it shows:
 
 1. examples/rotor_failure.toml flown: the rotor speeds around the fault at 3 s;
-2. examples/rotor_failure_study.toml run: P(failure) against the effectiveness;
+2. examples/studies/rotor_failure_study.toml run: P(failure) against the effectiveness;
 3. the ground effect's gain (the compiled law) against z / R, with Cheeseman-Bennett's
    formula unclamped;
 4. a constant-current discharge of the compiled battery against its closed form, and the
@@ -43,7 +43,7 @@ def main() -> Path:
                  title=f"rotor 1 at 40 % from 3 s: {r.status.value}")
     ax[0, 0].legend(fontsize=8)
 
-    res = run_study(load_study(ROOT / "examples" / "rotor_failure_study.toml"),
+    res = run_study(load_study(ROOT / "examples" / "studies" / "rotor_failure_study.toml"),
                     "sweep")
     rows = [x for x in res.failure_table() if x["parameter"].endswith("effectiveness")]
     e = [x["low"] for x in rows]

@@ -55,8 +55,8 @@ RUN: dict[str, list[str]] = {
                                      "--no-figures", "--out", "{out}"],
     "rotor_failure.toml": ["simulate", "examples/rotor_failure.toml", "--no-figures", "--out",
                            "{out}"],
-    "rotor_failure_study.toml": ["sweep", "examples/rotor_failure_study.toml", "--no-figures",
-                                 "--out", "{out}"],
+    "studies/rotor_failure_study.toml": ["sweep", "examples/studies/rotor_failure_study.toml",
+                                         "--no-figures", "--out", "{out}"],
 }
 
 #: scripts run as their docstring says (``python examples/NAME``), from the repository root

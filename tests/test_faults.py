@@ -350,7 +350,7 @@ def test_docs_faults_python_example_runs(capsys):
     exec(compile(block.split("```")[0], "docs/faults.md", "exec"), {})
     assert capsys.readouterr().out.strip() == "completed 8 s (rotor 1 fell to 50 % at 3 s)"
     for cmd in ("quadlab simulate examples/rotor_failure.toml",
-                "quadlab sweep examples/rotor_failure_study.toml"):
+                "quadlab sweep examples/studies/rotor_failure_study.toml"):
         assert cmd in text
 
 
@@ -389,7 +389,7 @@ def test_the_numbers_docs_faults_states():
     root = Path(__file__).resolve().parents[1]
     text = " ".join((root / "docs" / "faults.md").read_text("utf-8").split())
     assert Battery().hover_summary(V) in text
-    res = run_study(load_study(root / "examples" / "rotor_failure_study.toml"),
+    res = run_study(load_study(root / "examples" / "studies" / "rotor_failure_study.toml"),
                     "sweep")
     eff = res.values[:, res.names.index("faults.rotor.0.effectiveness")]
     ok = np.array([s == "completed" for s in res.status])

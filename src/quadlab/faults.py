@@ -105,16 +105,19 @@ def check_faults(faults: Any) -> tuple[RotorFault, ...]:
 
 
 def effectiveness_at(faults: Sequence[RotorFault], t: float) -> tuple[float, ...]:
-    """The effectiveness of rotors 1..4 at time ``t`` (the law the engine applies: the fault
-    started last on a rotor sets it; faults that start together: the later in the list).
+    """The effectiveness of rotors 1..4 at time ``t``: the engine's own law
+    (:func:`quadlab._engine.faults.fault_state` on the packed faults; the fault started last
+    on a rotor sets it; faults that start together: the later in the list).
     """
-    eff = [1.0, 1.0, 1.0, 1.0]
-    start = [-math.inf] * 4
-    for f in faults:
-        if t + 1e-9 >= f.time and f.time >= start[f.rotor - 1]:
-            eff[f.rotor - 1] = f.gain
-            start[f.rotor - 1] = f.time
-    return tuple(eff)
+    import numpy as np
+
+    from ._engine.faults import fault_state
+    from ._engine.layout import N_ACT, pack_faults
+
+    act = pack_faults(np.zeros(N_ACT), list(faults))[None, :]
+    work = np.zeros((12, 1))
+    fault_state(act, 0, float(t), work, 0, 4, 8)
+    return tuple(float(e) for e in work[0:4, 0])
 
 
 def fault_note(faults: Sequence[RotorFault], t_stop: float) -> str:

@@ -1,4 +1,5 @@
-"""The compiled rotor faults (the readable law: :mod:`quadlab.faults`).
+"""The compiled rotor faults: the one law (described in :mod:`quadlab.faults`, whose
+``effectiveness_at`` calls :func:`fault_state`).
 
 A lane's faults are packed in its actuator row (:func:`.layout.pack_faults`): ``A_NFAULT``
 faults from ``A_FAULT``, ``FT_N`` entries each. :func:`fault_state` writes each rotor's
