@@ -90,6 +90,9 @@ class Estimation:
         plant is not the quaternion plant (whose specific force the IMU reads).
         """
         if not self.active:
+            if self.sensors.faults:
+                raise InputError("faults.sensor needs [estimator] type = 'complementary' or "
+                                 "'ekf' (on the truth the sensors feed nothing)")
             return
         kind = self.estimator.type
         for need in ("imu", "gps"):

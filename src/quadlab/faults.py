@@ -1,4 +1,5 @@
-"""Rotor faults: a rotor that loses part or all of its effectiveness, or sticks at its speed.
+"""Rotor faults (a rotor that loses part or all of its effectiveness, or sticks at its speed)
+and sensor faults (a sensor that drops out, is biased, sticks or gets noisier for a while).
 
 A :class:`RotorFault` acts in the rotor layer (``docs/faults.md``). From its ``time`` on,
 rotor ``k``'s thrust ``b w_k^2`` and drag torque ``d w_k^2`` are both scaled by its
@@ -16,6 +17,13 @@ The faults need per-rotor thrusts: a run with ``actuators = "ideal"`` and a roto
 the rotor layer with ideal motors (no lag), its speeds clipped to ``[w_min, w_max]``
 (:func:`quadlab._engine.layout.pack_faults`). The compiled engine applies them at every
 physics step (:func:`quadlab._engine.loop.group_interval`).
+
+A :class:`SensorFault` acts on one sensor of the estimation (``[sensors]``,
+``docs/estimation.md``) from ``start`` to ``end`` (``[start, end)``), where its samples are
+drawn in the compiled engine (:mod:`quadlab._engine.sensors`): ``dropout`` (no sample: the
+estimator fuses nothing from it), ``stuck`` (it repeats its last sample before ``start``),
+``bias`` (``value`` added, the sensor's units) or ``noise`` (its white noise scaled by
+``value``). The faults of a run are those of its :class:`quadlab.sensors.Sensors`.
 """
 
 from __future__ import annotations
@@ -27,7 +35,9 @@ from typing import Any
 
 from .errors import InputError
 
-__all__ = ["MAX_FAULTS", "RotorFault", "check_faults", "effectiveness_at", "fault_note"]
+__all__ = ["MAX_FAULTS", "MAX_SENSOR_FAULTS", "SENSOR_FAULT_KINDS", "FAULT_SENSORS",
+           "RotorFault", "SensorFault", "check_faults", "check_sensor_faults",
+           "effectiveness_at", "fault_note", "run_faults"]
 
 #: At most this many rotor faults in one run (the engine's packed slots).
 MAX_FAULTS = 4
@@ -117,12 +127,170 @@ def effectiveness_at(faults: Sequence[RotorFault], t: float) -> tuple[float, ...
     return tuple(eff)
 
 
-def fault_note(faults: Sequence[RotorFault], t_stop: float) -> str:
-    """``1.2 s after rotor 1 fell to 0 %``: the last fault started before ``t_stop`` (empty if
-    none had).
+def fault_note(faults: Sequence[RotorFault | SensorFault], t_stop: float) -> str:
+    """``1.2 s after rotor 1 fell to 0 %``: the last fault (rotor or sensor) started before
+    ``t_stop`` (empty if none had).
     """
     started = [f for f in faults if f.time <= t_stop + 1e-9]
     if not started:
         return ""
     last = max(started, key=lambda f: f.time)
     return f"{t_stop - last.time:.3g} s after {last.describe()}"
+
+
+#: At most this many sensor faults in one run (an "imu" fault takes two of the engine's slots).
+MAX_SENSOR_FAULTS = 4
+#: the sensors a fault may name ("imu": gyro and accelerometer together)
+FAULT_SENSORS = ("gps", "baro", "mag", "imu", "gyro", "accel")
+SENSOR_FAULT_KINDS = ("dropout", "bias", "stuck", "noise")
+#: the units of a bias (``value``) per sensor
+BIAS_UNITS = {"gps": "m", "baro": "m", "mag": "uT", "gyro": "rad/s", "accel": "m/s^2"}
+
+
+def _number(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """One sensor fault, over ``[start, end)``.
+
+    Attributes
+    ----------
+    sensor : {"gps", "baro", "mag", "imu", "gyro", "accel"}
+        The sensor ("imu": gyro and accelerometer; a bias needs "gyro" or "accel", their units
+        differ). The IMU drives the estimator's propagation: it cannot drop out.
+    start, end : float
+        s, ``0 <= start < end``.
+    kind : {"dropout", "bias", "stuck", "noise"}
+        ``dropout``: no sample; ``stuck``: its last sample before ``start``, repeated;
+        ``bias``: ``value`` added; ``noise``: its white noise times ``value``.
+    value : float, tuple of 3 floats or None
+        ``bias``: the sensor's units (GPS position m, barometer m, magnetometer uT, gyro rad/s,
+        accelerometer m/s^2), a 3-vector or a scalar (every axis; the barometer: a scalar);
+        ``noise``: the multiplier, >= 0. None (required absent) for dropout and stuck.
+    """
+
+    sensor: str
+    start: float
+    end: float
+    kind: str
+    value: float | tuple[float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.sensor not in FAULT_SENSORS:
+            raise InputError(f"sensor fault 'sensor' must be one of {', '.join(FAULT_SENSORS)}, "
+                             f"got {self.sensor!r}")
+        if self.kind not in SENSOR_FAULT_KINDS:
+            raise InputError(f"sensor fault 'kind' must be one of "
+                             f"{', '.join(SENSOR_FAULT_KINDS)}, got {self.kind!r}")
+        for name in ("start", "end"):
+            v = getattr(self, name)
+            if not _number(v) or v < 0:
+                raise InputError(f"sensor fault {name!r} must be a finite number >= 0 s, "
+                                 f"got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if not self.end > self.start:
+            raise InputError(f"sensor fault 'end' ({self.end:g} s) must be after 'start' "
+                             f"({self.start:g} s)")
+        v = self.value
+        if self.kind in ("dropout", "stuck"):
+            if v is not None:
+                raise InputError(f"sensor fault 'value' does not apply to kind = "
+                                 f"{self.kind!r} (remove it), got {v!r}")
+            if self.kind == "dropout" and self.sensor in ("imu", "gyro", "accel"):
+                raise InputError(f"sensor fault 'kind' = 'dropout' does not apply to sensor = "
+                                 f"{self.sensor!r}: the IMU drives the estimator's propagation "
+                                 "(use 'stuck')")
+            return
+        if v is None:
+            raise InputError(f"sensor fault 'value' is required for kind = {self.kind!r} ("
+                             + ("the multiplier of the noise" if self.kind == "noise" else
+                                "the bias, in the sensor's units") + ")")
+        if self.kind == "noise":
+            if not _number(v) or v < 0:
+                raise InputError(f"sensor fault 'value' of kind = 'noise' must be a number "
+                                 f">= 0 (the noise's multiplier), got {v!r}")
+            object.__setattr__(self, "value", float(v))  # type: ignore[arg-type]
+            return
+        if self.sensor == "imu":
+            raise InputError("sensor fault 'sensor' = 'imu' with kind = 'bias': give 'gyro' "
+                             "(rad/s) or 'accel' (m/s^2), their units differ")
+        if _number(v):
+            if self.sensor == "baro":
+                object.__setattr__(self, "value", float(v))  # type: ignore[arg-type]
+                return
+            v = (v, v, v)
+        elif self.sensor == "baro":
+            raise InputError(f"sensor fault 'value' of a baro bias must be a number (m), got "
+                             f"{v!r}")
+        if isinstance(v, str) or not isinstance(v, Sequence) or len(v) != 3 \
+                or not all(_number(x) for x in v):
+            raise InputError(f"sensor fault 'value' of a {self.sensor} bias must be a number or "
+                             f"3 numbers ({BIAS_UNITS[self.sensor]}), got {v!r}")
+        object.__setattr__(self, "value", tuple(float(x) for x in v))
+
+    @property
+    def time(self) -> float:
+        """The start (the time :func:`fault_note` counts from)."""
+        return self.start
+
+    def parts(self) -> tuple[str, ...]:
+        """The sensors it acts on ("imu": gyro and accel)."""
+        return ("gyro", "accel") if self.sensor == "imu" else (self.sensor,)
+
+    def bias(self) -> tuple[float, float, float]:
+        """The bias as 3 numbers (the barometer's in the first)."""
+        v = self.value
+        if self.kind != "bias" or v is None:
+            return (0.0, 0.0, 0.0)
+        if isinstance(v, tuple):
+            return v
+        return (float(v), 0.0, 0.0)
+
+    def describe(self) -> str:
+        """``gps dropped out`` / ``baro biased by +2 m`` (the words of the outcome)."""
+        s = self.sensor
+        if self.kind == "dropout":
+            return f"{s} dropped out"
+        if self.kind == "stuck":
+            return f"{s} stuck"
+        if self.kind == "noise":
+            return f"{s} noise x{self.value:g}"
+        v = self.value
+        txt = f"{v:+g}" if not isinstance(v, tuple) else "[" + ", ".join(
+            f"{x:+g}" for x in v) + "]"
+        return f"{s} biased by {txt} {BIAS_UNITS[s]}"
+
+
+def check_sensor_faults(faults: Any, sensors: Any) -> tuple[SensorFault, ...]:
+    """A checked tuple of sensor faults (at most :data:`MAX_SENSOR_FAULTS`) on sensors that
+    ``sensors`` (a :class:`quadlab.sensors.Sensors`) has.
+    """
+    if isinstance(faults, SensorFault):
+        faults = (faults,)
+    if not isinstance(faults, Sequence) or isinstance(faults, str):
+        raise InputError(f"sensor faults must be a sequence of quadlab.SensorFault, got "
+                         f"{type(faults).__name__}")
+    out = tuple(faults)
+    for j, f in enumerate(out):
+        if not isinstance(f, SensorFault):
+            raise InputError(f"sensor faults entries must be quadlab.SensorFault, got "
+                             f"{type(f).__name__}")
+        need = "imu" if f.sensor in ("imu", "gyro", "accel") else f.sensor
+        if getattr(sensors, need) is None:
+            raise InputError(f"faults.sensor.{j}: sensor fault 'sensor' = {f.sensor!r} needs "
+                             f"[sensors] {need} (the scenario has no {need})")
+    if len(out) > MAX_SENSOR_FAULTS:
+        raise InputError(f"at most {MAX_SENSOR_FAULTS} sensor faults in a run, got {len(out)}")
+    return out
+
+
+def run_faults(disturbances: Any, estimation: Any = None) -> tuple[Any, ...]:
+    """The faults an outcome names: the rotor faults of ``disturbances``, then the sensor faults
+    of ``estimation`` (a :class:`quadlab.estimation.Estimation` or None).
+    """
+    rotor = tuple(getattr(disturbances, "rotor_faults", ()))
+    if estimation is None:
+        return rotor
+    return rotor + tuple(estimation.sensors.faults)

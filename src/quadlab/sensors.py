@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from ._engine.sensors import sample_periods
 from .errors import InputError
+from .faults import SensorFault, check_sensor_faults
 
 __all__ = ["BaroModel", "GpsModel", "ImuModel", "MagModel", "SensorSim", "Sensors",
            "sample_periods"]
@@ -153,8 +154,10 @@ class MagModel:
 
 @dataclass(frozen=True)
 class Sensors:
-    """The sensors of a vehicle (None: absent) and an offset of their generator's seed (the
-    generator of a run is seeded from ``[disturbances] seed`` plus ``seed``).
+    """The sensors of a vehicle (None: absent), an offset of their generator's seed (the
+    generator of a run is seeded from ``[disturbances] seed`` plus ``seed``) and their faults
+    (:class:`quadlab.faults.SensorFault`, ``docs/faults.md``; on sensors present, at most 4;
+    the compiled loop applies them, :class:`SensorSim` does not: it has no time).
     """
 
     imu: ImuModel | None = None
@@ -162,6 +165,10 @@ class Sensors:
     baro: BaroModel | None = None
     mag: MagModel | None = None
     seed: int = 0
+    faults: tuple[SensorFault, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "faults", check_sensor_faults(self.faults, self))
 
 
 class SensorSim:
@@ -200,7 +207,7 @@ class SensorSim:
         fb = self._k.rot_t(q[0], q[1], q[2], q[3], f[0], f[1], f[2])
         out = np.zeros(6)
         self._k.imu_sample(self._ep, 0, self._sx, 0, self._rng, w[0], w[1], w[2], fb[0], fb[1],
-                           fb[2], out, 0)
+                           fb[2], out, 0, 1.0, 1.0)
         return out[:3], out[3:]
 
     def walk(self, h: float) -> None:
@@ -211,7 +218,8 @@ class SensorSim:
         """The barometer's altitude (m) of the true height along the world up axis."""
         if self.sensors.baro is None:
             raise InputError("this SensorSim has no barometer")
-        return float(self._k.baro_sample(self._ep, 0, self._sx, 0, self._rng, float(height)))
+        return float(self._k.baro_sample(self._ep, 0, self._sx, 0, self._rng, float(height),
+                                         1.0))
 
     def mag(self, q: object) -> NDArray[np.float64]:
         """The magnetometer's field (body frame, uT) at the attitude ``q``."""
@@ -219,7 +227,7 @@ class SensorSim:
             raise InputError("this SensorSim has no magnetometer")
         q = np.asarray(q, dtype=float)
         out = np.zeros(3)
-        self._k.mag_sample(self._ep, 0, 0, self._rng, q[0], q[1], q[2], q[3], out, 0)
+        self._k.mag_sample(self._ep, 0, 0, self._rng, q[0], q[1], q[2], q[3], out, 0, 1.0)
         return out
 
     def gps(self, position: object, velocity: object) -> NDArray[np.float64]:
@@ -228,5 +236,5 @@ class SensorSim:
             raise InputError("this SensorSim has no GPS")
         out = np.zeros(6)
         self._k.gps_sample(self._ep, 0, 0, self._rng, np.asarray(position, dtype=float),
-                           np.asarray(velocity, dtype=float), out, 0)
+                           np.asarray(velocity, dtype=float), out, 0, 1.0)
         return out

@@ -77,6 +77,7 @@ from .sensors import (
     EP_MAG_EVERY,
     EP_MAG_FIELD,
     EP_MAG_STD,
+    EP_NSF,
     EP_P0_ATT,
     EP_P0_BA,
     EP_P0_BG,
@@ -86,6 +87,17 @@ from .sensors import (
     EP_SIGMA,
     EP_TYPE,
     EST_EKF,
+    SF_ACCEL,
+    SF_BARO,
+    SF_GPS,
+    SF_GYRO,
+    SF_MAG,
+    SX_ACC,
+    SX_BARO,
+    SX_GPS,
+    SX_GYRO,
+    SX_MAG,
+    _sat,
     baro_sample,
     gps_sample,
     imu_sample,
@@ -93,6 +105,8 @@ from .sensors import (
     rot,
     rot_t,
     sensor_walk,
+    sf_apply,
+    sf_state,
     sn_seed,
 )
 
@@ -108,9 +122,10 @@ X_CLIP_I = 42
 N_EX = 43
 #: GPS truth history (control instants)
 NB = 64
-#: trace columns (per control instant): estimate (12), one-sigma (12), NEES
-TR_EST, TR_STD, TR_NEES = 0, 12, 24
-N_TR = 25
+#: trace columns (per control instant): estimate (12), one-sigma (12), NEES, the last IMU
+#: sample (gyro 3, accelerometer 3; faults applied)
+TR_EST, TR_STD, TR_NEES, TR_IMU = 0, 12, 24, 25
+N_TR = 31
 #: summary columns: samples after convergence, NEES sum, squared errors (12), samples within
 #: two sigma (12)
 ES_N, ES_NEES, ES_SQ, ES_IN2 = 0, 1, 2, 14
@@ -150,17 +165,30 @@ def q_turn(EX, ln, r0, r1, r2):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def imu_lane(S, ln, EG):
-    """The IMU sample of lane ``ln`` at the present physics step and the estimator's
-    propagation over the IMU period (nominal state; the complementary filter's correction).
+def imu_lane(S, ln, EG, t):
+    """The IMU sample of lane ``ln`` at the present physics step (time ``t``), under its
+    faults (:func:`.sensors.sf_state`), and the estimator's propagation over the IMU period
+    (nominal state; the complementary filter's correction).
     """
     EP, EX, SX, MV = EG[0], EG[1], EG[2], EG[6]
     q0, q1, q2, q3 = _lane_q(S, ln)
     o = (R_Q + Q_RATES) * NL + ln
     fw0, fw1, fw2 = specific_force(S, ln)
     fb = rot_t(q0, q1, q2, q3, fw0, fw1, fw2)
-    imu_sample(EP, ln, SX, ln, EG[8], S[o], S[o + NL], S[o + 2 * NL], fb[0], fb[1], fb[2],
-               MV[ln], 0)
+    y = MV[ln]
+    if EP[ln, EP_NSF] == 0.0:
+        imu_sample(EP, ln, SX, ln, EG[8], S[o], S[o + NL], S[o + 2 * NL], fb[0], fb[1], fb[2],
+                   y, 0, 1.0, 1.0)
+    else:
+        _, sg, kg, g0, g1, g2 = sf_state(EP, ln, SF_GYRO, t)
+        _, sa, ka, a0, a1, a2 = sf_state(EP, ln, SF_ACCEL, t)
+        imu_sample(EP, ln, SX, ln, EG[8], S[o], S[o + NL], S[o + 2 * NL], fb[0], fb[1], fb[2],
+                   y, 0, kg, ka)
+        sf_apply(SX, ln, SX_GYRO, sg, g0, g1, g2, y, 0, 3)
+        sf_apply(SX, ln, SX_ACC, sa, a0, a1, a2, y, 3, 3)
+        for a in range(3):  # a bias within the range
+            y[a] = _sat(y[a], EP[ln, EP_G_RANGE])
+            y[3 + a] = _sat(y[3 + a], EP[ln, EP_A_RANGE])
     nav_propagate(EP, EX, ln, MV[ln], EP[ln, EP_IMU_DT])
 
 
@@ -585,7 +613,7 @@ def est_start(S, ln, EG, seed):
         P[6 + i, 6 + i] = EP[ln, EP_P0_ATT] ** 2
         P[9 + i, 9 + i] = EP[ln, EP_P0_BG] ** 2
         P[12 + i, 12 + i] = EP[ln, EP_P0_BA] ** 2
-    imu_lane(S, ln, EG)
+    imu_lane(S, ln, EG, 0.0)
     # the first sample starts the filter: no propagation before t = 0
     for i in range(3):
         EX[ln, X_P + i] = S[(R_Q + i) * NL + ln]
@@ -617,7 +645,7 @@ def imu_lanes(S, L, alive, k, EG):
     EP = EG[0]
     for ln in range(L):
         if alive[ln] and EP[ln, EP_TYPE] != 0.0 and k % int(EP[ln, EP_IMU_EVERY]) == 0:
-            imu_lane(S, ln, EG)
+            imu_lane(S, ln, EG, k * (EP[ln, EP_IMU_DT] / EP[ln, EP_IMU_EVERY]))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -650,18 +678,38 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
     # a fix older than a clipped accelerometer sample is not fused: the motion propagated since
     # is unknown (with latency only)
     clipped = lag_i > 0 and i - EX[ln, X_CLIP_I] <= lag_i
+    faulty = EP[ln, EP_NSF] != 0.0
+    # a sensor's faults (:func:`.sensors.sf_state`): a dropped sample is drawn (the noise of
+    # the others is unchanged) and not fused
+    drop, stuck, kn, b0, b1, b2 = False, False, 1.0, 0.0, 0.0, 0.0
     if EP[ln, EP_HAS_GPS] != 0.0 and i % int(EP[ln, EP_GPS_EVERY]) == 0 and not clipped:
         j = i - lag_i
         old = (j if j > 0 else 0) % nb
-        gps_sample(EP, ln, ln, RNG, GB[ln, old, 0:3], GB[ln, old, 3:6], z, 6)
-        fuse_gps(EP, EX, PP, WV, ln, z[6:12], GB[ln, old, 6:12])
+        if faulty:
+            drop, stuck, kn, b0, b1, b2 = sf_state(EP, ln, SF_GPS, t)
+        gps_sample(EP, ln, ln, RNG, GB[ln, old, 0:3], GB[ln, old, 3:6], z, 6, kn)
+        if faulty and not drop:
+            sf_apply(SX, ln, SX_GPS, stuck, b0, b1, b2, z, 6, 6)
+        if not drop:
+            fuse_gps(EP, EX, PP, WV, ln, z[6:12], GB[ln, old, 6:12])
     if EP[ln, EP_HAS_BARO] != 0.0 and i % int(EP[ln, EP_BARO_EVERY]) == 0:
         up = EP[ln, EP_SIGMA] * S[(R_Q + 2) * NL + ln]
-        fuse_baro(EP, EX, PP, WV, ln, baro_sample(EP, ln, SX, ln, RNG, up))
+        if faulty:
+            drop, stuck, kn, b0, b1, b2 = sf_state(EP, ln, SF_BARO, t)
+        z[6] = baro_sample(EP, ln, SX, ln, RNG, up, kn)
+        if faulty and not drop:
+            sf_apply(SX, ln, SX_BARO, stuck, b0, b1, b2, z, 6, 1)
+        if not drop:
+            fuse_baro(EP, EX, PP, WV, ln, z[6])
     if EP[ln, EP_HAS_MAG] != 0.0 and i % int(EP[ln, EP_MAG_EVERY]) == 0:
         q0, q1, q2, q3 = _lane_q(S, ln)
-        mag_sample(EP, ln, ln, RNG, q0, q1, q2, q3, z, 6)
-        fuse_mag(EP, EX, PP, WV, ln, z[6:9])
+        if faulty:
+            drop, stuck, kn, b0, b1, b2 = sf_state(EP, ln, SF_MAG, t)
+        mag_sample(EP, ln, ln, RNG, q0, q1, q2, q3, z, 6, kn)
+        if faulty and not drop:
+            sf_apply(SX, ln, SX_MAG, stuck, b0, b1, b2, z, 6, 3)
+        if not drop:
+            fuse_mag(EP, EX, PP, WV, ln, z[6:9])
     std = WV[ln, 3]
     est_output(EP, EX, PP, SX, ln, xm, om, std)
     nees = nees9(EX, PP, WK, ln, S) if ekf else math.nan
@@ -670,6 +718,8 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
             TRACE[b, i, TR_EST + c] = xm[c]
             TRACE[b, i, TR_STD + c] = std[c]
         TRACE[b, i, TR_NEES] = nees
+        for c in range(6):
+            TRACE[b, i, TR_IMU + c] = MV[ln, c]
     if SUMMARY.shape[1] > 0 and t >= EP[ln, EP_CONV_T] - 1e-9:
         SUMMARY[b, ES_N] += 1.0
         SUMMARY[b, ES_NEES] += nees

@@ -36,16 +36,26 @@ EP_MAG_FIELD, EP_MAG_HARD = 35, 38
 EP_ATT_ERR = 43
 (EP_P0_POS, EP_P0_VEL, EP_P0_ATT, EP_P0_BG, EP_P0_BA, EP_CONV_T, EP_KP, EP_KI, EP_KPOS,
  EP_H, EP_SEED) = range(46, 57)
-N_EP = 57
+#: sensor faults (:class:`quadlab.faults.SensorFault`, appended): their count, then
+#: ``SF_SLOTS`` slots of ``SF_N`` entries (an "imu" fault takes a gyro and an accel slot)
+EP_NSF, EP_SF = 57, 58
+SF_SENSOR, SF_KIND, SF_START, SF_END, SF_VAL = 0, 1, 2, 3, 4
+SF_N, SF_SLOTS = 7, 8
+N_EP = EP_SF + SF_N * SF_SLOTS
+#: fault sensor and kind codes (SF_SENSOR, SF_KIND)
+SF_GPS, SF_BARO, SF_MAG, SF_GYRO, SF_ACCEL = 0, 1, 2, 3, 4
+SF_DROPOUT, SF_BIAS, SF_STUCK, SF_NOISE = 0, 1, 2, 3
 
 #: estimator kinds (EP_TYPE)
 EST_TRUTH, EST_COMPLEMENTARY, EST_EKF = 0, 1, 2
 
 # ------------------------------------------------------------------ sensor state SX
-#: gyro and accelerometer bias random walks (3 + 3), barometer drift, the last IMU sample
-#: (gyro 3, accelerometer 3)
+#: gyro and accelerometer bias random walks (3 + 3), barometer drift, the last sample of the
+#: IMU (gyro 3, accelerometer 3), the GPS (6), the barometer and the magnetometer (3), faults
+#: applied (what a stuck sensor repeats)
 SX_BG, SX_BA, SX_DRIFT, SX_GYRO, SX_ACC = 0, 3, 6, 7, 10
-N_SX = 13
+SX_GPS, SX_BARO, SX_MAG = 13, 19, 20
+N_SX = 23
 
 #: the International Standard Atmosphere's troposphere (ISO 2533)
 ISA_P0 = 101325.0      # Pa, sea level
@@ -99,14 +109,15 @@ def _sat(x, lim):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def imu_sample(EP, b, SX, ln, rng, w0, w1, w2, f0, f1, f2, out, o):
+def imu_sample(EP, b, SX, ln, rng, w0, w1, w2, f0, f1, f2, out, o, kg, ka):
     """One IMU sample of lane ``ln`` (member row ``b`` of ``EP``) into ``out[o:o+6]`` (gyro,
-    accelerometer, body frame) and into ``SX[ln, SX_GYRO:SX_ACC+3]``:
+    accelerometer, body frame):
     ``y = sat((1 + s) x + b_const + b_walk + N sqrt(rate) n)`` of the true body rates ``w``
-    and the true specific force ``f`` (body, m/s^2: the acceleration minus gravity).
+    and the true specific force ``f`` (body, m/s^2: the acceleration minus gravity), the
+    noise densities times ``kg`` and ``ka`` (a noise fault; 1: none).
     """
-    sd_g = EP[b, EP_G_ND] / math.sqrt(EP[b, EP_IMU_DT])
-    sd_a = EP[b, EP_A_ND] / math.sqrt(EP[b, EP_IMU_DT])
+    sd_g = kg * EP[b, EP_G_ND] / math.sqrt(EP[b, EP_IMU_DT])
+    sd_a = ka * EP[b, EP_A_ND] / math.sqrt(EP[b, EP_IMU_DT])
     n0, n1 = sn_normal2(rng, ln)
     n2, n3 = sn_normal2(rng, ln)
     n4, n5 = sn_normal2(rng, ln)
@@ -122,8 +133,6 @@ def imu_sample(EP, b, SX, ln, rng, w0, w1, w2, f0, f1, f2, out, o):
              + sd_a * na[a])
         out[o + a] = _sat(g, gr)
         out[o + 3 + a] = _sat(y, ar)
-        SX[ln, SX_GYRO + a] = out[o + a]
-        SX[ln, SX_ACC + a] = out[o + 3 + a]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -159,22 +168,22 @@ def isa_altitude(p):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def baro_sample(EP, b, SX, ln, rng, up):
+def baro_sample(EP, b, SX, ln, rng, up, kn):
     """A barometer's altitude (m above the ground altitude ``EP_BARO_H0``, along the world up
     axis) of the true height ``up``: the ISA pressure at ``h0 + up`` read back as a
-    pressure altitude, plus the drift and white noise.
+    pressure altitude, plus the drift and white noise (times ``kn``).
     """
     p = isa_pressure(EP[b, EP_BARO_H0] + up)
     n0, _ = sn_normal2(rng, ln)
     return (isa_altitude(p) - EP[b, EP_BARO_H0] + SX[ln, SX_DRIFT]
-            + EP[b, EP_BARO_STD] * n0)
+            + kn * EP[b, EP_BARO_STD] * n0)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def mag_sample(EP, b, ln, rng, q0, q1, q2, q3, out, o):
+def mag_sample(EP, b, ln, rng, q0, q1, q2, q3, out, o, kn):
     """A magnetometer's field (body frame, microtesla) into ``out[o:o+3]``: the earth field
     ``EP_MAG_FIELD`` (world) rotated into the body by the unit quaternion ``q``
-    (``m_b = R^T m_w``), plus the hard-iron bias and white noise.
+    (``m_b = R^T m_w``), plus the hard-iron bias and white noise (times ``kn``).
     """
     mx, my, mz = EP[b, EP_MAG_FIELD], EP[b, EP_MAG_FIELD + 1], EP[b, EP_MAG_FIELD + 2]
     r = rot_t(q0, q1, q2, q3, mx, my, mz)
@@ -182,21 +191,22 @@ def mag_sample(EP, b, ln, rng, q0, q1, q2, q3, out, o):
     n2, _ = sn_normal2(rng, ln)
     n = (n0, n1, n2)
     for a in range(3):
-        out[o + a] = r[a] + EP[b, EP_MAG_HARD + a] + EP[b, EP_MAG_STD] * n[a]
+        out[o + a] = r[a] + EP[b, EP_MAG_HARD + a] + kn * EP[b, EP_MAG_STD] * n[a]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def gps_sample(EP, b, ln, rng, pos, vel, out, o):
+def gps_sample(EP, b, ln, rng, pos, vel, out, o, kn):
     """A GPS fix into ``out[o:o+6]``: position (m) and velocity (m/s), world frame, of the
-    true ``pos`` and ``vel`` (those of ``latency`` seconds ago: the caller's), plus white noise.
+    true ``pos`` and ``vel`` (those of ``latency`` seconds ago: the caller's), plus white noise
+    (times ``kn``).
     """
     n0, n1 = sn_normal2(rng, ln)
     n2, n3 = sn_normal2(rng, ln)
     n4, n5 = sn_normal2(rng, ln)
     n = (n0, n1, n2, n3, n4, n5)
     for a in range(3):
-        out[o + a] = pos[a] + EP[b, EP_GPS_POS] * n[a]
-        out[o + 3 + a] = vel[a] + EP[b, EP_GPS_VEL] * n[3 + a]
+        out[o + a] = pos[a] + kn * EP[b, EP_GPS_POS] * n[a]
+        out[o + 3 + a] = vel[a] + kn * EP[b, EP_GPS_VEL] * n[3 + a]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -228,7 +238,74 @@ def imu_series(EP, b, seed, n, w, f, out):
     flat = out.reshape(n * 6)
     for k in range(n):
         sensor_walk(EP, b, SX, 0, rng, EP[b, EP_IMU_DT])
-        imu_sample(EP, b, SX, 0, rng, w[0], w[1], w[2], f[0], f[1], f[2], flat, 6 * k)
+        imu_sample(EP, b, SX, 0, rng, w[0], w[1], w[2], f[0], f[1], f[2], flat, 6 * k, 1.0,
+                   1.0)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def sf_state(EP, b, sensor, t):
+    """The faults of sensor ``sensor`` (``SF_GPS`` ...) of member row ``b`` at time ``t``
+    (``start <= t < end``): ``(dropout, stuck, noise multiplier, bias 0, 1, 2)``; several
+    faults combine (biases add, multipliers multiply).
+    """
+    drop = False
+    stuck = False
+    kn = 1.0
+    b0 = b1 = b2 = 0.0
+    for j in range(int(EP[b, EP_NSF])):
+        o = EP_SF + j * SF_N
+        if (EP[b, o + SF_SENSOR] != sensor or t + 1e-9 < EP[b, o + SF_START]
+                or t + 1e-9 >= EP[b, o + SF_END]):
+            continue
+        kind = EP[b, o + SF_KIND]
+        if kind == SF_DROPOUT:
+            drop = True
+        elif kind == SF_STUCK:
+            stuck = True
+        elif kind == SF_NOISE:
+            kn *= EP[b, o + SF_VAL]
+        else:
+            b0 += EP[b, o + SF_VAL]
+            b1 += EP[b, o + SF_VAL + 1]
+            b2 += EP[b, o + SF_VAL + 2]
+    return drop, stuck, kn, b0, b1, b2
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def sf_apply(SX, ln, hold, stuck, b0, b1, b2, out, o, n):
+    """A sample ``out[o:o+n]`` under its faults: the bias added (to each axis; of a 6-wide GPS
+    fix, to the position), then, when ``stuck``, replaced by the held sample
+    ``SX[ln, hold:hold+n]``; else held.
+    """
+    bias = (b0, b1, b2)
+    for a in range(n if n < 3 else 3):
+        out[o + a] += bias[a]
+    for a in range(n):
+        if stuck:
+            out[o + a] = SX[ln, hold + a]
+        else:
+            SX[ln, hold + a] = out[o + a]
+
+
+_SENSOR_CODE = {"gps": SF_GPS, "baro": SF_BARO, "mag": SF_MAG, "gyro": SF_GYRO,
+                "accel": SF_ACCEL}
+_KIND_CODE = {"dropout": SF_DROPOUT, "bias": SF_BIAS, "stuck": SF_STUCK, "noise": SF_NOISE}
+
+
+def pack_sensor_faults(ep, faults):
+    """The sensor faults (:class:`quadlab.faults.SensorFault`) into the packed row ``ep``."""
+    j = 0
+    for f in faults:
+        for part in f.parts():
+            o = EP_SF + j * SF_N
+            ep[o + SF_SENSOR], ep[o + SF_KIND] = _SENSOR_CODE[part], _KIND_CODE[f.kind]
+            ep[o + SF_START], ep[o + SF_END] = f.start, f.end
+            if f.kind == "noise":
+                ep[o + SF_VAL] = f.value
+            else:
+                ep[o + SF_VAL:o + SF_VAL + 3] = f.bias()
+            j += 1
+    ep[EP_NSF] = j
 
 
 def _every(rate: float, base: float, key: str, what: str) -> int:
@@ -303,6 +380,7 @@ def pack_estimation(sensors, estimator, frame, physics_hz, control_hz, g):
         ep[EP_MAG_STD] = sensors.mag.axis_std
         ep[EP_MAG_FIELD:EP_MAG_FIELD + 3] = sensors.mag.world_field(frame)
         ep[EP_MAG_HARD:EP_MAG_HARD + 3] = sensors.mag.hard_iron
+    pack_sensor_faults(ep, sensors.faults)
     if estimator is not None:
         ep[EP_TYPE] = {"truth": EST_TRUTH, "complementary": EST_COMPLEMENTARY,
                        "ekf": EST_EKF}[estimator.type]

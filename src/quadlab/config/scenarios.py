@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import sys
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -301,8 +302,26 @@ def _estimation(model: ExperimentModel, config: SimConfig, frame: str, vehicle: 
     from .._engine.sensors import pack_estimation
     from ..estimation import Estimation
 
+    sensors = model.sensors.build()
+    faults = model.faults.sensor if model.faults is not None else []
+    built = []
+    for j, f in enumerate(faults):
+        try:
+            built.append(f.build())
+        except ValueError as exc:
+            m = re.search(r"sensor fault '(\w+)'", str(exc))
+            raise ScenarioError(f"{where}: field 'faults.sensor.{j}.{m.group(1) if m else 'value'}"
+                                f"': {exc}") from None
+    if built:
+        try:
+            sensors = replace(sensors, faults=tuple(built))
+            Estimation(sensors, model.estimator.build()).check(config.model)
+        except ValueError as exc:
+            m = re.search(r"faults\.sensor\.(\d+)", str(exc))
+            key = f"faults.sensor.{m.group(1)}.sensor" if m else "faults.sensor"
+            raise ScenarioError(f"{where}: field '{key}': {exc}") from None
     try:
-        est = Estimation(model.sensors.build(), model.estimator.build())
+        est = Estimation(sensors, model.estimator.build())
         est.check(config.model)
         pack_estimation(est.sensors, est.estimator, frame, config.physics_hz,
                         config.control_hz, vehicle.g)
@@ -313,8 +332,6 @@ def _estimation(model: ExperimentModel, config: SimConfig, frame: str, vehicle: 
 
 def _key_of(msg: str) -> str:
     """The dotted key an estimation error names first (``sensors.imu.rate_hz``)."""
-    import re
-
     m = re.search(r"(sensors\.[a-z]+\.[a-z_]+|estimator\.[a-z_]+|simulation\.model)", msg)
     return m.group(1) if m else "sensors"
 

@@ -24,6 +24,7 @@ them (deep merge: a table in an experiment replaces only the keys it names)::
     [references]                   # z = [[0.0, 1.0]]: steps [time, value] per channel
                                    # waypoints = [[t, x, y, z, psi], ...]
     [[faults.rotor]]               # rotor = 1, time = 3.0, effectiveness = 0.5, stuck
+    [[faults.sensor]]              # sensor = "gps", start, end, kind = "dropout", value
     [battery]                      # cells, capacity_mAh, internal_resistance, ...
 
     [[experiment]]
@@ -472,10 +473,30 @@ class RotorFaultModel(StrictModel):
         return RotorFault(self.rotor, self.time, self.effectiveness, self.stuck)
 
 
+class SensorFaultModel(StrictModel):
+    """``[[faults.sensor]]``: one sensor fault (:class:`quadlab.faults.SensorFault`; ``value``
+    is checked there, against ``kind`` and ``sensor``).
+    """
+
+    sensor: Literal["gps", "baro", "mag", "imu", "gyro", "accel"]
+    start: Time
+    end: Time
+    kind: Literal["dropout", "bias", "stuck", "noise"]
+    value: float | list[float] | None = None
+
+    def build(self) -> Any:
+        """The :class:`~quadlab.faults.SensorFault` of this table."""
+        from ..faults import SensorFault
+
+        v = tuple(self.value) if isinstance(self.value, list) else self.value
+        return SensorFault(self.sensor, self.start, self.end, self.kind, v)
+
+
 class FaultsModel(StrictModel):
-    """``[faults]``: ``[[faults.rotor]]`` tables (at most 4)."""
+    """``[faults]``: ``[[faults.rotor]]`` and ``[[faults.sensor]]`` tables (at most 4 each)."""
 
     rotor: list[RotorFaultModel] = Field([], max_length=4)
+    sensor: list[SensorFaultModel] = Field([], max_length=4)
 
 
 class BatteryModel(StrictModel):

@@ -40,6 +40,7 @@ from .._engine.lanes import NL
 from ..controllers.base import Controller
 from ..controllers.cascade import LOOPS, CascadeGains
 from ..errors import ArgumentError, ArgumentTypeError, InputError, LimitError
+from ..faults import run_faults
 from ..frames import STATE_NAMES, check_frame, frame_signs
 from ..limits import batch_bytes, check_memory
 from ..metrics import METRIC_NAMES
@@ -151,7 +152,8 @@ class BatchResult:
         """Each member's outcome: the time and the cause (as :attr:`SimResult.message`)."""
         dt = self.config.dt
         return [outcome_message(s, self.t_end[k] + dt, self.final_state[k], self.config,
-                                self.members[k].disturbances.rotor_faults if self.members
+                                run_faults(self.members[k].disturbances,
+                                           self.members[k].estimation) if self.members
                                 else ())
                 for k, s in enumerate(self.status)]
 
@@ -171,7 +173,7 @@ class BatchResult:
         vehicle: Any = m.vehicle if m else None
         res = finish_result(status, n, self.records[k].copy(), vehicle,
                             self.frame, self.config, f"member-{k}", xf=self.final_state[k],
-                            faults=m.disturbances.rotor_faults if m else ())
+                            faults=run_faults(m.disturbances, m.estimation) if m else ())
         res.position_loop = bool(m and isinstance(m.gains, CascadeGains)
                                  and "x" in m.gains.loops)
         return res

@@ -43,6 +43,7 @@ from ..controllers.commands import (
 )
 from ..errors import ArgumentTypeError, InputError
 from ..estimation import Estimation
+from ..faults import run_faults
 from ..frames import check_frame, euler_rates_matrix, frame_signs
 from ..limits import check_memory, single_run_bytes
 from ..vehicle import Vehicle
@@ -188,6 +189,7 @@ def simulate_loop(
         estimation.check(config.model)
         if not estimation.active:
             estimation = None
+    named = run_faults(dist, estimation)  # what the outcome names
     if references is None:
         references = ReferenceSchedule(initial=(x0[0], x0[2], x0[4], 0.0, 0.0, x0[10]))
     model_v = controller_vehicle or vehicle
@@ -206,7 +208,8 @@ def simulate_loop(
                    pack_estimation_members([estimation], frame, config, model_v.g, trace=True))
             result = _simulate_python(controller, vehicle, frame, config, name, plant, bounds,
                                       rec, method, model, references, dist,
-                                      model_v.m * model_v.g, model_v, trajectory, est)
+                                      model_v.m * model_v.g, model_v, trajectory, est,
+                                      named)
             if estimation is not None and est is not None:
                 attach_estimate(result, est.trace[0], estimation)
             return result
@@ -231,7 +234,7 @@ def simulate_loop(
                                         model, bounds, packed)
         trace = packed.trace[0]
     result = finish_result(status, k, rec, vehicle, frame, config, name, xf=xf,
-                           faults=dist.rotor_faults)
+                           faults=named)
     result.position_loop = position_loop
     if estimation is not None:
         attach_estimate(result, trace, estimation)
@@ -263,7 +266,7 @@ def attach_estimate(result: SimResult, trace: NDArray[np.float64],
     """``result.estimate`` and ``estimate_std`` (the estimate the controller held over each
     control period, on the sample grid) and the trace at the control instants.
     """
-    from .._engine.estimator import TR_EST, TR_NEES, TR_STD
+    from .._engine.estimator import TR_EST, TR_IMU, TR_NEES, TR_STD
 
     n_sub = result.config.n_sub
     rows = np.minimum(np.arange(len(result.t)) // n_sub, trace.shape[0] - 1)
@@ -275,6 +278,7 @@ def attach_estimate(result: SimResult, trace: NDArray[np.float64],
     result.estimation_trace = {
         "t": result.t[idx], "x": result.x[idx], "estimate": trace[:n_c, TR_EST:TR_EST + 12],
         "std": trace[:n_c, TR_STD:TR_STD + 12], "nees": trace[:n_c, TR_NEES],
+        "imu": trace[:n_c, TR_IMU:TR_IMU + 6],
         "converge_time": estimation.estimator.converge_time}
 
 
@@ -340,7 +344,8 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                      rec: NDArray[np.float64], method: int, model: int,
                      references: ReferenceSchedule, dist: Disturbances, hover_thrust: float,
                      model_vehicle: Vehicle, trajectory: Any = None,
-                     est: layout.Estimation | None = None) -> SimResult:
+                     est: layout.Estimation | None = None,
+                     faults: Any = ()) -> SimResult:
     """A Python controller's run: the engine's environment stage and physics between its
     control instants, in a one-lane group carried from interval to interval (the same
     operations and the same random numbers as the compiled loop). With ``est`` (packed
@@ -427,7 +432,7 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                                              u_cmd, tilted, x, EG)
             if status != _OK:
                 return finish_result(status, k, rec, vehicle, frame, config, name, xf=x,
-                                     faults=dist.rotor_faults)
+                                     faults=faults)
             continue
         # thrust + body rates: the onboard rate loop, every rate_loop.n_phys physics steps
         if rate_loop is None:
@@ -448,11 +453,11 @@ def _simulate_python(controller: Any, vehicle: Vehicle, frame: str, config: SimC
                                              rec, bounds, u_cmd, tilted, x, EG)
             if status != _OK:
                 return finish_result(status, k, rec, vehicle, frame, config, name, xf=x,
-                                     faults=dist.rotor_faults)
+                                     faults=faults)
     kf = n_ctrl * n_sub
     core.record_final(rec, kf, dt, S, u_cmd, w_state if act[layout.A_ROTORS] == 1.0 else w_cmd,
                       sat, ref6)
-    return finish_result(_OK, kf, rec, vehicle, frame, config, name, faults=dist.rotor_faults)
+    return finish_result(_OK, kf, rec, vehicle, frame, config, name, faults=faults)
 
 
 def simulate(scenario: Scenario, controller: Any = None) -> SimResult:

@@ -17,6 +17,7 @@ from .._extras import install_hint
 from ..config.scenarios import Scenario
 from ..controllers.cascade import LOOPS as LOOP_NAMES
 from ..errors import InputError, SchedulerError, StudyError
+from ..faults import run_faults
 from ..metrics import METRIC_NAMES
 from ..simulation import BatchMember, outcome_message, simulate_batch, status_of
 from ..vehicle import VehicleError
@@ -111,7 +112,8 @@ def run_study(
             code = int(out["status"][j])
             status[i] = status_of(code).value
             messages[i] = outcome_message(code, out["t_end"][j] + config.dt, out["xf"][j],
-                                          config, members[m].disturbances.rotor_faults)
+                                          config, run_faults(members[m].disturbances,
+                                                             members[m].estimation))
             t_end[i] = out["t_end"][j]
             sat[i] = out["sat"][j]
             peak[i] = out["peak"][j]
