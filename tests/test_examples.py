@@ -39,6 +39,8 @@ RUN: dict[str, list[str]] = {
     "waypoints.toml": ["simulate", "examples/waypoints.toml", "--no-figures", "--out", "{out}"],
     "position_ekf.toml": ["simulate", "examples/position_ekf.toml", "--no-figures", "--out",
                           "{out}"],
+    "gps_dropout.toml": ["simulate", "examples/gps_dropout.toml", "--no-figures", "--out",
+                         "{out}"],
     "motor_log.csv": ["identify", "motor", "examples/motor_log.csv", "--vehicle", "benigno2015",
                       "--out", "{out}/identified.toml"],
     "studies/mass_inertia_mc.toml": ["montecarlo", "examples/studies/mass_inertia_mc.toml",

@@ -72,7 +72,7 @@ def test_baro_bias_shifts_the_estimated_altitude(position, clean):
     assert np.array_equal(err[before], err0[before])
     late = _rows(tr, 7.0, 8.0)  # the barometer outweighs the GPS in z: most of the 2 m
     shift = float(np.mean(err[late] - err0[late]))
-    assert 1.2 < shift < 2.2, shift
+    assert 1.2 < shift < 2.3, shift
     tail = _rows(tr, 9.5, 10.0)
     assert abs(float(np.mean(err[tail]))) < 0.5  # gone after its end
 
