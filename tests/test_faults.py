@@ -326,7 +326,7 @@ def test_docs_faults_python_example_runs(capsys):
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "faults.md").read_text("utf-8")
-    (block,) = text.split("```python\n")[1:]
+    block = text.split("```python\n")[1]  # the rotor faults' (the sensor faults': their test)
     exec(compile(block.split("```")[0], "docs/faults.md", "exec"), {})
     assert capsys.readouterr().out.strip() == "completed 8 s (rotor 1 fell to 50 % at 3 s)"
     for cmd in ("quadlab simulate examples/rotor_failure.toml",

@@ -177,3 +177,14 @@ def test_truth_estimator_refuses_sensor_faults(tmp_path):
                  + 'sensor = "gps"\nstart = 1.0\nend = 2.0\nkind = "dropout"\n')
     with pytest.raises(ScenarioError, match="faults.sensor"):
         load_scenarios(str(p))
+
+
+def test_docs_python_example_and_command():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "faults.md").read_text("utf-8")
+    (block,) = [b for b in text.split("```python\n")[1:] if "SensorFault" in b]
+    ns: dict = {}
+    exec(compile(block.split("```")[0], "docs/faults.md", "exec"), ns)
+    assert [f.kind for f in ns["est"].sensors.faults] == ["dropout", "bias"]
+    assert "quadlab simulate examples/gps_dropout.toml" in text
