@@ -97,21 +97,26 @@ class RotorFault:
         return f"{what} fell to {100 * self.gain:.0f} %"
 
 
-def check_faults(faults: Any) -> tuple[RotorFault, ...]:
-    """A checked tuple of rotor faults (at most :data:`MAX_FAULTS`)."""
-    if isinstance(faults, RotorFault):
+def _checked(faults: Any, cls: type, what: str, limit: int, plural: str) -> tuple[Any, ...]:
+    """A tuple of ``cls`` instances from one or a sequence of them (at most ``limit``)."""
+    if isinstance(faults, cls):
         faults = (faults,)
     if not isinstance(faults, Sequence) or isinstance(faults, str):
-        raise InputError(f"rotor_faults must be a sequence of quadlab.RotorFault, got "
+        raise InputError(f"{what} must be a sequence of quadlab.{cls.__name__}, got "
                          f"{type(faults).__name__}")
     out = tuple(faults)
     for f in out:
-        if not isinstance(f, RotorFault):
-            raise InputError(f"rotor_faults entries must be quadlab.RotorFault, got "
+        if not isinstance(f, cls):
+            raise InputError(f"{what} entries must be quadlab.{cls.__name__}, got "
                              f"{type(f).__name__}")
-    if len(out) > MAX_FAULTS:
-        raise InputError(f"at most {MAX_FAULTS} rotor faults in a run, got {len(out)}")
+    if len(out) > limit:
+        raise InputError(f"at most {limit} {plural} in a run, got {len(out)}")
     return out
+
+
+def check_faults(faults: Any) -> tuple[RotorFault, ...]:
+    """A checked tuple of rotor faults (at most :data:`MAX_FAULTS`)."""
+    return _checked(faults, RotorFault, "rotor_faults", MAX_FAULTS, "rotor faults")
 
 
 def effectiveness_at(faults: Sequence[RotorFault], t: float) -> tuple[float, ...]:
@@ -175,7 +180,7 @@ class SensorFault:
     start: float
     end: float
     kind: str
-    value: float | tuple[float, float, float] | None = None
+    value: float | tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.sensor not in FAULT_SENSORS:
@@ -208,10 +213,10 @@ class SensorFault:
                              + ("the multiplier of the noise" if self.kind == "noise" else
                                 "the bias, in the sensor's units") + ")")
         if self.kind == "noise":
-            if not _number(v) or v < 0:
+            if isinstance(v, tuple) or not _number(v) or v < 0:
                 raise InputError(f"sensor fault 'value' of kind = 'noise' must be a number "
                                  f">= 0 (the noise's multiplier), got {v!r}")
-            object.__setattr__(self, "value", float(v))  # type: ignore[arg-type]
+            object.__setattr__(self, "value", float(v))
             return
         if self.sensor == "imu":
             raise InputError("sensor fault 'sensor' = 'imu' with kind = 'bias': give 'gyro' "
@@ -245,7 +250,7 @@ class SensorFault:
         if self.kind != "bias" or v is None:
             return (0.0, 0.0, 0.0)
         if isinstance(v, tuple):
-            return v
+            return (v[0], v[1], v[2])
         return (float(v), 0.0, 0.0)
 
     def describe(self) -> str:
@@ -267,22 +272,12 @@ def check_sensor_faults(faults: Any, sensors: Any) -> tuple[SensorFault, ...]:
     """A checked tuple of sensor faults (at most :data:`MAX_SENSOR_FAULTS`) on sensors that
     ``sensors`` (a :class:`quadlab.sensors.Sensors`) has.
     """
-    if isinstance(faults, SensorFault):
-        faults = (faults,)
-    if not isinstance(faults, Sequence) or isinstance(faults, str):
-        raise InputError(f"sensor faults must be a sequence of quadlab.SensorFault, got "
-                         f"{type(faults).__name__}")
-    out = tuple(faults)
+    out = _checked(faults, SensorFault, "sensor faults", MAX_SENSOR_FAULTS, "sensor faults")
     for j, f in enumerate(out):
-        if not isinstance(f, SensorFault):
-            raise InputError(f"sensor faults entries must be quadlab.SensorFault, got "
-                             f"{type(f).__name__}")
         need = "imu" if f.sensor in ("imu", "gyro", "accel") else f.sensor
         if getattr(sensors, need) is None:
             raise InputError(f"faults.sensor.{j}: sensor fault 'sensor' = {f.sensor!r} needs "
                              f"[sensors] {need} (the scenario has no {need})")
-    if len(out) > MAX_SENSOR_FAULTS:
-        raise InputError(f"at most {MAX_SENSOR_FAULTS} sensor faults in a run, got {len(out)}")
     return out
 
 
