@@ -30,7 +30,7 @@ from ._version import __version__
 from .config.scenarios import Scenario, load_scenarios
 from .controllers import REGISTRY, CascadeGains, PIDGains, thesis_gains
 from .errors import ScenarioError
-from .faults import RotorFault
+from .faults import RotorFault, SensorFault
 from .frames import FRAMES, INPUT_NAMES, IX, OUTPUT_NAMES, STATE_NAMES, rotation_matrix
 from .linear import HoverLinearization, TransferEntry, linearize
 from .metrics import StepMetrics, step_metrics
@@ -88,6 +88,7 @@ __all__ = [
     "closed_loop_nlsys",
     "Disturbances",
     "RotorFault",
+    "SensorFault",
     "ReferenceSchedule",
     "simulate_loop",
     "BatchMember",
