@@ -188,3 +188,30 @@ def test_docs_python_example_and_command():
     exec(compile(block.split("```")[0], "docs/faults.md", "exec"), ns)
     assert [f.kind for f in ns["est"].sensors.faults] == ["dropout", "bias"]
     assert "quadlab simulate examples/gps_dropout.toml" in text
+
+
+def test_python_controller_meets_the_same_faults(position):
+    """A controller called from Python flies the same faulted estimate and outcome words."""
+    from quadlab.controllers import LQRController
+
+    sc = position
+
+    class Wrapped:
+        def __init__(self):
+            self.inner = LQRController(sc.vehicle)
+
+        def reset(self):
+            self.inner.reset()
+
+        def step(self, t, x, reference):
+            return self.inner.step(t, x, reference)
+
+    est = _est(SensorFault("gps", 3.0, 6.0, "dropout"), SensorFault("mag", 2.0, 4.0, "noise", 5))
+    kw = dict(frame=sc.frame, config=sc.config, x0=sc.x0, estimation=est)
+    a = simulate_loop(sc.vehicle, LQRController(sc.vehicle), sc.references, **kw)
+    b = simulate_loop(sc.vehicle, Wrapped(), sc.references, **kw)
+    c = simulate_loop(sc.vehicle, LQRController(sc.vehicle), sc.references,
+                      **{**kw, "estimation": _est()})
+    assert a.message == b.message and "mag noise x5 at 2 s" in a.message
+    assert np.allclose(a.estimate, b.estimate, atol=1e-9)
+    assert not np.allclose(a.estimate, c.estimate, atol=1e-6)
