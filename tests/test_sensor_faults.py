@@ -215,3 +215,14 @@ def test_python_controller_meets_the_same_faults(position):
     assert a.message == b.message and "mag noise x5 at 2 s" in a.message
     assert np.allclose(a.estimate, b.estimate, atol=1e-9)
     assert not np.allclose(a.estimate, c.estimate, atol=1e-6)
+
+
+def test_scenario_sensor_fault_and_its_note(tmp_path):
+    p = tmp_path / "late.toml"
+    p.write_text(BASE + 'sensor = "gps"\nstart = 1.0\nend = 2.0\nkind = "bias"\n'
+                 'value = [1.0, 0.0, -1.0]\n[[faults.sensor]]\nsensor = "imu"\nstart = 20.0\n'
+                 'end = 30.0\nkind = "stuck"\n')
+    (sc,) = load_scenarios(str(p))
+    f0, f1 = sc.estimation.sensors.faults
+    assert f0.value == (1.0, 0.0, -1.0) and f1.parts() == ("gyro", "accel")
+    assert any("faults.sensor.1 starts after the end" in n for n in sc.notes)

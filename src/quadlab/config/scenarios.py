@@ -291,6 +291,10 @@ def _build(model: ExperimentModel, where: str, base_dir: Path | None, source: st
         raise ScenarioError(f"{where}: field 'controller.options': the pid controller takes "
                             "its settings from [controller.gains] and [controller.pid]")
     estimation = _estimation(model, config, frame, vehicle, where)
+    for j, f in enumerate(estimation.sensors.faults if estimation is not None else ()):
+        if f.start > model.duration:
+            notes.append(f"faults.sensor.{j} starts after the end of the run "
+                         f"({f.start:g} s > {model.duration:g} s)")
     return Scenario(model.name, vehicle, frame, config, gains, references, x0, tuple(notes),
                     source, model.description, dist, kind, options, traj,
                     estimation=estimation)
