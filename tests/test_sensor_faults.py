@@ -195,21 +195,13 @@ def test_python_controller_meets_the_same_faults(position):
     from quadlab.controllers import LQRController
 
     sc = position
-
-    class Wrapped:
-        def __init__(self):
-            self.inner = LQRController(sc.vehicle)
-
-        def reset(self):
-            self.inner.reset()
-
-        def step(self, t, x, reference):
-            return self.inner.step(t, x, reference)
-
+    inner = LQRController(sc.vehicle)  # wrapped: a controller the engine does not compile
+    wrapped = type("Wrapped", (), {"reset": lambda self: inner.reset(),
+                                   "step": lambda self, t, x, ref: inner.step(t, x, ref)})()
     est = _est(SensorFault("gps", 3.0, 6.0, "dropout"), SensorFault("mag", 2.0, 4.0, "noise", 5))
     kw = dict(frame=sc.frame, config=sc.config, x0=sc.x0, estimation=est)
     a = simulate_loop(sc.vehicle, LQRController(sc.vehicle), sc.references, **kw)
-    b = simulate_loop(sc.vehicle, Wrapped(), sc.references, **kw)
+    b = simulate_loop(sc.vehicle, wrapped, sc.references, **kw)
     c = simulate_loop(sc.vehicle, LQRController(sc.vehicle), sc.references,
                       **{**kw, "estimation": _est()})
     assert a.message == b.message and "mag noise x5 at 2 s" in a.message
