@@ -67,38 +67,63 @@ def export_c_command(scenario: str, experiment: str | None, gains_file: Path | N
               help="Address to listen on (loopback unless you need another).")
 @click.option("--port", type=int, default=4560, show_default=True,
               help="TCP port the autopilot connects to (PX4's simulator port).")
+@click.option("--airframe", type=click.Choice(["px4-quad-x", "px4-quad-plus"]), default=None,
+              help="Map PX4's output order of this airframe onto the vehicle's motors "
+                   "[default: output k drives motor k].")
+@click.option("--print-params", is_flag=True,
+              help="Print the PX4 parameters that match the vehicle as --airframe and exit.")
+@click.option("--duration", type=float, default=300.0, show_default=True,
+              help="Longest flight, s (it ends earlier when the autopilot disconnects).")
+@click.option("--imu-hz", type=float, default=250.0, show_default=True,
+              help="IMU rate: one HIL_SENSOR and one lockstep step per sample.")
 @click.option("--connect-timeout", type=float, default=60.0, show_default=True,
               help="Seconds to wait for the autopilot to connect.")
+@click.option("--boot-timeout", type=float, default=120.0, show_default=True,
+              help="Seconds to stream sensors before the first HIL_ACTUATOR_CONTROLS.")
 @click.option("--reply-timeout", type=float, default=10.0, show_default=True,
-              help="Seconds to wait for each HIL_ACTUATOR_CONTROLS.")
+              help="Seconds of silence, once answering, that end the flight.")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
               help="Seed of the sensor noise.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("sitl"), show_default=True, help="Folder for the flight's CSV.")
-def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_timeout: float,
-         reply_timeout: float, seed: int, out_dir: Path) -> None:
+def sitl(scenario: str, experiment: str | None, host: str, port: int, airframe: str | None,
+         print_params: bool, duration: float, imu_hz: float, connect_timeout: float,
+         boot_timeout: float, reply_timeout: float, seed: int, out_dir: Path) -> None:
     """Fly SCENARIO's plant with an autopilot over MAVLink (PX4's simulator interface).
 
-    quadlab listens on HOST:PORT; the autopilot connects and answers every HIL_SENSOR with
-    HIL_ACTUATOR_CONTROLS (lockstep). Exit status 0 when the flight completed, 3 when it did
-    not, 2 for invalid input, 4 when the link failed: the port cannot be opened, or the
-    autopilot never connected, stopped answering or sent invalid messages.
+    quadlab listens on HOST:PORT; the autopilot connects; quadlab streams HIL_SENSOR at
+    --imu-hz (and HIL_GPS) until the autopilot's first HIL_ACTUATOR_CONTROLS, then runs in
+    lockstep. The vehicle starts on the ground (one is added at the start height when the
+    scenario has none). The flight lasts until the autopilot disconnects or for --duration.
+    Exit status 0 when the flight ended so, 3 when it crashed or left the limits, 2 for
+    invalid input, 4 when the link failed before the autopilot answered (never connected,
+    never answered) or it sent invalid messages.
     """
+    import dataclasses
+
+    import numpy as np
+
     from ..config.scenarios import load_scenarios
     from ..errors import ScenarioError
     from ..report.tables import format_simulation
     from ..simulation.single import simulate as run_one
 
     try:
-        from ..deploy.sitl import BridgeTimeout, MavlinkBridge, SensorNoise
+        from ..deploy.sitl import AutopilotDone, BridgeTimeout, MavlinkBridge, px4_params
     except ImportError as exc:
         raise _Fail(f"quadlab sitl needs pymavlink: {install_hint('sitl')} ({exc})"
                     ) from None
     from ..deploy.sitl import MAX_TIMEOUT
 
-    for name, v in (("--connect-timeout", connect_timeout), ("--reply-timeout", reply_timeout)):
+    for name, v in (("--connect-timeout", connect_timeout), ("--reply-timeout", reply_timeout),
+                    ("--boot-timeout", boot_timeout)):
         if not (math.isfinite(v) and 0 < v <= MAX_TIMEOUT):
             raise _Fail(f"{name} must be a number of seconds in (0, {MAX_TIMEOUT:g}], got {v}")
+    if not (math.isfinite(duration) and 0 < duration <= 86400):
+        raise _Fail(f"--duration must be a number of seconds in (0, 86400], got {duration}")
+    if not (math.isfinite(imu_hz) and 250 <= imu_hz <= 10000):
+        raise _Fail(f"--imu-hz must be within 250..10000 Hz (PX4 expects 250 Hz or more), "
+                    f"got {imu_hz}")
     if not 0 <= port <= 65535:
         raise _Fail(f"--port must be within 0..65535, got {port}")
     try:
@@ -110,14 +135,46 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
         raise _Fail(f"no experiment named {experiment}; experiments: "
                     f"{', '.join(s.name for s in scenarios)}")
     sc = named[0]
+    if print_params:
+        if airframe is None:
+            raise _Fail("--print-params needs --airframe (px4-quad-x or px4-quad-plus)")
+        try:
+            rows = px4_params(sc.vehicle, airframe)
+        except ArgumentError as exc:
+            raise _Fail(f"experiment '{sc.name}': {exc}") from None
+        click.echo(f"# PX4 parameters of vehicle '{sc.vehicle.name}' as {airframe} "
+                   f"(quadlab sitl --airframe {airframe})")
+        for name, value, what in rows:
+            click.echo(f"param set {name} {value:g}  # {what}" if isinstance(value, float)
+                       else f"param set {name} {value}  # {what}")
+        return
+    cfg = sc.config
+    sigma = 1.0 if sc.frame == "ENU" else -1.0
+    up0 = float(sigma * sc.x0[4])
+    ground = cfg.ground_height
+    if ground is None:
+        ground = up0
+        click.echo(f"experiment '{sc.name}' has no ground: added one at the start height "
+                   f"({ground:g} m)", err=True)
+    x0 = np.array(sc.x0, dtype=float)
+    x0[4] = sigma * ground  # the flight starts on the ground, at rest
+    x0[[1, 3, 5, 6, 7, 8, 9, 11]] = 0.0  # level, at rest
+    n_sub = max(1, round(cfg.physics_hz / imu_hz))
     try:
+        config = dataclasses.replace(cfg, control_hz=imu_hz, physics_hz=n_sub * imu_hz,
+                                     duration=duration, ground_height=ground,
+                                     max_distance=cfg.max_position)
+        sc = dataclasses.replace(sc, config=config, x0=x0, estimation=None)
         bridge = MavlinkBridge(sc.vehicle, sc.frame, host=host, port=port,
                                connect_timeout=connect_timeout, reply_timeout=reply_timeout,
-                               noise=SensorNoise(seed=seed),
+                               boot_timeout=boot_timeout, imu_hz=imu_hz, seed=seed,
+                               airframe=airframe, ground=ground,
+                               wind=sc.disturbances.wind_velocity,
                                log=lambda m: click.echo(m, err=True))
-    except ArgumentError as exc:
+    except (ArgumentError, ScenarioError, ValueError) as exc:
         raise _Fail(f"experiment '{sc.name}': {exc}") from None
     with OutputDir(out_dir, "sitl") as out:  # checked and locked before the flight
+        done: AutopilotDone | None = None
         try:
             bridge.listen()
             result = run_one(sc, bridge)
@@ -125,16 +182,30 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, connect_ti
             raise InfrastructureError(f"cannot listen on {host}:{port}: {exc}") from None
         except (BridgeTimeout, RuntimeError) as exc:
             cause = exc if isinstance(exc, BridgeTimeout) else exc.__cause__
-            if not isinstance(cause, BridgeTimeout):
+            if isinstance(cause, AutopilotDone):
+                done = cause
+            elif isinstance(cause, BridgeTimeout):
+                raise InfrastructureError(str(cause)) from None
+            else:
                 raise
-            raise InfrastructureError(str(cause)) from None
         finally:
             bridge.close()
-        click.echo(format_simulation(result))
         if bridge.stale:
-            click.echo(f"warning: the autopilot answered {bridge.stale} step(s) more than once;"
-                       " the late answers were dropped", err=True)
-        result.to_csv(out.path / f"{sc.name}.csv")
-        click.echo(f"wrote {out_dir / (sc.name + '.csv')}")
+            click.echo(f"note: {bridge.stale} answer(s) to earlier steps were dropped (the "
+                       "autopilot's answers while it started, or repeated ones)", err=True)
+        path = out.path / f"{sc.name}.csv"
+        if done is not None:
+            from ..frames import STATE_NAMES
+
+            names = ["t", *STATE_NAMES, *(f"output{k}" for k in range(1, 5))]
+            np.savetxt(path, np.array(bridge.log_rows).reshape(-1, len(names)), delimiter=",",
+                       header=",".join(names), comments="", fmt="%.10g")
+            click.echo(f"flight ended: {done} ({len(bridge.log_rows)} steps, the autopilot "
+                       f"answering from step {bridge.answering_from})")
+            click.echo(f"wrote {out_dir / path.name}")
+            return
+        click.echo(format_simulation(result))
+        result.to_csv(path)
+        click.echo(f"wrote {out_dir / path.name}")
         if not result.ok:
             raise RunError(f"the flight did not complete: {result.message}")

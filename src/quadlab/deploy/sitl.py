@@ -1,35 +1,45 @@
 r"""MAVLink software/hardware-in-the-loop bridge: quadlab's plant, an autopilot's control.
 
-:class:`MavlinkBridge` runs quadlab's plant in lockstep with an autopilot the way PX4's
-simulator interface expects. quadlab is the TCP server (127.0.0.1, port 4560 by default)
-and the autopilot connects to it. Every control period quadlab sends ``HIL_SENSOR``
-(accelerometer, gyroscope, magnetometer, barometer with ``pressure_alt``), ``HIL_GPS``
-(at ``gps_hz``) and ``HIL_STATE_QUATERNION`` (the true state, for logging and tests), each
-with a newer ``time_usec``; then it waits for one ``HIL_ACTUATOR_CONTROLS`` and advances
-its physics by one control period with those outputs held. Nothing moves until the
-autopilot answers (lockstep): an answer is matched to its step by ``time_usec`` (answers to
-earlier steps are dropped and counted in ``stale``). An autopilot that never connects, stops
-answering, breaks the link or sends a corrupt frame ends the run with
-:class:`BridgeTimeout` (after ``connect_timeout`` or ``reply_timeout`` seconds for the first
-two). The sensors go out once per control period: set ``[simulation] control_hz`` to the IMU
-rate the autopilot expects (PX4 usually runs its simulated IMU at 250 Hz).
+:class:`MavlinkBridge` is the simulator end of PX4's simulator interface (PX4's
+``simulator_mavlink``; docs/export.md). quadlab is the TCP server (127.0.0.1, port 4560 by
+default) and the autopilot connects to it. Every step of the bridge (one IMU sample,
+``imu_hz``: ``quadlab sitl`` steps the plant at that rate) sends ``HIL_SENSOR`` (gyroscope and
+accelerometer every step; magnetometer and barometer at their own rates, flagged in
+``fields_updated`` only when they are new; no differential pressure), ``HIL_GPS`` at the GPS
+rate and ``HIL_STATE_QUATERNION`` (the true state, for logging and tests), each with a newer
+``time_usec``.
+
+**Start-up and lockstep** (as PX4's own simulators): until the autopilot's first
+``HIL_ACTUATOR_CONTROLS`` the bridge streams the sensors without waiting for answers (paced
+at ``boot_pace`` times real time; PX4's clock advances with the sensors' ``time_usec``) and
+the outputs are zero; from the first answer on it runs in lockstep: after each sensor message
+it waits for the answer to it (matched by ``time_usec``: older answers are dropped and
+counted in ``stale``) and the plant advances one step with those outputs held. An autopilot
+that never connects (``connect_timeout``), never answers (``boot_timeout``), breaks the link
+before it answered, sends a corrupt frame, non-finite outputs or a stamp from another flight
+ends the run with :class:`BridgeTimeout`. One that closes the link or falls silent for
+``reply_timeout`` seconds *after it answered* ends the flight: :class:`AutopilotDone` (a
+:class:`BridgeTimeout`; ``quadlab sitl`` treats it as the normal end and writes the flight).
 
 **Frames**: MAVLink is NED (world) and FRD (body); a scenario in ENU is converted at this
 edge (:mod:`quadlab.frames`). Positions go out as latitude, longitude and altitude about a
 home point by the azimuthal equidistant projection PX4 uses (:func:`ned_to_geodetic`).
 
-**Actuators**: the first four controls (0..1) drive quadlab's motors 1..4 (numbering and
-spin in docs/conventions.md; configure the autopilot's rotor geometry to match) through a
-thrust-linear map, ``w^2 = w_min^2 + c (w_max^2 - w_min^2)``: zero outputs give ``w_min``
-(the vehicle sinks), full outputs ``w_max`` (it climbs); with ``[actuators] model =
-"rotors"`` the motor lag and limits of the scenario apply as in any run.
+**Actuators**: outputs (0..1) map thrust-linearly to rotor speeds, ``w^2 = w_min^2 + c
+(w_max^2 - w_min^2)``. Without ``airframe`` output k drives quadlab motor k; with
+``airframe="px4-quad-x"`` or ``"px4-quad-plus"`` PX4's output order (:data:`AIRFRAMES`) is
+mapped onto quadlab's motors by position and spin (:func:`airframe_motors`), and a vehicle
+whose layout does not match is refused. :func:`px4_params` gives the PX4 parameters of the
+vehicle (``CA_ROTOR*``, the thrust model).
 
-**Sensor models** (seeded, :class:`SensorNoise`): accelerometer = the specific force in
-the body frame, ``R^T (a - g)``, with ``a`` the velocity difference over the last control
-period, plus white noise; gyroscope = the body rates plus white noise; magnetometer = a
-fixed earth field (``mag_field``, gauss, NED) in the body frame plus noise; barometer =
-ISA pressure at the altitude plus noise (hPa), ``pressure_alt`` the noisy altitude;
-GPS = position and velocity plus noise, fix type 3.
+**Sensors** (:mod:`quadlab.sensors`, seeded): the kernels of the estimation models through
+:class:`quadlab.sensors.SensorSim`. The accelerometer reads the plant's specific force at the
+sample, ``R^T (a - g)`` with ``a`` the model's acceleration (:func:`quadlab.model.dynamics`)
+under the thrust of the last step's outputs; on the ground at rest the contact force holds
+the vehicle, ``a = 0``, so it reads ``+g`` up (the plant's ground contact is a constraint of
+the integrator, not a force of the model, so the bridge adds it). GPS ``eph``/``epv`` are the
+GPS model's position noise (cm); the HIL_STATE airspeeds are the air-relative speed ``|v -
+wind|``.
 """
 
 from __future__ import annotations
@@ -48,14 +58,17 @@ from ..frames import (
     IX,
     enu_to_ned_state,
     euler_rates_matrix,
+    enu_to_ned_input,
     euler_to_quaternion,
     rotation_matrix,
 )
-from ..mixer import mixing_matrix
+from ..mixer import SPIN, mixing_matrix, rotor_positions
+from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, SensorSim, Sensors
 from ..vehicle import Vehicle
 
-__all__ = ["MavlinkBridge", "BridgeTimeout", "SensorNoise", "ned_to_geodetic",
-           "geodetic_to_ned", "HOME", "outputs_to_rotor_speeds", "rotor_speeds_to_outputs"]
+__all__ = ["MavlinkBridge", "BridgeTimeout", "AutopilotDone", "ned_to_geodetic",
+           "geodetic_to_ned", "HOME", "outputs_to_rotor_speeds", "rotor_speeds_to_outputs",
+           "AIRFRAMES", "airframe_motors", "px4_params", "bridge_sensors", "SENSOR_BITS"]
 
 #: Home point: latitude, longitude (deg) and altitude (m AMSL), PX4's default SITL site.
 HOME = (47.397742, 8.545594, 488.0)
@@ -66,10 +79,32 @@ MAX_TIMEOUT = 86400.0
 #: autopilots echo the sensors' time; a stamp beyond (2**63) answers no step of this flight.
 MAX_AHEAD_USEC = 1_000_000
 _R_EARTH = 6371000.0
+#: HIL_SENSOR ``fields_updated`` bits (common.xml HIL_SENSOR_UPDATED_FLAGS): accelerometer
+#: (x, y, z), gyroscope, magnetometer, barometer (abs_pressure, pressure_alt, temperature).
+#: The differential pressure (bit 10) is never sent.
+SENSOR_BITS = {"accel": 0x7, "gyro": 0x38, "mag": 0x1C0, "baro": 0x1A00}
+
+#: PX4's rotor order of its default airframes: for output 1..4, the rotor's direction from
+#: the centre in FRD (forward, right) and its spin seen from above (+1 counter-clockwise,
+#: -1 clockwise). quad-x (4001, iris): 1 front-right CCW, 2 rear-left CCW, 3 front-left CW,
+#: 4 rear-right CW; quad-plus (5001): 1 right CCW, 2 left CCW, 3 front CW, 4 rear CW.
+AIRFRAMES: dict[str, tuple[tuple[float, float, int], ...]] = {
+    "px4-quad-x": ((1.0, 1.0, 1), (-1.0, -1.0, 1), (1.0, -1.0, -1), (-1.0, 1.0, -1)),
+    "px4-quad-plus": ((0.0, 1.0, 1), (0.0, -1.0, 1), (1.0, 0.0, -1), (-1.0, 0.0, -1)),
+}
 
 
 class BridgeTimeout(InfrastructureError, RuntimeError):
     """The autopilot did not connect or stopped answering."""
+
+
+class AutopilotDone(BridgeTimeout):
+    """The autopilot closed the link or fell silent after it had answered: the end of the
+    flight (``quadlab sitl`` writes it and exits 0). ``t`` is the time it ended at, s."""
+
+    def __init__(self, message: str, t: float) -> None:
+        super().__init__(message)
+        self.t = t
 
 
 def ned_to_geodetic(n: float, e: float, d: float, home: tuple[float, float, float] = HOME
@@ -117,30 +152,102 @@ def rotor_speeds_to_outputs(w: ArrayLike, vehicle: Vehicle) -> NDArray[np.float6
     return np.clip((w * w - lo) / (hi - lo), 0.0, 1.0)
 
 
-@dataclass(frozen=True)
-class SensorNoise:
-    """Standard deviations of the simulated sensors (white, seeded)."""
+def airframe_motors(vehicle: Vehicle, airframe: str) -> tuple[int, int, int, int]:
+    """quadlab's motor (0-based) that each of PX4's outputs 1..4 of ``airframe`` drives: the
+    rotor at the same direction from the centre with the same spin (:data:`AIRFRAMES`;
+    quadlab's numbering and spin in :mod:`quadlab.mixer`).
 
-    accel: float = 0.05  # m/s^2
-    gyro: float = 0.005  # rad/s
-    mag: float = 0.005  # gauss
-    baro: float = 0.05  # hPa (about 0.4 m)
-    gps_position: float = 0.05  # m
-    gps_velocity: float = 0.05  # m/s
-    seed: int = 0
+    Raises
+    ------
+    ArgumentError
+        An unknown airframe, or a vehicle whose layout has no rotor at one of the airframe's
+        positions with its spin (field ``airframe``).
+    """
+    if airframe not in AIRFRAMES:
+        raise ArgumentError(f"airframe must be one of {', '.join(sorted(AIRFRAMES))}, got "
+                            f"{airframe!r}", "airframe")
+    pos = rotor_positions(vehicle)  # FLU (x, y)
+    dirs = np.column_stack([pos[:, 0], -pos[:, 1]]) / vehicle.l  # FRD (forward, right)
+    out: list[int] = []
+    for k, (px, py, spin) in enumerate(AIRFRAMES[airframe]):
+        d = np.array([px, py]) / math.hypot(px, py)
+        hit = [j for j in range(4) if np.abs(dirs[j] - d).max() < 1e-9 and SPIN[j] == spin]
+        if not hit:
+            where = {(1, 1): "front-right", (-1, -1): "rear-left", (1, -1): "front-left",
+                     (-1, 1): "rear-right", (0, 1): "right", (0, -1): "left", (1, 0): "front",
+                     (-1, 0): "rear"}[(int(np.sign(px)), int(np.sign(py)))]
+            raise ArgumentError(
+                f"airframe {airframe}: its output {k + 1} is the {where} rotor, spinning "
+                f"{'counter-clockwise' if spin > 0 else 'clockwise'}; vehicle "
+                f"'{vehicle.name}' (layout '{vehicle.layout}') has no such rotor (use "
+                f"{'px4-quad-x' if vehicle.layout == 'x' else 'px4-quad-plus'} for this "
+                "layout, or a vehicle with the airframe's layout)", "airframe")
+        out.append(hit[0])
+    return out[0], out[1], out[2], out[3]
+
+
+def px4_params(vehicle: Vehicle, airframe: str) -> list[tuple[str, float | int, str]]:
+    """PX4's control-allocation parameters of ``vehicle`` flown as ``airframe``: (name,
+    value, what), from the vehicle's numbers. Rotor n (0-based) is PX4's output n + 1.
+
+    The bridge's thrust model is linear in the output (``w^2 = w_min^2 + c (w_max^2 -
+    w_min^2)``): ``THR_MDL_FAC = 0`` and ``CA_ROTORn_CT`` the thrust of full output above
+    that of zero output (N); ``CA_ROTORn_KM`` is the drag-to-thrust ratio ``d / b`` (m),
+    positive for a counter-clockwise rotor (PX4's sign); ``MPC_THR_HOVER`` the output of
+    hover.
+    """
+    motors = airframe_motors(vehicle, airframe)
+    pos = rotor_positions(vehicle)
+    b, lo, hi = vehicle.b, vehicle.w_min**2, vehicle.w_max**2
+    if not math.isfinite(hi):
+        raise ArgumentError(f"vehicle '{vehicle.name}': PX4's thrust model needs a finite "
+                            "w_max", "w_max")
+    ct = b * (hi - lo)
+    rows: list[tuple[str, float | int, str]] = [
+        ("CA_AIRFRAME", 0, "multirotor"), ("CA_ROTOR_COUNT", 4, "rotors")]
+    for n, j in enumerate(motors):
+        rows += [
+            (f"CA_ROTOR{n}_PX", round(float(pos[j, 0]), 6) + 0.0, f"m forward (quadlab motor {j + 1})"),
+            (f"CA_ROTOR{n}_PY", round(float(-pos[j, 1]), 6) + 0.0, "m right"),
+            (f"CA_ROTOR{n}_PZ", 0.0, "m down"),
+            (f"CA_ROTOR{n}_KM", round(SPIN[j] * vehicle.d / b, 6),
+             "d / b, m (+ counter-clockwise)"),
+            (f"CA_ROTOR{n}_CT", round(ct, 6), "N at full output above zero output"),
+        ]
+    rows += [(f"PWM_MAIN_FUNC{n + 1}", 101 + n, f"output {n + 1}: Motor {n + 1}")
+             for n in range(4)]
+    rows += [("THR_MDL_FAC", 0.0, "thrust linear in the output"),
+             ("MPC_THR_HOVER", round((vehicle.m * vehicle.g / 4 - b * lo) / ct, 4),
+              "hover output")]
+    return rows
+
+
+def bridge_sensors(imu_hz: float) -> Sensors:
+    """The bridge's default sensors: :mod:`quadlab.sensors`' defaults with the IMU at
+    ``imu_hz`` (GPS 10 Hz, barometer and magnetometer 50 Hz)."""
+    return Sensors(imu=ImuModel(rate_hz=imu_hz), gps=GpsModel(), baro=BaroModel(),
+                   mag=MagModel())
 
 
 def _isa_pressure_hpa(alt_m: float) -> float:
     return 1013.25 * (1.0 - 2.25577e-5 * alt_m) ** 5.25588
 
 
+def _i16(v: float) -> int:
+    return int(np.clip(round(v), -32768, 32767))
+
+
 @dataclass
 class MavlinkBridge:
     """A quadlab Controller that is the MAVLink simulator end of a lockstep link.
 
-    Fly it with :func:`quadlab.simulate` (``controller=``) or ``quadlab sitl``: each
-    ``step()`` sends the sensors of the current state and returns the command of the
-    autopilot's answer (as ``U`` through the mixer, so the scenario's actuators apply).
+    Fly it with :func:`quadlab.simulate` (``controller=``; the scenario's control rate must
+    be ``imu_hz``) or ``quadlab sitl``: each ``step()`` sends the sensors of the current
+    state and returns the command of the autopilot's answer (as ``U`` through the mixer, so
+    the scenario's actuators apply). ``ground`` is the ground's height along the world up
+    axis (m), for the contact force the accelerometer reads; ``wind`` the scenario's wind
+    (m/s, scenario frame) for the airspeed. ``stream_until_answer=False`` waits for an
+    answer from the first message on (an autopilot that answers at once, like the example).
     """
 
     vehicle: Vehicle
@@ -149,9 +256,15 @@ class MavlinkBridge:
     port: int = 4560
     connect_timeout: float = 60.0
     reply_timeout: float = 10.0
-    gps_hz: float = 10.0
-    noise: SensorNoise = field(default_factory=SensorNoise)
-    mag_field: tuple[float, float, float] = (0.21523, 0.00771, 0.42741)  # gauss, NED (Zurich)
+    boot_timeout: float = 120.0
+    boot_pace: float = 1.0
+    imu_hz: float = 250.0
+    sensors: Sensors | None = None
+    seed: int = 0
+    airframe: str | None = None
+    ground: float | None = None
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stream_until_answer: bool = True
     home: tuple[float, float, float] = HOME
     log: Any = None  # callable(str) for progress messages
 
@@ -159,21 +272,33 @@ class MavlinkBridge:
         from .._args import instance, number, vector
 
         instance(self.vehicle, Vehicle, "vehicle", "a quadlab.Vehicle")
-        instance(self.noise, SensorNoise, "noise", "a quadlab.deploy.sitl.SensorNoise")
         instance(self.host, str, "host", "an address (a string)")
         if isinstance(self.port, bool) or not isinstance(self.port, int) \
                 or not 0 <= self.port <= 65535:
             raise ArgumentError(f"port must be a whole number 0..65535, got {self.port!r}",
                                 "port")
-        self.gps_hz = number(self.gps_hz, "gps_hz", lo=0.0, hi=1e4, lo_open=True, unit="Hz")
-        for f in ("accel", "gyro", "mag", "baro", "gps_position", "gps_velocity"):
-            number(getattr(self.noise, f), f"noise.{f}", lo=0.0, hi=1e6)
+        self.imu_hz = number(self.imu_hz, "imu_hz", lo=1.0, hi=1e5, unit="Hz")
+        self.boot_pace = number(self.boot_pace, "boot_pace", lo=0.0, hi=1e6)
+        if self.sensors is None:
+            self.sensors = bridge_sensors(self.imu_hz)
+        instance(self.sensors, Sensors, "sensors", "a quadlab.sensors.Sensors")
+        s = self.sensors
+        if s.imu is None or s.gps is None or s.baro is None or s.mag is None:
+            raise ArgumentError("sensors: the bridge sends an IMU, GPS, barometer and "
+                                "magnetometer; give all four", "sensors")
+        for name, m in (("gps", s.gps), ("baro", s.baro), ("mag", s.mag)):
+            if m.rate_hz > self.imu_hz:
+                raise ArgumentError(f"sensors.{name}.rate_hz ({m.rate_hz:g} Hz) must not "
+                                    f"exceed the IMU rate ({self.imu_hz:g} Hz)", f"sensors.{name}")
+        if abs(s.imu.rate_hz - self.imu_hz) > 1e-9 * self.imu_hz:
+            raise ArgumentError(f"sensors.imu.rate_hz ({s.imu.rate_hz:g} Hz) must be the "
+                                f"bridge's imu_hz ({self.imu_hz:g} Hz)", "sensors.imu")
         vector(self.home, "home", 3, bound=1e7)
         if abs(self.home[0]) > 90 or abs(self.home[1]) > 180:
             raise ArgumentError(f"home must be (latitude within 90 deg, longitude within 180 "
                                 f"deg, altitude m), got {tuple(self.home)!r}", "home")
-        vector(self.mag_field, "mag_field", 3, bound=10.0, unit="gauss")
-        for name in ("connect_timeout", "reply_timeout"):
+        vector(self.wind, "wind", 3, bound=1e3, unit="m/s")
+        for name in ("connect_timeout", "reply_timeout", "boot_timeout"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
                     0 < v <= MAX_TIMEOUT):
@@ -184,6 +309,8 @@ class MavlinkBridge:
                 f"vehicle '{self.vehicle.name}': the bridge maps the autopilot's outputs 0..1 "
                 f"to w_min..w_max, so w_max must be finite and above w_min, got w_max = "
                 f"{self.vehicle.w_max:g} rad/s (w_min = {self.vehicle.w_min:g})", "w_max")
+        self._motors = (airframe_motors(self.vehicle, self.airframe)
+                        if self.airframe is not None else (0, 1, 2, 3))
         from pymavlink.dialects.v20 import common as mavlink
 
         self._mav_mod = mavlink
@@ -192,12 +319,22 @@ class MavlinkBridge:
         self._mav: Any = None
         self._buf: list[Any] = []
         self._M = mixing_matrix(self.vehicle, self.frame)
-        self._rng = np.random.default_rng(self.noise.seed)
-        self._prev_v: NDArray | None = None
-        self._t_prev = 0.0
-        self._last_gps = -math.inf
+        self._every = {n: max(1, round(self.imu_hz / getattr(s, n).rate_hz))
+                       for n in ("gps", "baro", "mag")}
         self.outputs: list[NDArray[np.float64]] = []
+        self.log_rows: list[NDArray[np.float64]] = []  # t, state (scenario frame), outputs
         self.stale = 0  # answers to earlier steps that arrived late, dropped
+        self.answering_from: int | None = None  # the step of the first answer
+        self._start()
+
+    def _start(self) -> None:
+        self._sim = SensorSim(self.sensors, "NED", seed=self.seed)  # type: ignore[arg-type]
+        self._k = 0
+        self._t = 0.0
+        self._u = np.zeros(4)  # U over the last step (scenario frame)
+        self._wall0: float | None = None
+        self._baro_alt = self.home[2]
+        self._mag = np.zeros(3)
 
     # ------------------------------------------------------------ connection
     def listen(self) -> int:
@@ -244,114 +381,182 @@ class MavlinkBridge:
         try:
             self._conn.sendall(msg.pack(self._mav))
         except OSError as exc:
-            raise BridgeTimeout(f"the autopilot's link broke: {exc}") from None
+            self._ended(f"the autopilot's link broke: {exc}")
+
+    def _ended(self, what: str) -> None:
+        """The link ended: the end of the flight once the autopilot answered, else an error."""
+        if self.answering_from is not None:
+            raise AutopilotDone(f"{what} at t = {self._t:g} s", self._t)
+        raise BridgeTimeout(what)
+
+    def _receive(self, timeout: float | None) -> bool:
+        """Read what has arrived into the buffer, waiting up to ``timeout`` s (None: do not
+        wait); False when nothing came within it."""
+        assert self._conn is not None and self._mav is not None
+        try:
+            self._conn.settimeout(timeout if timeout is not None else 0.0)
+            data = self._conn.recv(65536)
+        except (TimeoutError, BlockingIOError):
+            return False
+        except OSError as exc:
+            self._ended(f"the autopilot's link broke: {exc}")
+        if not data:
+            self._ended("the autopilot closed the connection")
+        try:
+            msgs = self._mav.parse_buffer(data)
+        except self._mav_mod.MAVError as exc:
+            raise BridgeTimeout(f"the autopilot sent a corrupt MAVLink frame: {exc}") from None
+        if msgs:
+            self._buf.extend(msgs)
+        return True
+
+    def _answer(self, usec: int) -> Any:
+        """The buffered HIL_ACTUATOR_CONTROLS that answers the sensors of ``usec`` (its
+        ``time_usec`` not older; older ones answer earlier steps: counted in ``stale``), or
+        None."""
+        while self._buf:
+            msg = self._buf.pop(0)
+            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                continue
+            if msg.time_usec < usec:
+                self.stale += 1
+                continue
+            if msg.time_usec > usec + MAX_AHEAD_USEC:
+                raise BridgeTimeout(
+                    f"the autopilot answered the step of time_usec {usec} with "
+                    f"time_usec {msg.time_usec}, {(msg.time_usec - usec) / 1e6:.3g} s "
+                    "ahead: not an answer to this flight (lockstep echoes the "
+                    "sensors' time)")
+            return msg
+        return None
 
     def _wait_controls(self, usec: int) -> Any:
-        """The first HIL_ACTUATOR_CONTROLS that answers the sensors of ``usec``: its
-        ``time_usec`` is not older (older ones answer earlier steps: counted in ``stale`` and
-        dropped, so an autopilot that answers twice cannot fall behind).
-        """
-        assert self._conn is not None and self._mav is not None
+        """Lockstep: the answer to the sensors of ``usec``, waiting up to ``reply_timeout``."""
         deadline = time.monotonic() + self.reply_timeout
         while True:
-            while self._buf:
-                msg = self._buf.pop(0)
-                if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
-                    if msg.time_usec < usec:
-                        self.stale += 1
-                        continue
-                    if msg.time_usec > usec + MAX_AHEAD_USEC:
-                        raise BridgeTimeout(
-                            f"the autopilot answered the step of time_usec {usec} with "
-                            f"time_usec {msg.time_usec}, {(msg.time_usec - usec) / 1e6:.3g} s "
-                            "ahead: not an answer to this flight (lockstep echoes the "
-                            "sensors' time)")
-                    return msg
-            if time.monotonic() > deadline:
-                raise BridgeTimeout(f"the autopilot sent no HIL_ACTUATOR_CONTROLS within "
-                                    f"{self.reply_timeout:g} s")
-            try:
-                data = self._conn.recv(4096)
-            except TimeoutError:
-                raise BridgeTimeout(f"the autopilot stopped answering (no HIL_ACTUATOR_CONTROLS "
-                                    f"within {self.reply_timeout:g} s)") from None
-            except OSError as exc:
-                raise BridgeTimeout(f"the autopilot's link broke: {exc}") from None
-            if not data:
-                raise BridgeTimeout("the autopilot closed the connection")
-            try:
-                msgs = self._mav.parse_buffer(data)
-            except self._mav_mod.MAVError as exc:
-                raise BridgeTimeout(f"the autopilot sent a corrupt MAVLink frame: {exc}") from None
-            if msgs:
-                self._buf.extend(msgs)
+            msg = self._answer(usec)
+            if msg is not None:
+                return msg
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._receive(left):
+                self._ended(f"the autopilot stopped answering (no HIL_ACTUATOR_CONTROLS "
+                            f"within {self.reply_timeout:g} s)")
+
+    def _boot_controls(self, usec: int) -> Any:
+        """Before the first answer: no waiting (paced at ``boot_pace`` times real time); the
+        first HIL_ACTUATOR_CONTROLS starts the lockstep (this step waits for its answer)."""
+        now = time.monotonic()
+        if self._wall0 is None:
+            self._wall0 = now
+        if now - self._wall0 > self.boot_timeout:
+            raise BridgeTimeout(f"the autopilot sent no HIL_ACTUATOR_CONTROLS within "
+                                f"{self.boot_timeout:g} s of streaming sensors (it stopped "
+                                "answering, or never booted)")
+        ahead = (self._t / self.boot_pace if self.boot_pace > 0 else 0.0) - (now - self._wall0)
+        got = self._receive(max(ahead, 0.0) if ahead > 0 else None)
+        while got and not any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in self._buf):
+            got = self._receive(None)
+        if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in self._buf):
+            self.answering_from = self._k
+            if self.log:
+                self.log(f"the autopilot answers from step {self._k} (t = {self._t:g} s): "
+                         "lockstep")
+            return self._wait_controls(usec)
+        return None
 
     # ------------------------------------------------------------ controller protocol
     def reset(self) -> None:
         """Connect (at the start of a run) and forget the previous state."""
         if self._conn is None:
             self._accept()
-        self._prev_v = None
-        self._last_gps = -math.inf
+        self._start()
         self.outputs = []
+        self.log_rows = []
+        self.answering_from = None if self.stream_until_answer else 0
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike,
              omega: ArrayLike | None = None) -> NDArray[np.float64]:
         """Send the sensors of state ``x`` at time ``t``; return ``U`` from the answer."""
         x = np.asarray(x, dtype=float)
+        self._t = t
         xn = enu_to_ned_state(x) if self.frame == "ENU" else x
         usec = int(round(t * 1e6)) + 1  # every message newer than the last (lockstep)
-        self._send_sensors(t, usec, xn)
-        msg = self._wait_controls(usec)
-        c = np.asarray(msg.controls[:4], dtype=float)
+        self._send_sensors(t, usec, x, xn)
+        if self.answering_from is None:
+            msg = self._boot_controls(usec)
+        else:
+            msg = self._wait_controls(usec)
+        c = np.zeros(4) if msg is None else np.asarray(msg.controls[:4], dtype=float)
         if not np.all(np.isfinite(c)):
             raise BridgeTimeout("the autopilot sent non-finite actuator controls "
                                 f"[{', '.join(f'{v:g}' for v in c)}] at t = {t:g} s")
         self.outputs.append(c)
-        w = outputs_to_rotor_speeds(c, self.vehicle)
-        return self._M @ (w * w)
+        self.log_rows.append(np.concatenate([[t], x, c]))
+        w = np.empty(4)
+        w[list(self._motors)] = outputs_to_rotor_speeds(c, self.vehicle)
+        self._u = self._M @ (w * w)
+        self._k += 1
+        return self._u
 
-    def _send_sensors(self, t: float, usec: int, xn: NDArray) -> None:
-        m, nz = self._mav_mod, self.noise
-        rng = self._rng
+    # ------------------------------------------------------------ sensors
+    def specific_force(self, x: NDArray, xn: NDArray) -> NDArray[np.float64]:
+        """The specific force (world NED, m/s^2) at the state: the plant model's acceleration
+        under the last step's thrust minus gravity, or, resting on the ground (at its height,
+        at rest, the thrust not lifting it), the contact force's ``-g`` (``+g`` up)."""
+        from ..model import dynamics
+
+        g_ned = np.array([0.0, 0.0, self.vehicle.g])
+        up = -xn[IX.z]
+        a = dynamics(xn, self._u_ned(), self.vehicle, "NED")[[1, 3, 5]]
+        if self.ground is not None and abs(up - self.ground) < 1e-9 \
+                and not np.any(xn[[1, 3, 5, 7, 9, 11]]) and a[2] >= 0.0:
+            return -g_ned  # held by the ground: a = 0
+        return a - g_ned
+
+    def _u_ned(self) -> NDArray[np.float64]:
+        return enu_to_ned_input(self._u) if self.frame == "ENU" else self._u
+
+    def _send_sensors(self, t: float, usec: int, x: NDArray, xn: NDArray) -> None:
+        m, sim, s = self._mav_mod, self._sim, self.sensors
+        assert s is not None and s.gps is not None
         phi, theta, psi = xn[IX.phi], xn[IX.theta], xn[IX.psi]
-        R = rotation_matrix(phi, theta, psi)  # body FRD -> NED
-        v = xn[[1, 3, 5]]
-        dt = t - self._t_prev
-        a = (v - self._prev_v) / dt if self._prev_v is not None and dt > 0 else np.zeros(3)
-        self._prev_v, self._t_prev = v.copy(), t
-        g = np.array([0.0, 0.0, self.vehicle.g])
-        f_body = R.T @ (a - g) + nz.accel * rng.standard_normal(3)
+        q = euler_to_quaternion(phi, theta, psi)  # body FRD -> NED
         omega = euler_rates_matrix(phi, theta) @ xn[[7, 9, 11]]
-        gyro = omega + nz.gyro * rng.standard_normal(3)
-        mag = R.T @ np.asarray(self.mag_field) + nz.mag * rng.standard_normal(3)
+        f_ned = self.specific_force(x, xn)
+        if self._k > 0:
+            sim.walk(1.0 / self.imu_hz)
+        gyro, accel = sim.imu(q, omega, f_ned)
+        bits = SENSOR_BITS["accel"] | SENSOR_BITS["gyro"]
         alt = self.home[2] - xn[IX.z]
-        p = _isa_pressure_hpa(alt) + nz.baro * rng.standard_normal()
-        p_alt = alt + nz.baro * 8.3 * rng.standard_normal()  # about 8.3 m per hPa at sea level
+        if self._k % self._every["mag"] == 0:
+            self._mag = sim.mag(q) / 100.0  # uT -> gauss
+            bits |= SENSOR_BITS["mag"]
+        if self._k % self._every["baro"] == 0:
+            self._baro_alt = self.home[2] + sim.baro(-xn[IX.z])
+            bits |= SENSOR_BITS["baro"]
         self._send(m.MAVLink_hil_sensor_message(
-            usec, *(float(v) for v in f_body), *(float(v) for v in gyro),
-            *(float(v) for v in mag), float(p), 0.0, float(p_alt), 15.0, 0x1FFF, 0))
-        if t - self._last_gps >= 1.0 / self.gps_hz - 1e-9:
-            self._last_gps = t
-            pn = xn[[0, 2, 4]] + nz.gps_position * rng.standard_normal(3)
-            vn = v + nz.gps_velocity * rng.standard_normal(3)
+            usec, *(float(v) for v in accel), *(float(v) for v in gyro),
+            *(float(v) for v in self._mag), float(_isa_pressure_hpa(self._baro_alt)), 0.0,
+            float(self._baro_alt), 15.0, bits, 0))
+        vn = xn[[1, 3, 5]]
+        if self._k % self._every["gps"] == 0:
+            fix = sim.gps(xn[[0, 2, 4]], vn)
+            pn, gv = fix[:3], fix[3:]
             lat, lon, galt = ned_to_geodetic(pn[0], pn[1], pn[2], home=self.home)
-            speed = math.hypot(vn[0], vn[1])
-            cog = (math.degrees(math.atan2(vn[1], vn[0])) % 360.0) * 100.0
+            speed = math.hypot(gv[0], gv[1])
+            cog = (math.degrees(math.atan2(gv[1], gv[0])) % 360.0) * 100.0
+            eph = int(min(round(s.gps.position_std * 100), 65535))
             self._send(m.MAVLink_hil_gps_message(
                 usec, 3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(galt * 1e3)),
-                30, 40, int(min(round(speed * 100), 65535)), *(
-                    int(np.clip(round(c * 100), -32768, 32767)) for c in vn),
+                eph, eph, int(min(round(speed * 100), 65535)), *(_i16(c * 100) for c in gv),
                 int(round(cog)) % 36000, 10))
-        q = euler_to_quaternion(phi, theta, psi)
         lat, lon, talt = ned_to_geodetic(xn[0], xn[2], xn[4], home=self.home)
-        acc_mg = (R.T @ (a - g)) / 9.80665 * 1000.0
+        wind = np.asarray(self.wind, dtype=float)
+        wind_ned = np.array([wind[1], wind[0], -wind[2]]) if self.frame == "ENU" else wind
+        air = int(min(round(np.linalg.norm(vn - wind_ned) * 100), 65535))
+        R = rotation_matrix(phi, theta, psi)
+        acc_mg = (R.T @ f_ned) / 9.80665 * 1000.0
         self._send(m.MAVLink_hil_state_quaternion_message(
             usec, [float(c) for c in q], float(omega[0]), float(omega[1]), float(omega[2]),
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(talt * 1e3)),
-            int(np.clip(round(v[0] * 100), -32768, 32767)),
-            int(np.clip(round(v[1] * 100), -32768, 32767)),
-            int(np.clip(round(v[2] * 100), -32768, 32767)),
-            int(min(round(np.linalg.norm(v) * 100), 65535)),
-            int(min(round(np.linalg.norm(v) * 100), 65535)),
-            *(int(np.clip(round(c), -32768, 32767)) for c in acc_mg)))
+            *(_i16(c * 100) for c in vn), air, air, *(_i16(c) for c in acc_mg)))
