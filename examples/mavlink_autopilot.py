@@ -33,10 +33,13 @@ def state_from(msg, frame):
     return ned_to_enu_state(x) if frame == "ENU" else x
 
 
-def fly(scenario, port, host="127.0.0.1", controller=None, timeout=120.0):
-    """Fly ``scenario`` through the bridge at ``host:port`` until it closes the link;
-    returns the number of steps answered (``timeout``: the longest wait for a message, long
-    enough for a first run's compilation on the simulator's side)."""
+def fly(scenario, port, host="127.0.0.1", controller=None, timeout=120.0, duration=None):
+    """Fly ``scenario`` through the bridge at ``host:port`` until it closes the link (or, with
+    ``duration``, until the sensors' time reaches it: then this end disconnects, which ends
+    the bridge's flight); returns the number of steps answered (``timeout``: the longest wait
+    for a message, long enough for a first run's compilation on the simulator's side). Every
+    step is answered; the controller runs at its own rate (the scenario's control rate) and
+    its outputs are held in between, as an autopilot's mixer output is."""
     import socket
 
     from pymavlink.dialects.v20 import common as mavlink
@@ -55,6 +58,8 @@ def fly(scenario, port, host="127.0.0.1", controller=None, timeout=120.0):
             time.sleep(0.2)
     mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
     steps = 0
+    h = 1.0 / scenario.config.control_hz
+    t_next, c = -1.0, None
     try:
         while True:
             try:
@@ -67,10 +72,16 @@ def fly(scenario, port, host="127.0.0.1", controller=None, timeout=120.0):
                 if msg.get_type() != "HIL_STATE_QUATERNION":
                     continue
                 t = msg.time_usec * 1e-6
-                x = state_from(msg, scenario.frame)
-                u = ctrl.step(t, x, scenario.references.at(t))
-                w, _ = mixer.rotor_speeds(u)
-                c = list(rotor_speeds_to_outputs(w, scenario.vehicle)) + [0.0] * 12
+                if duration is not None and t >= duration:
+                    return steps
+                if c is None:
+                    t_next = t
+                if t >= t_next - 1e-7:
+                    t_next += h
+                    x = state_from(msg, scenario.frame)
+                    u = ctrl.step(t, x, scenario.references.at(t))
+                    w, _ = mixer.rotor_speeds(u)
+                    c = list(rotor_speeds_to_outputs(w, scenario.vehicle)) + [0.0] * 12
                 sock.sendall(mavlink.MAVLink_hil_actuator_controls_message(
                     msg.time_usec, c, 0, 0).pack(mav))
                 steps += 1
@@ -92,7 +103,7 @@ def main():
         from quadlab.deploy.export_c import CController
 
         ctrl = CController(args.controller_c)
-    print(f"flew {fly(sc, args.port, controller=ctrl)} steps")
+    print(f"flew {fly(sc, args.port, controller=ctrl, duration=sc.config.duration)} steps")
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from quadlab.deploy.sitl import (  # noqa: E402
     HOME,
     BridgeTimeout,
     MavlinkBridge,
-    SensorNoise,
+    bridge_sensors,
     geodetic_to_ned,
     ned_to_geodetic,
     outputs_to_rotor_speeds,
@@ -43,8 +43,16 @@ def experiment(name, duration=4.0):
     return replace(sc, config=replace(sc.config, duration=duration))
 
 
+def strict_bridge(sc, **kw):
+    """A bridge that waits for an answer from the first message on (the example autopilot
+    answers at once), stepped at the scenario's control rate."""
+    kw = {"connect_timeout": 10, "reply_timeout": 10, **kw}
+    return MavlinkBridge(sc.vehicle, sc.frame, port=0, imu_hz=sc.config.control_hz,
+                         stream_until_answer=False, **kw)
+
+
 def through_bridge(sc, controller=None):
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=10, reply_timeout=10)
+    bridge = strict_bridge(sc)
     port = bridge.listen()
     steps = []
     th = threading.Thread(target=lambda: steps.append(
@@ -128,7 +136,7 @@ def test_exported_c_controller_behind_the_endpoint(tmp_path):
 
 def test_sensor_messages_at_rest():
     sc = experiment("z-step", 0.05)
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=5, reply_timeout=5)
+    bridge = strict_bridge(sc, connect_timeout=5, reply_timeout=5)
     port = bridge.listen()
     got = []
 
@@ -194,7 +202,7 @@ def test_geodetic_and_actuator_maps_invert():
 
 def test_a_peer_that_never_connects_or_stops_answering_times_out(capsys, tmp_path):
     sc = experiment("z-step", 1.0)
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=0.5)
+    bridge = strict_bridge(sc, connect_timeout=0.5)
     t0 = time.monotonic()
     with pytest.raises(RuntimeError, match="no autopilot connected") as info:
         simulate(sc, controller=bridge)
@@ -202,11 +210,13 @@ def test_a_peer_that_never_connects_or_stops_answering_times_out(capsys, tmp_pat
                                                               BridgeTimeout)
     assert time.monotonic() - t0 < 5
     bridge.close()
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, reply_timeout=0.5)
+    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, imu_hz=sc.config.control_hz,
+                           boot_timeout=0.5)  # PX4's protocol: streams, then gives up
     port = bridge.listen()
     silent = socket.create_connection(("127.0.0.1", port))
     try:
-        with pytest.raises(RuntimeError, match="stopped answering") as info:
+        with pytest.raises(RuntimeError, match="no HIL_ACTUATOR_CONTROLS within 0.5 s of "
+                                               "streaming") as info:
             simulate(sc, controller=bridge)
         assert isinstance(info.value, BridgeTimeout) or isinstance(info.value.__cause__,
                                                               BridgeTimeout)
@@ -247,41 +257,42 @@ def test_documented_sitl_commands_run_together(tmp_path):
     assert client.returncode == 0, client.stderr
     assert server.returncode == 0, err
     assert re.search(r"flew \d+ steps", client.stdout)
-    assert "autopilot connected" in err and "completed" in out
+    assert "autopilot connected" in err and "flight ended" in out
     assert (tmp_path / "sitl-run" / "z-step.csv").exists()
 
 
 def test_sensor_models_on_a_tilted_turning_state():
-    """Specific force, gyro and magnetometer in FRD, the quaternion body -> NED, on an ENU
-    state that is tilted, turning and accelerating."""
-    from quadlab.frames import rotation_matrix
+    """Specific force (the plant model's, under the last step's thrust), gyro and magnetometer
+    in FRD, the quaternion body -> NED, on an ENU state that is tilted and turning."""
+    from quadlab.frames import enu_to_ned_input, quaternion_matrix, rotation_matrix
+    from quadlab.model import dynamics
+    from quadlab.sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors
 
     v = load_scenarios("thesis")[0].vehicle
-    bridge = MavlinkBridge(v, "ENU", noise=SensorNoise(0, 0, 0, 0, 0, 0))
+    quiet = Sensors(imu=ImuModel(250.0, 0, 0, 0, 0), gps=GpsModel(10.0, 0, 0),
+                    baro=BaroModel(50.0, 0, 0), mag=MagModel(50.0, 0))
+    bridge = MavlinkBridge(v, "ENU", sensors=quiet)
     a, b = socket.socketpair()
     bridge._conn, bridge._mav = a, mavlink.MAVLink(None)
     x = np.array([1.0, 2.0, -3.0, 0.5, 4.0, -1.0, 0.3, 0.2, -0.4, -0.1, 1.1, 0.7])
-    x_prev = x.copy()
-    x_prev[[1, 3, 5]] -= np.array([0.02, -0.01, 0.03])  # a = (2, -1, 3) m/s^2 over 10 ms
-    bridge._prev_v = enu_to_ned_state(x_prev)[[1, 3, 5]]
-    bridge._t_prev = 0.99
+    bridge._u = np.array([14.0, 0.3, -0.2, 0.01])  # the thrust of the last step (ENU)
     xn = enu_to_ned_state(x)
-    bridge._send_sensors(1.0, 1_000_001, xn)
+    bridge._send_sensors(1.0, 1_000_001, x, xn)
     a.close()
     data = b.recv(65536)
     msgs = {m.get_type(): m for m in mavlink.MAVLink(None).parse_buffer(data)}
     R = rotation_matrix(xn[6], xn[8], xn[10])
-    acc_ned = enu_to_ned_state(np.array([0, 2.0, 0, -1.0, 0, 3.0] + [0] * 6))[[1, 3, 5]]
-    f = R.T @ (acc_ned - np.array([0, 0, v.g]))
+    acc = dynamics(xn, enu_to_ned_input(bridge._u), v, "NED")[[1, 3, 5]]
+    f = R.T @ (acc - np.array([0, 0, v.g]))
+    assert abs(f[2] + 14.0 / v.m) < 1e-9 and abs(f[0]) < 1e-9  # thrust alone, along -z
     sens = msgs["HIL_SENSOR"]
     np.testing.assert_allclose([sens.xacc, sens.yacc, sens.zacc], f, rtol=1e-5, atol=1e-4)
     om = euler_rates_matrix(xn[6], xn[8]) @ xn[[7, 9, 11]]
     np.testing.assert_allclose([sens.xgyro, sens.ygyro, sens.zgyro], om, rtol=1e-6)
-    mag = R.T @ np.array(bridge.mag_field)
+    mag = R.T @ np.array(quiet.mag.world_field("NED")) / 100.0  # gauss
     np.testing.assert_allclose([sens.xmag, sens.ymag, sens.zmag], mag, rtol=1e-6, atol=1e-7)
+    assert sens.fields_updated == 0x1FFF & ~0x400  # the first sample: all but diff. pressure
     q = msgs["HIL_STATE_QUATERNION"].attitude_quaternion
-    from quadlab.frames import quaternion_matrix
-
     np.testing.assert_allclose(quaternion_matrix(q), R, atol=1e-6)  # body FRD -> NED
 
 
@@ -331,7 +342,7 @@ def _autopilot_server(port, mode):
                                                       "ahead: not an answer")])
 def test_a_broken_or_corrupt_link_is_a_clear_error(mode, message):
     sc = experiment("z-step", 1.0)
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=10, reply_timeout=10)
+    bridge = strict_bridge(sc)
     port = bridge.listen()
     threading.Thread(target=_autopilot_server, args=(port, mode), daemon=True).start()
     try:
@@ -344,7 +355,7 @@ def test_a_broken_or_corrupt_link_is_a_clear_error(mode, message):
 
 def test_an_autopilot_that_answers_twice_does_not_fall_behind():
     sc = experiment("z-step", 1.0)
-    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, connect_timeout=10, reply_timeout=10)
+    bridge = strict_bridge(sc)
     port = bridge.listen()
     threading.Thread(target=_autopilot_server, args=(port, "double"), daemon=True).start()
     try:
@@ -402,8 +413,9 @@ def test_an_unbounded_rotor_speed_is_refused_not_nan(tmp_path, capsys):
 
 @pytest.mark.parametrize("kwargs, name", [
     ({"vehicle": "abc"}, "vehicle"), ({"host": 5}, "host"), ({"port": "abc"}, "port"),
-    ({"port": 70000}, "port"), ({"gps_hz": 0}, "gps_hz"), ({"gps_hz": float("nan")}, "gps_hz"),
-    ({"noise": "x"}, "noise"), ({"noise": SensorNoise(accel=-1.0)}, "noise.accel"),
+    ({"port": 70000}, "port"), ({"imu_hz": 0}, "imu_hz"), ({"imu_hz": float("nan")}, "imu_hz"),
+    ({"sensors": "x"}, "sensors"), ({"imu_hz": 100.0, "sensors": bridge_sensors(250.0)}, "sensors.imu"),
+    ({"airframe": "hexa"}, "airframe"), ({"boot_timeout": 0}, "boot_timeout"),
     ({"home": (1e300, 0.0, 0.0)}, "home"), ({"home": (95.0, 0.0, 0.0)}, "home"),
 ])
 def test_bridge_settings_are_checked_naming_them(kwargs, name):
@@ -413,3 +425,176 @@ def test_bridge_settings_are_checked_naming_them(kwargs, name):
     args = {"vehicle": sc.vehicle, **kwargs}
     with pytest.raises(QuadlabError, match=name):
         MavlinkBridge(frame=sc.frame, **args)
+
+
+# ------------------------------------------------ PX4's protocol (issue 30)
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class StandInPX4:
+    """A stand-in for PX4 over loopback, following its simulator protocol: it connects, does
+    not answer the first ``boot`` HIL_SENSOR messages (booting; its clock is the sensors'
+    time_usec), then answers every HIL_SENSOR with HIL_ACTUATOR_CONTROLS of the same
+    time_usec: zeros for ``disarmed`` messages (PX4 sends zeros while disarmed), then flies
+    ``flying`` messages in PX4's quad-x (or quad-plus) output order: a thrust above hover and
+    an attitude hold to ``roll_ref`` (rad) from HIL_STATE_QUATERNION, mixed with PX4's rotor
+    geometry (not quadlab's); then it disconnects."""
+
+    MIX = {  # per output: roll (+ right side down), pitch (+ nose up), yaw (+ clockwise)
+        "px4-quad-x": ((-1, 1, 1), (1, -1, 1), (1, 1, -1), (-1, -1, -1)),
+        "px4-quad-plus": ((-1, 0, 1), (1, 0, 1), (0, 1, -1), (0, -1, -1)),
+    }
+
+    def __init__(self, port, airframe, thrust, boot=50, disarmed=250, flying=500,
+                 roll_ref=0.05):
+        self.port, self.airframe, self.thrust = port, airframe, thrust
+        self.boot, self.disarmed, self.flying, self.roll_ref = boot, disarmed, flying, roll_ref
+        self.sensors, self.states, self.answered, self.gps = [], [], [], []
+        self.error = None
+
+    def run(self):
+        from quadlab.frames import quaternion_to_euler
+
+        try:
+            deadline = time.monotonic() + 120
+            while True:
+                try:
+                    sock = socket.create_connection(("127.0.0.1", self.port), timeout=120)
+                    break
+                except ConnectionRefusedError:
+                    if time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.05)
+            mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+            state = None
+            mix = np.array(self.MIX[self.airframe], dtype=float)
+            while len(self.answered) < self.disarmed + self.flying:
+                data = sock.recv(65536)
+                if not data:
+                    return
+                for msg in mav.parse_buffer(data) or []:
+                    kind = msg.get_type()
+                    if kind == "HIL_GPS":
+                        self.gps.append(msg)
+                    if kind == "HIL_STATE_QUATERNION":
+                        state = msg
+                        self.states.append(msg)
+                    if kind != "HIL_SENSOR":
+                        continue
+                    self.sensors.append(msg)
+                    if len(self.sensors) <= self.boot:
+                        continue
+                    c = np.zeros(16)
+                    if len(self.answered) >= self.disarmed and state is not None:
+                        phi, theta, psi = quaternion_to_euler(state.attitude_quaternion)
+                        tau = np.array([
+                            2.0 * (self.roll_ref - phi) - 0.3 * state.rollspeed,
+                            2.0 * (0.0 - theta) - 0.3 * state.pitchspeed,
+                            -0.2 * state.yawspeed])
+                        c[:4] = np.clip(self.thrust + mix @ tau * 0.1, 0.0, 1.0)
+                    sock.sendall(mavlink.MAVLink_hil_actuator_controls_message(
+                        msg.time_usec, c.tolist(), 129, 1).pack(mav))
+                    self.answered.append((msg.time_usec, c[:4].copy()))
+                    if len(self.answered) >= self.disarmed + self.flying:
+                        break
+            sock.close()
+        except Exception as exc:  # reported by the test
+            self.error = exc
+
+
+def _x_vehicle_scenario(tmp_path):
+    preset = (ROOT / "src" / "quadlab" / "presets" / "benigno2015.toml").read_text()
+    lines = [ln for ln in preset.splitlines() if not ln.startswith("layout")]
+    (tmp_path / "vx.toml").write_text("\n".join(lines + ['layout = "x"']) + "\n")
+    path = tmp_path / "x.toml"
+    path.write_text('vehicle = { file = "vx.toml" }\nduration = 1.0\n'
+                    '[initial]\nposition = [0.0, 0.0, 1.0]\n'
+                    '[references]\nz = [[0.0, 1.0]]\n')
+    return path
+
+
+@pytest.mark.parametrize("airframe", ["px4-quad-x", "px4-quad-plus"])
+def test_a_px4_standin_boots_rests_disarmed_then_flies(tmp_path, capsys, airframe):
+    from quadlab import Vehicle
+
+    if airframe == "px4-quad-x":
+        scenario, v = str(_x_vehicle_scenario(tmp_path)), None
+    else:
+        scenario, v = "thesis", load_scenarios("thesis")[0].vehicle
+    if v is None:
+        v = Vehicle.from_toml(tmp_path / "vx.toml")
+    hover = float(rotor_speeds_to_outputs(np.full(4, v.hover_rotor_speed), v)[0])
+    port = _free_port()
+    px4 = StandInPX4(port, airframe, thrust=hover * 1.15)
+    th = threading.Thread(target=px4.run, daemon=True)
+    th.start()
+    out = tmp_path / "run"
+    code = main(["sitl", scenario, "--airframe", airframe, "--port", str(port),
+                 "--reply-timeout", "2", "--out", str(out)])
+    th.join(30)
+    cap = capsys.readouterr()
+    assert px4.error is None, px4.error
+    assert code == 0, cap.err
+    if scenario == str(tmp_path / "x.toml"):
+        assert "no ground: added one at the start height (1 m)" in cap.err
+    assert "flight ended" in cap.out
+    assert "closed the connection" in cap.out or "link broke" in cap.out
+    # booting: the bridge streamed without answers, every message newer than the last
+    times = [m.time_usec for m in px4.sensors]
+    assert len(px4.sensors) > px4.boot and all(b > a for a, b in zip(times, times[1:]))
+    assert np.diff(times[:px4.boot]).max() == np.diff(times[:px4.boot]).min() == 4000  # 250 Hz
+    # HIL_SENSOR: IMU every message, mag and baro at 50 Hz, never the differential pressure
+    bits = np.array([m.fields_updated for m in px4.sensors])
+    assert np.all(bits & 0x3F == 0x3F) and not np.any(bits & 0x400)
+    assert np.mean(bits & 0x1A00 == 0x1A00) == pytest.approx(0.2, abs=0.02)
+    assert np.mean(bits & 0x1C0 == 0x1C0) == pytest.approx(0.2, abs=0.02)
+    assert len(px4.gps) == pytest.approx(len(px4.sensors) / 25, abs=2)  # 10 Hz
+    assert px4.gps[0].eph == 50  # the GPS model's 0.5 m, in cm
+    # disarmed (zeros): resting on the ground, the accelerometer reads +g up (FRD z: -g)
+    rest = np.array([[m.xacc, m.yacc, m.zacc] for m in px4.sensors[:px4.boot + px4.disarmed]])
+    np.testing.assert_allclose(rest.mean(axis=0), [0, 0, -v.g], atol=0.02)
+    alt0 = px4.states[0].alt
+    assert all(abs(s.alt - alt0) <= 1 for s in px4.states[:px4.boot + px4.disarmed])
+    # flying in PX4's order: it climbs, level, rolled to the reference (a motor order or spin
+    # error would flip it or roll it the other way)
+    from quadlab.frames import quaternion_to_euler
+
+    flying = px4.states[px4.boot + px4.disarmed:]
+    assert flying[-1].alt - alt0 > 300  # mm: climbed more than 0.3 m
+    tilt = [max(abs(a) for a in quaternion_to_euler(s.attitude_quaternion)[:2]) for s in flying]
+    assert max(tilt) < 0.2
+    assert quaternion_to_euler(flying[-1].attitude_quaternion)[0] == pytest.approx(0.05,
+                                                                                  abs=0.02)
+    rows = np.loadtxt(out / f"{load_scenarios(scenario)[0].name}.csv", delimiter=",",
+                      skiprows=1)
+    assert len(rows) == len(px4.sensors)
+
+
+def test_an_airframe_that_does_not_match_the_layout_is_refused(tmp_path, capsys):
+    code = main(["sitl", "thesis", "--airframe", "px4-quad-x", "--port", "0",
+                 "--connect-timeout", "0.3", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err
+    assert code == 2 and "front-right" in err and "layout '+'" in err, err
+
+
+@pytest.mark.parametrize("layout, airframe", [("x", "px4-quad-x"), ("+", "px4-quad-plus")])
+def test_px4_params_come_from_the_vehicle(layout, airframe, capsys):
+    """The printed CA_ROTOR* reproduce the vehicle's mixer: PX4's effectiveness of the rotors
+    (thrust, roll, pitch, yaw per output) equals quadlab's columns in PX4's order."""
+    from quadlab.deploy.sitl import airframe_motors, px4_params
+    from quadlab.mixer import mixing_matrix
+
+    v = load_scenarios("thesis")[0].vehicle.replace(layout=layout)
+    p = {n: val for n, val, _ in px4_params(v, airframe)}
+    M = mixing_matrix(v, "NED")  # FRD: U = M w^2, U2 l = roll, U3 l = pitch
+    for n, j in enumerate(airframe_motors(v, airframe)):
+        px, py, km = p[f"CA_ROTOR{n}_PX"], p[f"CA_ROTOR{n}_PY"], p[f"CA_ROTOR{n}_KM"]
+        # per unit thrust, as PX4's effectiveness: ct (r x axis) - ct km axis, axis (0, 0, -1)
+        roll, pitch, yaw = -py, px, km
+        np.testing.assert_allclose([roll, pitch, yaw],
+                                   [M[1, j] * v.l / v.b, M[2, j] * v.l / v.b, M[3, j] / v.b],
+                                   atol=1e-6)
+    assert p["CA_ROTOR0_CT"] == pytest.approx(v.b * (v.w_max**2 - v.w_min**2), rel=1e-6)

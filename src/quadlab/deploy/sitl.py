@@ -44,6 +44,7 @@ wind|``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import time
@@ -328,10 +329,21 @@ class MavlinkBridge:
         self._start()
 
     def _start(self) -> None:
-        self._sim = SensorSim(self.sensors, "NED", seed=self.seed)  # type: ignore[arg-type]
+        s = self.sensors
+        assert s is not None and s.imu is not None
+        # SensorSim packs its models for a 1000 Hz plant and a 100 Hz loop, whose checks
+        # refuse an IMU at 250 Hz: packed at 100 Hz, then the sample period set to the
+        # bridge's (the white noise per sample reads it at each sample)
+        self._sim = SensorSim(dataclasses.replace(s, imu=dataclasses.replace(s.imu,
+                                                                             rate_hz=100.0)),
+                              "NED", seed=self.seed)
+        from .._engine.sensors import EP_IMU_DT
+
+        self._sim._ep[0, EP_IMU_DT] = 1.0 / self.imu_hz
         self._k = 0
         self._t = 0.0
-        self._u = np.zeros(4)  # U over the last step (scenario frame)
+        # U over the last step (scenario frame); at the start the plant's rotors turn at hover
+        self._u = np.array([self.vehicle.m * self.vehicle.g, 0.0, 0.0, 0.0])
         self._wall0: float | None = None
         self._baro_alt = self.home[2]
         self._mag = np.zeros(3)
@@ -478,6 +490,10 @@ class MavlinkBridge:
              omega: ArrayLike | None = None) -> NDArray[np.float64]:
         """Send the sensors of state ``x`` at time ``t``; return ``U`` from the answer."""
         x = np.asarray(x, dtype=float)
+        if self._k == 1 and abs(t - self._t - 1.0 / self.imu_hz) > 1e-9:
+            raise ArgumentError(f"the bridge is stepped every {t - self._t:g} s but its IMU "
+                                f"runs at imu_hz = {self.imu_hz:g} Hz: fly it at a control "
+                                "rate of imu_hz ([simulation] control_hz)", "imu_hz")
         self._t = t
         xn = enu_to_ned_state(x) if self.frame == "ENU" else x
         usec = int(round(t * 1e6)) + 1  # every message newer than the last (lockstep)
