@@ -258,6 +258,9 @@ class _Wire:
     def sendall(self, data):
         pass
 
+    def settimeout(self, seconds):
+        pass
+
     def recv(self, n):
         return self.chunks.pop(0) if self.chunks else b""
 
@@ -278,7 +281,8 @@ def test_hostile_mavlink_streams(data):
     from quadlab import Vehicle
     from quadlab.deploy.sitl import MavlinkBridge
 
-    bridge = MavlinkBridge(Vehicle.preset("benigno2015"), "ENU", port=0, reply_timeout=1.0)
+    bridge = MavlinkBridge(Vehicle.preset("benigno2015"), "ENU", port=0, reply_timeout=1.0,
+                           imu_hz=100.0, stream_until_answer=False)
     mav = mav_mod.MAVLink(None)
     chunks = []
     for _ in range(data.draw(st.integers(1, 6))):

@@ -326,6 +326,7 @@ class MavlinkBridge:
         self.log_rows: list[NDArray[np.float64]] = []  # t, state (scenario frame), outputs
         self.stale = 0  # answers to earlier steps that arrived late, dropped
         self.answering_from: int | None = None  # the step of the first answer
+        self.answers = 0  # answers used (one per lockstep step)
         self._start()
 
     def _start(self) -> None:
@@ -397,7 +398,7 @@ class MavlinkBridge:
 
     def _ended(self, what: str) -> None:
         """The link ended: the end of the flight once the autopilot answered, else an error."""
-        if self.answering_from is not None:
+        if self.answers:
             raise AutopilotDone(f"{what} at t = {self._t:g} s", self._t)
         raise BridgeTimeout(what)
 
@@ -448,6 +449,7 @@ class MavlinkBridge:
         while True:
             msg = self._answer(usec)
             if msg is not None:
+                self.answers += 1
                 return msg
             left = deadline - time.monotonic()
             if left <= 0 or not self._receive(left):
@@ -485,6 +487,7 @@ class MavlinkBridge:
         self.outputs = []
         self.log_rows = []
         self.answering_from = None if self.stream_until_answer else 0
+        self.answers = 0
 
     def step(self, t: float, x: ArrayLike, reference: ArrayLike,
              omega: ArrayLike | None = None) -> NDArray[np.float64]:
