@@ -33,6 +33,21 @@ def state_from(msg, frame):
     return ned_to_enu_state(x) if frame == "ENU" else x
 
 
+def connect(host, port, timeout, wait=30.0):
+    """A TCP connection to the bridge, retried for ``wait`` seconds (it may still be
+    starting)."""
+    import socket
+
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            return socket.create_connection((host, port), timeout=timeout)
+        except ConnectionRefusedError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
 def fly(scenario, port, host="127.0.0.1", controller=None, timeout=120.0, duration=None):
     """Fly ``scenario`` through the bridge at ``host:port`` until it closes the link (or, with
     ``duration``, until the sensors' time reaches it: then this end disconnects, which ends
@@ -40,22 +55,12 @@ def fly(scenario, port, host="127.0.0.1", controller=None, timeout=120.0, durati
     for a message, long enough for a first run's compilation on the simulator's side). Every
     step is answered; the controller runs at its own rate (the scenario's control rate) and
     its outputs are held in between, as an autopilot's mixer output is."""
-    import socket
-
     from pymavlink.dialects.v20 import common as mavlink
 
     ctrl = controller or CascadePID(scenario.controller, scenario.vehicle, scenario.frame)
     ctrl.reset()
     mixer = Mixer(scenario.vehicle, scenario.frame)
-    deadline = time.monotonic() + 30.0
-    while True:  # the bridge may still be starting
-        try:
-            sock = socket.create_connection((host, port), timeout=timeout)
-            break
-        except ConnectionRefusedError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    sock = connect(host, port, timeout)
     mav = mavlink.MAVLink(None, srcSystem=2, srcComponent=1)
     steps = 0
     h = 1.0 / scenario.config.control_hz

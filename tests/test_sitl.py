@@ -414,7 +414,8 @@ def test_an_unbounded_rotor_speed_is_refused_not_nan(tmp_path, capsys):
 @pytest.mark.parametrize("kwargs, name", [
     ({"vehicle": "abc"}, "vehicle"), ({"host": 5}, "host"), ({"port": "abc"}, "port"),
     ({"port": 70000}, "port"), ({"imu_hz": 0}, "imu_hz"), ({"imu_hz": float("nan")}, "imu_hz"),
-    ({"sensors": "x"}, "sensors"), ({"imu_hz": 100.0, "sensors": bridge_sensors(250.0)}, "sensors.imu"),
+    ({"sensors": "x"}, "sensors"),
+    ({"imu_hz": 100.0, "sensors": bridge_sensors(250.0)}, "sensors.imu"),
     ({"airframe": "hexa"}, "airframe"), ({"boot_timeout": 0}, "boot_timeout"),
     ({"home": (1e300, 0.0, 0.0)}, "home"), ({"home": (95.0, 0.0, 0.0)}, "home"),
 ])
@@ -459,15 +460,7 @@ class StandInPX4:
         from quadlab.frames import quaternion_to_euler
 
         try:
-            deadline = time.monotonic() + 120
-            while True:
-                try:
-                    sock = socket.create_connection(("127.0.0.1", self.port), timeout=120)
-                    break
-                except ConnectionRefusedError:
-                    if time.monotonic() > deadline:
-                        raise
-                    time.sleep(0.05)
+            sock = autopilot.connect("127.0.0.1", self.port, timeout=120, wait=120)
             mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
             state = None
             mix = np.array(self.MIX[self.airframe], dtype=float)
@@ -598,3 +591,14 @@ def test_px4_params_come_from_the_vehicle(layout, airframe, capsys):
                                    [M[1, j] * v.l / v.b, M[2, j] * v.l / v.b, M[3, j] / v.b],
                                    atol=1e-6)
     assert p["CA_ROTOR0_CT"] == pytest.approx(v.b * (v.w_max**2 - v.w_min**2), rel=1e-6)
+
+
+def test_the_documented_px4_parameters_are_the_commands_output(capsys):
+    """docs/export.md's parameter block is what --print-params prints (from the vehicle)."""
+    import re
+
+    doc = (ROOT / "docs" / "export.md").read_text(encoding="utf-8")
+    m = re.search(r"<!-- sitl-params: (\S+) (\S+) -->\n```text\n(.*?)```", doc, re.S)
+    scenario, airframe, block = m.groups()
+    assert main(["sitl", scenario, "--airframe", airframe, "--print-params"]) == 0
+    assert capsys.readouterr().out == block

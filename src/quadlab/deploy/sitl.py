@@ -48,7 +48,7 @@ import dataclasses
 import math
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -57,14 +57,14 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import ArgumentError, InfrastructureError
 from ..frames import (
     IX,
+    enu_to_ned_input,
     enu_to_ned_state,
     euler_rates_matrix,
-    enu_to_ned_input,
     euler_to_quaternion,
     rotation_matrix,
 )
 from ..mixer import SPIN, mixing_matrix, rotor_positions
-from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, SensorSim, Sensors
+from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors, SensorSim
 from ..vehicle import Vehicle
 
 __all__ = ["MavlinkBridge", "BridgeTimeout", "AutopilotDone", "ned_to_geodetic",
@@ -101,7 +101,8 @@ class BridgeTimeout(InfrastructureError, RuntimeError):
 
 class AutopilotDone(BridgeTimeout):
     """The autopilot closed the link or fell silent after it had answered: the end of the
-    flight (``quadlab sitl`` writes it and exits 0). ``t`` is the time it ended at, s."""
+    flight (``quadlab sitl`` writes it and exits 0). ``t`` is the time it ended at, s.
+    """
 
     def __init__(self, message: str, t: float) -> None:
         super().__init__(message)
@@ -154,7 +155,7 @@ def rotor_speeds_to_outputs(w: ArrayLike, vehicle: Vehicle) -> NDArray[np.float6
 
 
 def airframe_motors(vehicle: Vehicle, airframe: str) -> tuple[int, int, int, int]:
-    """quadlab's motor (0-based) that each of PX4's outputs 1..4 of ``airframe`` drives: the
+    """The quadlab motor (0-based) each of PX4's outputs 1..4 of ``airframe`` drives: the
     rotor at the same direction from the centre with the same spin (:data:`AIRFRAMES`;
     quadlab's numbering and spin in :mod:`quadlab.mixer`).
 
@@ -208,7 +209,8 @@ def px4_params(vehicle: Vehicle, airframe: str) -> list[tuple[str, float | int, 
         ("CA_AIRFRAME", 0, "multirotor"), ("CA_ROTOR_COUNT", 4, "rotors")]
     for n, j in enumerate(motors):
         rows += [
-            (f"CA_ROTOR{n}_PX", round(float(pos[j, 0]), 6) + 0.0, f"m forward (quadlab motor {j + 1})"),
+            (f"CA_ROTOR{n}_PX", round(float(pos[j, 0]), 6) + 0.0,
+             f"m forward (quadlab motor {j + 1})"),
             (f"CA_ROTOR{n}_PY", round(float(-pos[j, 1]), 6) + 0.0, "m right"),
             (f"CA_ROTOR{n}_PZ", 0.0, "m down"),
             (f"CA_ROTOR{n}_KM", round(SPIN[j] * vehicle.d / b, 6),
@@ -225,7 +227,8 @@ def px4_params(vehicle: Vehicle, airframe: str) -> list[tuple[str, float | int, 
 
 def bridge_sensors(imu_hz: float) -> Sensors:
     """The bridge's default sensors: :mod:`quadlab.sensors`' defaults with the IMU at
-    ``imu_hz`` (GPS 10 Hz, barometer and magnetometer 50 Hz)."""
+    ``imu_hz`` (GPS 10 Hz, barometer and magnetometer 50 Hz).
+    """
     return Sensors(imu=ImuModel(rate_hz=imu_hz), gps=GpsModel(), baro=BaroModel(),
                    mag=MagModel())
 
@@ -404,7 +407,8 @@ class MavlinkBridge:
 
     def _receive(self, timeout: float | None) -> bool:
         """Read what has arrived into the buffer, waiting up to ``timeout`` s (None: do not
-        wait); False when nothing came within it."""
+        wait); False when nothing came within it.
+        """
         assert self._conn is not None and self._mav is not None
         try:
             self._conn.settimeout(timeout if timeout is not None else 0.0)
@@ -426,7 +430,8 @@ class MavlinkBridge:
     def _answer(self, usec: int) -> Any:
         """The buffered HIL_ACTUATOR_CONTROLS that answers the sensors of ``usec`` (its
         ``time_usec`` not older; older ones answer earlier steps: counted in ``stale``), or
-        None."""
+        None.
+        """
         while self._buf:
             msg = self._buf.pop(0)
             if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
@@ -458,7 +463,8 @@ class MavlinkBridge:
 
     def _boot_controls(self, usec: int) -> Any:
         """Before the first answer: no waiting (paced at ``boot_pace`` times real time); the
-        first HIL_ACTUATOR_CONTROLS starts the lockstep (this step waits for its answer)."""
+        first HIL_ACTUATOR_CONTROLS starts the lockstep (this step waits for its answer).
+        """
         now = time.monotonic()
         if self._wall0 is None:
             self._wall0 = now
@@ -521,7 +527,8 @@ class MavlinkBridge:
     def specific_force(self, x: NDArray, xn: NDArray) -> NDArray[np.float64]:
         """The specific force (world NED, m/s^2) at the state: the plant model's acceleration
         under the last step's thrust minus gravity, or, resting on the ground (at its height,
-        at rest, the thrust not lifting it), the contact force's ``-g`` (``+g`` up)."""
+        at rest, the thrust not lifting it), the contact force's ``-g`` (``+g`` up).
+        """
         from ..model import dynamics
 
         g_ned = np.array([0.0, 0.0, self.vehicle.g])
@@ -546,7 +553,6 @@ class MavlinkBridge:
             sim.walk(1.0 / self.imu_hz)
         gyro, accel = sim.imu(q, omega, f_ned)
         bits = SENSOR_BITS["accel"] | SENSOR_BITS["gyro"]
-        alt = self.home[2] - xn[IX.z]
         if self._k % self._every["mag"] == 0:
             self._mag = sim.mag(q) / 100.0  # uT -> gauss
             bits |= SENSOR_BITS["mag"]
