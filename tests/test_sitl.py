@@ -456,14 +456,25 @@ class StandInPX4:
         self.sensors, self.states, self.answered, self.gps = [], [], [], []
         self.error = None
 
-    def run(self):
+    def outputs(self, n, state):
+        """The outputs of the n-th answer (0-based), from the last HIL_STATE_QUATERNION."""
         from quadlab.frames import quaternion_to_euler
 
+        c = np.zeros(16)
+        if n >= self.disarmed and state is not None:
+            mix = np.array(self.MIX[self.airframe], dtype=float)
+            phi, theta, psi = quaternion_to_euler(state.attitude_quaternion)
+            tau = np.array([2.0 * (self.roll_ref - phi) - 0.3 * state.rollspeed,
+                            2.0 * (0.0 - theta) - 0.3 * state.pitchspeed,
+                            -0.2 * state.yawspeed])
+            c[:4] = np.clip(self.thrust + mix @ tau * 0.1, 0.0, 1.0)
+        return c
+
+    def run(self):
         try:
             sock = autopilot.connect("127.0.0.1", self.port, timeout=120, wait=120)
             mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
             state = None
-            mix = np.array(self.MIX[self.airframe], dtype=float)
             while len(self.answered) < self.disarmed + self.flying:
                 data = sock.recv(65536)
                 if not data:
@@ -480,14 +491,7 @@ class StandInPX4:
                     self.sensors.append(msg)
                     if len(self.sensors) <= self.boot:
                         continue
-                    c = np.zeros(16)
-                    if len(self.answered) >= self.disarmed and state is not None:
-                        phi, theta, psi = quaternion_to_euler(state.attitude_quaternion)
-                        tau = np.array([
-                            2.0 * (self.roll_ref - phi) - 0.3 * state.rollspeed,
-                            2.0 * (0.0 - theta) - 0.3 * state.pitchspeed,
-                            -0.2 * state.yawspeed])
-                        c[:4] = np.clip(self.thrust + mix @ tau * 0.1, 0.0, 1.0)
+                    c = self.outputs(len(self.answered), state)
                     sock.sendall(mavlink.MAVLink_hil_actuator_controls_message(
                         msg.time_usec, c.tolist(), 129, 1).pack(mav))
                     self.answered.append((msg.time_usec, c[:4].copy()))
@@ -602,3 +606,74 @@ def test_the_documented_px4_parameters_are_the_commands_output(capsys):
     scenario, airframe, block = m.groups()
     assert main(["sitl", scenario, "--airframe", airframe, "--print-params"]) == 0
     assert capsys.readouterr().out == block
+
+
+class InProcessStandIn:
+    """The stand-in PX4's flight in process: zeros while it boots (the bridge streams) and
+    while it is disarmed, then its law on the previous step's HIL_STATE_QUATERNION as the
+    bridge encodes it (its own encoder, over a socket pair), its outputs as float32, mapped
+    onto the motors as the bridge maps them."""
+
+    def __init__(self, sc, px4, ground):
+        from quadlab.deploy.sitl import airframe_motors
+
+        self.sc, self.px4 = sc, px4
+        self.enc = MavlinkBridge(sc.vehicle, sc.frame, airframe=px4.airframe, ground=ground)
+        self.motors = list(airframe_motors(sc.vehicle, px4.airframe))
+        self.M = Mixer(sc.vehicle, sc.frame).matrix
+
+    def reset(self):
+        self.a, self.b = socket.socketpair()
+        self.enc._conn, self.enc._mav = self.a, mavlink.MAVLink(None, srcSystem=1,
+                                                                 srcComponent=1)
+        self.parse = mavlink.MAVLink(None)
+        self.i, self.state = 0, None
+
+    def step(self, t, x, ref):
+        i, self.i = self.i, self.i + 1
+        n = i - self.px4.boot  # the stand-in's answer number at this sensor message
+        c = np.float32(self.px4.outputs(n, self.state)[:4]) if n >= 0 else np.zeros(4)
+        xn = enu_to_ned_state(x)
+        self.enc._k = i
+        self.enc._send_sensors(t, int(round(t * 1e6)) + 1, x, xn)
+        msgs = self.parse.parse_buffer(self.b.recv(65536))
+        self.state = [m for m in msgs if m.get_type() == "HIL_STATE_QUATERNION"][0]
+        w = np.empty(4)
+        w[self.motors] = outputs_to_rotor_speeds(c, self.sc.vehicle)
+        return self.M @ (w * w)
+
+
+def test_the_px4_protocol_flight_is_the_in_process_flight_bit_for_bit():
+    """Boot without answers, disarmed zeros, flight in PX4's order, disconnect: the flight
+    through the bridge equals, bit for bit, the in-process flight of the same law fed the
+    state as the bridge's HIL_STATE_QUATERNION carries it; whichever step the bridge saw the
+    first answer at (it streams without waiting until then)."""
+    from quadlab.deploy.sitl import AutopilotDone, sitl_scenario
+
+    sc, ground, note = sitl_scenario(load_scenarios("thesis")[0], 250.0, 10.0)
+    assert "no ground" in note
+    v = sc.vehicle
+    hover = float(rotor_speeds_to_outputs(np.full(4, v.hover_rotor_speed), v)[0])
+    bridge = MavlinkBridge(v, sc.frame, port=0, airframe="px4-quad-plus", ground=ground,
+                           reply_timeout=2.0)
+    port = bridge.listen()
+    px4 = StandInPX4(port, "px4-quad-plus", thrust=hover * 1.15, boot=40, disarmed=200,
+                     flying=300)
+    th = threading.Thread(target=px4.run, daemon=True)
+    th.start()
+    try:
+        with pytest.raises(RuntimeError) as info:
+            simulate(sc, controller=bridge)
+    finally:
+        bridge.close()
+    th.join(10)
+    assert px4.error is None and isinstance(info.value.__cause__, AutopilotDone)
+    assert px4.boot <= bridge.answering_from < px4.boot + px4.disarmed
+    rows = np.array(bridge.log_rows)
+    n = len(rows)
+    assert n == px4.boot + px4.disarmed + px4.flying
+    replay = replace(sc, config=replace(sc.config, duration=n / 250.0))
+    same = simulate(replay, controller=InProcessStandIn(sc, px4, ground))
+    n_sub = round(sc.config.physics_hz / 250.0)
+    np.testing.assert_array_equal(same.x[::n_sub][:n], rows[:, 1:13])
+    assert rows[-1, 5] - rows[0, 5] > 0.2  # it flew: climbed (ENU z)

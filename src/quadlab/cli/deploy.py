@@ -99,8 +99,6 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, airframe: 
     invalid input, 4 when the link failed before the autopilot answered (never connected,
     never answered) or it sent invalid messages.
     """
-    import dataclasses
-
     import numpy as np
 
     from ..config.scenarios import load_scenarios
@@ -109,7 +107,13 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, airframe: 
     from ..simulation.single import simulate as run_one
 
     try:
-        from ..deploy.sitl import AutopilotDone, BridgeTimeout, MavlinkBridge, px4_params
+        from ..deploy.sitl import (
+            AutopilotDone,
+            BridgeTimeout,
+            MavlinkBridge,
+            px4_params,
+            sitl_scenario,
+        )
     except ImportError as exc:
         raise _Fail(f"quadlab sitl needs pymavlink: {install_hint('sitl')} ({exc})"
                     ) from None
@@ -148,23 +152,10 @@ def sitl(scenario: str, experiment: str | None, host: str, port: int, airframe: 
             click.echo(f"param set {name} {value:g}  # {what}" if isinstance(value, float)
                        else f"param set {name} {value}  # {what}")
         return
-    cfg = sc.config
-    sigma = 1.0 if sc.frame == "ENU" else -1.0
-    up0 = float(sigma * sc.x0[4])
-    ground = cfg.ground_height
-    if ground is None:
-        ground = up0
-        click.echo(f"experiment '{sc.name}' has no ground: added one at the start height "
-                   f"({ground:g} m)", err=True)
-    x0 = np.array(sc.x0, dtype=float)
-    x0[4] = sigma * ground  # the flight starts on the ground, at rest
-    x0[[1, 3, 5, 6, 7, 8, 9, 11]] = 0.0  # level, at rest
-    n_sub = max(1, round(cfg.physics_hz / imu_hz))
     try:
-        config = dataclasses.replace(cfg, control_hz=imu_hz, physics_hz=n_sub * imu_hz,
-                                     duration=duration, ground_height=ground,
-                                     max_distance=cfg.max_position)
-        sc = dataclasses.replace(sc, config=config, x0=x0, estimation=None)
+        sc, ground, note = sitl_scenario(sc, imu_hz, duration)
+        if note:
+            click.echo(note, err=True)
         bridge = MavlinkBridge(sc.vehicle, sc.frame, host=host, port=port,
                                connect_timeout=connect_timeout, reply_timeout=reply_timeout,
                                boot_timeout=boot_timeout, imu_hz=imu_hz, seed=seed,

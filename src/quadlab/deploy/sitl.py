@@ -69,7 +69,8 @@ from ..vehicle import Vehicle
 
 __all__ = ["MavlinkBridge", "BridgeTimeout", "AutopilotDone", "ned_to_geodetic",
            "geodetic_to_ned", "HOME", "outputs_to_rotor_speeds", "rotor_speeds_to_outputs",
-           "AIRFRAMES", "airframe_motors", "px4_params", "bridge_sensors", "SENSOR_BITS"]
+           "AIRFRAMES", "airframe_motors", "px4_params", "bridge_sensors", "SENSOR_BITS",
+           "sitl_scenario"]
 
 #: Home point: latitude, longitude (deg) and altitude (m AMSL), PX4's default SITL site.
 HOME = (47.397742, 8.545594, 488.0)
@@ -223,6 +224,32 @@ def px4_params(vehicle: Vehicle, airframe: str) -> list[tuple[str, float | int, 
              ("MPC_THR_HOVER", round((vehicle.m * vehicle.g / 4 - b * lo) / ct, 4),
               "hover output")]
     return rows
+
+
+def sitl_scenario(scenario: Any, imu_hz: float, duration: float) -> tuple[Any, float, str]:
+    """The scenario a SITL flight flies: stepped at ``imu_hz`` (its physics at a whole
+    multiple of it, the nearest to its own rate), for ``duration`` seconds, starting level and
+    at rest on the ground (one is added at the start height when the scenario has none), on
+    the true state (no estimator: the autopilot estimates), with the distance limit at the
+    position limit (the autopilot, not the scenario's references, decides where it flies).
+    Returns the scenario, the ground's height (m along the world up axis) and a note ("" or
+    what was added).
+    """
+    cfg = scenario.config
+    sigma = 1.0 if scenario.frame == "ENU" else -1.0
+    ground, note = cfg.ground_height, ""
+    if ground is None:
+        ground = float(sigma * scenario.x0[4])
+        note = (f"experiment '{scenario.name}' has no ground: added one at the start height "
+                f"({ground:g} m)")
+    x0 = np.array(scenario.x0, dtype=float)
+    x0[4] = sigma * ground
+    x0[[1, 3, 5, 6, 7, 8, 9, 11]] = 0.0  # level, at rest
+    n_sub = max(1, round(cfg.physics_hz / imu_hz))
+    config = dataclasses.replace(cfg, control_hz=imu_hz, physics_hz=n_sub * imu_hz,
+                                 duration=duration, ground_height=ground,
+                                 max_distance=cfg.max_position)
+    return dataclasses.replace(scenario, config=config, x0=x0, estimation=None), ground, note
 
 
 def bridge_sensors(imu_hz: float) -> Sensors:
