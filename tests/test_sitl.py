@@ -454,6 +454,7 @@ class StandInPX4:
         self.port, self.airframe, self.thrust = port, airframe, thrust
         self.boot, self.disarmed, self.flying, self.roll_ref = boot, disarmed, flying, roll_ref
         self.sensors, self.states, self.answered, self.gps = [], [], [], []
+        self.arrived = []  # wall-clock time of each HIL_SENSOR
         self.error = None
 
     def outputs(self, n, state):
@@ -489,6 +490,7 @@ class StandInPX4:
                     if kind != "HIL_SENSOR":
                         continue
                     self.sensors.append(msg)
+                    self.arrived.append(time.monotonic())
                     if len(self.sensors) <= self.boot:
                         continue
                     c = self.outputs(len(self.answered), state)
@@ -543,6 +545,8 @@ def test_a_px4_standin_boots_rests_disarmed_then_flies(tmp_path, capsys, airfram
     times = [m.time_usec for m in px4.sensors]
     assert len(px4.sensors) > px4.boot and all(b > a for a, b in zip(times, times[1:]))
     assert np.diff(times[:px4.boot]).max() == np.diff(times[:px4.boot]).min() == 4000  # 250 Hz
+    boot_wall = px4.arrived[px4.boot - 1] - px4.arrived[0]  # streamed at real time
+    assert 0.8 * (px4.boot - 1) / 250 < boot_wall < 1.0
     # HIL_SENSOR: IMU every message, mag and baro at 50 Hz, never the differential pressure
     bits = np.array([m.fields_updated for m in px4.sensors])
     assert np.all(bits & 0x3F == 0x3F) and not np.any(bits & 0x400)

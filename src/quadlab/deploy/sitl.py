@@ -37,7 +37,10 @@ vehicle (``CA_ROTOR*``, the thrust model).
 sample, ``R^T (a - g)`` with ``a`` the model's acceleration (:func:`quadlab.model.dynamics`)
 under the thrust of the last step's outputs; on the ground at rest the contact force holds
 the vehicle, ``a = 0``, so it reads ``+g`` up (the plant's ground contact is a constraint of
-the integrator, not a force of the model, so the bridge adds it). GPS ``eph``/``epv`` are the
+the integrator, not a force of the model, so the bridge adds it). Not in the accelerometer:
+the motor lag (the thrust is that of the commanded speeds; with ``[actuators] model =
+"rotors"`` and a ``motor_tau`` the plant's lagged speeds are not visible to a controller),
+aerodynamic drag, external forces and the ground effect. GPS ``eph``/``epv`` are the
 GPS model's position noise (cm); the HIL_STATE airspeeds are the air-relative speed ``|v -
 wind|``.
 """
@@ -499,11 +502,14 @@ class MavlinkBridge:
             raise BridgeTimeout(f"the autopilot sent no HIL_ACTUATOR_CONTROLS within "
                                 f"{self.boot_timeout:g} s of streaming sensors (it stopped "
                                 "answering, or never booted)")
-        ahead = (self._t / self.boot_pace if self.boot_pace > 0 else 0.0) - (now - self._wall0)
-        got = self._receive(max(ahead, 0.0) if ahead > 0 else None)
-        while got and not any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in self._buf):
-            got = self._receive(None)
-        if any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in self._buf):
+        due = self._wall0 + (self._t / self.boot_pace if self.boot_pace > 0 else 0.0)
+        answered = False
+        while not answered:  # read until the sample is due (other messages do not cut it)
+            left = due - time.monotonic()
+            if not self._receive(left if left > 0 else None):
+                break
+            answered = any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in self._buf)
+        if answered:
             self.answering_from = self._k
             if self.log:
                 self.log(f"the autopilot answers from step {self._k} (t = {self._t:g} s): "
