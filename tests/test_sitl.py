@@ -450,8 +450,8 @@ class StandInPX4:
     }
 
     def __init__(self, port, airframe, thrust, boot=50, disarmed=250, flying=500,
-                 roll_ref=0.05):
-        self.port, self.airframe, self.thrust = port, airframe, thrust
+                 roll_ref=0.05, hang=0.0):
+        self.port, self.airframe, self.thrust, self.hang = port, airframe, thrust, hang
         self.boot, self.disarmed, self.flying, self.roll_ref = boot, disarmed, flying, roll_ref
         self.sensors, self.states, self.answered, self.gps = [], [], [], []
         self.arrived = []  # wall-clock time of each HIL_SENSOR
@@ -499,6 +499,7 @@ class StandInPX4:
                     self.answered.append((msg.time_usec, c[:4].copy()))
                     if len(self.answered) >= self.disarmed + self.flying:
                         break
+            time.sleep(self.hang)  # silent, the link still open
             sock.close()
         except Exception as exc:  # reported by the test
             self.error = exc
@@ -681,3 +682,24 @@ def test_the_px4_protocol_flight_is_the_in_process_flight_bit_for_bit():
     n_sub = round(sc.config.physics_hz / 250.0)
     np.testing.assert_array_equal(same.x[::n_sub][:n], rows[:, 1:13])
     assert rows[-1, 5] - rows[0, 5] > 0.2  # it flew: climbed (ENU z)
+
+
+def test_an_autopilot_that_falls_silent_after_answering_ends_the_flight():
+    from quadlab.deploy.sitl import AutopilotDone, sitl_scenario
+
+    sc, ground, _ = sitl_scenario(load_scenarios("thesis")[0], 250.0, 10.0)
+    bridge = MavlinkBridge(sc.vehicle, sc.frame, port=0, airframe="px4-quad-plus",
+                           ground=ground, reply_timeout=0.3)
+    port = bridge.listen()
+    px4 = StandInPX4(port, "px4-quad-plus", thrust=0.0, boot=10, disarmed=30, flying=0,
+                     hang=3.0)
+    threading.Thread(target=px4.run, daemon=True).start()
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match="stopped answering") as info:
+            simulate(sc, controller=bridge)
+    finally:
+        bridge.close()
+    assert isinstance(info.value.__cause__, AutopilotDone)
+    assert time.monotonic() - t0 < 2.5  # the silence, not the stand-in's closing, ended it
+    assert len(bridge.log_rows) == 40 == bridge.answering_from + bridge.answers  # all answered
