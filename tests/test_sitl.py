@@ -703,3 +703,34 @@ def test_an_autopilot_that_falls_silent_after_answering_ends_the_flight():
     assert isinstance(info.value.__cause__, AutopilotDone)
     assert time.monotonic() - t0 < 2.5  # the silence, not the stand-in's closing, ended it
     assert len(bridge.log_rows) == 40 == bridge.answering_from + bridge.answers  # all answered
+
+
+def test_a_booting_autopilot_is_streamed_to_until_the_boot_timeout(tmp_path, capsys):
+    """Connected but not answering (PX4 booting): the bridge streams without waiting; only
+    after --boot-timeout does it give up, exit 4."""
+    port = _free_port()
+    got = []
+
+    def silent():
+        sock = autopilot.connect("127.0.0.1", port, timeout=30, wait=60)
+        mav = mavlink.MAVLink(None)
+        try:
+            while True:
+                data = sock.recv(65536)
+                if not data:
+                    return
+                got.extend(m for m in mav.parse_buffer(data) or []
+                           if m.get_type() == "HIL_SENSOR")
+        except OSError:
+            return
+        finally:
+            sock.close()
+
+    th = threading.Thread(target=silent, daemon=True)
+    th.start()
+    code = main(["sitl", "--port", str(port), "--boot-timeout", "1", "--out",
+                 str(tmp_path / "s")])
+    th.join(10)
+    err = capsys.readouterr().err
+    assert code == 4 and "no HIL_ACTUATOR_CONTROLS within 1 s of streaming" in err, err
+    assert 150 < len(got) < 400  # about 1 s of sensors at 250 Hz, none of them answered
