@@ -734,3 +734,24 @@ def test_a_booting_autopilot_is_streamed_to_until_the_boot_timeout(tmp_path, cap
     err = capsys.readouterr().err
     assert code == 4 and "no HIL_ACTUATOR_CONTROLS within 1 s of streaming" in err, err
     assert 150 < len(got) < 400  # about 1 s of sensors at 250 Hz, none of them answered
+
+
+def test_airspeed_is_air_relative_and_gps_accuracy_is_the_model_noise():
+    from quadlab.sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors
+
+    v = load_scenarios("thesis")[0].vehicle
+    sens = Sensors(imu=ImuModel(250.0), gps=GpsModel(10.0, 1.7, 0.1), baro=BaroModel(),
+                   mag=MagModel())
+    bridge = MavlinkBridge(v, "ENU", sensors=sens, wind=(3.0, -1.0, 0.5))
+    a, b = socket.socketpair()
+    bridge._conn, bridge._mav = a, mavlink.MAVLink(None)
+    x = np.zeros(12)
+    x[[1, 3, 5]] = (1.0, 2.0, -0.5)  # ENU velocity
+    bridge._send_sensors(0.0, 1, x, enu_to_ned_state(x))
+    a.close()
+    msgs = {m.get_type(): m for m in mavlink.MAVLink(None).parse_buffer(b.recv(65536))}
+    air = np.linalg.norm(np.array([1.0, 2.0, -0.5]) - [3.0, -1.0, 0.5])
+    st = msgs["HIL_STATE_QUATERNION"]
+    assert st.true_airspeed == st.ind_airspeed == round(air * 100)
+    assert abs(np.hypot(st.vx, st.vy) - 100 * np.hypot(1.0, 2.0)) < 1.5  # ground speed apart
+    assert msgs["HIL_GPS"].eph == msgs["HIL_GPS"].epv == 170
