@@ -755,3 +755,17 @@ def test_airspeed_is_air_relative_and_gps_accuracy_is_the_model_noise():
     assert st.true_airspeed == st.ind_airspeed == round(air * 100)
     assert abs(np.hypot(st.vx, st.vy) - 100 * np.hypot(1.0, 2.0)) < 1.5  # ground speed apart
     assert msgs["HIL_GPS"].eph == msgs["HIL_GPS"].epv == 170
+
+
+def test_the_flight_ends_at_duration_when_the_autopilot_stays(tmp_path, capsys):
+    port = _free_port()
+    px4 = StandInPX4(port, "px4-quad-plus", thrust=0.0, boot=10, disarmed=10**6, flying=0)
+    th = threading.Thread(target=px4.run, daemon=True)
+    th.start()
+    code = main(["sitl", "--airframe", "px4-quad-plus", "--port", str(port), "--duration",
+                 "1", "--out", str(tmp_path / "s")])
+    th.join(10)
+    out = capsys.readouterr().out
+    assert code == 0 and "completed" in out, out
+    assert len(px4.sensors) == 250  # 1 s at 250 Hz, then the bridge closed the link
+    assert (tmp_path / "s" / f"{load_scenarios('thesis')[0].name}.csv").exists()
