@@ -46,7 +46,8 @@ def experiment(name, duration=4.0):
 def strict_bridge(sc, **kw):
     """A bridge that waits for an answer from the first message on (the example autopilot
     answers at once), stepped at the scenario's control rate."""
-    kw = {"connect_timeout": 10, "reply_timeout": 10, **kw}
+    # 60 s: the example autopilot's first step may compile the cascade's kernels (a cold cache)
+    kw = {"connect_timeout": 60, "reply_timeout": 60, **kw}
     return MavlinkBridge(sc.vehicle, sc.frame, port=0, imu_hz=sc.config.control_hz,
                          stream_until_answer=False, **kw)
 
