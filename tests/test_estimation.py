@@ -43,6 +43,18 @@ def test_imu_at_rest_reads_g_up(frame, up):
     assert acc == pytest.approx([0, g, 0], abs=1e-12)
 
 
+@pytest.mark.parametrize("rate", [250.0, 1000.0])
+def test_sensor_sim_samples_at_its_imu_rate(rate):
+    # the white noise of one sample is the density over the root of the sample period, so a
+    # 250 Hz IMU (the SITL bridge's) is accepted and noisier per sample by sqrt(rate)
+    imu = ImuModel(rate_hz=rate, gyro_noise=2e-3, gyro_bias_walk=0.0, accel_bias_walk=0.0)
+    sim = SensorSim(Sensors(imu=imu), seed=3)
+    g = np.array([sim.imu([1, 0, 0, 0], [0, 0, 0], [0, 0, 9.81])[0] for _ in range(4000)])
+    assert g.std(axis=0) == pytest.approx([imu.gyro_noise * math.sqrt(rate)] * 3, rel=0.06)
+    with pytest.raises(InputError, match="rate"):
+        SensorSim(Sensors(imu=imu, gps=GpsModel(rate_hz=7.0)))  # 7 Hz does not divide it
+
+
 def test_gyro_allan_deviation_matches_noise_density():
     from quadlab._engine.sensors import EP_IMU_DT, imu_series, pack_estimation
 

@@ -177,22 +177,29 @@ class SensorSim:
     >>> sim = SensorSim(Sensors(imu=ImuModel()), seed=1)
     >>> gyro, accel = sim.imu(q=[1, 0, 0, 0], omega=[0, 0, 0], specific_force=[0, 0, 9.81])
 
-    ``frame`` decides the magnetometer's world field. ``walk(h)`` advances the bias random
+    ``frame`` decides the magnetometer's world field; ``physics_hz`` and ``control_hz`` are
+    the caller's step and control rates (default: both the IMU's rate), checked against the
+    sensors' rates as a scenario's are. ``walk(h)`` advances the bias random
     walks and the barometer's drift by ``h`` seconds (the loop does it every control period).
     """
 
-    def __init__(self, sensors: Sensors, frame: str = "ENU", seed: int = 0) -> None:
+    def __init__(self, sensors: Sensors, frame: str = "ENU", seed: int = 0,
+                 physics_hz: float | None = None, control_hz: float | None = None) -> None:
         from ._engine import sensors as ks
         from ._engine.sensors import pack_estimation
 
         self._k = ks
-        self._ep = pack_estimation(sensors, None, frame, 1000.0, 100.0, 9.80665)[None]
+        if physics_hz is None:  # the caller's step: by default one per IMU sample
+            physics_hz = sensors.imu.rate_hz if sensors.imu is not None else 1000.0
+        if control_hz is None:
+            control_hz = physics_hz
+        # the rates are checked as a scenario's are (each must divide the step rate)
+        self._ep = pack_estimation(sensors, None, frame, float(physics_hz), float(control_hz),
+                                   9.80665)[None]
         self._sx = np.zeros((1, ks.N_SX))
         self._rng = np.zeros(1, dtype=np.uint64)
         ks.sn_seed(self._rng, 0, int(seed) + sensors.seed)
         self.sensors = sensors
-        if sensors.imu is not None:
-            self._ep[0, ks.EP_IMU_DT] = 1.0 / sensors.imu.rate_hz
 
     def imu(self, q: object, omega: object, specific_force: object
             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -365,15 +365,9 @@ class MavlinkBridge:
     def _start(self) -> None:
         s = self.sensors
         assert s is not None and s.imu is not None
-        # SensorSim packs its models for a 1000 Hz plant and a 100 Hz loop, whose checks
-        # refuse an IMU at 250 Hz: packed at 100 Hz, then the sample period set to the
-        # bridge's (the white noise per sample reads it at each sample)
         self._sim = SensorSim(dataclasses.replace(s, imu=dataclasses.replace(s.imu,
-                                                                             rate_hz=100.0)),
-                              "NED", seed=self.seed)
-        from .._engine.sensors import EP_IMU_DT
-
-        self._sim._ep[0, EP_IMU_DT] = 1.0 / self.imu_hz
+                                                                             rate_hz=self.imu_hz)),
+                              "NED", seed=self.seed, physics_hz=self.imu_hz)
         self._k = 0
         self._t = 0.0
         # U over the last step (scenario frame); at the start the plant's rotors turn at hover
