@@ -26,6 +26,7 @@ from .mpc import MPCController
 from .nonlinear import Backstepping, FeedbackLinearization, SlidingMode
 from .pid import PID, PIDGains, pid_step
 from .pidnn import PIDNN, PIDNNParams
+from .px4 import PX4Controller
 
 if TYPE_CHECKING:  # annotations only
     from ..vehicle import Vehicle
@@ -104,6 +105,7 @@ REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("smc", SlidingMode, _smc, position_default=True),
     ControllerInfo("mpc", MPCController, MPCController, compiled=False, requires="osqp"),
     ControllerInfo("pid-nn", PIDNN, PIDNN),
+    ControllerInfo("px4", PX4Controller, PX4Controller),
 )}
 
 def design_period(controller: Any) -> float | None:
@@ -161,6 +163,7 @@ __all__ = [
     "pid_step",
     "PIDNN",
     "PIDNNParams",
+    "PX4Controller",
     "GeometricController",
     "FeedbackLinearization",
     "Backstepping",
