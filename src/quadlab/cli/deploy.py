@@ -60,6 +60,38 @@ def export_c_command(scenario: str, experiment: str | None, gains_file: Path | N
                f"and {c}")
 
 
+@export.command("px4-params")
+@click.argument("scenario")
+@click.option("--experiment", default=None,
+              help="The experiment whose controller to export [default: the first].")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, help="The QGroundControl .params file to write.")
+def export_px4_params(scenario: str, experiment: str | None, out_file: Path) -> None:
+    """Write the PX4 parameters of SCENARIO's controller ([controller] type = "px4") as a
+    QGroundControl .params file (tab-separated: vehicle, component, name, value, type)."""
+    from ..config.px4params import write_params
+    from ..config.scenarios import load_scenarios
+    from ..errors import ScenarioError
+
+    try:
+        scenarios = load_scenarios(scenario)
+    except ScenarioError as exc:
+        raise _Fail(str(exc)) from None
+    named = [s for s in scenarios if experiment is None or s.name == experiment]
+    if not named:
+        raise _Fail(f"no experiment named {experiment}; experiments: "
+                    f"{', '.join(s.name for s in scenarios)}")
+    sc = named[0]
+    if sc.controller_type != "px4":
+        raise _Fail(f"experiment '{sc.name}' flies [controller] type = "
+                    f"\"{sc.controller_type}\", not \"px4\": it has no PX4 parameters")
+    try:
+        write_params(sc.make_controller().params, out_file, comment=f"experiment {sc.name}")
+    except OSError as exc:
+        raise InfrastructureError(f"--out {out_file}: cannot write: {exc}") from None
+    click.echo(f"wrote the PX4 parameters of experiment '{sc.name}' to {out_file}")
+
+
 @cli.command()
 @click.argument("scenario", required=False, default="thesis")
 @click.option("--experiment", default=None, help="The experiment to fly [default: the first].")

@@ -79,8 +79,13 @@ def simulate(
     from ..simulation.single import simulate as run_one
 
     overrides: dict[str, object] = {}
+    px4 = None
     try:
-        if gains_file is not None:
+        if gains_file is not None and gains_file.suffix == ".params":  # PX4's parameters
+            from ..config.px4params import read_params
+
+            px4 = read_params(gains_file)
+        elif gains_file is not None:
             overrides = load_gains_file(gains_file)
         if rotor_limits:
             overrides = {**overrides, "actuators": {"model": "rotors"}}
@@ -90,6 +95,8 @@ def simulate(
         raise _Fail(f"--vehicle: {exc}") from None
     except ScenarioError as exc:
         raise _Fail(str(exc)) from None
+    if px4 is not None:
+        scenarios = _with_px4_params(scenarios, px4, gains_file)
     if only:
         names = [s.name for s in scenarios]
         missing = [n for n in only if n not in names]
@@ -133,6 +140,19 @@ def simulate(
             building_report(out, "simulate", with_report):  # locked before the flights
         _simulate_into(out.path, scenarios, exported, controller_c, no_figures, run_one,
                        format_simulation, out_dir, gains_file)
+
+
+def _with_px4_params(scenarios: list, params: object, path: Path | None) -> list:
+    """The scenarios flying PX4's cascade with the parameters of a ``.params`` file."""
+    import dataclasses
+
+    other = [s.name for s in scenarios if s.controller_type != "px4"]
+    if other:
+        raise _Fail(f"--gains {path}: a .params file sets PX4's parameters, but experiment(s) "
+                    f"{', '.join(other)} do not fly [controller] type = \"px4\"")
+    return [dataclasses.replace(s, controller_options={**s.controller_options,
+                                                        "params": params})
+            for s in scenarios]
 
 
 def _simulate_into(folder: Path, scenarios: list, exported: object, controller_c: Path | None,
