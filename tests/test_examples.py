@@ -49,6 +49,7 @@ RUN: dict[str, list[str]] = {
                                   "--samples", "4", "--no-figures", "--out", "{out}"],
     "studies/roll_gain_sweep.toml": ["sweep", "examples/studies/roll_gain_sweep.toml",
                                      "--no-figures", "--out", "{out}"],
+    "iris_px4.toml": ["simulate", "examples/iris_px4.toml", "--no-figures", "--out", "{out}"],
     "rotor_failure.toml": ["simulate", "examples/rotor_failure.toml", "--no-figures", "--out",
                            "{out}"],
     "rotor_failure_study.toml": ["sweep", "examples/rotor_failure_study.toml", "--no-figures",

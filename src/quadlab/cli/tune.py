@@ -371,7 +371,15 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
     if not res.feasible:
         header += "\nINFEASIBLE: the closest parameters found"
     with atomic_path(out_file) as tmp:
-        tmp.write_text(controller_options_toml(res, header), encoding="utf-8")
+        if kind == "px4":  # PX4's parameters, as a QGroundControl .params file
+            from ..config.px4params import write_params
+            from ..controllers.px4 import PX4Controller
+
+            sc = res.experiments[0]
+            tuned = PX4Controller(sc.vehicle, sc.frame, params=res.options["params"])
+            write_params(tuned.params, tmp, comment=header.replace("\n", "; "))
+        else:
+            tmp.write_text(controller_options_toml(res, header), encoding="utf-8")
     click.echo(f"wrote {out_file}")
     if not res.feasible:
         raise RunError(f"no parameters of '{kind}' met every constraint (the closest found "

@@ -12,7 +12,9 @@ seeded), over each controller's natural parameters in log space (:data:`KNOBS`):
 * ``backstepping``: ``c1`` and ``c2`` for attitude, yaw and altitude;
 * ``smc``: ``lam``, ``k`` and ``eta`` for attitude, yaw and altitude (the boundary layer
   ``phi`` is kept);
-* ``se3``: position and attitude bandwidths and dampings.
+* ``se3``: position and attitude bandwidths and dampings;
+* ``px4``: PX4's parameters (roll = pitch rate P, I, D and attitude P, the velocity and
+  position P gains), each inside PX4's range; written as a ``.params`` file.
 
 The score is over the scenario's experiments: for every reference channel the controller
 tracks (x, y, z and heading with a position loop; roll, pitch, z and heading without)
@@ -94,6 +96,12 @@ KNOBS: dict[str, tuple[Knob, ...]] = {
             Knob("eta_altitude", 3.0, 0.1, 50.0), Knob("position_bandwidth", 1.0, 0.1, 5.0)),
     "se3": (Knob("position_bandwidth", 2.0, 0.2, 10.0), Knob("attitude_bandwidth", 15.0, 2.0, 80.0),
             Knob("damping", 0.9, 0.3, 3.0), Knob("attitude_damping", 0.8, 0.3, 3.0)),
+    # PX4's parameters, searched inside PX4's ranges (an unbounded I: within 0.02..2);
+    # roll and pitch share their values
+    "px4": (Knob("MC_ROLLRATE_P", 0.15, 0.01, 0.5), Knob("MC_ROLLRATE_I", 0.2, 0.02, 2.0),
+            Knob("MC_ROLLRATE_D", 0.003, 0.0001, 0.01), Knob("MC_ROLL_P", 6.5, 1.0, 12.0),
+            Knob("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0), Knob("MPC_XY_P", 0.95, 0.1, 2.0),
+            Knob("MPC_Z_VEL_P_ACC", 4.0, 2.0, 15.0), Knob("MPC_Z_P", 1.0, 0.1, 1.5)),
 }
 #: Controllers this tuner handles (the PID cascade has its own, MPC none).
 TUNABLE_CONTROLLERS = tuple(KNOBS)
@@ -119,6 +127,12 @@ def _options(kind: str, values: dict[str, float], base: dict[str, Any]) -> dict[
     elif kind == "smc":
         for p in ("lam", "k", "eta"):
             out[p] = (v[f"{p}_attitude"], v[f"{p}_attitude"], v[f"{p}_yaw"], v[f"{p}_altitude"])
+    elif kind == "px4":  # the knobs are PX4 parameters; pitch takes roll's
+        params = dict(base.get("params") or {})
+        params.update(v)
+        for name in ("RATE_P", "RATE_I", "RATE_D", "_P"):
+            params[f"MC_PITCH{name}"] = v[f"MC_ROLL{name}"]
+        out["params"] = params
     else:  # fl, se3: the knobs are the options
         out.update(v)
     if kind in ("fl", "backstepping", "smc") and not out.get("position", True):
@@ -129,6 +143,8 @@ def _options(kind: str, values: dict[str, float], base: dict[str, Any]) -> dict[
 
 
 def _uses_position(kind: str, options: dict[str, Any]) -> bool:
+    if kind == "px4":
+        return options.get("mode", "position") == "position"
     return kind in ("lqr", "lqg", "se3") or bool(options.get("position", True))
 
 
