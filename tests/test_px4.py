@@ -120,3 +120,19 @@ def test_params_round_trip(tmp_path) -> None:
     f.write_text("1\t1\tSYS_AUTOSTART\t4001\t6\n1\t1\tMPC_XY_P\t1.2\t9\n")
     got = read_params(f)
     assert got["MPC_XY_P"] == 1.2 and got["MC_ROLL_P"] == PX4_PARAMS["MC_ROLL_P"].default
+
+
+def test_batch_equals_single_runs() -> None:
+    import quadlab
+
+    v = iris("x")
+    cfg = quadlab.SimConfig(duration=3.0, control_hz=250.0)
+    refs = [quadlab.ReferenceSchedule(steps={"x": [(0.5, dx)], "z": [(0.0, 0.0)]})
+            for dx in (0.5, 1.0)]
+    members = [quadlab.BatchMember(v, PX4Controller(v, params={"MPC_XY_P": p}), r)
+               for p, r in zip((0.95, 1.5), refs)]
+    batch = quadlab.simulate_batch(members, config=cfg)
+    for i, (p, r) in enumerate(zip((0.95, 1.5), refs)):
+        one = quadlab.simulate_loop(v, PX4Controller(v, params={"MPC_XY_P": p}), r, config=cfg)
+        np.testing.assert_allclose(batch.final_state[i], one.x[-1], atol=1e-9)
+    assert batch.final_state[1, 0] > 0.5  # the second member moved further

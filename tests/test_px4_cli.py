@@ -60,3 +60,21 @@ def test_params_on_a_pid_scenario_exit_2(tmp_path, capsys) -> None:
     code, out, err = run(["simulate", "thesis", "--gains", str(f), "--no-figures", "--out",
                           str(tmp_path / "o")], capsys)
     assert code == 2 and "px4" in err
+
+
+def test_tune_writes_params_inside_pxs_ranges_that_fly(tmp_path, capsys) -> None:
+    f = tmp_path / "px4.params"
+    code, out, err = run(["tune", SCENARIO, "--maxiter", "2", "--population", "6", "--out",
+                          str(f)], capsys)
+    assert code == 0, err
+    lines = [ln.split("\t") for ln in f.read_text().splitlines() if not ln.startswith("#")]
+    assert {c[2] for c in lines} == set(PX4_PARAMS)
+    for c in lines:  # every value inside PX4's range (read_params would refuse it too)
+        PX4_PARAMS[c[2]].check(float(c[3]))
+    params = read_params(f)
+    assert params["MC_PITCHRATE_P"] == params["MC_ROLLRATE_P"]
+    code, out, err = run(["simulate", SCENARIO, "--gains", str(f), "--no-figures", "--out",
+                          str(tmp_path / "fly")], capsys)
+    assert code == 0, err
+    m = json.loads((tmp_path / "fly" / "metrics.json").read_text())
+    assert "iris-px4-step" in json.dumps(m)

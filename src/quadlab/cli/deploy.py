@@ -68,7 +68,8 @@ def export_c_command(scenario: str, experiment: str | None, gains_file: Path | N
               required=True, help="The QGroundControl .params file to write.")
 def export_px4_params(scenario: str, experiment: str | None, out_file: Path) -> None:
     """Write the PX4 parameters of SCENARIO's controller ([controller] type = "px4") as a
-    QGroundControl .params file (tab-separated: vehicle, component, name, value, type)."""
+    QGroundControl .params file (tab-separated: vehicle, component, name, value, type).
+    """
     from ..config.px4params import write_params
     from ..config.scenarios import load_scenarios
     from ..errors import ScenarioError

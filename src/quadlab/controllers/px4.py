@@ -49,7 +49,8 @@ class ParamsError(InputError):
 @dataclass(frozen=True)
 class PX4Param:
     """One PX4 parameter: its name, PX4's default, its range (``None``: unbounded, as PX4
-    declares it) and its unit."""
+    declares it) and its unit.
+    """
 
     name: str
     default: float
@@ -122,7 +123,8 @@ PX4_PARAMS: dict[str, PX4Param] = {p.name: p for p in (
 @dataclass(frozen=True)
 class PX4Params:
     """A set of PX4 parameter values (every one of :data:`PX4_PARAMS`, checked against its
-    range): PX4's defaults with ``overrides`` over them."""
+    range): PX4's defaults with ``overrides`` over them.
+    """
 
     values: tuple[tuple[str, float], ...]
 
@@ -191,7 +193,8 @@ def allocation_matrix(vehicle: Vehicle) -> NDArray[np.float64]:
 
 def hover_thrust(vehicle: Vehicle) -> float:
     """The vehicle's normalised hover thrust ``m g / (4 b w_max^2)`` (what PX4's hover
-    thrust estimator converges to)."""
+    thrust estimator converges to).
+    """
     return vehicle.m * vehicle.g / (4 * vehicle.b * vehicle.w_max**2)
 
 
