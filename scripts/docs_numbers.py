@@ -114,7 +114,7 @@ def _comparison() -> tuple[str, ...]:
     from quadlab.studies.compare import default_cases, run_comparison
     from quadlab.vehicle import Vehicle
 
-    names = tuple(n for n, info in REGISTRY.items() if info.available())
+    names = tuple(n for n, info in REGISTRY.items() if info.available() and info.compared)
     rows, _ = run_comparison(default_cases(Vehicle.preset("benigno2015"), "ENU"), names)
     return tuple(format_compare_table(rows).splitlines())
 

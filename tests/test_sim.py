@@ -326,7 +326,8 @@ def test_builtin_controllers_satisfy_the_protocol(name):
     if isinstance(ctrl, CascadeGains):  # the PID: its gains run compiled; the object too
         ctrl = CascadePID(ctrl, V)
     assert isinstance(ctrl, Controller)
-    res = simulate_loop(V, ctrl, steps(z=0.5), config=SimConfig(duration=5.0))
+    hz = 250.0 if name == "px4" else 100.0  # PX4's rate loop runs at the IMU rate
+    res = simulate_loop(V, ctrl, steps(z=0.5), config=SimConfig(duration=5.0, control_hz=hz))
     assert res.ok and abs(res.x[-1, IX.z] - 0.5) < 2e-2, name
 
 

@@ -266,7 +266,7 @@ def _compare_default_help() -> str:
     from ..controllers import REGISTRY
 
     names = [n if i.requires is None else f"{n} (when {i.requires} is installed)"
-             for n, i in REGISTRY.items()]
+             for n, i in REGISTRY.items() if i.compared]
     return ("Comma-separated controllers to compare [default: every built-in one: "
             f"{', '.join(names)}]; pid-nn flies its shipped weights.")
 
@@ -314,9 +314,10 @@ def compare(scenarios: tuple[str, ...], controllers: str | None, vehicle_spec: s
     if controllers is None:
         from ..controllers import REGISTRY
 
-        names = tuple(name for name, info in REGISTRY.items() if info.available())
+        names = tuple(name for name, info in REGISTRY.items()
+                      if info.available() and info.compared)
         for name, info in REGISTRY.items():
-            if not info.available():  # said, not silently dropped
+            if not info.available() and info.compared:  # said, not silently dropped
                 click.echo(f"note: {name} is left out: it needs the Python package "
                            f"{info.requires} (pip install {info.requires})", err=True)
     else:

@@ -74,6 +74,9 @@ class ControllerInfo:
         It takes ``trajectory=`` and ``feedforward=``: tracks a trajectory with its velocity
         and acceleration feed-forward (the PID cascade through
         ``CascadeGains.feedforward``).
+    compared : bool
+        In ``quadlab compare``'s default set (``px4`` is not: its rate loop wants the IMU
+        rate and a vehicle's real rotor limits, not the 100 Hz thesis cases; name it).
     """
 
     name: str
@@ -83,6 +86,7 @@ class ControllerInfo:
     requires: str | None = None
     position_default: bool = False
     feedforward: bool = True
+    compared: bool = True
 
     def available(self) -> bool:
         """True when what it requires is installed."""
@@ -105,7 +109,7 @@ REGISTRY: dict[str, ControllerInfo] = {info.name: info for info in (
     ControllerInfo("smc", SlidingMode, _smc, position_default=True),
     ControllerInfo("mpc", MPCController, MPCController, compiled=False, requires="osqp"),
     ControllerInfo("pid-nn", PIDNN, PIDNN),
-    ControllerInfo("px4", PX4Controller, PX4Controller),
+    ControllerInfo("px4", PX4Controller, PX4Controller, compared=False),
 )}
 
 def design_period(controller: Any) -> float | None:
