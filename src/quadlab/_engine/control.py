@@ -24,6 +24,7 @@ from .ctrl_cascade import cascade_kernel
 from .ctrl_linear import lqg_step, lqr_step
 from .ctrl_nn import pidnn_kernel
 from .ctrl_nonlinear import backstepping_step, fl_step, smc_step
+from .ctrl_px4 import px4_kernel
 from .ctrl_se3 import se3_step
 from .layout import (
     CP_KIND,
@@ -33,6 +34,7 @@ from .layout import (
     K_LQG,
     K_LQR,
     K_PIDNN,
+    K_PX4,
     K_SE3,
     K_SMC,
     N_CP,
@@ -64,6 +66,8 @@ def control_step(t, h, xm, om, ref, P, Z, u, att):
         se3_step(t, h, xm, om, ref, P, Z, u, att)
     elif kind == K_PIDNN:
         pidnn_kernel(t, h, xm, om, ref, P, Z, u, att)
+    elif kind == K_PX4:
+        px4_kernel(t, h, xm, om, ref, P, Z, u, att)
     else:
         for j in range(4):
             u[j] = np.nan

@@ -382,6 +382,7 @@ N_REF = 12
 K_CASCADE, K_LQR, K_LQG, K_FL, K_BACKSTEPPING, K_SMC, K_SE3 = range(7)
 #: the PID cascade complemented by a neural network (ctrl_nn.py)
 K_PIDNN = 7
+K_PX4 = 8
 
 # ------------------------------------------------------------------ controller parameters
 #: every controller's packed parameters start with its kind
