@@ -112,6 +112,16 @@ def _study_into(folder: Path, out_dir: Path, kind: str, study: Study, scheduler:
                          f"({q['undefined']} did not settle: undefined)" if q["undefined"]
                          else "")
             click.echo(f"  {loop:<5} {m:<19} {vals}{extra}")
+    if "estimation" in summary:  # docs/estimation.md: the estimate over the members
+        e = summary["estimation"]
+        click.echo(f"  estimation over {e['members']} completed members (errors from "
+                   f"{e['converge_time']:g} s on; p5, median, p95 over the members):")
+        for label, q in (("mean NEES (9 dof)", e["nees_mean"]),
+                         ("RMS horizontal [m]", e["rms_horizontal"]),
+                         *((f"RMS {s}", e["rms"][s]) for s in ("x", "y", "z", "xd", "yd",
+                                                               "zd", "phi", "theta", "psi"))):
+            click.echo(f"    {label:<19} " + "  ".join(f"{k} {_stat_text(q, k, '-')}"
+                                                       for k in ("p5", "median", "p95")))
     if summary["worst"]:
         click.echo(f"  worst members by {summary['worst_by']}:")
         for case in summary["worst"]:

@@ -42,6 +42,7 @@ from .model import (
     LOOP_LABEL,
     MAX_MEMBERS,
     Envelope,
+    EstimationPanel,
     Flagged,
     Flight,
     Histogram,
@@ -559,6 +560,55 @@ def _input_figure(go: Any, flight: Flight) -> Any:
     return fig
 
 
+def _estimation_figure(go: Any, panel: EstimationPanel, name: str) -> Any:
+    """Truth, estimate and its two-sigma band of each estimated state
+    (:attr:`Flight.estimation`): a row per group (position, velocity, attitude).
+    """
+    from plotly.subplots import make_subplots
+
+    cells = [(r, c, p) for r, (_, ps) in enumerate(panel.groups, start=1)
+             for c, p in enumerate(ps, start=1)]
+    fig = make_subplots(rows=len(panel.groups), cols=max(len(ps) for _, ps in panel.groups),
+                        shared_xaxes=True, vertical_spacing=0.08,
+                        subplot_titles=[f"{p.label} [{p.unit}]" for _, _, p in cells])
+    for k, (r, c, p) in enumerate(cells):
+        if p.lower is not None and p.upper is not None:
+            tl, yl = _decimate(p.lower.t, p.lower.y)
+            th, yh = _decimate(p.upper.t, p.upper.y)
+            fig.add_trace(go.Scatter(x=tl, y=yl, line={"width": 0}, showlegend=False,
+                                     legendgroup="band", hoverinfo="skip"), row=r, col=c)
+            fig.add_trace(go.Scatter(x=th, y=yh, line={"width": 0}, fill="tonexty",
+                                     fillcolor="rgba(255,127,14,0.25)", legendgroup="band",
+                                     name="estimate +- 2 sigma", showlegend=k == 0,
+                                     hoverinfo="skip"), row=r, col=c)
+        for s, line in ((p.truth, {"color": "#000", "width": 1.5}),
+                        (p.estimate, {"color": "#ff7f0e", "width": 1.5})):
+            ts, ys = _decimate(s.t, s.y)
+            fig.add_trace(go.Scatter(x=ts, y=ys, name=s.name, line=line, legendgroup=s.name,
+                                     showlegend=k == 0,
+                                     hovertemplate=f"{p.label} {s.name} %{{y:.4g}} at "
+                                                   "%{x:.3f} s<extra></extra>"), row=r, col=c)
+    fig.update_xaxes(title_text="t [s]", row=len(panel.groups))
+    fig.update_layout(height=260 * len(panel.groups) + 80, hovermode="closest",
+                      margin={"t": 80},
+                      title={"text": f"{name}: the estimate the controller flew on, the truth, "
+                                     "and the estimator's two-sigma band"})
+    return fig
+
+
+def _estimation_section(go: Any, page: _Page, flight: Flight) -> None:
+    panel = flight.estimation
+    if panel is None:
+        return
+    page.h(3, f"{flight.name}: state estimation")
+    page.p("Errors of the estimate against the true state from the convergence time on "
+           "(metrics.json, estimation block); a consistent estimator has its mean NEES near "
+           "its degrees of freedom and about 95 % of each state's errors inside two sigma.")
+    page.raw(_table(panel.summary))
+    page.raw(_table(panel.table))
+    page.figure(_estimation_figure(go, panel, flight.name), f"{flight.name}-estimation")
+
+
 def _simulate_report(folder: Path, page: _Page) -> None:
     go = require_plotly()
     model = simulate_model(folder)
@@ -592,6 +642,7 @@ def _simulate_report(folder: Path, page: _Page) -> None:
         if f.gaps:
             page.p(f.gaps, "bad")
         page.figure(_time_figure(go, f), f"{f.name}-outputs")
+        _estimation_section(go, page, f)
         page.figure(_input_figure(go, f), f"{f.name}-inputs")
         page.figure(flight_animation(f.t, f.states, f.vehicle, f.frame,
                                      title=f"{f.name}: flight in 3-D ({f.frame}, "

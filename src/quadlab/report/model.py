@@ -36,7 +36,8 @@ from ..frames import FRAMES, INPUT_NAMES, STATE_NAMES
 
 __all__ = ["ReportError", "Table", "Flagged", "Series", "LoopPanel", "CommandPanel", "Flight",
            "SimulateModel", "Histogram", "Envelope", "SweepMap", "StudyModel", "CompareModel",
-           "TuneResponse", "TuneModel", "LOOP_LABEL", "loop_panels", "command_panels",
+           "TuneResponse", "TuneModel", "LOOP_LABEL", "EstimatePanel", "EstimationPanel",
+           "ESTIMATE_GROUPS", "loop_panels", "command_panels", "estimation_panel",
            "simulate_model", "study_model", "compare_model", "tune_model", "read_envelope",
            "write_envelope", "tune_data_path", "tune_report_path", "write_tune_data",
            "report_kind", "status_cell", "MAX_MEMBERS"]
@@ -154,13 +155,93 @@ def command_panels(t: Any, u_cmd: Any, u: Any = None,
     return tuple(out)
 
 
+#: The estimated states a report draws, by group: (group, ((state, label, unit), ...)).
+ESTIMATE_GROUPS = (
+    ("position", (("x", "x", "m"), ("y", "y", "m"), ("z", "z", "m"))),
+    ("velocity", (("xd", "x'", "m/s"), ("yd", "y'", "m/s"), ("zd", "z'", "m/s"))),
+    ("attitude", (("phi", "roll phi", "rad"), ("theta", "pitch theta", "rad"),
+                  ("psi", "yaw psi", "rad"))),
+)
+
+
+@dataclass(frozen=True)
+class EstimatePanel:
+    """One estimated state (a name of :data:`~quadlab.frames.STATE_NAMES`): the truth, the
+    estimate, and its two-sigma band ``lower``, ``upper`` (estimate -+ 2 std; None where
+    the estimator gives no covariance, a std of NaN).
+    """
+
+    state: str
+    label: str
+    unit: str
+    truth: Series
+    estimate: Series
+    lower: Series | None
+    upper: Series | None
+
+
+@dataclass(frozen=True)
+class EstimationPanel:
+    """The estimate of a flight flown on an estimator: ``groups`` (name, panels) in
+    :data:`ESTIMATE_GROUPS` order, ``table`` the metrics.json ``estimation`` block (RMS
+    error per state after convergence, two-sigma coverage), ``summary`` its scalars (mean
+    NEES, its band, the convergence time) as (name, value) pairs.
+    """
+
+    groups: tuple[tuple[str, tuple[EstimatePanel, ...]], ...]
+    table: Table
+    summary: Table
+
+
+def estimation_panel(t: Any, x: Any, estimate: Any, std: Any,
+                     metrics: dict[str, Any] | None = None) -> EstimationPanel:
+    """The estimation panel of a flight: ``t`` (n,), the true states ``x``, the estimate
+    and its one-sigma ``std`` (each (n, 12), thesis order), ``metrics`` the estimation block
+    of metrics.json (:func:`quadlab.estimation.estimation_metrics`; None: no table rows).
+    """
+    t = np.asarray(t, dtype=float)
+    x, est, std = (np.asarray(a, dtype=float) for a in (x, estimate, std))
+    groups = []
+    for group, states in ESTIMATE_GROUPS:
+        panels = []
+        for state, label, unit in states:
+            i = STATE_NAMES.index(state)
+            s = std[:, i]
+            band = np.isfinite(s).any()
+            panels.append(EstimatePanel(
+                state, label, unit, Series("truth", t, x[:, i]), Series("estimate", t, est[:, i]),
+                Series("-2 sigma", t, est[:, i] - 2.0 * s) if band else None,
+                Series("+2 sigma", t, est[:, i] + 2.0 * s) if band else None))
+        groups.append((group, tuple(panels)))
+    m = metrics or {}
+    rms, cover = m.get("rms", {}), m.get("coverage_2sigma", {})
+    table = Table.of(["state", "unit", "RMS error after convergence", "2-sigma coverage"],
+                     [[label, unit, rms.get(state), cover.get(state)]
+                      for _, states in ESTIMATE_GROUPS for state, label, unit in states])
+    band = m.get("nees_band") or [None, None]
+    summary = Table.of(["statistic", "value"], [
+        ["converged from [s]", m.get("converge_time")],
+        ["samples after convergence", m.get("samples")],
+        ["horizontal RMS error [m]", m.get("rms_horizontal")],
+        [f"mean NEES ({m.get('nees_dof', 9)} degrees of freedom)", m.get("nees_mean")],
+        ["95 % chi-square band of the NEES", f"{_num(band[0])} .. {_num(band[1])}"],
+        ["NEES samples inside the band", m.get("nees_in_band")],
+    ])
+    return EstimationPanel(tuple(groups), table, summary)
+
+
+def _num(v: Any) -> str:
+    return "-" if not isinstance(v, (int, float)) or not math.isfinite(v) else f"{v:.4g}"
+
+
 # ---------------------------------------------------------------------------- simulate
 @dataclass(frozen=True)
 class Flight:
     """One experiment of a simulate folder, as its CSV holds it: the six loops' panels (in
     :data:`~quadlab.controllers.base.LOOP_TABLE` order), U1..U4's, the rotor speeds (where
     recorded), ``gaps`` ('' or which columns hold NaN or inf values), ``stepped`` the loops
-    whose step metrics the report gives.
+    whose step metrics the report gives, ``estimation`` the estimate's panel of a flight
+    flown on an estimator (its CSV has est_* and std_* columns; None on the true state).
     """
 
     name: str
@@ -175,6 +256,7 @@ class Flight:
     rotors: tuple[Series, ...]
     gaps: str
     stepped: tuple[str, ...]
+    estimation: EstimationPanel | None = None
 
 
 @dataclass(frozen=True)
@@ -268,9 +350,29 @@ def simulate_model(folder: Path) -> SimulateModel:
         flights.append(Flight(name, str(r.get("status")), r.get("message"),
                               r.get("frame", "ENU"), vehicle, t, states,
                               loop_panels(t, states, refs), commands, rotors, gaps,
-                              tuple(_stepped(r))))
+                              tuple(_stepped(r)),
+                              _flight_estimation(folder, name, d, states,
+                                                 metrics.get(name, {}).get("estimation"))))
     return SimulateModel(settings, notes, other_gains, step_metrics, peaks, tuple(flights),
                          max(d["t"].size for d in data.values()))  # run.json holds one
+
+
+def _flight_estimation(folder: Path, name: str, d: dict[str, np.ndarray], states: _Array,
+                       block: Any) -> EstimationPanel | None:
+    """The estimation panel of a flight whose CSV has est_* and std_* columns (all of them,
+    or a :class:`ReportError`), else None.
+    """
+    est = [f"est_{s}" for s in STATE_NAMES]
+    std = [f"std_{s}" for s in STATE_NAMES]
+    have = [c for c in est + std if c in d]
+    if not have:
+        return None
+    missing = [c for c in est + std if c not in d]
+    if missing:
+        raise ReportError(f"{folder / (name + '.csv')}: estimate columns without "
+                          f"{', '.join(missing)} (a hand-edited file?)")
+    return estimation_panel(d["t"], states, np.column_stack([d[c] for c in est]),
+                            np.column_stack([d[c] for c in std]), block)
 
 
 # ---------------------------------------------------------------------------- studies
@@ -668,16 +770,38 @@ def _check_run(run: Any, path: Path) -> dict[str, dict[str, Any]]:
 
 
 def _check_metrics(metrics: Any, path: Path) -> dict[str, Any]:
-    """The shape and types of ``metrics.json``: experiment -> loop -> metric -> number."""
+    """The shape and types of ``metrics.json``: experiment -> loop -> metric -> number, and
+    an experiment's ``estimation`` block (numbers, per-state numbers, the NEES band).
+    """
     _check(metrics, (dict,), path, "(top level: experiments by name)")
     for name, loops in metrics.items():
         _check(loops, (dict,), path, name)
         for loop, m in loops.items():
             _check(m, (dict,), path, f"{name}.{loop}")
+            if loop == "estimation":
+                _check_estimation(m, path, f"{name}.estimation")
+                continue
             for key, v in m.items():
                 if not isinstance(v, str):
                     _check(v, _OPT_NUM, path, f"{name}.{loop}.{key}")
     return metrics
+
+
+def _check_estimation(block: dict[str, Any], path: Path, where: str) -> None:
+    """The estimation block of an experiment in metrics.json (docs/estimation.md)."""
+    for key, v in block.items():
+        if key in ("rms", "coverage_2sigma"):
+            _check(v, (dict,), path, f"{where}.{key}")
+            for state, x in v.items():
+                _check(x, _OPT_NUM, path, f"{where}.{key}.{state}")
+        elif key == "nees_band":
+            _check(v, (list,), path, f"{where}.{key}")
+            if len(v) != 2:
+                raise ReportError(f"{path}: field '{where}.{key}' must be [low, high]")
+            for i, x in enumerate(v):
+                _check(x, _OPT_NUM, path, f"{where}.{key}[{i}]")
+        else:
+            _check(v, _OPT_NUM, path, f"{where}.{key}")
 
 
 def _check_summary(summary: Any, path: Path) -> dict[str, Any]:

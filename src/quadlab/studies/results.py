@@ -12,6 +12,7 @@ import numpy as np
 
 from ..controllers.cascade import LOOPS as LOOP_NAMES
 from ..errors import InputError
+from ..frames import STATE_NAMES
 from ..metrics import METRIC_NAMES
 from ..simulation import simulate_batch
 from .members import apply_member
@@ -36,6 +37,10 @@ class StudyResult:
     seconds: float
     executor: str = "in-process"
     stepped_loops: list[str] = field(default_factory=list)
+    #: a study of a scenario with an estimator: per member the mean NEES (n,), and per
+    #: state (n, 12, thesis order) the RMS error after convergence (``rms``) and the
+    #: two-sigma coverage (``coverage_2sigma``); NaN for a member that did not run
+    estimation: dict[str, np.ndarray] | None = None
 
     @property
     def n(self) -> int:
@@ -68,6 +73,10 @@ class StudyResult:
         for loop in LOOP_NAMES:
             for m in METRIC_NAMES:
                 cols[f"{loop}.{m}"] = self.metrics[loop][m]
+        if self.estimation is not None:
+            cols["estimation.nees_mean"] = self.estimation["nees_mean"]
+            for j, s in enumerate(STATE_NAMES):
+                cols[f"estimation.rms.{s}"] = self.estimation["rms"][:, j]
         return cols
 
     def write_table(self, folder: Path) -> list[Path]:
@@ -123,10 +132,35 @@ class StudyResult:
                     break
                 out["worst"].append(self._case(int(i), float(score[i])))
         out["failures"] = [self._case(i) for i in range(self.n) if not ok[i]][:worst]
+        if self.estimation is not None:
+            out["estimation"] = self.estimation_summary(ok)
         failure = self.failure_table()
         if failure:  # a study of rotor faults: P(failure) against their parameters
             out["failure_probability"] = failure
         return out
+
+    def estimation_summary(self, ok: np.ndarray) -> dict[str, Any]:
+        """The estimation statistics over the completed members ``ok``: percentiles (p5,
+        median, p95, max) of the mean NEES, of the RMS error of each state after
+        convergence and of the horizontal RMS error, and the median two-sigma coverage
+        per state (:func:`_stats`: a member without a value is counted, not dropped).
+        """
+        est = self.estimation
+        assert est is not None
+        rms = est["rms"][ok]
+        ix, iy = STATE_NAMES.index("x"), STATE_NAMES.index("y")
+        cover = est["coverage_2sigma"][ok]
+        return {
+            "members": int(ok.sum()),
+            "converge_time": float(self.study.base.estimation.estimator.converge_time),
+            "nees_dof": 9,
+            "nees_mean": _stats(est["nees_mean"][ok], False),
+            "rms_horizontal": _stats(np.hypot(rms[:, ix], rms[:, iy]), False),
+            "rms": {s: _stats(rms[:, j], False) for j, s in enumerate(STATE_NAMES)},
+            "coverage_2sigma_median": {
+                s: _pct(cover[np.isfinite(cover[:, j]), j], 50)
+                for j, s in enumerate(STATE_NAMES)},
+        }
 
     def _case(self, i: int, itae: float | None = None) -> dict[str, Any]:
         case = {"member": i, "status": self.status[i], "message": self.messages[i],

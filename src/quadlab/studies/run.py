@@ -36,8 +36,26 @@ from .schema import (
 def _run_chunk(members: list[BatchMember], frame: str, config: Any) -> dict[str, Any]:
     """Simulate one chunk (also what a Dask worker runs); returns plain arrays."""
     res = simulate_batch(members, frame=frame, config=config)
-    return {"status": res.status, "t_end": res.t_end, "sat": res.saturation_fraction,
-            "peak": res.peak_commands, "xf": res.final_state, "metrics": res.metrics}
+    out = {"status": res.status, "t_end": res.t_end, "sat": res.saturation_fraction,
+           "peak": res.peak_commands, "xf": res.final_state, "metrics": res.metrics}
+    if res.estimation is not None:  # per member: NEES, RMS and coverage per state
+        out.update(_estimation_arrays(res.estimation))
+    return out
+
+
+#: the per-member estimation arrays of a chunk's output (and of its checkpoint)
+_EST_KEYS = ("est_nees", "est_rms", "est_cover")
+
+
+def _estimation_arrays(est: dict[str, Any]) -> dict[str, np.ndarray]:
+    """``BatchResult.estimation`` as plain arrays: the mean NEES (N,), the RMS error and
+    the two-sigma coverage per state (N, 12, thesis order).
+    """
+    from ..frames import STATE_NAMES
+
+    return {"est_nees": np.asarray(est["nees_mean"], dtype=float),
+            "est_rms": np.column_stack([est["rms"][s] for s in STATE_NAMES]),
+            "est_cover": np.column_stack([est["coverage_2sigma"][s] for s in STATE_NAMES])}
 
 
 
@@ -100,6 +118,7 @@ def run_study(
     peak = np.full((n, 4), np.nan)
     xf = np.full((n, 12), np.nan)
     metrics = {loop: {m: np.full(n, np.nan) for m in METRIC_NAMES} for loop in LOOP_NAMES}
+    est: dict[str, np.ndarray] = {}
     chunks = [list(range(s, min(s + study.chunk, len(members))))
               for s in range(0, len(members), study.chunk)]
     frame, config = study.base.frame, study.base.config
@@ -119,6 +138,11 @@ def run_study(
             for loop in LOOP_NAMES:
                 for mname in METRIC_NAMES:
                     metrics[loop][mname][i] = out["metrics"][loop][mname][j]
+            for key in _EST_KEYS:
+                if key in out:
+                    if key not in est:
+                        est[key] = np.full((n, *np.shape(out[key])[1:]), np.nan)
+                    est[key][i] = out[key][j]
 
     done = 0
     saved: dict[int, dict[str, Any]] = {}
@@ -153,6 +177,9 @@ def run_study(
     res = StudyResult(study, kind, names, values, status, messages, t_end, sat, peak, xf,
                       metrics, time.perf_counter() - t0, executor)
     res.stepped_loops = _stepped(study.base)
+    if est:
+        res.estimation = {"nees_mean": est["est_nees"], "rms": est["est_rms"],
+                          "coverage_2sigma": est["est_cover"]}
     return res
 
 
@@ -227,6 +254,7 @@ class _Checkpoint:
                                          ("status", "t_end", "sat", "peak", "xf")}
                     d["metrics"] = {loop: {m: z[f"m.{loop}.{m}"] for m in METRIC_NAMES}
                                     for loop in LOOP_NAMES}
+                    d.update({key: z[key] for key in _EST_KEYS if key in z.files})
             except (OSError, ValueError, KeyError, IndexError):
                 continue  # a chunk cut short by the interruption: run it again
             out[k] = d
@@ -238,6 +266,7 @@ class _Checkpoint:
         for loop in LOOP_NAMES:
             for m in METRIC_NAMES:
                 arrays[f"m.{loop}.{m}"] = np.asarray(out["metrics"][loop][m])
+        arrays.update({key: np.asarray(out[key]) for key in _EST_KEYS if key in out})
         tmp = self.folder / f".chunk-{k}.tmp.npz"
         try:
             np.savez(tmp, **arrays)
