@@ -467,6 +467,12 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
                        f"{', '.join(map(repr, ACTION_LEVELS))} (U1..U4, collective thrust + body "
                        "rates, rotor speeds)")
     sc = _scenario(scenario)
+    est = getattr(sc, "estimation", None)
+    if est is not None and est.active:  # docs/estimation.md, "Not yet"
+        raise EnvError(f"scenario {sc.name!r}: estimator.type = {est.estimator.type!r} is not "
+                       "supported by the environments yet (the observation is the true "
+                       "state, not an estimate): give a scenario without [estimator], or "
+                       "type = 'truth'")
     if vehicle is None:
         vehicle = sc.vehicle if sc is not None else "benigno2015"
     veh = _vehicle(vehicle)

@@ -328,14 +328,14 @@ def flight_animation(times: Any, states: Any, vehicle: Any, frame: str = "ENU", 
 
 
 # ---------------------------------------------------------------------------- helpers
-def _decimate(t: np.ndarray, y: np.ndarray) -> tuple[list, list]:
+def _decimate(t: np.ndarray, y: np.ndarray, n: int = MAX_POINTS) -> tuple[list, list]:
     """The points of a line worth drawing (:func:`quadlab.report.figures.shown`), without
     most inner points of runs of equal values (a step reference, a command held at zero):
     the line drawn through the rest is the same; one point in 30 stays, for the hover.
     """
     from .figures import shown
 
-    ts, ys = shown(t, y, n=MAX_POINTS)
+    ts, ys = shown(t, y, n=n)
     if ys.size > 2:
         same = np.zeros(ys.size, dtype=bool)
         same[1:-1] = (ys[1:-1] == ys[:-2]) & (ys[1:-1] == ys[2:])
@@ -573,8 +573,9 @@ def _estimation_figure(go: Any, panel: EstimationPanel, name: str) -> Any:
                         subplot_titles=[f"{p.label} [{p.unit}]" for _, _, p in cells])
     for k, (r, c, p) in enumerate(cells):
         if p.lower is not None and p.upper is not None:
-            tl, yl = _decimate(p.lower.t, p.lower.y)
-            th, yh = _decimate(p.upper.t, p.upper.y)
+            # the band's edges at a third of the lines' resolution (a third of its size)
+            tl, yl = _decimate(p.lower.t, p.lower.y, MAX_POINTS // 3)
+            th, yh = _decimate(p.upper.t, p.upper.y, MAX_POINTS // 3)
             fig.add_trace(go.Scatter(x=tl, y=yl, line={"width": 0}, showlegend=False,
                                      legendgroup="band", hoverinfo="skip"), row=r, col=c)
             fig.add_trace(go.Scatter(x=th, y=yh, line={"width": 0}, fill="tonexty",

@@ -771,7 +771,8 @@ def _check_run(run: Any, path: Path) -> dict[str, dict[str, Any]]:
 
 def _check_metrics(metrics: Any, path: Path) -> dict[str, Any]:
     """The shape and types of ``metrics.json``: experiment -> loop -> metric -> number, and
-    an experiment's ``estimation`` block (numbers, per-state numbers, the NEES band).
+    an experiment's ``estimation`` block (numbers or strings, per-state numbers, the NEES
+    band).
     """
     _check(metrics, (dict,), path, "(top level: experiments by name)")
     for name, loops in metrics.items():
@@ -800,7 +801,7 @@ def _check_estimation(block: dict[str, Any], path: Path, where: str) -> None:
                 raise ReportError(f"{path}: field '{where}.{key}' must be [low, high]")
             for i, x in enumerate(v):
                 _check(x, _OPT_NUM, path, f"{where}.{key}[{i}]")
-        else:
+        elif not isinstance(v, str):  # the estimator's type: a string
             _check(v, _OPT_NUM, path, f"{where}.{key}")
 
 
