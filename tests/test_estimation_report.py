@@ -142,3 +142,29 @@ def test_a_study_of_an_ekf_scenario_has_its_estimation_statistics(tmp_path, caps
     assert "mean NEES (9 dof)" in text and "RMS horizontal [m]" in text
     line = next(ln for ln in text.splitlines() if "mean NEES" in ln)
     assert f"median {est['nees_mean']['median']:.4g}" in line
+    # the study report's table is summary.json's
+    from quadlab.report.model import study_model
+
+    table = study_model(out, "montecarlo").estimation
+    assert table is not None
+    rows = {r[0]: r for r in table.rows}
+    assert rows["mean NEES"][2:] == tuple(est["nees_mean"][k] for k in
+                                          ("p5", "median", "p95", "max"))
+    assert rows["RMS error roll phi"][3] == est["rms"]["phi"]["median"]
+
+
+def test_a_resumed_study_keeps_the_estimation_of_its_saved_chunks(tmp_path):
+    from quadlab.studies.run import run_study
+    from quadlab.studies.schema import load_study
+
+    f = tmp_path / "ekf_mc.toml"
+    f.write_text(STUDY.format(scenario=EKF.as_posix()).replace("seed = 3", "seed = 3\nchunk = 2"))
+    study = load_study(f)
+    first = run_study(study, checkpoint=tmp_path / "ck")
+    for chunk in sorted((tmp_path / "ck").glob("chunk-*.npz"))[1:]:
+        chunk.unlink()  # an interrupted run: only its first chunk saved
+    again = run_study(study, checkpoint=tmp_path / "ck", resume=True)
+    assert first.estimation is not None and again.estimation is not None
+    for key in ("nees_mean", "rms", "coverage_2sigma"):
+        np.testing.assert_array_equal(again.estimation[key], first.estimation[key])
+    assert np.all(np.isfinite(first.estimation["rms"]))

@@ -137,6 +137,7 @@ def test_cli_montecarlo(tmp_path, capsys):
     assert "completed" in text and "worst members" in text and "failed members" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["members"] == 30
+    assert "estimation" not in summary  # flown on the truth
     header = (out / "members.csv").read_text().splitlines()[0].split(",")
     assert header[:4] == ["member", "Izz", "gains.z.kp", "m"] and "z.itae" in header
     for png in ("histograms.png", "envelope.png"):

@@ -691,6 +691,11 @@ def _study_report(folder: Path, page: _Page, kind: str) -> None:
     page.raw(_table(model.percentiles))
     page.p("A percentile that falls among the members that never settled is shown as '-' "
            "(beyond the horizon).")
+    if model.estimation is not None:
+        page.h(3, "State estimation over the completed members")
+        page.p("Per member: the mean NEES (9 degrees of freedom) and the RMS errors of the "
+               "estimate from the convergence time on; their percentiles over the members.")
+        page.raw(_table(model.estimation))
     if model.worst is not None:
         page.h(3, f"Worst members by {model.worst_by}")
         page.raw(_table(model.worst))

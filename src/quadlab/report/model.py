@@ -419,7 +419,8 @@ class SweepMap:
 class StudyModel:
     """The report of a Monte Carlo or sweep folder. ``binned``: how many completed members
     the histograms bin (fewer than ``completed`` beyond :data:`MAX_MEMBERS`); ``maps`` None
-    for a Monte Carlo study, empty for a sweep of other than one or two parameters.
+    for a Monte Carlo study, empty for a sweep of other than one or two parameters;
+    ``estimation`` the estimate's statistics over the members (None without an estimator).
     """
 
     kind: str
@@ -436,6 +437,7 @@ class StudyModel:
     histograms: tuple[Histogram, ...]
     envelope: Envelope | None
     maps: tuple[SweepMap, ...] | None
+    estimation: Table | None = None
 
 
 #: the metrics a study report bins: (column, label, what a member without a value is)
@@ -505,7 +507,30 @@ def study_model(folder: Path, kind: str) -> StudyModel:
         maps = tuple(_sweep_maps(params, cols, ok, loops)) if len(params) in (1, 2) else ()
     return StudyModel(kind, tuple(params), settings, summary.get("status_counts", {}),
                       percentiles, summary.get("worst_by"), worst, failures, completed,
-                      int(idx.size), tuple(loops), tuple(histograms), envelope, maps)
+                      int(idx.size), tuple(loops), tuple(histograms), envelope, maps,
+                      _study_estimation(summary.get("estimation"), folder / "summary.json"))
+
+
+def _study_estimation(block: Any, path: Path) -> Table | None:
+    """The estimation statistics of a study (summary.json ``estimation``) as a table: the
+    mean NEES, the horizontal RMS and each drawn state's RMS over the members; None
+    without an estimator.
+    """
+    if block is None:
+        return None
+    _check(block, (dict,), path, "estimation")
+    _check(block.get("rms"), (dict,), path, "estimation.rms")
+    quantiles = ("p5", "median", "p95", "max")
+    rows = [("mean NEES", "-", block.get("nees_mean"), "nees_mean"),
+            ("horizontal RMS error", "m", block.get("rms_horizontal"), "rms_horizontal")]
+    rows += [(f"RMS error {label}", unit, block["rms"].get(state), f"rms.{state}")
+             for _, states in ESTIMATE_GROUPS for state, label, unit in states]
+    out = []
+    for label, unit, q, where in rows:
+        _check(q, (dict,), path, f"estimation.{where}")
+        out.append([label, unit, *(_check(q.get(k), _OPT_NUM, path, f"estimation.{where}.{k}")
+                                   for k in quantiles)])
+    return Table.of(["statistic", "unit", *quantiles], out)
 
 
 def _sweep_maps(params: list[str], cols: dict[str, list[str]], ok: np.ndarray,
