@@ -59,6 +59,7 @@ def test_the_panel_is_the_estimate_its_band_and_the_metrics_block(ekf_folder):
         for state, label, _unit in states:
             assert rows[label][2] == block["rms"][state]
             assert rows[label][3] == block["coverage_2sigma"][state]
+    assert panel.converge_time == block["converge_time"]
     stats = dict(panel.summary.rows)
     assert stats["mean NEES (9 degrees of freedom)"] == block["nees_mean"]
     assert stats["horizontal RMS error [m]"] == block["rms_horizontal"]

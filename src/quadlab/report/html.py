@@ -582,6 +582,16 @@ def _estimation_figure(go: Any, panel: EstimationPanel, name: str) -> Any:
                                      fillcolor="rgba(255,127,14,0.25)", legendgroup="band",
                                      name="estimate +- 2 sigma", showlegend=k == 0,
                                      hoverinfo="skip"), row=r, col=c)
+        if panel.converge_time is not None:  # the start's wide band would flatten the rest
+            keep = p.truth.t >= panel.converge_time
+            shown_y = [p.truth.y, p.estimate.y] + [b.y[keep] for b in (p.lower, p.upper)
+                                                    if b is not None]
+            y = np.concatenate(shown_y)
+            y = y[np.isfinite(y)]
+            if y.size:
+                lo, hi = float(y.min()), float(y.max())
+                pad = 0.05 * (hi - lo) or 0.05 * max(abs(hi), 1e-3)
+                fig.update_yaxes(range=[lo - pad, hi + pad], row=r, col=c)
         for s, line in ((p.truth, {"color": "#000", "width": 1.5}),
                         (p.estimate, {"color": "#ff7f0e", "width": 1.5})):
             ts, ys = _decimate(s.t, s.y)
@@ -593,7 +603,10 @@ def _estimation_figure(go: Any, panel: EstimationPanel, name: str) -> Any:
     fig.update_layout(height=260 * len(panel.groups) + 80, hovermode="closest",
                       margin={"t": 80},
                       title={"text": f"{name}: the estimate the controller flew on, the truth, "
-                                     "and the estimator's two-sigma band"})
+                                     "and the estimator's two-sigma band" + (
+                                         f" (axes fit the band from {panel.converge_time:g} s"
+                                         " on; zoom out for the start)"
+                                         if panel.converge_time is not None else "")})
     return fig
 
 

@@ -185,12 +185,14 @@ class EstimationPanel:
     """The estimate of a flight flown on an estimator: ``groups`` (name, panels) in
     :data:`ESTIMATE_GROUPS` order, ``table`` the metrics.json ``estimation`` block (RMS
     error per state after convergence, two-sigma coverage), ``summary`` its scalars (mean
-    NEES, its band, the convergence time) as (name, value) pairs.
+    NEES, its band, the convergence time) as (name, value) pairs, ``converge_time`` the
+    time from which the errors count (None: not known).
     """
 
     groups: tuple[tuple[str, tuple[EstimatePanel, ...]], ...]
     table: Table
     summary: Table
+    converge_time: float | None = None
 
 
 def estimation_panel(t: Any, x: Any, estimate: Any, std: Any,
@@ -227,7 +229,9 @@ def estimation_panel(t: Any, x: Any, estimate: Any, std: Any,
         ["95 % chi-square band of the NEES", f"{_num(band[0])} .. {_num(band[1])}"],
         ["NEES samples inside the band", m.get("nees_in_band")],
     ])
-    return EstimationPanel(tuple(groups), table, summary)
+    ct = m.get("converge_time")
+    return EstimationPanel(tuple(groups), table, summary,
+                           float(ct) if isinstance(ct, (int, float)) else None)
 
 
 def _num(v: Any) -> str:
