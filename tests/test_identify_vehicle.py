@@ -35,6 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 GYRO, ACCEL = 0.005, 0.05
 
 
+#: PX4 quad-x (1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW), by
+#: hand from PX4's airframe reference: quadlab motor k ("x") is PX4 motor PX4_QUAD_X[k - 1]
+PX4_QUAD_X = (3, 2, 4, 1)
+
 def independent_logs(seeds, duration: float = 60.0, *, rate: float = 200.0,
                      truth: dict | None = None, yaw: bool = True, frd: bool = False,
                      layout: str = "+"):
@@ -442,14 +446,14 @@ def test_px4_motor_order_from_the_allocation_parameters():
     """PX4 quad-x (1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW) onto
     quadlab's "x" numbering (1 front-left CW, 2 rear-left CCW, 3 rear-right CW, 4 front-right
     CCW), from CA_ROTORi_PX/PY/KM (FRD positions; KM > 0 counter-clockwise)."""
-    from quadlab.identify.ulog import PX4_QUAD_X, motor_order
+    from quadlab.identify.ulog import motor_order
 
     params = {"CA_ROTOR_COUNT": 4}
     for i, (px, py, km) in enumerate(((0.15, 0.245, 0.05), (-0.15, -0.1875, 0.05),
                                       (0.15, -0.245, -0.05), (-0.15, 0.1875, -0.05))):
         params.update({f"CA_ROTOR{i}_PX": px, f"CA_ROTOR{i}_PY": py, f"CA_ROTOR{i}_KM": km})
     order, _ = motor_order(params, Vehicle.preset("crazyflie2"), "log")
-    assert [i + 1 for i in order] == list(PX4_QUAD_X) == [3, 2, 4, 1]
+    assert [i + 1 for i in order] == [3, 2, 4, 1]
     order, how = motor_order({}, Vehicle.preset("crazyflie2"), "log")
     assert [i + 1 for i in order] == [3, 2, 4, 1] and "quad-x" in how
     params["CA_ROTOR0_KM"] = -0.05
@@ -540,7 +544,7 @@ def test_synthetic_px4_ulog_identifies_the_vehicle(tmp_path):
     default order) from the independent model's "x" quadrotor: read through pyulog and
     identified as the CSV is, within the same tolerances."""
     pytest.importorskip("pyulog")
-    from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
+    from quadlab.identify.ulog import read_ulog
 
     (log,), tr = independent_logs([11], 60.0, frd=True, layout="x")
     path = write_ulog(tmp_path / "flight.ulg", log, [i - 1 for i in PX4_QUAD_X])
@@ -585,7 +589,7 @@ def test_px4_ulog_of_motor_commands_identifies_the_vehicle(tmp_path, rotors, par
     "x" quadrotor give the full thrust T_max = b w_max^2, and b with the base's w_max, Ixx
     and Iyy within the tolerances of measured speeds; motor_tau is held (from the base)."""
     pytest.importorskip("pyulog")
-    from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
+    from quadlab.identify.ulog import read_ulog
 
     (log,), tr = independent_logs([11], 60.0, frd=True, layout="x")
     path = write_ulog(tmp_path / "flight.ulg", log, [i - 1 for i in PX4_QUAD_X], rotors,
@@ -625,7 +629,7 @@ def _base_file(tmp_path, base):
 
 def test_px4_ulog_outputs_need_their_range_and_a_w_max(tmp_path):
     pytest.importorskip("pyulog")
-    from quadlab.identify.ulog import PX4_QUAD_X, read_ulog
+    from quadlab.identify.ulog import read_ulog
 
     (log,), tr = independent_logs([12], 6.0, frd=True, layout="x")
     order = [i - 1 for i in PX4_QUAD_X]

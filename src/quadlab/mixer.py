@@ -29,11 +29,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._engine.actuators import rotor_command_core
-from .errors import InputError
+from .errors import ArgumentError, InputError
 from .frames import frame_signs
 from .vehicle import Vehicle
 
-__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "input_range", "SPIN"]
+__all__ = ["Mixer", "mixing_matrix", "rotor_positions", "input_range", "SPIN", "PX4_AIRFRAMES",
+           "px4_airframe_motors"]
 
 #: Spin direction of motors 1..4 seen from above: -1 clockwise, +1 counter-clockwise.
 #: A rotor's drag reaction on the body is opposite to its spin: its z torque in FLU is
@@ -141,3 +142,47 @@ class Mixer:
         rotor_command_core(u, np.ascontiguousarray(self.inverse), self.vehicle.w_min**2,
                            self.vehicle.w_max**2, w, saturated)
         return w, saturated.astype(bool)
+
+
+#: PX4's rotor order of its default airframes: for output 1..4, the rotor's direction from
+#: the centre in FRD (forward, right) and its spin seen from above (+1 counter-clockwise,
+#: -1 clockwise). quad-x (4001, iris): 1 front-right CCW, 2 rear-left CCW, 3 front-left CW,
+#: 4 rear-right CW; quad-plus (5001): 1 right CCW, 2 left CCW, 3 front CW, 4 rear CW.
+PX4_AIRFRAMES: dict[str, tuple[tuple[float, float, int], ...]] = {
+    "px4-quad-x": ((1.0, 1.0, 1), (-1.0, -1.0, 1), (1.0, -1.0, -1), (-1.0, 1.0, -1)),
+    "px4-quad-plus": ((0.0, 1.0, 1), (0.0, -1.0, 1), (1.0, 0.0, -1), (-1.0, 0.0, -1)),
+}
+
+
+def px4_airframe_motors(vehicle: Vehicle, airframe: str) -> tuple[int, int, int, int]:
+    """The quadlab motor (0-based) each of PX4's outputs 1..4 of ``airframe`` drives: the
+    rotor at the same direction from the centre with the same spin (:data:`PX4_AIRFRAMES`;
+    quadlab's numbering and spin: :data:`SPIN`, :func:`rotor_positions`).
+
+    Raises
+    ------
+    ArgumentError
+        An unknown airframe, or a vehicle whose layout has no rotor at one of the airframe's
+        positions with its spin (field ``airframe``).
+    """
+    if airframe not in PX4_AIRFRAMES:
+        raise ArgumentError(f"airframe must be one of {', '.join(sorted(PX4_AIRFRAMES))}, got "
+                            f"{airframe!r}", "airframe")
+    pos = rotor_positions(vehicle)  # FLU (x, y)
+    dirs = np.column_stack([pos[:, 0], -pos[:, 1]]) / vehicle.l  # FRD (forward, right)
+    out: list[int] = []
+    for k, (px, py, spin) in enumerate(PX4_AIRFRAMES[airframe]):
+        d = np.array([px, py]) / math.hypot(px, py)
+        hit = [j for j in range(4) if np.abs(dirs[j] - d).max() < 1e-9 and SPIN[j] == spin]
+        if not hit:
+            where = {(1, 1): "front-right", (-1, -1): "rear-left", (1, -1): "front-left",
+                     (-1, 1): "rear-right", (0, 1): "right", (0, -1): "left", (1, 0): "front",
+                     (-1, 0): "rear"}[(int(np.sign(px)), int(np.sign(py)))]
+            raise ArgumentError(
+                f"airframe {airframe}: its output {k + 1} is the {where} rotor, spinning "
+                f"{'counter-clockwise' if spin > 0 else 'clockwise'}; vehicle "
+                f"'{vehicle.name}' (layout '{vehicle.layout}') has no such rotor (use "
+                f"{'px4-quad-x' if vehicle.layout == 'x' else 'px4-quad-plus'} for this "
+                "layout, or a vehicle with the airframe's layout)", "airframe")
+        out.append(hit[0])
+    return out[0], out[1], out[2], out[3]

@@ -27,8 +27,9 @@ home point by the azimuthal equidistant projection PX4 uses (:func:`ned_to_geode
 
 **Actuators**: outputs (0..1) map thrust-linearly to rotor speeds, ``w^2 = w_min^2 + c
 (w_max^2 - w_min^2)``. Without ``airframe`` output k drives quadlab motor k; with
-``airframe="px4-quad-x"`` or ``"px4-quad-plus"`` PX4's output order (:data:`AIRFRAMES`) is
-mapped onto quadlab's motors by position and spin (:func:`airframe_motors`), and a vehicle
+``airframe="px4-quad-x"`` or ``"px4-quad-plus"`` PX4's output order
+(:data:`quadlab.mixer.PX4_AIRFRAMES`) is mapped onto quadlab's motors by position and spin
+(:func:`quadlab.mixer.px4_airframe_motors`), and a vehicle
 whose layout does not match is refused. :func:`px4_params` gives the PX4 parameters of the
 vehicle (``CA_ROTOR*``, the thrust model).
 
@@ -66,7 +67,9 @@ from ..frames import (
     euler_to_quaternion,
     rotation_matrix,
 )
+from ..mixer import PX4_AIRFRAMES as AIRFRAMES
 from ..mixer import SPIN, mixing_matrix, rotor_positions
+from ..mixer import px4_airframe_motors as airframe_motors
 from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors, SensorSim
 from ..vehicle import Vehicle
 
@@ -88,16 +91,6 @@ _R_EARTH = 6371000.0
 #: (x, y, z), gyroscope, magnetometer, barometer (abs_pressure, pressure_alt, temperature).
 #: The differential pressure (bit 10) is never sent.
 SENSOR_BITS = {"accel": 0x7, "gyro": 0x38, "mag": 0x1C0, "baro": 0x1A00}
-
-#: PX4's rotor order of its default airframes: for output 1..4, the rotor's direction from
-#: the centre in FRD (forward, right) and its spin seen from above (+1 counter-clockwise,
-#: -1 clockwise). quad-x (4001, iris): 1 front-right CCW, 2 rear-left CCW, 3 front-left CW,
-#: 4 rear-right CW; quad-plus (5001): 1 right CCW, 2 left CCW, 3 front CW, 4 rear CW.
-AIRFRAMES: dict[str, tuple[tuple[float, float, int], ...]] = {
-    "px4-quad-x": ((1.0, 1.0, 1), (-1.0, -1.0, 1), (1.0, -1.0, -1), (-1.0, 1.0, -1)),
-    "px4-quad-plus": ((0.0, 1.0, 1), (0.0, -1.0, 1), (1.0, 0.0, -1), (-1.0, 0.0, -1)),
-}
-
 
 class BridgeTimeout(InfrastructureError, RuntimeError):
     """The autopilot did not connect or stopped answering."""
@@ -156,40 +149,6 @@ def rotor_speeds_to_outputs(w: ArrayLike, vehicle: Vehicle) -> NDArray[np.float6
     w = np.asarray(w, dtype=float)
     lo, hi = vehicle.w_min**2, vehicle.w_max**2
     return np.clip((w * w - lo) / (hi - lo), 0.0, 1.0)
-
-
-def airframe_motors(vehicle: Vehicle, airframe: str) -> tuple[int, int, int, int]:
-    """The quadlab motor (0-based) each of PX4's outputs 1..4 of ``airframe`` drives: the
-    rotor at the same direction from the centre with the same spin (:data:`AIRFRAMES`;
-    quadlab's numbering and spin in :mod:`quadlab.mixer`).
-
-    Raises
-    ------
-    ArgumentError
-        An unknown airframe, or a vehicle whose layout has no rotor at one of the airframe's
-        positions with its spin (field ``airframe``).
-    """
-    if airframe not in AIRFRAMES:
-        raise ArgumentError(f"airframe must be one of {', '.join(sorted(AIRFRAMES))}, got "
-                            f"{airframe!r}", "airframe")
-    pos = rotor_positions(vehicle)  # FLU (x, y)
-    dirs = np.column_stack([pos[:, 0], -pos[:, 1]]) / vehicle.l  # FRD (forward, right)
-    out: list[int] = []
-    for k, (px, py, spin) in enumerate(AIRFRAMES[airframe]):
-        d = np.array([px, py]) / math.hypot(px, py)
-        hit = [j for j in range(4) if np.abs(dirs[j] - d).max() < 1e-9 and SPIN[j] == spin]
-        if not hit:
-            where = {(1, 1): "front-right", (-1, -1): "rear-left", (1, -1): "front-left",
-                     (-1, 1): "rear-right", (0, 1): "right", (0, -1): "left", (1, 0): "front",
-                     (-1, 0): "rear"}[(int(np.sign(px)), int(np.sign(py)))]
-            raise ArgumentError(
-                f"airframe {airframe}: its output {k + 1} is the {where} rotor, spinning "
-                f"{'counter-clockwise' if spin > 0 else 'clockwise'}; vehicle "
-                f"'{vehicle.name}' (layout '{vehicle.layout}') has no such rotor (use "
-                f"{'px4-quad-x' if vehicle.layout == 'x' else 'px4-quad-plus'} for this "
-                "layout, or a vehicle with the airframe's layout)", "airframe")
-        out.append(hit[0])
-    return out[0], out[1], out[2], out[3]
 
 
 def px4_params(vehicle: Vehicle, airframe: str) -> list[tuple[str, float | int, str]]:

@@ -44,12 +44,10 @@ from ..vehicle import Vehicle
 from . import IdentificationError
 from .vehicle import VehicleLog, check_speeds
 
-__all__ = ["read_ulog", "MIN_SPEED_RATE", "PX4_QUAD_X", "pwm_range", "pwm_thrust"]
+__all__ = ["read_ulog", "MIN_SPEED_RATE", "pwm_range", "pwm_thrust"]
 
 #: The slowest rotor-speed log usable, Hz: the torques change at the control loop's pace.
 MIN_SPEED_RATE = 50.0
-#: PX4 quad-x: quadlab motor k (1..4, "x" layout) is PX4 motor PX4_QUAD_X[k - 1] (1-based).
-PX4_QUAD_X = (3, 2, 4, 1)
 
 
 def _topic(ulog: Any, name: str) -> Any:
@@ -65,7 +63,7 @@ def _rate(t: NDArray) -> float:
 
 def motor_order(params: dict, base: Vehicle, source: str) -> tuple[list[int], str]:
     """The PX4 rotor index (0-based) of each quadlab motor, and how it was found."""
-    from ..mixer import SPIN, rotor_positions
+    from ..mixer import SPIN, px4_airframe_motors, rotor_positions
 
     keys = [f"CA_ROTOR{i}_{c}" for i in range(4) for c in ("PX", "PY", "KM")]
     if all(k in params for k in keys):
@@ -102,8 +100,10 @@ def motor_order(params: dict, base: Vehicle, source: str) -> tuple[list[int], st
     if base.layout != "x":
         raise IdentificationError(f"{source}: no CA_ROTORi parameters, and PX4's default "
                                   "quad-x order needs an 'x' base vehicle")
-    return [k - 1 for k in PX4_QUAD_X], ("PX4 quad-x order (no CA_ROTORi parameters): quadlab "
-                                         "motors 1..4 are PX4 motors 3, 2, 4, 1")
+    outputs = px4_airframe_motors(base, "px4-quad-x")  # the quadlab motor of each PX4 output
+    order = [outputs.index(k) for k in range(4)]
+    return order, ("PX4 quad-x order (no CA_ROTORi parameters): quadlab motors 1..4 are PX4 "
+                   f"motors {', '.join(str(i + 1) for i in order)}")
 
 
 def read_ulog(path: str | Path, base: Vehicle) -> VehicleLog:
