@@ -54,7 +54,9 @@ def test_builtin_stabilises_hover_and_a_small_step(name, frame):
     assert isinstance(ctrl, Controller)
     up = 1.0 if frame == "ENU" else -1.0
     refs = ReferenceSchedule(steps={"z": [(0.0, 0.2 * up)]})
-    res = simulate_loop(V, ctrl, refs, frame=frame, config=SimConfig(duration=8.0))
+    hz = 250.0 if name == "px4" else 100.0  # PX4's rate loop runs at the IMU rate
+    res = simulate_loop(V, ctrl, refs, frame=frame,
+                        config=SimConfig(duration=8.0, control_hz=hz))
     assert res.ok
     assert res.x[-1, IX.z] == pytest.approx(0.2 * up, abs=5e-3)
     assert np.max(np.abs(res.x[-1, 6:])) < 1e-2  # level and at rest

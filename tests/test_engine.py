@@ -17,6 +17,7 @@ from quadlab.controllers import BUILTIN, CascadePID, thesis_gains
 from quadlab.controllers.cascade import cascade_start, cascade_step
 from quadlab.controllers.geometric import GeometricController
 from quadlab.controllers.lqr import LQRController
+from quadlab.controllers.px4 import PX4Controller
 from quadlab.simulation.batch import BatchMember, simulate_batch
 from quadlab.simulation.inputs import Disturbances, ReferenceSchedule, SimConfig
 from quadlab.simulation.results import SimStatus
@@ -38,7 +39,9 @@ DIST = Disturbances(turbulence_std=0.05, turbulence_tau=0.5,
 
 
 def _python_path(c):
-    return PythonPathOmega(c) if isinstance(c, GeometricController) else PythonPath(c)
+    # the rate loops (SE(3)'s, PX4's) read the measured body rates the simulator passes
+    rates = isinstance(c, (GeometricController, PX4Controller))
+    return PythonPathOmega(c) if rates else PythonPath(c)
 
 
 @pytest.mark.parametrize("model", ["quaternion", "newton-euler"])
@@ -65,7 +68,10 @@ def test_both_paths_share_one_environment_stage_and_generator(model, frame):
 def test_every_builtin_controller_runs_compiled_as_it_runs_in_python(name, frame):
     c = BUILTIN[name](V, frame)
     assert pack_controller(c) is not None
-    cfg = SimConfig(duration=4.0, actuators="rotors")
+    # PX4's rate loop runs at the IMU rate, its sample time h = 1/250 s on both paths (the
+    # Python path passes no h: the kernel reads the packed one)
+    hz = 250.0 if name == "px4" else 100.0
+    cfg = SimConfig(duration=4.0, actuators="rotors", control_hz=hz)
     compiled = simulate_loop(V, c, REFS, frame=frame, config=cfg, disturbances=DIST)
     python = simulate_loop(V, _python_path(BUILTIN[name](V, frame)), REFS, frame=frame,
                            config=cfg, disturbances=DIST)

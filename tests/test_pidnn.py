@@ -446,8 +446,9 @@ def test_train_help_says_what_an_interrupted_training_writes(capsys):
 def test_compare_help_lists_every_default_controller(capsys):
     assert main(["compare", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    for name in REGISTRY:
-        assert f" {name}" in text, name
+    for name, info in REGISTRY.items():
+        if info.compared:  # px4 is not in compare's default set (its rate loop wants the IMU rate)
+            assert f" {name}" in text, name
 
 
 def test_no_deep_learning_framework_is_loaded_to_fly_pid_nn():

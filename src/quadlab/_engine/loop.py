@@ -104,6 +104,7 @@ from .layout import (
     E_WZ,
     FAR,
     GIMBAL,
+    K_PX4,
     K_SE3,
     LOOP_COLS,
     N_EXT,
@@ -1065,8 +1066,9 @@ def _control_loop(L, n_phys, n_ctrl, h, dt, n_sub, method, model, b0, record, re
                 continue
             b = b0 + ln
             reference_at(i, t, b, REFS, ref)
+            kind = cp_l[ln, CP_KIND]  # the rate loops (SE(3)'s, PX4's) read noisy body rates
             env_stage(S, ln, t, p_l, env_l, steps_l, sensor_l, rng, turb, model,
-                      cp_l[ln, CP_KIND] == K_SE3, fsteps, xm, om)
+                      kind == K_SE3 or kind == K_PX4, fsteps, xm, om)
             if EG is not None:
                 if EG[0][ln, EP_TYPE] != 0.0:
                     est_control(S, ln, b, i, t, EG, TRACE, ESUM, xm, om)
