@@ -50,9 +50,12 @@ from pydantic import (
     model_validator,
 )
 
+from ..battery import Battery
 from ..controllers import REGISTRY
 from ..controllers.cascade import LOOPS
 from ..controllers.pid import ANTI_WINDUP, METHODS
+from ..estimation import Estimator
+from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors
 from ..simulation import Disturbances
 from ..units import parse_quantity
 
@@ -502,15 +505,15 @@ class FaultsModel(StrictModel):
 class BatteryModel(StrictModel):
     """``[battery]``: the pack (:class:`quadlab.battery.Battery`, its defaults)."""
 
-    cells: int = Field(3, ge=1, le=100)
-    capacity_mAh: float = Field(2200.0, gt=0, le=1e9)
-    internal_resistance: float = Field(0.03, ge=0, le=1e6)
-    v_full: float = Field(4.2, gt=0, le=1e3)
-    v_empty: float = Field(3.3, gt=0, le=1e3)
-    v_cutoff: float = Field(3.0, ge=0, le=1e3)
-    efficiency: float = Field(0.7, gt=0, le=1.0)
-    avionics_w: float = Field(0.0, ge=0, le=1e9)
-    initial_charge: float = Field(1.0, gt=0, le=1.0)
+    cells: int = Field(Battery.cells, ge=1, le=100)
+    capacity_mAh: float = Field(Battery.capacity_mAh, gt=0, le=1e9)
+    internal_resistance: float = Field(Battery.internal_resistance, ge=0, le=1e6)
+    v_full: float = Field(Battery.v_full, gt=0, le=1e3)
+    v_empty: float = Field(Battery.v_empty, gt=0, le=1e3)
+    v_cutoff: float = Field(Battery.v_cutoff, ge=0, le=1e3)
+    efficiency: float = Field(Battery.efficiency, gt=0, le=1.0)
+    avionics_w: float = Field(Battery.avionics_w, ge=0, le=1e9)
+    initial_charge: float = Field(Battery.initial_charge, gt=0, le=1.0)
 
     @model_validator(mode="after")
     def _order(self) -> BatteryModel:
@@ -521,9 +524,9 @@ class BatteryModel(StrictModel):
 
     def build(self) -> Any:
         """The :class:`~quadlab.battery.Battery` of this table."""
-        from ..battery import Battery
-
         return Battery(**self.model_dump())
+
+
 NonNeg = Annotated[float, Field(ge=0, le=MAX_LENGTH)]
 Rate = Annotated[float, Field(gt=0, le=MAX_RATE_HZ)]
 Small3 = tuple[Angular, Angular, Angular]
@@ -532,46 +535,46 @@ Small3 = tuple[Angular, Angular, Angular]
 class ImuTableModel(StrictModel):
     """``[sensors] imu = {...}`` (:class:`quadlab.sensors.ImuModel`: units and defaults)."""
 
-    rate_hz: Rate = 1000.0
-    gyro_noise: NonNeg = 3.39e-4
-    accel_noise: NonNeg = 4.0e-3
-    gyro_bias_walk: NonNeg = 3.88e-5
-    accel_bias_walk: NonNeg = 6.0e-3
-    gyro_bias: Small3 = (0.0, 0.0, 0.0)
-    accel_bias: Small3 = (0.0, 0.0, 0.0)
-    gyro_scale: Small3 = (0.0, 0.0, 0.0)
-    accel_scale: Small3 = (0.0, 0.0, 0.0)
-    gyro_range: float = Field(math.radians(1000.0), gt=0, le=MAX_ANGULAR)
-    accel_range: float = Field(18.0 * 9.80665, gt=0, le=1e6)
+    rate_hz: Rate = ImuModel.rate_hz
+    gyro_noise: NonNeg = ImuModel.gyro_noise
+    accel_noise: NonNeg = ImuModel.accel_noise
+    gyro_bias_walk: NonNeg = ImuModel.gyro_bias_walk
+    accel_bias_walk: NonNeg = ImuModel.accel_bias_walk
+    gyro_bias: Small3 = ImuModel.gyro_bias
+    accel_bias: Small3 = ImuModel.accel_bias
+    gyro_scale: Small3 = ImuModel.gyro_scale
+    accel_scale: Small3 = ImuModel.accel_scale
+    gyro_range: float = Field(ImuModel.gyro_range, gt=0, le=MAX_ANGULAR)
+    accel_range: float = Field(ImuModel.accel_range, gt=0, le=1e6)
 
 
 class GpsTableModel(StrictModel):
     """``[sensors] gps = {...}`` (:class:`quadlab.sensors.GpsModel`)."""
 
-    rate_hz: Rate = 10.0
-    position_std: NonNeg = 0.5
-    velocity_std: NonNeg = 0.1
-    latency: float = Field(0.0, ge=0, le=10.0)
+    rate_hz: Rate = GpsModel.rate_hz
+    position_std: NonNeg = GpsModel.position_std
+    velocity_std: NonNeg = GpsModel.velocity_std
+    latency: float = Field(GpsModel.latency, ge=0, le=10.0)
 
 
 class BaroTableModel(StrictModel):
     """``[sensors] baro = {...}`` (:class:`quadlab.sensors.BaroModel`)."""
 
-    rate_hz: Rate = 50.0
-    altitude_std: NonNeg = 0.2
-    drift: NonNeg = 1e-3
-    ground_altitude: float = Field(0.0, ge=-500.0, le=11000.0)
+    rate_hz: Rate = BaroModel.rate_hz
+    altitude_std: NonNeg = BaroModel.altitude_std
+    drift: NonNeg = BaroModel.drift
+    ground_altitude: float = Field(BaroModel.ground_altitude, ge=-500.0, le=11000.0)
 
 
 class MagTableModel(StrictModel):
     """``[sensors] mag = {...}`` (:class:`quadlab.sensors.MagModel`)."""
 
-    rate_hz: Rate = 50.0
-    heading_std: NonNeg = 0.02
-    field_strength: float = Field(50.0, gt=0, le=1e6)
-    inclination: float = Field(math.radians(60.0), ge=-1.55, le=1.55)
-    declination: float = Field(0.0, ge=-math.pi, le=math.pi)
-    hard_iron: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rate_hz: Rate = MagModel.rate_hz
+    heading_std: NonNeg = MagModel.heading_std
+    field_strength: float = Field(MagModel.field_strength, gt=0, le=1e6)
+    inclination: float = Field(MagModel.inclination, ge=-1.55, le=1.55)
+    declination: float = Field(MagModel.declination, ge=-math.pi, le=math.pi)
+    hard_iron: tuple[float, float, float] = MagModel.hard_iron
 
 
 class SensorsModel(StrictModel):
@@ -587,7 +590,6 @@ class SensorsModel(StrictModel):
 
     def build(self) -> Any:
         """The :class:`quadlab.sensors.Sensors` of this table."""
-        from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors
 
         def one(cls: Any, m: Any) -> Any:
             return None if m is None else cls(**m.model_dump())
@@ -599,22 +601,20 @@ class SensorsModel(StrictModel):
 class EstimatorModel(StrictModel):
     """``[estimator]`` (:class:`quadlab.estimation.Estimator`)."""
 
-    type: Literal["truth", "complementary", "ekf"] = "truth"
-    initial_attitude_error: Small3 = (0.0, 0.0, 0.0)
-    attitude_std: float = Field(0.1, gt=0, le=10.0)
-    position_std: float = Field(1.0, gt=0, le=MAX_LENGTH)
-    velocity_std: float = Field(0.5, gt=0, le=MAX_SPEED)
-    gyro_bias_std: float = Field(0.01, gt=0, le=MAX_ANGULAR)
-    accel_bias_std: float = Field(0.2, gt=0, le=1e6)
-    converge_time: Time = 2.0
-    kp: float = Field(1.0, ge=0, le=MAX_GAIN)
-    ki: float = Field(0.05, ge=0, le=MAX_GAIN)
-    position_gain: float = Field(0.1, ge=0, le=1.0)
+    type: Literal["truth", "complementary", "ekf"] = "truth"  # Estimator.type (a Literal here)
+    initial_attitude_error: Small3 = Estimator.initial_attitude_error
+    attitude_std: float = Field(Estimator.attitude_std, gt=0, le=10.0)
+    position_std: float = Field(Estimator.position_std, gt=0, le=MAX_LENGTH)
+    velocity_std: float = Field(Estimator.velocity_std, gt=0, le=MAX_SPEED)
+    gyro_bias_std: float = Field(Estimator.gyro_bias_std, gt=0, le=MAX_ANGULAR)
+    accel_bias_std: float = Field(Estimator.accel_bias_std, gt=0, le=1e6)
+    converge_time: Time = Estimator.converge_time
+    kp: float = Field(Estimator.kp, ge=0, le=MAX_GAIN)
+    ki: float = Field(Estimator.ki, ge=0, le=MAX_GAIN)
+    position_gain: float = Field(Estimator.position_gain, ge=0, le=1.0)
 
     def build(self) -> Any:
         """The :class:`quadlab.estimation.Estimator` of this table."""
-        from ..estimation import Estimator
-
         return Estimator(**self.model_dump())
 
 
