@@ -833,6 +833,10 @@ _TUNE_TIMES = (r"in [\d.]+ s\b", r"[\d.]+ ms each", r"speed-up [\d.]+x", r"\(run
 #: bench_envs: every rate and ratio
 _ENVS_TIMES = (r"[\d.]+(?:e[-+]\d+)? (?:env-steps|periods)/s", r"= [\d.]+x")
 
+#: bench_estimation: the flights' milliseconds, the ratios and the batch rates
+_ESTIMATION_TIMES = (r"[\d.]+ ms", r"ratio [\d.]+", r"[\d.]+ M vehicle-steps/s",
+                     r"truth/ekf [\d.]+")
+
 
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
@@ -867,6 +871,9 @@ GENERATORS: dict[str, Generator] = {
         _masker(r"^.*$"), in_tests=False),
     "bench-envs-1": Generator("docs/envs.md", lambda: _benchmark(
         "bench-envs-1", "bench_envs.py", "--threads", "1"), _masker(*_ENVS_TIMES),
+        in_tests=False),
+    "bench-estimation": Generator("docs/estimation.md", lambda: _benchmark(
+        "bench-estimation", "bench_estimation.py"), _masker(*_ESTIMATION_TIMES),
         in_tests=False),
 }
 

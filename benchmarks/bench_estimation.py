@@ -1,4 +1,4 @@
-"""Benchmark of the estimators in the loop (issue 28): python scripts/bench_estimation.py
+"""Benchmark of the estimators in the loop (issue 28): python benchmarks/bench_estimation.py
 
 A 10 s thesis position flight on the EKF against the truth path (the best and the median
 of interleaved repeats, in the same run: on a shared machine the best is the cleaner
