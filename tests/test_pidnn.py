@@ -221,6 +221,17 @@ def test_weights_files_round_trip_and_bad_ones_are_named(tmp_path):
     q, prov = load_weights(f)
     np.testing.assert_array_equal(q.vector(), p.vector())
     assert prov == {"seed": 7}
+    # the provenance is stored as UTF-8 bytes (a numpy str array is UTF-32: 4 bytes a
+    # character); a file written the older way (a 0-d str array) still reads
+    prov_text = '{"note": "\u00e9t\u00e9", "seed": 7}'
+    with np.load(f, allow_pickle=False) as z:
+        stored = {k: z[k] for k in z.files}
+    assert stored["provenance"].dtype == np.uint8
+    assert stored["provenance"].nbytes == len(b'{"seed": 7}')
+    older = tmp_path / "older.npz"
+    np.savez(older, **{**stored, "provenance": np.array(prov_text)})
+    assert load_weights(older)[1] == {"note": "\u00e9t\u00e9", "seed": 7}
+    assert load_weights(older)[1]["note"] == "été"
     bad = tmp_path / "bad.npz"
     np.savez(bad, xy_w1=np.zeros((2, 3)))
     with pytest.raises(ValueError, match="not a pid-nn weights file"):

@@ -238,7 +238,25 @@ def save_weights(path: str | Path, params: PIDNNParams, provenance: dict[str, An
                  input_scale=np.array(params.input_scale),
                  accel_max=params.accel_max, thrust_accel_max=params.thrust_accel_max,
                  integral_max=params.integral_max,
-                 provenance=np.array(json.dumps(provenance, sort_keys=True)))
+                 provenance=_text_bytes(json.dumps(provenance, sort_keys=True)))
+
+
+def _text_bytes(text: str) -> NDArray[np.uint8]:
+    """``text`` as its UTF-8 bytes (numpy stores a ``str`` array as UTF-32: four bytes a
+    character, which made the provenance 45 of the file's 50 kB).
+    """
+    return np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
+
+
+def _text_of(entry: np.ndarray) -> str:
+    """The text of an entry written by :func:`_text_bytes`, or of an older file's ``str``
+    array.
+    """
+    if entry.dtype == np.uint8:
+        return entry.tobytes().decode("utf-8")
+    if entry.dtype.kind == "U" and entry.ndim == 0:
+        return str(entry)
+    raise ValueError(f"provenance is neither UTF-8 bytes nor a text, got dtype {entry.dtype}")
 
 
 #: what a weights file is, for the messages about one that is not
@@ -275,7 +293,7 @@ def load_weights(path: str | Path | None = None, frame: str = "ENU",
                              tuple(float(v) for v in data["input_scale"]),  # type: ignore[arg-type]
                              float(data["accel_max"]), float(data["thrust_accel_max"]),
                              float(data["integral_max"]))
-        provenance = json.loads(str(data["provenance"])) if "provenance" in data else {}
+        provenance = json.loads(_text_of(data["provenance"])) if "provenance" in data else {}
     except KeyError as exc:
         raise InputError(f"{path}: not {_WEIGHTS_FILE}: no entry {exc}") from None
     except (ValueError, TypeError) as exc:
