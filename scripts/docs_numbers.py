@@ -838,6 +838,206 @@ _ESTIMATION_TIMES = (r"[\d.]+ ms", r"ratio [\d.]+", r"[\d.]+ M vehicle-steps/s",
                      r"truth/ekf [\d.]+")
 
 
+# --- typed numbers made generated: reproduction, tuning, controllers, identification -------
+
+@functools.cache
+def _thesis_flights(overrides: tuple[tuple[str, str], ...] = (),
+                    scenario: str = "thesis") -> dict[str, object]:
+    """The flights of a scenario (the thesis's by default), each with its peak commands,
+    as ``quadlab simulate`` flies them: ``overrides`` as ``--set``-style (table, TOML value).
+    """
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    from quadlab import load_scenarios
+    from quadlab.simulation.single import simulate
+
+    over: dict[str, dict[str, object]] = {}
+    for table, value in overrides:
+        over.setdefault(table, {}).update(tomllib.loads(value))
+    path = ROOT / "examples" / scenario if scenario.endswith(".toml") else scenario
+    return {sc.name: simulate(sc) for sc in load_scenarios(path, over or None)}
+
+
+def _reproduction_notes() -> str:
+    """Items 3 to 5 of docs/reproduction.md's "Why the numbers differ": the derivative kick,
+    the derivative on the measurement, the rotor limits and the position flight.
+    """
+    import numpy as np
+
+    ideal = _thesis_flights()
+    rotors = _thesis_flights((("actuators", 'model = "rotors"'),))
+    dom = _thesis_flights(scenario="derivative_on_measurement.toml")
+    z = ideal["z-step"]
+    peaks = {name: z.peak_commands()[name] for name in ("U1", "U2", "U4")}
+    roll_peak = ideal["roll-step"].peak_commands()["U2"]["peak_abs"]
+    yaw_peak = ideal["yaw-step"].peak_commands()["U4"]["peak_abs"]
+    m = {name: res.metrics() for name, res in rotors.items()}
+    mz, myaw = m["z-step"]["z"], m["yaw-step"]["yaw"]
+    pos = ideal["position"]
+    xy_min = float(np.min(pos.x[:, [0, 2]]))
+    x_min_rotors = float(np.min(rotors["position"].x[:, 0]))
+    dom_z = dom["z-step-dom"].metrics()["z"].overshoot_pct
+    dom_roll = dom["roll-step-dom"].metrics()["roll"].overshoot_pct
+    w_max = rotors["z-step"].vehicle.w_max
+    return (
+        "3. **The overshoot comes from the derivative acting on the error.** The set-point "
+        "step passes\n   through D (a \"derivative kick\": U1 peaks at "
+        f"{z.peak_commands()['U1']['peak_abs']:.0f} N against the "
+        f"{peaks['U1']['rotor_max']:.1f} N the rotors can give;\n"
+        f"   U2 at {roll_peak:.1f} N, U4 at {yaw_peak:.1f} N m against "
+        f"{peaks['U4']['rotor_max']:.2f} N m). With the derivative on the measurement\n"
+        "   (`examples/derivative_on_measurement.toml`, setpoint weight c = 0) the z overshoot "
+        f"falls to\n   {dom_z:.1f} % and the roll overshoot to {dom_roll:.1f} % (errata 15).\n"
+        "4. **Real rotors change the picture.** `quadlab simulate --rotor-limits` sends U "
+        f"through the\n   mixer with w_max = {w_max:g} rad/s (a quadlab assumption; Table 4.1 "
+        "gives no limit): the z kick is\n   clipped, the z overshoot falls to "
+        f"{mz.overshoot_pct:.1f} % and its rise time grows to {mz.rise_time:.2f} s; the yaw "
+        f"loop,\n   limited to {peaks['U4']['rotor_max']:.2f} N m, barely overshoots "
+        f"({myaw.overshoot_pct:.1f} %) and settles in {myaw.settling_time_2pct:.2f} s.\n"
+        "5. **The position flight (not in the thesis) first moves away from the target.** "
+        "With ideal\n   actuators the z loop's kick is followed by a negative total thrust "
+        f"(U1 down to {float(np.min(pos.u_cmd[:, 0])):.1f} N) while\n   the vehicle is "
+        f"already pitched towards (1, 1): x and y go to {xy_min:.2f} m before turning back. "
+        "With\n   `--rotor-limits` thrust cannot be negative and the path is monotone "
+        f"(min x = {round(x_min_rotors, 3) + 0.0:g}).\n")
+
+
+def _previous_tune_margin() -> str:
+    """The roll delay margin of the ``--nominal`` tune (the previous default) on its own loop
+    model, and what the standard uncertainty set (its robustness file) makes of its gains.
+    """
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    from quadlab.tuning.frequency import scenario_loops
+
+    nominal, _, table = _cli_tune("--nominal")
+    (roll,) = scenario_loops(nominal, ("roll",))
+    dm, h = roll["delay_margin_s"], roll["_gains"].h
+    rows = [r for r in tomllib.loads(table)["case"]
+            if r["name"].startswith(("motor lag", "delay"))]
+    failed = [lp for lp in dict.fromkeys(r["loop"] for r in rows)
+              if all(not r["ok"] for r in rows if r["loop"] == lp)]
+    lags = sorted({r["name"] for r in rows if r["name"].startswith("motor lag")},
+                  key=lambda c: float(c.split()[2]))
+    lost = [c for c in lags if all(r["status"] != "completed" for r in rows
+                                   if r["name"] == c and r["loop"] in ("roll", "pitch"))]
+    names = ", ".join(failed[:-1]) + (" and " if len(failed) > 1 else "") + failed[-1]
+    return textwrap.fill(
+        f"The previous default tune (Ms <= 2 on the loop without motor lag) had a roll delay "
+        f"margin of {1e3 * dm:.1f} ms, {dm / h:.2g} control periods; flown on the nonlinear "
+        f"plant through the rotor layer (`quadlab.tuning.uncertainty.robustness_table`; the "
+        f"first table of the benchmark at the end of this section), its {names} loops fail "
+        f"every motor-lag and delay case"
+        + (f", roll and pitch losing control from {lost[0].removeprefix('motor lag ')} of "
+           f"motor lag on." if lost else "."), width=95) + "\n"
+
+
+
+def _se3_rates() -> str:
+    """SE(3) through the rate loop on the compare circle, ENU and NED: its RMS error against
+    the torque law's, "rotors" against "inputs", and the Python rate loop's cost.
+    """
+    import numpy as np
+
+    from quadlab.controllers import GeometricController
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.simulation.trajectory import tracking_metrics
+    from quadlab.studies.compare import default_cases
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    rms, apart, seconds = {}, 0.0, {}
+    for frame in ("ENU", "NED"):
+        (case,) = [c for c in default_cases(v, frame) if c.name == "circle"]
+        flown = {}
+        for output, hz in (("inputs", None), ("rates", None), ("rates", 100), ("rotors", None)):
+            ctrl = GeometricController(case.model, frame, trajectory=case.trajectory,
+                                       output=output,
+                                       rate_loop=None if hz is None else {"rate_hz": hz})
+            t0 = time.perf_counter()
+            res = simulate_loop(case.vehicle, ctrl, case.references, frame=frame,
+                                config=case.config, x0=case.x0)
+            seconds[frame, output, hz] = time.perf_counter() - t0
+            if not res.ok:
+                raise RuntimeError(f"SE(3) {output} on the circle ({frame}): {res.message}")
+            flown[output] = res
+            rms[frame, output, hz] = tracking_metrics(
+                res.t, res.x[:, [0, 2, 4]], res.x[:, 10], case.trajectory,
+                skip=5.0)["rms_position_error"]
+        apart = max(apart, float(np.max(np.abs(flown["rotors"].x - flown["inputs"].x))))
+    cfg = case.config
+    rates = max(v for (_, out, _), v in rms.items() if out == "rates")
+    torque = max(v for (_, out, _), v in rms.items() if out == "inputs")
+    # the NED flights ran after the ENU ones had compiled everything: their times
+    fast, slow = seconds["NED", "rates", 100], seconds["NED", "rates", None]
+    per_step = (slow - fast) / (cfg.duration * cfg.physics_hz) * 1e6
+    return textwrap.fill(
+        f"On the compare circle (r = 1 m, 10 s per lap, {cfg.duration:g} s) SE(3) in rates "
+        f"mode tracks within {1e3 * rates:.1f} mm RMS in ENU and NED (the rate loop at "
+        f"{cfg.physics_hz / 1e3:g} kHz or at 100 Hz), against {1e3 * torque:.1f} mm with its "
+        f"torque law; `\"rotors\"` flies the same path as `\"inputs\"` to "
+        + ("1e-9 m" if apart < 1e-9 else f"{apart:.1e} m")
+        + f". Cost: the {cfg.duration:g} s circle takes {slow:.1f} s with the rate loop at "
+        f"{cfg.physics_hz / 1e3:g} kHz against {fast:.1f} s at the control rate (about "
+        f"{per_step:.0f} us per physics step of Python; `python scripts/docs_numbers.py "
+        f"se3-rates` on this project's 2-core machine).", width=95) + "\n"
+
+
+def _mpc_cost() -> str:
+    """The median and p95 solve time of the MPC on the 3 m step of its checks."""
+    import numpy as np
+
+    from quadlab.controllers import MPCController
+    from quadlab.simulation import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    refs = ReferenceSchedule(steps={"x": [(0.0, 3.0)], "z": [(0.0, 1.0)]})
+    mpc = MPCController(v, tilt_max=0.3)
+    simulate_loop(v, mpc, refs, config=SimConfig(duration=1.0))  # compiled, solver built
+    mpc = MPCController(v, tilt_max=0.3)
+    res = simulate_loop(v, mpc, refs, config=SimConfig(duration=8.0))
+    times = 1e3 * np.asarray(mpc.solve_times)
+    return textwrap.fill(
+        f"On the 3 m step of the checks ({res.t[-1]:g} s, {times.size} solves, "
+        f"{mpc.fallbacks} fallbacks) the median solve took {np.median(times):.2f} ms "
+        f"(`python scripts/docs_numbers.py mpc-cost` on this project's 2-core machine).",
+        width=95) + "\n"
+
+
+def _identified_flight() -> str:
+    """docs/identification.md's table: the thesis steps through the rotors with the motors
+    identified from examples/motor_log.csv, ideal motors against the identified lag.
+    """
+    from quadlab import Vehicle, load_scenarios, simulate
+    from quadlab.identify import identify_motor, read_motor_log
+
+    fit = identify_motor(read_motor_log(ROOT / "examples" / "motor_log.csv"))
+    vehicle = Vehicle.preset("benigno2015").replace(**fit.vehicle_fields())
+    steps = load_scenarios("thesis", {"actuators": {"model": "rotors"}}, vehicle=vehicle)[:4]
+    cells = {}
+    for sc in steps:
+        loop = sc.name.removesuffix("-step")
+        row = []
+        for tau in (0.0, vehicle.motor_tau):
+            m = simulate(replace(sc, vehicle=vehicle.replace(motor_tau=tau))).metrics()[loop]
+            row.append(f"{m.overshoot_pct:.1f} %, {m.settling_time_2pct:.2f} s")
+        cells[sc.name] = row
+    if cells.get("roll-step") == cells.get("pitch-step"):
+        cells = {("roll-step, pitch-step" if n == "roll-step" else n): c
+                 for n, c in cells.items() if n != "pitch-step"}
+    lines = ["| experiment | ideal motors: overshoot, settling | identified lag "
+             f"({1e3 * vehicle.motor_tau:.0f} ms): overshoot, settling |", "|---|---|---|"]
+    lines += [f"| {n} | {a} | {b} |" for n, (a, b) in cells.items()]
+    return "\n".join(lines) + "\n"
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -875,6 +1075,12 @@ GENERATORS: dict[str, Generator] = {
     "bench-estimation": Generator("docs/estimation.md", lambda: _benchmark(
         "bench-estimation", "bench_estimation.py"), _masker(*_ESTIMATION_TIMES),
         in_tests=False),
+    "reproduction-notes": Generator("docs/reproduction.md", _reproduction_notes),
+    "previous-tune": Generator("docs/tuning.md", _previous_tune_margin),
+    "se3-rates": Generator("docs/controllers.md", _se3_rates, _masker(
+        r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),
+    "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms")),
+    "identified-flight": Generator("docs/identification.md", _identified_flight),
 }
 
 
