@@ -729,15 +729,17 @@ def _mask_all(text: str) -> str:
 FUZZ_EXAMPLES = 5000
 
 
-def _reliability_fuzz() -> str:
-    """``QUADLAB_FUZZ_EXAMPLES=5000 pytest tests/test_reliability_fuzz.py`` (hypothesis seed
-    0): the examples of each property, what the loaders made of them (hypothesis's events),
-    the time and the test process's peak memory.
+def _fuzz_run(test_file: str, examples: int, events: str
+              ) -> tuple[str, float, dict[str, tuple[int, dict[str, float]]]]:
+    """``QUADLAB_FUZZ_EXAMPLES=EXAMPLES pytest TEST_FILE`` (hypothesis seed 0, this tree's
+    ``src`` first): its output (with the test process's peak resident memory, kB, as
+    ``maxrss N``), the seconds it took and per property the examples passing and the share
+    (%) of each hypothesis event matching ``events``.
     """
     import os
     import subprocess
 
-    env = {**os.environ, "QUADLAB_FUZZ_EXAMPLES": str(FUZZ_EXAMPLES),
+    env = {**os.environ, "QUADLAB_FUZZ_EXAMPLES": str(examples),
            "PYTHONPATH": os.pathsep.join([str(ROOT / "src"),
                                           *filter(None, [os.environ.get("PYTHONPATH")])])}
     # the test process reports its own peak resident memory (kB on Linux) as it ends
@@ -745,22 +747,33 @@ def _reliability_fuzz() -> str:
                 "print(f'maxrss {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}'); "
                 "sys.exit(code)")
     t0 = time.perf_counter()
-    run = subprocess.run([sys.executable, "-c", measured, "tests/test_reliability_fuzz.py",
+    run = subprocess.run([sys.executable, "-c", measured, test_file,
                           "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
                           "--hypothesis-show-statistics"], cwd=ROOT, env=env,
                          capture_output=True, text=True)
-    minutes = (time.perf_counter() - t0) / 60.0
+    seconds = time.perf_counter() - t0
     if run.returncode != 0:
         raise RuntimeError(f"the fuzzing run failed:\n{run.stdout[-3000:]}")
-    peak_mb = int(re.findall(r"maxrss (\d+)", run.stdout)[-1]) / 1024.0
-    blocks = re.split(r"\ntests/test_reliability_fuzz\.py::(\w+):\n", run.stdout)[1:]
+    blocks = re.split(rf"\n{re.escape(test_file)}::(\w+):\n", run.stdout)[1:]
     stats = {}
     for name, body in zip(blocks[::2], blocks[1::2]):
         passing = sum(int(n) for n in re.findall(r"- (\d+) passing", body))
-        events = {what: float(p) for p, what in
-                  re.findall(r"\* ([\d.]+)%, (loaded|refused: \w+)", body)}
-        stats[name] = (passing, events)
-    passed = re.search(r"(\d+) passed", run.stdout)
+        shares = {what: float(p) for p, what in
+                  re.findall(rf"\* ([\d.]+)%, ({events})", body)}
+        stats[name] = (passing, shares)
+    return run.stdout, seconds, stats
+
+
+def _reliability_fuzz() -> str:
+    """``QUADLAB_FUZZ_EXAMPLES=5000 pytest tests/test_reliability_fuzz.py`` (hypothesis seed
+    0): the examples of each property, what the loaders made of them (hypothesis's events),
+    the time and the test process's peak memory.
+    """
+    stdout, seconds, stats = _fuzz_run("tests/test_reliability_fuzz.py", FUZZ_EXAMPLES,
+                                       r"loaded|refused: \w+")
+    minutes = seconds / 60.0
+    peak_mb = int(re.findall(r"maxrss (\d+)", stdout)[-1]) / 1024.0
+    passed = re.search(r"(\d+) passed", stdout)
     binary = stats.get("test_binary_files", (0, {}))[0]
     files = sum(n for n, _ in stats.values())
     refused = [max(p for w, p in ev.items() if w.startswith("refused")) for _, ev in
@@ -778,6 +791,31 @@ def _reliability_fuzz() -> str:
         f"loader's own error ({', '.join(errors)}), {min(loaded):.2g} to {max(loaded):.2g} % "
         f"loaded, none raised anything else. The test process peaked at {peak_mb:.0f} MB "
         f"resident: no load allocates more than a small file's worth.", width=95) + "\n"
+
+
+#: examples per property of the longer run of the other surfaces' fuzzers
+SURFACE_EXAMPLES = 400
+
+
+def _fuzz_surfaces() -> str:
+    """``QUADLAB_FUZZ_EXAMPLES=400 pytest tests/test_fuzz_surfaces.py`` (hypothesis seed 0):
+    the tests passing, the time, the share of hostile motor logs refused with quadlab's error
+    and of mutated Dash bodies answered 400.
+    """
+    stdout, seconds, stats = _fuzz_run("tests/test_fuzz_surfaces.py", SURFACE_EXAMPLES,
+                                       r"refused: \w+|taken|HTTP \d+|flown")
+    passed = re.search(r"(\d+) passed", stdout)
+    logs = stats.get("test_hostile_motor_logs", (0, {}))[1]
+    dash = stats.get("test_hostile_dash_bodies", (0, {}))[1]
+    refused = max(((p, w) for w, p in logs.items() if w.startswith("refused")),
+                  default=(0.0, "refused: none"))
+    return textwrap.fill(
+        f"Last longer run (`python scripts/docs_numbers.py fuzz-surfaces`, "
+        f"{time.strftime('%Y-%m-%d')}, hypothesis seed 0): {SURFACE_EXAMPLES} examples each, "
+        f"all {passed.group(1) if passed else '?'} tests passing in {seconds:.0f} s "
+        f"({refused[0]:.0f} % of the hostile motor logs refused with an "
+        f"`{refused[1].removeprefix('refused: ')}`; {dash.get('HTTP 400', 0.0):.0f} % of the "
+        f"mutated Dash bodies answered 400).", width=95) + "\n"
 
 
 # --- benchmarks: docs/batch.md, docs/tuning.md, docs/envs.md -------------------------------
@@ -1081,6 +1119,9 @@ GENERATORS: dict[str, Generator] = {
         r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),
     "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms")),
     "identified-flight": Generator("docs/identification.md", _identified_flight),
+    # a minute of fuzzing: run by this script only
+    "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
+                               _masker(r"in \d+ s\b"), in_tests=False),
 }
 
 
