@@ -1076,6 +1076,43 @@ def _identified_flight() -> str:
     lines += [f"| {n} | {a} | {b} |" for n, (a, b) in cells.items()]
     return "\n".join(lines) + "\n"
 
+
+def _montecarlo_mass_inertia() -> str:
+    """``quadlab montecarlo examples/studies/mass_inertia_mc.toml --no-figures`` as a user runs
+    it: the z lines of its summary, the time it took and the share not settled.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    from quadlab.cli import main
+
+    study = "examples/studies/mass_inertia_mc.toml"
+    out = io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            code = main(["montecarlo", str(ROOT / study), "--no-figures", "--out",
+                         str(Path(tmp) / "mc")])
+        seconds = time.perf_counter() - t0
+    if code != 0:
+        raise RuntimeError(f"quadlab montecarlo {study} exited {code}")
+    lines = [ln.rstrip() for ln in out.getvalue().splitlines()
+             if re.match(r"  z +(overshoot_pct|settling_time_2pct) ", ln)]
+    counts = re.search(r"(\d+) of (\d+) not settled", lines[-1])
+    if len(lines) != 2 or counts is None:
+        raise RuntimeError(f"quadlab montecarlo {study}: no z summary in\n{out.getvalue()}")
+    unsettled, members = int(counts.group(1)), int(counts.group(2))
+    return (textwrap.fill(f"The shipped mass/inertia study (`quadlab montecarlo {study}`, "
+                          f"{members:,} members, {seconds:.0f} s here):", width=95)
+            + "\n\n```\n" + "\n".join(lines) + "\n```\n\n"
+            + textwrap.fill(
+                "(the controller's hover feed-forward keeps the nominal mass, and its slow "
+                "integral removes the mismatch's offset only after the 10 s of the run: "
+                f"{100 * unsettled / members:.0f} % of the members are not within 2 % at the "
+                "end; it used to print the median of the settled members alone).", width=95)
+            + "\n")
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1122,6 +1159,9 @@ GENERATORS: dict[str, Generator] = {
     # a minute of fuzzing: run by this script only
     "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
                                _masker(r"in \d+ s\b"), in_tests=False),
+    # 10,000 members, half a minute: run by this script only (its time masked)
+    "montecarlo-mass-inertia": Generator("docs/batch.md", _montecarlo_mass_inertia,
+                                         _masker(r"\d+ s here"), in_tests=False),
 }
 
 
