@@ -1159,6 +1159,9 @@ GENERATORS: dict[str, Generator] = {
     # a minute of fuzzing: run by this script only
     "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
                                _masker(r"in \d+ s\b"), in_tests=False),
+    "bench-envs-active": Generator("docs/envs.md", lambda: _benchmark(
+        "bench-envs-active", "bench_envs.py", env={"OMP_WAIT_POLICY": "ACTIVE"}),
+        _masker(*_ENVS_TIMES), in_tests=False),
     # 10,000 members, half a minute: run by this script only (its time masked)
     "montecarlo-mass-inertia": Generator("docs/batch.md", _montecarlo_mass_inertia,
                                          _masker(r"\d+ s here"), in_tests=False),
