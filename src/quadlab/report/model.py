@@ -304,7 +304,7 @@ def simulate_model(folder: Path) -> SimulateModel:
                      r.get("actuators"), f"{100 * float(r.get('saturation_fraction', 0)):.1f} %",
                      f"{data[name]['t'][-1]:g} s, {data[name]['t'].size} samples"])
     settings = Table.of(["experiment", "status", "message", "frame", "vehicle", "actuators",
-                         "beyond rotor limits", "recorded"], rows)
+                         "rotor commands outside limits", "recorded"], rows)
     notes = tuple(f"{name}: {note}" for name, r in run.items() for note in r.get("notes", []))
     other = [name for name, r in run.items() if r.get("gains_file")]
     other_gains = (f"{', '.join(other)}: flown with the gains of {run[other[0]]['gains_file']} "
