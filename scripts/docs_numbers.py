@@ -1113,6 +1113,71 @@ def _montecarlo_mass_inertia() -> str:
                 "end; it used to print the median of the settled members alone).", width=95)
             + "\n")
 
+
+def _ultimate_points() -> str:
+    """docs/tuning.md's ultimate points of the outer loops (analytic, simulated on the
+    nonlinear model, relay) and what the classic Ziegler-Nichols rule makes of them.
+    """
+    from quadlab import load_scenarios
+    from quadlab.controllers import thesis_gains
+    from quadlab.simulation.single import simulate
+    from quadlab.tuning.frequency import scenario_loops
+    from quadlab.tuning.loops import zn_tune
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    base = thesis_gains("ENU")
+    rows, found = [], {}
+    for loop in ("z", "roll", "yaw"):
+        found[loop] = {m: zn_tune(v, loop, base, method=m)
+                       for m in ("analytic", "simulation", "relay")}
+        a, sim, relay = (found[loop][m] for m in ("analytic", "simulation", "relay"))
+        rows.append(f"| {'roll, pitch' if loop == 'roll' else loop} | {a.kv:#.3g} | "
+                    f"{a.point.ku:#.5g} | {sim.point.ku:#.5g} | {relay.point.ku:.4g} | "
+                    f"{a.point.pu:.4f} s | {sim.point.pu:.4f} s | {relay.point.pu:.3f} s |")
+    ku_low = [1 - r["relay"].point.ku / r["analytic"].point.ku for r in found.values()]
+    pu_long = [r["relay"].point.pu / r["analytic"].point.pu - 1 for r in found.values()]
+    samples = {round(r["relay"].point.pu / base.h) for r in found.values()}
+    thesis = {sc.name: sc for sc in load_scenarios("thesis")}
+    flown = {}
+    for loop in ("z", "roll", "yaw"):
+        g = found[loop]["analytic"].gains
+        sc = replace(thesis[f"{loop}-step"],
+                     controller=thesis[f"{loop}-step"].controller.replace(**{loop: g}))
+        m = simulate(sc).metrics()[loop]
+        (margin,) = scenario_loops(sc, (loop,))
+        flown[loop] = (g, m.overshoot_pct, m.settling_time_2pct, margin["phase_margin_deg"])
+    same = len({(f"{o:.0f}", f"{t:.2f}", f"{pm:.0f}") for _, o, t, pm in flown.values()}) == 1
+    gz, gr, gy = (flown[lp][0] for lp in ("z", "roll", "yaw"))
+    _, over, settle, pm = flown["roll"]
+    dynamics = (f"Every loop then has the same normalised dynamics: {over:.0f} % overshoot, "
+                f"2 % settling in {settle:.2f} s, phase margin {pm:.0f} degrees" if same else
+                "The loops then overshoot " + ", ".join(
+                    f"{lp} {o:.0f} % (2 % settling {t:.2f} s, phase margin {p_:.0f} degrees)"
+                    for lp, (_, o, t, p_) in flown.items()))
+    return (
+        "| loop | kv | Ku analytic | Ku simulation (nonlinear model) | Ku relay | Pu analytic "
+        "| Pu simulation | Pu relay |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)
+        + "\n\n" + textwrap.fill(
+            "The analytic and simulated values agree to the bisection tolerance (1e-3): a "
+            "single-axis motion about hover is exactly the linear model. The relay experiment "
+            "(Åström-Hägglund, `Ku = 4 d / (π a)`) is a describing-function estimate: here it "
+            f"reads Ku about {100 * min(ku_low):.0f}"
+            + (f"-{100 * max(ku_low):.0f}" if f"{100 * min(ku_low):.0f}" !=
+               f"{100 * max(ku_low):.0f}" else "")
+            + f" % low and Pu {100 * max(pu_long):.0f} % long, because the limit cycle of a "
+            "sampled loop locks to a whole number of samples ("
+            + ", ".join(str(n) for n in sorted(samples)) + " here). On a continuous "
+            "third-order lag `K/(τ s + 1)^3` the same code is within a few percent of the "
+            "exact `Ku = 8/K`, `Pu = 2 π τ / √3` (tests).", width=95) + "\n\n"
+        + textwrap.fill(
+            "The Ziegler-Nichols classic rule on those points (`quadlab tune --method "
+            f"zn-classic`) gives, for roll, `Kp = {gr.kp:.3g}, Ki = {gr.ki:.3g}, Kd = "
+            f"{gr.kd:.3g}, c = {gr.c:.2g}` (z: {gz.kp:.4g}, {gz.ki:.5g}, {gz.kd:.3g}; yaw: "
+            f"{gy.kp:.3g}, {gy.ki:.3g}, {gy.kd:.3g}). {dynamics}: the quarter-decay response "
+            "Ziegler and Nichols aimed at, far more aggressive than the thesis's hand-adjusted "
+            "gains.", width=95) + "\n")
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1156,6 +1221,7 @@ GENERATORS: dict[str, Generator] = {
         r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),
     "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms")),
     "identified-flight": Generator("docs/identification.md", _identified_flight),
+    "ultimate-points": Generator("docs/tuning.md", _ultimate_points),
     # a minute of fuzzing: run by this script only
     "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
                                _masker(r"in \d+ s\b"), in_tests=False),
