@@ -1178,6 +1178,73 @@ def _ultimate_points() -> str:
             "Ziegler and Nichols aimed at, far more aggressive than the thesis's hand-adjusted "
             "gains.", width=95) + "\n")
 
+
+def _se3_upset() -> str:
+    """SE(3) in rates mode from examples/upset_recovery_se3.toml (pitch 90 deg, a 25 rad/s
+    roll spin), ENU and NED: when it is first level within 5 deg, how far it tilts again and
+    how far from its set-point it ends.
+    """
+    import numpy as np
+
+    from quadlab import load_scenarios
+    from quadlab.simulation.single import simulate
+
+    path = ROOT / "examples" / "upset_recovery_se3.toml"
+    first, again, off, ends = [], [], [], set()
+    for frame in ("ENU", "NED"):
+        (sc,) = load_scenarios(path, {"frame": frame,
+                                      "controller": {"options": {"output": "rates"}}})
+        res = simulate(sc)
+        if not res.ok:
+            raise RuntimeError(f"the upset in rates mode ({frame}): {res.message}")
+        tilt = np.degrees(np.arccos(np.clip(np.cos(res.x[:, 6]) * np.cos(res.x[:, 8]), -1, 1)))
+        k = int(np.argmax(tilt < 5.0))
+        first.append(float(res.t[k]))
+        again.append(float(np.max(tilt[k:])))
+        off.append(float(np.linalg.norm(res.x[-1, [0, 2, 4]] - res.x[0, [0, 2, 4]])))
+        ends.add(float(res.t[-1]))
+    return textwrap.fill(
+        f"In rates mode it also recovers the upset of [outcomes.md](outcomes.md) "
+        f"(`examples/upset_recovery_se3.toml` with `output = \"rates\"`: pitch 90 deg with a "
+        f"25 rad/s roll spin), in ENU and NED: first within 5 deg of level at "
+        f"{max(first):.2f} s (then tilting again by up to {max(again):.0f} deg), "
+        f"{1e3 * max(off):.1f} mm from its start point at the end of the {max(ends):g} s run.",
+        width=95) + "\n"
+
+
+def _bumpless() -> str:
+    """The zero start against the bumpless one, with the ``--nominal`` tune's z loop: a
+    vehicle hovering at 1 m with its reference there (ideal actuators).
+    """
+    import numpy as np
+
+    from quadlab.controllers import thesis_gains
+    from quadlab.controllers.cascade import LOOPS
+    from quadlab.simulation import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    nominal, _, _ = _cli_tune("--nominal")
+    z = nominal.controller.z
+    gains = thesis_gains("ENU").replace(loops=LOOPS, z=z)
+    x0 = np.zeros(12)
+    x0[4] = 1.0
+    refs = ReferenceSchedule(initial=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    flown = {on: simulate_loop(v, gains.replace(bumpless=on), refs, x0=x0,
+                               config=SimConfig(duration=4.0)) for on in (True, False)}
+    zero, start = flown[False], flown[True]
+    drop = 1.0 - float(np.min(zero.x[:, 4]))
+    dev = float(np.max(np.linalg.norm(start.x[:, [0, 2, 4]] - [0.0, 0.0, 1.0], axis=1)))
+    return textwrap.fill(
+        f"The zero start kicks whenever `b` or `c` is below 1: with the `--nominal` tune's z "
+        f"loop (`b = {z.b:.2g}, c = {z.c:.2g}`) a vehicle hovering at 1 m with its reference "
+        f"at 1 m commands U1 = {zero.u_cmd[0, 0]:.1f} N at t = 0 and drops {drop:.2f} m "
+        f"(ideal actuators); bumpless, it commands U1 = m g "
+        f"({start.u_cmd[0, 0]:.2f} N) and stays "
+        + ("where it is (to 1e-9 m)." if dev < 1e-9 else f"within {1e3 * dev:.2g} mm."),
+        width=95) + "\n"
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1222,6 +1289,8 @@ GENERATORS: dict[str, Generator] = {
     "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms")),
     "identified-flight": Generator("docs/identification.md", _identified_flight),
     "ultimate-points": Generator("docs/tuning.md", _ultimate_points),
+    "se3-upset": Generator("docs/controllers.md", _se3_upset),
+    "bumpless": Generator("docs/controllers.md", _bumpless),
     # a minute of fuzzing: run by this script only
     "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
                                _masker(r"in \d+ s\b"), in_tests=False),
