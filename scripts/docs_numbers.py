@@ -1245,6 +1245,60 @@ def _bumpless() -> str:
         + ("where it is (to 1e-9 m)." if dev < 1e-9 else f"within {1e3 * dev:.2g} mm."),
         width=95) + "\n"
 
+
+def _yaw_delay_margin() -> str:
+    """The Table 5.1 yaw loop's margins (tests/test_batch.py flies it with one and two samples
+    of control delay) and what those delays do to it.
+    """
+    import math
+
+    from quadlab.controllers import thesis_gains
+    from quadlab.simulation import Disturbances, ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.tuning import loop_margins
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    g = thesis_gains("ENU")
+    rep = loop_margins(v, "yaw", g.yaw)
+    dm = math.radians(rep["phase_margin_deg"]) / rep["gain_crossover_rad_s"]
+    refs = ReferenceSchedule(steps={"psi": [(0.0, 0.1)]})
+    ok = [simulate_loop(v, g, refs, config=SimConfig(duration=10.0),
+                        disturbances=Disturbances(control_delay=n)).ok for n in (1, 2)]
+    verdict = {(True, False): "stays stable with a one-sample delay and loses stability with "
+               "two", (True, True): "stays stable with one and with two samples of delay",
+               (False, False): "loses stability with one sample of delay already",
+               (False, True): "loses stability with one sample of delay, not with two"}
+    return textwrap.fill(
+        f"The yaw loop of Table 5.1 (phase margin {rep['phase_margin_deg']:.1f}° at "
+        f"{rep['gain_crossover_rad_s']:.1f} rad/s, a delay margin of {1e3 * dm:.0f} ms, "
+        f"{dm / g.yaw.h:.1f} samples) {verdict[ok[0], ok[1]]}.", width=95) + "\n"
+
+
+def _identified_margins() -> str:
+    """The Table 5.1 roll loop's phase margin without motor lag and with the identified lag
+    and 20 ms, on the loop model the tuner uses.
+    """
+    from quadlab.controllers import thesis_gains
+    from quadlab.identify import identify_motor, read_motor_log
+    from quadlab.simulation import SimConfig
+    from quadlab.tuning.frequency import loop_model, margins
+    from quadlab.vehicle import Vehicle
+
+    fit = identify_motor(read_motor_log(ROOT / "examples" / "motor_log.csv"))
+    vehicle = Vehicle.preset("benigno2015").replace(**fit.vehicle_fields())
+    g = thesis_gains("ENU").roll
+    pm = {tau: margins(g, loop_model(vehicle, "roll", "ENU", g.h, SimConfig(
+        actuators="rotors", motor_tau=tau))).phase_margin_deg
+        for tau in (0.0, 0.02, vehicle.motor_tau)}
+    return textwrap.fill(
+        f"A {1e3 * vehicle.motor_tau:.0f} ms motor lag, small next to the loops' settling "
+        f"times, nearly destabilises the Table 5.1 roll and pitch loops (their derivative acts "
+        f"on the error, and the lag eats their phase margin: {pm[0.0]:.0f}° without it, "
+        f"{pm[0.02]:.0f}° with 20 ms, {pm[vehicle.motor_tau]:.0f}° with "
+        f"{1e3 * vehicle.motor_tau:.0f} ms; `quadlab tune` reports it), which the thesis's "
+        f"ideal actuators could not show.", width=95) + "\n"
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1291,6 +1345,8 @@ GENERATORS: dict[str, Generator] = {
     "ultimate-points": Generator("docs/tuning.md", _ultimate_points),
     "se3-upset": Generator("docs/controllers.md", _se3_upset),
     "bumpless": Generator("docs/controllers.md", _bumpless),
+    "yaw-delay-margin": Generator("docs/batch.md", _yaw_delay_margin),
+    "identified-margins": Generator("docs/identification.md", _identified_margins),
     # a minute of fuzzing: run by this script only
     "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
                                _masker(r"in \d+ s\b"), in_tests=False),
