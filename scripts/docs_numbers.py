@@ -48,6 +48,8 @@ class Generator:
     mask: Callable[[str], str] = lambda text: text
     #: run by tests/test_docs_numbers.py (False: too long for the suite, and all timings)
     in_tests: bool = True
+    #: optional modules the run needs (the tests skip the block without them)
+    needs: tuple[str, ...] = ()
 
 
 def _block(name: str) -> re.Pattern[str]:
@@ -1104,7 +1106,8 @@ def _montecarlo_mass_inertia() -> str:
         raise RuntimeError(f"quadlab montecarlo {study}: no z summary in\n{out.getvalue()}")
     unsettled, members = int(counts.group(1)), int(counts.group(2))
     return (textwrap.fill(f"The shipped mass/inertia study (`quadlab montecarlo {study}`, "
-                          f"{members:,} members, {seconds:.0f} s here):", width=95)
+                          f"{members:,} members, {seconds:.0f} s here; `python "
+                          f"scripts/docs_numbers.py montecarlo-mass-inertia`):", width=95)
             + "\n\n```\n" + "\n".join(lines) + "\n```\n\n"
             + textwrap.fill(
                 "(the controller's hover feed-forward keeps the nominal mass, and its slow "
@@ -1340,7 +1343,8 @@ GENERATORS: dict[str, Generator] = {
     "previous-tune": Generator("docs/tuning.md", _previous_tune_margin),
     "se3-rates": Generator("docs/controllers.md", _se3_rates, _masker(
         r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),
-    "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms")),
+    "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms"),
+                          needs=("osqp",)),
     "identified-flight": Generator("docs/identification.md", _identified_flight),
     "ultimate-points": Generator("docs/tuning.md", _ultimate_points),
     "se3-upset": Generator("docs/controllers.md", _se3_upset),

@@ -21,6 +21,8 @@ _spec.loader.exec_module(numbers)
 
 @pytest.mark.parametrize("name", sorted(n for n, g in numbers.GENERATORS.items() if g.in_tests))
 def test_a_page_block_agrees_with_a_fresh_run(name):
+    for module in numbers.GENERATORS[name].needs:  # an optional dependency (osqp for MPC)
+        pytest.importorskip(module)
     page = numbers.read_block(name)
     fresh = numbers.GENERATORS[name].make()
     assert numbers.differences(name, page, fresh) == [], (
