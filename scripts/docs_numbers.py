@@ -1302,6 +1302,47 @@ def _identified_margins() -> str:
         f"{1e3 * vehicle.motor_tau:.0f} ms; `quadlab tune` reports it), which the thesis's "
         f"ideal actuators could not show.", width=95) + "\n"
 
+
+def _reproduction_signs() -> str:
+    """Item 1 of docs/reproduction.md's "Why the numbers differ": the thesis step with the
+    printed z gains (-20, 0.75, -8) in ENU and NED.
+    """
+    import numpy as np
+
+    from quadlab.controllers import thesis_gains
+    from quadlab.simulation import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.tuning import loop_margins
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    flown, pole = {}, 0.0
+    for frame, up in (("ENU", 1.0), ("NED", -1.0)):
+        g = thesis_gains(frame)
+        printed = g.z.with_gains(-20.0, 0.75, -8.0)
+        if frame == "NED":
+            pole = max(p[0] for p in loop_margins(v, "z", printed, frame)["poles_s"])
+        res = simulate_loop(v, g.replace(z=printed), ReferenceSchedule(steps={"z": [(0.0, up)]}),
+                            frame=frame, config=SimConfig(duration=600.0))
+        flown[frame] = (res, np.abs(res.x[:, 4] - up))
+    enu, _ = flown["ENU"]
+    ned, err = flown["NED"]
+    late = ned.t > 5.0
+    if enu.ok or not np.any(err[late] > 0.02):
+        raise RuntimeError("the printed z gains: ENU should fail and NED drift; "
+                           f"{enu.status.value}, {ned.status.value}")
+    at10 = float(err[np.searchsorted(ned.t, 10.0)])
+    leaves = float(ned.t[late][np.argmax(err[late] > 0.02)])
+    return (
+        "1. **The z overshoot agrees (the table's first row)**, but only with the corrected z "
+        "signs. With\n" + textwrap.indent(textwrap.fill(
+            f"the printed signs the loop is unstable: in ENU it is {enu.status.value} after "
+            f"{enu.t[-1]:.2f} s; in NED its unstable pole (+{pole:.3f} 1/s) is almost cancelled "
+            f"by a zero, so a 10 s run looks fine ({at10:.1g} m off at 10 s) and the drift "
+            f"leaves the 2 % band only after {leaves / 60:.1f} minutes (errata 12). `quadlab` "
+            "warns when a scenario's gains make a hover-linearised loop unstable (Routh test), "
+            "and stops a diverging run with a status and a message.", width=92), "   ") + "\n")
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1340,6 +1381,7 @@ GENERATORS: dict[str, Generator] = {
         "bench-estimation", "bench_estimation.py"), _masker(*_ESTIMATION_TIMES),
         in_tests=False),
     "reproduction-notes": Generator("docs/reproduction.md", _reproduction_notes),
+    "reproduction-signs": Generator("docs/reproduction.md", _reproduction_signs),
     "previous-tune": Generator("docs/tuning.md", _previous_tune_margin),
     "se3-rates": Generator("docs/controllers.md", _se3_rates, _masker(
         r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),

@@ -80,7 +80,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "under 3 s,",                               # the refusal's limit
     ),
     "docs/reproduction.md": (
-        "10 s each", "h = 0.01 s", "so a 10 s run looks fine",
+        "10 s each", "h = 0.01 s",
     ),
     "docs/reports.md": (),
 }
