@@ -1343,6 +1343,78 @@ def _reproduction_signs() -> str:
             "warns when a scenario's gains make a hover-linearised loop unstable (Routh test), "
             "and stops a diverging run with a status and a message.", width=92), "   ") + "\n")
 
+
+def _cli_output(*args: str) -> str:
+    """What ``quadlab ARGS --out FILE`` prints on stdout, run in a temporary folder."""
+    import contextlib
+    import io
+    import tempfile
+
+    from quadlab.cli import main
+
+    out = io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            code = main([*args, "--out", str(Path(tmp) / "identified.toml")])
+    if code != 0:
+        raise RuntimeError(f"quadlab {' '.join(args)} exited {code}")
+    return out.getvalue()
+
+
+def _estimates(text: str, fields: tuple[str, ...]) -> list[str]:
+    """The lines of ``quadlab identify`` output from the first estimate (``fields``) to the
+    validation's last line (indented under it)."""
+    lines = text.splitlines()
+    first = next(k for k, ln in enumerate(lines) if ln.split()[:1] == [fields[0]])
+    kept = []
+    for ln in lines[first:]:
+        word = ln.split()[0] if ln.strip() else ""
+        if not (word in fields or word == "validation" or ln.startswith("    ")):
+            break
+        kept.append(ln.rstrip())
+    return kept
+
+
+def _identify_motor() -> str:
+    """``quadlab identify motor examples/motor_log.csv --vehicle benigno2015``: its estimates."""
+    text = _cli_output("identify", "motor", str(ROOT / "examples" / "motor_log.csv"),
+                       "--vehicle", "benigno2015")
+    lines = _estimates(text, ("b", "d", "motor_tau", "w_min", "w_max"))
+    return "```\n" + "\n".join(lines) + "\n```\n"
+
+
+def _identify_vehicle() -> str:
+    """``quadlab identify vehicle examples/vehicle_log.csv --vehicle benigno2015``: its
+    estimates and validation, and their errors against the log's truth
+    (``examples/make_vehicle_log.py``'s ``truth_vehicle``).
+    """
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_vehicle_log",
+                                                  ROOT / "examples" / "make_vehicle_log.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    truth = module.truth_vehicle()
+    text = _cli_output("identify", "vehicle", str(ROOT / "examples" / "vehicle_log.csv"),
+                       "--vehicle", "benigno2015")
+    lines = _estimates(text, ("b", "Ixx", "Iyy", "d_over_Izz", "d", "motor_tau"))
+    found = {}
+    for ln in lines:
+        m = re.match(r"  (\w+) +([-\d.e+]+) .*\(SE ([-\d.e+]+),", ln)
+        if m:
+            found[m.group(1)] = (float(m.group(2)), float(m.group(3)))
+    err = {k: abs(found[k][0] / getattr(truth, k) - 1.0) for k in ("b", "Ixx", "Iyy", "d")}
+    ses = [abs(found[k][0] - getattr(truth, k)) / found[k][1] for k in ("Ixx", "Iyy", "d")]
+    tau = abs(found["motor_tau"][0] / truth.motor_tau - 1.0)
+    return ("```\n" + "\n".join(lines) + "\n```\n\n" + textwrap.fill(
+        f"`b` is within {100 * err['b']:.2g} % of the truth, `Ixx` {100 * err['Ixx']:.1f} %, "
+        f"`Iyy` {100 * err['Iyy']:.1f} %, `d` {100 * err['d']:.1f} % ({min(ses):.1f}-"
+        f"{max(ses):.1f} standard errors: at 100 Hz the derivative window is 7 samples and "
+        f"the filter's small bias shows), `motor_tau` "
+        + ("exact" if tau < 1e-4 else f"within {100 * tau:.2g} %")
+        + " (the speeds are logged without noise); on 60 s at 200 Hz the errors are a few "
+        "tenths of a percent (the tests).", width=95) + "\n")
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1382,6 +1454,8 @@ GENERATORS: dict[str, Generator] = {
         in_tests=False),
     "reproduction-notes": Generator("docs/reproduction.md", _reproduction_notes),
     "reproduction-signs": Generator("docs/reproduction.md", _reproduction_signs),
+    "identify-motor": Generator("docs/identification.md", _identify_motor),
+    "identify-vehicle": Generator("docs/identification.md", _identify_vehicle),
     "previous-tune": Generator("docs/tuning.md", _previous_tune_margin),
     "se3-rates": Generator("docs/controllers.md", _se3_rates, _masker(
         r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),

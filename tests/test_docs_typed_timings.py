@@ -71,7 +71,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "at 2000 µs",                               # its PWM range
         "is 24 s at 100 Hz",                        # examples/vehicle_log.csv
         "`motor_tau = 0.03 s`",                     # examples/make_vehicle_log.py's truth
-        "on 60 s at 200 Hz", "on a 60 s log", "(60 s at 200 Hz",  # the tests' logs
+        "on a 60 s log", "(60 s at 200 Hz",   # the tests' logs
         "(a 30 ms lag)",
         "(a 31 s SITL flight, 11 s airborne)",      # pyulog's test log, as it is
         "0.06 s by default",                        # --window's default
