@@ -1415,6 +1415,46 @@ def _identify_vehicle() -> str:
         + " (the speeds are logged without noise); on 60 s at 200 Hz the errors are a few "
         "tenths of a percent (the tests).", width=95) + "\n")
 
+
+#: docs/reports.md's sizes (bytes) with the previous ``report/html.py``, measured once before
+#: it changed (plotly.js 4 815 765 bytes then): quoted, not re-measured
+_REPORT_BEFORE = {"report": 9_740_761, "plotly": 4_815_765, "z": 5_696_909}
+
+
+def _report_size() -> str:
+    """The size of the thesis's report (``quadlab simulate --report --no-figures``), of its
+    inlined plotly.js and of the z step's report alone, against the quoted previous sizes.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    import plotly.offline
+
+    from quadlab.cli import main
+
+    sizes = {}
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        for key, extra in (("report", []), ("z", ["--experiment", "z-step"])):
+            out = Path(tmp) / key
+            with contextlib.redirect_stdout(io.StringIO()), \
+                    contextlib.redirect_stderr(io.StringIO()):
+                code = main(["simulate", "--out", str(out), "--report", "--no-figures", *extra])
+            if code != 0:
+                raise RuntimeError(f"quadlab simulate --report {' '.join(extra)} exited {code}")
+            sizes[key] = (out / "report.html").stat().st_size
+    sizes["plotly"] = len(plotly.offline.get_plotlyjs().encode("utf-8"))
+    before, kb = _REPORT_BEFORE, lambda n: f"{n / 1e3:,.1f} kB"
+    data_before, data = before["report"] - before["plotly"], sizes["report"] - sizes["plotly"]
+    return (
+        "| | previous `html.py` (measured once) | now |\n| --- | --- | --- |\n"
+        f"| report.html | {kb(before['report'])} | {kb(sizes['report'])} |\n"
+        f"| of which plotly.js (inlined once) | {kb(before['plotly'])} | {kb(sizes['plotly'])} "
+        f"(plotly {plotly.__version__}) |\n"
+        f"| figures' data (the rest) | {kb(data_before)} | {kb(data)} "
+        f"({100 * (data / data_before - 1):+.0f} %) |\n"
+        f"| the z step alone | {kb(before['z'])} | {kb(sizes['z'])} |\n")
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -1456,6 +1496,10 @@ GENERATORS: dict[str, Generator] = {
     "reproduction-signs": Generator("docs/reproduction.md", _reproduction_signs),
     "identify-motor": Generator("docs/identification.md", _identify_motor),
     "identify-vehicle": Generator("docs/identification.md", _identify_vehicle),
+    # plotly.js's size is plotly's (masked, with the totals that hold it); the data is quadlab's
+    "report-size": Generator("docs/reports.md", _report_size, _masker(
+        r"^\| report\.html .*$", r"^\| of which plotly.*$", r"^\| the z step alone.*$"),
+        needs=("plotly",)),
     "previous-tune": Generator("docs/tuning.md", _previous_tune_margin),
     "se3-rates": Generator("docs/controllers.md", _se3_rates, _masker(
         r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),
