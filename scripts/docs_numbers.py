@@ -1363,7 +1363,8 @@ def _cli_output(*args: str) -> str:
 
 def _estimates(text: str, fields: tuple[str, ...]) -> list[str]:
     """The lines of ``quadlab identify`` output from the first estimate (``fields``) to the
-    validation's last line (indented under it)."""
+    validation's last line (indented under it).
+    """
     lines = text.splitlines()
     first = next(k for k, ln in enumerate(lines) if ln.split()[:1] == [fields[0]])
     kept = []
