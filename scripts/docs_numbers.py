@@ -48,6 +48,8 @@ class Generator:
     mask: Callable[[str], str] = lambda text: text
     #: run by tests/test_docs_numbers.py (False: too long for the suite, and all timings)
     in_tests: bool = True
+    #: optional modules the run needs (the tests skip the block without them)
+    needs: tuple[str, ...] = ()
 
 
 def _block(name: str) -> re.Pattern[str]:
@@ -729,15 +731,17 @@ def _mask_all(text: str) -> str:
 FUZZ_EXAMPLES = 5000
 
 
-def _reliability_fuzz() -> str:
-    """``QUADLAB_FUZZ_EXAMPLES=5000 pytest tests/test_reliability_fuzz.py`` (hypothesis seed
-    0): the examples of each property, what the loaders made of them (hypothesis's events),
-    the time and the test process's peak memory.
+def _fuzz_run(test_file: str, examples: int, events: str
+              ) -> tuple[str, float, dict[str, tuple[int, dict[str, float]]]]:
+    """``QUADLAB_FUZZ_EXAMPLES=EXAMPLES pytest TEST_FILE`` (hypothesis seed 0, this tree's
+    ``src`` first): its output (with the test process's peak resident memory, kB, as
+    ``maxrss N``), the seconds it took and per property the examples passing and the share
+    (%) of each hypothesis event matching ``events``.
     """
     import os
     import subprocess
 
-    env = {**os.environ, "QUADLAB_FUZZ_EXAMPLES": str(FUZZ_EXAMPLES),
+    env = {**os.environ, "QUADLAB_FUZZ_EXAMPLES": str(examples),
            "PYTHONPATH": os.pathsep.join([str(ROOT / "src"),
                                           *filter(None, [os.environ.get("PYTHONPATH")])])}
     # the test process reports its own peak resident memory (kB on Linux) as it ends
@@ -745,22 +749,33 @@ def _reliability_fuzz() -> str:
                 "print(f'maxrss {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss}'); "
                 "sys.exit(code)")
     t0 = time.perf_counter()
-    run = subprocess.run([sys.executable, "-c", measured, "tests/test_reliability_fuzz.py",
+    run = subprocess.run([sys.executable, "-c", measured, test_file,
                           "-q", "-p", "no:cacheprovider", "--hypothesis-seed=0",
                           "--hypothesis-show-statistics"], cwd=ROOT, env=env,
                          capture_output=True, text=True)
-    minutes = (time.perf_counter() - t0) / 60.0
+    seconds = time.perf_counter() - t0
     if run.returncode != 0:
         raise RuntimeError(f"the fuzzing run failed:\n{run.stdout[-3000:]}")
-    peak_mb = int(re.findall(r"maxrss (\d+)", run.stdout)[-1]) / 1024.0
-    blocks = re.split(r"\ntests/test_reliability_fuzz\.py::(\w+):\n", run.stdout)[1:]
+    blocks = re.split(rf"\n{re.escape(test_file)}::(\w+):\n", run.stdout)[1:]
     stats = {}
     for name, body in zip(blocks[::2], blocks[1::2]):
         passing = sum(int(n) for n in re.findall(r"- (\d+) passing", body))
-        events = {what: float(p) for p, what in
-                  re.findall(r"\* ([\d.]+)%, (loaded|refused: \w+)", body)}
-        stats[name] = (passing, events)
-    passed = re.search(r"(\d+) passed", run.stdout)
+        shares = {what: float(p) for p, what in
+                  re.findall(rf"\* ([\d.]+)%, ({events})", body)}
+        stats[name] = (passing, shares)
+    return run.stdout, seconds, stats
+
+
+def _reliability_fuzz() -> str:
+    """``QUADLAB_FUZZ_EXAMPLES=5000 pytest tests/test_reliability_fuzz.py`` (hypothesis seed
+    0): the examples of each property, what the loaders made of them (hypothesis's events),
+    the time and the test process's peak memory.
+    """
+    stdout, seconds, stats = _fuzz_run("tests/test_reliability_fuzz.py", FUZZ_EXAMPLES,
+                                       r"loaded|refused: \w+")
+    minutes = seconds / 60.0
+    peak_mb = int(re.findall(r"maxrss (\d+)", stdout)[-1]) / 1024.0
+    passed = re.search(r"(\d+) passed", stdout)
     binary = stats.get("test_binary_files", (0, {}))[0]
     files = sum(n for n, _ in stats.values())
     refused = [max(p for w, p in ev.items() if w.startswith("refused")) for _, ev in
@@ -778,6 +793,31 @@ def _reliability_fuzz() -> str:
         f"loader's own error ({', '.join(errors)}), {min(loaded):.2g} to {max(loaded):.2g} % "
         f"loaded, none raised anything else. The test process peaked at {peak_mb:.0f} MB "
         f"resident: no load allocates more than a small file's worth.", width=95) + "\n"
+
+
+#: examples per property of the longer run of the other surfaces' fuzzers
+SURFACE_EXAMPLES = 400
+
+
+def _fuzz_surfaces() -> str:
+    """``QUADLAB_FUZZ_EXAMPLES=400 pytest tests/test_fuzz_surfaces.py`` (hypothesis seed 0):
+    the tests passing, the time, the share of hostile motor logs refused with quadlab's error
+    and of mutated Dash bodies answered 400.
+    """
+    stdout, seconds, stats = _fuzz_run("tests/test_fuzz_surfaces.py", SURFACE_EXAMPLES,
+                                       r"refused: \w+|taken|HTTP \d+|flown")
+    passed = re.search(r"(\d+) passed", stdout)
+    logs = stats.get("test_hostile_motor_logs", (0, {}))[1]
+    dash = stats.get("test_hostile_dash_bodies", (0, {}))[1]
+    refused = max(((p, w) for w, p in logs.items() if w.startswith("refused")),
+                  default=(0.0, "refused: none"))
+    return textwrap.fill(
+        f"Last longer run (`python scripts/docs_numbers.py fuzz-surfaces`, "
+        f"{time.strftime('%Y-%m-%d')}, hypothesis seed 0): {SURFACE_EXAMPLES} examples each, "
+        f"all {passed.group(1) if passed else '?'} tests passing in {seconds:.0f} s "
+        f"({refused[0]:.0f} % of the hostile motor logs refused with an "
+        f"`{refused[1].removeprefix('refused: ')}`; {dash.get('HTTP 400', 0.0):.0f} % of the "
+        f"mutated Dash bodies answered 400).", width=95) + "\n"
 
 
 # --- benchmarks: docs/batch.md, docs/tuning.md, docs/envs.md -------------------------------
@@ -838,6 +878,584 @@ _ESTIMATION_TIMES = (r"[\d.]+ ms", r"ratio [\d.]+", r"[\d.]+ M vehicle-steps/s",
                      r"truth/ekf [\d.]+")
 
 
+# --- typed numbers made generated: reproduction, tuning, controllers, identification -------
+
+@functools.cache
+def _thesis_flights(overrides: tuple[tuple[str, str], ...] = (),
+                    scenario: str = "thesis") -> dict[str, object]:
+    """The flights of a scenario (the thesis's by default), each with its peak commands,
+    as ``quadlab simulate`` flies them: ``overrides`` as ``--set``-style (table, TOML value).
+    """
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    from quadlab import load_scenarios
+    from quadlab.simulation.single import simulate
+
+    over: dict[str, dict[str, object]] = {}
+    for table, value in overrides:
+        over.setdefault(table, {}).update(tomllib.loads(value))
+    path = ROOT / "examples" / scenario if scenario.endswith(".toml") else scenario
+    return {sc.name: simulate(sc) for sc in load_scenarios(path, over or None)}
+
+
+def _reproduction_notes() -> str:
+    """Items 3 to 5 of docs/reproduction.md's "Why the numbers differ": the derivative kick,
+    the derivative on the measurement, the rotor limits and the position flight.
+    """
+    import numpy as np
+
+    ideal = _thesis_flights()
+    rotors = _thesis_flights((("actuators", 'model = "rotors"'),))
+    dom = _thesis_flights(scenario="derivative_on_measurement.toml")
+    z = ideal["z-step"]
+    peaks = {name: z.peak_commands()[name] for name in ("U1", "U2", "U4")}
+    roll_peak = ideal["roll-step"].peak_commands()["U2"]["peak_abs"]
+    yaw_peak = ideal["yaw-step"].peak_commands()["U4"]["peak_abs"]
+    m = {name: res.metrics() for name, res in rotors.items()}
+    mz, myaw = m["z-step"]["z"], m["yaw-step"]["yaw"]
+    pos = ideal["position"]
+    xy_min = float(np.min(pos.x[:, [0, 2]]))
+    x_min_rotors = float(np.min(rotors["position"].x[:, 0]))
+    dom_z = dom["z-step-dom"].metrics()["z"].overshoot_pct
+    dom_roll = dom["roll-step-dom"].metrics()["roll"].overshoot_pct
+    w_max = rotors["z-step"].vehicle.w_max
+    return (
+        "3. **The overshoot comes from the derivative acting on the error.** The set-point "
+        "step passes\n   through D (a \"derivative kick\": U1 peaks at "
+        f"{z.peak_commands()['U1']['peak_abs']:.0f} N against the "
+        f"{peaks['U1']['rotor_max']:.1f} N the rotors can give;\n"
+        f"   U2 at {roll_peak:.1f} N, U4 at {yaw_peak:.1f} N m against "
+        f"{peaks['U4']['rotor_max']:.2f} N m). With the derivative on the measurement\n"
+        "   (`examples/derivative_on_measurement.toml`, setpoint weight c = 0) the z overshoot "
+        f"falls to\n   {dom_z:.1f} % and the roll overshoot to {dom_roll:.1f} % (errata 15).\n"
+        "4. **Real rotors change the picture.** `quadlab simulate --rotor-limits` sends U "
+        f"through the\n   mixer with w_max = {w_max:g} rad/s (a quadlab assumption; Table 4.1 "
+        "gives no limit): the z kick is\n   clipped, the z overshoot falls to "
+        f"{mz.overshoot_pct:.1f} % and its rise time grows to {mz.rise_time:.2f} s; the yaw "
+        f"loop,\n   limited to {peaks['U4']['rotor_max']:.2f} N m, barely overshoots "
+        f"({myaw.overshoot_pct:.1f} %) and settles in {myaw.settling_time_2pct:.2f} s.\n"
+        "5. **The position flight (not in the thesis) first moves away from the target.** "
+        "With ideal\n   actuators the z loop's kick is followed by a negative total thrust "
+        f"(U1 down to {float(np.min(pos.u_cmd[:, 0])):.1f} N) while\n   the vehicle is "
+        f"already pitched towards (1, 1): x and y go to {xy_min:.2f} m before turning back. "
+        "With\n   `--rotor-limits` thrust cannot be negative and the path is monotone "
+        f"(min x = {round(x_min_rotors, 3) + 0.0:g}).\n")
+
+
+def _previous_tune_margin() -> str:
+    """The roll delay margin of the ``--nominal`` tune (the previous default) on its own loop
+    model, and what the standard uncertainty set (its robustness file) makes of its gains.
+    """
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    from quadlab.tuning.frequency import scenario_loops
+
+    nominal, _, table = _cli_tune("--nominal")
+    (roll,) = scenario_loops(nominal, ("roll",))
+    dm, h = roll["delay_margin_s"], roll["_gains"].h
+    rows = [r for r in tomllib.loads(table)["case"]
+            if r["name"].startswith(("motor lag", "delay"))]
+    failed = [lp for lp in dict.fromkeys(r["loop"] for r in rows)
+              if all(not r["ok"] for r in rows if r["loop"] == lp)]
+    lags = sorted({r["name"] for r in rows if r["name"].startswith("motor lag")},
+                  key=lambda c: float(c.split()[2]))
+    lost = [c for c in lags if all(r["status"] != "completed" for r in rows
+                                   if r["name"] == c and r["loop"] in ("roll", "pitch"))]
+    names = ", ".join(failed[:-1]) + (" and " if len(failed) > 1 else "") + failed[-1]
+    return textwrap.fill(
+        f"The previous default tune (Ms <= 2 on the loop without motor lag) had a roll delay "
+        f"margin of {1e3 * dm:.1f} ms, {dm / h:.2g} control periods; flown on the nonlinear "
+        f"plant through the rotor layer (`quadlab.tuning.uncertainty.robustness_table`; the "
+        f"first table of the benchmark at the end of this section), its {names} loops fail "
+        f"every motor-lag and delay case"
+        + (f", roll and pitch losing control from {lost[0].removeprefix('motor lag ')} of "
+           f"motor lag on." if lost else "."), width=95) + "\n"
+
+
+
+def _se3_rates() -> str:
+    """SE(3) through the rate loop on the compare circle, ENU and NED: its RMS error against
+    the torque law's, "rotors" against "inputs", and the Python rate loop's cost.
+    """
+    import numpy as np
+
+    from quadlab.controllers import GeometricController
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.simulation.trajectory import tracking_metrics
+    from quadlab.studies.compare import default_cases
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    rms, apart, seconds = {}, 0.0, {}
+    for frame in ("ENU", "NED"):
+        (case,) = [c for c in default_cases(v, frame) if c.name == "circle"]
+        flown = {}
+        for output, hz in (("inputs", None), ("rates", None), ("rates", 100), ("rotors", None)):
+            ctrl = GeometricController(case.model, frame, trajectory=case.trajectory,
+                                       output=output,
+                                       rate_loop=None if hz is None else {"rate_hz": hz})
+            t0 = time.perf_counter()
+            res = simulate_loop(case.vehicle, ctrl, case.references, frame=frame,
+                                config=case.config, x0=case.x0)
+            seconds[frame, output, hz] = time.perf_counter() - t0
+            if not res.ok:
+                raise RuntimeError(f"SE(3) {output} on the circle ({frame}): {res.message}")
+            flown[output] = res
+            rms[frame, output, hz] = tracking_metrics(
+                res.t, res.x[:, [0, 2, 4]], res.x[:, 10], case.trajectory,
+                skip=5.0)["rms_position_error"]
+        apart = max(apart, float(np.max(np.abs(flown["rotors"].x - flown["inputs"].x))))
+    cfg = case.config
+    rates = max(v for (_, out, _), v in rms.items() if out == "rates")
+    torque = max(v for (_, out, _), v in rms.items() if out == "inputs")
+    # the NED flights ran after the ENU ones had compiled everything: their times
+    fast, slow = seconds["NED", "rates", 100], seconds["NED", "rates", None]
+    per_step = (slow - fast) / (cfg.duration * cfg.physics_hz) * 1e6
+    return textwrap.fill(
+        f"On the compare circle (r = 1 m, 10 s per lap, {cfg.duration:g} s) SE(3) in rates "
+        f"mode tracks within {1e3 * rates:.1f} mm RMS in ENU and NED (the rate loop at "
+        f"{cfg.physics_hz / 1e3:g} kHz or at 100 Hz), against {1e3 * torque:.1f} mm with its "
+        f"torque law; `\"rotors\"` flies the same path as `\"inputs\"` to "
+        + ("1e-9 m" if apart < 1e-9 else f"{apart:.1e} m")
+        + f". Cost: the {cfg.duration:g} s circle takes {slow:.1f} s with the rate loop at "
+        f"{cfg.physics_hz / 1e3:g} kHz against {fast:.1f} s at the control rate (about "
+        f"{per_step:.0f} us per physics step of Python; `python scripts/docs_numbers.py "
+        f"se3-rates` on this project's 2-core machine).", width=95) + "\n"
+
+
+def _mpc_cost() -> str:
+    """The median and p95 solve time of the MPC on the 3 m step of its checks."""
+    import numpy as np
+
+    from quadlab.controllers import MPCController
+    from quadlab.simulation import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    refs = ReferenceSchedule(steps={"x": [(0.0, 3.0)], "z": [(0.0, 1.0)]})
+    mpc = MPCController(v, tilt_max=0.3)
+    simulate_loop(v, mpc, refs, config=SimConfig(duration=1.0))  # compiled, solver built
+    mpc = MPCController(v, tilt_max=0.3)
+    res = simulate_loop(v, mpc, refs, config=SimConfig(duration=8.0))
+    times = 1e3 * np.asarray(mpc.solve_times)
+    return textwrap.fill(
+        f"On the 3 m step of the checks ({res.t[-1]:g} s, {times.size} solves, "
+        f"{mpc.fallbacks} fallbacks) the median solve took {np.median(times):.2f} ms "
+        f"(`python scripts/docs_numbers.py mpc-cost` on this project's 2-core machine).",
+        width=95) + "\n"
+
+
+def _identified_flight() -> str:
+    """docs/identification.md's table: the thesis steps through the rotors with the motors
+    identified from examples/motor_log.csv, ideal motors against the identified lag.
+    """
+    from quadlab import Vehicle, load_scenarios, simulate
+    from quadlab.identify import identify_motor, read_motor_log
+
+    fit = identify_motor(read_motor_log(ROOT / "examples" / "motor_log.csv"))
+    vehicle = Vehicle.preset("benigno2015").replace(**fit.vehicle_fields())
+    steps = load_scenarios("thesis", {"actuators": {"model": "rotors"}}, vehicle=vehicle)[:4]
+    cells = {}
+    for sc in steps:
+        loop = sc.name.removesuffix("-step")
+        row = []
+        for tau in (0.0, vehicle.motor_tau):
+            m = simulate(replace(sc, vehicle=vehicle.replace(motor_tau=tau))).metrics()[loop]
+            row.append(f"{m.overshoot_pct:.1f} %, {m.settling_time_2pct:.2f} s")
+        cells[sc.name] = row
+    if cells.get("roll-step") == cells.get("pitch-step"):
+        cells = {("roll-step, pitch-step" if n == "roll-step" else n): c
+                 for n, c in cells.items() if n != "pitch-step"}
+    lines = ["| experiment | ideal motors: overshoot, settling | identified lag "
+             f"({1e3 * vehicle.motor_tau:.0f} ms): overshoot, settling |", "|---|---|---|"]
+    lines += [f"| {n} | {a} | {b} |" for n, (a, b) in cells.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _montecarlo_mass_inertia() -> str:
+    """``quadlab montecarlo examples/studies/mass_inertia_mc.toml --no-figures`` as a user runs
+    it: the z lines of its summary, the time it took and the share not settled.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    from quadlab.cli import main
+
+    study = "examples/studies/mass_inertia_mc.toml"
+    out = io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            code = main(["montecarlo", str(ROOT / study), "--no-figures", "--out",
+                         str(Path(tmp) / "mc")])
+        seconds = time.perf_counter() - t0
+    if code != 0:
+        raise RuntimeError(f"quadlab montecarlo {study} exited {code}")
+    lines = [ln.rstrip() for ln in out.getvalue().splitlines()
+             if re.match(r"  z +(overshoot_pct|settling_time_2pct) ", ln)]
+    counts = re.search(r"(\d+) of (\d+) not settled", lines[-1])
+    if len(lines) != 2 or counts is None:
+        raise RuntimeError(f"quadlab montecarlo {study}: no z summary in\n{out.getvalue()}")
+    unsettled, members = int(counts.group(1)), int(counts.group(2))
+    return (textwrap.fill(f"The shipped mass/inertia study (`quadlab montecarlo {study}`, "
+                          f"{members:,} members, {seconds:.0f} s here; `python "
+                          f"scripts/docs_numbers.py montecarlo-mass-inertia`):", width=95)
+            + "\n\n```\n" + "\n".join(lines) + "\n```\n\n"
+            + textwrap.fill(
+                "(the controller's hover feed-forward keeps the nominal mass, and its slow "
+                "integral removes the mismatch's offset only after the 10 s of the run: "
+                f"{100 * unsettled / members:.0f} % of the members are not within 2 % at the "
+                "end; it used to print the median of the settled members alone).", width=95)
+            + "\n")
+
+
+def _ultimate_points() -> str:
+    """docs/tuning.md's ultimate points of the outer loops (analytic, simulated on the
+    nonlinear model, relay) and what the classic Ziegler-Nichols rule makes of them.
+    """
+    from quadlab import load_scenarios
+    from quadlab.controllers import thesis_gains
+    from quadlab.simulation.single import simulate
+    from quadlab.tuning.frequency import scenario_loops
+    from quadlab.tuning.loops import zn_tune
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    base = thesis_gains("ENU")
+    rows, found = [], {}
+    for loop in ("z", "roll", "yaw"):
+        found[loop] = {m: zn_tune(v, loop, base, method=m)
+                       for m in ("analytic", "simulation", "relay")}
+        a, sim, relay = (found[loop][m] for m in ("analytic", "simulation", "relay"))
+        rows.append(f"| {'roll, pitch' if loop == 'roll' else loop} | {a.kv:#.3g} | "
+                    f"{a.point.ku:#.5g} | {sim.point.ku:#.5g} | {relay.point.ku:.4g} | "
+                    f"{a.point.pu:.4f} s | {sim.point.pu:.4f} s | {relay.point.pu:.3f} s |")
+    ku_low = [1 - r["relay"].point.ku / r["analytic"].point.ku for r in found.values()]
+    pu_long = [r["relay"].point.pu / r["analytic"].point.pu - 1 for r in found.values()]
+    samples = {round(r["relay"].point.pu / base.h) for r in found.values()}
+    thesis = {sc.name: sc for sc in load_scenarios("thesis")}
+    flown = {}
+    for loop in ("z", "roll", "yaw"):
+        g = found[loop]["analytic"].gains
+        sc = replace(thesis[f"{loop}-step"],
+                     controller=thesis[f"{loop}-step"].controller.replace(**{loop: g}))
+        m = simulate(sc).metrics()[loop]
+        (margin,) = scenario_loops(sc, (loop,))
+        flown[loop] = (g, m.overshoot_pct, m.settling_time_2pct, margin["phase_margin_deg"])
+    same = len({(f"{o:.0f}", f"{t:.2f}", f"{pm:.0f}") for _, o, t, pm in flown.values()}) == 1
+    gz, gr, gy = (flown[lp][0] for lp in ("z", "roll", "yaw"))
+    _, over, settle, pm = flown["roll"]
+    dynamics = (f"Every loop then has the same normalised dynamics: {over:.0f} % overshoot, "
+                f"2 % settling in {settle:.2f} s, phase margin {pm:.0f} degrees" if same else
+                "The loops then overshoot " + ", ".join(
+                    f"{lp} {o:.0f} % (2 % settling {t:.2f} s, phase margin {p_:.0f} degrees)"
+                    for lp, (_, o, t, p_) in flown.items()))
+    return (
+        "| loop | kv | Ku analytic | Ku simulation (nonlinear model) | Ku relay | Pu analytic "
+        "| Pu simulation | Pu relay |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)
+        + "\n\n" + textwrap.fill(
+            "The analytic and simulated values agree to the bisection tolerance (1e-3): a "
+            "single-axis motion about hover is exactly the linear model. The relay experiment "
+            "(Åström-Hägglund, `Ku = 4 d / (π a)`) is a describing-function estimate: here it "
+            f"reads Ku about {100 * min(ku_low):.0f}"
+            + (f"-{100 * max(ku_low):.0f}" if f"{100 * min(ku_low):.0f}" !=
+               f"{100 * max(ku_low):.0f}" else "")
+            + f" % low and Pu {100 * max(pu_long):.0f} % long, because the limit cycle of a "
+            "sampled loop locks to a whole number of samples ("
+            + ", ".join(str(n) for n in sorted(samples)) + " here). On a continuous "
+            "third-order lag `K/(τ s + 1)^3` the same code is within a few percent of the "
+            "exact `Ku = 8/K`, `Pu = 2 π τ / √3` (tests).", width=95) + "\n\n"
+        + textwrap.fill(
+            "The Ziegler-Nichols classic rule on those points (`quadlab tune --method "
+            f"zn-classic`) gives, for roll, `Kp = {gr.kp:.3g}, Ki = {gr.ki:.3g}, Kd = "
+            f"{gr.kd:.3g}, c = {gr.c:.2g}` (z: {gz.kp:.4g}, {gz.ki:.5g}, {gz.kd:.3g}; yaw: "
+            f"{gy.kp:.3g}, {gy.ki:.3g}, {gy.kd:.3g}). {dynamics}: the quarter-decay response "
+            "Ziegler and Nichols aimed at, far more aggressive than the thesis's hand-adjusted "
+            "gains.", width=95) + "\n")
+
+
+def _se3_upset() -> str:
+    """SE(3) in rates mode from examples/upset_recovery_se3.toml (pitch 90 deg, a 25 rad/s
+    roll spin), ENU and NED: when it is first level within 5 deg, how far it tilts again and
+    how far from its set-point it ends.
+    """
+    import numpy as np
+
+    from quadlab import load_scenarios
+    from quadlab.simulation.single import simulate
+
+    path = ROOT / "examples" / "upset_recovery_se3.toml"
+    first, again, off, ends = [], [], [], set()
+    for frame in ("ENU", "NED"):
+        (sc,) = load_scenarios(path, {"frame": frame,
+                                      "controller": {"options": {"output": "rates"}}})
+        res = simulate(sc)
+        if not res.ok:
+            raise RuntimeError(f"the upset in rates mode ({frame}): {res.message}")
+        tilt = np.degrees(np.arccos(np.clip(np.cos(res.x[:, 6]) * np.cos(res.x[:, 8]), -1, 1)))
+        k = int(np.argmax(tilt < 5.0))
+        first.append(float(res.t[k]))
+        again.append(float(np.max(tilt[k:])))
+        off.append(float(np.linalg.norm(res.x[-1, [0, 2, 4]] - res.x[0, [0, 2, 4]])))
+        ends.add(float(res.t[-1]))
+    return textwrap.fill(
+        f"In rates mode it also recovers the upset of [outcomes.md](outcomes.md) "
+        f"(`examples/upset_recovery_se3.toml` with `output = \"rates\"`: pitch 90 deg with a "
+        f"25 rad/s roll spin), in ENU and NED: first within 5 deg of level at "
+        f"{max(first):.2f} s (then tilting again by up to {max(again):.0f} deg), "
+        f"{1e3 * max(off):.1f} mm from its start point at the end of the {max(ends):g} s run.",
+        width=95) + "\n"
+
+
+def _bumpless() -> str:
+    """The zero start against the bumpless one, with the ``--nominal`` tune's z loop: a
+    vehicle hovering at 1 m with its reference there (ideal actuators).
+    """
+    import numpy as np
+
+    from quadlab.controllers import thesis_gains
+    from quadlab.controllers.cascade import LOOPS
+    from quadlab.simulation import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    nominal, _, _ = _cli_tune("--nominal")
+    z = nominal.controller.z
+    gains = thesis_gains("ENU").replace(loops=LOOPS, z=z)
+    x0 = np.zeros(12)
+    x0[4] = 1.0
+    refs = ReferenceSchedule(initial=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    flown = {on: simulate_loop(v, gains.replace(bumpless=on), refs, x0=x0,
+                               config=SimConfig(duration=4.0)) for on in (True, False)}
+    zero, start = flown[False], flown[True]
+    drop = 1.0 - float(np.min(zero.x[:, 4]))
+    dev = float(np.max(np.linalg.norm(start.x[:, [0, 2, 4]] - [0.0, 0.0, 1.0], axis=1)))
+    return textwrap.fill(
+        f"The zero start kicks whenever `b` or `c` is below 1: with the `--nominal` tune's z "
+        f"loop (`b = {z.b:.2g}, c = {z.c:.2g}`) a vehicle hovering at 1 m with its reference "
+        f"at 1 m commands U1 = {zero.u_cmd[0, 0]:.1f} N at t = 0 and drops {drop:.2f} m "
+        f"(ideal actuators); bumpless, it commands U1 = m g "
+        f"({start.u_cmd[0, 0]:.2f} N) and stays "
+        + ("where it is (to 1e-9 m)." if dev < 1e-9 else f"within {1e3 * dev:.2g} mm."),
+        width=95) + "\n"
+
+
+def _yaw_delay_margin() -> str:
+    """The Table 5.1 yaw loop's margins (tests/test_batch.py flies it with one and two samples
+    of control delay) and what those delays do to it.
+    """
+    import math
+
+    from quadlab.controllers import thesis_gains
+    from quadlab.simulation import Disturbances, ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.tuning import loop_margins
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    g = thesis_gains("ENU")
+    rep = loop_margins(v, "yaw", g.yaw)
+    dm = math.radians(rep["phase_margin_deg"]) / rep["gain_crossover_rad_s"]
+    refs = ReferenceSchedule(steps={"psi": [(0.0, 0.1)]})
+    ok = [simulate_loop(v, g, refs, config=SimConfig(duration=10.0),
+                        disturbances=Disturbances(control_delay=n)).ok for n in (1, 2)]
+    verdict = {(True, False): "stays stable with a one-sample delay and loses stability with "
+               "two", (True, True): "stays stable with one and with two samples of delay",
+               (False, False): "loses stability with one sample of delay already",
+               (False, True): "loses stability with one sample of delay, not with two"}
+    return textwrap.fill(
+        f"The yaw loop of Table 5.1 (phase margin {rep['phase_margin_deg']:.1f}° at "
+        f"{rep['gain_crossover_rad_s']:.1f} rad/s, a delay margin of {1e3 * dm:.0f} ms, "
+        f"{dm / g.yaw.h:.1f} samples) {verdict[ok[0], ok[1]]}.", width=95) + "\n"
+
+
+def _identified_margins() -> str:
+    """The Table 5.1 roll loop's phase margin without motor lag and with the identified lag
+    and 20 ms, on the loop model the tuner uses.
+    """
+    from quadlab.controllers import thesis_gains
+    from quadlab.identify import identify_motor, read_motor_log
+    from quadlab.simulation import SimConfig
+    from quadlab.tuning.frequency import loop_model, margins
+    from quadlab.vehicle import Vehicle
+
+    fit = identify_motor(read_motor_log(ROOT / "examples" / "motor_log.csv"))
+    vehicle = Vehicle.preset("benigno2015").replace(**fit.vehicle_fields())
+    g = thesis_gains("ENU").roll
+    pm = {tau: margins(g, loop_model(vehicle, "roll", "ENU", g.h, SimConfig(
+        actuators="rotors", motor_tau=tau))).phase_margin_deg
+        for tau in (0.0, 0.02, vehicle.motor_tau)}
+    return textwrap.fill(
+        f"A {1e3 * vehicle.motor_tau:.0f} ms motor lag, small next to the loops' settling "
+        f"times, nearly destabilises the Table 5.1 roll and pitch loops (their derivative acts "
+        f"on the error, and the lag eats their phase margin: {pm[0.0]:.0f}° without it, "
+        f"{pm[0.02]:.0f}° with 20 ms, {pm[vehicle.motor_tau]:.0f}° with "
+        f"{1e3 * vehicle.motor_tau:.0f} ms; `quadlab tune` reports it), which the thesis's "
+        f"ideal actuators could not show.", width=95) + "\n"
+
+
+def _reproduction_signs() -> str:
+    """Item 1 of docs/reproduction.md's "Why the numbers differ": the thesis step with the
+    printed z gains (-20, 0.75, -8) in ENU and NED.
+    """
+    import numpy as np
+
+    from quadlab.controllers import thesis_gains
+    from quadlab.simulation import ReferenceSchedule, SimConfig
+    from quadlab.simulation.single import simulate_loop
+    from quadlab.tuning import loop_margins
+    from quadlab.vehicle import Vehicle
+
+    v = Vehicle.preset("benigno2015")
+    flown, pole = {}, 0.0
+    for frame, up in (("ENU", 1.0), ("NED", -1.0)):
+        g = thesis_gains(frame)
+        printed = g.z.with_gains(-20.0, 0.75, -8.0)
+        if frame == "NED":
+            pole = max(p[0] for p in loop_margins(v, "z", printed, frame)["poles_s"])
+        res = simulate_loop(v, g.replace(z=printed), ReferenceSchedule(steps={"z": [(0.0, up)]}),
+                            frame=frame, config=SimConfig(duration=600.0))
+        flown[frame] = (res, np.abs(res.x[:, 4] - up))
+    enu, _ = flown["ENU"]
+    ned, err = flown["NED"]
+    late = ned.t > 5.0
+    if enu.ok or not np.any(err[late] > 0.02):
+        raise RuntimeError("the printed z gains: ENU should fail and NED drift; "
+                           f"{enu.status.value}, {ned.status.value}")
+    at10 = float(err[np.searchsorted(ned.t, 10.0)])
+    leaves = float(ned.t[late][np.argmax(err[late] > 0.02)])
+    return (
+        "1. **The z overshoot agrees (the table's first row)**, but only with the corrected z "
+        "signs. With\n" + textwrap.indent(textwrap.fill(
+            f"the printed signs the loop is unstable: in ENU it is {enu.status.value} after "
+            f"{enu.t[-1]:.2f} s; in NED its unstable pole (+{pole:.3f} 1/s) is almost cancelled "
+            f"by a zero, so a 10 s run looks fine ({at10:.1g} m off at 10 s) and the drift "
+            f"leaves the 2 % band only after {leaves / 60:.1f} minutes (errata 12). `quadlab` "
+            "warns when a scenario's gains make a hover-linearised loop unstable (Routh test), "
+            "and stops a diverging run with a status and a message.", width=92), "   ") + "\n")
+
+
+def _cli_output(*args: str) -> str:
+    """What ``quadlab ARGS --out FILE`` prints on stdout, run in a temporary folder."""
+    import contextlib
+    import io
+    import tempfile
+
+    from quadlab.cli import main
+
+    out = io.StringIO()
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(io.StringIO()):
+            code = main([*args, "--out", str(Path(tmp) / "identified.toml")])
+    if code != 0:
+        raise RuntimeError(f"quadlab {' '.join(args)} exited {code}")
+    return out.getvalue()
+
+
+def _estimates(text: str, fields: tuple[str, ...]) -> list[str]:
+    """The lines of ``quadlab identify`` output from the first estimate (``fields``) to the
+    validation's last line (indented under it).
+    """
+    lines = text.splitlines()
+    first = next(k for k, ln in enumerate(lines) if ln.split()[:1] == [fields[0]])
+    kept = []
+    for ln in lines[first:]:
+        word = ln.split()[0] if ln.strip() else ""
+        if not (word in fields or word == "validation" or ln.startswith("    ")):
+            break
+        kept.append(ln.rstrip())
+    return kept
+
+
+def _identify_motor() -> str:
+    """``quadlab identify motor examples/motor_log.csv --vehicle benigno2015``: its estimates."""
+    text = _cli_output("identify", "motor", str(ROOT / "examples" / "motor_log.csv"),
+                       "--vehicle", "benigno2015")
+    lines = _estimates(text, ("b", "d", "motor_tau", "w_min", "w_max"))
+    return "```\n" + "\n".join(lines) + "\n```\n"
+
+
+def _identify_vehicle() -> str:
+    """``quadlab identify vehicle examples/vehicle_log.csv --vehicle benigno2015``: its
+    estimates and validation, and their errors against the log's truth
+    (``examples/make_vehicle_log.py``'s ``truth_vehicle``).
+    """
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_vehicle_log",
+                                                  ROOT / "examples" / "make_vehicle_log.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    truth = module.truth_vehicle()
+    text = _cli_output("identify", "vehicle", str(ROOT / "examples" / "vehicle_log.csv"),
+                       "--vehicle", "benigno2015")
+    lines = _estimates(text, ("b", "Ixx", "Iyy", "d_over_Izz", "d", "motor_tau"))
+    found = {}
+    for ln in lines:
+        m = re.match(r"  (\w+) +([-\d.e+]+) .*\(SE ([-\d.e+]+),", ln)
+        if m:
+            found[m.group(1)] = (float(m.group(2)), float(m.group(3)))
+    err = {k: abs(found[k][0] / getattr(truth, k) - 1.0) for k in ("b", "Ixx", "Iyy", "d")}
+    ses = [abs(found[k][0] - getattr(truth, k)) / found[k][1] for k in ("Ixx", "Iyy", "d")]
+    tau = abs(found["motor_tau"][0] / truth.motor_tau - 1.0)
+    return ("```\n" + "\n".join(lines) + "\n```\n\n" + textwrap.fill(
+        f"`b` is within {100 * err['b']:.2g} % of the truth, `Ixx` {100 * err['Ixx']:.1f} %, "
+        f"`Iyy` {100 * err['Iyy']:.1f} %, `d` {100 * err['d']:.1f} % ({min(ses):.1f}-"
+        f"{max(ses):.1f} standard errors: at 100 Hz the derivative window is 7 samples and "
+        f"the filter's small bias shows), `motor_tau` "
+        + ("exact" if tau < 1e-4 else f"within {100 * tau:.2g} %")
+        + " (the speeds are logged without noise); on 60 s at 200 Hz the errors are a few "
+        "tenths of a percent (the tests).", width=95) + "\n")
+
+
+#: docs/reports.md's sizes (bytes) with the previous ``report/html.py``, measured once before
+#: it changed (plotly.js 4 815 765 bytes then): quoted, not re-measured
+_REPORT_BEFORE = {"report": 9_740_761, "plotly": 4_815_765, "z": 5_696_909}
+
+
+def _report_size() -> str:
+    """The size of the thesis's report (``quadlab simulate --report --no-figures``), of its
+    inlined plotly.js and of the z step's report alone, against the quoted previous sizes.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    import plotly.offline
+
+    from quadlab.cli import main
+
+    sizes = {}
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        for key, extra in (("report", []), ("z", ["--experiment", "z-step"])):
+            out = Path(tmp) / key
+            with contextlib.redirect_stdout(io.StringIO()), \
+                    contextlib.redirect_stderr(io.StringIO()):
+                code = main(["simulate", "--out", str(out), "--report", "--no-figures", *extra])
+            if code != 0:
+                raise RuntimeError(f"quadlab simulate --report {' '.join(extra)} exited {code}")
+            sizes[key] = (out / "report.html").stat().st_size
+    sizes["plotly"] = len(plotly.offline.get_plotlyjs().encode("utf-8"))
+    before, kb = _REPORT_BEFORE, lambda n: f"{n / 1e3:,.1f} kB"
+    data_before, data = before["report"] - before["plotly"], sizes["report"] - sizes["plotly"]
+    return (
+        "| | previous `html.py` (measured once) | now |\n| --- | --- | --- |\n"
+        f"| report.html | {kb(before['report'])} | {kb(sizes['report'])} |\n"
+        f"| of which plotly.js (inlined once) | {kb(before['plotly'])} | {kb(sizes['plotly'])} "
+        f"(plotly {plotly.__version__}) |\n"
+        f"| figures' data (the rest) | {kb(data_before)} | {kb(data)} "
+        f"({100 * (data / data_before - 1):+.0f} %) |\n"
+        f"| the z step alone | {kb(before['z'])} | {kb(sizes['z'])} |\n")
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -875,6 +1493,34 @@ GENERATORS: dict[str, Generator] = {
     "bench-estimation": Generator("docs/estimation.md", lambda: _benchmark(
         "bench-estimation", "bench_estimation.py"), _masker(*_ESTIMATION_TIMES),
         in_tests=False),
+    "reproduction-notes": Generator("docs/reproduction.md", _reproduction_notes),
+    "reproduction-signs": Generator("docs/reproduction.md", _reproduction_signs),
+    "identify-motor": Generator("docs/identification.md", _identify_motor),
+    "identify-vehicle": Generator("docs/identification.md", _identify_vehicle),
+    # plotly.js's size is plotly's (masked, with the totals that hold it); the data is quadlab's
+    "report-size": Generator("docs/reports.md", _report_size, _masker(
+        r"^\| report\.html .*$", r"^\| of which plotly.*$", r"^\| the z step alone.*$"),
+        needs=("plotly",)),
+    "previous-tune": Generator("docs/tuning.md", _previous_tune_margin),
+    "se3-rates": Generator("docs/controllers.md", _se3_rates, _masker(
+        r"takes [\d.]+ s", r"against [\d.]+ s at the control rate", r"about \d+ us")),
+    "mpc-cost": Generator("docs/controllers.md", _mpc_cost, _masker(r"solve took [\d.]+ ms"),
+                          needs=("osqp",)),
+    "identified-flight": Generator("docs/identification.md", _identified_flight),
+    "ultimate-points": Generator("docs/tuning.md", _ultimate_points),
+    "se3-upset": Generator("docs/controllers.md", _se3_upset),
+    "bumpless": Generator("docs/controllers.md", _bumpless),
+    "yaw-delay-margin": Generator("docs/batch.md", _yaw_delay_margin),
+    "identified-margins": Generator("docs/identification.md", _identified_margins),
+    # a minute of fuzzing: run by this script only
+    "fuzz-surfaces": Generator("docs/reliability.md", _fuzz_surfaces,
+                               _masker(r"in \d+ s\b"), in_tests=False),
+    "bench-envs-active": Generator("docs/envs.md", lambda: _benchmark(
+        "bench-envs-active", "bench_envs.py", env={"OMP_WAIT_POLICY": "ACTIVE"}),
+        _masker(*_ENVS_TIMES), in_tests=False),
+    # 10,000 members, half a minute: run by this script only (its time masked)
+    "montecarlo-mass-inertia": Generator("docs/batch.md", _montecarlo_mass_inertia,
+                                         _masker(r"\d+ s here"), in_tests=False),
 }
 
 
