@@ -21,9 +21,11 @@ tracks (x, y, z and heading with a position loop; roll, pitch, z and heading wit
 and that steps in an experiment, the criterion of that response normalised by the step
 (ITAE by default), summed; each such response must meet the overshoot limit and settle,
 every run must complete, and with ``actuator_limits`` no rotor may be asked beyond its
-range. These controllers run on the Python path (one simulation at a time, 50-120 ms for
-10 s of flight on this machine); the margins of the PID tuner do not apply to them. MPC is not tuned
-(a QP per step makes a search too slow).
+range. These controllers run one simulation at a time; the margins of the PID tuner do not
+apply to them. ``px4`` has the PID tuner's constraints in full (the margins of every loop of
+PX4's cascade, the uncertainty set's extremes: :mod:`quadlab.tuning.px4tune`), each
+population flown as compiled batches. MPC is not tuned (a QP per step makes a search too
+slow).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -173,6 +176,10 @@ class ControllerTuneResult:
     n_simulations: int
     seconds: float
     notes: list[str] = field(default_factory=list)
+    #: px4: the tuned parameters' margins per loop of the cascade (the loop model the
+    #: constraints apply to, ``loop_model``), None for the other controllers
+    margins: dict[str, Any] | None = None
+    loop_model: str = ""
 
 
 def _steps(sc: Scenario, channels: Sequence[str]) -> dict[str, float]:
@@ -197,10 +204,16 @@ def tune_controller(
     maxiter: int = 12,
     population: int = 16,
     polish: bool = True,
+    batch: bool = True,
     progress: Callable[[str, int, int, dict[str, float], bool], None] | None = None,
 ) -> ControllerTuneResult:
     """Tune the parameters (:data:`KNOBS`) of controller ``kind`` (default: the scenario's)
     on the experiments of ``scenarios``.
+
+    For ``px4`` the constraints are the PID tuner's in full (:mod:`quadlab.tuning.px4tune`:
+    the margins of every loop of PX4's cascade, the uncertainty set's extremes), each
+    population flown as compiled batches (``batch=False``: one simulation at a time, the
+    same numbers), the polish a compass search of batches.
 
     ``progress(kind, generation, maxiter, {"score": best}, feasible)`` reports the best
     criterion sum, the value the final report prints.
@@ -216,7 +229,7 @@ def tune_controller(
         raise ValueError(f"unknown criterion {criterion!r}; criteria: {', '.join(CRITERIA)}")
     c = constraints or Constraints()
     notes = []
-    if c.frequency:  # margins are those of a PID loop on k/s^2: they do not apply here
+    if c.frequency and kind != "px4":  # margins of a PID loop on k/s^2: they do not apply
         default = Constraints()
         if (c.min_gain_margin_db, c.min_phase_margin_deg, c.min_delay_margin_s,
                 c.max_sensitivity) != (default.min_gain_margin_db, default.min_phase_margin_deg,
@@ -286,11 +299,27 @@ def tune_controller(
     def knob_values(x: NDArray[np.float64]) -> dict[str, float]:
         return {k.name: float(10.0 ** xi) for k, xi in zip(knobs, x)}
 
+    if kind == "px4":
+        from .px4tune import PX4Scorer
+
+        scorer = PX4Scorer(exps, criterion, c, batch)
+
+        def score(opts: dict[str, Any]) -> tuple[float, float, dict[str, float]]:
+            return scorer([opts])[0]
+
     def objective(x: NDArray[np.float64]) -> float:
         value, raw, viol = score(_options(kind, knob_values(x), base_opts))
         if value < best["value"]:
             best.update(value=value, score=raw, feasible=not viol)
         return value
+
+    def objectives(X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The objective of each row of ``X``, scored together (px4: batches)."""
+        scored = scorer([_options(kind, knob_values(x), base_opts) for x in X])
+        for value, raw, viol in scored:
+            if value < best["value"]:
+                best.update(value=value, score=raw, feasible=not viol)
+        return np.array([v for v, _, _ in scored])
 
     gen = [0]
 
@@ -304,11 +333,24 @@ def tune_controller(
     start_value, start_raw, _ = score(_options(kind, knob_values(start_x), base_opts))
     init = lo + sobol_population(len(knobs), population, seed) * (hi - lo)
     init[0] = start_x
-    de = differential_evolution(objective, list(zip(lo, hi)), seed=seed, maxiter=maxiter,
-                                tol=1e-6, polish=False, callback=callback, init=init,
-                                updating="deferred")
+    if kind == "px4":  # each population one batch per experiment
+        de = differential_evolution(lambda xT: objectives(np.atleast_2d(xT.T)),
+                                    list(zip(lo, hi)), seed=seed, maxiter=maxiter, tol=1e-6,
+                                    polish=False, callback=callback, init=init,
+                                    vectorized=True, updating="deferred")
+    else:
+        de = differential_evolution(objective, list(zip(lo, hi)), seed=seed, maxiter=maxiter,
+                                    tol=1e-6, polish=False, callback=callback, init=init,
+                                    updating="deferred")
     x, fx = np.asarray(de.x, dtype=float), float(de.fun)
-    if polish:
+    if polish and kind == "px4":  # the PID tuner's compass search, its steps batches
+        from .optimize import _compass, _Var
+
+        search = SimpleNamespace(variables=[_Var(kind, k.name, a, b)
+                                            for k, a, b in zip(knobs, lo, hi)],
+                                 values=objectives)
+        x, fx = _compass(search, x, fx, max_iter=4)  # type: ignore[arg-type]
+    elif polish:
         step = 0.05 * (hi - lo)
         for _ in range(4):
             improved = False
@@ -333,9 +375,19 @@ def tune_controller(
     if viol:
         notes.append(f"{kind}: no parameters met every constraint ({c.describe()}); the "
                      f"closest found violates: {', '.join(viol)}")
+    margins, model = None, ""
+    if kind == "px4":  # the margins of the loop model the constraints apply to
+        from .px4loops import px4_margins
+        from .px4tune import robust_loop_model
+
+        tuned = scorer.controllers(options)[0]
+        lm = robust_loop_model(exps[0][0], tuned, c if c.frequency else None)
+        margins, model = px4_margins(tuned, lm), lm.describe()
+        count[0] += scorer.n_simulations
     return ControllerTuneResult(kind, _options(kind, knob_values(start_x), base_opts), options,
                                 values, [sc for sc, _ in exps], criterion, (start_raw, raw),
-                                not viol, viol, count[0], time.perf_counter() - t0, notes)
+                                not viol, viol, count[0], time.perf_counter() - t0, notes,
+                                margins, model)
 
 
 def controller_options_toml(result: ControllerTuneResult, header: str) -> str:

@@ -1,0 +1,387 @@
+r"""The loop models of PX4's cascade (:mod:`quadlab.controllers.px4`) at hover, each sampled
+at the period PX4 runs it, and their margins: what the tuner constrains for ``type = "px4"``
+as it constrains the PID loops' (:class:`~quadlab.tuning.optimize.Constraints`).
+
+Per axis, linearised at hover, from the inside out:
+
+* **rate** (roll, pitch, yaw; at the control rate ``h``): PX4's rate PID, ``tau = K P e +
+  K I h / (z - 1) e - K D a (z - 1) / (h (z - (1 - a))) omega + FF omega_sp`` (the
+  derivative on the measured rate, its first-order low-pass ``a`` at ``IMU_DGYRO_CUTOFF``;
+  the yaw torque low-passed at ``MC_YAW_TQ_CUTOFF``), on the rigid body
+  ``omega' = k tau / I`` with ``k`` the torque of a unit normalised torque through the
+  vehicle's normalised allocation (``(E A)_{ii}``, :func:`~quadlab.controllers.px4.
+  effectiveness_matrix`, :func:`~quadlab.controllers.px4.allocation_matrix`), a first-order
+  motor lag and the control delay (whole control periods), under a zero-order hold;
+* **attitude** (at ``attitude_hz``): ``omega_sp = MC_*_P (angle_sp - angle)`` (for small
+  errors PX4's quaternion error is the angle error; the yaw weight cancels with its
+  compensation) on the closed rate loop, held over the attitude period;
+* **velocity** (at ``position_hz``): PX4's velocity PID with acceleration output (the
+  derivative on the measured velocity, low-passed at 5 Hz) on the closed inner loops:
+  vertically the thrust ``T = MPC_THR_HOVER (1 - a / g)`` through the allocation (the
+  acceleration ``4 T_max MPC_THR_HOVER / (m g)`` times the set-point), horizontally the
+  tilt set-point ``a / g`` through the closed attitude loop (pitch for x, roll for y) and
+  ``v' = g k_T tilt``;
+* **position** (at ``position_hz``): ``v_sp = MPC_*_P (p_sp - p)`` on the closed velocity
+  loop.
+
+An inner loop is lifted to its outer loop's period exactly (the set-point held for the
+``N`` inner periods, the output sampled every ``N``: ``A^N``, ``sum A^j B``), so the outer
+loops see the inner ones as PX4 runs them. Limits (tilt, rates, thrust, anti-windup,
+integrator limits) are not in a linear model. Each loop's open loop is broken at its
+controller's output; its margins are those of :mod:`quadlab.tuning.frequency` (the same
+definitions as the PID loops'), stability from the closed loop's poles.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..controllers.px4 import PX4Controller, allocation_matrix, effectiveness_matrix
+from .frequency import Margins, _margins_rows
+
+__all__ = ["PX4LoopModel", "PX4_LOOPS", "px4_loop_model", "px4_loops", "px4_margins",
+           "loop_period"]
+
+#: The loops modelled, inside out.
+PX4_LOOPS = ("roll rate", "pitch rate", "yaw rate", "roll", "pitch", "yaw",
+             "z velocity", "z position", "x velocity", "x position", "y velocity",
+             "y position")
+
+_F = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PX4LoopModel:
+    """The plant around PX4's cascade at hover: what the loop models are built on.
+
+    Attributes
+    ----------
+    h : float
+        The rate loop's period (the control period), s.
+    n_att, n_pos : int
+        The attitude and position loops' periods in rate periods.
+    torque : tuple of 3 floats
+        Roll, pitch, yaw torque of a unit normalised torque through the allocation, N m.
+    inertia : tuple of 3 floats
+        ``Ixx, Iyy, Izz``, kg m^2.
+    thrust_gain : float
+        Vertical acceleration per unit of the acceleration set-point at hover (1 when
+        ``MPC_THR_HOVER`` is the vehicle's hover thrust).
+    g : float
+    motor_tau : float
+        First-order motor lag, s (0: none).
+    delay : int
+        Control delay, control periods.
+    """
+
+    h: float
+    n_att: int
+    n_pos: int
+    torque: tuple[float, float, float]
+    inertia: tuple[float, float, float]
+    thrust_gain: float
+    g: float
+    motor_tau: float = 0.0
+    delay: int = 0
+
+    def describe(self) -> str:
+        """One line: what the model contains."""
+        parts = [f"rigid body through PX4's allocation, rate loop h = {self.h:g} s, "
+                 f"attitude every {self.n_att}, position every {self.n_pos} period(s)"]
+        if self.motor_tau > 0:
+            parts.append(f"motor lag {self.motor_tau:g} s")
+        if self.delay:
+            parts.append(f"control delay {self.delay} sample(s)")
+        return ", ".join(parts)
+
+
+def _periods(period: float, h: float) -> int:
+    """A loop period in rate periods (the kernel runs it at the first control instant at or
+    after its time: at least every instant).
+    """
+    return max(1, int(round(period / h)))
+
+
+def px4_loop_model(controller: PX4Controller, h: float, motor_tau: float = 0.0,
+                   delay: int = 0) -> PX4LoopModel:
+    """The :class:`PX4LoopModel` of ``controller``'s vehicle and allocation for the rate
+    period ``h``, the motor lag and the control delay.
+    """
+    v = controller.vehicle
+    E = effectiveness_matrix(v)
+    A = allocation_matrix(v)
+    EA = E @ A
+    p = controller.params
+    # the motors: PX4's output of the normalised thrust, the motor's thrust of that output;
+    # their slope at hover (1 when the motors are PX4's model)
+    f = p["THR_MDL_FAC"]
+    fm = f if controller.motor_fac is None else controller.motor_fac
+    hover = p["MPC_THR_HOVER"]
+    u = hover if f <= 0 else (-(1 - f) + math.sqrt((1 - f) ** 2 + 4 * f * hover)) / (2 * f)
+    slope = ((1 - fm) + 2 * fm * u) / ((1 - f) + 2 * f * u)
+    thrust = abs(float(EA[5, 5])) * slope  # N per unit normalised thrust
+    return PX4LoopModel(
+        h=float(h), n_att=_periods(1.0 / controller.attitude_hz, h),
+        n_pos=_periods(1.0 / controller.position_hz, h),
+        torque=(float(EA[0, 0]) * slope, float(EA[1, 1]) * slope, float(EA[2, 2]) * slope),
+        inertia=(v.Ixx, v.Iyy, v.Izz), thrust_gain=thrust * hover / (v.m * v.g), g=v.g,
+        motor_tau=float(motor_tau), delay=int(delay))
+
+
+# ------------------------------------------------------------------ state-space pieces
+@dataclass(frozen=True)
+class _SS:
+    """A discrete state-space system ``x' = A x + B u, y = C x + D u``."""
+
+    A: _F
+    B: _F
+    C: _F
+    D: _F
+
+
+def _zoh(Ac: _F, Bc: _F, h: float) -> tuple[_F, _F]:
+    """Zero-order-hold discretisation of ``x' = Ac x + Bc u``."""
+    from scipy.linalg import expm
+
+    n, m = Bc.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = Ac, Bc
+    Md = expm(M * h)
+    return Md[:n, :n], Md[:n, n:]
+
+
+@functools.lru_cache(maxsize=256)
+def _plant(gain: float, tau: float, h: float, delay: int, outputs: int,
+           tilt_gain: float = 0.0) -> _SS:
+    """The fine (rate-period) plant from the normalised input to its first ``outputs`` of
+    (rate, angle, velocity, position): a lag ``tau``, then the chain of integrators
+    ``rate' = gain u``, ``angle' = rate``, ``velocity' = tilt_gain angle``, ``position' =
+    velocity``, cut after the last output (a state downstream of the measurement is no part
+    of the loop), behind ``delay`` samples.
+    """
+    lag = 1 if tau > 0 else 0
+    n = lag + outputs
+    Ac = np.zeros((n, n))
+    Bc = np.zeros((n, 1))
+    if tau > 0:
+        Ac[0, 0] = -1.0 / tau
+        Bc[0, 0] = gain / tau
+        Ac[1, 0] = 1.0
+    else:
+        Bc[0, 0] = gain
+    for k in range(1, outputs):
+        Ac[lag + k, lag + k - 1] = tilt_gain if k == 2 else 1.0
+    A, B = _zoh(Ac, Bc, h)
+    C = np.zeros((outputs, n))
+    for k in range(outputs):
+        C[k, lag + k] = 1.0
+    if delay:  # a shift register on the input
+        nd = n + delay
+        Ad = np.zeros((nd, nd))
+        Ad[:n, :n] = A
+        Ad[:n, n + delay - 1:n + delay] = B
+        for j in range(1, delay):
+            Ad[n + j, n + j - 1] = 1.0
+        Bd = np.zeros((nd, 1))
+        Bd[n, 0] = 1.0
+        A, B, C = Ad, Bd, np.hstack([C, np.zeros((outputs, delay))])
+    return _SS(A, B, C, np.zeros((outputs, 1)))
+
+
+def _pid(kp: float, ki: float, kd: float, ff: float, h: float, a: float,
+         out_lowpass: float = 1.0) -> _SS:
+    """PX4's PID at period ``h`` as a system of inputs ``(set-point, measurement)``:
+    ``u = kp e + xi - kd d + ff sp``, ``xi' = xi + ki h e``, ``d`` the backward difference of
+    the measurement low-passed with coefficient ``a``; the output low-passed with
+    ``out_lowpass`` (1: none). States ``xi, previous measurement, previous d[, u]``.
+    """
+    # y = (1 - a) d_prev + a (m - m_prev) / h
+    nd = 3 if out_lowpass >= 1.0 else 4
+    A = np.zeros((nd, nd))
+    B = np.zeros((nd, 2))
+    C = np.zeros((1, nd))
+    D = np.zeros((1, 2))
+    # the raw output u = kp (sp - m) + xi - kd ((1 - a) d_prev + a (m - m_prev) / h) + ff sp
+    cu = np.array([1.0, kd * a / h, -kd * (1 - a), 0.0][:nd])
+    du = np.array([kp + ff, -kp - kd * a / h])
+    A[0, 0] = 1.0
+    B[0] = [ki * h, -ki * h]
+    B[1, 1] = 1.0  # m_prev' = m
+    A[2, 1], A[2, 2] = -a / h, 1 - a  # d' = (1 - a) d_prev + a (m - m_prev) / h
+    B[2, 1] = a / h
+    if nd == 3:
+        C[0], D[0] = cu, du
+    else:  # uf = uf_prev + b (u - uf_prev); the state holds uf
+        b = out_lowpass
+        A[3] = b * cu
+        A[3, 3] = 1 - b
+        B[3] = b * du
+        C[0] = b * cu
+        C[0, 3] = 1 - b
+        D[0] = b * du
+    return _SS(A, B, C, D)
+
+
+def _gain(k: float) -> _SS:
+    """A static P controller of inputs ``(set-point, measurement)``."""
+    return _SS(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), np.array([[k, -k]]))
+
+
+def _close(plant: _SS, ctrl: _SS, meas: int) -> _SS:
+    """The closed loop of ``plant`` (its ``meas``-th output fed back) under ``ctrl``
+    (inputs set-point, measurement): input the set-point, outputs the plant's. The plant has
+    no feed-through.
+    """
+    n, nc = plant.A.shape[0], ctrl.A.shape[0]
+    c = plant.C[meas:meas + 1]
+    bsp, bfb = ctrl.B[:, :1], ctrl.B[:, 1:]
+    dsp, dfb = ctrl.D[0, 0], ctrl.D[0, 1]
+    A = np.zeros((n + nc, n + nc))
+    A[:n, :n] = plant.A + dfb * plant.B @ c
+    A[:n, n:] = plant.B @ ctrl.C
+    A[n:, :n] = bfb @ c
+    A[n:, n:] = ctrl.A
+    B = np.vstack([plant.B * dsp, bsp])
+    C = np.hstack([plant.C, np.zeros((plant.C.shape[0], nc))])
+    return _SS(A, B, C, np.zeros((plant.C.shape[0], 1)))
+
+
+def _open(plant: _SS, ctrl: _SS, meas: int) -> _SS:
+    """The open loop broken at the controller's output: ``L = -u_out / u_in`` with the
+    set-point zero (the closed loop is ``1 / (1 + L)``).
+    """
+    n, nc = plant.A.shape[0], ctrl.A.shape[0]
+    c = plant.C[meas:meas + 1]
+    bfb, dfb = ctrl.B[:, 1:], ctrl.D[0, 1]
+    A = np.zeros((n + nc, n + nc))
+    A[:n, :n] = plant.A
+    A[n:, :n] = bfb @ c
+    A[n:, n:] = ctrl.A
+    B = np.vstack([plant.B, np.zeros((nc, 1))])
+    C = -np.hstack([dfb * c, ctrl.C])
+    return _SS(A, B, C, np.zeros((1, 1)))
+
+
+def _lift(s: _SS, n: int) -> _SS:
+    """``s`` seen every ``n`` samples with its input held over them."""
+    if n == 1:
+        return s
+    A = np.eye(s.A.shape[0])
+    B = np.zeros_like(s.B)
+    for _ in range(n):
+        B = s.A @ B + s.B
+        A = s.A @ A
+    return _SS(A, B, s.C, s.D)
+
+
+def _lowpass_coeff(dt: float, hz: float) -> float:
+    """The kernel's first-order low-pass coefficient (1: no filter)."""
+    return 1.0 if hz <= 0 else dt / (dt + 1.0 / (2.0 * math.pi * hz))
+
+
+@dataclass(frozen=True)
+class _Loop:
+    """One loop: its open loop, its closed loop (for the poles), its period."""
+
+    name: str
+    open: _SS
+    closed: _SS
+    h: float
+
+
+def px4_loops(controller: PX4Controller, model: PX4LoopModel) -> list[_Loop]:
+    """Every loop of :data:`PX4_LOOPS` of ``controller`` on ``model``."""
+    p = controller.params.as_dict()
+    h = model.h
+    ha, hp = model.n_att * h, model.n_pos * h
+    n_outer = max(1, model.n_pos // model.n_att)
+    a_rate = _lowpass_coeff(h, p["IMU_DGYRO_CUTOFF"])
+    a_vel = _lowpass_coeff(hp, 5.0)
+    tilt = model.g * model.thrust_gain
+    out: list[_Loop] = []
+
+    def loop(name: str, plant: _SS, ctrl: _SS, meas: int, period: float) -> _SS:
+        closed = _close(plant, ctrl, meas)
+        out.append(_Loop(name, _open(plant, ctrl, meas), closed, period))
+        return closed
+
+    def velocity_pid(pre: str) -> _SS:
+        return _pid(p[f"MPC_{pre}_VEL_P_ACC"], p[f"MPC_{pre}_VEL_I_ACC"],
+                    p[f"MPC_{pre}_VEL_D_ACC"], 0.0, hp, a_vel)
+
+    for i, axis in enumerate(("ROLL", "PITCH", "YAW")):
+        K = p[f"MC_{axis}RATE_K"]
+        tq = _lowpass_coeff(h, p["MC_YAW_TQ_CUTOFF"]) if axis == "YAW" else 1.0
+        rate = _pid(K * p[f"MC_{axis}RATE_P"], K * p[f"MC_{axis}RATE_I"],
+                    K * p[f"MC_{axis}RATE_D"], p[f"MC_{axis}RATE_FF"], h, a_rate, tq)
+        att = _gain(p[f"MC_{axis}_P"])
+        gain = model.torque[i] / model.inertia[i]
+        name = axis.lower()
+
+        def inner(outputs: int, gain: float = gain, rate: _SS = rate, att: _SS = att) -> _SS:
+            """The closed attitude loop over the chain to ``outputs`` (at the position
+            period, the set-point the tilt a / g).
+            """
+            plant = _plant(gain, model.motor_tau, h, model.delay, outputs, tilt)
+            s = _lift(_close(_lift(_close(plant, rate, 0), model.n_att), att, 1), n_outer)
+            return _SS(s.A, s.B / model.g, s.C, s.D)
+
+        loop(f"{name} rate", _plant(gain, model.motor_tau, h, model.delay, 1), rate, 0, h)
+        loop(name, _lift(_close(_plant(gain, model.motor_tau, h, model.delay, 2), rate, 0),
+                         model.n_att), att, 1, ha)
+        if axis != "YAW":  # pitch moves x, roll y
+            xy = "x" if axis == "PITCH" else "y"
+            loop(f"{xy} velocity", inner(3), velocity_pid("XY"), 2, hp)
+            closed = _close(inner(4), velocity_pid("XY"), 2)
+            loop(f"{xy} position", closed, _gain(p["MPC_XY_P"]), 3, hp)
+    # vertical: the acceleration set-point -> thrust -> lag -> velocity, position
+    loop("z velocity", _lift(_plant(model.thrust_gain, model.motor_tau, h, model.delay, 1),
+                             model.n_pos), velocity_pid("Z"), 0, hp)
+    closed = _close(_lift(_plant(model.thrust_gain, model.motor_tau, h, model.delay, 2),
+                          model.n_pos), velocity_pid("Z"), 0)
+    loop("z position", closed, _gain(p["MPC_Z_P"]), 1, hp)
+    order = {n: i for i, n in enumerate(PX4_LOOPS)}
+    return sorted(out, key=lambda lp: order[lp.name])
+
+
+def _response(s: _SS, w: _F, h: float) -> NDArray[np.complex128]:
+    """``C (zI - A)^-1 B + D`` at ``z = exp(j w h)`` (single input, single output), through
+    its transfer function (a tenth of the time of a solve per frequency; within 1e-3 of it).
+    """
+    from scipy.signal import ss2tf
+
+    num, den = ss2tf(s.A, s.B, s.C, s.D)
+    z = np.exp(1j * w * h)
+    return np.asarray(np.polyval(num[0], z) / np.polyval(den, z), dtype=np.complex128)
+
+
+def _grid(h: float, n: int = 1200) -> _F:
+    return np.logspace(math.log10(1e-3 / h), math.log10(math.pi / h * (1 - 1e-6)), n)
+
+
+def px4_margins(controller: PX4Controller, model: PX4LoopModel) -> dict[str, Margins]:
+    """Loop name (:data:`PX4_LOOPS`) -> the :class:`~quadlab.tuning.frequency.Margins` of that
+    loop (gain, phase, delay margins and the peak sensitivity of its open loop at its own
+    period; stability from its closed loop's poles).
+    """
+    out = {}
+    for lp in px4_loops(controller, model):
+        w = _grid(lp.h)
+        L = _response(lp.open, w, lp.h)
+        rho = float(np.max(np.abs(np.linalg.eigvals(lp.closed.A)))) if lp.closed.A.size else 0.0
+        out[lp.name] = _margins_rows(w, L[None, :], np.array([rho]))[0]
+    return out
+
+
+def loop_period(name: str, model: PX4LoopModel) -> float:
+    """The period of loop ``name`` on ``model``, s."""
+    if name.endswith("rate"):
+        return model.h
+    if name in ("roll", "pitch", "yaw"):
+        return model.h * model.n_att
+    return model.h * model.n_pos
