@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -207,7 +209,7 @@ def tune(
             raise _Fail("--robust tunes the PID cascade (compiled batches); it is not "
                         f"available for '{kind}'")
         _tune_controller(scenarios, kind, scenario, criterion, constraints, seed,
-                         maxiter or 12, population or 16, out_file)
+                         maxiter or 12, population or 16, out_file, unc, nominal)
         return
     maxiter = maxiter or 30
     population = population or 32
@@ -329,8 +331,10 @@ def tune(
 
 def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
                      constraints: object, seed: int, maxiter: int, population: int,
-                     out_file: Path) -> None:
-    """``quadlab tune`` for a controller other than the PID cascade."""
+                     out_file: Path, unc: object = None, nominal: bool = False) -> None:
+    """``quadlab tune`` for a controller other than the PID cascade (px4: with the margins
+    of its loops and the robustness table, as the PID's).
+    """
     from ..tuning.controllers import controller_options_toml, tune_controller
 
     shown = [0]
@@ -370,17 +374,75 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
               f"{source} --gains {out_file.name}")
     if not res.feasible:
         header += "\nINFEASIBLE: the closest parameters found"
+    robust_ok, rob_file, rob_text = True, None, ""
+    if kind == "px4":
+        from ..tuning.uncertainty import format_table, table_ok, table_toml
+
+        _print_px4_margins(res)
+        rows = _px4_robustness(res, unc)
+        robust_ok = table_ok(rows)
+        click.echo(format_table(rows, unc, "robustness of the tuned parameters"))  # type: ignore[arg-type]
+        if not robust_ok:
+            header += ("\nNOT ROBUST: beyond the uncertainty set's limits: "
+                       + ", ".join(f"{r['case']} / {r['loop']}" for r in rows if not r["ok"]))
+        rob_file = out_file.with_name(out_file.stem + "-robustness.toml")
+        rob_text = (f"# the parameters of {out_file.name} flown on the uncertainty set\n"
+                    + table_toml(rows, unc))  # type: ignore[arg-type]
     with atomic_path(out_file) as tmp:
         if kind == "px4":  # PX4's parameters, as a QGroundControl .params file
             from ..config.px4params import write_params
-            from ..controllers.px4 import PX4Controller
 
-            sc = res.experiments[0]
-            tuned = PX4Controller(sc.vehicle, sc.frame, params=res.options["params"])
+            tuned = replace(res.experiments[0], controller_options=res.options).make_controller()
             write_params(tuned.params, tmp, comment=header.replace("\n", "; "))
         else:
             tmp.write_text(controller_options_toml(res, header), encoding="utf-8")
-    click.echo(f"wrote {out_file}")
+    if rob_file is not None:
+        with atomic_path(rob_file) as tmp:
+            tmp.write_text(rob_text, encoding="utf-8")
+        click.echo(f"wrote {out_file} and {rob_file.name}")
+    else:
+        click.echo(f"wrote {out_file}")
     if not res.feasible:
         raise RunError(f"no parameters of '{kind}' met every constraint (the closest found "
                        "were written; relax a constraint)")
+    if not robust_ok and not nominal:
+        raise RunError("the tuned parameters go beyond the uncertainty set's limits (the "
+                       f"table above, {rob_file.name if rob_file else ''}); they were written")
+
+
+def _print_px4_margins(res: Any) -> None:
+    """The tuned px4 parameters' margins, loop by loop, and the loop model they are of."""
+    click.echo("margins (GM, PM, DM, Ms) of the loop model the constraints apply to: "
+               + res.loop_model)
+    for loop, m in (res.margins or {}).items():
+        def num(v: float | None, fmt: str) -> str:
+            return "inf" if v is None else format(v, fmt)
+
+        click.echo(f"  {loop:<11}  GM {num(m.gain_margin_db, '.3g')} dB, PM "
+                   f"{num(m.phase_margin_deg, '.3g')} deg, DM {num(m.delay_margin_s, '.3g')} s, "
+                   f"Ms {m.peak_sensitivity:.2f}" + ("" if m.stable else "  UNSTABLE"))
+
+
+def _px4_robustness(res: Any, unc: Any) -> list:
+    """The robustness table of the tuned px4 parameters: each experiment's stepped channels
+    flown on every case of the uncertainty set (:func:`quadlab.tuning.uncertainty.
+    robustness_table`, the PID's).
+    """
+    from ..controllers.base import loop_of_channel
+    from ..tuning.controllers import _steps, tracked_channels
+    from ..tuning.optimize import LoopExperiment
+    from ..tuning.uncertainty import STANDARD, robustness_table
+
+    rows: list = []
+    scs = res.experiments
+    for sc in scs:
+        steps = _steps(sc, tracked_channels("px4", sc.controller_options))
+        exps = {}
+        for ch, size in steps.items():
+            loop = loop_of_channel(ch).name
+            exps[loop if len(scs) == 1 else f"{sc.name}/{loop}"] = LoopExperiment(
+                loop, sc.references, size, sc.x0, sc.config, sc.disturbances)
+        tuned = replace(sc, controller_options=res.options).make_controller()
+        rows += robustness_table(sc.vehicle, sc.frame, tuned, exps,
+                                 unc or STANDARD)  # type: ignore[arg-type]
+    return rows

@@ -184,30 +184,40 @@ class Uncertainty:
 STANDARD = Uncertainty()
 
 
-def robustness_table(vehicle: Vehicle, frame: str, gains: CascadeGains,
+def robustness_table(vehicle: Vehicle, frame: str, gains: CascadeGains | Any,
                      experiments: Mapping[str, LoopExperiment],
                      uncertainty: Uncertainty = STANDARD) -> list[dict[str, Any]]:
     """Each loop's step experiment flown on every case of ``uncertainty``: one row per case
-    and loop with ``case``, ``loop``, ``status``, ``completed``, ``overshoot_pct``,
-    ``settling_time_2pct`` (s; NaN: not settled), ``within_rotor_limits`` and ``ok`` (completed,
-    settled, overshoot within the set's limit).
+    and loop with ``case``, ``loop`` (the key of ``experiments``), ``status``, ``completed``,
+    ``overshoot_pct``, ``settling_time_2pct`` (s; NaN: not settled), ``within_rotor_limits``
+    and ``ok`` (completed, settled, overshoot within the set's limit).
+
+    ``gains``: the PID cascade's gains, or a built-in controller with a compiled kernel
+    (``simulate_batch``'s members), designed for the nominal ``vehicle``; the metrics of a
+    row are those of the experiment's loop ``exp.loop``. Experiments that share their
+    references, initial state, settings and disturbances (a controller that follows several
+    stepped channels in one flight) are flown once.
     """
     cases = uncertainty.cases(vehicle)
     rows = []
+    flown: dict[tuple[int, ...], Any] = {}
     for loop, exp in experiments.items():
-        config = uncertainty.config(exp.config)
-        members = []
-        for case in cases:
-            dist = exp.disturbances
-            if case.extra_delay:
-                dist = replace(dist, control_delay=dist.control_delay + case.extra_delay)
-            members.append(BatchMember(case.vehicle, gains, exp.references, exp.x0, dist,
-                                       vehicle))
-        res = simulate_batch(members, frame=frame, config=config)
+        key = tuple(id(v) for v in (exp.references, exp.x0, exp.config, exp.disturbances))
+        if key not in flown:
+            config = uncertainty.config(exp.config)
+            members = []
+            for case in cases:
+                dist = exp.disturbances
+                if case.extra_delay:
+                    dist = replace(dist, control_delay=dist.control_delay + case.extra_delay)
+                members.append(BatchMember(case.vehicle, gains, exp.references, exp.x0, dist,
+                                           vehicle))
+            flown[key] = simulate_batch(members, frame=frame, config=config)
+        res = flown[key]
         names = res.status_names()
         done = res.completed
         for k, case in enumerate(cases):
-            mets = res.metrics[loop]
+            mets = res.metrics[exp.loop]
             over = float(mets["overshoot_pct"][k])
             settle = float(mets["settling_time_2pct"][k])
             within = bool(res.saturation_fraction[k] == 0.0)
