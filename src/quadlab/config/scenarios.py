@@ -85,6 +85,8 @@ class Scenario:
                 options.setdefault("trajectory", self.trajectory)
         if self.controller_type == "lqg" and self.config.actuators == "rotors":
             options.setdefault("rotor_limits", True)  # its predictor: the applied command
+        if self.controller_type == "px4":  # its rate loop's period from Python: the control's
+            options.setdefault("h", 1.0 / self.config.control_hz)
         return make_controller(self.controller_type, options, self.vehicle, self.frame,
                                 self.controller)
 
