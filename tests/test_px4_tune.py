@@ -49,3 +49,117 @@ def test_scenario_controller_steps_at_the_control_period_from_python() -> None:
     assert other.make_controller().h == 0.004
     off = simulate(sc, _FromPython(other.make_controller()))
     assert np.max(np.abs(off.x - compiled.x)) > 1e-4
+
+
+# ----------------------------------------------------------------- the loop models' margins
+from quadlab.tuning.px4loops import px4_loop_model, px4_margins  # noqa: E402
+
+H = 1 / 250.0
+
+
+def _rate_only(params, vehicle=None):
+    sc = _iris()
+    ctrl = replace(sc, controller_options={"mode": "rates", "params": params}).make_controller()
+    return sc, ctrl
+
+
+@pytest.mark.parametrize("kp,d", [(0.1, 1), (0.3, 2), (0.05, 0)])
+def test_pure_p_rate_loop_margins_are_the_hand_formulas(kp: float, d: int) -> None:
+    """A P rate loop on the rigid body, no motor lag: ``L(z) = g0 z^-d / (z - 1)`` with
+    ``g0 = kp k h / Ixx``, ``k = 2 b w_max^2 l`` the roll torque of a unit normalised torque
+    on a quad-x (PX4's allocation: +-0.7071 on each rotor, lever l / sqrt 2)."""
+    sc, ctrl = _rate_only({"MC_ROLLRATE_P": kp, "MC_ROLLRATE_I": 0.0, "MC_ROLLRATE_D": 0.0})
+    v = sc.vehicle
+    k = 2 * v.b * v.w_max**2 * v.l
+    g0 = kp * k * H / v.Ixx
+    # |L| = g0 / (2 sin(wh/2)), arg L = -(pi/2 + wh/2) - d wh
+    tc = 2 * math.asin(g0 / 2)  # the gain crossover, w h
+    pm = math.pi / 2 - tc * (0.5 + d)
+    tp = math.pi / (2 * d + 1)  # the phase crossover
+    gm = 2 * math.sin(tp / 2) / g0
+    th = np.linspace(1e-4, math.pi, 200001)
+    L = g0 * np.exp(-1j * d * th) / (np.exp(1j * th) - 1)
+    ms = float(np.max(1 / np.abs(1 + L)))
+    model = px4_loop_model(ctrl, H, 0.0, d)
+    assert model.torque[0] == pytest.approx(k, rel=1e-9)
+    m = px4_margins(ctrl, model)["roll rate"]
+    assert m.stable
+    assert m.phase_margin_deg == pytest.approx(math.degrees(pm), abs=0.05)
+    assert m.gain_crossover_rad_s == pytest.approx(tc / H, rel=1e-3)
+    assert m.delay_margin_s == pytest.approx(pm / (tc / H), rel=1e-3)
+    assert m.peak_sensitivity == pytest.approx(ms, rel=1e-3)
+    if d == 0:  # no phase crossover below Nyquist: no gain margin
+        assert m.gain_margin is None
+    else:
+        assert m.gain_margin == pytest.approx(gm, rel=1e-3)
+
+
+@pytest.mark.filterwarnings("ignore:stability_margins")
+def test_rate_and_attitude_margins_equal_python_controls() -> None:
+    """The roll rate PID (K, P, I, D on the measured rate low-passed at IMU_DGYRO_CUTOFF) and
+    the attitude P on the closed rate loop, with the motor lag and delay, built as transfer
+    functions with python-control and its stability_margins."""
+    control = pytest.importorskip("control")
+    params = {"MC_ROLLRATE_P": 0.2, "MC_ROLLRATE_I": 0.3, "MC_ROLLRATE_D": 0.004,
+              "MC_ROLLRATE_K": 1.2, "MC_ROLL_P": 7.0, "IMU_DGYRO_CUTOFF": 40.0}
+    sc, ctrl = _rate_only(params)
+    v = sc.vehicle
+    tau, d = 0.02, 1
+    K = 1.2
+    kp, ki, kd = K * 0.2, K * 0.3, K * 0.004
+    a = H / (H + 1 / (2 * math.pi * 40.0))
+    z = control.tf([1, 0], [1], H)
+    k = 2 * v.b * v.w_max**2 * v.l / v.Ixx
+    s = control.tf([1, 0], [1])
+    rate = control.c2d(k / (s * (tau * s + 1)), H, "zoh") * z**-d
+    angle = control.c2d(k / (s * s * (tau * s + 1)), H, "zoh") * z**-d
+    c_sp = kp + ki * H / (z - 1)  # on the error
+    c_fb = c_sp + kd * a * (z - 1) / (H * (z - (1 - a)))  # and the derivative on the rate
+    L_rate = c_fb * rate
+    L_att = 7.0 * c_sp * angle / (1 + c_fb * rate)
+    m = px4_margins(ctrl, px4_loop_model(ctrl, H, tau, d))
+    for name, L in (("roll rate", L_rate), ("roll", L_att)):
+        gm, pm, _, wpc, wgc, _ = control.stability_margins(control.minreal(L, verbose=False))
+        assert m[name].stable
+        assert m[name].gain_margin == pytest.approx(gm, rel=2e-3), name
+        assert m[name].phase_margin_deg == pytest.approx(pm, abs=0.1), name
+        assert m[name].gain_crossover_rad_s == pytest.approx(wgc, rel=2e-3), name
+
+
+def _rates_flight(params: dict, delay: int) -> tuple[float, float]:
+    """The roll rate's oscillation (std) over t = 1.5..2.5 s and the last second of a rates-
+    mode flight (a 0.2 rad/s roll-rate pulse at 0.5..1 s) with ``delay`` control periods."""
+    from quadlab.simulation import ReferenceSchedule
+
+    sc = _iris(duration=4.0)
+    refs = ReferenceSchedule(initial=(0, 0, 1, 0, 0, 0),
+                             steps={"phi": [(0.5, 0.2), (1.0, 0.0)]})
+    sc = replace(sc, references=refs, controller_options={"mode": "rates", "params": params},
+                 disturbances=replace(sc.disturbances, control_delay=delay))
+    r = simulate(sc)
+    assert r.ok
+    om, t = r.x[:, 7], r.t
+    return float(np.std(om[(t > 1.5) & (t < 2.5)])), float(np.std(om[t > t[-1] - 1.0]))
+
+
+def test_gain_and_delay_margins_predict_where_the_nonlinear_rate_loop_diverges() -> None:
+    """The roll rate loop's gain margin (as a factor of MC_ROLLRATE_K, which scales P, I and
+    D) and its delay margin (in control periods) bound the nonlinear flight: 10 % below the
+    gain margin, or two periods less delay, the oscillation dies out; 10 % above, or one
+    period more, it grows or saturates."""
+    base = {"MC_ROLLRATE_P": 0.25, "MC_ROLLRATE_I": 0.0, "MC_ROLLRATE_D": 0.003,
+            "MC_ROLLRATE_K": 1.0}
+    d = 2
+    sc, ctrl = _rate_only(base)
+    m = px4_margins(ctrl, px4_loop_model(ctrl, H, sc.vehicle.motor_tau, d))["roll rate"]
+    kc = m.gain_margin
+    assert 1.5 < kc < 4.5  # the test's gains: the critical K inside PX4's range
+    early, late = _rates_flight({**base, "MC_ROLLRATE_K": 0.9 * kc}, d)
+    assert late < 0.1 * early
+    early, late = _rates_flight({**base, "MC_ROLLRATE_K": 1.1 * kc}, d)
+    assert late > 0.5 * early and late > 0.1
+    periods = m.delay_margin_s / H
+    early, late = _rates_flight(base, d + math.floor(periods) - 1)
+    assert late < 0.3 * early
+    early, late = _rates_flight(base, d + math.ceil(periods))
+    assert late > early

@@ -209,7 +209,7 @@ def _pid(kp: float, ki: float, kd: float, ff: float, h: float, a: float,
     # the raw output u = kp (sp - m) + xi - kd ((1 - a) d_prev + a (m - m_prev) / h) + ff sp
     cu = np.array([1.0, kd * a / h, -kd * (1 - a), 0.0][:nd])
     du = np.array([kp + ff, -kp - kd * a / h])
-    A[0, 0] = 1.0
+    A[0, 0] = 1.0 if ki != 0 else 0.0  # no integral action: a state at rest, no pole at 1
     B[0] = [ki * h, -ki * h]
     B[1, 1] = 1.0  # m_prev' = m
     A[2, 1], A[2, 2] = -a / h, 1 - a  # d' = (1 - a) d_prev + a (m - m_prev) / h
