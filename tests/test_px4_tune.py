@@ -5,6 +5,7 @@ scenario's controller period, and the issue's "done means" through the CLI."""
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -163,3 +164,83 @@ def test_gain_and_delay_margins_predict_where_the_nonlinear_rate_loop_diverges()
     assert late < 0.3 * early
     early, late = _rates_flight(base, d + math.ceil(periods))
     assert late > early
+
+
+# ----------------------------------------------------------------- the issue's "done means"
+def _cli(args, capsys):
+    from quadlab.cli import main
+
+    code = main(args)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def _tune_and_fly(tmp_path, capsys, name, *extra):
+    f = tmp_path / f"{name}.params"
+    code, out, err = _cli(["tune", IRIS, "--maxiter", "2", "--population", "8", "--out",
+                           str(f), *extra], capsys)
+    fly = tmp_path / f"{name}-fly"
+    code2, _, err2 = _cli(["simulate", IRIS, "--gains", str(f), "--no-figures", "--out",
+                           str(fly)], capsys)
+    assert code2 == 0, err2
+    import json
+
+    metrics = json.loads((fly / "metrics.json").read_text())["iris-px4-step"]
+    return code, out, err, f, metrics
+
+
+def test_tune_writes_params_in_pxs_ranges_that_fly_within_10_percent(tmp_path, capsys) -> None:
+    """``quadlab tune`` on the iris (X layout, rotors with motor lag) writes a .params file
+    whose values are all inside PX4's ranges, that ``quadlab simulate --gains`` flies within
+    10 % overshoot; its margins and robustness table meet the PID tuner's limits."""
+    import tomllib
+
+    from quadlab.config.px4params import read_params
+    from quadlab.controllers.px4 import PX4_PARAMS
+
+    code, out, err, f, metrics = _tune_and_fly(tmp_path, capsys, "px4")
+    assert code == 0, out + err
+    # every value inside PX4's range: the range-checking reader, and the table directly
+    params = read_params(f).as_dict()
+    rows = [ln.split("\t") for ln in f.read_text().splitlines() if not ln.startswith("#")]
+    assert {r[2] for r in rows} == set(PX4_PARAMS) == set(params)
+    for r in rows:
+        p, value = PX4_PARAMS[r[2]], float(r[3])
+        assert (p.min is None or value >= p.min) and (p.max is None or value <= p.max), r
+    assert params != {n: p.default for n, p in PX4_PARAMS.items()}
+    # the position flight (1 m east and up) within 10 %, settled
+    for loop in ("x", "z"):
+        assert metrics[loop]["overshoot_pct"] <= 10.0, (loop, metrics[loop])
+        assert metrics[loop]["settling_time_2pct"] is not None
+    # the margins printed, for every loop of the cascade, within the constraints' defaults
+    # (Ms <= 2, delay margin >= 2 periods of the loop)
+    lines = [ln for ln in out.splitlines() if re.match(r"  \S+( \S+)?\s+GM ", ln)]
+    assert len(lines) == 12, out
+    for ln in lines:
+        dm = float(re.search(r"DM (\S+) s", ln).group(1))
+        ms = float(re.search(r"Ms (\S+)", ln).group(1))
+        period = H if "rate" in ln or ln.split()[0] in ("roll", "pitch", "yaw") else 5 * H
+        assert ms <= 2.005 and dm >= 2 * period * 0.999, ln
+    assert "motor lag 0.02 s, control delay 1 sample(s)" in out
+    # the robustness table, beside the .params: every case completed and settled, <= 15 %
+    table = tomllib.loads((tmp_path / "px4-robustness.toml").read_text())
+    cases = table["case"]
+    assert {c["loop"] for c in cases} == {"x", "z"} and len(cases) == 2 * 7
+    for c in cases:
+        assert c["status"] == "completed" and c["overshoot_pct"] <= 15.0, c
+        assert c["settling_time_2pct"] != "nan", c
+
+
+def test_the_overshoot_limit_is_what_bounds_the_tuned_flight(tmp_path, capsys) -> None:
+    """The same search without an overshoot limit ends on parameters that overshoot more
+    than 1 %; with ``--max-overshoot 1`` the flown result stays within 1 % (or the tuner
+    says it found none and exits 3)."""
+    free = ("--max-overshoot", "1000", "--uncertainty", "none", "--max-sensitivity", "inf")
+    code, out, _, _, metrics = _tune_and_fly(tmp_path, capsys, "free", *free)
+    assert code == 0, out
+    assert max(metrics["x"]["overshoot_pct"], metrics["z"]["overshoot_pct"]) > 1.0
+    code, out, _, _, metrics = _tune_and_fly(tmp_path, capsys, "tight", "--max-overshoot", "1")
+    if code == 0:
+        assert max(metrics["x"]["overshoot_pct"], metrics["z"]["overshoot_pct"]) <= 1.0
+    else:
+        assert code == 3 and "INFEASIBLE" in out
