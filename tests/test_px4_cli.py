@@ -8,7 +8,7 @@ import json
 
 from quadlab.cli import main
 from quadlab.config.px4params import read_params
-from quadlab.controllers.px4 import PX4_PARAMS, hover_thrust
+from quadlab.controllers.px4 import PX4_GEOMETRY, PX4_PARAMS, hover_thrust
 from quadlab.vehicle import Vehicle
 
 SCENARIO = "examples/iris_px4.toml"
@@ -68,9 +68,11 @@ def test_tune_writes_params_inside_pxs_ranges_that_fly(tmp_path, capsys) -> None
                           str(f)], capsys)
     assert code == 0, err
     lines = [ln.split("\t") for ln in f.read_text().splitlines() if not ln.startswith("#")]
-    assert {c[2] for c in lines} == set(PX4_PARAMS)
+    # the cascade's parameters and the control allocator's geometry of the vehicle
+    assert {c[2] for c in lines} == set(PX4_PARAMS) | {
+        n for n in PX4_GEOMETRY if not n.startswith("CA_ROTOR") or n[8] in "_0123"}  # 4 rotors
     for c in lines:  # every value inside PX4's range (read_params would refuse it too)
-        PX4_PARAMS[c[2]].check(float(c[3]))
+        {**PX4_PARAMS, **PX4_GEOMETRY}[c[2]].check(float(c[3]))
     params = read_params(f)
     assert params["MC_PITCHRATE_P"] == params["MC_ROLLRATE_P"]
     code, out, err = run(["simulate", SCENARIO, "--gains", str(f), "--no-figures", "--out",

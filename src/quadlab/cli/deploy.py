@@ -68,7 +68,9 @@ def export_c_command(scenario: str, experiment: str | None, gains_file: Path | N
               required=True, help="The QGroundControl .params file to write.")
 def export_px4_params(scenario: str, experiment: str | None, out_file: Path) -> None:
     """Write the PX4 parameters of SCENARIO's controller ([controller] type = "px4") as a
-    QGroundControl .params file (tab-separated: vehicle, component, name, value, type).
+    QGroundControl .params file (tab-separated: vehicle, component, name, value, type), with
+    the control allocator's geometry of the vehicle (CA_AIRFRAME, CA_ROTOR_COUNT,
+    CA_ROTORn_PX/PY/PZ/KM/CT in FRD, PX4's rotor order of quad-x or quad-+).
     """
     from ..config.px4params import write_params
     from ..config.scenarios import load_scenarios
@@ -86,11 +88,19 @@ def export_px4_params(scenario: str, experiment: str | None, out_file: Path) -> 
     if sc.controller_type != "px4":
         raise _Fail(f"experiment '{sc.name}' flies [controller] type = "
                     f"\"{sc.controller_type}\", not \"px4\": it has no PX4 parameters")
+    from ..controllers.px4 import allocator_geometry
+
     try:
-        write_params(sc.make_controller().params, out_file, comment=f"experiment {sc.name}")
+        geometry = allocator_geometry(sc.vehicle)
+    except ArgumentError as exc:
+        raise _Fail(f"experiment '{sc.name}': {exc}") from None
+    try:
+        write_params(sc.make_controller().params, out_file, comment=f"experiment {sc.name}",
+                     geometry=geometry)
     except OSError as exc:
         raise InfrastructureError(f"--out {out_file}: cannot write: {exc}") from None
-    click.echo(f"wrote the PX4 parameters of experiment '{sc.name}' to {out_file}")
+    click.echo(f"wrote the PX4 parameters of experiment '{sc.name}' to {out_file} (the "
+               "cascade's and the control allocator's geometry, CA_*, in PX4's rotor order)")
 
 
 @cli.command()

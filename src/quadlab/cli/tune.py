@@ -391,9 +391,11 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
     with atomic_path(out_file) as tmp:
         if kind == "px4":  # PX4's parameters, as a QGroundControl .params file
             from ..config.px4params import write_params
+            from ..controllers.px4 import allocator_geometry
 
             tuned = replace(res.experiments[0], controller_options=res.options).make_controller()
-            write_params(tuned.params, tmp, comment=header.replace("\n", "; "))
+            write_params(tuned.params, tmp, comment=header.replace("\n", "; "),
+                         geometry=allocator_geometry(tuned.vehicle))
         else:
             tmp.write_text(controller_options_toml(res, header), encoding="utf-8")
     if rob_file is not None:

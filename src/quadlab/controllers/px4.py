@@ -36,8 +36,8 @@ from ..vehicle import Vehicle
 from .base import TrajectoryFunction
 from .compiled import CompiledController
 
-__all__ = ["PX4Controller", "PX4Param", "PX4_PARAMS", "PX4Params", "ParamsError",
-           "allocation_matrix", "effectiveness_matrix", "hover_thrust"]
+__all__ = ["PX4Controller", "PX4Param", "PX4_PARAMS", "PX4_GEOMETRY", "PX4Params", "ParamsError",
+           "allocation_matrix", "allocator_geometry", "effectiveness_matrix", "hover_thrust"]
 
 MODES = ("position", "attitude", "rates")
 
@@ -57,16 +57,22 @@ class PX4Param:
     min: float | None
     max: float | None
     unit: str = ""
+    integer: bool = False  # an int32 parameter (an enum)
 
     def check(self, value: float, where: str = "") -> float:
-        """``value`` as a float, or ParamsError when it is not finite or out of range."""
+        """``value`` as a float, or ParamsError when it is not finite or out of range (or
+        not a whole number for an integer parameter).
+        """
         lo = -math.inf if self.min is None else self.min
         hi = math.inf if self.max is None else self.max
+        at = f"{where}: " if where else ""
         if not (math.isfinite(value) and lo <= value <= hi):
-            at = f"{where}: " if where else ""
             raise ParamsError(f"{at}parameter {self.name} = {value!r} is outside PX4's range "
                               f"[{self.min if self.min is not None else '-inf'}, "
                               f"{self.max if self.max is not None else 'inf'}]")
+        if self.integer and value != round(value):
+            raise ParamsError(f"{at}parameter {self.name} = {value!r} must be a whole number "
+                              f"(PX4's enum {self.min:g}..{self.max:g})")
         return float(value)
 
 
@@ -118,6 +124,62 @@ PX4_PARAMS: dict[str, PX4Param] = {p.name: p for p in (
     _P("IMU_DGYRO_CUTOFF", 30.0, 0.0, 1000.0, "Hz"),
     _P("THR_MDL_FAC", 0.0, 0.0, 1.0, ""),
 )}
+
+
+#: PX4's control-allocation geometry (module control_allocator) of up to 8 rotors, with
+#: PX4's ranges: what :func:`allocator_geometry` writes and the ``.params`` reader checks.
+PX4_GEOMETRY: dict[str, PX4Param] = {p.name: p for p in (
+    _P("CA_AIRFRAME", 0, 0, 9, "", integer=True),  # 0: multirotor
+    _P("CA_ROTOR_COUNT", 0, 0, 8, "", integer=True),
+    *(_P(f"CA_ROTOR{i}_{axis}", 0.0, -100.0, 100.0, "m") for i in range(8)
+      for axis in ("PX", "PY", "PZ")),
+    *(_P(f"CA_ROTOR{i}_KM", 0.05, -1.0, 1.0, "m") for i in range(8)),
+    *(_P(f"CA_ROTOR{i}_CT", 6.5, 0.0, 100.0, "N") for i in range(8)),
+)}
+
+
+def allocator_geometry(vehicle: Vehicle, airframe: str | None = None,
+                       ct: float | None = None, ct_what: str = "N at output 1"
+                       ) -> list[tuple[str, float | int, str]]:
+    """PX4's control-allocation geometry of ``vehicle`` as (name, value, what), in PX4's
+    rotor order of ``airframe`` (default: ``px4-quad-x`` for an x layout, ``px4-quad-plus``
+    for +; :func:`quadlab.mixer.px4_airframe_motors`; rotor ``n`` is PX4's output
+    ``n + 1``): ``CA_AIRFRAME`` 0 (multirotor), ``CA_ROTOR_COUNT``, and per rotor its position
+    in FRD (``CA_ROTORn_PX``, ``_PY``, ``_PZ``, m, from the arm length and the layout), its
+    moment coefficient ``CA_ROTORn_KM = +-d / b`` (positive counter-clockwise) and its thrust
+    coefficient ``CA_ROTORn_CT`` (``ct``, N; default ``b w_max^2``, the thrust of output 1
+    in the cascade's motor model).
+
+    Raises
+    ------
+    ArgumentError
+        An airframe the vehicle's layout cannot fly, or a vehicle without a finite w_max
+        (without ``ct``).
+    """
+    from ..errors import ArgumentError
+    from ..mixer import px4_airframe_motors
+
+    airframe = airframe or ("px4-quad-x" if vehicle.layout == "x" else "px4-quad-plus")
+    motors = px4_airframe_motors(vehicle, airframe)
+    if ct is None:
+        if not math.isfinite(vehicle.w_max):
+            raise ArgumentError(f"vehicle '{vehicle.name}': PX4's thrust model needs a finite "
+                                "w_max", "w_max")
+        ct = vehicle.b * vehicle.w_max**2
+    pos = rotor_positions(vehicle)
+    rows: list[tuple[str, float | int, str]] = [
+        ("CA_AIRFRAME", 0, "multirotor"), ("CA_ROTOR_COUNT", 4, "rotors")]
+    for n, j in enumerate(motors):
+        rows += [
+            (f"CA_ROTOR{n}_PX", round(float(pos[j, 0]), 6) + 0.0,
+             f"m forward (quadlab motor {j + 1})"),
+            (f"CA_ROTOR{n}_PY", round(float(-pos[j, 1]), 6) + 0.0, "m right"),
+            (f"CA_ROTOR{n}_PZ", 0.0, "m down"),
+            (f"CA_ROTOR{n}_KM", round(SPIN[j] * vehicle.d / vehicle.b, 6),
+             "d / b, m (+ counter-clockwise)"),
+            (f"CA_ROTOR{n}_CT", round(float(ct), 6), ct_what),
+        ]
+    return rows
 
 
 @dataclass(frozen=True)

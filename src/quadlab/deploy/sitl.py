@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..controllers.px4 import allocator_geometry
 from ..errors import ArgumentError, InfrastructureError
 from ..frames import (
     IX,
@@ -68,7 +69,7 @@ from ..frames import (
     rotation_matrix,
 )
 from ..mixer import PX4_AIRFRAMES as AIRFRAMES
-from ..mixer import SPIN, mixing_matrix, rotor_positions
+from ..mixer import mixing_matrix
 from ..mixer import px4_airframe_motors as airframe_motors
 from ..sensors import BaroModel, GpsModel, ImuModel, MagModel, Sensors, SensorSim
 from ..vehicle import Vehicle
@@ -161,25 +162,12 @@ def px4_params(vehicle: Vehicle, airframe: str) -> list[tuple[str, float | int, 
     positive for a counter-clockwise rotor (PX4's sign); ``MPC_THR_HOVER`` the output of
     hover.
     """
-    motors = airframe_motors(vehicle, airframe)
-    pos = rotor_positions(vehicle)
     b, lo, hi = vehicle.b, vehicle.w_min**2, vehicle.w_max**2
     if not math.isfinite(hi):
         raise ArgumentError(f"vehicle '{vehicle.name}': PX4's thrust model needs a finite "
                             "w_max", "w_max")
     ct = b * (hi - lo)
-    rows: list[tuple[str, float | int, str]] = [
-        ("CA_AIRFRAME", 0, "multirotor"), ("CA_ROTOR_COUNT", 4, "rotors")]
-    for n, j in enumerate(motors):
-        rows += [
-            (f"CA_ROTOR{n}_PX", round(float(pos[j, 0]), 6) + 0.0,
-             f"m forward (quadlab motor {j + 1})"),
-            (f"CA_ROTOR{n}_PY", round(float(-pos[j, 1]), 6) + 0.0, "m right"),
-            (f"CA_ROTOR{n}_PZ", 0.0, "m down"),
-            (f"CA_ROTOR{n}_KM", round(SPIN[j] * vehicle.d / b, 6),
-             "d / b, m (+ counter-clockwise)"),
-            (f"CA_ROTOR{n}_CT", round(ct, 6), "N at full output above zero output"),
-        ]
+    rows = allocator_geometry(vehicle, airframe, ct, "N at full output above zero output")
     rows += [(f"PWM_MAIN_FUNC{n + 1}", 101 + n, f"output {n + 1}: Motor {n + 1}")
              for n in range(4)]
     rows += [("THR_MDL_FAC", 0.0, "thrust linear in the output"),
