@@ -838,6 +838,85 @@ _ESTIMATION_TIMES = (r"[\d.]+ ms", r"ratio [\d.]+", r"[\d.]+ M vehicle-steps/s",
                      r"truth/ekf [\d.]+")
 
 
+# --- PX4's cascade tuned: docs/px4.md -------------------------------------------------------
+
+#: the tune docs/px4.md shows (its commands block runs the same one)
+_PX4_TUNE = ("examples/iris_px4.toml", "--maxiter", "4", "--population", "8")
+
+
+def _px4_tune() -> str:
+    """``quadlab tune`` of examples/iris_px4.toml as docs/px4.md shows it: the tuned
+    parameters, the flights of PX4's defaults and of the tuned .params, the margins the
+    tuner printed and its robustness table.
+    """
+    import contextlib
+    import io
+    import tempfile
+
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    from quadlab import load_scenarios
+    from quadlab.cli import main
+    from quadlab.config.px4params import read_params
+    from quadlab.simulation.single import simulate
+    from quadlab.tuning.controllers import KNOBS
+
+    sc = load_scenarios(str(ROOT / _PX4_TUNE[0]))[0]
+    with tempfile.TemporaryDirectory(prefix="quadlab-docs-") as tmp:
+        out = Path(tmp) / "px4.params"
+        buf = io.StringIO()
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+            code = main(["tune", str(ROOT / _PX4_TUNE[0]), *_PX4_TUNE[1:], "--out", str(out)])
+        seconds = time.perf_counter() - t0
+        if code != 0:
+            raise RuntimeError(f"quadlab tune {' '.join(_PX4_TUNE)} exited {code}")
+        params = read_params(out).as_dict()
+        rows = tomllib.loads(out.with_name("px4-robustness.toml").read_text("utf-8"))["case"]
+    text = buf.getvalue()
+    flights = {}
+    for label, options in (("defaults", {}), ("tuned", {"params": params})):
+        m = simulate(replace(sc, controller_options=options)).metrics()
+        flights[label] = (m["x"], m["z"])
+
+    def flown(label: str) -> str:
+        x, z = flights[label]
+        return (f"x {x.overshoot_pct:.1f} %, z {z.overshoot_pct:.1f} % (ITAE sum "
+                f"{x.itae + z.itae:.2f})")
+
+    sims = re.search(r"(\d+) simulations", text).group(1)
+    knobs = ", ".join(f"`{k.name}` {params[k.name]:.3g}" for k in KNOBS["px4"])
+    intro = textwrap.fill(
+        f"`quadlab tune {' '.join(_PX4_TUNE)}` flew {int(sims):,} flights (in {seconds:.0f} s "
+        f"here) and wrote {knobs}. Overshoot of the 1 m steps, flown by `quadlab simulate`: "
+        f"PX4's defaults {flown('defaults')}, the tuned .params {flown('tuned')}.", width=95)
+    margins = [m.groups() for m in (re.match(r"  (\S+(?: \S+)?)\s+GM (.*)$", ln)
+                                    for ln in text.splitlines()) if m]
+    table = ["| loop | margins of the tuned parameters |", "|---|---|"]
+    table += [f"| {name} | GM {rest.strip()} |" for name, rest in margins]
+    model = next(ln for ln in text.splitlines() if ln.startswith("margins (GM")).split(": ", 1)[1]
+    cell = {}
+    for r in rows:
+        cell[r["name"], r["loop"]] = (f"{r['overshoot_pct']:.1f} %, {r['settling_time_2pct']:.2f} s"
+                                      if r["status"] == "completed" else r["status"])
+        cell[r["name"], r["loop"]] += "" if r["ok"] else " FAIL"
+    cases = list(dict.fromkeys(r["name"] for r in rows))
+    rob = ["| case | x | z |", "|---|---|---|"]
+    rob += [f"| {c} | {cell[c, 'x']} | {cell[c, 'z']} |" for c in cases]
+    return (intro + "\n\n" + textwrap.fill(
+        f"The margins (GM dB, PM deg, DM s, Ms) it printed, of the loop model the constraints "
+        f"apply to ({model}):", width=95) + "\n\n" + "\n".join(table) + "\n\n"
+        "The robustness table it printed and wrote beside the .params (overshoot, 2 % "
+        "settling):\n\n" + "\n".join(rob) + "\n")
+
+
+def _mask_px4_seconds(text: str) -> str:
+    return re.sub(r"in \d+\s+s\s+here", "in T s here", text)
+
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -849,6 +928,7 @@ GENERATORS: dict[str, Generator] = {
     "pidnn-compare": Generator("docs/pid-nn.md", _pidnn_compare),
     "pidnn-fair": Generator("docs/pid-nn.md", _pidnn_fair),
     "pidnn-montecarlo": Generator("docs/pid-nn.md", _pidnn_montecarlo, _mask_study_seconds),
+    "px4-tune": Generator("docs/px4.md", _px4_tune, _mask_px4_seconds),
     # timings only (masked whole), and minutes to run: not run by the tests
     "install": Generator("README.md", _install, _mask_all, in_tests=False),
     # benchmarks: minutes of timings on a shared machine (masked), run by this script only

@@ -244,3 +244,26 @@ def test_the_overshoot_limit_is_what_bounds_the_tuned_flight(tmp_path, capsys) -
         assert max(metrics["x"]["overshoot_pct"], metrics["z"]["overshoot_pct"]) <= 1.0
     else:
         assert code == 3 and "INFEASIBLE" in out
+
+
+def test_documented_commands_run_chained(tmp_path, monkeypatch, capsys) -> None:
+    """docs/px4.md's commands, as a user types them, in order."""
+    import shlex
+    from pathlib import Path
+
+    from quadlab.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "examples").symlink_to(root / "examples")
+    monkeypatch.chdir(tmp_path)
+    doc = (root / "docs" / "px4.md").read_text(encoding="utf-8")
+    block = re.search(r"```bash\n(.*?)```", doc, re.S).group(1)
+    commands = [shlex.split(ln, comments=True) for ln in block.splitlines()
+                if ln.startswith("quadlab ")]
+    assert [c[1] for c in commands] == ["simulate", "export", "tune", "simulate"]
+    for args in commands:
+        assert main(args[1:]) == 0, args
+    capsys.readouterr()
+    for path in ("iris/metrics.json", "iris.params", "px4.params", "px4-robustness.toml",
+                 "tuned/metrics.json"):
+        assert (tmp_path / path).exists(), path
