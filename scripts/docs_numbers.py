@@ -914,7 +914,8 @@ def _px4_tune() -> str:
 
 
 def _mask_px4_seconds(text: str) -> str:
-    return re.sub(r"in \d+\s+s\s+here", "in T s here", text)
+    """The tune's seconds masked, and the line breaks (the seconds' digits move them)."""
+    return re.sub(r"\s+", " ", re.sub(r"in \d+\s+s\s+here", "in T s here", text))
 
 
 GENERATORS: dict[str, Generator] = {
