@@ -841,7 +841,7 @@ _ESTIMATION_TIMES = (r"[\d.]+ ms", r"ratio [\d.]+", r"[\d.]+ M vehicle-steps/s",
 # --- PX4's cascade tuned: docs/px4.md -------------------------------------------------------
 
 #: the tune docs/px4.md shows (its commands block runs the same one)
-_PX4_TUNE = ("examples/iris_px4.toml", "--maxiter", "4", "--population", "8")
+_PX4_TUNE = ("examples/iris_px4.toml",)
 
 
 def _px4_tune() -> str:

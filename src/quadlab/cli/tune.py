@@ -445,6 +445,5 @@ def _px4_robustness(res: Any, unc: Any) -> list:
             exps[loop if len(scs) == 1 else f"{sc.name}/{loop}"] = LoopExperiment(
                 loop, sc.references, size, sc.x0, sc.config, sc.disturbances)
         tuned = replace(sc, controller_options=res.options).make_controller()
-        rows += robustness_table(sc.vehicle, sc.frame, tuned, exps,
-                                 unc or STANDARD)  # type: ignore[arg-type]
+        rows += robustness_table(sc.vehicle, sc.frame, tuned, exps, unc or STANDARD)
     return rows

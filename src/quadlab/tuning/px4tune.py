@@ -158,22 +158,20 @@ class PX4Scorer:
         raw = {i: 0.0 for i in ctrls}
         failed: set[int] = set()
         for e, (sc, steps) in enumerate(self.exps):
-            idx = list(ctrls)
+            idx = [i for i in ctrls if i not in failed]
             members = [BatchMember(sc.vehicle, ctrls[i][e], sc.references, sc.x0,
                                    sc.disturbances) for i in idx]
             self.n_simulations += len(members)
             lower, upper = input_range(sc.vehicle, sc.frame)
             for i, f in zip(idx, _fly(members, sc.frame, sc.config, self.batch)):
-                if i in failed:
-                    continue
                 if not f.completed:
                     out[i] = (_FAILED, math.nan, {f"run '{sc.name}' {f.status}": math.inf})
                     failed.add(i)
                     continue
-                t, r, v = self._channels(f, sc, steps, c.max_overshoot)
+                t, r, flown = self._channels(f, sc, steps, c.max_overshoot)
                 per_exp[i].append(t)
                 raw[i] += r
-                viol[i].update(v)
+                viol[i].update(flown)
                 if c.actuator_limits:
                     beyond = np.maximum(f.peak - upper, 0.0)
                     excess = float(np.max(beyond / (upper - lower))) + f.saturation
