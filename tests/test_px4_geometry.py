@@ -82,3 +82,69 @@ def test_geometry_refuses_an_airframe_the_layout_does_not_have() -> None:
     sc = load_scenarios(IRIS)[0]
     with pytest.raises(Exception, match="airframe"):
         allocator_geometry(replace(sc.vehicle, layout="+"), "px4-quad-x")
+
+
+# ------------------------------------------------ PX4's sequential desaturation (airmode off)
+def _allocate(torque, thrust, layout="x"):
+    import numpy as np
+
+    from quadlab._engine import ctrl_px4 as k
+    from quadlab._engine.layout import N_Z
+    from quadlab.controllers.px4 import PX4Controller
+
+    v = _iris().replace(layout=layout)
+    P = PX4Controller(v).pack()
+    Z = np.zeros(N_Z)
+    out = k.px4_allocate(tuple(float(t) for t in torque), float(thrust), P, Z)
+    sat_pos = Z[k.PZ_SAT_POS:k.PZ_SAT_POS + 3].copy()
+    sat_neg = Z[k.PZ_SAT_NEG:k.PZ_SAT_NEG + 3].copy()
+    return np.array(out), sat_pos, sat_neg
+
+
+def test_unsaturated_command_is_the_normalised_inverse() -> None:
+    import numpy as np
+
+    out, sp, sn = _allocate((0.1, -0.05, 0.05), 0.5)
+    from quadlab.controllers.px4 import allocation_matrix
+
+    mix = allocation_matrix(_iris())
+    ref = mix[:, 0] * 0.1 + mix[:, 1] * -0.05 + mix[:, 2] * 0.05 - mix[:, 5] * 0.5
+    np.testing.assert_allclose(out, ref, atol=1e-12)
+    assert not sp.any() and not sn.any()
+
+
+def test_roll_saturating_a_rotor_lowers_the_thrust_not_the_roll() -> None:
+    """Thrust 0.9 with a roll torque 0.3 on a quad-x (rotors +-0.7071 roll): two outputs
+    would be 0.9 + 0.212 > 1. PX4 lowers the thrust to 1 - 0.212 (never raises it) and keeps
+    the roll; clipping alone would lose roll torque instead."""
+    import numpy as np
+
+    tau, thrust = 0.3, 0.9
+    out, sp, sn = _allocate((tau, 0.0, 0.0), thrust)
+    d = tau / math.sqrt(2)
+    assert sorted(out) == pytest.approx([1 - 2 * d] * 2 + [1.0] * 2, abs=1e-12)
+    assert (out.max() - out.min()) / 2 == pytest.approx(d, abs=1e-12)  # the roll kept
+    assert np.mean(out) == pytest.approx(1 - d, abs=1e-12)  # the thrust lowered
+    assert not sp.any() and not sn.any()  # nothing reduced: no axis saturated
+
+
+def test_yaw_is_reduced_to_fit_then_the_thrust() -> None:
+    """Thrust 0.7, yaw 0.5 (outputs +-1 on yaw): 1.2 and 0.2. The yaw is reduced until the
+    high outputs reach 1.15 (PX4 lets yaw use 15 % above the top), yaw 0.45, then the thrust
+    lowered to bring them to 1: outputs 1 and 0.1, thrust 0.55; yaw flagged saturated."""
+    out, sp, sn = _allocate((0.0, 0.0, 0.5), 0.7)
+    assert sorted(out) == pytest.approx([0.1, 0.1, 1.0, 1.0], abs=1e-12)
+    assert sp[2] == 1.0 and not sn.any() and not sp[:2].any()
+    # without roll or pitch and thrust 0.5, a yaw of 0.8 ends at 0.5 (the low outputs at 0)
+    out, sp, _ = _allocate((0.0, 0.0, 0.8), 0.5)
+    assert sorted(out) == pytest.approx([0.0, 0.0, 1.0, 1.0], abs=1e-12)
+    assert sp[2] == 1.0
+
+
+def test_roll_beyond_what_the_rotors_give_is_reduced_on_quad_plus() -> None:
+    """Quad-+: roll acts on the right and left rotors only (+-1). Thrust 0.5, roll 0.8: 1.3
+    and -0.3; the thrust cannot help both, so the roll is reduced to 0.5 (outputs 1 and 0)
+    and flagged saturated positive."""
+    out, sp, sn = _allocate((0.8, 0.0, 0.0), 0.5, layout="+")
+    assert sorted(out) == pytest.approx([0.0, 0.5, 0.5, 1.0], abs=1e-12)
+    assert sp[0] == 1.0 and not sn[0]

@@ -182,17 +182,19 @@ def test_tune_writes_params_in_pxs_ranges_that_fly_within_10_percent(tmp_path, c
     10 % overshoot; its margins and robustness table meet the PID tuner's limits."""
     import tomllib
 
-    from quadlab.config.px4params import read_params
-    from quadlab.controllers.px4 import PX4_PARAMS
+    from quadlab.config.px4params import read_geometry, read_params
+    from quadlab.controllers.px4 import PX4_GEOMETRY, PX4_PARAMS
 
     code, out, err, f, metrics = _tune_and_fly(tmp_path, capsys, "px4")
     assert code == 0, out + err
-    # every value inside PX4's range: the range-checking reader, and the table directly
+    # every value inside PX4's range: the range-checking reader, and the tables directly
     params = read_params(f).as_dict()
+    geometry = read_geometry(f)
     rows = [ln.split("\t") for ln in f.read_text().splitlines() if not ln.startswith("#")]
-    assert {r[2] for r in rows} == set(PX4_PARAMS) == set(params)
+    assert {r[2] for r in rows} == set(PX4_PARAMS) | set(geometry)
+    assert set(params) == set(PX4_PARAMS) and geometry["CA_ROTOR_COUNT"] == 4
     for r in rows:
-        p, value = PX4_PARAMS[r[2]], float(r[3])
+        p, value = {**PX4_PARAMS, **PX4_GEOMETRY}[r[2]], float(r[3])
         assert (p.min is None or value >= p.min) and (p.max is None or value <= p.max), r
     assert params != {n: p.default for n, p in PX4_PARAMS.items()}
     # the position flight (1 m east and up) within 10 %, settled

@@ -227,9 +227,54 @@ def px4_rate_control(rate, rate_sp, dt, P, Z):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _allocate_one(i, torque, thrust, P, Z):
+def _column(P, j):
+    """Column ``j`` of the normalised allocation (roll, pitch, yaw, thrust z) as a 4-tuple."""
+    return (P[PX_MIX + j], P[PX_MIX + 4 + j], P[PX_MIX + 8 + j], P[PX_MIX + 12 + j])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _desaturation_gain(a, v, hi):
+    """The gain ``k`` that moves the outputs ``a`` along ``v`` back into ``0..hi`` as far as
+    one move can (the sum of the most negative and the most positive gains each saturated
+    output asks for); outputs with ``|v_i| < 0.2`` do not count (their gain would be large).
+    """
+    k_min = 0.0
+    k_max = 0.0
+    for i in range(4):
+        if abs(v[i]) < 0.2:
+            continue
+        k = 0.0
+        if a[i] < 0.0:
+            k = -a[i] / v[i]
+        elif a[i] > hi:
+            k = (hi - a[i]) / v[i]
+        else:
+            continue
+        k_min = min(k_min, k)
+        k_max = max(k_max, k)
+    return k_min + k_max
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _desaturate(a, v, hi, reduce_only):
+    """``a`` moved along ``v`` by the desaturation gain, then by half the gain of the
+    result; ``reduce_only``: not at all when the first gain is negative (along the thrust
+    column, whose entries are negative: thrust is only reduced). Returns the outputs and
+    the total gain.
+    """
+    g = _desaturation_gain(a, v, hi)
+    if reduce_only and g < 0.0:
+        return a, 0.0
+    a = (a[0] + g * v[0], a[1] + g * v[1], a[2] + g * v[2], a[3] + g * v[3])
+    g2 = 0.5 * _desaturation_gain(a, v, hi)
+    a = (a[0] + g2 * v[0], a[1] + g2 * v[1], a[2] + g2 * v[2], a[3] + g2 * v[3])
+    return a, g + g2
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clip_one(i, a, P, Z):
+    """Output ``i`` clipped to 0..1; an axis that would push it further out is saturated."""
     m = PX_MIX + 4 * i
-    a = P[m] * torque[0] + P[m + 1] * torque[1] + P[m + 2] * torque[2] - P[m + 3] * thrust
     hi = a > 1.0
     if hi or a < 0.0:
         for j in range(3):
@@ -242,15 +287,43 @@ def _allocate_one(i, torque, thrust, P, Z):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _flag(j, gain, Z):
+    """Axis ``j`` desaturated by ``gain`` (its torque changed by it): saturated the other way."""
+    if gain < -1e-9:
+        Z[PZ_SAT_POS + j] = 1.0
+    elif gain > 1e-9:
+        Z[PZ_SAT_NEG + j] = 1.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def px4_allocate(torque, thrust, P, Z):
-    """The normalised pseudo-inverse allocation: the outputs ``mix [roll, pitch, yaw,
-    -thrust]`` clipped to 0..1 (a 4-tuple), each axis's saturation flags into ``Z``.
+    """PX4's multirotor allocation with sequential desaturation (airmode off, PX4's
+    default): the normalised pseudo-inverse of roll, pitch and thrust; the thrust reduced
+    (never raised) to bring the outputs into 0..1, then roll and then pitch reduced; the yaw
+    added and reduced to fit (its outputs allowed 15 % above 1), the thrust reduced again;
+    the outputs clipped to 0..1 (a 4-tuple). An axis reduced, or pushing a clipped output
+    further out, is flagged saturated in ``Z`` (its rate integrator does not grow that way).
     """
     for j in range(3):
         Z[PZ_SAT_POS + j] = 0.0
         Z[PZ_SAT_NEG + j] = 0.0
-    return (_allocate_one(0, torque, thrust, P, Z), _allocate_one(1, torque, thrust, P, Z),
-            _allocate_one(2, torque, thrust, P, Z), _allocate_one(3, torque, thrust, P, Z))
+    r, p, y, t = _column(P, 0), _column(P, 1), _column(P, 2), _column(P, 3)
+    a = (r[0] * torque[0] + p[0] * torque[1] - t[0] * thrust,
+         r[1] * torque[0] + p[1] * torque[1] - t[1] * thrust,
+         r[2] * torque[0] + p[2] * torque[1] - t[2] * thrust,
+         r[3] * torque[0] + p[3] * torque[1] - t[3] * thrust)
+    a, _ = _desaturate(a, t, 1.0, True)
+    a, g_roll = _desaturate(a, r, 1.0, False)
+    a, g_pitch = _desaturate(a, p, 1.0, False)
+    a = (a[0] + y[0] * torque[2], a[1] + y[1] * torque[2], a[2] + y[2] * torque[2],
+         a[3] + y[3] * torque[2])
+    a, g_yaw = _desaturate(a, y, 1.15, False)
+    a, _ = _desaturate(a, t, 1.0, True)
+    _flag(0, g_roll, Z)
+    _flag(1, g_pitch, Z)
+    _flag(2, g_yaw, Z)
+    return (_clip_one(0, a[0], P, Z), _clip_one(1, a[1], P, Z), _clip_one(2, a[2], P, Z),
+            _clip_one(3, a[3], P, Z))
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
