@@ -256,3 +256,24 @@ def test_documented_commands_run_chained(tmp_path, monkeypatch, capsys) -> None:
     for path in ("iris/metrics.json", "iris.params", "px4.params", "px4-robustness.toml",
                  "tuned/metrics.json"):
         assert (tmp_path / path).exists(), path
+
+
+def test_not_robust_parameters_exit_3_and_are_written(tmp_path, capsys) -> None:
+    """An uncertainty set whose limit the tuned parameters cannot meet (1 % overshoot on
+    every case: the lighter vehicle overshoots in z with the nominal hover thrust) makes the
+    tune exit 3, as the PID's, writing the .params and the table that shows why; --nominal
+    searches without the set and still prints the table, exiting 0."""
+    import tomllib
+
+    f = tmp_path / "px4.params"
+    args = ["tune", IRIS, "--maxiter", "1", "--population", "5", "--uncertainty",
+            "lag=40;delay=1;mass=20;overshoot=1", "--out", str(f)]
+    code, out, err = _cli(args, capsys)
+    assert code == 3, out + err
+    assert f.exists() and ("NOT ROBUST" in out or "INFEASIBLE" in out)
+    table = tomllib.loads((tmp_path / "px4-robustness.toml").read_text())
+    assert table["all_ok"] is False
+    assert any(c["overshoot_pct"] > 1.0 for c in table["case"] if not c["ok"])
+    code, out, err = _cli(args + ["--nominal"], capsys)
+    assert "robustness of the tuned parameters" in out
+    assert code in (0, 3) and ("INFEASIBLE" in out) == (code == 3), out
