@@ -294,15 +294,27 @@ class _Loop:
     h: float
 
 
-def px4_loops(controller: PX4Controller, model: PX4LoopModel) -> list[_Loop]:
-    """Every loop of :data:`PX4_LOOPS` of ``controller`` on ``model``."""
+def _group_values(controller: PX4Controller) -> dict[str, tuple[float, ...]]:
+    """Each group of loops (an axis's rate and attitude loops with, for roll and pitch, the
+    horizontal loops they carry; the vertical loops) -> the parameters it depends on.
+    """
     p = controller.params.as_dict()
+    xy = tuple(p[f"MPC_XY_VEL_{k}_ACC"] for k in "PID") + (p["MPC_XY_P"],)
+    out = {}
+    for axis in ("ROLL", "PITCH", "YAW"):
+        out[axis] = (tuple(p[f"MC_{axis}RATE_{k}"] for k in ("K", "P", "I", "D", "FF"))
+                     + (p["IMU_DGYRO_CUTOFF"], p["MC_YAW_TQ_CUTOFF"] if axis == "YAW" else 0.0,
+                        p[f"MC_{axis}_P"]) + (xy if axis != "YAW" else (0.0,) * 4))
+    out["Z"] = tuple(p[f"MPC_Z_VEL_{k}_ACC"] for k in "PID") + (p["MPC_Z_P"],)
+    return out
+
+
+def _group_loops(group: str, v: tuple[float, ...], model: PX4LoopModel) -> list[_Loop]:
+    """The loops of one group (:func:`_group_values`) on ``model``."""
     h = model.h
     ha, hp = model.n_att * h, model.n_pos * h
     n_outer = max(1, model.n_pos // model.n_att)
-    a_rate = _lowpass_coeff(h, p["IMU_DGYRO_CUTOFF"])
     a_vel = _lowpass_coeff(hp, 5.0)
-    tilt = model.g * model.thrust_gain
     out: list[_Loop] = []
 
     def loop(name: str, plant: _SS, ctrl: _SS, meas: int, period: float) -> _SS:
@@ -310,41 +322,47 @@ def px4_loops(controller: PX4Controller, model: PX4LoopModel) -> list[_Loop]:
         out.append(_Loop(name, _open(plant, ctrl, meas), closed, period))
         return closed
 
-    def velocity_pid(pre: str) -> _SS:
-        return _pid(p[f"MPC_{pre}_VEL_P_ACC"], p[f"MPC_{pre}_VEL_I_ACC"],
-                    p[f"MPC_{pre}_VEL_D_ACC"], 0.0, hp, a_vel)
+    if group == "Z":  # the acceleration set-point -> thrust -> lag -> velocity, position
+        vel = _pid(v[0], v[1], v[2], 0.0, hp, a_vel)
+        loop("z velocity", _lift(_plant(model.thrust_gain, model.motor_tau, h, model.delay, 1),
+                                 model.n_pos), vel, 0, hp)
+        closed = _close(_lift(_plant(model.thrust_gain, model.motor_tau, h, model.delay, 2),
+                              model.n_pos), vel, 0)
+        loop("z position", closed, _gain(v[3]), 1, hp)
+        return out
+    k, kp, ki, kd, ff, dgyro, tq_hz, att_p = v[:8]
+    rate = _pid(k * kp, k * ki, k * kd, ff, h, _lowpass_coeff(h, dgyro),
+                _lowpass_coeff(h, tq_hz) if group == "YAW" else 1.0)
+    att = _gain(att_p)
+    i = ("ROLL", "PITCH", "YAW").index(group)
+    gain = model.torque[i] / model.inertia[i]
+    tilt = model.g * model.thrust_gain
+    name = group.lower()
+    loop(f"{name} rate", _plant(gain, model.motor_tau, h, model.delay, 1), rate, 0, h)
+    loop(name, _lift(_close(_plant(gain, model.motor_tau, h, model.delay, 2), rate, 0),
+                     model.n_att), att, 1, ha)
+    if group == "YAW":
+        return out
 
-    for i, axis in enumerate(("ROLL", "PITCH", "YAW")):
-        K = p[f"MC_{axis}RATE_K"]
-        tq = _lowpass_coeff(h, p["MC_YAW_TQ_CUTOFF"]) if axis == "YAW" else 1.0
-        rate = _pid(K * p[f"MC_{axis}RATE_P"], K * p[f"MC_{axis}RATE_I"],
-                    K * p[f"MC_{axis}RATE_D"], p[f"MC_{axis}RATE_FF"], h, a_rate, tq)
-        att = _gain(p[f"MC_{axis}_P"])
-        gain = model.torque[i] / model.inertia[i]
-        name = axis.lower()
+    def inner(outputs: int) -> _SS:
+        """The closed attitude loop over the chain to ``outputs`` (at the position period,
+        the set-point the tilt a / g).
+        """
+        plant = _plant(gain, model.motor_tau, h, model.delay, outputs, tilt)
+        s = _lift(_close(_lift(_close(plant, rate, 0), model.n_att), att, 1), n_outer)
+        return _SS(s.A, s.B / model.g, s.C, s.D)
 
-        def inner(outputs: int, gain: float = gain, rate: _SS = rate, att: _SS = att) -> _SS:
-            """The closed attitude loop over the chain to ``outputs`` (at the position
-            period, the set-point the tilt a / g).
-            """
-            plant = _plant(gain, model.motor_tau, h, model.delay, outputs, tilt)
-            s = _lift(_close(_lift(_close(plant, rate, 0), model.n_att), att, 1), n_outer)
-            return _SS(s.A, s.B / model.g, s.C, s.D)
+    xy = "x" if group == "PITCH" else "y"  # pitch moves x, roll y
+    vel = _pid(v[8], v[9], v[10], 0.0, hp, a_vel)
+    loop(f"{xy} velocity", inner(3), vel, 2, hp)
+    loop(f"{xy} position", _close(inner(4), vel, 2), _gain(v[11]), 3, hp)
+    return out
 
-        loop(f"{name} rate", _plant(gain, model.motor_tau, h, model.delay, 1), rate, 0, h)
-        loop(name, _lift(_close(_plant(gain, model.motor_tau, h, model.delay, 2), rate, 0),
-                         model.n_att), att, 1, ha)
-        if axis != "YAW":  # pitch moves x, roll y
-            xy = "x" if axis == "PITCH" else "y"
-            loop(f"{xy} velocity", inner(3), velocity_pid("XY"), 2, hp)
-            closed = _close(inner(4), velocity_pid("XY"), 2)
-            loop(f"{xy} position", closed, _gain(p["MPC_XY_P"]), 3, hp)
-    # vertical: the acceleration set-point -> thrust -> lag -> velocity, position
-    loop("z velocity", _lift(_plant(model.thrust_gain, model.motor_tau, h, model.delay, 1),
-                             model.n_pos), velocity_pid("Z"), 0, hp)
-    closed = _close(_lift(_plant(model.thrust_gain, model.motor_tau, h, model.delay, 2),
-                          model.n_pos), velocity_pid("Z"), 0)
-    loop("z position", closed, _gain(p["MPC_Z_P"]), 1, hp)
+
+def px4_loops(controller: PX4Controller, model: PX4LoopModel) -> list[_Loop]:
+    """Every loop of :data:`PX4_LOOPS` of ``controller`` on ``model``."""
+    out = [lp for group, v in _group_values(controller).items()
+           for lp in _group_loops(group, v, model)]
     order = {n: i for i, n in enumerate(PX4_LOOPS)}
     return sorted(out, key=lambda lp: order[lp.name])
 
@@ -369,13 +387,24 @@ def px4_margins(controller: PX4Controller, model: PX4LoopModel) -> dict[str, Mar
     loop (gain, phase, delay margins and the peak sensitivity of its open loop at its own
     period; stability from its closed loop's poles).
     """
-    out = {}
-    for lp in px4_loops(controller, model):
+    found = {name: m for group, v in _group_values(controller).items()
+             for name, m in _group_margins(group, v, model)}
+    return {name: found[name] for name in PX4_LOOPS}
+
+
+@functools.lru_cache(maxsize=4096)
+def _group_margins(group: str, v: tuple[float, ...], model: PX4LoopModel
+                   ) -> tuple[tuple[str, Margins], ...]:
+    """The margins of one group's loops (cached: a search's polish changes one parameter at
+    a time, and the yaw loops are not searched).
+    """
+    out = []
+    for lp in _group_loops(group, v, model):
         w = _grid(lp.h)
         L = _response(lp.open, w, lp.h)
         rho = float(np.max(np.abs(np.linalg.eigvals(lp.closed.A)))) if lp.closed.A.size else 0.0
-        out[lp.name] = _margins_rows(w, L[None, :], np.array([rho]))[0]
-    return out
+        out.append((lp.name, _margins_rows(w, L[None, :], np.array([rho]))[0]))
+    return tuple(out)
 
 
 def loop_period(name: str, model: PX4LoopModel) -> float:
