@@ -363,6 +363,9 @@ def _tune_controller(scenarios: list, kind: str, source: str, criterion: str,
         click.echo(f"note: {note}")
     click.echo(f"quadlab tune --controller {kind}: {criterion} of the responses normalised by "
                f"their steps, summed over {', '.join(sc.name for sc in res.experiments)}")
+    if kind == "px4":  # the PID tuner's constraints, the delay margin in each loop's periods
+        click.echo(f"constraints: {constraints.describe()} (delay margins in periods of "  # type: ignore[attr-defined]
+                   "each loop's own period)")
     width = max(len(k) for k in res.knobs)
     for name, value in res.knobs.items():
         click.echo(f"  {name:<{width}}  {value:.4g}")
