@@ -11,12 +11,17 @@ small random actions, ``--n`` vehicles. Prints env-steps/s of
   with the compiled PID cascade, counted in control periods per second (the same physics
   per period, plus a controller, minus the Python round trip of every step);
 
-and the ratios vector / (a) and vector / (b). Measure on a quiet machine: the numbers scale
-with the free cores. The first line also gives the ``OMP_WAIT_POLICY`` the run had (``import
-quadlab.envs`` sets ``PASSIVE`` unless the environment sets it) and numba's threading layer;
-compare the policies with two runs:
+and the ratios vector / (a) and vector / (b). With ``--estimator ekf`` (or
+``complementary``) it measures instead the vector environment flying on that estimator
+(the example sensors of ``examples/position_ekf.toml``: a 1 kHz IMU, 10 Hz GPS, 50 Hz
+barometer and magnetometer; docs/envs.md, "Flying on the estimate") against the same
+environment on the truth, alternated in the same run, and their ratio. Measure on a quiet
+machine: the numbers scale with the free cores. The first line also gives the
+``OMP_WAIT_POLICY`` the run had (``import quadlab.envs`` sets ``PASSIVE`` unless the
+environment sets it) and numba's threading layer; compare the policies with two runs:
 
     python benchmarks/bench_envs.py [--n 1024] [--steps 300] [--threads K] [--tiny]
+    python benchmarks/bench_envs.py --estimator ekf
     OMP_WAIT_POLICY=ACTIVE python benchmarks/bench_envs.py
 """
 
@@ -33,11 +38,17 @@ import quadlab.envs  # noqa: F401  (registers the environments)
 from quadlab import BatchMember, ReferenceSchedule, SimConfig, Vehicle, simulate_batch, thesis_gains
 
 ENV_ID = "quadlab/Hover-v0"
+#: the sensors of examples/position_ekf.toml (its [sensors] table, less the constant biases)
+SENSORS = {"imu": {"rate_hz": 1000.0}, "gps": {"rate_hz": 10.0, "position_std": 0.5,
+                                               "velocity_std": 0.1},
+           "baro": {"rate_hz": 50.0, "altitude_std": 0.3},
+           "mag": {"rate_hz": 50.0, "heading_std": 0.02}}
 
 
-def vector_rate(n: int, steps: int, seed: int = 0) -> float:
-    """Env-steps/s of the vector environment (after one warm-up step)."""
-    venv = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point")
+def vector_rate(n: int, steps: int, seed: int = 0, **options: object) -> float:
+    """Env-steps/s of the vector environment (after one warm-up step) with ``options``."""
+    venv = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                        **options)
     venv.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-0.05, 0.05, (steps, n, 4)).astype(np.float32)
@@ -107,6 +118,8 @@ def main(argv: list[str] | None = None) -> dict[str, float | str]:
     ap.add_argument("--threads", type=int, default=None,
                     help="numba threads for all three (default: every core)")
     ap.add_argument("--tiny", action="store_true", help="a few vehicles and steps (for the tests)")
+    ap.add_argument("--estimator", choices=("complementary", "ekf"), default=None,
+                    help="measure the vector env on this estimator against the truth instead")
     args = ap.parse_args(argv)
     if args.threads is not None:
         import numba
@@ -115,6 +128,8 @@ def main(argv: list[str] | None = None) -> dict[str, float | str]:
     n, steps, single_steps = args.n, args.steps, args.single_steps
     if args.tiny:
         n, steps, single_steps = 32, 5, 2
+    if args.estimator is not None:
+        return estimator_main(n, steps, args.estimator)
     vec = vector_rate(n, steps)
     single = singles_rate(n, single_steps)
     engine = engine_rate(n, steps)
@@ -131,6 +146,31 @@ def main(argv: list[str] | None = None) -> dict[str, float | str]:
           f"vector / (a) = {vec / single:.3g}x")
     print(f"  (b) engine batch (simulate_batch, PID)    {engine:12.4g} periods/s     "
           f"vector / (b) = {vec / engine:.3g}x")
+    return out
+
+
+def estimator_main(n: int, steps: int, estimator: str, rounds: int = 3) -> dict[str, float | str]:
+    """The vector environment on ``estimator`` against the truth: ``rounds`` alternated runs
+    of each, the best of each (the least disturbed by the machine's other jobs).
+    """
+    import numba
+
+    truth, est = [], []
+    options = {"sensors": SENSORS, "estimator": estimator}
+    for _ in range(rounds):
+        truth.append(vector_rate(n, steps))
+        est.append(vector_rate(n, steps, **options))
+    vec, vec_e = max(truth), max(est)
+    out = {"vector": vec, f"vector_{estimator}": vec_e, f"{estimator}_over_truth": vec_e / vec,
+           "omp_wait_policy": omp_setting()}
+    print(f"quadlab/Hover-v0, N = {n} vehicles, one env-step = one control period (0.01 s, "
+          f"10 physics steps), {numba.get_num_threads()} threads, threading layer "
+          f"{numba.threading_layer()}, {out['omp_wait_policy']}; best of {rounds} alternated "
+          "runs each")
+    print(f"  vector env on the truth                   {vec:12.4g} env-steps/s")
+    print(f"  vector env on the {estimator:<13s}          {vec_e:12.4g} env-steps/s   "
+          f"{estimator} / truth = {vec_e / vec:.3g}x")
+    print("  (sensors: IMU 1 kHz, GPS 10 Hz, barometer 50 Hz, magnetometer 50 Hz)")
     return out
 
 

@@ -446,8 +446,3 @@ def test_a_tracking_episode_too_long_for_its_table_is_refused():
     with pytest.raises(EnvError, match="episode_seconds = 1e.09 s: the tracking task's"):
         QuadEnv("track", episode_seconds=1e9)
     assert time.perf_counter() - t0 < 5
-
-
-def test_a_scenario_flown_on_an_estimator_is_refused_not_flown_on_the_truth():
-    with pytest.raises(EnvError, match=r"estimator\.type = 'ekf' is not supported"):
-        quadlab.envs.env_config("hover", scenario=str(ROOT / "examples" / "position_ekf.toml"))

@@ -11,6 +11,16 @@ the interval with its checks (:func:`.loop.group_interval`: the same plant, moto
 ground and outcome checks as ``simulate_loop``), and finally the observation and reward of
 the new instant. :func:`reset_members` puts members at a new initial state.
 
+With an estimator (:class:`Estimators`, the arrays of :mod:`.estimator` by member), each
+member also runs the kernels ``simulate_loop`` runs, in the same order: the sensors and the
+filter start with the episode (:func:`.estimator.est_start`, seeded from the member's
+disturbance seed plus ``sensors.seed``, as a scenario's), the IMU samples at its rate after
+the physics steps (:func:`.estimator.imu_lanes`, inside :func:`.loop.group_interval`), and
+the aiding sensors, the covariance and the estimate come at each control instant
+(:func:`.estimator.est_control`). The observation is then the estimate's
+(:func:`observe_estimate`); the reward stays the truth's; the rate loop of ``LEVEL_RATES``
+reads the bias-corrected gyro.
+
 A lane's numbers do not depend on its neighbours: member ``k`` of N equals the same member
 stepped alone (a group of one lane on the scalar path) bit for bit.
 
@@ -29,6 +39,18 @@ import numpy as np
 from numba import njit, prange
 
 from .actuators import rotor_command_at
+from .estimator import (
+    N_ERR,
+    N_EX,
+    N_TR,
+    NB,
+    X_P,
+    X_Q,
+    X_V,
+    X_W,
+    est_control,
+    est_start,
+)
 from .lanes import N_ROWS, NL, R_Q, R_X, runtime_int
 from .layout import (
     A_ROTORS,
@@ -45,6 +67,7 @@ from .layout import (
     REF_VEL,
 )
 from .loop import env_stage, env_start, group_interval, group_work, lane_start
+from .sensors import EP_TYPE, N_EP, N_SX
 
 #: command levels
 LEVEL_U, LEVEL_RATES, LEVEL_ROTORS = 0, 1, 2
@@ -100,6 +123,39 @@ def group_arrays(n: int) -> np.ndarray:
     return np.zeros(((n + NL - 1) // NL, N_ROWS * NL))
 
 
+#: The sensors and estimators of N members (member axis first): the estimator work arrays
+#: ``EG`` of :mod:`.estimator` (``ep`` the packed parameters, ``ex`` the nominal state,
+#: ``sx`` the sensor states, ``pp`` the covariance, ``wk``, ``wv``, ``mv`` scratch, ``gb``
+#: the GPS history, ``rng`` the sensor generators), kept from step to step, and ``err``
+#: (N, N_EERR) the estimate's errors at the last observation (:data:`EE_POS` ...).
+Estimators = namedtuple("Estimators", "ep ex sx pp wk wv mv gb rng err")
+
+#: ``Estimators.err`` columns: |position error| (m), |velocity error| (m/s), the attitude
+#: error angle (rad), |body-rate error| (rad/s), estimate minus truth
+EE_POS, EE_VEL, EE_ATT, EE_RATES = 0, 1, 2, 3
+N_EERR = 4
+
+
+def new_estimators(n: int, ep: np.ndarray) -> Estimators:
+    """:class:`Estimators` of ``n`` members with the packed row ``ep`` (``N_EP``, of
+    :func:`.sensors.pack_estimation`), the rest zero (:func:`reset_members` starts them).
+    """
+    if ep.shape != (N_EP,):
+        raise ValueError(f"ep must have {N_EP} entries, got shape {ep.shape}")
+    return Estimators(np.tile(ep, (n, 1)), np.zeros((n, N_EX)), np.zeros((n, N_SX)),
+                      np.zeros((n, N_ERR, N_ERR)), np.zeros((n, 2, N_ERR, N_ERR)),
+                      np.zeros((n, 4, N_ERR)), np.zeros((n, 12)), np.zeros((n, NB, 12)),
+                      np.zeros(n, dtype=np.uint64), np.zeros((n, N_EERR)))
+
+
+@njit(cache=True, error_model="numpy")
+def _group_est(E, b0, L):
+    """The estimator work arrays ``EG`` of members ``b0..b0+L-1`` (views, by lane)."""
+    e = b0 + L
+    return (E.ep[b0:e], E.ex[b0:e], E.sx[b0:e], E.pp[b0:e], E.wk[b0:e], E.wv[b0:e],
+            E.mv[b0:e], E.gb[b0:e], E.rng[b0:e])
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _rate_axis(RL, rls, b, a, wd, w, h, use_kd):
     """The angular acceleration command of axis ``a`` (rate_loop's ``alpha``)."""
@@ -151,6 +207,18 @@ def _euler_rows(phi, th, psi, dphi, dth, dpsi):
             dphi - st * dpsi, cf * dth + ct * sf * dpsi, -sf * dth + ct * cf * dpsi)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _quat_rows(q0, q1, q2, q3, w0, w1, w2):
+    """``R`` of the unit quaternion ``q`` (body to world) row by row (9), then the body rates
+    ``w`` (3).
+    """
+    return (1.0 - 2.0 * (q2 * q2 + q3 * q3), 2.0 * (q1 * q2 - q0 * q3),
+            2.0 * (q1 * q3 + q0 * q2), 2.0 * (q1 * q2 + q0 * q3),
+            1.0 - 2.0 * (q1 * q1 + q3 * q3), 2.0 * (q2 * q3 - q0 * q1),
+            2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1),
+            1.0 - 2.0 * (q1 * q1 + q2 * q2), w0, w1, w2)
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def observe(Sg, ln, b, alive, xf, offs, k, prev, TABLE, act, W, OBS, REW, failed, model):
     """Observation (and, with ``W``, reward) of member ``b`` in lane ``ln`` of ``Sg``: its
@@ -170,12 +238,8 @@ def observe(Sg, ln, b, alive, xf, offs, k, prev, TABLE, act, W, OBS, REW, failed
     if live and model == 2:
         q0, q1 = Sg[(R_Q + Q_QUAT) * NL + ln], Sg[(R_Q + Q_QUAT + 1) * NL + ln]
         q2, q3 = Sg[(R_Q + Q_QUAT + 2) * NL + ln], Sg[(R_Q + Q_QUAT + 3) * NL + ln]
-        rows = (1.0 - 2.0 * (q2 * q2 + q3 * q3), 2.0 * (q1 * q2 - q0 * q3),
-                2.0 * (q1 * q3 + q0 * q2), 2.0 * (q1 * q2 + q0 * q3),
-                1.0 - 2.0 * (q1 * q1 + q3 * q3), 2.0 * (q2 * q3 - q0 * q1),
-                2.0 * (q1 * q3 - q0 * q2), 2.0 * (q2 * q3 + q0 * q1),
-                1.0 - 2.0 * (q1 * q1 + q2 * q2), Sg[(R_Q + Q_RATES) * NL + ln],
-                Sg[(R_Q + Q_RATES + 1) * NL + ln], Sg[(R_Q + Q_RATES + 2) * NL + ln])
+        rows = _quat_rows(q0, q1, q2, q3, Sg[(R_Q + Q_RATES) * NL + ln],
+                          Sg[(R_Q + Q_RATES + 1) * NL + ln], Sg[(R_Q + Q_RATES + 2) * NL + ln])
     elif live:  # an Euler-angle plant
         rows = _euler_rows(Sg[(R_X + 6) * NL + ln], Sg[(R_X + 8) * NL + ln],
                            Sg[(R_X + 10) * NL + ln], Sg[(R_X + 7) * NL + ln],
@@ -209,16 +273,57 @@ def observe(Sg, ln, b, alive, xf, offs, k, prev, TABLE, act, W, OBS, REW, failed
     REW[b] = rew
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def observe_estimate(EX, ln, b, offs, k, TABLE, OBS, ERR):
+    """Overwrite the true state in member ``b``'s observation ``OBS[b]`` (written by
+    :func:`observe`) with its estimate, lane ``ln`` of the nominal states ``EX`` (a group's,
+    :mod:`.estimator`): the estimated position and velocity less the reference's, ``R`` of
+    the estimated attitude, the body rates of the last IMU sample less the estimated gyro
+    bias (the previous action is kept). Estimate minus truth first into ``ERR[b]``
+    (:data:`EE_POS` ...).
+    """
+    r = _ref_row(TABLE, offs, k, b)
+    ep = 0.0
+    ev = 0.0
+    for a in range(3):
+        p = EX[ln, X_P + a] - TABLE[r, REF_POS + a]
+        v = EX[ln, X_V + a] - TABLE[r, REF_VEL + a]
+        ep += (p - OBS[b, O_POS + a]) ** 2
+        ev += (v - OBS[b, O_VEL + a]) ** 2
+        OBS[b, O_POS + a] = p
+        OBS[b, O_VEL + a] = v
+    rows = _quat_rows(EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3],
+                      EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2])
+    tr = 0.0  # trace(R_est^T R) = 1 + 2 cos(angle)
+    for j in range(9):
+        tr += rows[j] * OBS[b, O_ROT + j]
+        OBS[b, O_ROT + j] = rows[j]
+    ew = 0.0
+    for j in range(3):
+        ew += (rows[9 + j] - OBS[b, O_RATES + j]) ** 2
+        OBS[b, O_RATES + j] = rows[9 + j]
+    c = 0.5 * (tr - 1.0)
+    ERR[b, EE_POS] = math.sqrt(ep)
+    ERR[b, EE_VEL] = math.sqrt(ev)
+    ERR[b, EE_ATT] = math.acos(1.0 if c > 1.0 else (-1.0 if c < -1.0 else c))
+    ERR[b, EE_RATES] = math.sqrt(ew)
+
+
 @njit(cache=True, error_model="numpy")
-def reset_members(S, M, mask, X0, W0, SEEDS, TABLE, act, h, model, OBS):
+def reset_members(S, M, mask, X0, W0, SEEDS, TABLE, act, h, model, OBS, E=None):
     """Put every member ``b`` with ``mask[b]`` at its initial state ``X0[b]`` (thesis order)
     with its packed rows (written by the caller into ``M``), rotor speeds ``W0[b]`` and
     random seed ``SEEDS[b]``: its episode starts (``k = 0``, alive). Writes its observation
-    into ``OBS[b]`` (``act``: the previous action shown, normally zeros).
+    into ``OBS[b]`` (``act``: the previous action shown, normally zeros). With ``E``
+    (:class:`Estimators`), an estimating member's sensors and filter start too
+    (:func:`.estimator.est_start` with the seed ``SEEDS[b]``, then the estimate of instant 0,
+    :func:`.estimator.est_control`) and it observes the estimate.
     """
     n = M.p.shape[0]
     empty = np.zeros(0)
     rew = np.zeros(n)
+    xm, om = np.zeros(N_STATE), np.zeros(3)
+    tr0, es0 = np.zeros((1, 0, N_TR)), np.zeros((1, 0))
     for b in range(n):
         if not mask[b]:
             continue
@@ -243,11 +348,17 @@ def reset_members(S, M, mask, X0, W0, SEEDS, TABLE, act, h, model, OBS):
         M.k[b] = 0
         observe(Sg, ln, b, M.alive, M.xf, M.offs, M.k, M.prev, TABLE, act, empty, OBS, rew,
                 False, model)
+        if E is not None:
+            if E.ep[b, EP_TYPE] != 0.0:
+                EG = _group_est(E, g * NL, min(NL, n - g * NL))
+                est_start(Sg, ln, EG, SEEDS[b])
+                est_control(Sg, ln, b, 0, 0.0, EG, tr0, es0, xm, om)
+                observe_estimate(EG[1], ln, b, M.offs, M.k, TABLE, OBS, E.err)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def step_members(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, model, W, OBS,
-                 REW):
+                 REW, E=None):
     """Advance every live member one control period (``n_sub`` physics steps of ``dt``) with
     its command ``cmd[b]`` of ``level`` (held over the period), the groups in parallel.
 
@@ -257,7 +368,8 @@ def step_members(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, mo
     (:func:`.layout.pack_limits`), ``W`` the reward weights. A member that is not alive on
     entry is left alone (it waits for :func:`reset_members`). Writes the observation
     ``OBS[b]`` and reward ``REW[b]`` of each member stepped; a member that ends has
-    ``alive[b]`` false and ``status[b]`` its outcome code.
+    ``alive[b]`` false and ``status[b]`` its outcome code. ``E``: the members'
+    :class:`Estimators` (None: every member observes the truth, pruned at compile time).
     """
     n = M.p.shape[0]
     full = runtime_int(NL)
@@ -265,13 +377,17 @@ def step_members(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, mo
         b0 = g * NL
         L = min(NL, n - b0)
         n_phys = 1 if L == 1 else full  # one member: the scalar path, as run_batch
-        _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                    method, model, W, OBS, REW)
+        if E is not None:
+            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
+                        method, model, W, OBS, REW, _group_est(E, b0, L), E.err)
+        else:
+            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
+                        method, model, W, OBS, REW)
 
 
 @njit(cache=True, error_model="numpy")
 def step_members_serial(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, model, W,
-                        OBS, REW):
+                        OBS, REW, E=None):
     """:func:`step_members` on the calling thread alone (the same numbers): for one group,
     where waking the thread pool would cost more than the step.
     """
@@ -281,14 +397,39 @@ def step_members_serial(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, met
         b0 = g * NL
         L = min(NL, n - b0)
         n_phys = 1 if L == 1 else full
-        _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                    method, model, W, OBS, REW)
+        if E is not None:
+            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
+                        method, model, W, OBS, REW, _group_est(E, b0, L), E.err)
+        else:
+            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
+                        method, model, W, OBS, REW)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _measured_rates(Sg, ln, model, EG):
+    """The body rates (rad/s) the rate loop of lane ``ln`` reads: an estimating lane's
+    bias-corrected gyro (the last IMU sample less the estimated bias, ``EG``), else the
+    plant's (the quaternion plant's, or ``W(eta) eta_dot`` of an Euler-angle plant).
+    """
+    if EG is not None:
+        if EG[0][ln, EP_TYPE] != 0.0:
+            return EG[1][ln, X_W], EG[1][ln, X_W + 1], EG[1][ln, X_W + 2]
+    if model == 2:
+        return (Sg[(R_Q + Q_RATES) * NL + ln], Sg[(R_Q + Q_RATES + 1) * NL + ln],
+                Sg[(R_Q + Q_RATES + 2) * NL + ln])
+    sf, cf = math.sin(Sg[6 * NL + ln]), math.cos(Sg[6 * NL + ln])
+    st, ct = math.sin(Sg[8 * NL + ln]), math.cos(Sg[8 * NL + ln])
+    d0, d1, d2 = Sg[7 * NL + ln], Sg[9 * NL + ln], Sg[11 * NL + ln]
+    return d0 - st * d2, cf * d1 + ct * sf * d2, -sf * d1 + ct * cf * d2
 
 
 @njit(cache=True, error_model="numpy")
 def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method,
-                model, W, OBS, REW):
-    """One control period of group ``Sg`` (members ``b0..b0+L-1``), see step_members."""
+                model, W, OBS, REW, EG=None, ERR=None):
+    """One control period of group ``Sg`` (members ``b0..b0+L-1``), see step_members;
+    ``EG`` the group's estimator work arrays (by lane) and ``ERR`` the members' estimate
+    errors, or None.
+    """
     e = b0 + L
     p_l, act_l = M.p[b0:e], M.act[b0:e]
     mm, mminv = M.mm[b0:e], M.mminv[b0:e]
@@ -304,6 +445,7 @@ def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_
     stepping = np.zeros(NL, dtype=np.bool_)
     fsteps, xm, om = np.zeros(3), np.zeros(N_STATE), np.zeros(3)
     tau = np.zeros(3)
+    tr0, es0 = np.zeros((1, 0, N_TR)), np.zeros((1, 0))
     h = n_sub * dt
     n_live = 0
     for ln in range(L):
@@ -336,7 +478,8 @@ def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_
         if level != LEVEL_RATES:
             group_interval(Sg, L, n_phys, alive, status, kend, XF, dt, n_sub, method, model,
                            act_l, mm, w_cmd, w_state, u_cmd, ref6, sat, 0, RECS, b0, False, 1,
-                           MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive, EW)
+                           MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW, was_alive, EW,
+                           EG)
         else:  # thrust + body rates: the rate loop every RL_NSUB physics steps
             n_rl = int(RL[RL_NSUB])
             h_rl = n_rl * dt
@@ -347,17 +490,7 @@ def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_
                         continue
                     live += 1
                     b = b0 + ln
-                    if model == 2:
-                        w0 = Sg[(R_Q + Q_RATES) * NL + ln]
-                        w1 = Sg[(R_Q + Q_RATES + 1) * NL + ln]
-                        w2 = Sg[(R_Q + Q_RATES + 2) * NL + ln]
-                    else:
-                        sf, cf = math.sin(Sg[6 * NL + ln]), math.cos(Sg[6 * NL + ln])
-                        st, ct = math.sin(Sg[8 * NL + ln]), math.cos(Sg[8 * NL + ln])
-                        d0, d1, d2 = Sg[7 * NL + ln], Sg[9 * NL + ln], Sg[11 * NL + ln]
-                        w0 = d0 - st * d2
-                        w1 = cf * d1 + ct * sf * d2
-                        w2 = -sf * d1 + ct * cf * d2
+                    w0, w1, w2 = _measured_rates(Sg, ln, model, EG)
                     rate_loop(RL, M.rls, b, cmd[b, 1], cmd[b, 2], cmd[b, 3], w0, w1, w2, h_rl,
                               tau)
                     u_cmd[ln, 0] = cmd[b, 0]
@@ -371,7 +504,7 @@ def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_
                 group_interval(Sg, L, n_phys, alive, status, kend, XF, dt, n_rl, method,
                                model, act_l, mm, w_cmd, w_state, u_cmd, ref6, sat, j, RECS, b0,
                                False, 1, MS, stats, tilted, bounds, Y, K1, K2, K3, K4, YB, LW,
-                               was_alive, EW)
+                               was_alive, EW, EG)
     for ln in range(L):
         if not stepping[ln]:
             continue
@@ -379,5 +512,11 @@ def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_
         M.k[b] += 1
         observe(Sg, ln, b, M.alive, M.xf, M.offs, M.k, M.prev, TABLE, act, W, OBS, REW,
                 not alive[ln], model)
+        if EG is not None:
+            if EG[0][ln, EP_TYPE] != 0.0:
+                if alive[ln]:  # the instant's aiding sensors and estimate (a stopped
+                    # member keeps its last, propagated to where it stopped)
+                    est_control(Sg, ln, b, M.k[b], M.k[b] * h, EG, tr0, es0, xm, om)
+                observe_estimate(EG[1], ln, b, M.offs, M.k, TABLE, OBS, ERR)
         for j in range(4):
             M.prev[b, j] = act[b, j]

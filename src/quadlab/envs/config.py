@@ -21,8 +21,10 @@ from pydantic import ValidationError
 from .._args import MAX_ANGLE
 from ..controllers.commands import RateLoopGains
 from ..errors import InputError
+from ..estimation import Estimation, Estimator
 from ..frames import check_frame, frame_signs
 from ..mixer import mixing_matrix
+from ..sensors import Sensors
 from ..simulation import Disturbances, SimConfig
 from ..simulation.trajectory import Circle, FigureEight, Trajectory, Waypoints
 from ..studies.schema import Distribution
@@ -156,6 +158,8 @@ class EnvConfig:
     center: np.ndarray = field(repr=False, compare=False, default=None)  # type: ignore[arg-type]
     span: np.ndarray = field(repr=False, compare=False, default=None)  # type: ignore[arg-type]
     rate_max: tuple[float, float, float] = (4.0, 4.0, 2.0)
+    #: the sensors and the estimator the observation comes from (None: the true state)
+    estimation: Estimation | None = None
 
     @property
     def h(self) -> float:
@@ -165,7 +169,8 @@ class EnvConfig:
 
 #: The options of :func:`env_config` (after ``task``), in the order of its signature.
 OPTIONS = ("vehicle", "scenario", "action", "frame", "episode_seconds", "config", "disturbances",
-           "randomize", "reward", "target", "trajectory", "init_spread", "rate_loop", "rate_max")
+           "randomize", "reward", "target", "trajectory", "init_spread", "rate_loop", "rate_max",
+           "sensors", "estimator")
 
 
 def _is_number(v: Any) -> bool:
@@ -377,6 +382,57 @@ def _scenario(value: Any) -> Any:
                    f"got {type(value).__name__}")
 
 
+def _table(name: str, value: Any, cls: type, model: Any) -> Any:
+    """``value``: a ``cls`` instance as it is, or a mapping of the scenario's ``[name]`` table
+    parsed by the scenario schema's ``model`` (its checks and defaults), built into a ``cls``;
+    anything else, or an invalid table, an EnvError naming the key.
+    """
+    if isinstance(value, cls):
+        return value
+    if not isinstance(value, Mapping):
+        raise EnvError(f"{name} must be a quadlab.{cls.__module__.split('.')[-1]}."
+                       f"{cls.__name__} or a mapping of the scenario's [{name}] table, got "
+                       f"{type(value).__name__}")
+    try:
+        return model(**dict(value)).build()
+    except ValidationError as exc:
+        msgs = "; ".join(f"{'.'.join(map(str, (name, *e['loc'])))}: {e['msg']}"
+                         for e in exc.errors())
+        raise EnvError(msgs) from None
+    except (TypeError, ValueError) as exc:
+        raise EnvError(f"{name}: {exc}") from None
+
+
+def _estimation(sc: Any, sensors: Any, estimator: Any, config: SimConfig, frame: str,
+                g: float) -> Estimation | None:
+    """The checked sensors and estimator of the observation: the options', else the
+    scenario's ``[sensors]`` and ``[estimator]``; None on the truth.
+    """
+    from ..config.schema import EstimatorModel, SensorsModel
+
+    base = getattr(sc, "estimation", None)
+    sens = base.sensors if base is not None else Sensors()
+    est = base.estimator if base is not None else Estimator()
+    if sensors is not None:
+        sens = _table("sensors", sensors, Sensors, SensorsModel)
+    if isinstance(estimator, str):
+        estimator = {"type": estimator}
+    if estimator is not None:
+        est = _table("estimator", estimator, Estimator, EstimatorModel)
+    if sens.faults:
+        raise EnvError("faults.sensor (sensor faults) are not supported by the environments: "
+                       "give sensors without faults")
+    from .._engine.sensors import pack_estimation
+
+    estimation = Estimation(sens, est)
+    try:
+        estimation.check(config.model)
+        pack_estimation(sens, est, frame, config.physics_hz, config.control_hz, g)
+    except InputError as exc:  # names the key (sensors.imu.rate_hz, estimator.type, ...)
+        raise EnvError(str(exc)) from None
+    return estimation if estimation.active else None
+
+
 def _action_map(vehicle: Vehicle, frame: str, level: str,
                 rate_max: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
     """``(center, span)``: the physical command is ``center + span * a`` for a in [-1, 1]."""
@@ -403,7 +459,9 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
                target: Any = None, trajectory: Any = None,
                init_spread: Mapping[str, float] | None = None,
                rate_loop: RateLoopGains | Mapping[str, Any] | None = None,
-               rate_max: Any = (4.0, 4.0, 2.0), **unknown: Any) -> EnvConfig:
+               rate_max: Any = (4.0, 4.0, 2.0), sensors: Sensors | Mapping[str, Any] | None = None,
+               estimator: Estimator | Mapping[str, Any] | str | None = None,
+               **unknown: Any) -> EnvConfig:
     """Check an environment's options and return its :class:`EnvConfig`.
 
     Parameters
@@ -449,6 +507,16 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
         The onboard rate loop of ``action="rates"``.
     rate_max : float or 3 floats
         Body rates (rad/s, > 0) of a normalised rate action of 1 (one number: all three).
+    sensors : Sensors or mapping, optional
+        The vehicle's sensors (:class:`quadlab.sensors.Sensors`, or the mapping of a
+        scenario's ``[sensors]`` table, e.g. ``{"imu": {"rate_hz": 1000.0}, "gps": {}}``).
+        Default the scenario's, else none.
+    estimator : Estimator, mapping or str, optional
+        What the observation comes from (:class:`quadlab.estimation.Estimator`, the mapping
+        of a scenario's ``[estimator]`` table, or its ``type``: ``"truth"``,
+        ``"complementary"``, ``"ekf"``). Default the scenario's, else ``"truth"`` (the true
+        state). The reward stays on the true state (``docs/envs.md``, "Flying on the
+        estimate").
 
     Raises
     ------
@@ -467,12 +535,6 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
                        f"{', '.join(map(repr, ACTION_LEVELS))} (U1..U4, collective thrust + body "
                        "rates, rotor speeds)")
     sc = _scenario(scenario)
-    est = getattr(sc, "estimation", None)
-    if est is not None and est.active:  # docs/estimation.md, "Not yet"
-        raise EnvError(f"scenario {sc.name!r}: estimator.type = {est.estimator.type!r} is not "
-                       "supported by the environments yet (the observation is the true "
-                       "state, not an estimate): give a scenario without [estimator], or "
-                       "type = 'truth'")
     if vehicle is None:
         vehicle = sc.vehicle if sc is not None else "benigno2015"
     veh = _vehicle(vehicle)
@@ -508,7 +570,8 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
                        "(give 0): the agent's action applies in its own control period")
     if any(dist.sensor_noise_std) or any(dist.sensor_bias):
         raise EnvError("disturbances.sensor_noise_std and sensor_bias are not supported by the "
-                       "environments (the observation is the true state): give zeros")
+                       "environments: give zeros, and sensors= with estimator= for a noisy "
+                       "observation (the sensors' estimate)")
     reward = _reward(reward)
     try:
         rl = RateLoopGains.from_options(rate_loop)
@@ -554,10 +617,11 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
             raise EnvError(f"target height {sigma * target[2]:g} m minus the initial spread "
                            f"{spread['position']:g} m is below the ground "
                            f"({config.ground_height:g} m): raise the target")
+    estimation = _estimation(sc, sensors, estimator, config, frame, veh.g)
     center, span = _action_map(veh, frame, action, rate_max)
     n = config.duration * config.control_hz
     return EnvConfig(task, veh, frame, action, config, dist, rnd, reward, rl, int(round(n)),
-                     target, traj, spread, center, span, rate_max)
+                     target, traj, spread, center, span, rate_max, estimation)
 
 
 def _reward(value: Any) -> RewardWeights:

@@ -6,6 +6,11 @@ that member's own numpy generator, and steps all of them one control period per 
 call. The single environment is an :class:`EnvCore` of one member, the vector environment
 one of N: the same draws and the same arithmetic, so member ``k`` of a vector equals a
 single environment with the same seed.
+
+With an estimator (``EnvConfig.estimation``) each member also carries its sensors and filter
+(:class:`quadlab._engine.step.Estimators`), started at every reset from the episode's
+disturbance seed (the draw after the randomised parameters, see :meth:`EnvCore._draw`) plus
+``sensors.seed``, as a scenario's run seeds them: no extra draw from the member's generator.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from ..simulation import INTEGRATORS, MODELS, OUTCOMES, Disturbances
 from .config import EnvConfig, EnvError
 
 __all__ = ["EnvCore", "STATUS_FLYING", "OBS_NAMES", "check_actions", "check_seed",
-           "ENV_BYTES_PER_MEMBER"]
+           "ENV_BYTES_PER_MEMBER", "EST_BYTES_PER_MEMBER"]
 
 #: ``info["status"]`` of a member whose episode goes on.
 STATUS_FLYING = "flying"
@@ -44,6 +49,9 @@ MAX_TABLE_STEPS = 10_000_000
 #: Bytes of one member of an environment (its arrays, generator and vehicle; measured
 #: 4.6 kB at 200,000 members, with a margin).
 ENV_BYTES_PER_MEMBER = 6000
+#: Bytes of one member's sensors and estimator (:class:`quadlab._engine.step.Estimators`:
+#: 13.6 kB of arrays, the covariance, its scratch and the GPS history most of it).
+EST_BYTES_PER_MEMBER = 14000
 
 _DIST_VECTORS = {"wind_x": ("wind_velocity", 0), "wind_y": ("wind_velocity", 1),
                  "wind_z": ("wind_velocity", 2), "gust_x": ("gust_velocity", 0),
@@ -63,9 +71,9 @@ class EnvCore:
     def __init__(self, cfg: EnvConfig, n: int) -> None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise EnvError(f"num_envs must be a whole number >= 1, got {n!r}")
+        per = ENV_BYTES_PER_MEMBER + (EST_BYTES_PER_MEMBER if cfg.estimation else 0)
         try:  # before the members' arrays exist
-            check_memory(n * ENV_BYTES_PER_MEMBER, "the environment",
-                         f"{n} members x {ENV_BYTES_PER_MEMBER} bytes")
+            check_memory(n * per, "the environment", f"{n} members x {per} bytes")
         except LimitError as exc:
             raise EnvError(f"num_envs = {n}: {exc}") from None
         self.cfg, self.n = cfg, int(n)
@@ -91,8 +99,29 @@ class EnvCore:
         #: the plant vehicle and disturbances of each member's current episode
         self.vehicles: list[Any] = [cfg.vehicle] * self.n
         self.episode_disturbances: list[Disturbances] = [cfg.disturbances] * self.n
+        #: the members' sensors and estimators (None: they observe the true state)
+        self.est = self._estimators()
+
+    @property
+    def estimate_error(self) -> np.ndarray | None:
+        """``(n, 4)``: each member's estimate minus the truth at its last observation,
+        |position| (m), |velocity| (m/s), the attitude error angle (rad) and |body rates|
+        (rad/s); None without an estimator.
+        """
+        return None if self.est is None else self.est.err
 
     # ------------------------------------------------------------------ set-up
+    def _estimators(self) -> Any:
+        est = self.cfg.estimation
+        if est is None:
+            return None
+        from .._engine.sensors import pack_estimation
+
+        c = self.cfg.config
+        ep = pack_estimation(est.sensors, est.estimator, self.cfg.frame, c.physics_hz,
+                             c.control_hz, self.cfg.vehicle.g)
+        return engine.new_estimators(self.n, ep)
+
     def _rate_loop_row(self) -> np.ndarray:
         cfg, v = self.cfg, self.cfg.vehicle
         g = cfg.rate_loop
@@ -148,7 +177,7 @@ class EnvCore:
                 if RANDOM_NONNEG.get(r.key):
                     value = max(0.0, value)
                 dchanges[r.key] = value
-        seed = int(rng.integers(0, 2**62))
+        seed = int(rng.integers(0, 2**62))  # turbulence; plus sensors.seed: the sensors
         try:
             plant_vehicle = veh.replace(**vchanges) if vchanges else veh
         except VehicleError as exc:
@@ -195,9 +224,12 @@ class EnvCore:
             if rng is None:
                 rng = self.rngs[b] = np.random.default_rng()
             self._draw(int(b), rng)
-        engine.reset_members(self.S, self.members, np.asarray(mask, dtype=np.bool_), self.x0,
-                             self.w0, self.seeds, self.table, self.zero_action, self.cfg.h,
-                             self.model, self.obs)
+        args = (self.S, self.members, np.asarray(mask, dtype=np.bool_), self.x0, self.w0,
+                self.seeds, self.table, self.zero_action, self.cfg.h, self.model, self.obs)
+        if self.est is None:
+            engine.reset_members(*args)
+        else:
+            engine.reset_members(*args, self.est)
 
     def command(self, actions: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(a, cmd)``: the actions clipped to [-1, 1] (n x 4) and their physical commands
@@ -213,9 +245,12 @@ class EnvCore:
         """
         a, cmd = self.command(actions)
         step = engine.step_members if self.S.shape[0] > 1 else engine.step_members_serial
-        step(self.S, self.members, cmd, a, self.level, self.rl, self.table,
-             self.bounds, self.dt, self.n_sub, self.method, self.model, self.weights, self.obs,
-             self.reward)
+        args = (self.S, self.members, cmd, a, self.level, self.rl, self.table, self.bounds,
+                self.dt, self.n_sub, self.method, self.model, self.weights, self.obs, self.reward)
+        if self.est is None:
+            step(*args)
+        else:
+            step(*args, self.est)
 
     def outcome(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(terminated, truncated, status)`` of every member after :meth:`step`: ended by an

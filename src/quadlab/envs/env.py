@@ -40,7 +40,18 @@ class QuadEnv(gym.Env):
     **options
         The options of :func:`quadlab.envs.config.env_config` (vehicle, scenario, action,
         frame, episode_seconds, config, disturbances, randomize, reward, target, trajectory,
-        init_spread, rate_loop, rate_max).
+        init_spread, rate_loop, rate_max, sensors, estimator).
+
+    Observations
+    ------------
+    22 float32 entries (:data:`~quadlab.envs.OBS_NAMES`): position and velocity errors
+    against the reference (world frame), ``R`` (body to world) row by row, body rates, the
+    previous action. On the truth (the default) of the true state; with an estimator
+    (``estimator="ekf"`` or ``"complementary"`` and ``sensors=``) of the estimate: its
+    position, velocity and attitude, and the gyro less the estimated bias, and
+    ``info["estimate_error"]`` gives its errors (|position| m, |velocity| m/s, attitude rad,
+    |body rates| rad/s). The reward is always computed on the true state (the training
+    signal; ``docs/envs.md``).
 
     Attributes
     ----------
@@ -81,7 +92,11 @@ class QuadEnv(gym.Env):
 
     def _info(self, status: str) -> dict[str, Any]:
         k = int(self._core.members.k[0])
-        return {"status": status, "time": k * self.config.h}
+        info: dict[str, Any] = {"status": status, "time": k * self.config.h}
+        err = self._core.estimate_error
+        if err is not None:  # flying on an estimate: its error, for the logs
+            info["estimate_error"] = err[0].copy()
+        return info
 
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:

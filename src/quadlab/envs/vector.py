@@ -64,7 +64,11 @@ class QuadVectorEnv(VectorEnv):
     def _infos(self, status: np.ndarray) -> dict[str, Any]:
         k = self._core.members.k
         ones = np.ones(self.num_envs, dtype=np.bool_)
-        return {"status": status, "_status": ones, "time": k * self.config.h, "_time": ones}
+        infos = {"status": status, "_status": ones, "time": k * self.config.h, "_time": ones}
+        err = self._core.estimate_error
+        if err is not None:  # flying on an estimate: its errors (n x 4), for the logs
+            infos["estimate_error"], infos["_estimate_error"] = err.copy(), ones
+        return infos
 
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
