@@ -875,6 +875,9 @@ GENERATORS: dict[str, Generator] = {
     "bench-estimation": Generator("docs/estimation.md", lambda: _benchmark(
         "bench-estimation", "bench_estimation.py"), _masker(*_ESTIMATION_TIMES),
         in_tests=False),
+    "bench-envs-ekf": Generator("docs/envs.md", lambda: _benchmark(
+        "bench-envs-ekf", "bench_envs.py", "--estimator", "ekf"), _masker(*_ENVS_TIMES),
+        in_tests=False),
 }
 
 
