@@ -123,12 +123,14 @@ def group_arrays(n: int) -> np.ndarray:
     return np.zeros(((n + NL - 1) // NL, N_ROWS * NL))
 
 
-#: The sensors and estimators of N members (member axis first): the estimator work arrays
-#: ``EG`` of :mod:`.estimator` (``ep`` the packed parameters, ``ex`` the nominal state,
-#: ``sx`` the sensor states, ``pp`` the covariance, ``wk``, ``wv``, ``mv`` scratch, ``gb``
-#: the GPS history, ``rng`` the sensor generators), kept from step to step, and ``err``
-#: (N, N_EERR) the estimate's errors at the last observation (:data:`EE_POS` ...).
-Estimators = namedtuple("Estimators", "ep ex sx pp wk wv mv gb rng err")
+#: The sensors and estimators of N members (member axis first): the persistent part of the
+#: estimator work arrays ``EG`` of :mod:`.estimator` (``ep`` the packed parameters, ``ex``
+#: the nominal state, ``sx`` the sensor states, ``pp`` the covariance, ``gb`` the GPS
+#: history, ``rng`` the sensor generators), kept from step to step, and ``err`` (N, N_EERR)
+#: the estimate's errors at the last observation (:data:`EE_POS` ...). The scratch of ``EG``
+#: (``WK``, ``WV``, ``MV``, written before read in every call) is a group's, made per call
+#: (:func:`_scratch`), as :func:`.loop.est_group` makes it: 4.5 kB less per member.
+Estimators = namedtuple("Estimators", "ep ex sx pp gb rng err")
 
 #: ``Estimators.err`` columns: |position error| (m), |velocity error| (m/s), the attitude
 #: error angle (rad), |body-rate error| (rad/s), estimate minus truth
@@ -143,17 +145,24 @@ def new_estimators(n: int, ep: np.ndarray) -> Estimators:
     if ep.shape != (N_EP,):
         raise ValueError(f"ep must have {N_EP} entries, got shape {ep.shape}")
     return Estimators(np.tile(ep, (n, 1)), np.zeros((n, N_EX)), np.zeros((n, N_SX)),
-                      np.zeros((n, N_ERR, N_ERR)), np.zeros((n, 2, N_ERR, N_ERR)),
-                      np.zeros((n, 4, N_ERR)), np.zeros((n, 12)), np.zeros((n, NB, 12)),
+                      np.zeros((n, N_ERR, N_ERR)), np.zeros((n, NB, 12)),
                       np.zeros(n, dtype=np.uint64), np.zeros((n, N_EERR)))
 
 
 @njit(cache=True, error_model="numpy")
-def _group_est(E, b0, L):
-    """The estimator work arrays ``EG`` of members ``b0..b0+L-1`` (views, by lane)."""
+def _scratch():
+    """The scratch of a group's estimator work arrays (``WK``, ``WV``, ``MV``, by lane)."""
+    return np.zeros((NL, 2, N_ERR, N_ERR)), np.zeros((NL, 4, N_ERR)), np.zeros((NL, 12))
+
+
+@njit(cache=True, error_model="numpy")
+def _group_est(E, b0, L, scratch):
+    """The estimator work arrays ``EG`` of members ``b0..b0+L-1`` (views, by lane), with the
+    group's ``scratch`` (:func:`_scratch`).
+    """
     e = b0 + L
-    return (E.ep[b0:e], E.ex[b0:e], E.sx[b0:e], E.pp[b0:e], E.wk[b0:e], E.wv[b0:e],
-            E.mv[b0:e], E.gb[b0:e], E.rng[b0:e])
+    return (E.ep[b0:e], E.ex[b0:e], E.sx[b0:e], E.pp[b0:e], scratch[0], scratch[1],
+            scratch[2], E.gb[b0:e], E.rng[b0:e])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -324,6 +333,7 @@ def reset_members(S, M, mask, X0, W0, SEEDS, TABLE, act, h, model, OBS, E=None):
     rew = np.zeros(n)
     xm, om = np.zeros(N_STATE), np.zeros(3)
     tr0, es0 = np.zeros((1, 0, N_TR)), np.zeros((1, 0))
+    scratch = _scratch()
     for b in range(n):
         if not mask[b]:
             continue
@@ -350,7 +360,7 @@ def reset_members(S, M, mask, X0, W0, SEEDS, TABLE, act, h, model, OBS, E=None):
                 False, model)
         if E is not None:
             if E.ep[b, EP_TYPE] != 0.0:
-                EG = _group_est(E, g * NL, min(NL, n - g * NL))
+                EG = _group_est(E, g * NL, min(NL, n - g * NL), scratch)
                 est_start(Sg, ln, EG, SEEDS[b])
                 est_control(Sg, ln, b, 0, 0.0, EG, tr0, es0, xm, om)
                 observe_estimate(EG[1], ln, b, M.offs, M.k, TABLE, OBS, E.err)
@@ -379,7 +389,7 @@ def step_members(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, mo
         n_phys = 1 if L == 1 else full  # one member: the scalar path, as run_batch
         if E is not None:
             _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                        method, model, W, OBS, REW, _group_est(E, b0, L), E.err)
+                        method, model, W, OBS, REW, _group_est(E, b0, L, _scratch()), E.err)
         else:
             _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
                         method, model, W, OBS, REW)
@@ -399,7 +409,7 @@ def step_members_serial(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, met
         n_phys = 1 if L == 1 else full
         if E is not None:
             _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                        method, model, W, OBS, REW, _group_est(E, b0, L), E.err)
+                        method, model, W, OBS, REW, _group_est(E, b0, L, _scratch()), E.err)
         else:
             _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
                         method, model, W, OBS, REW)

@@ -50,8 +50,8 @@ MAX_TABLE_STEPS = 10_000_000
 #: 4.6 kB at 200,000 members, with a margin).
 ENV_BYTES_PER_MEMBER = 6000
 #: Bytes of one member's sensors and estimator (:class:`quadlab._engine.step.Estimators`:
-#: 13.6 kB of arrays, the covariance, its scratch and the GPS history most of it).
-EST_BYTES_PER_MEMBER = 14000
+#: 9.1 kB of arrays, the GPS history and the covariance most of it).
+EST_BYTES_PER_MEMBER = 10000
 
 _DIST_VECTORS = {"wind_x": ("wind_velocity", 0), "wind_y": ("wind_velocity", 1),
                  "wind_z": ("wind_velocity", 2), "gust_x": ("gust_velocity", 0),
