@@ -381,18 +381,10 @@ def step_members(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, mo
     ``alive[b]`` false and ``status[b]`` its outcome code. ``E``: the members'
     :class:`Estimators` (None: every member observes the truth, pruned at compile time).
     """
-    n = M.p.shape[0]
     full = runtime_int(NL)
     for g in prange(S.shape[0]):
-        b0 = g * NL
-        L = min(NL, n - b0)
-        n_phys = 1 if L == 1 else full  # one member: the scalar path, as run_batch
-        if E is not None:
-            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                        method, model, W, OBS, REW, _group_est(E, b0, L, _scratch()), E.err)
-        else:
-            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                        method, model, W, OBS, REW)
+        _step_group_g(g, full, S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method,
+                      model, W, OBS, REW, E)
 
 
 @njit(cache=True, error_model="numpy")
@@ -401,18 +393,25 @@ def step_members_serial(S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, met
     """:func:`step_members` on the calling thread alone (the same numbers): for one group,
     where waking the thread pool would cost more than the step.
     """
-    n = M.p.shape[0]
     full = runtime_int(NL)
     for g in range(S.shape[0]):
-        b0 = g * NL
-        L = min(NL, n - b0)
-        n_phys = 1 if L == 1 else full
-        if E is not None:
-            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                        method, model, W, OBS, REW, _group_est(E, b0, L, _scratch()), E.err)
-        else:
-            _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
-                        method, model, W, OBS, REW)
+        _step_group_g(g, full, S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method,
+                      model, W, OBS, REW, E)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_group_g(g, full, S, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub, method, model,
+                  W, OBS, REW, E=None):
+    """Group ``g`` of :func:`step_members` (``full``: the vector width, a run-time value)."""
+    b0 = g * NL
+    L = min(NL, M.p.shape[0] - b0)
+    n_phys = 1 if L == 1 else full  # one member: the scalar path, as run_batch
+    if E is not None:
+        _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
+                    method, model, W, OBS, REW, _group_est(E, b0, L, _scratch()), E.err)
+    else:
+        _step_group(S[g], b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_sub,
+                    method, model, W, OBS, REW)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
