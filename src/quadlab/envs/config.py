@@ -1,5 +1,6 @@
 """The configuration of an environment: task, vehicle, action level and its affine map,
-reward weights, limits, initial-state spread and domain randomisation, checked once.
+reward weights, limits, initial-state spread, domain randomisation, and the sensors and
+estimator the observation comes from, checked once.
 
 Everything here is plain Python (no gymnasium): :func:`env_config` turns the keyword
 arguments of ``gymnasium.make("quadlab/Hover-v0", ...)`` into a frozen :class:`EnvConfig`,
@@ -473,9 +474,10 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
         the scenario's, else ``"benigno2015"``.
     scenario : Scenario, str or Path, optional
         A scenario (its first experiment) supplies the defaults of ``vehicle``, ``frame``,
-        ``config`` and ``disturbances``, and for tracking the ``trajectory`` (its
-        ``[references.trajectory]``, or :class:`~quadlab.simulation.trajectory.Waypoints`
-        through its ``references.waypoints``). Its ``config`` replaces the environment's
+        ``config``, ``disturbances``, ``sensors`` and ``estimator``, and for tracking the
+        ``trajectory`` (its ``[references.trajectory]``, or
+        :class:`~quadlab.simulation.trajectory.Waypoints` through its
+        ``references.waypoints``). Its ``config`` replaces the environment's
         default whole: the scenario's actuators, limits and ground (quadlab's ``SimConfig``
         defaults where the file sets none: ideal actuators, no ground, ``max_distance``
         50 m). Its duration, references (hover), initial state and controller are not used.
