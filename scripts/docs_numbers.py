@@ -1602,6 +1602,9 @@ GENERATORS: dict[str, Generator] = {
     "montecarlo-mass-inertia": Generator("docs/batch.md", _montecarlo_mass_inertia,
                                          _masker(r"\d+ s here"), in_tests=False),
     "px4-tune": Generator("docs/px4.md", _px4_tune, _mask_px4_seconds),
+    "bench-envs-ekf": Generator("docs/envs.md", lambda: _benchmark(
+        "bench-envs-ekf", "bench_envs.py", "--estimator", "ekf"), _masker(*_ENVS_TIMES),
+        in_tests=False),
 }
 
 
