@@ -272,3 +272,94 @@ def test_monte_carlo_consistency(position):
     for s in ("x", "y", "z", "xd", "yd", "zd", "phi", "theta", "psi"):
         assert 0.9 <= np.mean(e["coverage_2sigma"][s]) <= 1.0, s
     assert len({round(float(v), 12) for v in e["nees_mean"]}) == len(mem)  # seeds differ
+
+
+class _Thrust:
+    """A Python controller commanding the thrust ``u1(t)`` alone (no torques)."""
+
+    def __init__(self, u1):
+        self.u1 = u1
+
+    def reset(self):
+        pass
+
+    def step(self, t, x, reference):
+        return [self.u1(t), 0.0, 0.0, 0.0]
+
+
+def _on_ground(frame, u1, imu, duration=2.0):
+    from quadlab.simulation.inputs import SimConfig
+
+    v = quadlab.Vehicle.preset("benigno2015")
+    sensors = Sensors(imu=imu, gps=GpsModel(), baro=BaroModel(), mag=MagModel())
+    return v, simulate_loop(v, _Thrust(u1), frame=frame, x0=np.zeros(12),
+                            config=SimConfig(duration=duration, ground_height=0.0),
+                            estimation=Estimation(sensors, Estimator(type="ekf")))
+
+
+@pytest.mark.parametrize("frame, up", [("ENU", 1.0), ("NED", -1.0)])
+def test_accelerometer_on_the_ground_reads_g_up(frame, up):
+    """Resting on the ground, rotors idle: the contact force holds the vehicle, so the
+    accelerometer reads +g up (FLU; -g along z in FRD) within its noise, not free fall."""
+    imu = ImuModel()
+    v, r = _on_ground(frame, lambda t: 0.0, imu)
+    assert r.ok, r.message
+    assert np.all(r.x[:, 4] == 0.0)  # it never left the ground
+    acc = r.estimation_trace["imu"][:, 3:]
+    sd = imu.accel_noise * math.sqrt(imu.rate_hz)  # one sample's white noise
+    assert np.all(np.abs(acc - [0.0, 0.0, up * v.g]) < 5 * sd)
+    n = len(acc)
+    assert np.abs(acc.mean(axis=0) - [0.0, 0.0, up * v.g]).max() < 5 * sd / math.sqrt(n)
+    # the EKF sees the vehicle at rest where it is (not falling through the ground)
+    assert np.abs(r.estimate[-1, [0, 2, 4]]).max() < 0.5
+
+
+@pytest.mark.parametrize("frame, up", [("ENU", 1.0), ("NED", -1.0)])
+def test_accelerometer_at_lift_off_is_continuous_with_thrust(frame, up):
+    """The thrust ramps from 0 to 1.3 m g over 2 s: on the ground the reading is g, in the
+    air U1 / m (the hand law of the contact: max(g, U1 / m) along body z), continuous at
+    lift-off (U1 = m g, at t = 2 / 1.3 s)."""
+    exact = ImuModel(gyro_noise=0.0, accel_noise=0.0, gyro_bias_walk=0.0, accel_bias_walk=0.0)
+    m_g = quadlab.Vehicle.preset("benigno2015").m * quadlab.Vehicle.preset("benigno2015").g
+    ramp = 1.3 * m_g / 2.0
+    v, r = _on_ground(frame, lambda t: ramp * t, exact, duration=2.0)
+    assert r.ok, r.message
+    tr = r.estimation_trace
+    t = tr["t"]
+    # the command at instant i is applied over [t_i, t_i + h): the sample at t_i read the
+    # thrust of the interval before it
+    u1 = ramp * np.maximum(t - r.config.dt * r.config.n_sub, 0.0)
+    want = np.maximum(v.g, u1 / v.m)
+    fz = up * tr["imu"][:, 5]
+    assert fz == pytest.approx(want, abs=1e-9)
+    t_off = 2.0 / 1.3
+    assert np.all(tr["x"][t < t_off, 4] == 0.0) and up * tr["x"][-1, 4] > 0.05
+    assert np.abs(np.diff(fz)).max() < 2 * ramp / v.m * r.config.dt * r.config.n_sub
+
+
+def test_flight_off_the_ground_unchanged_by_a_ground(position):
+    """A ground that the flight never touches leaves the EKF flight bit for bit."""
+    import dataclasses
+
+    est = Estimation(SENSORS, Estimator(type="ekf"))
+    a = _fly(position, est)
+    sc = dataclasses.replace(position, config=dataclasses.replace(position.config,
+                                                                  ground_height=-50.0))
+    b = _fly(sc, est)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.estimate, b.estimate)
+
+
+def test_sensor_sim_specific_force_has_the_contact():
+    """SensorSim (the SITL bridge's) applies the loop's contact law: held at rest on the
+    ground the reading is +g up; lifted, or in the air, a - g."""
+    g = 9.81
+    for frame, up in (("ENU", 1.0), ("NED", -1.0)):
+        sim = SensorSim(Sensors(imu=ImuModel()), frame, ground_height=0.5, g=g)
+        down = [0.0, 0.0, -up * g]  # free fall
+        assert sim.specific_force(down, 0.5, True) == pytest.approx([0, 0, up * g])
+        assert sim.specific_force(down, 0.5, False) == pytest.approx([0, 0, 0])
+        assert sim.specific_force(down, 0.7, True) == pytest.approx([0, 0, 0])
+        lift = [0.1, 0.0, up * 0.5]  # thrust beyond the weight lifts it: no contact force
+        assert sim.specific_force(lift, 0.5, True) == pytest.approx([0.1, 0, up * (g + 0.5)])
+        free = SensorSim(Sensors(imu=ImuModel()), frame, g=g)  # no ground
+        assert free.specific_force(down, 0.5, True) == pytest.approx([0, 0, 0])

@@ -181,10 +181,14 @@ class SensorSim:
     the caller's step and control rates (default: both the IMU's rate), checked against the
     sensors' rates as a scenario's are. ``walk(h)`` advances the bias random
     walks and the barometer's drift by ``h`` seconds (the loop does it every control period).
+    ``specific_force`` is the accelerometer's input from the plant's acceleration, the
+    contact force of the ground (``ground_height``, m along the world up axis; None: none)
+    included, with gravity ``g``: the compiled loop's law.
     """
 
     def __init__(self, sensors: Sensors, frame: str = "ENU", seed: int = 0,
-                 physics_hz: float | None = None, control_hz: float | None = None) -> None:
+                 physics_hz: float | None = None, control_hz: float | None = None,
+                 ground_height: float | None = None, g: float = 9.80665) -> None:
         from ._engine import sensors as ks
         from ._engine.sensors import pack_estimation
 
@@ -195,7 +199,7 @@ class SensorSim:
             control_hz = physics_hz
         # the rates are checked as a scenario's are (each must divide the step rate)
         self._ep = pack_estimation(sensors, None, frame, float(physics_hz), float(control_hz),
-                                   9.80665)[None]
+                                   float(g), ground_height)[None]
         self._sx = np.zeros((1, ks.N_SX))
         self._rng = np.zeros(1, dtype=np.uint64)
         ks.sn_seed(self._rng, 0, int(seed) + sensors.seed)
@@ -216,6 +220,19 @@ class SensorSim:
         self._k.imu_sample(self._ep, 0, self._sx, 0, self._rng, w[0], w[1], w[2], fb[0], fb[1],
                            fb[2], out, 0, 1.0, 1.0)
         return out[:3], out[3:]
+
+    def specific_force(self, acceleration: object, height: float, at_rest: bool
+                       ) -> NDArray[np.float64]:
+        """The specific force (world frame, m/s^2) of the plant's acceleration (world) at
+        the height ``height`` along the world up axis: ``a - g``, or, resting on the ground
+        (at or below ``ground_height``, ``at_rest``: velocity and body rates zero, ``a`` not
+        lifting it), the contact's ``+g`` up (``a = 0``).
+        """
+        a = np.asarray(acceleration, dtype=float)
+        ep = self._ep
+        sg = ep[0, self._k.EP_SIGMA] * ep[0, self._k.EP_G]
+        return np.array(self._k.contact_specific_force(ep, 0, a[0], a[1], a[2], sg,
+                                                       float(height), bool(at_rest)))
 
     def walk(self, h: float) -> None:
         """Advance the bias random walks and the barometer drift by ``h`` seconds."""

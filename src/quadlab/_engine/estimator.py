@@ -41,6 +41,7 @@ from .lanes import NL, qaccel_lane
 from .layout import (
     P_G,
     P_SIGMA,
+    Q_POS,
     Q_QUAT,
     Q_RATES,
     Q_VEL,
@@ -99,6 +100,7 @@ from .sensors import (
     SX_MAG,
     _sat,
     baro_sample,
+    contact_specific_force,
     gps_sample,
     imu_sample,
     mag_sample,
@@ -133,13 +135,21 @@ N_ES = 26
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def specific_force(S, ln):
+def specific_force(S, ln, EP):
     """The true specific force of lane ``ln`` (world frame, m/s^2): the quaternion plant's
-    acceleration (:func:`.lanes.qaccel_lane`, the input held) minus gravity ``-sigma g e3``.
+    acceleration (:func:`.lanes.qaccel_lane`, the input held) minus gravity ``-sigma g e3``,
+    or, resting on the ground (:func:`.loop.ground_contact` holds it there), the contact's
+    ``+g`` up (:func:`.sensors.contact_specific_force`).
     """
     a = qaccel_lane(S[R_Q * NL:], S, ln)
-    sg = S[(R_P + P_SIGMA) * NL + ln] * S[(R_P + P_G) * NL + ln]
-    return a[0], a[1], a[2] + sg
+    sigma = S[(R_P + P_SIGMA) * NL + ln]
+    sg = sigma * S[(R_P + P_G) * NL + ln]
+    o = R_Q * NL + ln
+    still = (S[o + Q_VEL * NL] == 0.0 and S[o + (Q_VEL + 1) * NL] == 0.0
+             and S[o + (Q_VEL + 2) * NL] == 0.0 and S[o + Q_RATES * NL] == 0.0
+             and S[o + (Q_RATES + 1) * NL] == 0.0 and S[o + (Q_RATES + 2) * NL] == 0.0)
+    return contact_specific_force(EP, ln, a[0], a[1], a[2], sg,
+                                  sigma * S[o + (Q_POS + 2) * NL], still)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -173,7 +183,7 @@ def imu_lane(S, ln, EG, t):
     EP, EX, SX, MV = EG[0], EG[1], EG[2], EG[6]
     q0, q1, q2, q3 = _lane_q(S, ln)
     o = (R_Q + Q_RATES) * NL + ln
-    fw0, fw1, fw2 = specific_force(S, ln)
+    fw0, fw1, fw2 = specific_force(S, ln, EP)
     fb = rot_t(q0, q1, q2, q3, fw0, fw1, fw2)
     y = MV[ln]
     if EP[ln, EP_NSF] == 0.0:

@@ -41,7 +41,11 @@ EP_ATT_ERR = 43
 EP_NSF, EP_SF = 57, 58
 SF_SENSOR, SF_KIND, SF_START, SF_END, SF_VAL = 0, 1, 2, 3, 4
 SF_N, SF_SLOTS = 7, 8
-N_EP = EP_SF + SF_N * SF_SLOTS
+#: the ground (appended): present (1/0) and its height along the world up axis (m), for the
+#: contact force in the accelerometer (:func:`contact_specific_force`)
+EP_GROUND = EP_SF + SF_N * SF_SLOTS
+EP_GROUND_H = EP_GROUND + 1
+N_EP = EP_GROUND_H + 1
 #: fault sensor and kind codes (SF_SENSOR, SF_KIND)
 SF_GPS, SF_BARO, SF_MAG, SF_GYRO, SF_ACCEL = 0, 1, 2, 3, 4
 SF_DROPOUT, SF_BIAS, SF_STUCK, SF_NOISE = 0, 1, 2, 3
@@ -133,6 +137,23 @@ def imu_sample(EP, b, SX, ln, rng, w0, w1, w2, f0, f1, f2, out, o, kg, ka):
              + sd_a * na[a])
         out[o + a] = _sat(g, gr)
         out[o + 3 + a] = _sat(y, ar)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def contact_specific_force(EP, b, a0, a1, a2, sg, up, still):
+    """The specific force (world frame, m/s^2) the accelerometer of member row ``b`` reads:
+    the plant's acceleration ``a`` minus gravity ``-sg e3`` (``sg = sigma g``), the ground's
+    contact force included. Resting on the ground (``EP_GROUND``: at or below its height
+    ``EP_GROUND_H`` along the up axis, ``up``; at rest, ``still``: velocity and body rates
+    zero; ``a`` not lifting it, ``sigma a_z <= 0``) the contact holds the vehicle (rigid,
+    without sliding, as the plant's contact): ``a = 0``, the reading ``+g`` up. Off the
+    ground the acceleration itself, so the reading at lift-off is continuous with
+    ``thrust / m``.
+    """
+    if (EP[b, EP_GROUND] != 0.0 and still and up <= EP[b, EP_GROUND_H] + 1e-9
+            and EP[b, EP_SIGMA] * a2 <= 0.0):
+        return 0.0, 0.0, sg
+    return a0, a1, a2 + sg
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -346,12 +367,15 @@ def sample_periods(sensors: Sensors, physics_hz: float, control_hz: float) -> di
     return out
 
 
-def pack_estimation(sensors, estimator, frame, physics_hz, control_hz, g):
+def pack_estimation(sensors, estimator, frame, physics_hz, control_hz, g, ground_height=None):
     """The packed row (``N_EP``) of a :class:`quadlab.sensors.Sensors` and a
-    :class:`quadlab.estimation.Estimator` (or None: the truth), for ``frame`` and the rates;
-    the sample periods are checked (:func:`quadlab.sensors.sample_periods`).
+    :class:`quadlab.estimation.Estimator` (or None: the truth), for ``frame``, the rates and
+    the ground (its height along the world up axis, m; None: none); the sample periods are
+    checked (:func:`quadlab.sensors.sample_periods`).
     """
     ep = np.zeros(N_EP)
+    if ground_height is not None:
+        ep[EP_GROUND], ep[EP_GROUND_H] = 1.0, ground_height
     per = sample_periods(sensors, physics_hz, control_hz)
     sigma = -1.0 if frame == "NED" else 1.0
     ep[EP_SIGMA], ep[EP_G], ep[EP_H] = sigma, g, 1.0 / control_hz

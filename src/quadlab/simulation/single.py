@@ -254,7 +254,7 @@ def pack_estimation_members(estimations: list[Estimation], frame: str, config: S
     for e in estimations:
         if id(e) not in memo:
             memo[id(e)] = pack_estimation(e.sensors, e.estimator, frame, config.physics_hz,
-                                          config.control_hz, g)
+                                          config.control_hz, g, config.ground_height)
         rows.append(memo[id(e)])
     n = len(rows)
     tr = np.full((n, config.n_ctrl if trace else 0, N_TR), np.nan)
