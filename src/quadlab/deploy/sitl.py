@@ -38,7 +38,8 @@ vehicle (``CA_ROTOR*``, the thrust model).
 sample, ``R^T (a - g)`` with ``a`` the model's acceleration (:func:`quadlab.model.dynamics`)
 under the thrust of the last step's outputs; on the ground at rest the contact force holds
 the vehicle, ``a = 0``, so it reads ``+g`` up (the plant's ground contact is a constraint of
-the integrator, not a force of the model, so the bridge adds it). Not in the accelerometer:
+the integrator, not a force of the model, so the sensor law adds it: the compiled loop's,
+:meth:`~quadlab.sensors.SensorSim.specific_force`). Not in the accelerometer:
 the motor lag (the thrust is that of the commanded speeds; with ``[actuators] model =
 "rotors"`` and a ``motor_tau`` the plant's lagged speeds are not visible to a controller),
 aerodynamic drag, external forces and the ground effect. GPS ``eph``/``epv`` are the
@@ -326,7 +327,8 @@ class MavlinkBridge:
         assert s is not None and s.imu is not None
         self._sim = SensorSim(dataclasses.replace(s, imu=dataclasses.replace(s.imu,
                                                                              rate_hz=self.imu_hz)),
-                              "NED", seed=self.seed, physics_hz=self.imu_hz)
+                              "NED", seed=self.seed, physics_hz=self.imu_hz,
+                              ground_height=self.ground, g=self.vehicle.g)
         self._k = 0
         self._t = 0.0
         # U over the last step (scenario frame); at the start the plant's rotors turn at hover
@@ -513,17 +515,13 @@ class MavlinkBridge:
     def specific_force(self, x: NDArray, xn: NDArray) -> NDArray[np.float64]:
         """The specific force (world NED, m/s^2) at the state: the plant model's acceleration
         under the last step's thrust minus gravity, or, resting on the ground (at its height,
-        at rest, the thrust not lifting it), the contact force's ``-g`` (``+g`` up).
+        at rest, the thrust not lifting it), the contact force's ``-g`` (``+g`` up): the
+        compiled loop's law (:meth:`quadlab.sensors.SensorSim.specific_force`).
         """
         from ..model import dynamics
 
-        g_ned = np.array([0.0, 0.0, self.vehicle.g])
-        up = -xn[IX.z]
         a = dynamics(xn, self._u_ned(), self.vehicle, "NED")[[1, 3, 5]]
-        if self.ground is not None and abs(up - self.ground) < 1e-9 \
-                and not np.any(xn[[1, 3, 5, 7, 9, 11]]) and a[2] >= 0.0:
-            return -g_ned  # held by the ground: a = 0
-        return a - g_ned
+        return self._sim.specific_force(a, -xn[IX.z], not np.any(xn[[1, 3, 5, 7, 9, 11]]))
 
     def _u_ned(self) -> NDArray[np.float64]:
         return enu_to_ned_input(self._u) if self.frame == "ENU" else self._u
