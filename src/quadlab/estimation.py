@@ -42,6 +42,13 @@ class Estimator:
         The complementary filter's attitude gains (1/s and 1/s^2).
     position_gain : float
         The complementary filter's fraction of a GPS/barometer residual applied per fix.
+    output_tau : float
+        s; the output filter's time constant: the controllers read the filter's estimate
+        less the corrections of its updates (position, velocity, attitude) not yet let in,
+        which decay as ``exp(-t / output_tau)`` (as PX4's EKF2 output predictor,
+        ``EKF2_TAU_POS``/``EKF2_TAU_VEL``, 0.25 s): a GPS fix moves the controllers'
+        position smoothly instead of in a step their derivative terms would turn into a tilt
+        kick. 0: the controllers read the filter's estimate itself.
     """
 
     type: str = "truth"
@@ -55,6 +62,7 @@ class Estimator:
     kp: float = 1.0
     ki: float = 0.05
     position_gain: float = 0.1
+    output_tau: float = 0.25
 
     def __post_init__(self) -> None:
         if self.type not in ESTIMATORS:
@@ -65,7 +73,7 @@ class Estimator:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise InputError(f"estimator.{name} must be > 0, got {v!r}")
-        for name in ("converge_time", "kp", "ki", "position_gain"):
+        for name in ("converge_time", "kp", "ki", "position_gain", "output_tau"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise InputError(f"estimator.{name} must be >= 0, got {v!r}")

@@ -79,6 +79,7 @@ from .sensors import (
     EP_MAG_FIELD,
     EP_MAG_STD,
     EP_NSF,
+    EP_OUT_DECAY,
     EP_P0_ATT,
     EP_P0_BA,
     EP_P0_BG,
@@ -121,7 +122,10 @@ X_P, X_V, X_Q, X_BG, X_BA, X_W, X_F, X_WS, X_FS, X_NS, X_PHI, X_PSI, X_EM, X_CLA
 X_DP, X_DV = 36, 39
 #: the last control instant whose interval had a clipped accelerometer sample
 X_CLIP_I = 42
-N_EX = 43
+#: the output filter's offsets (position, velocity, attitude in the body frame): the
+#: corrections of the filter not yet shown to the controllers (:func:`out_decay`)
+X_OP, X_OV, X_OT = 43, 46, 49
+N_EX = 52
 #: GPS truth history (control instants)
 NB = 64
 #: trace columns (per control instant): estimate (12), one-sigma (12), NEES, the last IMU
@@ -163,15 +167,20 @@ def q_turn(EX, ln, r0, r1, r2):
     """Turn lane ``ln``'s attitude by the small body rotation ``r``: ``q <- q (x) [1, r/2]``,
     renormalised (the propagation over an IMU period and the EKF's error injection).
     """
-    q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
+    EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3] = _q_small(
+        EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3], r0, r1, r2)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _q_small(q0, q1, q2, q3, r0, r1, r2):
+    """``q (x) [1, r/2]``, renormalised."""
     h0, h1, h2 = 0.5 * r0, 0.5 * r1, 0.5 * r2
     n0 = q0 - q1 * h0 - q2 * h1 - q3 * h2
     n1 = q1 + q0 * h0 + q2 * h2 - q3 * h1
     n2 = q2 + q0 * h1 - q1 * h2 + q3 * h0
     n3 = q3 + q0 * h2 + q1 * h1 - q2 * h0
     inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3] = (
-        n0 * inv, n1 * inv, n2 * inv, n3 * inv)
+    return n0 * inv, n1 * inv, n2 * inv, n3 * inv
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -376,13 +385,18 @@ def _h_clear(WV, ln):
 
 @njit(cache=True, error_model="numpy", _nrt=False)
 def ekf_inject(EX, WV, ln):
-    """Add the error estimate ``WV[ln, 1]`` to the nominal state and reset it to zero."""
+    """Add the error estimate ``WV[ln, 1]`` to the nominal state (and to the output
+    filter's offsets) and reset it to zero.
+    """
     dx = WV[ln, 1]
     for i in range(3):
         EX[ln, X_P + i] += dx[i]
         EX[ln, X_V + i] += dx[3 + i]
         EX[ln, X_BG + i] += dx[9 + i]
         EX[ln, X_BA + i] += dx[12 + i]
+        EX[ln, X_OP + i] += dx[i]  # hidden from the controllers, let in by out_decay
+        EX[ln, X_OV + i] += dx[3 + i]
+        EX[ln, X_OT + i] += dx[6 + i]
     q_turn(EX, ln, dx[6], dx[7], dx[8])
     for i in range(N_ERR):
         dx[i] = 0.0
@@ -404,6 +418,8 @@ def fuse_gps(EP, EX, PP, WV, ln, z, old):
             ev = z[3 + i] - (EX[ln, X_V + i] - (EX[ln, X_DV + i] - old[3 + i]))
             EX[ln, X_P + i] += k * ep
             EX[ln, X_V + i] += k * ev
+            EX[ln, X_OP + i] += k * ep
+            EX[ln, X_OV + i] += k * ev
         return
     # the process noise over the latency adds to the fix's (velocity N_a^2 L, position
     # N_a^2 L^3 / 3); the error at the fix's time, Phi(-L) of the present one:
@@ -450,6 +466,7 @@ def fuse_baro(EP, EX, PP, WV, ln, alt):
     innov = alt - sigma * EX[ln, X_P + 2]
     if EP[ln, EP_TYPE] != EST_EKF:
         EX[ln, X_P + 2] += sigma * EP[ln, EP_KPOS] * innov
+        EX[ln, X_OP + 2] += sigma * EP[ln, EP_KPOS] * innov
         return
     _h_clear(WV, ln)
     WV[ln, 0, 2] = sigma
@@ -492,37 +509,77 @@ def _wrap(a):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _euler_into(q0, q1, q2, q3, w0, w1, w2, phi_ref, psi_ref, xm):
+    """The Euler angles of ``q`` (``phi`` and ``psi`` unwrapped near ``phi_ref``,
+    ``psi_ref``) and the Euler rates ``W(eta)^-1 w`` into ``xm[6:12]``; returns ``phi``,
+    ``psi``, their sine and cosine terms for the one-sigma (``sin phi``, ``cos phi``, ``cos
+    theta``, ``tan theta``).
+    """
+    r32 = 2.0 * (q0 * q1 + q2 * q3)
+    r33 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+    sn = 2.0 * (q0 * q2 - q3 * q1)
+    sn = 1.0 if sn > 1.0 else (-1.0 if sn < -1.0 else sn)
+    phi = math.atan2(r32, r33)
+    phi = phi_ref + _wrap(phi - phi_ref)
+    th = math.asin(sn)
+    psi = math.atan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
+    psi = psi_ref + _wrap(psi - psi_ref)
+    sphi, cphi = math.sin(phi), math.cos(phi)
+    cth = math.cos(th)
+    cth = cth if cth > 1e-9 else 1e-9
+    tth = sn / cth
+    a = (sphi * w1 + cphi * w2) / cth
+    xm[6], xm[8], xm[10] = phi, th, psi
+    xm[7] = w0 + a * sn
+    xm[9] = cphi * w1 - sphi * w2
+    xm[11] = a
+    return phi, psi, sphi, cphi, cth, tth
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def out_decay(EP, EX, ln, h):
+    """The output filter of lane ``ln`` over the control interval ``h``: the offsets (the
+    corrections of the filter's position, velocity and attitude not yet shown to the
+    controllers) decay by ``exp(-h / output_tau)``, the position's integrating the
+    velocity's first (so that the output's position moves with the output's velocity).
+    """
+    for i in range(3):
+        EX[ln, X_OP + i] += h * EX[ln, X_OV + i]
+    e = EP[ln, EP_OUT_DECAY]
+    for i in range(9):
+        EX[ln, X_OP + i] *= e
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def out_apply(EX, ln, xm):
+    """The controllers' estimate of lane ``ln``: ``xm`` (the filter's, thesis layout) less
+    the output filter's offsets: position and velocity less theirs, the attitude ``q (x)
+    [1, -dtheta/2]`` (Euler angles and rates from it).
+    """
+    for i in range(3):
+        xm[2 * i] -= EX[ln, X_OP + i]
+        xm[2 * i + 1] -= EX[ln, X_OV + i]
+    q = _q_small(EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3],
+                 -EX[ln, X_OT], -EX[ln, X_OT + 1], -EX[ln, X_OT + 2])
+    _euler_into(q[0], q[1], q[2], q[3], EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2],
+                xm[6], xm[10], xm)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def est_output(EP, EX, PP, SX, ln, xm, om, std):
     """The estimate of lane ``ln`` in the thesis layout into ``xm`` (12; ``phi`` and ``psi``
     unwrapped from the previous output), the bias-corrected body rates into ``om`` and the
     one-sigma of each state into ``std`` (NaN without a covariance: the complementary
     filter). Euler rates ``W(eta)^-1 (gyro - b_g)``.
     """
-    q0, q1, q2, q3 = EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
-    r32 = 2.0 * (q0 * q1 + q2 * q3)
-    r33 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
-    sn = 2.0 * (q0 * q2 - q3 * q1)
-    sn = 1.0 if sn > 1.0 else (-1.0 if sn < -1.0 else sn)
-    phi = math.atan2(r32, r33)
-    phi = EX[ln, X_PHI] + _wrap(phi - EX[ln, X_PHI])
-    th = math.asin(sn)
-    psi = math.atan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
-    psi = EX[ln, X_PSI] + _wrap(psi - EX[ln, X_PSI])
+    phi, psi, sphi, cphi, cth, tth = _euler_into(
+        EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3], EX[ln, X_W],
+        EX[ln, X_W + 1], EX[ln, X_W + 2], EX[ln, X_PHI], EX[ln, X_PSI], xm)
     EX[ln, X_PHI], EX[ln, X_PSI] = phi, psi
-    w0, w1, w2 = EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2]
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    cth = math.cos(th)
-    cth = cth if cth > 1e-9 else 1e-9
-    tth = sn / cth
-    a = (sphi * w1 + cphi * w2) / cth
     for i in range(3):
         xm[2 * i] = EX[ln, X_P + i]
         xm[2 * i + 1] = EX[ln, X_V + i]
         om[i] = EX[ln, X_W + i]
-    xm[6], xm[8], xm[10] = phi, th, psi
-    xm[7] = w0 + a * sn
-    xm[9] = cphi * w1 - sphi * w2
-    xm[11] = a
     if EP[ln, EP_TYPE] != EST_EKF:
         for i in range(12):
             std[i] = math.nan
@@ -639,6 +696,8 @@ def est_start(S, ln, EG, seed):
         EX[ln, X_DV + i] = 0.0
     EX[ln, X_NS] = 0.0
     EX[ln, X_CLIP_I] = -1e9
+    for i in range(9):  # the start's attitude error is the estimate's, not a correction
+        EX[ln, X_OP + i] = 0.0
     for r in range(EG[7].shape[1]):
         for i in range(3):
             EG[7][ln, r, i] = S[(R_Q + i) * NL + ln]
@@ -672,10 +731,13 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
         EX[ln, X_CLIP_I] = i
         if not ekf:  # (the EKF's prediction reads and clears the count)
             EX[ln, X_CLA] = 0.0
+    out = EP[ln, EP_OUT_DECAY] > 0.0
     if i > 0:
         sensor_walk(EP, ln, SX, ln, RNG, h)
         if ekf:
             ekf_predict(EP, EX, PP, WK, ln, h)
+        if out:
+            out_decay(EP, EX, ln, h)
     nb = GB.shape[1]
     slot = i % nb
     for a in range(3):
@@ -740,3 +802,5 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
             SUMMARY[b, ES_SQ + c] += e * e
             if abs(e) <= 2.0 * std[c]:
                 SUMMARY[b, ES_IN2 + c] += 1.0
+    if out:  # the trace and statistics are the filter's; the controllers read the output
+        out_apply(EX, ln, xm)

@@ -45,7 +45,9 @@ SF_N, SF_SLOTS = 7, 8
 #: contact force in the accelerometer (:func:`contact_specific_force`)
 EP_GROUND = EP_SF + SF_N * SF_SLOTS
 EP_GROUND_H = EP_GROUND + 1
-N_EP = EP_GROUND_H + 1
+#: the output filter's decay per control period, ``exp(-h / output_tau)`` (0: off; appended)
+EP_OUT_DECAY = EP_GROUND_H + 1
+N_EP = EP_OUT_DECAY + 1
 #: fault sensor and kind codes (SF_SENSOR, SF_KIND)
 SF_GPS, SF_BARO, SF_MAG, SF_GYRO, SF_ACCEL = 0, 1, 2, 3, 4
 SF_DROPOUT, SF_BIAS, SF_STUCK, SF_NOISE = 0, 1, 2, 3
@@ -414,4 +416,6 @@ def pack_estimation(sensors, estimator, frame, physics_hz, control_hz, g, ground
         ep[EP_P0_BG], ep[EP_P0_BA] = estimator.gyro_bias_std, estimator.accel_bias_std
         ep[EP_CONV_T] = estimator.converge_time
         ep[EP_KP], ep[EP_KI], ep[EP_KPOS] = estimator.kp, estimator.ki, estimator.position_gain
+        if estimator.output_tau > 0.0:
+            ep[EP_OUT_DECAY] = math.exp(-1.0 / (control_hz * estimator.output_tau))
     return ep

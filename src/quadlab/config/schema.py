@@ -612,6 +612,7 @@ class EstimatorModel(StrictModel):
     kp: float = Field(Estimator.kp, ge=0, le=MAX_GAIN)
     ki: float = Field(Estimator.ki, ge=0, le=MAX_GAIN)
     position_gain: float = Field(Estimator.position_gain, ge=0, le=1.0)
+    output_tau: float = Field(Estimator.output_tau, ge=0, le=10.0)
 
     def build(self) -> Any:
         """The :class:`quadlab.estimation.Estimator` of this table."""
