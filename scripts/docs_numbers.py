@@ -838,6 +838,66 @@ _ESTIMATION_TIMES = (r"[\d.]+ ms", r"ratio [\d.]+", r"[\d.]+ M vehicle-steps/s",
                      r"truth/ekf [\d.]+")
 
 
+# --- flying on the estimate: docs/estimation.md ---------------------------------------------
+
+def _estimation_flight() -> str:
+    """examples/position_ekf.toml on the EKF: its estimate, a seeded batch of it, and what
+    flying on the estimate costs (against the truth path), one thing changed at a time.
+    """
+    import numpy as np
+
+    import quadlab
+    from quadlab.estimation import Estimation, flight_cost
+    from quadlab.simulation.batch import BatchMember, simulate_batch
+    from quadlab.simulation.single import simulate_loop
+
+    (sc,) = quadlab.load_scenarios(str(ROOT / "examples" / "position_ekf.toml"))
+    est, sens = sc.estimation.estimator, sc.estimation.sensors
+
+    def fly(estimation: object) -> object:
+        return simulate_loop(sc.vehicle, sc.make_controller(), sc.references, frame=sc.frame,
+                             config=sc.config, x0=sc.x0, estimation=estimation)
+
+    truth = fly(None)
+    r = fly(sc.estimation)
+    m = r.estimation_metrics()
+    mem = [BatchMember(sc.vehicle, sc.controller, sc.references, sc.x0,
+                       quadlab.Disturbances(seed=i), estimation=sc.estimation) for i in range(64)]
+    e = simulate_batch(mem, config=sc.config, frame=sc.frame).estimation
+    cov = {k: float(np.mean(e["coverage_2sigma"][k])) for k in ("phi", "x", "zd", "theta", "psi")}
+    text = textwrap.fill(
+        f"On this seed the mean NEES is {m['nees_mean']:.1f} with "
+        f"{100 * m['nees_in_band']:.0f} % of the samples inside the band, the horizontal RMS "
+        f"{m['rms_horizontal']:.3f} m (GPS {sens.gps.position_std:g} m), roll and pitch RMS "
+        f"{math.degrees(m['rms']['phi']):.2f} and {math.degrees(m['rms']['theta']):.2f} deg. "
+        f"Over 64 seeded members (a compiled batch of the same flight) the mean NEES is "
+        f"{np.mean(e['nees_mean']):.1f} (9 expected) and the two-sigma coverage "
+        f"{cov['phi']:.2f} (roll), {cov['x']:.2f} (x), {cov['zd']:.2f} (vertical speed), "
+        f"{cov['theta']:.3f} (pitch), {cov['psi']:.3f} (yaw).", 92) + "\n\n"
+    imu, gps = sens.imu, sens.gps
+    tau0 = replace(est, output_tau=0.0)
+    cases = [
+        ("the filter's estimate (`output_tau = 0`)", sens, tau0),
+        ("the same, a perfect gyro (no noise, no walk)", replace(
+            sens, imu=replace(imu, gyro_noise=0.0, gyro_bias_walk=0.0)), tau0),
+        ("the same, a perfect accelerometer", replace(
+            sens, imu=replace(imu, accel_noise=0.0, accel_bias_walk=0.0)), tau0),
+        ("the same, GPS noise 0.01 m and 0.01 m/s", replace(
+            sens, gps=replace(gps, position_std=0.01, velocity_std=0.01)), tau0),
+        (f"the output filter (`output_tau = {est.output_tau:g}`, the default)", sens, est),
+    ]
+    rows = ["| the controllers fly on | roll | pitch | roll jitter | pitch jitter | U2 | U3 | "
+            "estimate: horizontal, pitch RMS |", "|---|---|---|---|---|---|---|---|"]
+    for label, s, es in cases:
+        f = fly(Estimation(s, es))
+        c, mm = flight_cost(f, truth), f.estimation_metrics()
+        rows.append(f"| {label} | {c['roll']:.2f} deg | {c['pitch']:.2f} deg | "
+                    f"{c['roll_jitter']:.2f} deg | {c['pitch_jitter']:.2f} deg | "
+                    f"{c['u2']:.3f} N | {c['u3']:.3f} N | {mm['rms_horizontal']:.3f} m, "
+                    f"{math.degrees(mm['rms']['theta']):.2f} deg |")
+    return text + "\n".join(rows) + "\n"
+
+
 GENERATORS: dict[str, Generator] = {
     "compare": Generator("docs/controllers.md", _compare_table, _mask_us_step),
     "compare-circle": Generator("docs/controllers.md", _compare_circle, _mask_us_step),
@@ -875,6 +935,7 @@ GENERATORS: dict[str, Generator] = {
     "bench-estimation": Generator("docs/estimation.md", lambda: _benchmark(
         "bench-estimation", "bench_estimation.py"), _masker(*_ESTIMATION_TIMES),
         in_tests=False),
+    "estimation-flight": Generator("docs/estimation.md", _estimation_flight),
 }
 
 

@@ -363,3 +363,105 @@ def test_sensor_sim_specific_force_has_the_contact():
         assert sim.specific_force(lift, 0.5, True) == pytest.approx([0.1, 0, up * (g + 0.5)])
         free = SensorSim(Sensors(imu=ImuModel()), frame, g=g)  # no ground
         assert free.specific_force(down, 0.5, True) == pytest.approx([0, 0, 0])
+
+
+@pytest.fixture(scope="module")
+def example():
+    (sc,) = load_scenarios(str(ROOT / "examples" / "position_ekf.toml"))
+    return sc, _fly(sc, None)
+
+
+def _with(sc, sensors=None, **estimator):
+    import dataclasses
+
+    e = sc.estimation
+    return Estimation(sensors or e.sensors, dataclasses.replace(e.estimator, **estimator))
+
+
+def test_output_filter_reduces_the_jitter_of_flying_on_the_ekf(example):
+    """The thesis position flight on the EKF with the example sensors: with the output filter
+    (the default) it completes, its estimate within the issue's bounds, and the true roll and
+    pitch jitter (against the same flight on the truth) and the torque commands' noise are a
+    fraction of those of the controllers reading the filter's state (output_tau = 0)."""
+    from quadlab.estimation import flight_cost
+
+    sc, truth = example
+    assert sc.estimation.estimator.output_tau == 0.25  # the documented default
+    on, off = _fly(sc, sc.estimation), _fly(sc, _with(sc, output_tau=0.0))
+    assert on.ok and off.ok
+    c_on, c_off = flight_cost(on, truth), flight_cost(off, truth)
+    for a in ("roll", "pitch"):
+        assert c_off[a + "_jitter"] > 1.0  # degrees: what flying on the estimate cost
+        assert c_on[a + "_jitter"] < 0.4 * c_off[a + "_jitter"]
+        assert c_on[a + "_jitter"] < 0.8 and c_on[a] < 0.7 * c_off[a]
+    assert c_on["u2"] < 0.1 * c_off["u2"] and c_on["u3"] < 0.1 * c_off["u3"]
+    m = on.estimation_metrics()
+    assert m["rms_horizontal"] < 0.5 * sc.estimation.sensors.gps.position_std
+    assert math.degrees(m["rms"]["phi"]) < 1.0 and math.degrees(m["rms"]["theta"]) < 1.0
+    assert 0.85 < m["nees_in_band"] and 9 * 0.6 < m["nees_mean"] < 9 * 1.6
+
+
+def test_the_jitter_comes_from_the_gps_not_the_gyro(example):
+    """One thing at a time, the controllers on the filter's state: a perfect gyro leaves the
+    jitter as it is; a near-perfect GPS removes most of it (its fixes step the position the
+    x and y loops' derivative differences)."""
+    import dataclasses
+
+    from quadlab.estimation import flight_cost
+
+    sc, truth = example
+    s = sc.estimation.sensors
+    base = flight_cost(_fly(sc, _with(sc, output_tau=0.0)), truth)
+    gyro = dataclasses.replace(s, imu=dataclasses.replace(s.imu, gyro_noise=0.0,
+                                                          gyro_bias_walk=0.0))
+    gps = dataclasses.replace(s, gps=dataclasses.replace(s.gps, position_std=0.01,
+                                                         velocity_std=0.01))
+    no_gyro = flight_cost(_fly(sc, _with(sc, gyro, output_tau=0.0)), truth)
+    no_gps = flight_cost(_fly(sc, _with(sc, gps, output_tau=0.0)), truth)
+    for a in ("roll_jitter", "pitch_jitter"):
+        assert no_gyro[a] == pytest.approx(base[a], rel=0.1)
+        assert no_gps[a] < 0.2 * base[a]
+
+
+def test_output_filter_law():
+    """The offsets against the hand law: the position's integrates the velocity's over h,
+    then both decay by exp(-h / tau); the controllers read the state less them, the attitude
+    turned back by the attitude's."""
+    from quadlab._engine import estimator as ke
+    from quadlab._engine.sensors import EP_OUT_DECAY, pack_estimation
+
+    tau, h = 0.25, 0.01
+    ep = pack_estimation(SENSORS, Estimator(type="ekf", output_tau=tau), "ENU", 1000.0, 100.0,
+                         9.81)[None]
+    assert ep[0, EP_OUT_DECAY] == pytest.approx(math.exp(-h / tau), rel=1e-15)
+    assert pack_estimation(SENSORS, Estimator(type="ekf", output_tau=0.0), "ENU", 1000.0,
+                           100.0, 9.81)[EP_OUT_DECAY] == 0.0
+    ex = np.zeros((1, ke.N_EX))
+    ex[0, ke.X_Q] = 1.0
+    ex[0, ke.X_P:ke.X_P + 3] = [1.0, 2.0, 3.0]
+    ex[0, ke.X_OP:ke.X_OP + 3] = [0.1, 0.0, -0.2]
+    ex[0, ke.X_OV:ke.X_OV + 3] = [0.5, 0.0, 0.0]
+    ex[0, ke.X_OT:ke.X_OT + 3] = [0.01, 0.0, 0.0]
+    ke.out_decay(ep, ex, 0, h)
+    e = math.exp(-h / tau)
+    assert ex[0, ke.X_OP:ke.X_OP + 3] == pytest.approx([(0.1 + h * 0.5) * e, 0.0, -0.2 * e])
+    assert ex[0, ke.X_OV] == pytest.approx(0.5 * e) and ex[0, ke.X_OT] == pytest.approx(0.01 * e)
+    xm = np.zeros(12)
+    xm[[0, 2, 4]] = [1.0, 2.0, 3.0]
+    ke.out_apply(ex, 0, xm)
+    assert xm[[0, 2, 4]] == pytest.approx([1.0 - (0.1 + h * 0.5) * e, 2.0, 3.0 + 0.2 * e])
+    assert xm[1] == pytest.approx(-0.5 * e)
+    # q (x) [1, -d/2] renormalised turns by 2 atan(d / 2) about x
+    assert xm[6] == pytest.approx(-2 * math.atan(0.01 * e / 2), rel=1e-12)
+    assert xm[8] == pytest.approx(0.0)
+
+
+def test_output_tau_bad_input(tmp_path):
+    for bad in (-0.1, math.nan):
+        with pytest.raises(InputError, match="estimator.output_tau"):
+            Estimator(type="ekf", output_tau=bad)
+    p = tmp_path / "s.toml"
+    p.write_text('vehicle = "benigno2015"\n[estimator]\ntype = "ekf"\noutput_tau = -1.0\n'
+                 '[sensors]\nimu = {}\ngps = {}\n')
+    with pytest.raises(ScenarioError, match="output_tau"):
+        load_scenarios(str(p))

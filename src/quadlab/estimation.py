@@ -145,3 +145,31 @@ def estimation_metrics(t: NDArray[np.float64], x: NDArray[np.float64],
         "nees_band": [float(lo), float(hi)],
         "coverage_2sigma": cover,
     }
+
+
+def flight_cost(flown: Any, truth: Any, after: float = 3.0) -> dict[str, float]:
+    """What flying on an estimate costs a flight (``docs/estimation.md``): from ``after``
+    seconds on (to 0.5 s before the end), the RMS of the true roll and pitch of ``flown``
+    (a :class:`~quadlab.SimResult` flown on an estimator) less those of ``truth`` (the same
+    flight flown on the true state), in degrees; their jitter, the same of the difference
+    less its 0.5 s moving mean (what is faster than about 2 Hz); and the RMS difference of the
+    roll and pitch commands ``U2``, ``U3`` (N).
+    """
+    if flown.x.shape != truth.x.shape:
+        raise InputError(f"flight_cost: the flights have {len(flown.t)} and {len(truth.t)} "
+                         "samples: compare two flights of the same scenario that completed")
+    n = max(1, int(round(0.5 / flown.config.dt)))
+    keep = (flown.t >= after - 1e-9) & (flown.t <= flown.t[-1] - 0.5 + 1e-9)
+    if not keep.any():
+        raise InputError(f"flight_cost: after = {after:g} s leaves no samples")
+    d = np.degrees(flown.x[:, [6, 8]] - truth.x[:, [6, 8]])
+    kernel = np.ones(n) / n
+    fast = d - np.column_stack([np.convolve(d[:, j], kernel, mode="same") for j in (0, 1)])
+    du = flown.u[:, 1:3] - truth.u[:, 1:3]
+
+    def rms(a: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.sqrt(np.mean(a[keep] ** 2, axis=0))
+
+    (roll, pitch), (jr, jp), (u2, u3) = rms(d), rms(fast), rms(du)
+    return {"roll": float(roll), "pitch": float(pitch), "roll_jitter": float(jr),
+            "pitch_jitter": float(jp), "u2": float(u2), "u3": float(u3)}
