@@ -66,6 +66,7 @@ from .sensors import (
     EP_GPS_LAG_S,
     EP_GPS_POS,
     EP_GPS_VEL,
+    EP_GROUND,
     EP_H,
     EP_HAS_BARO,
     EP_HAS_GPS,
@@ -149,9 +150,11 @@ def specific_force(S, ln, EP):
     sigma = S[(R_P + P_SIGMA) * NL + ln]
     sg = sigma * S[(R_P + P_G) * NL + ln]
     o = R_Q * NL + ln
-    still = (S[o + Q_VEL * NL] == 0.0 and S[o + (Q_VEL + 1) * NL] == 0.0
-             and S[o + (Q_VEL + 2) * NL] == 0.0 and S[o + Q_RATES * NL] == 0.0
-             and S[o + (Q_RATES + 1) * NL] == 0.0 and S[o + (Q_RATES + 2) * NL] == 0.0)
+    still = False  # (read only with a ground)
+    if EP[ln, EP_GROUND] != 0.0:
+        still = (S[o + Q_VEL * NL] == 0.0 and S[o + (Q_VEL + 1) * NL] == 0.0
+                 and S[o + (Q_VEL + 2) * NL] == 0.0 and S[o + Q_RATES * NL] == 0.0
+                 and S[o + (Q_RATES + 1) * NL] == 0.0 and S[o + (Q_RATES + 2) * NL] == 0.0)
     return contact_specific_force(EP, ln, a[0], a[1], a[2], sg,
                                   sigma * S[o + (Q_POS + 2) * NL], still)
 

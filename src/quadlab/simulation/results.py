@@ -179,8 +179,9 @@ class SimResult:
     position_loop: bool = False
     notes: list[str] = field(default_factory=list)
     trajectory: Any = None
-    #: the estimate the controller flew on (n x 12, thesis order; held over each control
-    #: period) and its one-sigma (NaN without a covariance); None when it flew on the truth
+    #: the estimator's estimate (n x 12, thesis order; held over each control period; the
+    #: controllers read it through the output filter, ``output_tau``) and its one-sigma (NaN
+    #: without a covariance); None when it flew on the truth
     estimate: NDArray[np.float64] | None = None
     estimate_std: NDArray[np.float64] | None = None
     estimator: str = "truth"

@@ -263,8 +263,8 @@ def pack_estimation_members(estimations: list[Estimation], frame: str, config: S
 
 def attach_estimate(result: SimResult, trace: NDArray[np.float64],
                     estimation: Estimation) -> None:
-    """``result.estimate`` and ``estimate_std`` (the estimate the controller held over each
-    control period, on the sample grid) and the trace at the control instants.
+    """``result.estimate`` and ``estimate_std`` (the estimator's estimate over each control
+    period, on the sample grid) and the trace at the control instants.
     """
     from .._engine.estimator import TR_EST, TR_IMU, TR_NEES, TR_STD
 
