@@ -465,3 +465,17 @@ def test_output_tau_bad_input(tmp_path):
                  '[sensors]\nimu = {}\ngps = {}\n')
     with pytest.raises(ScenarioError, match="output_tau"):
         load_scenarios(str(p))
+
+
+def test_stuck_gyro_through_the_output_filter(position):
+    """docs/faults.md: the gyro stuck over 4-4.5 s loses the thesis flight when the
+    controllers fly on the filter's own state, and not through the default output filter."""
+    from quadlab.faults import SensorFault
+
+    sensors = Sensors(imu=ImuModel(), gps=GpsModel(), baro=BaroModel(), mag=MagModel(),
+                      faults=(SensorFault("gyro", 4.0, 4.5, "stuck"),))
+    off = _fly(position, Estimation(sensors, Estimator(type="ekf", output_tau=0.0)))
+    on = _fly(position, Estimation(sensors, Estimator(type="ekf")))
+    assert not off.ok and off.message.startswith("lost control")
+    assert "after gyro stuck" in off.message
+    assert on.ok and on.message == "completed 10 s (gyro stuck at 4 s)"
