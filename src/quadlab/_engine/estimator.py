@@ -787,10 +787,16 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
             fuse_mag(EP, EX, PP, WV, ln, z[6:9])
     std = WV[ln, 3]
     est_output(EP, EX, PP, SX, ln, xm, om, std)
+    xf = xm  # the filter's estimate: the trace's and the statistics'
+    if out:  # the controllers read the output filter's (WV[ln, 2]: free after the updates)
+        xf = WV[ln, 2]
+        for c in range(12):
+            xf[c] = xm[c]
+        out_apply(EX, ln, xm)
     nees = nees9(EX, PP, WK, ln, S) if ekf else math.nan
     if TRACE.shape[1] > 0:
         for c in range(12):
-            TRACE[b, i, TR_EST + c] = xm[c]
+            TRACE[b, i, TR_EST + c] = xf[c]
             TRACE[b, i, TR_STD + c] = std[c]
         TRACE[b, i, TR_NEES] = nees
         for c in range(6):
@@ -799,11 +805,9 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
         SUMMARY[b, ES_N] += 1.0
         SUMMARY[b, ES_NEES] += nees
         for c in range(12):
-            e = xm[c] - S[(R_X + c) * NL + ln]
+            e = xf[c] - S[(R_X + c) * NL + ln]
             if c == 6 or c == 10:
                 e = _wrap(e)
             SUMMARY[b, ES_SQ + c] += e * e
             if abs(e) <= 2.0 * std[c]:
                 SUMMARY[b, ES_IN2 + c] += 1.0
-    if out:  # the trace and statistics are the filter's; the controllers read the output
-        out_apply(EX, ln, xm)
