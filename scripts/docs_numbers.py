@@ -861,10 +861,17 @@ def _estimation_flight() -> str:
     truth = fly(None)
     r = fly(sc.estimation)
     m = r.estimation_metrics()
-    mem = [BatchMember(sc.vehicle, sc.controller, sc.references, sc.x0,
-                       quadlab.Disturbances(seed=i), estimation=sc.estimation) for i in range(64)]
-    e = simulate_batch(mem, config=sc.config, frame=sc.frame).estimation
+    tau0 = replace(est, output_tau=0.0)
+
+    def members(estimation: Estimation) -> dict[str, object]:
+        mem = [BatchMember(sc.vehicle, sc.controller, sc.references, sc.x0,
+                           quadlab.Disturbances(seed=i), estimation=estimation)
+               for i in range(64)]
+        return simulate_batch(mem, config=sc.config, frame=sc.frame).estimation
+
+    e, e0 = members(sc.estimation), members(Estimation(sens, tau0))
     cov = {k: float(np.mean(e["coverage_2sigma"][k])) for k in ("phi", "x", "zd", "theta", "psi")}
+    pitch = [np.percentile(np.degrees(x["rms"]["theta"]), [50, 95]) for x in (e, e0)]
     text = textwrap.fill(
         f"On this seed the mean NEES is {m['nees_mean']:.1f} with "
         f"{100 * m['nees_in_band']:.0f} % of the samples inside the band, the horizontal RMS "
@@ -873,9 +880,10 @@ def _estimation_flight() -> str:
         f"Over 64 seeded members (a compiled batch of the same flight) the mean NEES is "
         f"{np.mean(e['nees_mean']):.1f} (9 expected) and the two-sigma coverage "
         f"{cov['phi']:.2f} (roll), {cov['x']:.2f} (x), {cov['zd']:.2f} (vertical speed), "
-        f"{cov['theta']:.3f} (pitch), {cov['psi']:.3f} (yaw).", 92) + "\n\n"
+        f"{cov['theta']:.3f} (pitch), {cov['psi']:.3f} (yaw); the pitch RMS median "
+        f"{pitch[0][0]:.2f} deg, 95th percentile {pitch[0][1]:.2f} deg ({pitch[1][0]:.2f} and "
+        f"{pitch[1][1]:.2f} deg with `output_tau = 0`).", 92) + "\n\n"
     imu, gps = sens.imu, sens.gps
-    tau0 = replace(est, output_tau=0.0)
     cases = [
         ("the filter's estimate (`output_tau = 0`)", sens, tau0),
         ("the same, a perfect gyro (no noise, no walk)", replace(
