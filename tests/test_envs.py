@@ -212,6 +212,8 @@ def test_the_time_limit_truncates_with_status_completed():
     ({"reward": {"speed": 1.0}}, "speed"),
     ({"vehicle": "no-such-vehicle"}, "vehicle"),
     ({"disturbances": quadlab.Disturbances(control_delay=2)}, "control_delay"),
+    ({"disturbances": quadlab.Disturbances(rotor_faults=(quadlab.RotorFault(rotor=1, time=1.0),))},
+     "rotor_faults"),
     # every option's type and shape (the review's values first)
     ({"target": "abc"}, "target"),
     ({"target": 5}, "target"),

@@ -448,12 +448,18 @@ def test_output_filter_law():
     assert ex[0, ke.X_OV] == pytest.approx(0.5 * e) and ex[0, ke.X_OT] == pytest.approx(0.01 * e)
     xm = np.zeros(12)
     xm[[0, 2, 4]] = [1.0, 2.0, 3.0]
-    ke.out_apply(ex, 0, xm)
+    ke.out_apply(ep, ex, 0, xm)
     assert xm[[0, 2, 4]] == pytest.approx([1.0 - (0.1 + h * 0.5) * e, 2.0, 3.0 + 0.2 * e])
     assert xm[1] == pytest.approx(-0.5 * e)
     # q (x) [1, -d/2] renormalised turns by 2 atan(d / 2) about x
     assert xm[6] == pytest.approx(-2 * math.atan(0.01 * e / 2), rel=1e-12)
     assert xm[8] == pytest.approx(0.0)
+    # without the output filter the controllers read the filter's own state
+    ep0 = ep.copy()
+    ep0[0, EP_OUT_DECAY] = 0.0
+    assert ke.out_pv(ep0, ex, 0, 0) == (1.0, 0.0)
+    assert ke.out_q(ep0, ex, 0) == (1.0, 0.0, 0.0, 0.0)
+    assert ke.out_pv(ep, ex, 0, 0)[0] == pytest.approx(xm[0], rel=1e-15)
 
 
 def test_output_tau_bad_input(tmp_path):

@@ -84,7 +84,7 @@ def test_stuck_gyro_repeats_its_sample(position, clean):
     g = tr["imu"][inside, :3]
     assert inside.sum() == 50 and np.all(g == g[0])
     assert not np.array_equal(tr0["imu"][:len(inside)][inside, :3], g)
-    assert "gyro stuck" in r.message  # (it loses the flight: the rate loop flies blind)
+    assert "gyro stuck" in r.message  # the outcome names the fault
     assert np.unique(tr["imu"][inside, 3]).size == inside.sum()  # the accelerometer: live
     assert not np.array_equal(tr["imu"][_rows(tr, 4.5, 4.51), :3][0], g[0])
 

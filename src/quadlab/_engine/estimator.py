@@ -554,16 +554,35 @@ def out_decay(EP, EX, ln, h):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def out_apply(EX, ln, xm):
-    """The controllers' estimate of lane ``ln``: ``xm`` (the filter's, thesis layout) less
-    the output filter's offsets: position and velocity less theirs, the attitude ``q (x)
-    [1, -dtheta/2]`` (Euler angles and rates from it).
+def out_pv(EP, EX, ln, i):
+    """The controllers' position and velocity of lane ``ln`` along axis ``i``: the filter's
+    less the output filter's offsets (the filter's own without the output filter).
+    """
+    if EP[ln, EP_OUT_DECAY] > 0.0:
+        return EX[ln, X_P + i] - EX[ln, X_OP + i], EX[ln, X_V + i] - EX[ln, X_OV + i]
+    return EX[ln, X_P + i], EX[ln, X_V + i]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def out_q(EP, EX, ln):
+    """The controllers' attitude quaternion of lane ``ln``: the filter's ``q (x) [1,
+    -dtheta/2]`` less the output filter's attitude offset (``q`` without the filter).
+    """
+    if EP[ln, EP_OUT_DECAY] > 0.0:
+        return _q_small(EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3],
+                        -EX[ln, X_OT], -EX[ln, X_OT + 1], -EX[ln, X_OT + 2])
+    return EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def out_apply(EP, EX, ln, xm):
+    """The controllers' estimate of lane ``ln`` (with the output filter) into ``xm`` (the
+    filter's, thesis layout): position and velocity :func:`out_pv`, the attitude
+    :func:`out_q` (Euler angles and rates from it).
     """
     for i in range(3):
-        xm[2 * i] -= EX[ln, X_OP + i]
-        xm[2 * i + 1] -= EX[ln, X_OV + i]
-    q = _q_small(EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3],
-                 -EX[ln, X_OT], -EX[ln, X_OT + 1], -EX[ln, X_OT + 2])
+        xm[2 * i], xm[2 * i + 1] = out_pv(EP, EX, ln, i)
+    q = out_q(EP, EX, ln)
     _euler_into(q[0], q[1], q[2], q[3], EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2],
                 xm[6], xm[10], xm)
 
@@ -792,7 +811,7 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
         xf = WV[ln, 2]
         for c in range(12):
             xf[c] = xm[c]
-        out_apply(EX, ln, xm)
+        out_apply(EP, EX, ln, xm)
     nees = nees9(EX, PP, WK, ln, S) if ekf else math.nan
     if TRACE.shape[1] > 0:
         for c in range(12):

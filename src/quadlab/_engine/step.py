@@ -44,12 +44,11 @@ from .estimator import (
     N_EX,
     N_TR,
     NB,
-    X_P,
-    X_Q,
-    X_V,
     X_W,
     est_control,
     est_start,
+    out_pv,
+    out_q,
 )
 from .lanes import N_ROWS, NL, R_Q, R_X, runtime_int
 from .layout import (
@@ -283,26 +282,28 @@ def observe(Sg, ln, b, alive, xf, offs, k, prev, TABLE, act, W, OBS, REW, failed
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def observe_estimate(EX, ln, b, offs, k, TABLE, OBS, ERR):
+def observe_estimate(EP, EX, ln, b, offs, k, TABLE, OBS, ERR):
     """Overwrite the true state in member ``b``'s observation ``OBS[b]`` (written by
-    :func:`observe`) with its estimate, lane ``ln`` of the nominal states ``EX`` (a group's,
-    :mod:`.estimator`): the estimated position and velocity less the reference's, ``R`` of
-    the estimated attitude, the body rates of the last IMU sample less the estimated gyro
-    bias (the previous action is kept). Estimate minus truth first into ``ERR[b]``
-    (:data:`EE_POS` ...).
+    :func:`observe`) with its estimate as the controllers read it (lane ``ln`` of a group's
+    estimator rows ``EP``, ``EX``, :mod:`.estimator`: through the output filter,
+    :func:`.estimator.out_pv`, :func:`.estimator.out_q`): the estimated position and velocity
+    less the reference's, ``R`` of the estimated attitude, the body rates of the last IMU
+    sample less the estimated gyro bias (the previous action is kept). Estimate minus truth
+    first into ``ERR[b]`` (:data:`EE_POS` ...).
     """
     r = _ref_row(TABLE, offs, k, b)
     ep = 0.0
     ev = 0.0
     for a in range(3):
-        p = EX[ln, X_P + a] - TABLE[r, REF_POS + a]
-        v = EX[ln, X_V + a] - TABLE[r, REF_VEL + a]
+        pe, ve = out_pv(EP, EX, ln, a)
+        p = pe - TABLE[r, REF_POS + a]
+        v = ve - TABLE[r, REF_VEL + a]
         ep += (p - OBS[b, O_POS + a]) ** 2
         ev += (v - OBS[b, O_VEL + a]) ** 2
         OBS[b, O_POS + a] = p
         OBS[b, O_VEL + a] = v
-    rows = _quat_rows(EX[ln, X_Q], EX[ln, X_Q + 1], EX[ln, X_Q + 2], EX[ln, X_Q + 3],
-                      EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2])
+    q = out_q(EP, EX, ln)
+    rows = _quat_rows(q[0], q[1], q[2], q[3], EX[ln, X_W], EX[ln, X_W + 1], EX[ln, X_W + 2])
     tr = 0.0  # trace(R_est^T R) = 1 + 2 cos(angle)
     for j in range(9):
         tr += rows[j] * OBS[b, O_ROT + j]
@@ -363,7 +364,7 @@ def reset_members(S, M, mask, X0, W0, SEEDS, TABLE, act, h, model, OBS, E=None):
                 EG = _group_est(E, g * NL, min(NL, n - g * NL), scratch)
                 est_start(Sg, ln, EG, SEEDS[b])
                 est_control(Sg, ln, b, 0, 0.0, EG, tr0, es0, xm, om)
-                observe_estimate(EG[1], ln, b, M.offs, M.k, TABLE, OBS, E.err)
+                observe_estimate(EG[0], EG[1], ln, b, M.offs, M.k, TABLE, OBS, E.err)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -526,6 +527,6 @@ def _step_group(Sg, b0, L, n_phys, M, cmd, act, level, RL, TABLE, bounds, dt, n_
                 if alive[ln]:  # the instant's aiding sensors and estimate (a stopped
                     # member keeps its last, propagated to where it stopped)
                     est_control(Sg, ln, b, M.k[b], M.k[b] * h, EG, tr0, es0, xm, om)
-                observe_estimate(EG[1], ln, b, M.offs, M.k, TABLE, OBS, ERR)
+                observe_estimate(EG[0], EG[1], ln, b, M.offs, M.k, TABLE, OBS, ERR)
         for j in range(4):
             M.prev[b, j] = act[b, j]

@@ -570,6 +570,10 @@ def env_config(task: str = "hover", *, vehicle: Any = None, scenario: Any = None
     if dist.control_delay:
         raise EnvError("disturbances.control_delay is not supported by the environments "
                        "(give 0): the agent's action applies in its own control period")
+    if dist.rotor_faults:
+        raise EnvError("disturbances.rotor_faults ([[faults.rotor]]) are not supported by the "
+                       "environments (the engine's step would not apply them at their times): "
+                       "give none, or fly the fault with quadlab simulate / montecarlo")
     if any(dist.sensor_noise_std) or any(dist.sensor_bias):
         raise EnvError("disturbances.sensor_noise_std and sensor_bias are not supported by the "
                        "environments: give zeros, and sensors= with estimator= for a noisy "

@@ -602,8 +602,9 @@ def _estimation_figure(go: Any, panel: EstimationPanel, name: str) -> Any:
     fig.update_xaxes(title_text="t [s]", row=len(panel.groups))
     fig.update_layout(height=260 * len(panel.groups) + 80, hovermode="closest",
                       margin={"t": 80},
-                      title={"text": f"{name}: the estimate the controller flew on, the truth, "
-                                     "and the estimator's two-sigma band" + (
+                      title={"text": f"{name}: the filter's estimate (the controllers read it "
+                                     "through its output filter), the truth, and the filter's "
+                                     "two-sigma band" + (
                                          f" (axes fit the band from {panel.converge_time:g} s"
                                          " on; zoom out for the start)"
                                          if panel.converge_time is not None else "")})
