@@ -68,6 +68,54 @@ def test_the_truth_is_the_default_and_unchanged_bit_for_bit():
             assert np.array_equal(s1[0], s2[0]) and s1[1:4] == s2[1:4]
 
 
+def test_on_the_ground_the_estimate_is_simulate_loops():
+    """A member resting on the ground (the env's default ground at 0 m, the lowest thrust)
+    reads +g up in its accelerometer, in the env as in simulate_loop: the same estimate at
+    every instant, and it does not sink (without the ground in the env's sensors the
+    estimate fell to vz = -2 m/s in a second while the vehicle sat still).
+    """
+    spread = {"position": 0.0, "velocity": 0.0, "attitude": 0.0, "yaw": 0.0, "rates": 0.0}
+    env = QuadEnv("hover", action="U", sensors=SENSORS, estimator="ekf", episode_seconds=2.0,
+                  target=[0.0, 0.0, 0.0], init_spread=spread)
+    env.reset(seed=3)
+    core = env.unwrapped._core
+    x0 = env.state()
+    a = -np.ones(4)
+    cmd = env.physical_action(a)
+    seen = [core.obs[0].copy()]
+    for _ in range(99):
+        env.step(a)
+        seen.append(core.obs[0].copy())
+    seen = np.array(seen)
+    assert abs(env.state()[4]) < 1e-9 and abs(env.state()[5]) < 1e-9  # it sat still
+
+    class Constant:
+        def __init__(self):
+            self.x = []
+
+        def reset(self):
+            pass
+
+        def step(self, t, x, reference):
+            self.x.append(x)
+            return cmd
+
+    cfg = env.config.config
+    assert cfg.ground_height == 0.0
+    ctrl = Constant()
+    res = simulate_loop(env.config.vehicle, ctrl, x0=x0,
+                        config=SimConfig(duration=1.0, actuators=cfg.actuators,
+                                         ground_height=cfg.ground_height,
+                                         max_distance=cfg.max_distance),
+                        disturbances=core.episode_disturbances[0],
+                        estimation=env.config.estimation)
+    est = np.array(ctrl.x)
+    assert res.status.value == "completed" and len(est) == 100
+    assert np.abs(seen[:, 0:3] - est[:, [0, 2, 4]]).max() <= 1e-12
+    assert np.abs(seen[:, 3:6] - est[:, [1, 3, 5]]).max() <= 1e-12
+    assert np.abs(seen[:, 5]).max() < 0.2  # the estimate's vertical speed: no sinking
+
+
 def test_the_estimate_is_simulate_loops():
     """A constant command flown by the env on the EKF and by simulate_loop (a Python
     controller, which receives the estimate): the same estimate at every control instant

@@ -119,7 +119,7 @@ class EnvCore:
 
         c = self.cfg.config
         ep = pack_estimation(est.sensors, est.estimator, self.cfg.frame, c.physics_hz,
-                             c.control_hz, self.cfg.vehicle.g)
+                             c.control_hz, self.cfg.vehicle.g, c.ground_height)
         return engine.new_estimators(self.n, ep)
 
     def _rate_loop_row(self) -> np.ndarray:
