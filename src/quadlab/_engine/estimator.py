@@ -812,7 +812,9 @@ def est_control(S, ln, b, i, t, EG, TRACE, SUMMARY, xm, om):
         for c in range(12):
             xf[c] = xm[c]
         out_apply(EP, EX, ln, xm)
-    nees = nees9(EX, PP, WK, ln, S) if ekf else math.nan
+    # the NEES (a 9 x 9 Cholesky) only for a trace or the statistics (the envs keep neither)
+    wanted = TRACE.shape[1] > 0 or SUMMARY.shape[1] > 0
+    nees = nees9(EX, PP, WK, ln, S) if ekf and wanted else math.nan
     if TRACE.shape[1] > 0:
         for c in range(12):
             TRACE[b, i, TR_EST + c] = xf[c]
