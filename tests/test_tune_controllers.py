@@ -7,8 +7,11 @@ from quadlab import load_scenarios
 from quadlab.cli import main
 from quadlab.config.gains import load_gains_file
 from quadlab.simulation.single import simulate
+from quadlab.controllers.px4 import PX4Params
 from quadlab.tuning.controllers import (
     KNOBS,
+    _knob_values,
+    _options,
     controller_options_toml,
     tracked_channels,
     tune_controller,
@@ -57,7 +60,7 @@ def test_tuned_parameters_improve_and_the_file_reproduces_them(tmp_path, kind):
     assert res.score[1] < res.score[0] and res.feasible
     assert set(res.knobs) == {k.name for k in KNOBS[kind]}
     for k in KNOBS[kind]:
-        assert k.lo <= res.knobs[k.name] <= k.hi * (1 + 1e-12)
+        assert k.lo <= res.knobs[k.name] <= k.hi
     if kind == "lqr":
         assert len(res.options["Q"]) == 14 and len(res.options["R"]) == 4
         assert np.all(np.array(res.options["Q"]) > 0)
@@ -92,3 +95,21 @@ def test_cli_controller_tune_then_simulate(tmp_path, capsys):
     assert main(["tune", "--controller", "lqr", "--method", "zn-classic", "--out",
                  str(out)]) == 2
     assert "Ziegler-Nichols tunes PID loops" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", sorted(KNOBS))
+def test_knob_values_at_the_bounds_stay_inside_them(kind):
+    """10 ** log10(12.0) is 12.000000000000002: the values at a bound are inside the bounds
+    (PX4's range check refuses one an ulp beyond)."""
+    knobs = KNOBS[kind]
+    for end in ("lo", "hi"):
+        x = np.log10([getattr(k, end) for k in knobs])
+        values = _knob_values(knobs, x)
+        for k in knobs:
+            assert k.lo <= values[k.name] <= k.hi
+            assert values[k.name] == pytest.approx(getattr(k, end), rel=1e-14)
+        if kind == "px4":  # the polish's candidates at a bound are flyable parameters
+            PX4Params.of(_options(kind, values, {})["params"])
+    mid = np.log10([k.default for k in knobs])
+    assert _knob_values(knobs, mid) == pytest.approx({k.name: k.default for k in knobs},
+                                                     rel=1e-14)

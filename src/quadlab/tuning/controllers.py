@@ -110,6 +110,14 @@ KNOBS: dict[str, tuple[Knob, ...]] = {
 TUNABLE_CONTROLLERS = tuple(KNOBS)
 
 
+def _knob_values(knobs: Sequence[Knob], x: NDArray[np.float64]) -> dict[str, float]:
+    """Knob name -> value of the log10 decision vector ``x``, inside each knob's bounds:
+    ``10 ** log10(hi)`` can exceed ``hi`` by an ulp (12.000000000000002), which PX4's range
+    check refuses.
+    """
+    return {k.name: min(max(float(10.0 ** xi), k.lo), k.hi) for k, xi in zip(knobs, x)}
+
+
 def _options(kind: str, values: dict[str, float], base: dict[str, Any]) -> dict[str, Any]:
     """The controller options for knob values (merged over the scenario's options)."""
     out = dict(base)
@@ -297,7 +305,7 @@ def tune_controller(
         return total + sum(_violation(v) for v in viol.values()), raw_total, viol
 
     def knob_values(x: NDArray[np.float64]) -> dict[str, float]:
-        return {k.name: float(10.0 ** xi) for k, xi in zip(knobs, x)}
+        return _knob_values(knobs, x)
 
     if kind == "px4":
         from .px4tune import PX4Scorer
