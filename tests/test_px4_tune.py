@@ -277,3 +277,39 @@ def test_not_robust_parameters_exit_3_and_are_written(tmp_path, capsys) -> None:
     code, out, err = _cli(args + ["--nominal"], capsys)
     assert "robustness of the tuned parameters" in out
     assert code in (0, 3) and ("INFEASIBLE" in out) == (code == 3), out
+
+
+# ------------------------------------------------ the horizontal loop model against the flight
+from quadlab.simulation import simulate_loop  # noqa: E402
+from quadlab.tuning.px4loops import px4_loops  # noqa: E402
+
+
+@pytest.mark.parametrize("hover", [0.35, 0.7])
+def test_small_position_step_of_the_loop_model_is_the_nonlinear_flight(hover: float) -> None:
+    """A 0.1 m x step with ``MPC_THR_HOVER`` far from the iris's true hover thrust (0.52):
+    the vertical integrator makes up the thrust, so the tilt gives ``g tan(tilt)`` whatever
+    ``MPC_THR_HOVER``; the linear position loop's step (no feed-forward: the loop alone) is
+    the nonlinear flight's within 3 mm, its overshoot within 1.5 points (with the tilt gain
+    g MPC_THR_HOVER / hover: 14.5 mm, 24 % against 13 % flown at 0.35)."""
+    step, t_step = 0.1, 1.0
+    sc = load_scenarios(IRIS, {"references": {"x": [[t_step, step]], "z": [[0.0, 1.0]]},
+                               "controller": {"feedforward": False,
+                                              "options": {"params": {"MPC_THR_HOVER": hover}}}}
+                        )[0]
+    ctrl = sc.make_controller()
+    r = simulate_loop(sc.vehicle, ctrl, sc.references, frame=sc.frame,
+                      config=replace(sc.config, duration=8.0), x0=sc.x0,
+                      disturbances=sc.disturbances)
+    model = px4_loop_model(ctrl, 1 / sc.config.control_hz, sc.vehicle.motor_tau, 0)
+    assert abs(model.thrust_gain - 1) > 0.3  # the vertical loop's gain: far from 1
+    lp = next(lp for lp in px4_loops(ctrl, model) if lp.name == "x position")
+    s = lp.closed
+    n = int(7.0 / lp.h)
+    xs, lin = np.zeros(s.A.shape[0]), np.zeros(n)
+    for k in range(n):
+        lin[k] = (s.C @ xs)[3]
+        xs = s.A @ xs + s.B[:, 0] * step
+    flown = np.interp(t_step + lp.h * np.arange(n), r.t, r.x[:, 0])
+    assert np.max(np.abs(flown - lin)) < 0.03 * step
+    overshoot = (lin.max() - step) / step * 100, (flown.max() - step) / step * 100
+    assert overshoot[0] == pytest.approx(overshoot[1], abs=1.5)

@@ -20,7 +20,8 @@ Per axis, linearised at hover, from the inside out:
   vertically the thrust ``T = MPC_THR_HOVER (1 - a / g)`` through the allocation (the
   acceleration ``4 T_max MPC_THR_HOVER / (m g)`` times the set-point), horizontally the
   tilt set-point ``a / g`` through the closed attitude loop (pitch for x, roll for y) and
-  ``v' = g k_T tilt``;
+  ``v' = g tilt`` (whatever ``MPC_THR_HOVER``: at trim the vertical loop's integrator holds
+  the thrust ``m g / cos(tilt)``, so the horizontal acceleration is ``g tan(tilt)``);
 * **position** (at ``position_hz``): ``v_sp = MPC_*_P (p_sp - p)`` on the closed velocity
   loop.
 
@@ -71,7 +72,8 @@ class PX4LoopModel:
         ``Ixx, Iyy, Izz``, kg m^2.
     thrust_gain : float
         Vertical acceleration per unit of the acceleration set-point at hover (1 when
-        ``MPC_THR_HOVER`` is the vehicle's hover thrust).
+        ``MPC_THR_HOVER`` is the vehicle's hover thrust); the vertical loops' only (the
+        horizontal acceleration of a tilt is ``g tan(tilt)`` at trim).
     g : float
     motor_tau : float
         First-order motor lag, s (0: none).
@@ -336,7 +338,7 @@ def _group_loops(group: str, v: tuple[float, ...], model: PX4LoopModel) -> list[
     att = _gain(att_p)
     i = ("ROLL", "PITCH", "YAW").index(group)
     gain = model.torque[i] / model.inertia[i]
-    tilt = model.g * model.thrust_gain
+    tilt = model.g  # at trim the vertical loop holds m g / cos(tilt): v' = g tan(tilt)
     name = group.lower()
     loop(f"{name} rate", _plant(gain, model.motor_tau, h, model.delay, 1), rate, 0, h)
     loop(name, _lift(_close(_plant(gain, model.motor_tau, h, model.delay, 2), rate, 0),
