@@ -63,12 +63,21 @@ def test_rate_step_is_the_closed_form_of_the_rate_pid(kp: float, k: float) -> No
 
 
 def test_allocation_quad_x_and_plus_are_pxs_normalised_inverse() -> None:
-    """By hand: quad-x roll/pitch entries +-1/sqrt(2) (scale 1 / (2 CT l)), quad-+ +-1;
+    """By hand, PX4's scale of roll and pitch ``sqrt(|c|^2 / (n_c / 2))`` with ``n_c`` the
+    column's non-zero entries: quad-x's pseudo-inverse has roll entries +-a, a =
+    sqrt(2) / (4 CT l), on all four rotors: scale sqrt(4 a^2 / 2) = sqrt(2) a, entries
+    +-1/sqrt(2); quad-+'s +-b, b = 1 / (2 CT l), on two: scale sqrt(2 b^2 / 1), entries
+    +-1/sqrt(2) too (not +-1: dividing by n / 2 = 2 for every rotor would give that);
     yaw +-1 (the largest entry), thrust -1 (the mean norm), quadlab's numbering."""
-    s = 1 / math.sqrt(2)
+    v = iris("+")
+    ct = v.b * v.w_max**2
+    b = 1 / (2 * ct * v.l)
+    s = b / math.sqrt(2 * b**2 / (2 / 2))
+    a = math.sqrt(2) / (4 * ct * v.l)
+    assert a / math.sqrt(4 * a**2 / (4 / 2)) == pytest.approx(s, rel=1e-15)
     # x: rotors at 45, 135, 225, 315 deg (FLU); FRD y flips; spins CW, CCW, CW, CCW
     want_x = np.array([[s, s, -1, -1], [s, -s, 1, -1], [-s, -s, -1, -1], [-s, s, 1, -1]])
-    want_p = np.array([[0, 1, -1, -1], [1, 0, 1, -1], [0, -1, -1, -1], [-1, 0, 1, -1]])
+    want_p = np.array([[0, s, -1, -1], [s, 0, 1, -1], [0, -s, -1, -1], [-s, 0, 1, -1]])
     for layout, want in (("x", want_x), ("+", want_p)):
         mix = allocation_matrix(iris(layout))
         np.testing.assert_allclose(mix[:, [0, 1, 2, 5]], want, atol=1e-12)

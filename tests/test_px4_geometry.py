@@ -142,9 +142,10 @@ def test_yaw_is_reduced_to_fit_then_the_thrust() -> None:
 
 
 def test_roll_beyond_what_the_rotors_give_is_reduced_on_quad_plus() -> None:
-    """Quad-+: roll acts on the right and left rotors only (+-1). Thrust 0.5, roll 0.8: 1.3
-    and -0.3; the thrust cannot help both, so the roll is reduced to 0.5 (outputs 1 and 0)
-    and flagged saturated positive."""
+    """Quad-+: roll acts on the right and left rotors only (+-0.7071, PX4's scale of the two
+    non-zero entries). Thrust 0.5, roll 0.8: 1.066 and -0.066; the thrust cannot help both,
+    so the roll is reduced to 0.5 / 0.7071 (outputs 1 and 0) and flagged saturated
+    positive."""
     out, sp, sn = _allocate((0.8, 0.0, 0.0), 0.5, layout="+")
     assert sorted(out) == pytest.approx([0.0, 0.5, 0.5, 1.0], abs=1e-12)
     assert sp[0] == 1.0 and not sn[0]

@@ -237,13 +237,19 @@ def effectiveness_matrix(vehicle: Vehicle) -> NDArray[np.float64]:
 
 def allocation_matrix(vehicle: Vehicle) -> NDArray[np.float64]:
     """PX4's normalised control allocation (4 x 6) of the vehicle: the pseudo-inverse of
-    :func:`effectiveness_matrix`, roll and pitch columns divided by
-    ``sqrt(max(|c_roll|^2, |c_pitch|^2) / (n / 2))``, yaw by its largest entry, thrust by
-    the mean norm of the actuators' thrust rows; entries below 1e-3 zeroed.
+    :func:`effectiveness_matrix`, roll and pitch columns divided by the larger of
+    ``sqrt(|c|^2 / (n_c / 2))`` of the two (``n_c`` the column's entries above 1e-3: PX4's
+    ``ControlAllocationPseudoInverse::updateControlAllocationMatrixScale``; quad-x and quad-+
+    both +-0.7071), yaw by its largest entry, thrust by the mean norm of the actuators'
+    thrust rows; entries below 1e-3 zeroed.
     """
     mix = np.linalg.pinv(effectiveness_matrix(vehicle))
-    n = mix.shape[0]
-    rp = math.sqrt(max(mix[:, 0] @ mix[:, 0], mix[:, 1] @ mix[:, 1]) / (n / 2))
+
+    def scale(col: NDArray[np.float64]) -> float:
+        used = int(np.count_nonzero(np.abs(col) > 1e-3))
+        return math.sqrt(float(col @ col) / (used / 2)) if used else 1.0
+
+    rp = max(scale(mix[:, 0]), scale(mix[:, 1]))
     yaw = float(mix[:, 2].max())
     norms = np.linalg.norm(mix[:, 3:6], axis=1)
     thrust = float(norms[norms > 1e-12].mean()) if np.any(norms > 1e-12) else 1.0
