@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -284,15 +285,19 @@ from quadlab.simulation import simulate_loop  # noqa: E402
 from quadlab.tuning.px4loops import px4_loops  # noqa: E402
 
 
-@pytest.mark.parametrize("hover", [0.35, 0.7])
-def test_small_position_step_of_the_loop_model_is_the_nonlinear_flight(hover: float) -> None:
+@pytest.mark.parametrize("hover,control_hz", [(0.35, 250.0), (0.7, 250.0), (0.35, 800.0)])
+def test_small_position_step_of_the_loop_model_is_the_nonlinear_flight(
+        hover: float, control_hz: float) -> None:
     """A 0.1 m x step with ``MPC_THR_HOVER`` far from the iris's true hover thrust (0.52):
     the vertical integrator makes up the thrust, so the tilt gives ``g tan(tilt)`` whatever
     ``MPC_THR_HOVER``; the linear position loop's step (no feed-forward: the loop alone) is
     the nonlinear flight's within 3 mm, its overshoot within 1.5 points (with the tilt gain
-    g MPC_THR_HOVER / hover: 14.5 mm, 24 % against 13 % flown at 0.35)."""
+    g MPC_THR_HOVER / hover: 14.5 mm, 24 % against 13 % flown at 0.35). At 800 Hz the
+    attitude period is 3.2 control periods: the model runs it when the kernel does."""
     step, t_step = 0.1, 1.0
-    sc = load_scenarios(IRIS, {"references": {"x": [[t_step, step]], "z": [[0.0, 1.0]]},
+    sc = load_scenarios(IRIS, {"simulation": {"control_hz": control_hz,
+                                              "physics_hz": 4 * control_hz},
+                               "references": {"x": [[t_step, step]], "z": [[0.0, 1.0]]},
                                "controller": {"feedforward": False,
                                               "options": {"params": {"MPC_THR_HOVER": hover}}}}
                         )[0]
@@ -313,3 +318,23 @@ def test_small_position_step_of_the_loop_model_is_the_nonlinear_flight(hover: fl
     assert np.max(np.abs(flown - lin)) < 0.03 * step
     overshoot = (lin.max() - step) / step * 100, (flown.max() - step) / step * 100
     assert overshoot[0] == pytest.approx(overshoot[1], abs=1.5)
+
+
+def test_loop_model_refuses_a_position_period_the_kernel_runs_irregularly(tmp_path, capsys
+                                                                         ) -> None:
+    """position_hz 60 at control_hz 800: 13.3 control periods, the kernel's position
+    instants 14, 13, 13 periods apart; the model cannot be lifted to one position period:
+    refused naming the rates and the fix (exit 2 through the CLI, before any flight)."""
+    from quadlab.errors import InputError
+
+    sc = load_scenarios(IRIS, {"controller": {"options": {"position_hz": 60.0}}})[0]
+    with pytest.raises(InputError, match=r"position_hz 60.*control_hz 800.*Fix:"):
+        px4_loop_model(sc.make_controller(), 1 / 800.0)
+    path = tmp_path / "odd.toml"
+    path.write_text(Path(IRIS).read_text("utf-8").replace(
+        "control_hz = 250.0", "control_hz = 800.0\nphysics_hz = 1600.0").replace(
+        'type = "px4"', 'type = "px4"\n[controller.options]\nposition_hz = 60.0'),
+        encoding="utf-8")
+    code, out, err = _cli(["tune", str(path), "--out", str(tmp_path / "odd.params")], capsys)
+    assert code == 2 and "position_hz 60" in err and "control_hz 800" in err, (out, err)
+    assert not (tmp_path / "odd.params").exists()

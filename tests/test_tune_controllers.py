@@ -6,8 +6,8 @@ import pytest
 from quadlab import load_scenarios
 from quadlab.cli import main
 from quadlab.config.gains import load_gains_file
-from quadlab.simulation.single import simulate
 from quadlab.controllers.px4 import PX4Params
+from quadlab.simulation.single import simulate
 from quadlab.tuning.controllers import (
     KNOBS,
     _knob_values,

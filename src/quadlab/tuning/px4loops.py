@@ -27,7 +27,13 @@ Per axis, linearised at hover, from the inside out:
 
 An inner loop is lifted to its outer loop's period exactly (the set-point held for the
 ``N`` inner periods, the output sampled every ``N``: ``A^N``, ``sum A^j B``), so the outer
-loops see the inner ones as PX4 runs them. Limits (tilt, rates, thrust, anti-windup,
+loops see the inner ones as PX4 runs them; the attitude loop inside the horizontal loops
+is run at the control instants the kernel runs it (an attitude period of 3.2 control
+periods at ``control_hz`` 800: instants 0, 4, 7, 10, 13 of the position period's 16). The
+position period must be a whole number of control periods and of attitude periods
+(:func:`px4_loop_model` refuses otherwise: the kernel's schedule would change from one
+position period to the next); the attitude loop's own margins are at its period rounded to
+whole control periods. Limits (tilt, rates, thrust, anti-windup,
 integrator limits) are not in a linear model. Each loop's open loop is broken at its
 controller's output; its margins are those of :mod:`quadlab.tuning.frequency` (the same
 definitions as the PID loops'), stability from the closed loop's poles.
@@ -43,6 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..controllers.px4 import PX4Controller, allocation_matrix, effectiveness_matrix
+from ..errors import InputError
 from .frequency import Margins, _margins_rows
 
 __all__ = ["PX4LoopModel", "PX4_LOOPS", "px4_loop_model", "px4_loops", "px4_margins",
@@ -65,7 +72,11 @@ class PX4LoopModel:
     h : float
         The rate loop's period (the control period), s.
     n_att, n_pos : int
-        The attitude and position loops' periods in rate periods.
+        The attitude and position loops' periods in rate periods (the attitude loop's
+        rounded when it is not a whole number: the attitude loop's own model).
+    attitude_steps : tuple of int
+        The rate periods, from a position instant, at which the kernel runs the attitude
+        loop within a position period (the horizontal loops' lift; empty: every ``n_att``).
     torque : tuple of 3 floats
         Roll, pitch, yaw torque of a unit normalised torque through the allocation, N m.
     inertia : tuple of 3 floats
@@ -90,11 +101,16 @@ class PX4LoopModel:
     g: float
     motor_tau: float = 0.0
     delay: int = 0
+    attitude_steps: tuple[int, ...] = ()
 
     def describe(self) -> str:
         """One line: what the model contains."""
+        att = f"every {self.n_att}"
+        if self.attitude_steps and self.attitude_steps != tuple(range(0, self.n_pos,
+                                                                      self.n_att)):
+            att = f"at {', '.join(map(str, self.attitude_steps))} of every {self.n_pos}"
         parts = [f"rigid body through PX4's allocation, rate loop h = {self.h:g} s, "
-                 f"attitude every {self.n_att}, position every {self.n_pos} period(s)"]
+                 f"attitude {att}, position every {self.n_pos} period(s)"]
         if self.motor_tau > 0:
             parts.append(f"motor lag {self.motor_tau:g} s")
         if self.delay:
@@ -107,6 +123,54 @@ def _periods(period: float, h: float) -> int:
     after its time: at least every instant).
     """
     return max(1, int(round(period / h)))
+
+
+def _instants(period: float, h: float, n: int) -> list[bool]:
+    """Which of the first ``n`` control instants ``j h`` run a loop of ``period``: the
+    kernel's rule (``quadlab._engine.ctrl_px4``: due at the first instant at or after its
+    time, the next time ``period`` later).
+    """
+    eps = 1e-9 * max(h, 1e-6)
+    due, out = 0.0, []
+    for j in range(n):
+        t = j * h
+        runs = t >= due - eps
+        while due <= t + eps:
+            due += period
+        out.append(runs)
+    return out
+
+
+def _attitude_schedule(controller: PX4Controller, h: float) -> tuple[int, ...]:
+    """The control instants (rate periods from a position instant) at which the kernel runs
+    the attitude loop within one position period, the same every position period.
+
+    Raises
+    ------
+    InputError
+        The position period is not a whole number of control periods, or not a whole
+        number of attitude periods that are longer than the control period: the kernel's
+        schedule then differs from one position period to the next (no linear model at the
+        position period holds it).
+    """
+    tp, ta = 1.0 / controller.position_hz, 1.0 / controller.attitude_hz
+    n_pos = _periods(tp, h)
+    periods = 4
+    pos = _instants(tp, h, n_pos * periods)
+    att = _instants(ta, h, n_pos * periods)
+    first = att[:n_pos]
+    if pos != ([True] + [False] * (n_pos - 1)) * periods or att != first * periods:
+        raise InputError(
+            f"the PX4 loop model needs the position loop's period ({tp:g} s, position_hz "
+            f"{controller.position_hz:g}) to be a whole number of control periods ({h:g} s, "
+            f"control_hz {1 / h:g}) and of attitude periods ({ta:g} s, attitude_hz "
+            f"{controller.attitude_hz:g}) when these are longer than the control period: "
+            "the kernel runs each loop at the first control instant at or after its time, "
+            "so its schedule differs from one position period to the next. Fix: choose "
+            "control_hz, [controller.options] attitude_hz and position_hz so that "
+            "control_hz / position_hz is a whole number and attitude_hz / position_hz too "
+            "(or attitude_hz >= control_hz)")
+    return tuple(j for j, runs in enumerate(first) if runs)
 
 
 def px4_loop_model(controller: PX4Controller, h: float, motor_tau: float = 0.0,
@@ -130,6 +194,7 @@ def px4_loop_model(controller: PX4Controller, h: float, motor_tau: float = 0.0,
     return PX4LoopModel(
         h=float(h), n_att=_periods(1.0 / controller.attitude_hz, h),
         n_pos=_periods(1.0 / controller.position_hz, h),
+        attitude_steps=_attitude_schedule(controller, h),
         torque=(float(EA[0, 0]) * slope, float(EA[1, 1]) * slope, float(EA[2, 2]) * slope),
         inertia=(v.Ixx, v.Iyy, v.Izz), thrust_gain=thrust * hover / (v.m * v.g), g=v.g,
         motor_tau=float(motor_tau), delay=int(delay))
@@ -281,6 +346,33 @@ def _lift(s: _SS, n: int) -> _SS:
     return _SS(A, B, s.C, s.D)
 
 
+def _lift_held(s: _SS, k: float, steps: tuple[int, ...], n: int) -> _SS:
+    """``s`` (input a rate set-point) under a P loop on its second output, the P loop run at
+    the rate periods ``steps`` (the first 0) of ``n`` and its output held between them, seen
+    every ``n`` periods with its set-point held: the exact lift of an outer loop whose
+    period is not a whole number of the P loop's.
+    """
+    nx = s.A.shape[0]
+    c1 = s.C[1:2]
+    # the state (x, held u): the P loop's step, the hold's step
+    m_run = np.zeros((nx + 1, nx + 1))
+    m_run[:nx, :nx] = s.A - k * s.B @ c1
+    m_run[nx, :nx] = -k * c1[0]
+    n_run = np.vstack([k * s.B, [[k]]])
+    m_hold = np.eye(nx + 1)
+    m_hold[:nx, :nx], m_hold[:nx, nx:] = s.A, s.B
+    A = np.eye(nx + 1)
+    B = np.zeros((nx + 1, 1))
+    run = set(steps)
+    for j in range(n):
+        if j in run:
+            A, B = m_run @ A, m_run @ B + n_run
+        else:
+            A, B = m_hold @ A, m_hold @ B
+    # the first step runs the P loop: the held value at a position instant does not matter
+    return _SS(A[:nx, :nx], B[:nx], s.C, s.D)
+
+
 def _lowpass_coeff(dt: float, hz: float) -> float:
     """The kernel's first-order low-pass coefficient (1: no filter)."""
     return 1.0 if hz <= 0 else dt / (dt + 1.0 / (2.0 * math.pi * hz))
@@ -315,7 +407,6 @@ def _group_loops(group: str, v: tuple[float, ...], model: PX4LoopModel) -> list[
     """The loops of one group (:func:`_group_values`) on ``model``."""
     h = model.h
     ha, hp = model.n_att * h, model.n_pos * h
-    n_outer = max(1, model.n_pos // model.n_att)
     a_vel = _lowpass_coeff(hp, 5.0)
     out: list[_Loop] = []
 
@@ -351,7 +442,8 @@ def _group_loops(group: str, v: tuple[float, ...], model: PX4LoopModel) -> list[
         the set-point the tilt a / g).
         """
         plant = _plant(gain, model.motor_tau, h, model.delay, outputs, tilt)
-        s = _lift(_close(_lift(_close(plant, rate, 0), model.n_att), att, 1), n_outer)
+        steps = model.attitude_steps or tuple(range(0, model.n_pos, model.n_att))
+        s = _lift_held(_close(plant, rate, 0), att_p, steps, model.n_pos)
         return _SS(s.A, s.B / model.g, s.C, s.D)
 
     xy = "x" if group == "PITCH" else "y"  # pitch moves x, roll y

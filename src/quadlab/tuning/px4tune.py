@@ -98,6 +98,8 @@ class PX4Scorer:
         self.n_simulations = 0
         sc0 = self.exps[0][0]
         self.vehicle = sc0.vehicle
+        # a loop schedule the loop model cannot hold is refused before any flight
+        robust_loop_model(sc0, sc0.make_controller(), None)
         unc = constraints.uncertainty
         self.guards = unc.search_cases(sc0.vehicle) if unc is not None else []
 
