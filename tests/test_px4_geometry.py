@@ -149,3 +149,29 @@ def test_roll_beyond_what_the_rotors_give_is_reduced_on_quad_plus() -> None:
     out, sp, sn = _allocate((0.8, 0.0, 0.0), 0.5, layout="+")
     assert sorted(out) == pytest.approx([0.0, 0.5, 0.5, 1.0], abs=1e-12)
     assert sp[0] == 1.0 and not sn[0]
+
+
+def test_saturation_flags_are_the_sign_of_the_unallocated_torque() -> None:
+    """PX4's flags: the set-point less the torque the clipped outputs give. By hand, the
+    quad-x mix's torque columns are orthogonal (to each other and to the thrust column), so
+    the normalised torque of outputs c is (col . c) / |col|^2: roll and pitch
+    (+-0.7071 . c) / 2, yaw (+-1 . c) / 4. Pitch 0.6, yaw 0.2, thrust 0.7, no roll: a rotor
+    clipped, roll exactly allocated (not flagged: quadlab flagged it both ways, every axis
+    of a clipped rotor), pitch and yaw short of their set-points (flagged positive)."""
+    import numpy as np
+
+    torque = np.array([0.0, 0.6, 0.2])
+    out, sp, sn = _allocate(tuple(torque), 0.7)
+    assert out.min() == 0.0 and out.max() == 1.0  # clipped
+    s = 1 / math.sqrt(2)
+    cols = np.array([[s, s, -s, -s], [s, -s, -s, s], [-1, 1, -1, 1]])  # quadlab's rotor order
+    allocated = cols @ out / (cols * cols).sum(axis=1)
+    un = torque - allocated
+    assert abs(un[0]) < 1e-9 and un[1] > 0.01 and un[2] > 0.01
+    np.testing.assert_array_equal(sp, [0.0, 1.0, 1.0])
+    np.testing.assert_array_equal(sn, [0.0, 0.0, 0.0])
+    # unsaturated: nothing unallocated, nothing flagged; yaw reduced: flagged its way
+    _, sp, sn = _allocate((0.1, -0.05, 0.05), 0.5)
+    assert not sp.any() and not sn.any()
+    _, sp, sn = _allocate((0.0, 0.0, -0.5), 0.7)
+    assert sn[2] == 1.0 and not sp.any() and not sn[:2].any()

@@ -62,7 +62,8 @@ PX_FF = 54          # 1: the reference's velocity and acceleration feed-forward 
 PX_VELD_HZ = 55     # low-pass of the velocity derivative (Hz)
 PX_MIX = 56         # 4 x 4: actuator i, columns roll, pitch, yaw torque, thrust z (normalised)
 PX_M = 72           # 4 x 4: U = M w^2 (the vehicle's mixer in the scenario's frame)
-N_PX = 88
+PX_ALLOC = 88       # 3 x 4: normalised roll, pitch, yaw torque of output i (scale x effectiveness)
+N_PX = 100
 
 # -- the state row ---------------------------------------------------------------------------
 PZ_INIT = 0
@@ -271,28 +272,26 @@ def _desaturate(a, v, hi, reduce_only):
     return a, g + g2
 
 
+_FLT_EPSILON = 1.1920929e-07  # PX4's threshold on the unallocated torque (float32 epsilon)
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _clip_one(i, a, P, Z):
-    """Output ``i`` clipped to 0..1; an axis that would push it further out is saturated."""
-    m = PX_MIX + 4 * i
-    hi = a > 1.0
-    if hi or a < 0.0:
+def _flag_unallocated(torque, c, P, Z):
+    """PX4's saturation flags: the unallocated torque, the set-point less the torque the
+    clipped outputs ``c`` give (through the effectiveness, rescaled by the allocation's
+    scale: ``P[PX_ALLOC]``); when it is not achieved (``|unallocated|^2 >= 1e-6``), an axis
+    whose unallocated torque is beyond ``+-FLT_EPSILON`` is saturated that way.
+    """
+    m0, m1, m2 = PX_ALLOC, PX_ALLOC + 4, PX_ALLOC + 8
+    un = (torque[0] - (P[m0] * c[0] + P[m0 + 1] * c[1] + P[m0 + 2] * c[2] + P[m0 + 3] * c[3]),
+          torque[1] - (P[m1] * c[0] + P[m1 + 1] * c[1] + P[m1 + 2] * c[2] + P[m1 + 3] * c[3]),
+          torque[2] - (P[m2] * c[0] + P[m2 + 1] * c[1] + P[m2 + 2] * c[2] + P[m2 + 3] * c[3]))
+    if un[0] * un[0] + un[1] * un[1] + un[2] * un[2] >= 1e-6:
         for j in range(3):
-            if P[m + j] != 0.0:  # more of axis j pushes this rotor further out: saturated
-                if (P[m + j] > 0.0) == hi:
-                    Z[PZ_SAT_POS + j] = 1.0
-                else:
-                    Z[PZ_SAT_NEG + j] = 1.0
-    return min(max(a, 0.0), 1.0)
-
-
-@njit(cache=True, error_model="numpy", _nrt=False)
-def _flag(j, gain, Z):
-    """Axis ``j`` desaturated by ``gain`` (its torque changed by it): saturated the other way."""
-    if gain < -1e-9:
-        Z[PZ_SAT_POS + j] = 1.0
-    elif gain > 1e-9:
-        Z[PZ_SAT_NEG + j] = 1.0
+            if un[j] > _FLT_EPSILON:
+                Z[PZ_SAT_POS + j] = 1.0
+            elif un[j] < -_FLT_EPSILON:
+                Z[PZ_SAT_NEG + j] = 1.0
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -301,8 +300,9 @@ def px4_allocate(torque, thrust, P, Z):
     default): the normalised pseudo-inverse of roll, pitch and thrust; the thrust reduced
     (never raised) to bring the outputs into 0..1, then roll and then pitch reduced; the yaw
     added and reduced to fit (its outputs allowed 15 % above 1), the thrust reduced again;
-    the outputs clipped to 0..1 (a 4-tuple). An axis reduced, or pushing a clipped output
-    further out, is flagged saturated in ``Z`` (its rate integrator does not grow that way).
+    the outputs clipped to 0..1 (a 4-tuple). The saturation flags in ``Z`` (a rate
+    integrator does not grow the way its axis is flagged) are PX4's, of the unallocated
+    torque (:func:`_flag_unallocated`).
     """
     for j in range(3):
         Z[PZ_SAT_POS + j] = 0.0
@@ -313,17 +313,16 @@ def px4_allocate(torque, thrust, P, Z):
          r[2] * torque[0] + p[2] * torque[1] - t[2] * thrust,
          r[3] * torque[0] + p[3] * torque[1] - t[3] * thrust)
     a, _ = _desaturate(a, t, 1.0, True)
-    a, g_roll = _desaturate(a, r, 1.0, False)
-    a, g_pitch = _desaturate(a, p, 1.0, False)
+    a, _ = _desaturate(a, r, 1.0, False)
+    a, _ = _desaturate(a, p, 1.0, False)
     a = (a[0] + y[0] * torque[2], a[1] + y[1] * torque[2], a[2] + y[2] * torque[2],
          a[3] + y[3] * torque[2])
-    a, g_yaw = _desaturate(a, y, 1.15, False)
+    a, _ = _desaturate(a, y, 1.15, False)
     a, _ = _desaturate(a, t, 1.0, True)
-    _flag(0, g_roll, Z)
-    _flag(1, g_pitch, Z)
-    _flag(2, g_yaw, Z)
-    return (_clip_one(0, a[0], P, Z), _clip_one(1, a[1], P, Z), _clip_one(2, a[2], P, Z),
-            _clip_one(3, a[3], P, Z))
+    c = (min(max(a[0], 0.0), 1.0), min(max(a[1], 0.0), 1.0), min(max(a[2], 0.0), 1.0),
+         min(max(a[3], 0.0), 1.0))
+    _flag_unallocated(torque, c, P, Z)
+    return c
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)

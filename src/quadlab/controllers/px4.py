@@ -243,20 +243,29 @@ def allocation_matrix(vehicle: Vehicle) -> NDArray[np.float64]:
     both +-0.7071), yaw by its largest entry, thrust by the mean norm of the actuators'
     thrust rows; entries below 1e-3 zeroed.
     """
+    return _normalised_allocation(vehicle)[0]
+
+
+def _normalised_allocation(vehicle: Vehicle) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`allocation_matrix` and its scale per axis (PX4's
+    ``_control_allocation_scale``: the normalised mix is the pseudo-inverse's columns divided
+    by it).
+    """
     mix = np.linalg.pinv(effectiveness_matrix(vehicle))
 
-    def scale(col: NDArray[np.float64]) -> float:
+    def rp_scale(col: NDArray[np.float64]) -> float:
         used = int(np.count_nonzero(np.abs(col) > 1e-3))
         return math.sqrt(float(col @ col) / (used / 2)) if used else 1.0
 
-    rp = max(scale(mix[:, 0]), scale(mix[:, 1]))
+    rp = max(rp_scale(mix[:, 0]), rp_scale(mix[:, 1]))
     yaw = float(mix[:, 2].max())
     norms = np.linalg.norm(mix[:, 3:6], axis=1)
     thrust = float(norms[norms > 1e-12].mean()) if np.any(norms > 1e-12) else 1.0
     scale = np.array([rp, rp, yaw, thrust, thrust, thrust])
-    mix = mix / np.where(scale > 1e-12, scale, 1.0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    mix = mix / scale
     mix[np.abs(mix) < 1e-3] = 0.0
-    return mix
+    return mix, scale
 
 
 def hover_thrust(vehicle: Vehicle) -> float:
@@ -370,6 +379,9 @@ class PX4Controller(CompiledController):
         P[k.PX_VELD_HZ] = 5.0
         P[k.PX_MIX:k.PX_MIX + 16] = self.mix[:, [0, 1, 2, 5]].ravel()
         P[k.PX_M:k.PX_M + 16] = mixing_matrix(v, self.frame).ravel()
+        # the normalised torque of each output: PX4's allocated control (saturation flags)
+        scale = _normalised_allocation(v)[1]
+        P[k.PX_ALLOC:k.PX_ALLOC + 12] = (scale[:3, None] * effectiveness_matrix(v)[:3]).ravel()
         return P
 
     def options(self) -> dict[str, Any]:
