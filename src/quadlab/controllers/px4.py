@@ -251,7 +251,7 @@ def _normalised_allocation(vehicle: Vehicle) -> tuple[NDArray[np.float64], NDArr
     ``_control_allocation_scale``: the normalised mix is the pseudo-inverse's columns divided
     by it).
     """
-    mix = np.linalg.pinv(effectiveness_matrix(vehicle))
+    mix = np.asarray(np.linalg.pinv(effectiveness_matrix(vehicle)), dtype=np.float64)
 
     def rp_scale(col: NDArray[np.float64]) -> float:
         used = int(np.count_nonzero(np.abs(col) > 1e-3))
