@@ -58,7 +58,7 @@ def test_export_writes_the_geometry_and_the_reader_checks_it(tmp_path, capsys) -
     read_params(f)  # the cascade's parameters read as before
     # out of PX4's ranges: refused naming the parameter, the range and the file
     for name, value, word in (("CA_ROTOR1_KM", "1.5", "range"),
-                              ("CA_ROTOR_COUNT", "9", "range"),
+                              ("CA_ROTOR_COUNT", "13", "range"),
                               ("CA_AIRFRAME", "0.5", "whole number"),
                               ("CA_ROTOR2_PY", "-120", "range")):
         bad = tmp_path / "bad.params"
@@ -70,6 +70,19 @@ def test_export_writes_the_geometry_and_the_reader_checks_it(tmp_path, capsys) -
         assert main(["simulate", IRIS, "--gains", str(bad), "--no-figures", "--out",
                      str(tmp_path / "o")]) == 2
         assert name in capsys.readouterr().err
+
+
+def test_a_dump_of_up_to_twelve_rotors_reads(tmp_path) -> None:
+    """PX4's control allocator has up to 12 rotors (max_num_mc_motors): a dump of a
+    dodecacopter's geometry reads (quadlab flies a quad, but the file is PX4's)."""
+    rows = [("CA_AIRFRAME", "0", "6"), ("CA_ROTOR_COUNT", "12", "6")]
+    rows += [(f"CA_ROTOR{i}_{a}", "0.25", "9") for i in range(12) for a in ("PX", "PY")]
+    rows += [("CA_ROTOR11_KM", "-0.05", "9"), ("CA_ROTOR11_CT", "6.5", "9")]
+    f = tmp_path / "dodeca.params"
+    f.write_text("".join(f"1\t1\t{n}\t{v}\t{ty}\n" for n, v, ty in rows))
+    g = read_geometry(f)
+    assert g["CA_ROTOR_COUNT"] == 12 and g["CA_ROTOR11_PY"] == 0.25
+    assert g["CA_ROTOR11_KM"] == -0.05 and len(g) == len(rows)
 
 
 def test_writer_refuses_geometry_outside_pxs_range(tmp_path) -> None:
