@@ -68,6 +68,44 @@ def test_the_truth_is_the_default_and_unchanged_bit_for_bit():
             assert np.array_equal(s1[0], s2[0]) and s1[1:4] == s2[1:4]
 
 
+def _env_and_simulate_loop(env, a, seed, steps):
+    """The env's first observation (as reset returns it) and its observations over ``steps``
+    periods of the constant action ``a`` after ``reset(seed)`` (the first included), the
+    same command flown by simulate_loop on the
+    episode's vehicle, disturbances and estimation (a Python controller, which receives the
+    estimate), its result and the estimates it received.
+    """
+    obs0, _ = env.reset(seed=seed)
+    core = env.unwrapped._core
+    x0 = env.state()
+    cmd = env.physical_action(a)
+    seen = [core.obs[0].copy()]
+    for _ in range(steps):
+        env.step(a)
+        seen.append(core.obs[0].copy())
+
+    class Constant:
+        def __init__(self):
+            self.x = []
+
+        def reset(self):
+            pass
+
+        def step(self, t, x, reference):
+            self.x.append(x)
+            return cmd
+
+    cfg = env.config.config
+    ctrl = Constant()
+    res = simulate_loop(env.config.vehicle, ctrl, x0=x0,
+                        config=SimConfig(duration=steps / cfg.control_hz, actuators=cfg.actuators,
+                                         ground_height=cfg.ground_height,
+                                         max_distance=cfg.max_distance),
+                        disturbances=core.episode_disturbances[0],
+                        estimation=env.config.estimation)
+    return obs0, np.array(seen), res, np.array(ctrl.x)
+
+
 def test_on_the_ground_the_estimate_is_simulate_loops():
     """A member resting on the ground (the env's default ground at 0 m, the lowest thrust)
     reads +g up in its accelerometer, in the env as in simulate_loop: the same estimate at
@@ -77,42 +115,12 @@ def test_on_the_ground_the_estimate_is_simulate_loops():
     spread = {"position": 0.0, "velocity": 0.0, "attitude": 0.0, "yaw": 0.0, "rates": 0.0}
     env = QuadEnv("hover", action="U", sensors=SENSORS, estimator="ekf", episode_seconds=2.0,
                   target=[0.0, 0.0, 0.0], init_spread=spread)
-    env.reset(seed=3)
-    core = env.unwrapped._core
-    x0 = env.state()
-    a = -np.ones(4)
-    cmd = env.physical_action(a)
-    seen = [core.obs[0].copy()]
-    for _ in range(99):
-        env.step(a)
-        seen.append(core.obs[0].copy())
-    seen = np.array(seen)
+    assert env.config.config.ground_height == 0.0
+    _, seen, res, est = _env_and_simulate_loop(env, -np.ones(4), 3, 100)
     assert abs(env.state()[4]) < 1e-9 and abs(env.state()[5]) < 1e-9  # it sat still
-
-    class Constant:
-        def __init__(self):
-            self.x = []
-
-        def reset(self):
-            pass
-
-        def step(self, t, x, reference):
-            self.x.append(x)
-            return cmd
-
-    cfg = env.config.config
-    assert cfg.ground_height == 0.0
-    ctrl = Constant()
-    res = simulate_loop(env.config.vehicle, ctrl, x0=x0,
-                        config=SimConfig(duration=1.0, actuators=cfg.actuators,
-                                         ground_height=cfg.ground_height,
-                                         max_distance=cfg.max_distance),
-                        disturbances=core.episode_disturbances[0],
-                        estimation=env.config.estimation)
-    est = np.array(ctrl.x)
     assert res.status.value == "completed" and len(est) == 100
-    assert np.abs(seen[:, 0:3] - est[:, [0, 2, 4]]).max() <= 1e-12
-    assert np.abs(seen[:, 3:6] - est[:, [1, 3, 5]]).max() <= 1e-12
+    assert np.abs(seen[:100, 0:3] - est[:, [0, 2, 4]]).max() <= 1e-12
+    assert np.abs(seen[:100, 3:6] - est[:, [1, 3, 5]]).max() <= 1e-12
     assert np.abs(seen[:, 5]).max() < 0.2  # the estimate's vertical speed: no sinking
 
 
@@ -122,40 +130,11 @@ def test_the_estimate_is_simulate_loops():
     (the same kernels, seeds and order), and the env's observation is that estimate.
     """
     env = QuadEnv("hover", action="U", sensors=SENSORS, estimator="ekf")
-    obs0, _ = env.reset(seed=5)
-    core = env.unwrapped._core
-    x0 = env.state()
-    a = np.array([0.02, 0.01, -0.01, 0.0])
-    cmd = env.physical_action(a)
+    obs0, seen, res, est = _env_and_simulate_loop(env, np.array([0.02, 0.01, -0.01, 0.0]), 5,
+                                                  40)
     target = np.array(env.config.target[:3])
-    seen = [core.obs[0].copy()]
-    for _ in range(40):
-        env.step(a)
-        seen.append(core.obs[0].copy())
-    seen = np.array(seen)
-
-    class Constant:
-        def __init__(self):
-            self.x = []
-
-        def reset(self):
-            pass
-
-        def step(self, t, x, reference):
-            self.x.append(x)
-            return cmd
-
-    cfg = env.config.config
-    ctrl = Constant()
-    res = simulate_loop(env.config.vehicle, ctrl, x0=x0,
-                        config=SimConfig(duration=0.4, actuators=cfg.actuators,
-                                         ground_height=cfg.ground_height,
-                                         max_distance=cfg.max_distance),
-                        disturbances=core.episode_disturbances[0],
-                        estimation=env.config.estimation)
     assert res.status.value == "completed"
-    est = np.array(ctrl.x)  # the estimate (thesis layout) at instants 0..39
-    n = len(est)
+    n = len(est)  # the estimate (thesis layout) at instants 0..39
     assert n == 40
     assert np.abs(seen[:n, 0:3] - (est[:, [0, 2, 4]] - target)).max() <= 1e-12
     assert np.abs(seen[:n, 3:6] - est[:, [1, 3, 5]]).max() <= 1e-12
