@@ -5,6 +5,7 @@ scenario's PX4 controller written, read back and flown; a value outside PX4's ra
 from __future__ import annotations
 
 import json
+import re
 
 from quadlab.cli import main
 from quadlab.config.px4params import read_params
@@ -69,8 +70,9 @@ def test_tune_writes_params_inside_pxs_ranges_that_fly(tmp_path, capsys) -> None
     assert code == 0, err
     lines = [ln.split("\t") for ln in f.read_text().splitlines() if not ln.startswith("#")]
     # the cascade's parameters and the control allocator's geometry of the vehicle
+    rotor = {n: re.match(r"CA_ROTOR(\d+)_", n) for n in PX4_GEOMETRY}
     assert {c[2] for c in lines} == set(PX4_PARAMS) | {
-        n for n in PX4_GEOMETRY if not n.startswith("CA_ROTOR") or n[8] in "_0123"}  # 4 rotors
+        n for n, m in rotor.items() if m is None or int(m.group(1)) < 4}  # 4 rotors
     for c in lines:  # every value inside PX4's range (read_params would refuse it too)
         {**PX4_PARAMS, **PX4_GEOMETRY}[c[2]].check(float(c[3]))
     params = read_params(f)
