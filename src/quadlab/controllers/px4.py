@@ -126,16 +126,19 @@ PX4_PARAMS: dict[str, PX4Param] = {p.name: p for p in (
 )}
 
 
-#: PX4's control-allocation geometry (module control_allocator) of up to 12 rotors (its
-#: ``max_num_mc_motors``; a dump of any multirotor reads), with PX4's ranges: what
+#: The most rotors PX4's control allocator takes (its ``max_num_mc_motors``).
+PX4_MAX_ROTORS = 12
+
+#: PX4's control-allocation geometry (module control_allocator) of up to
+#: :data:`PX4_MAX_ROTORS` rotors (a dump of any multirotor reads), with PX4's ranges: what
 #: :func:`allocator_geometry` writes and the ``.params`` reader checks.
 PX4_GEOMETRY: dict[str, PX4Param] = {p.name: p for p in (
     _P("CA_AIRFRAME", 0, 0, 9, "", integer=True),  # 0: multirotor
-    _P("CA_ROTOR_COUNT", 0, 0, 12, "", integer=True),
-    *(_P(f"CA_ROTOR{i}_{axis}", 0.0, -100.0, 100.0, "m") for i in range(12)
+    _P("CA_ROTOR_COUNT", 0, 0, PX4_MAX_ROTORS, "", integer=True),
+    *(_P(f"CA_ROTOR{i}_{axis}", 0.0, -100.0, 100.0, "m") for i in range(PX4_MAX_ROTORS)
       for axis in ("PX", "PY", "PZ")),
-    *(_P(f"CA_ROTOR{i}_KM", 0.05, -1.0, 1.0, "m") for i in range(12)),
-    *(_P(f"CA_ROTOR{i}_CT", 6.5, 0.0, 100.0, "N") for i in range(12)),
+    *(_P(f"CA_ROTOR{i}_KM", 0.05, -1.0, 1.0, "m") for i in range(PX4_MAX_ROTORS)),
+    *(_P(f"CA_ROTOR{i}_CT", 6.5, 0.0, 100.0, "N") for i in range(PX4_MAX_ROTORS)),
 )}
 
 

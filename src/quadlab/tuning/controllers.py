@@ -51,7 +51,7 @@ from .optimize import (
     CRITERIA,
     Constraints,
     _violation,
-    criterion_of,
+    channel_scores,
     sobol_population,
 )
 
@@ -283,18 +283,12 @@ def tune_controller(
             if not res.ok:
                 return _FAILED, math.nan, {f"run '{sc.name}' {res.status.value}": math.inf}
             mets = res.metrics()
-            for ch, size in st.items():
-                m = mets[loop_of_channel(ch).name]
-                _, value = criterion_of(asdict(m), criterion, size)
-                if not math.isfinite(value):
-                    value = math.inf
-                total += value if math.isfinite(value) else 1e6  # penalised, not summed
-                raw_total += value  # the reported sum: inf where a criterion is undefined
-                key = f"{sc.name}/{loop_of_channel(ch).name}"
-                if math.isnan(m.settling_time_2pct):
-                    viol[f"{key} settling"] = abs(m.steady_state_error) / abs(size)
-                if c.max_overshoot is not None and m.overshoot_pct > c.max_overshoot:
-                    viol[f"{key} overshoot"] = (m.overshoot_pct - c.max_overshoot) / 100
+            flown, raw, v = channel_scores(
+                {loop_of_channel(ch).name: asdict(mets[loop_of_channel(ch).name]) for ch in st},
+                sc.name, st, criterion, c.max_overshoot)
+            total += flown
+            raw_total += raw
+            viol.update(v)
             if c.actuator_limits:
                 lower, upper = input_range(sc.vehicle, sc.frame)
                 beyond = (np.maximum(res.u_cmd.max(axis=0) - upper, 0.0)

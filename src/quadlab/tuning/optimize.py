@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 from scipy.optimize import differential_evolution
 from scipy.stats import qmc
 
+from ..controllers.base import loop_of_channel
 from ..controllers.cascade import CascadeGains
 from ..controllers.pid import PIDGains
 from ..mixer import input_range
@@ -284,6 +285,35 @@ def criterion_of(metrics: Any, criterion: str, step: float) -> tuple[float, floa
     raw = float(metrics[_KEY[criterion]])
     norm = {"itae": abs(step), "iae": abs(step), "ise": step * step, "settling": 1.0}[criterion]
     return raw, (raw / norm if math.isfinite(raw) else math.nan)
+
+
+def channel_scores(metrics: dict[str, dict[str, float]], name: str, steps: dict[str, float],
+                   criterion: str, max_overshoot: float | None, *, cap: bool = False,
+                   tag: str = "") -> tuple[float, float, dict[str, float]]:
+    """``(penalised sum, raw sum, violations)`` of one completed flight ``name``'s stepped
+    channels (``steps``: channel -> step size; ``metrics``: loop -> its metrics as a
+    mapping): each channel's criterion normalised by its step (an undefined one counts 1e6
+    in the penalised sum and inf in the raw one), a response that does not settle (its
+    steady-state error over the step; at most 1 with ``cap``) and an overshoot beyond
+    ``max_overshoot`` (percentage points / 100). Violation keys start with ``tag``.
+    """
+    total = raw = 0.0
+    viol: dict[str, float] = {}
+    for ch, size in steps.items():
+        loop = loop_of_channel(ch).name
+        m = metrics[loop]
+        _, value = criterion_of(m, criterion, size)
+        if not math.isfinite(value):
+            value = math.inf
+        total += value if math.isfinite(value) else 1e6  # penalised, not summed
+        raw += value  # the reported sum: inf where a criterion is undefined
+        key = f"{tag}{name}/{loop}"
+        if math.isnan(m["settling_time_2pct"]):
+            excess = abs(m["steady_state_error"]) / abs(size)
+            viol[f"{key} settling"] = min(excess, 1.0) if cap else excess
+        if max_overshoot is not None and m["overshoot_pct"] > max_overshoot:
+            viol[f"{key} overshoot"] = (m["overshoot_pct"] - max_overshoot) / 100
+    return total, raw, viol
 
 
 def _violation(excess: float) -> float:

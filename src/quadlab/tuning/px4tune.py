@@ -25,11 +25,10 @@ from typing import Any
 import numpy as np
 
 from ..config.scenarios import Scenario
-from ..controllers.base import loop_of_channel
 from ..mixer import input_range
 from ..simulation import BatchMember, SimConfig, simulate_batch, simulate_loop
 from .frequency import Margins
-from .optimize import _FAILED, Constraints, _margin_violations, _violation, criterion_of
+from .optimize import _FAILED, Constraints, _margin_violations, _violation, channel_scores
 from .px4loops import PX4LoopModel, loop_period, px4_loop_model, px4_margins
 
 __all__ = ["PX4Scorer", "robust_loop_model"]
@@ -115,27 +114,6 @@ class PX4Scorer:
         sc = self.exps[0][0]
         return px4_margins(controller, robust_loop_model(sc, controller, self.c))
 
-    def _channels(self, f: _Flight, sc: Scenario, steps: dict[str, float],
-                  max_overshoot: float | None, tag: str = ""
-                  ) -> tuple[float, float, dict[str, float]]:
-        """(penalised sum, raw sum, violations) of one completed flight's stepped channels."""
-        total = raw = 0.0
-        viol: dict[str, float] = {}
-        for ch, size in steps.items():
-            name = loop_of_channel(ch).name
-            m = f.metrics[name]
-            _, value = criterion_of(m, self.criterion, size)
-            if not math.isfinite(value):
-                value = math.inf
-            total += value if math.isfinite(value) else 1e6
-            raw += value
-            key = f"{tag}{sc.name}/{name}"
-            if math.isnan(m["settling_time_2pct"]):
-                viol[f"{key} settling"] = min(abs(m["steady_state_error"]) / abs(size), 1.0)
-            if max_overshoot is not None and m["overshoot_pct"] > max_overshoot:
-                viol[f"{key} overshoot"] = (m["overshoot_pct"] - max_overshoot) / 100
-        return total, raw, viol
-
     def __call__(self, options: Sequence[dict[str, Any]]
                  ) -> list[tuple[float, float, dict[str, float]]]:
         """Per options: (penalised value, criterion sum, violations)."""
@@ -170,7 +148,8 @@ class PX4Scorer:
                     out[i] = (_FAILED, math.nan, {f"run '{sc.name}' {f.status}": math.inf})
                     failed.add(i)
                     continue
-                t, r, flown = self._channels(f, sc, steps, c.max_overshoot)
+                t, r, flown = channel_scores(f.metrics, sc.name, steps, self.criterion,
+                                             c.max_overshoot, cap=True)
                 per_exp[i].append(t)
                 raw[i] += r
                 viol[i].update(flown)
@@ -221,7 +200,8 @@ class PX4Scorer:
                     v = {f"{name}: run '{sc.name}'": 1.0}
                     value = math.nan
                 else:
-                    value, _, v = self._channels(f, sc, steps, unc.max_overshoot, f"{name}: ")
+                    value, _, v = channel_scores(f.metrics, sc.name, steps, self.criterion,
+                                                 unc.max_overshoot, cap=True, tag=f"{name}: ")
                 if math.isfinite(value):
                     worst[i, e] = max(worst.get((i, e), 0.0), value)
                 if v:  # one extreme counts at most _violation(1.0)
